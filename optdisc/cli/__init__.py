@@ -1,0 +1,99 @@
+"""Command-line interface: ``optdisc SUBCOMMAND ...`` (also ``python -m optdisc``)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+import numpy as np
+
+from ..errors import OptdiscError
+
+__all__ = ["main", "COMMANDS", "add_model_arguments", "parse_sets", "emit_json"]
+
+#: Subcommand modules in ``optdisc.cli``; each defines ``register(subparsers)`` which adds a
+#: parser whose ``func(args) -> int`` runs the command.
+COMMANDS = ("trim",)
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``MODEL`` positional argument and ``--set NAME=VALUE`` overrides."""
+    parser.add_argument(
+        "model", metavar="MODEL",
+        help="model name in models/ (e.g. rotor), a path to a .py file, or package.module:factory",
+    )
+    parser.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
+        help="override a model parameter (repeatable)",
+    )
+
+
+def parse_sets(items) -> dict[str, str]:
+    """``["Omega=26.5", ...]`` -> ``{"Omega": "26.5"}`` (values parsed by the model)."""
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        if not eq or not name.strip():
+            raise OptdiscError(f"--set expects NAME=VALUE, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, complex):
+        return [obj.real, obj.imag]
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def emit_json(obj, stream=None) -> None:
+    """Print ``obj`` as one JSON object (numpy arrays become nested lists, inf/nan null)."""
+    stream = stream or sys.stdout
+    json.dump(_jsonable(obj), stream, indent=2, allow_nan=False)
+    stream.write("\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="optdisc",
+        description="Design and evaluate open multistep integration formulas for real-time "
+        "simulation.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        importlib.import_module(f"{__name__}.{name}").register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point. User errors print ``optdisc: error: ...`` and return 2, without a
+    traceback."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except OptdiscError as exc:
+        print(f"optdisc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("optdisc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Exception hierarchy of optdisc: every user error subclasses a built-in and names the culprit."""
+
+__all__ = [
+    "OptdiscError",
+    "DimensionError",
+    "ModelError",
+    "ModelNotFoundError",
+    "UnknownParameterError",
+    "ParameterValueError",
+    "TrimError",
+    "UnstablePlantError",
+    "UnstableDesignError",
+    "SolverError",
+    "NoStableStartError",
+    "ConfigError",
+]
+
+
+class OptdiscError(Exception):
+    """Base class of every error optdisc raises on purpose (the CLI prints these without a
+    traceback)."""
+
+
+class DimensionError(OptdiscError, ValueError):
+    """An array or symbol has the wrong shape."""
+
+
+class ModelError(OptdiscError, ValueError):
+    """A plant model is malformed (symbols, expressions, names)."""
+
+
+class ModelNotFoundError(OptdiscError, LookupError):
+    """A model name, path or ``module:factory`` reference cannot be resolved."""
+
+
+class UnknownParameterError(OptdiscError, KeyError):
+    """A parameter override names a parameter the model does not have."""
+
+    def __str__(self):  # KeyError would quote the whole message
+        return str(self.args[0]) if self.args else ""
+
+
+class ParameterValueError(OptdiscError, ValueError):
+    """A parameter or setting has a non-numeric, non-finite or out-of-range value."""
+
+
+class TrimError(OptdiscError, RuntimeError):
+    """The trim (operating point) solve did not converge."""
+
+
+class UnstablePlantError(OptdiscError, ValueError):
+    """The linearized plant (or prefilter, or input model) is not asymptotically stable."""
+
+
+class UnstableDesignError(OptdiscError, ValueError):
+    """A discretization (formula and coefficients) is unstable where stability is required."""
+
+
+class SolverError(OptdiscError, RuntimeError):
+    """A numerical solver (IPOPT, a Lyapunov solve) failed."""
+
+
+class NoStableStartError(OptdiscError, RuntimeError):
+    """No stable starting coefficient vector could be found for a design."""
+
+
+class ConfigError(OptdiscError, ValueError):
+    """A study file or command-line setting is invalid."""

@@ -1,0 +1,407 @@
+"""Symbolic plant models: CasADi right-hand side and outputs, exact trim and linearization."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .errors import DimensionError, ModelError, ParameterValueError, TrimError
+from .parameters import Parameter
+
+__all__ = ["Plant", "TrimSpec", "OperatingPoint", "Linearization"]
+
+
+@dataclass(frozen=True)
+class TrimSpec:
+    """How to find an operating point.
+
+    The trim solves ``f(x, u) = 0`` together with the extra ``equations`` for every state and
+    input not listed in ``fixed``.
+
+    Parameters
+    ----------
+    fixed : mapping name -> float
+        States or inputs held at a given value (e.g. rates zero).
+    guess : mapping name -> float
+        Starting values for free variables (default 0).
+    equations : mapping name -> casadi expression
+        Extra residuals ``g(x, u) = 0`` in the plant's own symbols (e.g. thrust minus weight),
+        needed when inputs are free.
+    """
+
+    fixed: Mapping[str, float] = field(default_factory=dict)
+    guess: Mapping[str, float] = field(default_factory=dict)
+    equations: Mapping[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A trim point: states ``x0``, inputs ``u0``, outputs ``y0`` and the solve's residuals."""
+
+    x0: np.ndarray
+    u0: np.ndarray
+    y0: np.ndarray
+    residual: float
+    residuals: dict[str, float]
+    free: tuple[str, ...]
+    iterations: int | None = None
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Exact perturbation model ``dx' = A dx + B du``, ``dy = C dx + D du`` at an operating
+    point."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    x0: np.ndarray
+    u0: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of ``A``, sorted by real part then imaginary part."""
+        ev = np.linalg.eigvals(self.A)
+        return ev[np.lexsort((ev.imag, ev.real))]
+
+    @property
+    def is_stable(self) -> bool:
+        """True when every eigenvalue of ``A`` has a negative real part."""
+        return bool(np.all(self.eigenvalues.real < 0))
+
+    def to_statespace(self):
+        """The linearization as a ``control.StateSpace`` with named signals."""
+        import control
+
+        return control.ss(
+            self.A,
+            self.B,
+            self.C,
+            self.D,
+            states=list(self.state_names),
+            inputs=list(self.input_names),
+            outputs=list(self.output_names),
+        )
+
+
+def _names(given, default_prefix, size, what):
+    if given is None:
+        return tuple(f"{default_prefix}{i}" for i in range(size))
+    if isinstance(given, str):
+        given = [given]
+    names = tuple(str(g) for g in given)
+    if len(names) != size:
+        raise DimensionError(f"{len(names)} {what} names {list(names)} for {size} {what}s")
+    if len(set(names)) != len(names):
+        raise ModelError(f"{what} names are not unique: {list(names)}")
+    return names
+
+
+def _column(expr, what):
+    if not isinstance(expr, (ca.SX, ca.MX)):
+        if isinstance(expr, ca.DM) or np.isscalar(expr):
+            expr = ca.SX(ca.DM(expr))
+        else:
+            raise ModelError(f"{what} must be a CasADi SX or MX expression, got {type(expr)}")
+    if expr.size2() != 1:
+        if expr.size1() == 1:
+            expr = expr.T
+        else:
+            raise DimensionError(f"{what} must be a column vector, got shape {expr.shape}")
+    return expr
+
+
+class Plant:
+    """A symbolic plant ``x' = f(x, u)``, ``y = h(x, u)`` defined with CasADi.
+
+    Parameters
+    ----------
+    states, inputs : casadi.SX or casadi.MX
+        Column vectors of *pure* symbols (``SX.sym("x", n)`` or ``vertcat`` of scalar symbols).
+    rhs : casadi expression
+        ``f(x, u)``, shape ``(n, 1)``, with no symbols other than ``states`` and ``inputs``
+        (put parameter *values* in; named :class:`Parameter` objects only describe them).
+    outputs : casadi expression
+        ``h(x, u)``, shape ``(p, 1)``.
+    name : str
+        Model name for reports.
+    state_names, input_names, output_names : sequence of str, optional
+        Signal names (defaults ``x0, x1, ...``, ``u0, ...``, ``y0, ...``).
+    parameters : iterable of Parameter or mapping name -> Parameter, optional
+        The parameter values the expressions were built with, for reports.
+    trim : TrimSpec, optional
+        The default trim specification (default: all states and inputs free except inputs
+        fixed at zero).
+    description : str
+        What the model is, with its source.
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> x = ca.SX.sym("x", 2); u = ca.SX.sym("u")
+    >>> p = Plant(states=x, inputs=u, rhs=ca.vertcat(x[1], -16*x[0] - 1.6*x[1] + 16*u),
+    ...           outputs=x[0], name="spring-mass")
+    >>> p.linearize().is_stable
+    True
+    """
+
+    def __init__(
+        self,
+        states,
+        inputs,
+        rhs,
+        outputs,
+        *,
+        name: str = "plant",
+        state_names: Sequence[str] | None = None,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        parameters: Iterable[Parameter] | Mapping[str, Parameter] | None = None,
+        trim: TrimSpec | None = None,
+        description: str = "",
+    ):
+        x = _column(states, "states")
+        u = _column(inputs, "inputs")
+        if type(x) is not type(u):
+            raise ModelError("states and inputs must both be SX or both be MX symbols")
+        for sym, what in ((x, "states"), (u, "inputs")):
+            if not sym.is_valid_input():
+                raise ModelError(f"{what} must be pure symbols (SX.sym / MX.sym), got {sym}")
+        f = _column(rhs, "rhs")
+        h = _column(outputs, "outputs")
+        n, m, p = x.size1(), u.size1(), h.size1()
+        if n == 0 or m == 0 or p == 0:
+            raise DimensionError(f"plant needs states, inputs and outputs; got n={n} m={m} p={p}")
+        if f.size1() != n:
+            raise DimensionError(f"rhs has {f.size1()} rows but there are {n} states")
+        if type(f) is not type(x):
+            f = type(x)(f)
+        if type(h) is not type(x):
+            h = type(x)(h)
+        self.name = str(name)
+        self.description = description
+        self.state_names = _names(state_names, "x", n, "state")
+        self.input_names = _names(input_names, "u", m, "input")
+        self.output_names = _names(output_names, "y", p, "output")
+        overlap = set(self.state_names) & set(self.input_names)
+        if overlap:
+            raise ModelError(f"names used for both a state and an input: {sorted(overlap)}")
+        if parameters is None:
+            parameters = {}
+        elif not isinstance(parameters, Mapping):
+            parameters = {q.name: q for q in parameters}
+        self.parameters: dict[str, Parameter] = dict(parameters)
+        self._x, self._u, self._f, self._h = x, u, f, h
+        try:
+            self.rhs_function = ca.Function(
+                "rhs", [x, u], [f], ["x", "u"], ["xdot"]
+            )
+            self.output_function = ca.Function("output", [x, u], [h], ["x", "u"], ["y"])
+        except RuntimeError as exc:
+            raise ModelError(
+                f"model {self.name!r}: rhs/outputs use symbols other than the declared "
+                f"states and inputs ({_first_line(exc)})"
+            ) from None
+        for fn in (self.rhs_function, self.output_function):
+            if fn.has_free():
+                raise ModelError(
+                    f"model {self.name!r}: {fn.name()} has free symbols {fn.get_free()} that are "
+                    "neither states nor inputs; substitute parameter values before building "
+                    "the Plant"
+                )
+        if not ca.depends_on(f, x):
+            raise ModelError(f"model {self.name!r}: rhs does not depend on the states")
+        if not (ca.depends_on(f, u) or ca.depends_on(h, u)):
+            raise ModelError(f"model {self.name!r}: neither rhs nor outputs depend on the inputs")
+        self.jacobian_function = ca.Function(
+            "jacobians",
+            [x, u],
+            [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x), ca.jacobian(h, u)],
+            ["x", "u"],
+            ["A", "B", "C", "D"],
+        )
+        self.trim_spec = trim if trim is not None else TrimSpec(
+            fixed={name: 0.0 for name in self.input_names}
+        )
+        self._check_trim_spec(self.trim_spec)
+
+    # -- sizes and symbols ------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return self._x.size1()
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return self._u.size1()
+
+    @property
+    def p(self) -> int:
+        """Number of outputs."""
+        return self._h.size1()
+
+    @property
+    def symbols(self):
+        """``(x, u, f, h)``: the CasADi symbols and expressions."""
+        return self._x, self._u, self._f, self._h
+
+    def __repr__(self):
+        return f"Plant({self.name!r}, n={self.n}, m={self.m}, p={self.p})"
+
+    # -- numerics ---------------------------------------------------------------------------
+    def _vec(self, value, size, what) -> np.ndarray:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+        if arr.size != size:
+            raise DimensionError(f"{what} has {arr.size} entries, expected {size}")
+        if not np.all(np.isfinite(arr)):
+            raise ParameterValueError(f"{what} is not finite: {arr}")
+        return arr
+
+    def rhs(self, x, u) -> np.ndarray:
+        """Evaluate ``f(x, u)`` as a numpy vector."""
+        x = self._vec(x, self.n, "x")
+        u = self._vec(u, self.m, "u")
+        return self.rhs_function(x, u).full().reshape(-1)
+
+    def output(self, x, u) -> np.ndarray:
+        """Evaluate ``h(x, u)`` as a numpy vector."""
+        x = self._vec(x, self.n, "x")
+        u = self._vec(u, self.m, "u")
+        return self.output_function(x, u).full().reshape(-1)
+
+    def _check_trim_spec(self, spec: TrimSpec):
+        known = set(self.state_names) | set(self.input_names)
+        for key in list(spec.fixed) + list(spec.guess):
+            if key not in known:
+                raise ModelError(
+                    f"model {self.name!r}: trim names {key!r}, which is neither a state nor an "
+                    f"input ({', '.join(self.state_names + self.input_names)})"
+                )
+
+    def trim(
+        self, spec: TrimSpec | None = None, *, tol: float = 1e-10, max_iter: int = 100
+    ) -> OperatingPoint:
+        """Solve for an operating point with CasADi's Newton rootfinder (exact Jacobian).
+
+        Parameters
+        ----------
+        spec : TrimSpec, optional
+            Which variables are fixed and which extra equations hold; default
+            ``self.trim_spec``.
+        tol : float
+            Largest accepted absolute residual.
+        max_iter : int
+            Newton iteration limit.
+
+        Returns
+        -------
+        OperatingPoint
+
+        Raises
+        ------
+        TrimError
+            When the system is not square or the residual stays above ``tol``; the message
+            names the largest residual and the free variables.
+        """
+        spec = spec or self.trim_spec
+        self._check_trim_spec(spec)
+        x, u, f, h = self.symbols
+        names = self.state_names + self.input_names
+        allvars = ca.vertcat(x, u)
+        fixed = {k: float(v) for k, v in spec.fixed.items()}
+        free_idx = [i for i, nm in enumerate(names) if nm not in fixed]
+        free = tuple(names[i] for i in free_idx)
+        eq_names = [f"d{nm}/dt" for nm in self.state_names] + list(spec.equations)
+        eqs = [f] + [_column(e, f"trim equation {k}") for k, e in spec.equations.items()]
+        g = ca.vertcat(*eqs)
+        if g.size1() != len(free):
+            raise TrimError(
+                f"model {self.name!r}: trim has {g.size1()} equations ({', '.join(eq_names)}) "
+                f"but {len(free)} free variables ({', '.join(free)})"
+            )
+        z = type(x).sym("z", len(free))
+        values = []
+        k = 0
+        for i, nm in enumerate(names):
+            if nm in fixed:
+                values.append(fixed[nm])
+            else:
+                values.append(z[k])
+                k += 1
+        subs = ca.vertcat(*values)
+        g_z = ca.substitute([g], [allvars], [subs])[0]
+        resid_fn = ca.Function("trim_residual", [z], [g_z])
+        guess = np.array([float(spec.guess.get(names[i], 0.0)) for i in free_idx])
+        sol = guess
+        iterations = None
+        if free:
+            rf = ca.rootfinder(
+                "trim", "newton", resid_fn,
+                {"abstol": tol * 1e-2, "max_iter": max_iter, "error_on_fail": False},
+            )
+            try:
+                sol = np.asarray(rf(guess)).reshape(-1)
+                iterations = int(rf.stats().get("iter_count", -1))
+            except RuntimeError as exc:
+                raise TrimError(
+                    f"model {self.name!r}: trim failed for free variables {', '.join(free)}: "
+                    f"{_first_line(exc)}"
+                ) from None
+        r = np.asarray(resid_fn(sol)).reshape(-1)
+        if not np.all(np.isfinite(sol)) or not np.all(np.isfinite(r)):
+            raise TrimError(
+                f"model {self.name!r}: trim produced non-finite values for {', '.join(free)}"
+            )
+        worst = int(np.argmax(np.abs(r))) if r.size else 0
+        rmax = float(np.max(np.abs(r))) if r.size else 0.0
+        if rmax > tol:
+            raise TrimError(
+                f"model {self.name!r}: trim did not converge: residual {eq_names[worst]} = "
+                f"{r[worst]:.3e} (tolerance {tol:g}); free variables: "
+                + ", ".join(f"{nm}={v:.6g}" for nm, v in zip(free, sol))
+            )
+        full = np.asarray(ca.Function("s", [z], [subs])(sol)).reshape(-1)
+        x0, u0 = full[: self.n], full[self.n :]
+        return OperatingPoint(
+            x0=x0,
+            u0=u0,
+            y0=self.output(x0, u0),
+            residual=rmax,
+            residuals={nm: float(v) for nm, v in zip(eq_names, r)},
+            free=free,
+            iterations=iterations,
+        )
+
+    def linearize(self, point: OperatingPoint | tuple | None = None) -> Linearization:
+        """Exact Jacobians ``A, B, C, D`` at ``point`` (default: the default trim).
+
+        ``point`` is an :class:`OperatingPoint` or a pair ``(x0, u0)``.
+        """
+        if point is None:
+            point = self.trim()
+        if isinstance(point, OperatingPoint):
+            x0, u0 = point.x0, point.u0
+        else:
+            x0, u0 = point
+        x0 = self._vec(x0, self.n, "x0")
+        u0 = self._vec(u0, self.m, "u0")
+        A, B, C, D = (np.asarray(M.full(), dtype=float) for M in self.jacobian_function(x0, u0))
+        return Linearization(
+            A=A, B=B, C=C, D=D, x0=x0, u0=u0,
+            state_names=self.state_names,
+            input_names=self.input_names,
+            output_names=self.output_names,
+        )
+
+
+def _first_line(exc) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else repr(exc)
