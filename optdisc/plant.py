@@ -345,7 +345,8 @@ class Plant:
         if free:
             rf = ca.rootfinder(
                 "trim", "newton", resid_fn,
-                {"abstol": tol * 1e-2, "max_iter": max_iter, "error_on_fail": False},
+                {"abstol": tol * 1e-2, "max_iter": max_iter, "error_on_fail": False,
+                 "show_eval_warnings": False},
             )
             try:
                 sol = np.asarray(rf(guess)).reshape(-1)
@@ -358,7 +359,8 @@ class Plant:
         r = np.asarray(resid_fn(sol)).reshape(-1)
         if not np.all(np.isfinite(sol)) or not np.all(np.isfinite(r)):
             raise TrimError(
-                f"model {self.name!r}: trim produced non-finite values for {', '.join(free)}"
+                f"model {self.name!r}: trim did not converge (Newton produced non-finite values "
+                f"for {', '.join(free)}; is there an equilibrium near the guess?)"
             )
         worst = int(np.argmax(np.abs(r))) if r.size else 0
         rmax = float(np.max(np.abs(r))) if r.size else 0.0
