@@ -1,0 +1,49 @@
+"""Shared test helpers: central-difference Jacobians of a plant's numeric rhs and outputs."""
+
+import numpy as np
+import pytest
+
+
+def _central(fun, z0, rel_step=1e-6):
+    z0 = np.asarray(z0, dtype=float)
+    f0 = np.asarray(fun(z0))
+    J = np.zeros((f0.size, z0.size))
+    for j in range(z0.size):
+        h = rel_step * max(1.0, abs(z0[j]))
+        zp, zm = z0.copy(), z0.copy()
+        zp[j] += h
+        zm[j] -= h
+        J[:, j] = (np.asarray(fun(zp)) - np.asarray(fun(zm))) / (2.0 * h)
+    return J
+
+
+def central_jacobians(plant, x0, u0):
+    """``(A, B, C, D)`` by central differences of ``plant.rhs`` and ``plant.output``."""
+    x0 = np.asarray(x0, dtype=float)
+    u0 = np.asarray(u0, dtype=float)
+    A = _central(lambda x: plant.rhs(x, u0), x0)
+    B = _central(lambda u: plant.rhs(x0, u), u0)
+    C = _central(lambda x: plant.output(x, u0), x0)
+    D = _central(lambda u: plant.output(x0, u), u0)
+    return A, B, C, D
+
+
+def assert_jacobians_match(plant, x0, u0, rtol=1e-6):
+    """Exact Jacobians agree with central differences to ``rtol`` relative to each matrix's
+    largest entry (entries that are exactly zero must come out tiny)."""
+    lin = plant.linearize((x0, u0))
+    for name, exact, approx in zip("ABCD", (lin.A, lin.B, lin.C, lin.D),
+                                   central_jacobians(plant, x0, u0), strict=True):
+        scale = max(1.0, float(np.max(np.abs(exact))))
+        err = float(np.max(np.abs(exact - approx))) if exact.size else 0.0
+        assert err <= rtol * scale, f"{plant.name}: {name} differs by {err:.3e} (scale {scale:g})"
+
+
+@pytest.fixture
+def check_jacobians():
+    return assert_jacobians_match
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20240611)
