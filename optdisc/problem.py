@@ -1,0 +1,327 @@
+"""The design problem: linearized plant, frame rate and environment assembled into the
+augmented discrete system of Eqs. (17)-(58)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .environment import LTI, Environment, as_lti, intensity_matrix
+from .errors import DimensionError, ParameterValueError, UnstablePlantError
+from .formulas import check_beta, check_steps
+from .holds import HoldContext, get_hold
+from .plant import Linearization, Plant
+from .vanloan import expm_gramian, expm_moments, expm_output_gramian, integrated_gramian
+
+__all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]
+
+
+def check_fs(fs) -> float:
+    """A frame rate in Hz: positive and finite."""
+    try:
+        v = float(fs)
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"fs must be a number (Hz), got {fs!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise ParameterValueError(f"fs must be positive and finite (Hz), got {fs!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Index ranges of the blocks of the augmented state ``x_bar``.
+
+    One-step: ``[x_hat_k | x_f | x | x_u]``; two-step: ``[x_hat_k | x_hat_{k-1} | x_f |
+    history | x | x_u]`` where ``history`` holds the previous frame's values of the
+    continuous states the sampled input reads (``x_f,k-1`` behind a strictly proper prefilter,
+    as in Eq. 55).
+    """
+
+    xhat: np.ndarray
+    xhat_prev: np.ndarray
+    f: np.ndarray
+    hist: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
+    size: int
+
+    @property
+    def eta(self) -> np.ndarray:
+        """Indices of the continuous state ``eta = [x_f, x, x_u]`` (Eq. 18) in ``x_bar``."""
+        return np.concatenate([self.f, self.p, self.u])
+
+    def block_names(self, state_names, m) -> list[str]:
+        """A label per augmented state, for reports."""
+        names = [""] * self.size
+        for i, k in enumerate(self.xhat):
+            names[k] = f"xhat[{state_names[i]}]"
+        for i, k in enumerate(self.xhat_prev):
+            names[k] = f"xhat_prev[{state_names[i]}]"
+        for i, k in enumerate(self.f):
+            names[k] = f"xf[{i}]"
+        for i, k in enumerate(self.hist):
+            names[k] = f"hist[{i}]"
+        for i, k in enumerate(self.p):
+            names[k] = f"x[{state_names[i]}]"
+        for i, k in enumerate(self.u):
+            names[k] = f"xu[{i}]"
+        return names
+
+
+def _rng(start, size):
+    return np.arange(start, start + size, dtype=int)
+
+
+@dataclass(frozen=True, eq=False)
+class DesignProblem:
+    """All the β-independent matrices of the fidelity measure for one frame rate.
+
+    ``Phi_bar(beta) = Phi + Pi diag(beta) N`` (Eq. 51); ``J = tr(P M) + const`` with
+    ``Phi_bar P Phi_bar^T - P + Z = 0`` (Eq. 46, with our weight of tr M', see
+    :mod:`optdisc.fidelity`).
+    """
+
+    fs: float
+    dt: float
+    steps: int
+    env: Environment
+    plant: LTI
+    state_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    layout: Layout
+    prefilter: LTI
+    input_model: LTI
+    Abar: np.ndarray
+    Bbar: np.ndarray
+    K: np.ndarray
+    Cc: np.ndarray
+    Us: np.ndarray
+    Phi_c: np.ndarray
+    W_c: np.ndarray
+    Phi: np.ndarray
+    Pi: np.ndarray
+    N: np.ndarray
+    Theta: np.ndarray
+    X0: np.ndarray
+    Z: np.ndarray
+    M: np.ndarray
+    hold_coefficients: tuple
+    trace_Mprime: float
+    const: float
+    model: str = "plant"
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of plant states (= number of free coefficients)."""
+        return self.plant.n
+
+    @property
+    def size(self) -> int:
+        """Dimension of the augmented state."""
+        return self.layout.size
+
+    def check_beta(self, beta) -> np.ndarray:
+        return check_beta(beta, self.n, self.state_names)
+
+    def phibar(self, beta) -> np.ndarray:
+        """``Phi + Pi diag(beta) N``."""
+        b = self.check_beta(beta)
+        out = self.Phi.copy()
+        out[self.layout.xhat, :] += b[:, None] * self.N
+        return out
+
+
+def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
+    if isinstance(source, Plant):
+        lin = source.linearize()
+        return (as_lti((lin.A, lin.B, lin.C, lin.D), "plant"), lin.state_names,
+                lin.output_names, source.name)
+    if isinstance(source, Linearization):
+        return (as_lti((source.A, source.B, source.C, source.D), "plant"),
+                source.state_names, source.output_names, "plant")
+    lti = as_lti(source, "plant")
+    states = getattr(source, "state_labels", None)
+    outputs = getattr(source, "output_labels", None)
+    states = tuple(states) if states is not None and len(states) == lti.n else tuple(
+        f"x{i}" for i in range(lti.n)
+    )
+    outputs = tuple(outputs) if outputs is not None and len(outputs) == lti.outputs else tuple(
+        f"y{i}" for i in range(lti.outputs)
+    )
+    return lti, states, outputs, getattr(source, "name", None) or "plant"
+
+
+def check_plant_stable(A: np.ndarray, names=None) -> None:
+    """Raise :class:`UnstablePlantError` unless every eigenvalue of ``A`` has Re < 0."""
+    ev = np.linalg.eigvals(A)
+    worst = ev[np.argmax(ev.real)]
+    if worst.real >= 0:
+        kind = "marginally stable" if abs(worst.real) <= 1e-9 * max(1, abs(worst)) else "unstable"
+        raise UnstablePlantError(
+            f"the plant linearization is {kind}: eigenvalue {worst:.6g} has real part "
+            f"{worst.real:.3g} >= 0. The fidelity measure needs an asymptotically stable plant; "
+            "approximate a marginal mode (an integrator) by a slightly stable one, as the paper "
+            "does, or close the loop around an unstable plant."
+        )
+
+
+def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> DesignProblem:
+    """Assemble the design problem.
+
+    Parameters
+    ----------
+    source : Plant, Linearization, control.StateSpace or (A, B, C[, D])
+        The plant; a :class:`Plant` is trimmed and linearized with its default trim.
+    fs : float
+        Frame rate in Hz (dt = 1/fs).
+    steps : {1, 2}
+        One-step formula (Eq. 47) or two-step formula under Eq. (50).
+    env : Environment, optional
+        Prefilter, input model, noises, X0, hold, alpha (default ``Environment()``).
+
+    Returns
+    -------
+    DesignProblem
+    """
+    env = env if env is not None else Environment()
+    steps = check_steps(steps)
+    fs = check_fs(fs)
+    dt = 1.0 / fs
+    plant, state_names, output_names, model = _as_linear(source)
+    A, B, C, D = plant.A, plant.B, plant.C, plant.D
+    n, m, p = plant.n, plant.inputs, plant.outputs
+    check_plant_stable(A)
+    filt = env.prefilter_lti(fs, m)
+    inp = env.input_lti(m)
+    nf, nu = filt.n, inp.n
+
+    # continuous augmented system eta = [x_f, x, x_u] (Eqs. 17-18)
+    ne = nf + n + nu
+    jf, jp, ju = _rng(0, nf), _rng(nf, n), _rng(nf + n, nu)
+    Abar = np.zeros((ne, ne))
+    Abar[np.ix_(jf, jf)] = filt.A
+    Abar[np.ix_(jf, ju)] = filt.B @ inp.C
+    Abar[np.ix_(jp, jp)] = A
+    Abar[np.ix_(jp, ju)] = B @ inp.C
+    Abar[np.ix_(ju, ju)] = inp.A
+    nw = inp.inputs
+    Bbar = np.zeros((ne, nf + nw))
+    Bbar[np.ix_(jf, _rng(0, nf))] = np.eye(nf)
+    Bbar[np.ix_(ju, _rng(nf, nw))] = inp.B
+    K = np.zeros((nf + nw, nf + nw))
+    K[:nf, :nf] = intensity_matrix("prefilter_noise", env.prefilter_noise, nf)
+    K[nf:, nf:] = intensity_matrix("input_noise", env.input_noise, nw)
+    Q = Bbar @ K @ Bbar.T
+    Cc = np.zeros((p, ne))  # plant output y = C x + D u (Eq. 20)
+    Cc[:, jp] = C
+    Cc[:, ju] = D @ inp.C
+    Us_eta = np.zeros((m, ne))  # sampled (prefiltered) input u_f = C_f x_f + D_f u
+    Us_eta[:, jf] = filt.C
+    Us_eta[:, ju] = filt.D @ inp.C
+
+    # discrete augmented layout
+    start = 0
+    xhat = _rng(start, n)
+    start += n
+    xhat_prev = _rng(start, n if steps == 2 else 0)
+    start += xhat_prev.size
+    f = _rng(start, nf)
+    start += nf
+    reads = []  # eta blocks the sampled input reads: their last values are kept (Eq. 55)
+    if steps == 2:
+        if nf and np.any(filt.C):
+            reads.append(jf)
+        if nu and np.any(Us_eta[:, ju]):
+            reads.append(ju)
+    read_idx = np.concatenate(reads) if reads else np.zeros(0, dtype=int)
+    hist = _rng(start, read_idx.size)
+    start += hist.size
+    pp = _rng(start, n)
+    start += n
+    uu = _rng(start, nu)
+    start += nu
+    layout = Layout(xhat, xhat_prev, f, hist, pp, uu, start)
+    Nn = layout.size
+    eta = layout.eta
+
+    Phi_c, W_c = expm_gramian(Abar, Q, dt)
+    Phi = np.zeros((Nn, Nn))
+    Phi[np.ix_(eta, eta)] = Phi_c
+    Phi[np.ix_(xhat, xhat)] = np.eye(n)
+    Nmat = np.zeros((n, Nn))
+    Us = np.zeros((m, Nn))
+    Us[:, eta] = Us_eta
+    if steps == 1:
+        Nmat[:, xhat] = dt * A
+        Nmat[:, eta] = dt * B @ Us_eta
+        S_prev = None
+    else:
+        Us_prev = np.zeros((m, Nn))  # u_f,k-1 from the history block
+        Us_prev[:, hist] = Us_eta[:, read_idx]
+        Phi[np.ix_(xhat, xhat_prev)] = dt * A
+        Phi[xhat, :] += dt * B @ Us_prev
+        Phi[np.ix_(xhat_prev, xhat)] = np.eye(n)
+        Phi[np.ix_(hist, eta[read_idx])] = np.eye(hist.size)
+        Nmat[:, xhat] = dt * A
+        Nmat[:, xhat_prev] = -dt * A
+        Nmat += dt * B @ (Us - Us_prev)
+        S_prev = np.zeros((n, Nn))
+        S_prev[:, xhat_prev] = np.eye(n)
+    Pi = np.zeros((Nn, n))
+    Pi[xhat, :] = np.eye(n)
+
+    Theta = np.zeros((Nn, Nn))
+    Theta[np.ix_(xhat, xhat)] = intensity_matrix(
+        "discretization_noise", env.discretization_noise, n
+    )
+    Theta[np.ix_(eta, eta)] = W_c
+    ic = env.initial_covariance
+    if isinstance(ic, str):
+        X0 = np.zeros((Nn, Nn))
+        if ic == "input":
+            X0[np.ix_(uu, uu)] = np.eye(nu)
+        else:  # uniform on the unit sphere of R^N: E{x x^T} = I / N
+            X0 = np.eye(Nn) / Nn
+    else:
+        X0 = np.asarray(ic, dtype=float)
+        if X0.shape != (Nn, Nn):
+            raise DimensionError(
+                f"initial_covariance has shape {X0.shape}; the augmented state of this "
+                f"problem has dimension {Nn} (layout: {layout.block_names(state_names, m)})"
+            )
+    alpha = env.alpha
+    Z = (1.0 - alpha) / dt * Theta + alpha * X0
+
+    # M = int_0^dt Cbar(s)^T Cbar(s) ds, Cbar(s) = Cc Phi_c(s) S_eta - C_hat(s) (Eqs. 28, 38)
+    S_xhat = np.zeros((n, Nn))
+    S_xhat[:, xhat] = np.eye(n)
+    hold = get_hold(env.hold)
+    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, steps))
+    deg = len(G) - 1
+    M = np.zeros((Nn, Nn))
+    M[np.ix_(eta, eta)] = expm_output_gramian(Abar, Cc.T @ Cc, dt)
+    moments = expm_moments(Abar, dt, deg)
+    for j, Gj in enumerate(G):
+        Rj = np.zeros((p, Nn))
+        Rj[:, eta] = Cc @ moments[j]  # int (s/dt)^j Cc Phi_c(s) ds
+        cross = Rj.T @ Gj
+        M -= cross + cross.T
+        for i, Gi in enumerate(G):
+            M += Gi.T @ Gj * dt / (i + j + 1)
+    M = 0.5 * (M + M.T)
+
+    if alpha < 1.0 and np.any(Q):
+        V = integrated_gramian(Abar, W_c, Q, dt)
+        trace_Mprime = float(np.trace(Cc @ V @ Cc.T))
+    else:
+        trace_Mprime = 0.0
+    const = (1.0 - alpha) / dt * trace_Mprime
+    return DesignProblem(
+        fs=fs, dt=dt, steps=steps, env=env, plant=plant, state_names=tuple(state_names),
+        output_names=tuple(output_names), layout=layout, prefilter=filt, input_model=inp,
+        Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
+        N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
+        trace_Mprime=trace_Mprime, const=const, model=model,
+    )
