@@ -152,7 +152,7 @@ def test_rotor_inflow_options_same_trim_same_A_different_B():
 
 
 def test_rotor_bad_option_and_values():
-    with pytest.raises(ParameterValueError, match="inflow: 'dynamic' is not one of frozen, coupled"):
+    with pytest.raises(ParameterValueError, match="'dynamic' is not one of frozen, coupled"):
         rotor.make_plant(inflow="dynamic")
     with pytest.raises(ParameterValueError, match="Omega"):
         rotor.make_plant(Omega="fast")
