@@ -1,0 +1,50 @@
+"""``optdisc evaluate MODEL --fs HZ``: the fidelity J of a formula."""
+
+from __future__ import annotations
+
+from ..fidelity import evaluate
+from . import add_model_arguments, emit_json
+from .options import (
+    add_environment_arguments,
+    add_formula_arguments,
+    beta_from_args,
+    problem_from_args,
+)
+
+__all__ = ["register"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser("evaluate", help="fidelity J of a formula at a frame rate")
+    add_model_arguments(p)
+    p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
+    add_formula_arguments(p)
+    add_environment_arguments(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    problem, plant = problem_from_args(args)
+    beta = beta_from_args(args, problem)
+    fid = evaluate(problem, beta)
+    out = {"model": plant.name, "formula": args.formula, **fid.as_dict(),
+           "alpha": problem.env.alpha, "hold": problem.env.hold,
+           "augmented_size": problem.size}
+    if args.json:
+        emit_json(out)
+        return 0
+    print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula"
+          + (f" ({args.formula})" if args.formula else ""))
+    w = max(len(s) for s in problem.state_names)
+    for name, b in zip(problem.state_names, beta):
+        print(f"  beta[{name:<{w}}] = {b:.6g}")
+    print(f"spectral radius of Phi_bar: {fid.spectral_radius:.6f}"
+          f" ({'stable' if fid.stable else 'UNSTABLE'})")
+    if fid.stable:
+        print(f"J     = {fid.J:.6e}   (alpha = {problem.env.alpha:g})")
+        print(f"e_ss2 = {fid.e_ss2:.6e}   (mean-squared steady-state error)")
+        print(f"e_t2  = {fid.e_t2:.6e}   (integral squared transient error)")
+    else:
+        print("J is infinite: the simulation error grows without bound")
+    return 0

@@ -1,0 +1,113 @@
+"""Command-line options shared by the commands that build a design problem."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from ..environment import Environment
+from ..errors import ConfigError
+from ..formulas import FORMULAS, check_steps, get_formula
+from ..holds import HOLDS
+from ..loading import load_plant
+from ..problem import DesignProblem, check_fs, make_problem
+from . import parse_sets
+
+__all__ = [
+    "add_environment_arguments",
+    "add_formula_arguments",
+    "environment_from_args",
+    "problem_from_args",
+    "beta_from_args",
+    "parse_float_list",
+]
+
+
+def parse_float_list(text: str, what: str) -> list[float]:
+    """``"1.5,1.2"`` -> ``[1.5, 1.2]`` with a clear error naming ``what``."""
+    out = []
+    for item in str(text).split(","):
+        item = item.strip()
+        try:
+            v = float(item)
+        except ValueError:
+            raise ConfigError(f"{what}: {item!r} is not a number (in {text!r})") from None
+        if not np.isfinite(v):
+            raise ConfigError(f"{what}: {item!r} is not finite")
+        out.append(v)
+    return out
+
+
+def add_environment_arguments(p: argparse.ArgumentParser) -> None:
+    """``--alpha``, prefilter, input model, noise and hold options (defaults: the paper's
+    Section IV set-up, see :class:`optdisc.Environment`)."""
+    d = Environment()
+    g = p.add_argument_group("environment (defaults: the paper's Section IV set-up)")
+    g.add_argument("--alpha", type=float, default=d.alpha,
+                   help=f"weight of the transient error in J (default {d.alpha})")
+    g.add_argument("--prefilter-order", type=int, default=d.prefilter_order,
+                   help=f"Butterworth prefilter order, 0 = none (default {d.prefilter_order})")
+    g.add_argument("--prefilter-cutoff-hz", type=float, default=None,
+                   help="prefilter cutoff in Hz (default: equal to fs)")
+    g.add_argument("--input-pole", type=float, default=d.input_pole,
+                   help=f"pole of the first-order input model, rad/s (default {d.input_pole})")
+    g.add_argument("--input-noise", type=float, default=0.0,
+                   help="intensity W of the input-model noise (default 0)")
+    g.add_argument("--prefilter-noise", type=float, default=0.0,
+                   help="intensity Pi of the prefilter measurement noise (default 0)")
+    g.add_argument("--discretization-noise", type=float, default=0.0,
+                   help="covariance W_I of the discretization noise (default 0)")
+    g.add_argument("--initial-covariance", choices=("input", "sphere"), default="input",
+                   help="X0: unit variance on the input-model state (default) or uniform on the "
+                   "unit sphere of the augmented state")
+    g.add_argument("--hold", choices=tuple(HOLDS), default=d.hold,
+                   help=f"output reconstruction (default {d.hold})")
+
+
+def add_formula_arguments(p: argparse.ArgumentParser, *, required: bool = True) -> None:
+    """``--formula NAME | --beta B1,...`` and ``--steps``."""
+    g = p.add_mutually_exclusive_group(required=required)
+    g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
+    g.add_argument("--beta", help="coefficients, one per state in the model's state order")
+    p.add_argument("--steps", type=int, choices=(1, 2), default=None,
+                   help="one- or two-step formula (default: the named formula's, else 2)")
+
+
+def environment_from_args(args) -> Environment:
+    return Environment(
+        alpha=args.alpha,
+        prefilter_order=args.prefilter_order,
+        prefilter_cutoff_hz=args.prefilter_cutoff_hz,
+        input_pole=args.input_pole,
+        input_noise=args.input_noise,
+        prefilter_noise=args.prefilter_noise,
+        discretization_noise=args.discretization_noise,
+        initial_covariance=args.initial_covariance,
+        hold=args.hold,
+    )
+
+
+def steps_from_args(args) -> int:
+    if getattr(args, "formula", None):
+        f = get_formula(args.formula)
+        if args.steps is not None and args.steps != f.steps:
+            raise ConfigError(
+                f"formula {f.name!r} is a {f.steps}-step formula; --steps {args.steps} contradicts it"
+            )
+        return f.steps
+    return check_steps(args.steps if args.steps is not None else 2)
+
+
+def problem_from_args(args, fs=None) -> tuple[DesignProblem, object]:
+    """Load the model and build the design problem from the parsed arguments."""
+    plant = load_plant(args.model, parse_sets(args.sets))
+    fs = check_fs(args.fs if fs is None else fs)
+    problem = make_problem(plant, fs, steps_from_args(args), environment_from_args(args))
+    return problem, plant
+
+
+def beta_from_args(args, problem: DesignProblem) -> np.ndarray:
+    if getattr(args, "formula", None):
+        return get_formula(args.formula).beta_vector(problem.n)
+    return problem.check_beta(parse_float_list(args.beta, "--beta"))
