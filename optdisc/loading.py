@@ -10,7 +10,8 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
-from .errors import ModelError, ModelNotFoundError, UnknownParameterError
+from .errors import ModelError, ModelNotFoundError, OptdiscError, UnknownParameterError
+from .parameters import parse_value
 from .plant import Plant
 
 __all__ = ["load_plant", "load_factory", "known_models", "MODELS_DIR", "DEFAULT_FACTORY"]
@@ -111,7 +112,18 @@ def load_plant(ref: str, overrides: Mapping[str, object] | None = None) -> Plant
                     raise UnknownParameterError(
                         f"model {label!r} has no parameter {key!r}. Known parameters: {known}"
                     )
-    plant = factory(**overrides)
+                default = sig.parameters[key].default
+                if isinstance(overrides[key], str) and isinstance(default, (int, float)):
+                    overrides[key] = parse_value(key, overrides[key])  # "--set k=2" -> 2.0
+    try:
+        plant = factory(**overrides)
+    except OptdiscError:
+        raise
+    except RuntimeError as exc:  # CasADi reports e.g. dimension mismatches as RuntimeError
+        detail = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        raise ModelError(
+            f"model {ref!r}: building the plant failed: {detail[-1] if detail else exc!r}"
+        ) from exc
     if not isinstance(plant, Plant):
         raise ModelError(
             f"factory of model {ref!r} returned {type(plant).__name__}, not an optdisc.Plant"
