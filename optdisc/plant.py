@@ -205,9 +205,15 @@ class Plant:
             )
             self.output_function = ca.Function("output", [x, u], [h], ["x", "u"], ["y"])
         except RuntimeError as exc:
+            try:
+                declared = {str(s) for s in ca.symvar(ca.vertcat(x, u))}
+                extra = sorted({str(s) for s in ca.symvar(ca.vertcat(f, h))} - declared)
+                detail = "undeclared: " + ", ".join(extra) if extra else _first_line(exc)
+            except RuntimeError:
+                detail = _first_line(exc)
             raise ModelError(
-                f"model {self.name!r}: rhs/outputs use symbols other than the declared "
-                f"states and inputs ({_first_line(exc)})"
+                f"model {self.name!r}: rhs/outputs use symbols that are neither states nor "
+                f"inputs ({detail}); substitute parameter values before building the Plant"
             ) from None
         for fn in (self.rhs_function, self.output_function):
             if fn.has_free():
