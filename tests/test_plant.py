@@ -84,7 +84,7 @@ def _xu():
 def test_undeclared_symbol_rejected():
     x, u = _xu()
     k = ca.SX.sym("k")
-    with pytest.raises(ModelError, match="neither states nor inputs|other than the declared"):
+    with pytest.raises(ModelError, match=r"neither states nor inputs \(undeclared: k\)"):
         Plant(states=x, inputs=u, rhs=ca.vertcat(x[1], -k * x[0] + u), outputs=x[0])
 
 
