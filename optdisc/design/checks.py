@@ -1,0 +1,139 @@
+"""The Lemma's conditions at a design and the common finishing step of every solver."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..fidelity import STABILITY_MARGIN, cost_and_gradient, evaluate
+from ..problem import DesignProblem
+from .result import DesignResult, IterationRecord
+
+__all__ = [
+    "LemmaWarning",
+    "pbh_margins",
+    "is_controllable",
+    "is_observable",
+    "lemma_conditions",
+    "finish",
+    "PBH_RTOL",
+]
+
+#: Relative tolerance of the PBH rank tests. For each eigenvalue ``lam`` of ``Phi_bar`` we take
+#: the smallest singular value of ``[Phi_bar - lam I, Z^(1/2)]`` divided by its largest one. A
+#: backward-stable SVD of an N-by-(N+r) matrix is exact only to about ``N * eps`` relative, so
+#: a ratio below ``10 * N * eps`` (about 4e-14 for the rotor's N = 17) cannot be told from
+#: zero and the rank is declared deficient. Measured on the rotor: the structurally
+#: uncontrollable/unobservable modes give ratios of 1e-22, every other mode 1e-12 or more (the
+#: single input-model noise source reaches the plant through a long, weak chain).
+PBH_RTOL = 10.0 * np.finfo(float).eps
+
+
+class LemmaWarning(UserWarning):
+    """A condition of the paper's Lemma (which makes the Eq. 65 matrix positive definite)
+    fails at a design."""
+
+
+def _sqrt_psd(Q: np.ndarray) -> np.ndarray:
+    """A factor ``R`` with ``R R^T = Q`` for symmetric PSD ``Q`` (tiny eigenvalues dropped)."""
+    Q = 0.5 * (Q + Q.T)
+    w, V = np.linalg.eigh(Q)
+    top = max(float(np.max(np.abs(w))) if w.size else 0.0, 0.0)
+    keep = w > PBH_RTOL * Q.shape[0] * top
+    return V[:, keep] * np.sqrt(w[keep])
+
+
+def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """PBH margins of the pair ``{F, Q^(1/2)}``: for every eigenvalue ``lam`` of ``F`` the ratio
+    of the smallest to the largest singular value of ``[F - lam I, Q^(1/2)]``.
+
+    Returns
+    -------
+    margins, eigenvalues : numpy.ndarray
+    """
+    R = _sqrt_psd(Q)
+    n = F.shape[0]
+    lam = np.linalg.eigvals(F)
+    out = np.empty(lam.size)
+    for i, lm in enumerate(lam):
+        s = np.linalg.svd(np.hstack([F - lm * np.eye(n), R]), compute_uv=False)
+        out[i] = s[-1] / s[0] if s[0] > 0 else 0.0
+    return out, lam
+
+
+def is_controllable(F: np.ndarray, Q: np.ndarray) -> bool:
+    """``{F, Q}`` controllable (PBH rank test, relative tolerance ``PBH_RTOL * N``)."""
+    margins, _ = pbh_margins(F, Q)
+    return bool(np.all(margins > PBH_RTOL * F.shape[0]))
+
+
+def is_observable(Q: np.ndarray, F: np.ndarray) -> bool:
+    """``{Q, F}`` observable: ``{F^T, Q}`` controllable."""
+    return is_controllable(F.T, Q)
+
+
+def lemma_conditions(problem: DesignProblem, beta) -> tuple[bool, bool]:
+    """The Lemma's conditions at ``beta``: ``({Phi_bar, Z} controllable, {M, Phi_bar}
+    observable)``."""
+    F = problem.phibar(beta)
+    return is_controllable(F, problem.Z), is_observable(problem.M, F)
+
+
+def finish(
+    problem: DesignProblem,
+    beta,
+    *,
+    solver: str,
+    beta0,
+    iterations: int,
+    evaluations: int,
+    lyapunov_solves: int,
+    wall_s: float,
+    converged: bool,
+    message: str,
+    history=(),
+) -> DesignResult:
+    """Assemble the :class:`DesignResult` of any solver at its answer ``beta``.
+
+    J, e_ss2 and e_t2 are recomputed by :func:`optdisc.fidelity.evaluate` (so every solver is
+    judged by the same code), the gradient norm by the adjoint, and the Lemma's conditions by
+    PBH rank tests; a :class:`LemmaWarning` is issued when one fails. An unstable ``beta`` is
+    returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
+    before that happens, this is only a last line of defence.
+    """
+    b = problem.check_beta(beta)
+    b0 = problem.check_beta(beta0)
+    fid = evaluate(problem, b)
+    if fid.stable:
+        sens = cost_and_gradient(problem, b, with_hessian=False)
+        gnorm = float(np.max(np.abs(sens.gradient))) if sens.gradient.size else 0.0
+        ctrb, obsv = lemma_conditions(problem, b)
+        J, e_ss2, e_t2 = float(fid.J), float(fid.e_ss2), float(fid.e_t2)
+    else:
+        gnorm, ctrb, obsv = float("nan"), False, False
+        J = e_ss2 = e_t2 = float("inf")
+        converged = False
+        message = (f"{message}; the answer is UNSTABLE (spectral radius "
+                   f"{fid.spectral_radius:.6g} >= 1 - {STABILITY_MARGIN:g})")
+    if fid.stable and not (ctrb and obsv):
+        failed = []
+        if not ctrb:
+            failed.append("{Phi_bar, Z} is not controllable")
+        if not obsv:
+            failed.append("{M, Phi_bar} is not observable")
+        warnings.warn(
+            f"{solver} design at fs = {problem.fs:g} Hz: the Lemma's condition fails ("
+            + "; ".join(failed)
+            + "), so the Eq. (65) matrix is not guaranteed positive definite",
+            LemmaWarning, stacklevel=2,
+        )
+    hist = tuple(h if isinstance(h, IterationRecord) else IterationRecord(*h) for h in history)
+    return DesignResult(
+        beta=b, state_names=tuple(problem.state_names), J=J, e_ss2=e_ss2, e_t2=e_t2,
+        stable=bool(fid.stable), spectral_radius=float(fid.spectral_radius), solver=solver,
+        iterations=int(iterations), evaluations=int(evaluations),
+        lyapunov_solves=int(lyapunov_solves), wall_s=float(wall_s), converged=bool(converged),
+        message=str(message), gradient_norm=gnorm, controllable=ctrb, observable=obsv,
+        fs=float(problem.fs), steps=int(problem.steps), beta0=b0, history=hist,
+    )
