@@ -179,7 +179,9 @@ class Environment:
             raise ParameterValueError(f"prefilter_order must be an integer 0..12, got {po!r}")
         fc = self.prefilter_cutoff_hz
         if fc is not None and (not np.isfinite(fc) or fc <= 0):
-            raise ParameterValueError(f"prefilter_cutoff_hz must be positive and finite, got {fc!r}")
+            raise ParameterValueError(
+                f"prefilter_cutoff_hz must be positive and finite, got {fc!r}"
+            )
         p = self.input_pole
         if not np.isfinite(p) or p >= 0:
             raise UnstablePlantError(

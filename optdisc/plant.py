@@ -336,7 +336,7 @@ class Plant:
         z = type(x).sym("z", len(free))
         values = []
         k = 0
-        for i, nm in enumerate(names):
+        for nm in names:
             if nm in fixed:
                 values.append(fixed[nm])
             else:

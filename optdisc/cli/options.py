@@ -93,7 +93,8 @@ def steps_from_args(args) -> int:
         f = get_formula(args.formula)
         if args.steps is not None and args.steps != f.steps:
             raise ConfigError(
-                f"formula {f.name!r} is a {f.steps}-step formula; --steps {args.steps} contradicts it"
+                f"formula {f.name!r} is a {f.steps}-step formula; "
+                f"--steps {args.steps} contradicts it"
             )
         return f.steps
     return check_steps(args.steps if args.steps is not None else 2)
