@@ -312,7 +312,8 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
             M += Gi.T @ Gj * dt / (i + j + 1)
     M = 0.5 * (M + M.T)
 
-    if alpha < 1.0 and np.any(Q):
+    # tr M' is part of e_ss^2 (Eq. 37) whatever alpha; only J's constant is weighted by it
+    if np.any(Q):
         V = integrated_gramian(Abar, W_c, Q, dt)
         trace_Mprime = float(np.trace(Cc @ V @ Cc.T))
     else:
