@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
 from .errors import SolverError
 from .problem import DesignProblem
@@ -48,11 +47,38 @@ def spectral_radius(F: np.ndarray) -> float:
 
 
 def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Solve ``F X F^T - X + Q = 0`` (``F`` stable) and return the symmetrized X."""
-    X = sla.solve_discrete_lyapunov(F, Q)
+    """Solve ``F X F^T - X + Q = 0`` (``F`` stable) and return the symmetrized X.
+
+    Smith's doubling iteration ``X <- X + A X A^T``, ``A <- A^2`` (from ``X = Q``, ``A = F``)
+    sums ``X = sum_k F^k Q F^kT`` in ``log2`` of the number of frames the slowest mode needs
+    to decay (about 17 iterations for the rotor at 35 Hz, rho = 0.9997). It is used instead
+    of ``scipy.linalg.solve_discrete_lyapunov`` because that routine's bilinear transform
+    goes through ``(F - I)^-1``, which loses accuracy when rho is close to 1: on the two-mass
+    drive at 1200 Hz (two-step, rho ~ 0.9996) it left a residual of 1e-3 and an error of
+    1.6e-5 in J (J is a small difference of large covariances there), against < 1e-9 for the
+    doubling sum (checked against brute-force simulation in the tests). It is also as fast at
+    the sizes of this problem (N <= ~25).
+    """
+    X = np.array(Q, dtype=float)
+    A = np.array(F, dtype=float)
+    for _ in range(_DOUBLING_MAX_ITERATIONS):
+        D = A @ X @ A.T
+        X += D
+        if np.abs(D).max() <= _DOUBLING_TOL * np.abs(X).max():
+            break
+        A = A @ A
+    else:
+        raise SolverError(
+            "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
+            f"{spectral_radius(F):.12g})"
+        )
     if not np.all(np.isfinite(X)):
         raise SolverError("discrete Lyapunov solve returned non-finite values")
     return 0.5 * (X + X.T)
+
+
+_DOUBLING_TOL = 1e-17  # the last term added is below round-off of the sum
+_DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
 
 
 @dataclass(frozen=True)
