@@ -61,6 +61,8 @@ def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """
     X = np.array(Q, dtype=float)
     A = np.array(F, dtype=float)
+    if X.size == 0:
+        return X
     for _ in range(_DOUBLING_MAX_ITERATIONS):
         D = A @ X @ A.T
         X += D
