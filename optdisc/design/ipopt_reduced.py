@@ -1,0 +1,338 @@
+"""Reduced-space IPOPT design: beta the only decision variables, J and its adjoint gradient
+from Lyapunov solves inside a CasADi callback.
+
+Hessian: ``hessian_approximation = "limited-memory"`` (L-BFGS). The exact Hessian of J costs
+2 n extra Lyapunov solves per evaluation (dP/dbeta_j and dL/dbeta_j), which defeats the point
+of the reduced space for large plants, and the Eq. (65) matrix is not the Hessian of J (it
+freezes P and L), so it would be a poor exact-Hessian stand-in; L-BFGS with the exact gradient
+needs no extra solves.
+
+Unstable beta: where ``Phi_bar(beta)`` is unstable the callback raises, CasADi reports a
+failed evaluation to IPOPT, and IPOPT's line search cuts the step back ("evaluation error",
+verified in the tests: a start near the stability boundary with a long first step still ends
+stable). The answer is checked for stability and IPOPT's return status must be
+``Solve_Succeeded`` (``stats()["success"]``); otherwise :class:`~optdisc.errors.SolverError`
+names the status.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ParameterValueError, SolverError, UnstableDesignError
+from ..fidelity import cost_and_gradient, solve_dlyap
+from ..problem import DesignProblem
+from .checks import finish
+from .result import DesignResult, IterationRecord
+from .start import resolve_start
+
+__all__ = ["solve", "exact_hessian", "IPOPT_DEFAULTS"]
+
+#: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-12 on
+#: the scaled NLP error (for an unconstrained problem: the scaled gradient norm) and
+#: ``acceptable_iter = 0`` (no early "acceptable" exit): tighter than the required 1e-6
+#: relative agreement in J. ``nlp_scaling_method = none``: J is O(1e-2..1) here and
+#: gradient-based scaling would change what ``tol`` means between problems.
+IPOPT_DEFAULTS = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-10,
+    "acceptable_iter": 0,
+    "max_iter": 3000,
+    "hessian_approximation": "limited-memory",
+    "limited_memory_max_history": 20,
+    "nlp_scaling_method": "none",
+}
+
+_OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian")
+
+
+def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
+    """The exact Hessian d2J/dbeta2 (2 n + 2 Lyapunov solves) and the
+    :class:`~optdisc.fidelity.Sensitivity` at ``beta``.
+
+    With ``E_j = dPhi_bar/dbeta_j = pi_j nu_j^T`` (``pi_j`` column j of Pi, ``nu_j^T`` row j of
+    N) and ``g_i = 2 nu_i^T P F^T L pi_i``::
+
+        d g_i / d beta_j = H65_ij + 2 nu_i^T P F^T L_j pi_i + 2 nu_i^T P_j F^T L pi_i
+
+    where H65 is the Eq. (65) matrix (P and L frozen), ``P_j = F P_j F^T + E_j P F^T + F P
+    E_j^T`` and ``L_j = F^T L_j F + E_j^T L F + F^T L E_j`` (the derivatives of Eqs. 46 and
+    62). Checked against central differences of the adjoint gradient in the tests.
+    """
+    s = cost_and_gradient(problem, beta)
+    b = problem.check_beta(beta)
+    F = problem.phibar(b)
+    P, L, Pi, N = s.P, s.L, problem.Pi, problem.N
+    n = b.size
+    W = F @ P @ N.T  # column j: F P nu_j
+    V = F.T @ L @ Pi  # column j: F^T L pi_j
+    NPFt = N @ P @ F.T
+    LPi = L @ Pi
+    extra = np.zeros((n, n))
+    for j in range(n):
+        Qp = np.outer(Pi[:, j], W[:, j])
+        Pj = solve_dlyap(F, Qp + Qp.T)
+        Ql = np.outer(N[j, :], V[:, j])
+        Lj = solve_dlyap(F.T, Ql + Ql.T)
+        extra[:, j] = 2.0 * (np.einsum("ik,ki->i", NPFt, Lj @ Pi)
+                             + np.einsum("ik,ki->i", N @ Pj @ F.T, LPi))
+    H = s.hessian + extra
+    return 0.5 * (H + H.T), s
+
+
+class _Oracle:
+    """Memoized J and gradient at the last beta (IPOPT asks for f and grad f separately)."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.key = None
+        self.value = None
+        self.evaluations = 0
+        self.lyapunov_solves = 0
+        self.failures = 0
+        self.hkey = None
+        self.hvalue = None
+
+    def __call__(self, beta: np.ndarray):
+        key = beta.tobytes()
+        if key != self.key:
+            self.evaluations += 1
+            try:
+                s = cost_and_gradient(self.problem, beta, with_hessian=False)
+            except UnstableDesignError:
+                # Non-finite values make IPOPT treat the trial point as an evaluation error
+                # and cut its step back (no exception: CasADi would print a traceback).
+                self.failures += 1
+                self.key = key
+                self.value = (float("inf"), np.full(beta.size, np.nan))
+                return self.value
+            self.lyapunov_solves += 2
+            self.key, self.value = key, (s.J, s.gradient)
+        return self.value
+
+    def hessian(self, beta: np.ndarray) -> np.ndarray:
+        key = beta.tobytes()
+        if key != self.hkey:
+            try:
+                H, _ = exact_hessian(self.problem, beta)
+            except UnstableDesignError:
+                H = np.full((beta.size, beta.size), np.nan)
+            else:
+                self.lyapunov_solves += 2 * beta.size + 2
+            self.hkey, self.hvalue = key, H
+        return self.hvalue
+
+
+class _Hess(ca.Callback):
+    """Jacobian of :class:`_Grad`: inputs (beta, dummy, grad), outputs (d2J/dbeta2, 0)."""
+
+    def __init__(self, name, oracle, n, opts=None):
+        ca.Callback.__init__(self)
+        self.oracle, self.n = oracle, n
+        self.construct(name, opts or {})
+
+    def get_n_in(self):
+        return 3
+
+    def get_n_out(self):
+        return 2
+
+    def get_sparsity_in(self, i):
+        return [ca.Sparsity.dense(self.n, 1), ca.Sparsity.dense(1, 1),
+                ca.Sparsity.dense(1, self.n)][i]
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.n, self.n) if i == 0 else ca.Sparsity.dense(self.n, 1)
+
+    def eval(self, arg):
+        H = self.oracle.hessian(np.asarray(arg[0], dtype=float).ravel())
+        return [ca.DM(H), ca.DM.zeros(self.n, 1)]
+
+
+class _Grad(ca.Callback):
+    def __init__(self, name, oracle, n, opts=None):
+        ca.Callback.__init__(self)
+        self.oracle, self.n = oracle, n
+        self._jac = None
+        self.construct(name, opts or {})
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.n, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, self.n)
+
+    def eval(self, arg):
+        _, g = self.oracle(np.asarray(arg[0], dtype=float).ravel())
+        return [ca.DM(g).T]
+
+    def has_jacobian(self, *args):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Hess(name, self.oracle, self.n, opts)
+        return self._jac
+
+
+class _Cost(ca.Callback):
+    def __init__(self, name, oracle, n, opts=None):
+        ca.Callback.__init__(self)
+        self.oracle, self.n = oracle, n
+        self._jac = None
+        self.construct(name, opts or {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.n, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg):
+        J, _ = self.oracle(np.asarray(arg[0], dtype=float).ravel())
+        return [ca.DM(J)]
+
+    def has_jacobian(self, *args):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Grad(name, self.oracle, self.n, opts)
+        return self._jac
+
+
+def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+    """Minimize J over beta with IPOPT in the reduced space.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    beta0 : array_like, optional
+        Stable starting point; default: the automatic stable start.
+    **options
+        ``max_iter`` (IPOPT's, default 3000), ``ipopt`` (dict of IPOPT options merged over
+        :data:`IPOPT_DEFAULTS`), ``auto_start`` (False: an unstable ``beta0`` raises),
+        ``progress`` (callable receiving an :class:`IterationRecord` per IPOPT iteration).
+
+    Raises
+    ------
+    SolverError
+        IPOPT did not report success (its return status is in the message) or the answer is
+        unstable.
+    UnstableDesignError, NoStableStartError
+        No stable start.
+    """
+    unknown = set(options) - set(_OWN)
+    if unknown:
+        raise ParameterValueError(
+            f"unknown option(s) for ipopt-reduced: {', '.join(sorted(unknown))}; known: "
+            f"{', '.join(_OWN)} (IPOPT's own options go in ipopt={{...}})")
+    user = dict(options.get("ipopt") or {})
+    if "max_iter" in options and options["max_iter"] is not None:
+        user["max_iter"] = int(options["max_iter"])
+    hessian = options.get("hessian") or "exact"
+    if hessian not in ("exact", "limited-memory"):
+        raise ParameterValueError(
+            f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+    ipopt_opts = {**IPOPT_DEFAULTS, "hessian_approximation": hessian, **user}
+    progress = options.get("progress")
+
+    t0 = time.perf_counter()
+    start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
+    n = problem.n
+    oracle = _Oracle(problem)
+    fcb = _Cost("J", oracle, n)
+    x = ca.MX.sym("beta", n)
+    history: list[IterationRecord] = []
+
+    class _Iter(ca.Callback):
+        """IPOPT iteration callback: records J and beta per iteration."""
+
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("iter", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            name = ca.nlpsol_out(i)
+            if name in ("f",):
+                return ca.Sparsity.dense(1, 1)
+            if name in ("x", "lam_x"):
+                return ca.Sparsity.dense(n, 1)
+            return ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            b = np.asarray(arg[0], dtype=float).ravel()
+            J = float(arg[1])
+            _, g = oracle(b)
+            gn = float(np.max(np.abs(g)))
+            rec = IterationRecord(len(history), J, gn, float("nan"), tuple(float(v) for v in b))
+            history.append(rec)
+            if progress is not None:
+                progress(rec)
+            return [0]
+
+    itcb = _Iter()
+    nlp = {"x": x, "f": fcb(x)}
+    solver = ca.nlpsol("ipopt_reduced", "ipopt", nlp,
+                       {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
+                        "error_on_fail": False, "show_eval_warnings": False})
+    sol = solver(x0=ca.DM(start.beta))
+    stats = solver.stats()
+    status = stats.get("return_status", "unknown")
+    beta = np.asarray(sol["x"], dtype=float).ravel()
+    wall = time.perf_counter() - t0
+    iterations = int(stats.get("iter_count", len(history)))
+    if not stats.get("success", False):
+        if status == "Maximum_Iterations_Exceeded":
+            # Not a failure of the method: the caller's iteration budget ran out. Report the
+            # last iterate as not converged, like the paper's algorithm does.
+            res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
+                         iterations=iterations, evaluations=oracle.evaluations,
+                         lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves,
+                         wall_s=wall, converged=False,
+                         message=f"IPOPT status {status}: iteration limit "
+                         f"({ipopt_opts['max_iter']}) reached; start: {start.source}",
+                         history=tuple(history))
+            if not res.stable:
+                raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
+                                  f"{beta.tolist()} (status {status})")
+            return res
+        raise SolverError(
+            f"IPOPT (reduced space) failed at fs = {problem.fs:g} Hz: return status {status} "
+            f"after {iterations} iterations ({oracle.failures} evaluations at unstable beta)")
+    res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
+                 evaluations=oracle.evaluations,
+                 lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
+                 converged=True,
+                 message=f"IPOPT status {status}; {oracle.failures} trial point(s) unstable "
+                 f"(cut back); start: {start.source}", history=tuple(history))
+    if not res.stable:
+        raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
+                          f"(spectral radius {res.spectral_radius:.6g}, status {status})")
+    return res

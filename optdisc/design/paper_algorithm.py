@@ -1,0 +1,158 @@
+"""The iterative design algorithm of the paper's Section III (steps 1-5, Eqs. 62-67).
+
+1. Start from a stable beta_0 (:func:`optdisc.design.start.resolve_start`).
+2. Solve the two Lyapunov equations for P (Eq. 46) and L (Eq. 62) at beta_k.
+3. Form the gradient g (Eq. 63, adjoint) and the matrix H of Eq. (65) (with the factor 2, see
+   :mod:`optdisc.fidelity`: H is the Hessian of the Lagrangian with P and L frozen).
+4. Step ``beta_{k+1} = beta_k - eps H^{-1} g`` (Eq. 66) with ``eps = 1, 1/2, 1/4, ...``
+   until J decreases and ``Phi_bar(beta_{k+1})`` is stable (Eq. 67).
+5. Stop when the relative decrease of J is below ``rtol`` or ``||g||_inf <= gtol``
+   (converged), at ``max_iter`` (not converged) or when eps underflows ``eps_min``.
+
+Safeguard (not in the paper): the Lemma makes H positive definite only when {Phi_bar, Z} is
+controllable and {M, Phi_bar} observable. If the Cholesky factorization of H fails, we use
+``H + mu I`` with ``mu = 2 |lambda_min(H)| + 1e-10 ||H||`` (a Levenberg-Marquardt shift, still a
+descent direction); each such iteration is counted and named in the result's message.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..errors import ParameterValueError
+from ..fidelity import cost, cost_and_gradient
+from ..problem import DesignProblem
+from .checks import finish
+from .result import DesignResult, IterationRecord
+from .start import resolve_start
+
+__all__ = ["solve", "DEFAULTS"]
+
+#: Default options. ``noise``: relative rounding level of J. J = tr(P M) is a small
+#: difference of large terms (P and L carry the slow input-model mode, which the error does
+#: not see), and we measured its rounding noise at about 1e-10 relative on the rotor; when eps
+#: underflows while the predicted decrease ``g^T H^{-1} g`` is below ``noise * |J|`` the
+#: iteration has reached J's rounding level and counts as converged.
+#: ``max_iter`` 10000: the algorithm converges linearly (H of Eq. 65 is not the Hessian of J)
+#: and needs thousands of iterations on the rotor at low frame rates. ``rtol`` 1e-13 on the relative decrease of J and ``gtol`` 1e-10 (times
+#: ``1 + |J|``) on the gradient: far tighter than the 1e-6 agreement in J the solvers are
+#: required to reach, so that the answer is limited by the optimum, not by the stopping rule.
+DEFAULTS = {"max_iter": 10000, "rtol": 1e-13, "gtol": 1e-10, "eps_min": 2.0 ** -40,
+            "noise": 1e-9, "auto_start": False, "progress": None}
+
+
+def _direction(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``H^{-1} g`` and whether the safeguard shift was needed."""
+    try:
+        c = sla.cho_factor(H)
+        return sla.cho_solve(c, g), False
+    except (np.linalg.LinAlgError, ValueError):
+        w = np.linalg.eigvalsh(0.5 * (H + H.T))
+        mu = 2.0 * abs(float(w.min())) + 1e-10 * float(np.max(np.abs(w)) or 1.0)
+        return np.linalg.solve(H + mu * np.eye(H.shape[0]), g), True
+
+
+def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+    """Minimize J over beta by the paper's algorithm.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    beta0 : array_like, optional
+        Stable starting point; default: the automatic stable start.
+    **options
+        ``max_iter`` (500), ``rtol`` (1e-13), ``gtol`` (1e-10, scaled by ``1 + |J|``),
+        ``eps_min`` (2**-40), ``auto_start`` (False: an unstable ``beta0`` raises),
+        ``progress`` (callable receiving each :class:`IterationRecord`).
+
+    Raises
+    ------
+    UnstableDesignError, NoStableStartError
+        No stable start (see :func:`optdisc.design.start.resolve_start`).
+    ParameterValueError
+        Unknown or invalid option.
+    """
+    unknown = set(options) - set(DEFAULTS)
+    if unknown:
+        raise ParameterValueError(
+            f"unknown option(s) for the paper's algorithm: {', '.join(sorted(unknown))}; "
+            f"known: {', '.join(DEFAULTS)}")
+    opt = {**DEFAULTS, **options}
+    max_iter = int(opt["max_iter"])
+    if max_iter < 0:
+        raise ParameterValueError(f"max_iter must be >= 0, got {opt['max_iter']!r}")
+    rtol, gtol, eps_min = float(opt["rtol"]), float(opt["gtol"]), float(opt["eps_min"])
+    progress = opt["progress"]
+
+    t0 = time.perf_counter()
+    start = resolve_start(problem, beta0, auto_start=bool(opt["auto_start"]))
+    beta = start.beta.copy()
+    lyap = start.lyapunov_solves
+    evals = 0
+    history = []
+    shifted = 0
+    converged = False
+    message = f"iteration limit ({max_iter}) reached"
+    it = 0
+    sens = cost_and_gradient(problem, beta)
+    lyap += 2
+    evals += 1
+    eps = float("nan")
+    while True:
+        J, g = sens.J, sens.gradient
+        gnorm = float(np.max(np.abs(g))) if g.size else 0.0
+        rec = IterationRecord(it, J, gnorm, eps, tuple(float(v) for v in beta))
+        history.append(rec)
+        if progress is not None:
+            progress(rec)
+        if gnorm <= gtol * (1.0 + abs(J)):
+            converged, message = True, f"gradient norm {gnorm:.3g} <= gtol"
+            break
+        if it >= max_iter:
+            break
+        d, was_shifted = _direction(sens.hessian, g)
+        shifted += was_shifted
+        eps = 1.0
+        while True:
+            trial = beta - eps * d
+            Jt = cost(problem, trial)  # inf when Phi_bar(trial) is unstable (Eq. 67)
+            evals += 1
+            lyap += np.isfinite(Jt)
+            if Jt < J:
+                break
+            eps *= 0.5
+            if eps < eps_min:
+                break
+        if eps < eps_min:
+            predicted = float(g @ d)
+            if predicted <= float(opt["noise"]) * abs(J):
+                converged = True
+                message = (f"J at its rounding level: step size underflow with predicted "
+                           f"decrease {predicted:.3g} <= noise * |J|, gradient norm {gnorm:.3g}")
+                break
+            converged = False
+            message = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "
+                       f"decreased along the Eq. (66) direction; gradient norm {gnorm:.3g}")
+            break
+        it += 1
+        beta = trial
+        sens = cost_and_gradient(problem, beta)
+        lyap += 2
+        evals += 1
+        if abs(J - sens.J) <= rtol * abs(J):
+            gn = float(np.max(np.abs(sens.gradient))) if sens.gradient.size else 0.0
+            history.append(IterationRecord(it, sens.J, gn, eps, tuple(float(v) for v in beta)))
+            if progress is not None:
+                progress(history[-1])
+            converged, message = True, f"relative change in J {abs(J - sens.J) / abs(J):.3g} <= rtol"
+            break
+    if shifted:
+        message += f"; H not positive definite in {shifted} iteration(s): shifted H + mu I used"
+    message += f"; start: {start.source}"
+    wall = time.perf_counter() - t0
+    return finish(problem, beta, solver="paper", beta0=start.beta, iterations=it,
+                  evaluations=evals, lyapunov_solves=lyap, wall_s=wall, converged=converged,
+                  message=message, history=tuple(history))

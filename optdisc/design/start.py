@@ -1,0 +1,139 @@
+"""A stable starting beta for a design (Step 1 of the paper's algorithm).
+
+Search, in this order (the first stable point wins):
+
+1. The classical members of the family (:data:`optdisc.formulas.FORMULAS` with the problem's
+   number of steps: AB2, Euler, the AB2/Euler midpoint for two steps; Euler for one step);
+   among the stable ones the one with the lowest J.
+2. A scan of the scalar member ``beta = c`` (every state the same coefficient) over
+   ``c`` in ``SCALAR_GRID``; the stable one with the lowest J.
+3. Nelder-Mead on the spectral radius of ``Phi_bar(beta)`` from each classical member; it
+   stops as soon as a stable point is met (the spectral radius is not smooth, but Nelder-Mead
+   needs no derivatives).
+
+If none is stable, :class:`~optdisc.errors.NoStableStartError` names the frame rate and the
+smallest spectral radius seen. (That is a failed search, not a proof that no stable beta
+exists; at very low frame rates for the rotor none does.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize as sopt
+
+from ..errors import NoStableStartError, UnstableDesignError
+from ..fidelity import STABILITY_MARGIN, cost, spectral_radius
+from ..formulas import FORMULAS
+from ..problem import DesignProblem
+
+__all__ = ["StartPoint", "stable_start", "resolve_start", "SCALAR_GRID"]
+
+#: Scalar members tried in step 2 of the search.
+SCALAR_GRID = tuple(np.round(np.arange(0.05, 2.501, 0.05), 10))
+
+
+@dataclass(frozen=True)
+class StartPoint:
+    """A stable starting point and how it was found."""
+
+    beta: np.ndarray
+    J: float
+    spectral_radius: float
+    source: str
+    lyapunov_solves: int
+
+
+class _Found(Exception):
+    def __init__(self, beta):
+        self.beta = beta
+
+
+def _rho(problem, b) -> float:
+    return spectral_radius(problem.phibar(b))
+
+
+def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPoint:
+    """Find a stable beta for ``problem`` (see the module docstring for the search).
+
+    Raises
+    ------
+    NoStableStartError
+        When no stable point is found.
+    """
+    n = problem.n
+    limit = 1.0 - STABILITY_MARGIN
+    solves = 0
+    best_rho = np.inf
+    classical = [f for f in FORMULAS.values() if f.steps == problem.steps]
+    candidates = []
+    for f in classical:
+        b = f.beta_vector(n)
+        r = _rho(problem, b)
+        best_rho = min(best_rho, r)
+        if r < limit:
+            candidates.append((cost(problem, b), b, r, f"classical member {f.name}"))
+            solves += 1
+    if not candidates:
+        for c in SCALAR_GRID:
+            b = np.full(n, float(c))
+            r = _rho(problem, b)
+            best_rho = min(best_rho, r)
+            if r < limit:
+                candidates.append((cost(problem, b), b, r, f"scalar member beta = {c:g}"))
+                solves += 1
+    if candidates:
+        J, b, r, src = min(candidates, key=lambda t: t[0])
+        return StartPoint(b, float(J), float(r), src, solves)
+
+    def obj(x):
+        nonlocal best_rho
+        r = _rho(problem, x)
+        best_rho = min(best_rho, r)
+        if r < limit:
+            raise _Found(np.array(x, dtype=float))
+        return r
+
+    for f in classical:
+        try:
+            sopt.minimize(obj, f.beta_vector(n), method="Nelder-Mead",
+                          options={"maxfev": max_nm_evals, "xatol": 1e-10, "fatol": 1e-14,
+                                   "initial_simplex": None})
+        except _Found as found:
+            b = found.beta
+            return StartPoint(b, cost(problem, b), _rho(problem, b),
+                              f"Nelder-Mead on the spectral radius from {f.name}", solves + 1)
+    raise NoStableStartError(
+        f"no stable {problem.steps}-step formula found at fs = {problem.fs:g} Hz: classical "
+        f"members, scalar members beta in [{SCALAR_GRID[0]:g}, {SCALAR_GRID[-1]:g}] and a "
+        f"Nelder-Mead search on the spectral radius all failed; the smallest spectral radius "
+        f"found is {best_rho:.6g} (a stable design needs < 1). Try a higher frame rate."
+    )
+
+
+def resolve_start(problem: DesignProblem, beta0=None, *, auto_start: bool = False) -> StartPoint:
+    """The starting point of a design: ``beta0`` if given and stable, else the automatic
+    stable start (when ``beta0`` is None, or when ``auto_start`` is true).
+
+    Raises
+    ------
+    UnstableDesignError
+        ``beta0`` is unstable and ``auto_start`` is false (the message gives its spectral
+        radius).
+    NoStableStartError
+        The automatic search fails.
+    """
+    if beta0 is None:
+        return stable_start(problem)
+    b = problem.check_beta(beta0)
+    r = _rho(problem, b)
+    if r < 1.0 - STABILITY_MARGIN:
+        return StartPoint(b, cost(problem, b), r, "given beta0", 1)
+    if auto_start:
+        return stable_start(problem)
+    raise UnstableDesignError(
+        f"starting beta0 = {b.tolist()} is unstable at fs = {problem.fs:g} Hz (spectral radius "
+        f"{r:.6g} >= 1); give a stable beta0, or none (or ask for the automatic stable start) "
+        f"to search for one"
+    )
