@@ -37,7 +37,8 @@ __all__ = ["solve", "DEFAULTS"]
 #: underflows while the predicted decrease ``g^T H^{-1} g`` is below ``noise * |J|`` the
 #: iteration has reached J's rounding level and counts as converged.
 #: ``max_iter`` 10000: the algorithm converges linearly (H of Eq. 65 is not the Hessian of J)
-#: and needs thousands of iterations on the rotor at low frame rates. ``rtol`` 1e-13 on the relative decrease of J and ``gtol`` 1e-10 (times
+#: and needs thousands of iterations on the rotor at low frame rates.
+#: ``rtol`` 1e-13 on the relative decrease of J and ``gtol`` 1e-10 (times
 #: ``1 + |J|``) on the gradient: far tighter than the 1e-6 agreement in J the solvers are
 #: required to reach, so that the answer is limited by the optimum, not by the stopping rule.
 DEFAULTS = {"max_iter": 10000, "rtol": 1e-13, "gtol": 1e-10, "eps_min": 2.0 ** -40,
@@ -147,7 +148,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             history.append(IterationRecord(it, sens.J, gn, eps, tuple(float(v) for v in beta)))
             if progress is not None:
                 progress(history[-1])
-            converged, message = True, f"relative change in J {abs(J - sens.J) / abs(J):.3g} <= rtol"
+            rel = abs(J - sens.J) / abs(J)
+            converged, message = True, f"relative change in J {rel:.3g} <= rtol"
             break
     if shifted:
         message += f"; H not positive definite in {shifted} iteration(s): shifted H + mu I used"
