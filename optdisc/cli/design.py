@@ -1,0 +1,123 @@
+"""``optdisc design MODEL --fs HZ``: the optimal coefficients beta (Section III)."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+from ..design import SOLVERS, design
+from ..design.checks import LemmaWarning
+from ..errors import ConfigError
+from ..formulas import check_steps
+from . import add_model_arguments, emit_json
+from .options import add_environment_arguments, parse_float_list, problem_from_args
+
+__all__ = ["register", "add_solver_arguments", "solver_options", "EXIT_UNCONVERGED",
+           "print_lemma_warnings"]
+
+#: Exit status when a design stopped without converging (iteration limit) and
+#: ``--allow-unconverged`` was not given.
+EXIT_UNCONVERGED = 3
+
+
+def add_solver_arguments(p) -> None:
+    """``--steps``, ``--beta0``, ``--auto-start``, ``--max-iter``, ``--allow-unconverged``."""
+    p.add_argument("--steps", type=int, choices=(1, 2), default=2,
+                   help="one- or two-step formula (default 2)")
+    p.add_argument("--beta0", default=None, metavar="B1,...",
+                   help="stable starting coefficients, one per state (default: automatic "
+                   "stable start)")
+    p.add_argument("--auto-start", action="store_true",
+                   help="if --beta0 is unstable, search for a stable start instead of failing")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="iteration limit (default: each solver's own)")
+    p.add_argument("--allow-unconverged", action="store_true",
+                   help=f"exit 0 even when the iteration limit is reached (default: exit "
+                   f"{EXIT_UNCONVERGED})")
+
+
+def solver_options(args) -> dict:
+    """Solver keyword options from the parsed arguments."""
+    opts = {"auto_start": bool(args.auto_start)}
+    if args.max_iter is not None:
+        if args.max_iter < 1:
+            raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
+        opts["max_iter"] = int(args.max_iter)
+    return opts
+
+
+def print_lemma_warnings(caught) -> None:
+    """Print the Lemma warnings caught during a design as ``optdisc: warning: ...``."""
+    seen = set()
+    for w in caught:
+        msg = str(w.message)
+        if issubclass(w.category, LemmaWarning) and msg not in seen:
+            seen.add(msg)
+            print(f"optdisc: warning: {msg}", file=sys.stderr)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("design", help="optimal coefficients beta at a frame rate")
+    add_model_arguments(p)
+    p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
+    p.add_argument("--solver", choices=tuple(SOLVERS), default="ipopt-reduced",
+                   help="ipopt-reduced (beta only, Lyapunov solves inside; default: the "
+                   "fastest, see docs/design.md), paper (Section III algorithm) or ipopt "
+                   "(full-space NLP)")
+    add_solver_arguments(p)
+    add_environment_arguments(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--history", action="store_true",
+                   help="with --json: include the per-iteration history")
+    p.set_defaults(func=run, formula=None)
+
+
+def _progress_printer(solver: str):
+    """Per-iteration progress line on stderr (the paper's algorithm can take thousands of
+    iterations: there only iterations 0-9 and every 100th are printed)."""
+
+    def show(rec):
+        if solver == "paper" and rec.iteration >= 10 and rec.iteration % 100:
+            return
+        eps = "" if rec.epsilon != rec.epsilon else f"  eps {rec.epsilon:.3g}"
+        print(f"[{solver}] iter {rec.iteration:5d}  J {rec.J:.10e}  |grad| "
+              f"{rec.gradient_norm:.3e}{eps}", file=sys.stderr, flush=True)
+
+    return show
+
+
+def run(args) -> int:
+    check_steps(args.steps)
+    problem, plant = problem_from_args(args)
+    beta0 = None if args.beta0 is None else problem.check_beta(
+        parse_float_list(args.beta0, "--beta0"))
+    opts = solver_options(args)
+    if not args.json:
+        opts["progress"] = _progress_printer(args.solver)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LemmaWarning)
+        res = design(problem, args.solver, beta0=beta0, **opts)
+    print_lemma_warnings(caught)
+    status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
+    if args.json:
+        emit_json({"model": plant.name, **res.as_dict(history=args.history),
+                   "alpha": problem.env.alpha, "hold": problem.env.hold,
+                   "augmented_size": problem.size})
+        return status
+    print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
+          f"solver {res.solver}")
+    w = max(len(s) for s in res.state_names)
+    print(f"  {'state':<{w}}  {'beta0':>12}  {'beta':>12}")
+    for name, b0, b in zip(res.state_names, res.beta0, res.beta):
+        print(f"  {name:<{w}}  {b0:12.6f}  {b:12.8f}")
+    print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g})")
+    print(f"e_ss2  = {res.e_ss2:.6e}")
+    print(f"e_t2   = {res.e_t2:.6e}")
+    print(f"spectral radius {res.spectral_radius:.6f} ({'stable' if res.stable else 'UNSTABLE'})"
+          f", |grad|_inf {res.gradient_norm:.2e}")
+    print(f"{res.iterations} iterations, {res.evaluations} evaluations, "
+          f"{res.lyapunov_solves} Lyapunov solves, {res.wall_s * 1e3:.1f} ms")
+    print(f"Lemma: {{Phi_bar, Z}} {'controllable' if res.controllable else 'NOT controllable'}, "
+          f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")
+    print(f"{'converged' if res.converged else 'NOT CONVERGED'}: {res.message}")
+    return status
