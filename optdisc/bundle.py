@@ -1,0 +1,353 @@
+"""The result bundle of a study: results.json, summary.md, summary.csv and PNG plots.
+
+``results.json`` holds the study's settings, the software versions, and every task (design or
+evaluation) with its settings, settings key, status, result or error. It is also what a re-run
+reads to reuse finished tasks, and what ``optdisc codegen --design results.json#ID`` reads.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import math
+import platform
+from pathlib import Path
+
+from .errors import ConfigError
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "software_versions",
+    "read_previous",
+    "read_results",
+    "find_design",
+    "write_bundle",
+]
+
+FORMAT = "optdisc-study-results"
+FORMAT_VERSION = 1
+
+
+def software_versions() -> dict:
+    """Versions of python, numpy, scipy, casadi, control and optdisc."""
+    import casadi
+    import control
+    import numpy
+    import scipy
+
+    from . import __version__
+
+    return {
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "control": control.__version__,
+        "optdisc": __version__,
+        "platform": platform.platform(),
+    }
+
+
+def read_results(path) -> dict:
+    """Read a ``results.json`` (a file or a bundle folder) and check its format."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.json"
+    if not p.is_file():
+        raise ConfigError(f"no results file {str(p)!r}")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{str(p)!r} is not a readable JSON results file: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ConfigError(f"{str(p)!r} is not an optdisc study results file (format "
+                          f"{data.get('format') if isinstance(data, dict) else None!r})")
+    return data
+
+
+def find_design(ref: str) -> tuple[dict, dict]:
+    """``"path/results.json#ID"`` -> ``(task entry, whole results)``; the error lists the ids."""
+    path, sep, task_id = str(ref).partition("#")
+    if not sep or not task_id:
+        raise ConfigError(f"--design expects RESULTS.json#ID, got {ref!r}")
+    data = read_results(path)
+    for entry in data.get("tasks", []):
+        if entry.get("id") == task_id:
+            if entry.get("status") != "ok":
+                raise ConfigError(f"{ref}: that task failed: {entry.get('error')}")
+            return entry, data
+    ids = [e.get("id") for e in data.get("tasks", []) if e.get("status") == "ok"]
+    raise ConfigError(f"{ref}: no task {task_id!r}; ok tasks: {', '.join(ids) or '(none)'}")
+
+
+def read_previous(out_dir: Path, study, *, force: bool) -> dict:
+    """Finished tasks of an earlier run of ``study`` in ``out_dir``, keyed by settings key.
+
+    Raises
+    ------
+    ConfigError
+        ``out_dir`` holds results of a different study (another name or model), or a
+        ``results.json`` that is not a bundle, and ``force`` is not set.
+    """
+    path = Path(out_dir) / "results.json"
+    if not path.exists():
+        return {}
+    try:
+        data = read_results(path)
+    except ConfigError as exc:
+        if force:
+            return {}
+        raise ConfigError(f"output folder {str(out_dir)!r}: {exc}; choose another --out or "
+                          "pass --force to overwrite") from None
+    other = data.get("study", {})
+    if other.get("identity") != study.identity:
+        if force:
+            return {}
+        raise ConfigError(
+            f"output folder {str(out_dir)!r} holds results of a different study "
+            f"({other.get('name')!r}, model {other.get('settings', {}).get('model')!r}); this "
+            f"is study {study.name!r} (model {study.settings()['model']!r}). Choose another "
+            "--out or pass --force to overwrite"
+        )
+    return {e["key"]: e for e in data.get("tasks", []) if "key" in e}
+
+
+def _fmt(v, spec=".6g") -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return format(v, spec) if math.isfinite(v) else str(v)
+    return str(v)
+
+
+def _label(rec) -> str:
+    s = rec.settings
+    return f"{s['family']} {s['solver']}" if rec.kind == "design" else s["formula"]
+
+
+def write_bundle(study, out_dir, records, *, responses=None, plots=True, wall_s=0.0) -> list:
+    """Write results.json, summary.md, summary.csv and the plots; return the file paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    responses = responses or {}
+    files = []
+    data = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "study": {"name": study.name, "description": study.description, "source": study.source,
+                  "identity": study.identity, "settings": study.settings()},
+        "software": software_versions(),
+        "wall_s": wall_s,
+        "failed": [r.id for r in records if not r.ok],
+        "tasks": [r.as_dict() for r in records],
+        "responses": {
+            f"{fs:g}": {k: {kk: vv for kk, vv in v.items() if kk not in ("t", "y", "y_hat")}
+                        for k, v in by.items()}
+            for fs, by in responses.items()
+        },
+    }
+    p = out / "results.json"
+    p.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    files.append(p)
+    files.append(_write_csv(out / "summary.csv", records))
+    files.append(_write_md(out / "summary.md", study, records, data["software"], responses))
+    if plots:
+        files.extend(_plots(out, study, records, responses))
+    return files
+
+
+def _state_names(records) -> list[str]:
+    for r in records:
+        if r.ok:
+            return list(r.result["state_names"])
+    return []
+
+
+def _write_csv(path: Path, records) -> Path:
+    names = _state_names(records)
+    cols = ["id", "kind", "fs", "steps", "family", "solver", "formula", "status", "J", "e_ss2",
+            "e_t2", "stable", "spectral_radius", "converged", "iterations", "wall_s"]
+    cols += [f"beta_{n}" for n in names] + ["reused", "error"]
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in records:
+            res = r.result or {}
+            s = r.settings
+            beta = res.get("beta") or [None] * len(names)
+            w.writerow([r.id, r.kind, s["fs"], s["steps"], s.get("family", ""),
+                        s.get("solver", ""), s.get("formula", ""), r.status,
+                        *(repr(res.get(k)) if isinstance(res.get(k), float) else res.get(k, "")
+                          for k in ("J", "e_ss2", "e_t2", "stable", "spectral_radius",
+                                    "converged", "iterations")),
+                        f"{r.wall_s:.3f}", *(repr(b) if b is not None else "" for b in beta),
+                        r.reused, r.error or ""])
+    return path
+
+
+def _write_md(path: Path, study, records, software, responses) -> Path:
+    names = _state_names(records)
+    lines = [f"# Study {study.name}", ""]
+    if study.description:
+        lines += [study.description, ""]
+    s = study.settings()
+    lines += [
+        f"- model: `{s['model']['ref']}` with parameters `{s['model']['parameters']}`",
+        f"- frame rates (Hz): {', '.join(f'{f:g}' for f in study.design.rates)}",
+        f"- optimized families: {', '.join(study.design.formulas) or '(none)'}; solvers: "
+        f"{', '.join(study.design.solvers) or '(none)'}; classical formulas: "
+        f"{', '.join(study.design.compare) or '(none)'}",
+        f"- environment: `{s['environment'] or 'defaults (the paper Section IV set-up)'}`",
+        "- software: " + ", ".join(f"{k} {v}" for k, v in software.items() if k != "platform"),
+        f"- tasks: {len(records)}, failed: {sum(not r.ok for r in records)}, reused from an "
+        f"earlier run: {sum(r.reused for r in records)}",
+        "",
+        "J is the fidelity measure of the linearized design (infinite when the formula is "
+        "unstable: rho >= 1).",
+        "",
+        "| id | fs (Hz) | formula | J | rho | converged | iterations | "
+        + " | ".join(f"beta[{n}]" for n in names) + " |",
+        "|---" * (7 + len(names)) + "|",
+    ]
+    for r in records:
+        res = r.result or {}
+        if not r.ok:
+            lines.append(f"| {r.id} | {r.settings['fs']:g} | {_label(r)} | FAILED | | | | "
+                         + " | ".join("" for _ in names) + " |")
+            continue
+        J = res.get("J")
+        lines.append(
+            f"| {r.id} | {r.settings['fs']:g} | {_label(r)} | "
+            f"{_fmt(J) if J is not None else 'inf (unstable)'} | "
+            f"{_fmt(res.get('spectral_radius'), '.6f')} | {_fmt(res.get('converged'))} | "
+            f"{_fmt(res.get('iterations'))} | "
+            + " | ".join(_fmt(b, ".6g") for b in res.get("beta", [])) + " |"
+        )
+    failed = [r for r in records if not r.ok]
+    if failed:
+        lines += ["", "## Failed tasks", ""]
+        lines += [f"- `{r.id}`: {r.error}" for r in failed]
+    if responses:
+        lines += ["", "## Step responses", "",
+                  "Integral of the squared output error of the real-time simulation of the "
+                  "nonlinear plant (`optdisc.simulate`), per frame rate:", ""]
+        for fs, by in sorted(responses.items()):
+            lines.append(f"- {fs:g} Hz (`step_fs{fs:g}.png`): " + "; ".join(
+                f"{k}: " + ("failed: " + v["error"] if v["status"] != "ok" else
+                            "diverged" if v["diverged"] else f"{v['error_integral']:.3e}")
+                for k, v in by.items()))
+    lines += ["", "Plots: `J_vs_fs.png`, `beta_vs_fs.png`"
+              + (", `step_fs*.png`" if responses else "") + ".", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def _plots(out: Path, study, records, responses) -> list:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    families = list(study.design.formulas)
+    steps_of = {"one-step": 1, "two-step": 2}
+    panels = families or ["classical"]
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
+    for ax, fam in zip(axes[0], panels):
+        series = {}
+        for r in records:
+            if not r.ok:
+                continue
+            if r.kind == "design" and r.settings["family"] != fam:
+                continue
+            if r.kind == "evaluate" and fam != "classical" and \
+                    r.settings["steps"] != steps_of[fam]:
+                continue
+            series.setdefault((r.kind, _label(r)), []).append(
+                (r.settings["fs"], r.result.get("J")))
+        for (kind, label), pts in series.items():
+            pts.sort()
+            fs = [p[0] for p in pts if p[1] is not None]
+            J = [p[1] for p in pts if p[1] is not None]
+            style = dict(marker="o", ls="-") if kind == "design" else dict(marker="s", ls="--")
+            lines = ax.semilogy(fs, J, label=label, **style)
+            bad = [p[0] for p in pts if p[1] is None]
+            if bad:  # drawn along the top edge of the axes: J is infinite there
+                ax.plot(bad, [0.96] * len(bad), ls="none", marker="x", ms=9,
+                        color=lines[0].get_color(), label=f"{label}: unstable",
+                        transform=ax.get_xaxis_transform(), clip_on=False)
+        ax.set_title(f"{fam} formulas" if fam != "classical" else "classical formulas")
+        ax.set_xlabel("frame rate fs (Hz)")
+        ax.set_ylabel("fidelity J (lower is better)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{study.name}: J against frame rate (x at the top: unstable, J infinite)")
+    fig.tight_layout()
+    p = out / "J_vs_fs.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    files.append(p)
+
+    names = _state_names(records)
+    if families and names:
+        fig, axes = plt.subplots(len(families), len(names),
+                                 figsize=(3.4 * len(names), 3.0 * len(families)),
+                                 squeeze=False, sharex=True)
+        for i, fam in enumerate(families):
+            for j, name in enumerate(names):
+                ax = axes[i][j]
+                for solver in study.design.solvers:
+                    pts = sorted((r.settings["fs"], r.result["beta"][j]) for r in records
+                                 if r.ok and r.kind == "design" and r.settings["family"] == fam
+                                 and r.settings["solver"] == solver)
+                    if pts:
+                        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o",
+                                label=solver, alpha=0.8)
+                ax.set_title(f"{fam}: beta[{name}]", fontsize=9)
+                ax.grid(True, alpha=0.3)
+                if i == len(families) - 1:
+                    ax.set_xlabel("fs (Hz)")
+                if j == 0:
+                    ax.legend(fontsize=7)
+        fig.suptitle(f"{study.name}: optimized coefficients against frame rate")
+        fig.tight_layout()
+        p = out / "beta_vs_fs.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        files.append(p)
+
+    for fs, by in sorted(responses.items()):
+        ok = {k: v for k, v in by.items() if v["status"] == "ok"}
+        if not ok:
+            continue
+        first = next(iter(ok.values()))
+        outs = first["output_names"]
+        fig, axes = plt.subplots(len(outs), 1, figsize=(8, 2.8 * len(outs)), squeeze=False,
+                                 sharex=True)
+        for k, name in enumerate(outs):
+            ax = axes[k][0]
+            ax.plot(first["t"], [row[k] for row in first["y"]], color="k", lw=1.8,
+                    label="accurate (nonlinear)")
+            for task_id, v in ok.items():
+                label = task_id.split("-", 1)[1] + (" (diverged)" if v["diverged"] else "")
+                ax.plot(v["t"], [row[k] for row in v["y_hat"]], ls="--", lw=1.0, label=label)
+            ax.set_ylabel(name)
+            ax.grid(True, alpha=0.3)
+            # keep the axes on the accurate response (a diverging run would swamp it)
+            yk = [row[k] for row in first["y"]]
+            lo, hi = min(yk), max(yk)
+            pad = 0.5 * (hi - lo) + 1e-12
+            ax.set_ylim(lo - pad, hi + pad)
+        axes[0][0].legend(fontsize=7, ncol=2)
+        axes[-1][0].set_xlabel("time (s)")
+        fig.suptitle(f"{study.name}: step response at {fs:g} Hz (broken: real-time simulation, "
+                     "zero-order hold)", fontsize=10)
+        fig.tight_layout()
+        p = out / f"step_fs{fs:g}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        files.append(p)
+    return files

@@ -1,0 +1,478 @@
+"""Design-study files (TOML): the plant, frame rates, formulas, solvers, environment and scenario.
+
+A study file describes every design and evaluation of one study; :func:`load_study` reads and
+validates it up front, and every error names the offending key and value (with the closest
+known key when a key is misspelt). The format, section by section::
+
+    name = "rotor-paper"                 # required: identifies the study (and its bundle)
+    description = "..."                  # optional
+
+    [model]
+    ref = "rotor"                        # required: models/ name, path to a .py, or pkg.mod:factory
+    parameters = { inflow = "frozen" }   # optional factory keyword overrides
+
+    [design]
+    rates = [18, 20, 25]                 # required, frame rates in Hz (non-empty)
+    formulas = ["one-step", "two-step"]  # optimized families (default both)
+    solvers = ["paper"]                  # keys of optdisc.design.SOLVERS (default ["paper"])
+    compare = ["euler", "ab2"]           # named classical formulas evaluated (default none)
+
+    [design.options.paper]               # optional keyword options per solver
+    max_iter = 200
+
+    [environment]                        # optional; keys and defaults of optdisc.Environment
+    alpha = 1.0
+    hold = "zoh"
+
+    [scenario]                           # optional; time-domain step responses
+    rates = [25, 30]                     # rates plotted (default: none, no step responses)
+    step = { theta = 0.05236 }           # input step added to the trim value (per input name)
+    step_time = 0.05                     # s
+    duration = 2.0                       # s
+
+Relative model paths are resolved against the study file's folder.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .environment import Environment
+from .errors import ConfigError, OptdiscError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = [
+    "ModelSpec",
+    "DesignSpec",
+    "ScenarioSpec",
+    "Study",
+    "load_study",
+    "parse_study",
+    "FORMULA_FAMILIES",
+    "ENVIRONMENT_KEYS",
+]
+
+#: Optimized formula families a study may name, and their number of steps.
+FORMULA_FAMILIES = {"one-step": 1, "two-step": 2}
+
+#: Keys of ``[environment]`` (the fields of :class:`optdisc.Environment` that a TOML file can
+#: hold: scalars, per-channel lists and strings; LTI prefilters and input models need the API).
+ENVIRONMENT_KEYS = (
+    "alpha",
+    "prefilter_order",
+    "prefilter_cutoff_hz",
+    "input_pole",
+    "input_noise",
+    "prefilter_noise",
+    "discretization_noise",
+    "initial_covariance",
+    "hold",
+)
+
+_TOP_KEYS = ("name", "description", "model", "design", "environment", "scenario")
+_MODEL_KEYS = ("ref", "parameters")
+_DESIGN_KEYS = ("rates", "formulas", "solvers", "compare", "options")
+_SCENARIO_KEYS = ("rates", "step", "step_time", "duration")
+
+
+def _where(source: str, key: str) -> str:
+    return f"{source}: {key}" if source else key
+
+
+def _suggest(key: str, known) -> str:
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.5)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _check_keys(table: Mapping, known, section: str, source: str) -> None:
+    for key in table:
+        if key not in known:
+            label = f"[{section}]" if section else "top level"
+            raise ConfigError(
+                f"{_where(source, label)}: unknown key {key!r}{_suggest(key, known)}; "
+                f"known keys: {', '.join(known)}"
+            )
+
+
+def _typename(value) -> str:
+    return type(value).__name__
+
+
+def _number(value, key: str, source: str, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(
+            f"{_where(source, key)} must be a number, got {value!r} ({_typename(value)})"
+        )
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"{_where(source, key)} must be finite, got {value!r}")
+    if positive and v <= 0:
+        raise ConfigError(f"{_where(source, key)} must be positive, got {value!r}")
+    return v
+
+
+def _string(value, key: str, source: str) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(
+            f"{_where(source, key)} must be a string, got {value!r} ({_typename(value)})"
+        )
+    return value
+
+
+def _list(value, key: str, source: str) -> list:
+    if not isinstance(value, list):
+        raise ConfigError(
+            f"{_where(source, key)} must be a list, got {value!r} ({_typename(value)})"
+        )
+    return value
+
+
+def _table(value, key: str, source: str) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(
+            f"{_where(source, key)} must be a table, got {value!r} ({_typename(value)})"
+        )
+    return value
+
+
+def _rates(value, key: str, source: str, *, allow_empty: bool) -> tuple[float, ...]:
+    items = _list(value, key, source)
+    if not items and not allow_empty:
+        raise ConfigError(f"{_where(source, key)} is empty: give at least one frame rate in Hz")
+    rates = tuple(_number(v, f"{key}[{i}]", source, positive=True) for i, v in enumerate(items))
+    dup = sorted({r for r in rates if rates.count(r) > 1})
+    if dup:
+        raise ConfigError(f"{_where(source, key)} lists {dup} more than once")
+    return rates
+
+
+def _names(value, key: str, source: str, known, *, allow_empty: bool) -> tuple[str, ...]:
+    items = _list(value, key, source)
+    if not items and not allow_empty:
+        raise ConfigError(f"{_where(source, key)} is empty; choose from {', '.join(known)}")
+    out = []
+    for i, item in enumerate(items):
+        name = _string(item, f"{key}[{i}]", source)
+        if name not in known:
+            raise ConfigError(
+                f"{_where(source, f'{key}[{i}]')}: unknown name {name!r}{_suggest(name, known)}; "
+                f"known: {', '.join(known)}"
+            )
+        if name in out:
+            raise ConfigError(f"{_where(source, key)} lists {name!r} more than once")
+        out.append(name)
+    return tuple(out)
+
+
+def _plain(value, key: str, source: str):
+    """TOML values the settings may hold: numbers, strings, booleans, lists of them."""
+    if isinstance(value, (bool, int, float, str)):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{_where(source, key)} must be finite, got {value!r}")
+        return value
+    if isinstance(value, list):
+        return [_plain(v, f"{key}[{i}]", source) for i, v in enumerate(value)]
+    raise ConfigError(
+        f"{_where(source, key)} must be a number, string, boolean or list, got {value!r} "
+        f"({_typename(value)})"
+    )
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """The plant: a model reference and factory keyword overrides (plain TOML values)."""
+
+    ref: str
+    parameters: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.ref, str) or not self.ref.strip():
+            raise ConfigError(f"model.ref must be a non-empty string, got {self.ref!r}")
+        if not isinstance(self.parameters, Mapping):
+            raise ConfigError(f"model.parameters must be a table, got {self.parameters!r}")
+        for k, v in self.parameters.items():
+            _plain(v, f"model.parameters.{k}", "")
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """Frame rates, optimized families, solvers, classical formulas and solver options."""
+
+    rates: tuple[float, ...]
+    formulas: tuple[str, ...] = ("one-step", "two-step")
+    solvers: tuple[str, ...] = ("paper",)
+    compare: tuple[str, ...] = ()
+    options: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+
+    def __post_init__(self):
+        from .design import SOLVERS
+        from .formulas import FORMULAS
+
+        _rates(list(self.rates), "design.rates", "", allow_empty=False)
+        _names(list(self.formulas), "design.formulas", "", FORMULA_FAMILIES, allow_empty=True)
+        _names(list(self.solvers), "design.solvers", "", SOLVERS, allow_empty=True)
+        _names(list(self.compare), "design.compare", "", FORMULAS, allow_empty=True)
+        if self.formulas and not self.solvers:
+            raise ConfigError("design.solvers is empty but design.formulas asks for designs")
+        if not (self.formulas and self.solvers) and not self.compare:
+            raise ConfigError("the study has nothing to do: no formulas/solvers and no compare")
+        for solver, opts in self.options.items():
+            if solver not in SOLVERS:
+                raise ConfigError(
+                    f"[design.options]: unknown solver {solver!r}{_suggest(solver, SOLVERS)}; "
+                    f"known: {', '.join(SOLVERS)}"
+                )
+            if not isinstance(opts, Mapping):
+                raise ConfigError(f"design.options.{solver} must be a table, got {opts!r}")
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """The time-domain scenario: input step (added to the trim input), its time, the horizon and
+    the frame rates whose step responses are plotted."""
+
+    rates: tuple[float, ...] = ()
+    step: Mapping[str, float] = field(default_factory=dict)
+    step_time: float = 0.05
+    duration: float = 2.0
+
+    def __post_init__(self):
+        _rates(list(self.rates), "scenario.rates", "", allow_empty=True)
+        for k, v in self.step.items():
+            _number(v, f"scenario.step.{k}", "")
+        _number(self.step_time, "scenario.step_time", "")
+        if self.step_time < 0:
+            raise ConfigError(f"scenario.step_time must be >= 0, got {self.step_time!r}")
+        _number(self.duration, "scenario.duration", "", positive=True)
+        if self.rates and not self.step:
+            raise ConfigError(
+                "scenario.step: missing: the step responses at scenario.rates need an input "
+                "step, e.g. step = { theta = 0.0524 } (added to the trim input; a number applies "
+                "to every input)"
+            )
+        if self.step_time >= self.duration:
+            raise ConfigError(
+                f"scenario.step_time ({self.step_time!r}) must be before the end of the horizon "
+                f"(scenario.duration = {self.duration!r})"
+            )
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated design study.
+
+    Attributes
+    ----------
+    name : str
+    description : str
+    model : ModelSpec
+    design : DesignSpec
+    environment : mapping
+        Keyword arguments of :class:`optdisc.Environment` (validated by building one).
+    scenario : ScenarioSpec
+    source : str
+        The file the study was read from ("" when built in code).
+    """
+
+    name: str
+    model: ModelSpec
+    design: DesignSpec
+    environment: Mapping[str, object] = field(default_factory=dict)
+    scenario: ScenarioSpec = field(default_factory=ScenarioSpec)
+    description: str = ""
+    source: str = ""
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ConfigError(f"study name must be a non-empty string, got {self.name!r}")
+        for key in self.environment:
+            if key not in ENVIRONMENT_KEYS:
+                raise ConfigError(
+                    f"[environment]: unknown key {key!r}{_suggest(key, ENVIRONMENT_KEYS)}; "
+                    f"known keys: {', '.join(ENVIRONMENT_KEYS)}"
+                )
+        self.make_environment()
+
+    def make_environment(self) -> Environment:
+        """The :class:`optdisc.Environment` of the study (errors name the ``[environment]``
+        key)."""
+        try:
+            return Environment(**dict(self.environment))
+        except OptdiscError as exc:
+            raise ConfigError(f"{_where(self.source, '[environment]')}: {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(
+                f"{_where(self.source, '[environment]')}: invalid value ({exc}) in "
+                f"{dict(self.environment)!r}"
+            ) from None
+
+    def settings(self) -> dict:
+        """Everything that determines the study's results, as plain JSON-able data."""
+        return {
+            "name": self.name,
+            "model": {"ref": self.model.ref, "parameters": dict(self.model.parameters)},
+            "design": {
+                "rates": list(self.design.rates),
+                "formulas": list(self.design.formulas),
+                "solvers": list(self.design.solvers),
+                "compare": list(self.design.compare),
+                "options": {k: dict(v) for k, v in self.design.options.items()},
+            },
+            "environment": dict(self.environment),
+            "scenario": {**asdict(self.scenario), "rates": list(self.scenario.rates),
+                         "step": dict(self.scenario.step)},
+        }
+
+    @property
+    def identity(self) -> str:
+        """A short hash of the study's name and model (reference and parameters): a results
+        folder holding another identity belongs to a different study."""
+        ident = {"name": self.name, "model": self.settings()["model"]}
+        return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> Study:
+    """Parse and validate a study from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    source : str
+        Name of the file for error messages.
+    base_dir : pathlib.Path, optional
+        Folder relative model paths are resolved against.
+
+    Raises
+    ------
+    ConfigError
+        Not TOML, unknown keys, wrong types, a missing model or an empty rate list.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source or 'study'}: not a valid TOML file: {exc}") from None
+    _check_keys(data, _TOP_KEYS, "", source)
+    if "name" not in data:
+        raise ConfigError(f"{_where(source, 'name')}: missing: give the study a name")
+    name = _string(data["name"], "name", source)
+    description = _string(data.get("description", ""), "description", source)
+
+    if "model" not in data:
+        raise ConfigError(
+            f"{_where(source, '[model]')}: missing: add a [model] table with ref = \"rotor\" "
+            "(a models/ name, a .py path or package.module:factory)"
+        )
+    model_t = _table(data["model"], "model", source)
+    _check_keys(model_t, _MODEL_KEYS, "model", source)
+    if "ref" not in model_t:
+        raise ConfigError(f"{_where(source, 'model.ref')}: missing: name the model")
+    ref = _string(model_t["ref"], "model.ref", source)
+    if not ref.strip():
+        raise ConfigError(f"{_where(source, 'model.ref')} is empty: name the model")
+    if base_dir is not None and (ref.endswith(".py") or ".py:" in ref):
+        path, sep, factory = ref.partition(".py")
+        p = Path(path + ".py")
+        if not p.is_absolute():
+            ref = str((base_dir / p).resolve()) + factory
+    params = _table(model_t.get("parameters", {}), "model.parameters", source)
+    params = {k: _plain(v, f"model.parameters.{k}", source) for k, v in params.items()}
+
+    if "design" not in data:
+        raise ConfigError(f"{_where(source, '[design]')}: missing: add a [design] table with rates")
+    d = _table(data["design"], "design", source)
+    _check_keys(d, _DESIGN_KEYS, "design", source)
+    if "rates" not in d:
+        raise ConfigError(f"{_where(source, 'design.rates')}: missing: list the frame rates in Hz")
+    from .design import SOLVERS
+    from .formulas import FORMULAS
+
+    rates = _rates(d["rates"], "design.rates", source, allow_empty=False)
+    formulas = _names(d.get("formulas", ["one-step", "two-step"]), "design.formulas", source,
+                      FORMULA_FAMILIES, allow_empty=True)
+    solvers = _names(d.get("solvers", ["paper"]), "design.solvers", source, SOLVERS,
+                     allow_empty=True)
+    compare = _names(d.get("compare", []), "design.compare", source, FORMULAS, allow_empty=True)
+    options_t = _table(d.get("options", {}), "design.options", source)
+    options = {}
+    for solver, opts in options_t.items():
+        if solver not in SOLVERS:
+            raise ConfigError(
+                f"{_where(source, '[design.options]')}: unknown solver {solver!r}"
+                f"{_suggest(solver, SOLVERS)}; known: {', '.join(SOLVERS)}"
+            )
+        opts = _table(opts, f"design.options.{solver}", source)
+        options[solver] = {k: _plain(v, f"design.options.{solver}.{k}", source)
+                           for k, v in opts.items()}
+
+    env_t = _table(data.get("environment", {}), "environment", source)
+    _check_keys(env_t, ENVIRONMENT_KEYS, "environment", source)
+    env = {}
+    for k, v in env_t.items():
+        env[k] = _plain(v, f"environment.{k}", source)
+        if k in ("alpha", "input_pole", "prefilter_cutoff_hz"):
+            _number(v, f"environment.{k}", source)
+        elif k == "prefilter_order" and (isinstance(v, bool) or not isinstance(v, int)):
+            raise ConfigError(
+                f"{_where(source, 'environment.prefilter_order')} must be an integer, got {v!r} "
+                f"({_typename(v)})"
+            )
+        elif k == "hold":
+            _string(v, "environment.hold", source)
+
+    sc = _table(data.get("scenario", {}), "scenario", source)
+    _check_keys(sc, _SCENARIO_KEYS, "scenario", source)
+    step_t = sc.get("step", {})
+    if isinstance(step_t, (int, float)) and not isinstance(step_t, bool):
+        step = {"*": _number(step_t, "scenario.step", source)}
+    else:
+        step_t = _table(step_t, "scenario.step", source)
+        step = {k: _number(v, f"scenario.step.{k}", source) for k, v in step_t.items()}
+    scenario_kw = {"rates": _rates(sc.get("rates", []), "scenario.rates", source,
+                                   allow_empty=True), "step": step}
+    for k in ("step_time", "duration"):
+        if k in sc:
+            scenario_kw[k] = _number(sc[k], f"scenario.{k}", source)
+    try:
+        return Study(
+            name=name,
+            description=description,
+            model=ModelSpec(ref, params),
+            design=DesignSpec(rates, formulas, solvers, compare, options),
+            environment=env,
+            scenario=ScenarioSpec(**scenario_kw),
+            source=source,
+        )
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if not source or msg.startswith(source) else f"{source}: {msg}") \
+            from None
+
+
+def load_study(path) -> Study:
+    """Read and validate a study file (see the module docstring for the format).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, not TOML or invalid; the message names the key and the value.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"study file {str(path)!r} does not exist")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read study file {str(path)!r}: {exc}") from None
+    return parse_study(text, source=str(path), base_dir=p.resolve().parent)
