@@ -1,0 +1,158 @@
+"""The paper's algorithm (Section III), the automatic stable start and the Lemma checks."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from optdisc.design import design
+from optdisc.design.checks import LemmaWarning, finish, is_controllable, is_observable
+from optdisc.design.paper_algorithm import _direction
+from optdisc.design.start import resolve_start, stable_start
+from optdisc.errors import NoStableStartError, ParameterValueError, UnstableDesignError
+from optdisc.fidelity import STABILITY_MARGIN, cost
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+
+pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
+
+
+def random_stable_plant(rng, n, m, p=None):
+    """A seeded random stable (A, B, C, D): eigenvalues with real parts <= -0.5 rad/s."""
+    p = p or min(n, 2)
+    X = rng.standard_normal((n, n))
+    Y = rng.standard_normal((n, n))
+    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T)
+    B = rng.standard_normal((n, m))
+    C = rng.standard_normal((p, n))
+    return A, B, C, np.zeros((p, m))
+
+
+@pytest.fixture(scope="module")
+def rotor():
+    return load_plant("rotor", {})
+
+
+def test_rotor_two_step_35hz_from_ab2_monotone_and_stationary(rotor):
+    problem = make_problem(rotor, 35.0, 2)
+    res = design(problem, "paper", beta0=[1.5] * 4)
+    J = np.array([h.J for h in res.history])
+    # Eq. (67): every accepted step decreases J strictly.
+    assert np.all(np.diff(J) < 0)
+    assert res.converged and res.stable
+    assert res.J < cost(problem, [1.5] * 4)  # better than AB2 (J = 0.0570 measured)
+    # gtol rule or relative-change rule; either way the gradient is small on J's scale 0.04
+    assert res.gradient_norm < 1e-5
+    assert res.iterations == res.history[-1].iteration
+    assert res.lyapunov_solves >= 2 * res.iterations
+    assert [h.epsilon for h in res.history[1:]] and all(
+        0 < h.epsilon <= 1 for h in res.history[1:])
+
+
+@pytest.mark.parametrize("n,m", [(2, 1), (3, 2), (5, 1), (6, 3)])
+def test_random_plants_monotone_gradient_small(n, m):
+    rng = np.random.default_rng(1000 + 10 * n + m)
+    problem = make_problem(random_stable_plant(rng, n, m), 20.0, 2)
+    res = design(problem, "paper")
+    J = np.array([h.J for h in res.history])
+    assert np.all(np.diff(J) < 0), "J must decrease at every accepted step (Eq. 67)"
+    assert res.converged, res.message
+    assert res.stable and res.spectral_radius < 1 - STABILITY_MARGIN
+    # converged by the gradient rule (1e-10 (1+J)) or by a relative change 1e-13 in J;
+    # 1e-6 (1+J) still means J is stationary to far better than the 1e-6 agreement asked.
+    assert res.gradient_norm <= 1e-6 * (1 + res.J), res.message
+
+
+def test_iteration_limit_marks_not_converged(rotor):
+    problem = make_problem(rotor, 35.0, 2)
+    res = design(problem, "paper", beta0=[1.5] * 4, max_iter=3)
+    assert not res.converged
+    assert res.iterations == 3
+    assert "iteration limit (3)" in res.message
+    assert res.stable
+
+
+def test_unknown_option_and_bad_max_iter(rotor):
+    problem = make_problem(rotor, 35.0, 2)
+    with pytest.raises(ParameterValueError, match="unknown option.*tolerance"):
+        design(problem, "paper", tolerance=1e-3)
+    with pytest.raises(ParameterValueError, match="max_iter"):
+        design(problem, "paper", max_iter=-1)
+
+
+def test_unstable_beta0_names_spectral_radius(rotor):
+    problem = make_problem(rotor, 30.0, 2)  # AB2 unstable at 30 Hz (rho 1.0243)
+    with pytest.raises(UnstableDesignError, match=r"spectral radius 1\.024"):
+        design(problem, "paper", beta0=[1.5] * 4)
+    start = resolve_start(problem, [1.5] * 4, auto_start=True)
+    assert start.spectral_radius < 1
+    assert start.source != "given beta0"
+
+
+def test_start_uses_classical_member_where_stable(rotor):
+    start = stable_start(make_problem(rotor, 35.0, 2))
+    assert start.source.startswith("classical member")
+    start1 = stable_start(make_problem(rotor, 60.0, 1))
+    assert start1.source == "classical member euler"
+
+
+def test_start_search_where_classical_members_are_unstable(rotor):
+    # 18 Hz two-step: AB2, Euler and the midpoint are all unstable, the scalar scan too.
+    problem = make_problem(rotor, 18.0, 2)
+    start = stable_start(problem)
+    assert "Nelder-Mead" in start.source
+    assert start.spectral_radius < 1 - STABILITY_MARGIN
+    assert np.isfinite(start.J)
+
+
+def test_no_stable_start_at_very_low_rate(rotor):
+    problem = make_problem(rotor, 3.0, 2)
+    with pytest.raises(NoStableStartError, match=r"fs = 3 Hz.*smallest spectral radius") as e:
+        stable_start(problem, max_nm_evals=300)
+    # the best spectral radius in the message is > 1
+    rho = float(str(e.value).split("smallest spectral radius found is ")[1].split()[0])
+    assert rho > 1
+
+
+def test_direction_safeguard_on_indefinite_matrix():
+    H = np.array([[1.0, 0.0], [0.0, -2.0]])
+    g = np.array([1.0, 1.0])
+    d, shifted = _direction(H, g)
+    assert shifted
+    assert g @ d > 0  # still a descent direction for beta - eps d
+    d2, shifted2 = _direction(np.eye(2) * 2, g)
+    assert not shifted2 and np.allclose(d2, g / 2)
+
+
+def test_pbh_checks_on_known_pairs():
+    F = np.diag([0.5, 0.2])
+    assert is_controllable(F, np.diag([1.0, 1.0]))
+    assert not is_controllable(F, np.diag([1.0, 0.0]))  # second mode not excited
+    Fc = np.array([[0.5, 1.0], [0.0, 0.2]])
+    assert is_controllable(Fc, np.diag([0.0, 1.0]))  # reached through the coupling
+    assert is_observable(np.diag([1.0, 0.0]), Fc)  # x2 seen through x1
+    assert not is_observable(np.diag([1.0, 0.0]), Fc.T)
+    assert not is_observable(np.diag([0.0, 1.0]), F)
+
+
+def test_finish_warns_when_lemma_fails_and_recomputes(rotor):
+    problem = make_problem(rotor, 35.0, 2)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LemmaWarning)
+        res = finish(problem, [1.5] * 4, solver="test", beta0=[1.5] * 4, iterations=0,
+                     evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
+                     message="m")
+    # two-step rotor: structurally uncontrollable/unobservable modes at lambda = 0
+    assert not res.controllable and not res.observable
+    assert any(issubclass(w.category, LemmaWarning) for w in caught)
+    assert res.J == pytest.approx(0.05703682, rel=1e-6)  # AB2 at 35 Hz, as evaluate gives
+    one = make_problem(rotor, 60.0, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LemmaWarning)
+        r1 = finish(one, [1.0] * 4, solver="test", beta0=[1.0] * 4, iterations=0,
+                    evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True, message="m")
+    assert r1.controllable and r1.observable
+    unstable = finish(make_problem(rotor, 30.0, 2), [1.5] * 4, solver="test", beta0=[1.5] * 4,
+                      iterations=0, evaluations=0, lyapunov_solves=0, wall_s=0.0,
+                      converged=True, message="m")
+    assert not unstable.stable and not unstable.converged and "UNSTABLE" in unstable.message
