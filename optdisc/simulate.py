@@ -32,7 +32,6 @@ import math
 import re
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 

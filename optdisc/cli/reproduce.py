@@ -1,0 +1,51 @@
+"""``optdisc reproduce [--out DIR]``: the paper's Section IV end to end (figures and report)."""
+
+from __future__ import annotations
+
+import sys
+
+from . import emit_json
+
+__all__ = ["register"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's rotor example: Figs. 2-5, J and beta against fs, report",
+        description="Designs at 30 and 25 Hz against the paper's, AB2 stability, the 29%% "
+        "claim, the readings of the open modelling choices and the nonlinear time histories; "
+        "writes PNG figures, report.md and report.json into the output folder.",
+    )
+    p.add_argument("--out", default="out/reproduce", metavar="DIR",
+                   help="output folder (default out/reproduce; created)")
+    p.add_argument("--solver", default="paper",
+                   help="solver of the 30 and 25 Hz designs (default: the paper's algorithm)")
+    p.add_argument("--check-solver", default="ipopt-reduced",
+                   help="second solver for the 30 and 25 Hz designs (default ipopt-reduced)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.add_argument("--json", action="store_true", help="print the report's summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..design import get_solver
+    from ..reproduce import reproduce
+
+    get_solver(args.solver)  # unknown name: error before the work
+    progress = None if (args.quiet or args.json) else (
+        lambda msg: print(f"reproduce: {msg}", file=sys.stderr, flush=True))
+    data = reproduce(args.out, solver=args.solver, check_solver=args.check_solver,
+                     progress=progress)
+    if args.json:
+        keys = ("designs", "ab2", "lowest_stable_optimized", "equal_fidelity", "decrease",
+                "readings", "closest_reading", "wall_s", "figures")
+        summary = {k: data[k] for k in keys}
+        for d in summary["designs"].values():
+            d.pop("orderings", None)
+        summary["out"] = args.out
+        emit_json(summary)
+        return 0
+    print(f"wrote {args.out}/report.md, report.json and {len(data['figures'])} figures "
+          f"in {data['wall_s']:.1f} s")
+    return 0

@@ -1,0 +1,90 @@
+"""``optdisc simulate MODEL --fs HZ``: the nonlinear plant against its real-time simulation."""
+
+from __future__ import annotations
+
+from ..formulas import get_formula
+from ..loading import load_plant
+from ..problem import check_fs
+from ..simulate import MAX_FRAMES, simulate
+from . import add_model_arguments, emit_json, parse_sets
+from .options import (
+    add_environment_arguments,
+    add_formula_arguments,
+    environment_from_args,
+    parse_float_list,
+    steps_from_args,
+)
+
+__all__ = ["register"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="time history of the nonlinear plant against the real-time simulation",
+        description="Integrate the nonlinear plant accurately (solve_ivp DOP853, rtol 1e-10, "
+        "atol 1e-12, split at the input step) and run the real-time simulation: prefiltered "
+        "input sampled at fs, the formula stepped with the nonlinear right-hand side (one "
+        "derivative per frame), output through the hold. Prints the squared-error integral "
+        "and whether the simulation diverged.",
+    )
+    add_model_arguments(p)
+    p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
+    add_formula_arguments(p)
+    p.add_argument(
+        "--input", default="step:0.01@0.05", metavar="SPEC",
+        help="input in deviation from trim: step:AMPL@T0 or exp:AMPL@T0:POLE; AMPL in the "
+        "input's units (rad for the rotor's theta: a 3-degree step at 0.05 s is "
+        "step:0.05236@0.05, or step:3deg@0.05), T0 in s (default step:0.01@0.05)",
+    )
+    p.add_argument("--t-end", type=float, default=1.0,
+                   help=f"horizon in s (default 1; at most {MAX_FRAMES} frames)")
+    p.add_argument("--plot", metavar="FILE.png", help="write the time history as a PNG")
+    p.add_argument("--degrees", action="store_true",
+                   help="plot the outputs in degrees (they are angles in rad)")
+    add_environment_arguments(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    fs = check_fs(args.fs)
+    plant = load_plant(args.model, parse_sets(args.sets))
+    env = environment_from_args(args)
+    steps = steps_from_args(args)
+    if args.formula:
+        beta = get_formula(args.formula).beta_vector(plant.n)
+    else:
+        beta = parse_float_list(args.beta, "--beta")
+    if args.plot:
+        from ..plotting import check_writable
+
+        check_writable(args.plot)  # fail before the work
+    res = simulate(plant, fs, beta, steps, env, args.input, args.t_end)
+    out = res.as_dict()
+    out["formula"] = args.formula
+    if args.plot:
+        from ..plotting import plot_time_history
+
+        label = args.formula or "beta = [" + ", ".join(f"{b:g}" for b in res.beta) + "]"
+        plot_time_history(res, args.plot, degrees=args.degrees,
+                          title=f"{plant.name}: {label}, {steps}-step, {fs:g} Hz")
+        out["plot"] = str(args.plot)
+    if args.json:
+        emit_json(out)
+        return 0
+    print(f"model {plant.name}, fs = {fs:g} Hz, {steps}-step formula"
+          + (f" ({args.formula})" if args.formula else "") + f", hold {res.hold}")
+    print(f"input {res.input.describe()}, horizon {res.t_end:g} s ({res.frames} frames)")
+    if res.diverged:
+        print(f"DIVERGED at t = {res.diverged_at:.4g} s (simulator state error above "
+              f"{res.divergence_bound:.3g}); integral of e^T e up to then = "
+              f"{res.error_integral_partial:.6e}")
+    else:
+        print(f"integral of e^T e dt = {res.error_integral:.6e}")
+    w = max(len(s) for s in res.output_names)
+    for name, v in zip(res.output_names, out["max_abs_error"]):
+        print(f"  max |e[{name:<{w}}]| = {v:.6e}")
+    if args.plot:
+        print(f"wrote {args.plot}")
+    return 0

@@ -1,0 +1,180 @@
+"""PNG figures (matplotlib, Agg backend): time histories of a simulation, J and the designed
+beta against the frame rate."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .errors import ConfigError  # noqa: E402
+
+__all__ = ["plot_time_history", "plot_cost_vs_rate", "plot_beta_vs_rate", "check_writable"]
+
+
+def check_writable(path) -> Path:
+    """Create ``path``'s folder if needed and check a file can be written there."""
+    p = Path(path)
+    folder = p.parent if p.suffix else p
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".optdisc-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"cannot write to {str(folder)!r}: {exc.strerror or exc}") from None
+    return p
+
+
+def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, note=None):
+    """Accurate (solid) and simulated (dashed, as held) outputs against time, one panel per
+    output.
+
+    Parameters
+    ----------
+    result : optdisc.simulate.SimulationResult
+    path : str or Path
+        PNG file to write.
+    title : str, optional
+    degrees : bool
+        Plot angles in degrees (outputs in rad).
+    ylims : sequence of (lo, hi), optional
+        Axis limits per output (to give several figures the same axes). A simulated trace
+        leaving them is clipped and marked with an arrow and a note.
+    note : str, optional
+        Extra text in a box (e.g. the linearized spectral radius of an unstable run).
+    """
+    path = check_writable(path)
+    scale = 180.0 / math.pi if degrees else 1.0
+    unit = "deg" if degrees else "(model units)"
+    p = result.y.shape[1]
+    fig, axes = plt.subplots(p, 1, figsize=(7.5, 2.6 * p + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    t = result.t
+    for i, ax in enumerate(axes):
+        name = result.output_names[i]
+        ax.plot(t, result.y[:, i] * scale, "k-", lw=1.6, label="accurate (nonlinear plant)")
+        ax.plot(t, result.y_hat[:, i] * scale, "C3--", lw=1.3, drawstyle="steps-post"
+                if result.hold == "zoh" else "default",
+                label=f"simulation ({result.hold} output)")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.axvline(result.input.t0, color="0.6", lw=0.8, ls=":")
+        ax.grid(alpha=0.3)
+        if ylims is not None:
+            lo, hi = ylims[i]
+            ax.set_ylim(lo, hi)
+            yh = result.y_hat[:, i] * scale
+            with np.errstate(invalid="ignore"):
+                out = np.isfinite(yh) & ((yh > hi) | (yh < lo))
+            if np.any(out):
+                t_out = float(t[np.argmax(out)])
+                ax.annotate(f"simulation leaves the axes at t = {t_out:.2f} s",
+                            xy=(t_out, hi if yh[np.argmax(out)] > hi else lo),
+                            xytext=(0.5, 0.9), textcoords="axes fraction",
+                            arrowprops={"arrowstyle": "->", "color": "C3"}, color="C3",
+                            fontsize=9)
+        if result.diverged:
+            ax.axvspan(result.diverged_at, result.t_end, color="C3", alpha=0.15)
+            ax.text(0.5 * (result.diverged_at + result.t_end), 0.5,
+                    f"DIVERGED at\nt = {result.diverged_at:.3g} s\n(simulation stopped)",
+                    transform=ax.get_xaxis_transform(), ha="center", va="center", color="C3",
+                    fontsize=12, weight="bold")
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(0.0, result.t_end)
+    head = title or f"{result.model}: {result.fs:g} Hz, {result.steps}-step formula"
+    J = ("diverged" if result.diverged
+         else f"$\\int e^Te\\,dt$ = {result.error_integral:.3g} rad$^2$s")
+    sig = result.input
+    what = "step" if sig.kind == "step" else "exponential input"
+    amp = ", ".join(f"{a * scale:.3g} {unit}" if degrees else f"{a:.3g}" for a in sig.amplitude)
+    axes[0].set_title(f"{head}\n{what} of {amp} in {', '.join(result.input_names)} at "
+                      f"t = {sig.t0:g} s (dotted line); {J}", fontsize=10)
+    if note:
+        axes[0].text(0.02, 0.95, note, transform=axes[0].transAxes, va="top", fontsize=9,
+                     color="C3", bbox={"boxstyle": "round", "fc": "white", "ec": "C3"})
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
+    """J against fs on a log axis; ``None`` entries (unstable) are gaps marked with an x on
+    the bottom edge.
+
+    Parameters
+    ----------
+    fs : sequence of float
+    series : dict label -> sequence of float or None
+    path : str or Path
+    marks : sequence of (fs, text), optional
+        Vertical reference lines.
+    """
+    path = check_writable(path)
+    fs = np.asarray(fs, dtype=float)
+    fig, ax = plt.subplots(figsize=(10.5, 4.8))
+    finite = [v for vals in series.values() for v in vals if v is not None]
+    lo = min(finite) / 3 if finite else 1e-3
+    for i, (label, vals) in enumerate(series.items()):
+        y = np.array([np.nan if v is None else v for v in vals], dtype=float)
+        line, = ax.semilogy(fs, y, "o-", ms=3.5, color=f"C{i}", label=label)
+        bad = np.isnan(y)
+        if np.any(bad):
+            ax.plot(fs[bad], np.full(bad.sum(), lo * (1.25 ** i)), "x", color=line.get_color(),
+                    ms=7, mew=2, clip_on=False,
+                    label=f"{label}: unstable ({bad.sum()} rates, J infinite)")
+    for x, text in marks or ():
+        ax.axvline(x, color="0.5", lw=0.8, ls=":")
+        ax.text(x, 0.98, text, rotation=90, va="top", ha="right", fontsize=8,
+                transform=ax.get_xaxis_transform())
+    ax.set_xlabel("frame rate fs [Hz]")
+    ax.set_ylabel("fidelity J [rad$^2$ s] (log)")
+    ax.set_title(title or "J against the frame rate", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, label="two-step"):
+    """Designed beta per state against fs (``None`` rows: no design), with reference points.
+
+    Parameters
+    ----------
+    paper : dict fs -> sequence, optional
+        Published coefficients in our state order, drawn as large markers.
+    """
+    path = check_writable(path)
+    fs = np.asarray(fs, dtype=float)
+    B = np.array([[np.nan] * len(state_names) if b is None else b for b in betas], float)
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    markers = "osD^v"
+    for i, name in enumerate(state_names):
+        ax.plot(fs, B[:, i], "-", marker=markers[i % 5], ms=3.5, color=f"C{i}",
+                label=f"{label} optimum: beta[{name}]")
+        if paper:
+            xs = sorted(paper)
+            ax.plot(xs, [paper[x][i] for x in xs], markers[i % 5], ms=11, mfc="none",
+                    mew=2, color=f"C{i}")
+    if paper:
+        ax.plot([], [], "o", ms=11, mfc="none", mew=2, color="0.3",
+                label="paper (30, 25 Hz; order [beta_dot, beta, zeta_dot, zeta])")
+    ax.axhline(1.5, color="0.5", lw=0.8, ls="--")
+    ax.text(fs.max(), 1.5, " AB2", va="center", fontsize=8, color="0.4")
+    ax.set_xlabel("frame rate fs [Hz]")
+    ax.set_ylabel("coefficient beta [-]")
+    ax.set_title(title or "designed coefficients against the frame rate", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
