@@ -93,9 +93,14 @@ def first_order_input_model(pole: float, channels: int) -> LTI:
 
 
 def _nonneg(name, value):
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"{name} must be a number or an array of numbers, "
+                                  f"got {value!r}") from None
     if not np.all(np.isfinite(arr)):
-        raise ParameterValueError(f"{name} is not finite: {value!r}")
+        shown = repr(value) if arr.size <= 8 else f"an array of shape {arr.shape}"
+        raise ParameterValueError(f"{name} is not finite: {shown}")
     if arr.ndim <= 1 and np.any(arr < 0):
         raise ParameterValueError(f"{name} must be non-negative, got {value!r}")
     if arr.ndim == 2:
@@ -178,11 +183,13 @@ class Environment:
         if isinstance(po, bool) or not isinstance(po, (int, np.integer)) or po < 0 or po > 12:
             raise ParameterValueError(f"prefilter_order must be an integer 0..12, got {po!r}")
         fc = self.prefilter_cutoff_hz
-        if fc is not None and (not np.isfinite(fc) or fc <= 0):
+        if fc is not None and (not _is_real(fc) or not np.isfinite(fc) or fc <= 0):
             raise ParameterValueError(
                 f"prefilter_cutoff_hz must be positive and finite, got {fc!r}"
             )
         p = self.input_pole
+        if not _is_real(p):
+            raise ParameterValueError(f"input_pole must be a number (rad/s), got {p!r}")
         if not np.isfinite(p) or p >= 0:
             raise UnstablePlantError(
                 f"input_pole must be negative (an asymptotically stable input model), got {p!r}"
@@ -226,10 +233,19 @@ class Environment:
                 raise DimensionError(
                     f"input model has {u.outputs} outputs; the plant has {channels} inputs"
                 )
+            if np.any(u.D):
+                raise ConfigError(
+                    "input model: D must be zero (Eq. 7 reads u = C_u x_u; a feedthrough of "
+                    "the white noise w would give the input infinite variance)"
+                )
         else:
             u = first_order_input_model(self.input_pole, channels)
         _check_stable(u.A, "input model")
         return u
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
 def _check_stable(A, what):
