@@ -349,11 +349,20 @@ class Plant:
         sol = guess
         iterations = None
         if free:
-            rf = ca.rootfinder(
-                "trim", "newton", resid_fn,
-                {"abstol": tol * 1e-2, "max_iter": max_iter, "error_on_fail": False,
-                 "show_eval_warnings": False},
-            )
+            try:
+                rf = ca.rootfinder(
+                    "trim", "newton", resid_fn,
+                    {"abstol": tol * 1e-2, "max_iter": max_iter, "error_on_fail": False,
+                     "show_eval_warnings": False},
+                )
+            except RuntimeError as exc:  # raised at set-up for a structurally singular Jacobian
+                if "singular" not in str(exc):
+                    raise
+                raise TrimError(
+                    f"model {self.name!r}: the trim equations are structurally singular in the "
+                    f"free variables {', '.join(free)} (a state that no equation determines, e.g. "
+                    "an integrator or a marginally stable mode): fix it with TrimSpec(fixed=...)"
+                ) from None
             try:
                 sol = np.asarray(rf(guess)).reshape(-1)
                 iterations = int(rf.stats().get("iter_count", -1))
