@@ -1,0 +1,120 @@
+"""IPOPT designs (reduced and full space) against the paper's algorithm: the rotor sweep,
+random plants, the exact reduced Hessian, stability handling and failures."""
+
+import re
+
+import numpy as np
+import pytest
+
+from optdisc.design import SOLVERS, design
+from optdisc.design.ipopt_reduced import exact_hessian
+from optdisc.errors import SolverError, UnstableDesignError
+from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+
+from test_design_paper import random_stable_plant
+
+pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
+
+#: Required agreement in J between solvers (issue 4).
+J_RTOL = 1e-6
+RATES = (18, 20, 22, 25, 28, 30, 32, 35, 40, 45, 50, 60)
+ALL = tuple(SOLVERS)  # paper, ipopt (full space), ipopt-reduced
+
+
+@pytest.fixture(scope="module")
+def rotor():
+    return load_plant("rotor", {})
+
+
+def test_rotor_sweep_all_solvers_agree(rotor):
+    """Every rate, both formulas, every solver from its default start: stable and J within
+    1e-6 relative of the best. (One test: ~1 min, dominated by the paper's algorithm.)"""
+    worst = 0.0
+    for steps in (1, 2):
+        for fs in RATES:
+            problem = make_problem(rotor, float(fs), steps)
+            res = {s: design(problem, s) for s in ALL}
+            for s, r in res.items():
+                assert r.stable and r.spectral_radius < 1 - STABILITY_MARGIN, (s, fs, steps)
+                assert r.converged, (s, fs, steps, r.message)
+            Js = np.array([r.J for r in res.values()])
+            spread = (Js.max() - Js.min()) / Js.min()
+            worst = max(worst, spread)
+            assert spread <= J_RTOL, (fs, steps, {s: r.J for s, r in res.items()})
+    assert worst > 0  # the solvers are independent: they never agree to the last bit
+
+
+@pytest.mark.parametrize("n,m,steps", [(2, 1, 2), (3, 2, 2), (4, 1, 1), (6, 2, 2)])
+def test_random_plants_all_solvers_agree(n, m, steps):
+    rng = np.random.default_rng(7000 + 100 * n + 10 * m + steps)
+    problem = make_problem(random_stable_plant(rng, n, m), 20.0, steps)
+    res = {s: design(problem, s) for s in ALL}
+    Js = np.array([r.J for r in res.values()])
+    assert (Js.max() - Js.min()) / Js.min() <= J_RTOL, {s: r.J for s, r in res.items()}
+    for s, r in res.items():
+        assert r.stable and r.converged, (s, r.message)
+        # stationary: |grad| tiny against J (the adjoint gradient itself is accurate to
+        # ~1e-13 here)
+        assert r.gradient_norm <= 1e-6 * (1 + r.J), (s, r.gradient_norm)
+
+
+def test_exact_reduced_hessian_matches_central_differences(rotor):
+    problem = make_problem(rotor, 35.0, 2)
+    b = np.array([1.07, 1.81, 1.53, 1.56])
+    H, _ = exact_hessian(problem, b)
+    h = 1e-5  # central differences of the adjoint gradient: error O(h^2) ~ 1e-10
+    fd = np.column_stack([
+        (cost_and_gradient(problem, b + h * e).gradient
+         - cost_and_gradient(problem, b - h * e).gradient) / (2 * h)
+        for e in np.eye(4)])
+    assert np.max(np.abs(H - fd)) <= 1e-7 * np.max(np.abs(H))
+    assert np.allclose(H, H.T)
+    # and it is not the Eq. (65) matrix (which freezes P and L)
+    assert np.max(np.abs(H - cost_and_gradient(problem, b).hessian)) > 0.1
+
+
+def test_reduced_limited_memory_agrees(rotor):
+    problem = make_problem(rotor, 35.0, 2)
+    a = design(problem, "ipopt-reduced")
+    b = design(problem, "ipopt-reduced", hessian="limited-memory")
+    assert abs(a.J - b.J) / a.J <= J_RTOL
+    assert b.stable and b.converged
+
+
+def test_reduced_cuts_back_unstable_trial_points(rotor):
+    """25 Hz two-step from the default start: IPOPT's first steps land on unstable beta; the
+    callback reports inf, IPOPT backtracks, and the answer is stable and optimal."""
+    problem = make_problem(rotor, 25.0, 2)
+    r = design(problem, "ipopt-reduced")
+    n_unstable = int(re.search(r"(\d+) trial point\(s\) unstable", r.message).group(1))
+    assert n_unstable > 0
+    assert r.stable and r.converged
+    paper = design(problem, "paper", beta0=r.beta0)
+    assert abs(paper.J - r.J) / r.J <= J_RTOL
+
+
+@pytest.mark.parametrize("solver", ["ipopt-reduced", "ipopt"])
+def test_ipopt_failure_status_in_message(rotor, solver):
+    problem = make_problem(rotor, 30.0, 2)
+    with pytest.raises(SolverError, match="Maximum_CpuTime_Exceeded"):
+        design(problem, solver, ipopt={"max_cpu_time": 1e-6})
+
+
+def test_iteration_limit(rotor):
+    problem = make_problem(rotor, 30.0, 2)
+    r = design(problem, "ipopt-reduced", max_iter=1)
+    assert not r.converged and "Maximum_Iterations_Exceeded" in r.message and r.stable
+    # the full-space solver treats its iteration limit as a failure and says so
+    with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
+        design(problem, "ipopt", max_iter=1)
+
+
+@pytest.mark.parametrize("solver", ["ipopt-reduced", "ipopt"])
+def test_unstable_beta0(rotor, solver):
+    problem = make_problem(rotor, 30.0, 2)
+    with pytest.raises(UnstableDesignError, match=r"spectral radius 1\.024"):
+        design(problem, solver, beta0=[1.5] * 4)
+    r = design(problem, solver, beta0=[1.5] * 4, auto_start=True)
+    assert r.stable and r.converged
