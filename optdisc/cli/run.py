@@ -1,0 +1,72 @@
+"""``optdisc run STUDY.toml``: every design and evaluation of a study, into a result bundle."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..runner import run_study
+from ..study import load_study
+from . import emit_json
+
+__all__ = ["register", "EXIT_TASK_FAILED"]
+
+#: Exit status when at least one task of the study failed (the bundle is written anyway).
+EXIT_TASK_FAILED = 1
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "run", help="run a design study (TOML file) and write a result bundle",
+        description="Run every design and evaluation of a study file in parallel and write "
+        "results.json, summary.md, summary.csv and PNG plots into the output folder. "
+        "Finished designs of an earlier run of the same study in that folder are reused.",
+    )
+    p.add_argument("study", metavar="STUDY.toml", help="the study file (see docs/studies.md)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="bundle folder (default: results/<study name>)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="parallel worker processes (default 1: in this process)")
+    p.add_argument("--force", action="store_true",
+                   help="recompute every task; overwrite a folder holding another study")
+    p.add_argument("--no-plots", action="store_true",
+                   help="skip the PNG plots and the step-response simulations")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (bundle path, tasks, failures)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    study = load_study(args.study)
+    out = Path(args.out) if args.out else Path("results") / study.name
+    result = run_study(study, out, jobs=args.jobs, force=args.force,
+                       progress="none" if args.quiet or args.json else "auto",
+                       plots=not args.no_plots)
+    failed = result.failed
+    if args.json:
+        emit_json({
+            "study": study.name, "out": str(out), "wall_s": result.wall_s,
+            "tasks": len(result.records), "reused": result.reused,
+            "failed": [{"id": r.id, "error": r.error} for r in failed],
+            "files": [str(f) for f in result.files],
+            "results": [{"id": r.id, "status": r.status, **(
+                {k: r.result.get(k) for k in ("J", "spectral_radius", "beta")}
+                if r.ok else {"error": r.error})} for r in result.records],
+        })
+    else:
+        print(f"study {study.name!r}: {len(result.records)} tasks ({result.reused} reused) in "
+              f"{result.wall_s:.1f} s; bundle in {out}/")
+        ok = [r for r in result.records if r.ok]
+        for r in ok:
+            J = r.result.get("J")
+            print(f"  {r.id:<32} J = {J:.6e}" if J is not None
+                  else f"  {r.id:<32} unstable (rho {r.result['spectral_radius']:.4f})")
+        for r in failed:
+            print(f"  {r.id:<32} FAILED: {r.error}")
+    if failed:
+        print(f"optdisc: error: {len(failed)} of {len(result.records)} tasks failed: "
+              + ", ".join(r.id for r in failed) + f" (listed in {out / 'summary.md'})",
+              file=sys.stderr)
+        return EXIT_TASK_FAILED
+    return 0
