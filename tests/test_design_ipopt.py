@@ -5,6 +5,7 @@ import re
 
 import numpy as np
 import pytest
+from test_design_paper import random_stable_plant
 
 from optdisc.design import SOLVERS, design
 from optdisc.design.ipopt_reduced import exact_hessian
@@ -12,8 +13,6 @@ from optdisc.errors import SolverError, UnstableDesignError
 from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
-
-from test_design_paper import random_stable_plant
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 
