@@ -108,7 +108,7 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
         f"no stable {problem.steps}-step formula found at fs = {problem.fs:g} Hz: classical "
         f"members, scalar members beta in [{SCALAR_GRID[0]:g}, {SCALAR_GRID[-1]:g}] and a "
         f"Nelder-Mead search on the spectral radius all failed; the smallest spectral radius "
-        f"found is {best_rho:.6g} (a stable design needs < 1). Try a higher frame rate."
+        f"found is {best_rho:.8g} (a stable design needs < 1). Try a higher frame rate."
     )
 
 

@@ -1,0 +1,119 @@
+"""``optdisc design`` and ``optdisc compare``: JSON, tables, exit statuses, bad input."""
+
+import json
+
+import pytest
+
+from optdisc.cli import main
+
+pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
+
+KEYS = {"beta", "state_names", "J", "e_ss2", "e_t2", "stable", "spectral_radius", "solver",
+        "iterations", "wall_s", "converged"}
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_design_json_rotor_30hz(capsys):
+    code, out, err = run(capsys, "design", "rotor", "--fs", "30", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert KEYS <= set(d)
+    assert d["solver"] == "ipopt-reduced" and d["stable"] and d["converged"]
+    assert d["state_names"] == ["beta", "beta_dot", "zeta", "zeta_dot"]
+    assert d["J"] < 0.0668  # lower than the paper's published 30 Hz design (J 0.0668)
+    assert "Lemma's condition fails" in err  # two-step rotor: reported, not hidden
+
+
+def test_design_table_and_progress(capsys):
+    code, out, err = run(capsys, "design", "rotor", "--fs", "35", "--solver", "ipopt")
+    assert code == 0
+    assert "J      =" in out and "converged" in out and "beta_dot" in out
+    assert "[ipopt]" in err  # progress lines go to stderr
+
+
+def test_design_iteration_limit_exit_status(capsys):
+    argv = ("design", "rotor", "--fs", "35", "--solver", "paper", "--max-iter", "2", "--json")
+    code, out, _ = run(capsys, *argv)
+    assert code == 3
+    assert json.loads(out)["converged"] is False
+    code, out, _ = run(capsys, *argv, "--allow-unconverged")
+    assert code == 0
+
+
+def test_design_unstable_beta0_and_auto_start(capsys):
+    argv = ("design", "rotor", "--fs", "30", "--beta0", "1.5,1.5,1.5,1.5", "--json")
+    code, _, err = run(capsys, *argv)
+    assert code == 2
+    assert "optdisc: error:" in err and "spectral radius 1.024" in err
+    assert "Traceback" not in err
+    code, out, _ = run(capsys, *argv, "--auto-start")
+    assert code == 0 and json.loads(out)["stable"]
+
+
+def test_design_no_stable_beta_at_low_rate(capsys):
+    # two-step: none found below ~16 Hz (18 Hz needs the Nelder-Mead search). The one-step
+    # family has stable members down to 1 Hz (beta -> 0 slows the simulator down).
+    code, _, err = run(capsys, "design", "rotor", "--fs", "3")
+    assert code == 2
+    assert "no stable 2-step formula found at fs = 3 Hz" in err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (("--fs", "-5"), "fs must be positive"),
+    (("--fs", "nan"), "fs must be positive and finite"),
+    (("--fs", "30", "--beta0", "1,2"), "beta has 2 entries"),
+    (("--fs", "30", "--beta0", "1,x,1,1"), "'x' is not a number"),
+    (("--fs", "30", "--set", "nosuch=1"), "nosuch"),
+    (("--fs", "30", "--max-iter", "0"), "--max-iter must be >= 1"),
+    (("--fs", "30", "--prefilter-order", "-1"), "prefilter"),
+])
+def test_design_bad_input(capsys, argv, needle):
+    code, _, err = run(capsys, "design", "rotor", *argv)
+    assert code == 2
+    assert needle in err and "Traceback" not in err
+
+
+def test_design_unknown_model(capsys):
+    code, _, err = run(capsys, "design", "no_such_model", "--fs", "30")
+    assert code == 2 and "no_such_model" in err
+
+
+def test_design_unstable_plant(capsys, tmp_path):
+    f = tmp_path / "unstable.py"
+    f.write_text(
+        "import casadi as ca\n"
+        "from optdisc import Plant\n"
+        "def make_plant():\n"
+        "    x = ca.SX.sym('x'); u = ca.SX.sym('u')\n"
+        "    return Plant(states=x, inputs=u, rhs=x + u, outputs=x, name='unstable')\n")
+    code, _, err = run(capsys, "design", str(f), "--fs", "30")
+    assert code == 2 and "optdisc: error:" in err and "Traceback" not in err
+
+
+def test_compare_json_and_table(capsys):
+    code, out, err = run(capsys, "compare", "rotor", "--fs", "30,35", "--solvers",
+                         "ipopt,ipopt-reduced", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert len(d["rows"]) == 4
+    for r in d["rows"]:
+        assert r["status"] == "converged" and r["stable"]
+        assert r["rel_dJ"] <= 1e-6
+        assert set(r) >= {"J", "beta", "iterations", "wall_s", "d_beta", "rel_dJ", "solver"}
+    code, out, _ = run(capsys, "compare", "rotor", "--fs", "35", "--solvers", "ipopt-reduced")
+    assert code == 0 and "| 35 | 2 | ipopt-reduced | converged |" in out
+
+
+def test_compare_reports_failing_solver_and_unknown_solver(capsys):
+    code, out, err = run(capsys, "compare", "rotor", "--fs", "35", "--solvers",
+                         "paper,ipopt-reduced", "--max-iter", "1", "--json")
+    d = json.loads(out)
+    assert code == 3  # nobody failed outright, but not converged
+    assert {r["status"] for r in d["rows"]} == {"not converged"}
+    code, _, err = run(capsys, "compare", "rotor", "--fs", "35", "--solvers", "newton")
+    assert code == 2 and "unknown solver 'newton'" in err
