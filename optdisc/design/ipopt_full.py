@@ -1,0 +1,458 @@
+"""Full-space IPOPT design: beta, P and a Lyapunov stability certificate as NLP variables.
+
+The NLP (CasADi SX, exact Hessian, IPOPT)::
+
+    minimize    tr(P M) + const                                   over beta, P, R
+    subject to  Phi_bar P Phi_bar^T - P + Z = 0                   (Eq. 46, upper triangle)
+                F R R^T F^T - R R^T + c I = 0                     (certificate, lower triangle)
+                diag(R) >= sqrt(c) / 2
+
+with ``Phi_bar = Phi + Pi diag(beta) N``, P symmetric (its upper triangle, N(N+1)/2 unknowns)
+and R lower triangular.
+
+Why a certificate (the trap). For an unstable ``Phi_bar`` Eq. (46) still has a solution
+whenever no two eigenvalues satisfy ``lam_i lam_j = 1``; it is indefinite and ``tr(P M)``
+can be made arbitrarily negative there. Without further constraints IPOPT happily walks into
+that region (``certificate=False`` reproduces it; see the tests).
+
+Why the certificate is exact. Let ``S = R R^T`` (positive semidefinite for *any* R).
+
+* Sound: a feasible point has ``S = F S F^T + c I >= c I > 0`` and ``F S F^T - S = -c I < 0``,
+  and for any eigenpair ``F^T v = lam v``: ``(|lam|^2 - 1) v^* S v = -c |v|^2 < 0`` with
+  ``v^* S v > 0``, hence ``|lam| < 1``: every feasible F is stable. (The positivity of S
+  comes from the equation itself; the bound on diag(R) is not needed for soundness.) With a
+  constraint residual E (IPOPT stops at ``|E|_inf <= constr_viol_tol``) the same argument
+  holds while ``|E|_2 < c``.
+* Complete: for a stable F the unique solution is ``S = c sum_k F^k F^kT >= c I``; every
+  Cholesky pivot of S is a Schur complement of a matrix ``>= c I``, hence ``>= c``, so
+  ``R = chol(S)`` has ``diag(R) >= sqrt(c)``: the bound ``sqrt(c)/2`` excludes no stable design.
+  It only fixes the column signs of R (``R diag(+-1)`` gives the same S) and keeps infeasible
+  iterates away from ``R_ii = 0``, where the parametrization degenerates.
+* Boundary: as F approaches instability S grows without bound, so the stable set is open and
+  IPOPT cannot converge onto its edge with finite variables. J is finite inside, so the optimum
+  is interior and the certificate constraints are inactive there: they change the path, not
+  the answer.
+
+Which F. ``Phi_bar`` is block upper triangular: the rows of the continuous states (prefilter,
+plant, input model) and of the history block do not depend on beta nor read the simulator
+states ``x_hat_k, x_hat_{k-1}``. Its spectrum is that of the simulator block
+``F = Phi_bar[sim, sim]`` (n or 2n states) together with the beta-independent rest, which is
+checked once numerically. So by default (``certificate="block"``) the certificate is on the
+simulator block only: for the rotor two-step 36 entries of R instead of 153. ``"full"`` puts it
+on all of ``Phi_bar`` (the brief's original N(N+1)/2 form); the block form is used only when
+the zero coupling is verified on the matrices, otherwise "full" is used.
+
+Scaling. ``c = 1 / lambda_max(S_1)`` with ``S_1`` the solution for ``c = 1`` at the start, so
+the initial S has largest eigenvalue 1 and R entries of order one whatever the margin of the
+start (a start close to instability has a huge ``S_1``).
+
+Why not P itself. ``P = sum_k Phi_bar^k Z Phi_bar^kT >= 0`` only because Z >= 0, and Z is
+singular (for the paper's set-up ``Z = X0`` has rank one: the input model's initial state). A
+PSD P with ``Phi_bar P Phi_bar^T - P = -Z`` proves stability only of the modes that Z excites
+(the controllable part of ``{Phi_bar, Z}``), and near-uncontrollable modes would make such a
+certificate arbitrarily ill conditioned. A separate S with a full-rank right-hand side is exact
+for every mode at the price of n(2n+1) (two-step) extra unknowns.
+
+Tolerances. J of the rotor is 0.01-1; the objective is scaled by ``1/J(beta0)``
+(``obj_scaling_factor``) and ``tol = 1e-10`` is asked of the scaled problem, so that J agrees
+with the Lyapunov-based solvers to far better than 1e-6 relative (J is stationary at the answer:
+an error d in beta changes J by O(d^2)). ``constr_viol_tol = 1e-10`` keeps P consistent with
+beta. Any IPOPT option passed to :func:`solve` overrides these defaults.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import ConfigError, ParameterValueError, SolverError, UnstableDesignError
+from ..fidelity import STABILITY_MARGIN, solve_dlyap, spectral_radius
+from ..problem import DesignProblem
+from .checks import finish
+from .result import DesignResult, IterationRecord
+from .start import resolve_start
+
+__all__ = [
+    "solve",
+    "certificate_index",
+    "TRUST_RADIUS",
+    "FullSpaceNLP",
+    "DEFAULT_IPOPT_OPTIONS",
+    "SUCCESS_STATUSES",
+]
+
+#: IPOPT options used unless the caller overrides them (see the module docstring).
+DEFAULT_IPOPT_OPTIONS = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-10,
+    "constr_viol_tol": 1e-8,
+    "warm_start_init_point": "yes",
+    "max_iter": 50,
+    "mu_strategy": "adaptive",
+}
+
+#: IPOPT return statuses accepted as an answer (anything else raises :class:`SolverError`).
+#: ``Solved_To_Acceptable_Level`` gives a result with ``converged=False``.
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: IPOPT statuses that are not retried on a smaller box (the caller's budget ran out).
+_FINAL_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded",
+                   "Maximum_WallTime_Exceeded", "User_Requested_Stop")
+
+_CERTIFICATES = ("block", "full", "off")
+_OWN = ("certificate", "certificate_scale", "scale_p", "trust_radius", "max_outer", "max_iter",
+        "ipopt", "auto_start", "progress")
+
+#: Initial half-width of the box ``|beta - beta_k|_inf <= radius`` of each IPOPT solve (see
+#: the module docstring, "Globalization"); halved... on failure, doubled when active.
+TRUST_RADIUS = 0.25
+#: Below this half-width a failed IPOPT solve is reported instead of retried.
+MIN_TRUST_RADIUS = 1e-3
+#: The box counts as inactive when every |beta_i - center_i| < radius (1 - BOX_ACTIVE_RTOL).
+BOX_ACTIVE_RTOL = 1e-6
+
+#: P is scaled as ``P = D P_s D`` with ``D_i = sqrt(max(P0_ii, floor * max_j P0_jj))`` so that
+#: the unknowns ``P_s`` are correlation-like numbers of order one at the start.
+P_SCALE_FLOOR = 1e-8
+
+
+def _dm(A: np.ndarray) -> ca.DM:
+    """A CasADi DM with structural zeros where ``A`` is exactly zero."""
+    return ca.DM(sp.csc_matrix(np.asarray(A, dtype=float)))
+
+
+def _upper_nz(A: np.ndarray) -> np.ndarray:
+    """Column-major nonzeros of the upper triangle (CasADi ``Sparsity.upper`` order)."""
+    n = A.shape[0]
+    return np.concatenate([A[: j + 1, j] for j in range(n)]) if n else np.zeros(0)
+
+
+def _lower_nz(A: np.ndarray) -> np.ndarray:
+    """Column-major nonzeros of the lower triangle (CasADi ``Sparsity.lower`` order)."""
+    n = A.shape[0]
+    return np.concatenate([A[j:, j] for j in range(n)]) if n else np.zeros(0)
+
+
+def _check_certificate(value) -> str:
+    if value is True:
+        return "block"
+    if value is False or value is None:
+        return "off"
+    if isinstance(value, str) and value.lower() in _CERTIFICATES:
+        return value.lower()
+    raise ConfigError(
+        f"certificate must be one of {', '.join(_CERTIFICATES)} (or True/False), got {value!r}"
+    )
+
+
+def _simulator_block(problem: DesignProblem) -> np.ndarray | None:
+    """Indices of the simulator states when ``Phi_bar`` is block triangular with a
+    beta-independent stable rest, else ``None``."""
+    lay = problem.layout
+    sim = np.concatenate([lay.xhat, lay.xhat_prev]).astype(int)
+    rest = np.setdiff1d(np.arange(problem.size), sim)
+    if rest.size == 0:
+        return sim
+    # beta enters only the x_hat rows (Pi); the rest must not read the simulator states
+    if np.any(problem.Pi[rest, :]) or np.any(problem.Phi[np.ix_(rest, sim)]):
+        return None
+    if spectral_radius(problem.Phi[np.ix_(rest, rest)]) >= 1.0 - STABILITY_MARGIN:
+        return None
+    return sim
+
+
+class FullSpaceNLP:
+    """The full-space NLP of one problem (see the module docstring), built once.
+
+    Decision vector ``x = [beta, p, r]``: ``p`` the upper triangle of the scaled
+    ``P_s = P / (d d^T)``, ``r`` the lower triangle of R. Parameters ``[c, s, d]`` (the
+    certificate's scale, the objective's scale and the P scaling) are set at each start
+    without rebuilding; the objective is ``s (tr(P M) + const)``.
+
+    Attributes
+    ----------
+    nlp : dict
+        ``{"x", "p", "f", "g"}`` CasADi SX expressions.
+    n_beta, n_p, n_r : int
+        Sizes of the blocks of ``x``.
+    certificate : str
+        ``"block"``, ``"full"`` or ``"off"``.
+    cert_index : numpy.ndarray
+        The states the certificate covers.
+    """
+
+    def __init__(self, problem: DesignProblem, certificate="block"):
+        cert = _check_certificate(certificate)
+        n, Nn = problem.n, problem.size
+        self.problem = problem
+        beta = ca.SX.sym("beta", n)
+        self.n_beta, self.n_p = n, Nn * (Nn + 1) // 2
+        p = ca.SX.sym("p", self.n_p)
+        c = ca.SX.sym("c")
+        scale = ca.SX.sym("s")  # objective scale 1/J(start)
+        d = ca.SX.sym("d", Nn)
+        dd = ca.mtimes(d, d.T)
+        P = ca.triu2symm(ca.SX(ca.Sparsity.upper(Nn), p)) * dd
+        # Phi_bar = Phi + Pi diag(beta) N, structural zeros kept
+        F = _dm(problem.Phi) + ca.mtimes(_dm(problem.Pi), ca.mtimes(ca.diag(beta), _dm(problem.N)))
+        G = ca.densify((ca.mtimes(ca.mtimes(F, P), F.T) - P + _dm(problem.Z)) / dd)
+        xs, gs = [beta, p], [G[ca.Sparsity.upper(Nn).find()]]
+        f = scale * (ca.sum1(ca.sum2(P * _dm(problem.M))) + problem.const)
+        if cert == "off":
+            self.cert_index = np.zeros(0, dtype=int)
+        else:
+            self.cert_index = certificate_index(problem, cert)
+            if cert == "block" and self.cert_index.size == Nn:
+                cert = "full"
+        self.certificate = cert
+        ns = self.cert_index.size
+        self.n_r = ns * (ns + 1) // 2
+        if self.n_r:
+            r = ca.SX.sym("r", self.n_r)
+            R = ca.SX(ca.Sparsity.lower(ns), r)
+            S = ca.mtimes(R, R.T)
+            Fs = F[self.cert_index.tolist(), self.cert_index.tolist()]
+            H = ca.densify(ca.mtimes(ca.mtimes(Fs, S), Fs.T) - S + c * ca.DM.eye(ns))
+            xs.append(r)
+            gs.append(H[ca.Sparsity.lower(ns).find()])
+        self.nlp = {"x": ca.vertcat(*xs), "p": ca.vertcat(c, scale, d), "f": f,
+                    "g": ca.vertcat(*gs)}
+        self._rdiag = np.cumsum([0] + [ns - j for j in range(ns - 1)]) if ns else np.zeros(0, int)
+
+    @property
+    def n_x(self) -> int:
+        return self.n_beta + self.n_p + self.n_r
+
+    def start(self, beta, *, certificate_scale=None, scale_p=True) -> dict:
+        """Feasible start at a stable ``beta``: ``x0``, exact multipliers ``lam_g0``, the
+        parameters ``p``, ``J``, ``c`` and the number of Lyapunov solves (3, or 2 without
+        certificate).
+
+        ``P = P(beta)``, ``L`` the adjoint (``Phi_bar^T L Phi_bar - L + M = 0``), and
+        ``R = chol(c S_1)``. With ``sum_(i<=j) lam_ij G_ij = tr(Lam G)`` for
+        ``Lam_ii = lam_ii``, ``Lam_ij = lam_ij / 2``, stationarity of ``tr(P M) + tr(Lam G)``
+        in P is the adjoint equation, so ``Lam = L`` (times ``d d^T`` for the scaled rows).
+        The certificate's multipliers vanish: stationarity in R reads
+        ``(F^T Lam_S F - Lam_S) R = 0`` and R is nonsingular. The objective is scaled by
+        ``s = 1/J``, so are the multipliers.
+        """
+        pr = self.problem
+        F = pr.phibar(beta)
+        P = solve_dlyap(F, pr.Z)
+        L = solve_dlyap(F.T, pr.M)
+        dP = np.diag(P)
+        top = float(np.max(dP)) if dP.size else 0.0
+        if scale_p and top > 0:
+            d = np.sqrt(np.maximum(dP, P_SCALE_FLOOR * top))
+        else:
+            d = np.ones(pr.size)
+        dd = np.outer(d, d)
+        Ls = L * dd
+        lam = 2.0 * Ls - np.diag(np.diag(Ls))
+        x0 = [np.asarray(beta, dtype=float), _upper_nz(P / dd)]
+        lam_g = [_upper_nz(lam)]
+        c, solves = 1.0, 2
+        if self.n_r:
+            idx = self.cert_index
+            S1 = solve_dlyap(F[np.ix_(idx, idx)], np.eye(idx.size))
+            solves += 1
+            c = (1.0 / float(np.max(np.linalg.eigvalsh(S1))) if certificate_scale is None
+                 else float(certificate_scale))
+            x0.append(_lower_nz(np.linalg.cholesky(c * S1)))
+            lam_g.append(np.zeros(self.n_r))
+        J = float(np.sum(P * pr.M)) + pr.const
+        s = 1.0 / J if J > 0 else 1.0
+        return {"x0": np.concatenate(x0), "lam_g0": s * np.concatenate(lam_g),
+                "p": np.concatenate([[c, s], d]), "J": J, "c": c, "lyapunov_solves": solves}
+
+    def bounds(self, c: float, center=None, radius=None):
+        """``(lbx, ubx, lbg, ubg)``: ``|beta - center|_inf <= radius`` (no box when ``radius``
+        is None), P free, ``diag(R) >= sqrt(c)/2``, all constraints equalities."""
+        lbx = np.full(self.n_x, -np.inf)
+        ubx = np.full(self.n_x, np.inf)
+        if radius is not None:
+            lbx[: self.n_beta] = np.asarray(center) - radius
+            ubx[: self.n_beta] = np.asarray(center) + radius
+        if self.n_r:
+            lbx[self.n_beta + self.n_p + self._rdiag] = 0.5 * np.sqrt(c)
+        ng = self.n_p + self.n_r
+        return lbx, ubx, np.zeros(ng), np.zeros(ng)
+
+    def split(self, x, p) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``(beta, P, R)`` from a decision vector and the parameters it was solved with."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        d = np.asarray(p, dtype=float).reshape(-1)[2:]
+        Nn = self.problem.size
+        flat = np.zeros(Nn * Nn)
+        flat[ca.Sparsity.upper(Nn).find()] = x[self.n_beta: self.n_beta + self.n_p]
+        P = flat.reshape(Nn, Nn, order="F")
+        P = (P + np.triu(P, 1).T) * np.outer(d, d)
+        R = None
+        if self.n_r:
+            ns = self.cert_index.size
+            flat = np.zeros(ns * ns)
+            flat[ca.Sparsity.lower(ns).find()] = x[self.n_beta + self.n_p:]
+            R = flat.reshape(ns, ns, order="F")
+        return x[: self.n_beta].copy(), P, R
+
+
+def certificate_index(problem: DesignProblem, certificate: str) -> np.ndarray:
+    """The states the certificate covers: the simulator block for ``"block"`` when the
+    block-triangular structure is verified, else all of them."""
+    idx = _simulator_block(problem) if certificate == "block" else None
+    return np.arange(problem.size) if idx is None else idx
+
+
+def _positive(name, value, allow_none=False):
+    if value is None and allow_none:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not np.isfinite(v) or v <= 0:
+        raise ParameterValueError(f"{name} must be a positive number, got {value!r}")
+    return v
+
+
+#: Solvers already built, per problem: building the SX expressions, their exact Hessian and
+#: the IPOPT instance costs about 0.15 s for the rotor, the solve itself 0.02-0.05 s.
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _solver_for(problem: DesignProblem, certificate: str, ipopt: dict):
+    key = (certificate, repr(sorted(ipopt.items())))
+    per_problem = _CACHE.setdefault(problem, {})
+    if key not in per_problem:
+        nlp = FullSpaceNLP(problem, certificate)
+        solver = ca.nlpsol("optdisc_ipopt_full", "ipopt", nlp.nlp,
+                           {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        per_problem[key] = (nlp, solver)
+    return per_problem[key]
+
+
+def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+    """Minimize J over beta by IPOPT on the full-space NLP (module docstring).
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    beta0 : array_like, optional
+        Stable starting coefficients; by default the automatic stable start
+        (:func:`optdisc.design.start.resolve_start`).
+    **options
+        ``certificate`` (``"block"`` default, ``"full"``, or ``False``: no certificate, which
+        exposes the unbounded-below trap), ``certificate_scale`` (``c``; default
+        ``1/lambda_max(S_1)`` at each start), ``scale_p`` (default True), ``trust_radius``
+        (initial half-width of the box on beta, default :data:`TRUST_RADIUS`; ``None``: one
+        IPOPT solve without a box), ``max_outer`` (box solves, default 50), ``max_iter``
+        (IPOPT's, per solve), ``ipopt`` (dict of IPOPT options merged over
+        :data:`DEFAULT_IPOPT_OPTIONS`), ``auto_start`` (False: an unstable ``beta0`` raises),
+        ``progress`` (callable receiving an :class:`IterationRecord` per box solve).
+
+    Returns
+    -------
+    DesignResult
+
+    Raises
+    ------
+    UnstableDesignError
+        ``beta0`` is unstable (and ``auto_start`` is false), or (never seen with the
+        certificate) IPOPT's answer is.
+    NoStableStartError
+        The automatic stable start fails.
+    SolverError
+        IPOPT fails (its return status is named): ``Maximum_Iterations_Exceeded`` at once,
+        any other failure after the box has shrunk below :data:`MIN_TRUST_RADIUS`; or the
+        box is still active after ``max_outer`` solves.
+    ParameterValueError
+        An unknown or invalid option.
+    """
+    unknown = set(options) - set(_OWN)
+    if unknown:
+        raise ParameterValueError(
+            f"unknown option(s) for ipopt (full space): {', '.join(sorted(unknown))}; known: "
+            f"{', '.join(_OWN)} (IPOPT's own options go in ipopt={{...}})")
+    certificate = _check_certificate(options.get("certificate", "block"))
+    certificate_scale = _positive("certificate_scale", options.get("certificate_scale"),
+                                  allow_none=True)
+    scale_p = bool(options.get("scale_p", True))
+    radius = _positive("trust_radius", options.get("trust_radius", TRUST_RADIUS),
+                       allow_none=True)
+    max_outer = int(_positive("max_outer", options.get("max_outer", 50)))
+    user = dict(options.get("ipopt") or {})
+    if options.get("max_iter") is not None:
+        user["max_iter"] = int(_positive("max_iter", options["max_iter"]))
+    # an iteration limit the caller chose is final; the default one only shrinks the box
+    final = _FINAL_STATUSES if "max_iter" in user else _FINAL_STATUSES[1:]
+    ipopt = {**DEFAULT_IPOPT_OPTIONS, **user}
+    progress = options.get("progress")
+
+    t0 = time.perf_counter()
+    start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
+    nlp, solver = _solver_for(problem, certificate, ipopt)
+    beta = start.beta.copy()
+    st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
+    lyap, iterations, evaluations = start.lyapunov_solves, 0, 0
+    history, status, converged, outer = [], "not started", False, 0
+    while True:
+        if outer >= max_outer:
+            raise SolverError(
+                f"IPOPT (full space) at fs = {problem.fs:g} Hz: the box on beta was still "
+                f"active after {max_outer} solves (last status {status})")
+        outer += 1
+        lyap += st["lyapunov_solves"]
+        lbx, ubx, lbg, ubg = nlp.bounds(st["c"], beta, radius)
+        sol = solver(x0=st["x0"], lam_g0=st["lam_g0"], p=st["p"], lbx=lbx, ubx=ubx,
+                     lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iterations += int(stats.get("iter_count", 0))
+        evaluations += int(stats.get("n_call_nlp_f", 0))
+        if status not in SUCCESS_STATUSES:
+            if radius is None or radius <= MIN_TRUST_RADIUS or status in final:
+                box = "" if radius is None else f", box half-width on beta {radius:g}"
+                raise SolverError(
+                    f"IPOPT (full space) failed at fs = {problem.fs:g} Hz: return status "
+                    f"{status} after {iterations} iterations ({outer} solve(s){box})")
+            radius *= 0.25  # the linearization reached too far: retry on a smaller box
+            continue
+        new, _, _ = nlp.split(sol["x"], st["p"])
+        rho = spectral_radius(problem.phibar(new))
+        if rho >= 1.0 - STABILITY_MARGIN:
+            raise UnstableDesignError(
+                f"IPOPT (full space, certificate {nlp.certificate}) returned an unstable "
+                f"design beta = {new.tolist()} (spectral radius {rho:.6g}) with status "
+                f"{status}")
+        inside = radius is None or bool(
+            np.all(np.abs(new - beta) < radius * (1.0 - BOX_ACTIVE_RTOL)))
+        beta = new
+        if inside:
+            converged = status == "Solve_Succeeded"
+            rec = IterationRecord(outer, float("nan"), float("nan"),
+                                  float("inf") if radius is None else radius,
+                                  tuple(float(b) for b in beta))
+            history.append(rec)
+            if progress is not None:
+                progress(rec)
+            break
+        st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
+        rec = IterationRecord(outer, st["J"], float("nan"), radius,
+                              tuple(float(b) for b in beta))
+        history.append(rec)
+        if progress is not None:
+            progress(rec)
+        radius *= 2.0  # the box was active: the answer lies further, allow a longer step
+    wall = time.perf_counter() - t0
+    res = finish(
+        problem, beta, solver="ipopt", beta0=start.beta, iterations=iterations,
+        evaluations=evaluations, lyapunov_solves=lyap, wall_s=wall, converged=converged,
+        message=(f"IPOPT {status} ({iterations} iterations in {outer} solve(s), certificate "
+                 f"{nlp.certificate}); start: {start.source}"),
+        history=tuple(history))
+    return res
