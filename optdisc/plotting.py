@@ -53,7 +53,8 @@ def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, not
     scale = 180.0 / math.pi if degrees else 1.0
     unit = "deg" if degrees else "(model units)"
     p = result.y.shape[1]
-    fig, axes = plt.subplots(p, 1, figsize=(7.5, 2.6 * p + 0.6), sharex=True)
+    fig, axes = plt.subplots(p, 1, figsize=(7.5, 2.6 * p + (1.1 if note else 0.6)),
+                             sharex=True)
     axes = np.atleast_1d(axes)
     t = result.t
     for i, ax in enumerate(axes):
@@ -77,7 +78,7 @@ def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, not
                             xy=(t_out, hi if yh[np.argmax(out)] > hi else lo),
                             xytext=(0.5, 0.9), textcoords="axes fraction",
                             arrowprops={"arrowstyle": "->", "color": "C3"}, color="C3",
-                            fontsize=9)
+                            fontsize=9, bbox={"fc": "white", "ec": "none", "alpha": 0.85})
         if result.diverged:
             ax.axvspan(result.diverged_at, result.t_end, color="C3", alpha=0.15)
             ax.text(0.5 * (result.diverged_at + result.t_end), 0.5,
@@ -96,9 +97,11 @@ def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, not
     axes[0].set_title(f"{head}\n{what} of {amp} in {', '.join(result.input_names)} at "
                       f"t = {sig.t0:g} s (dotted line); {J}", fontsize=10)
     if note:
-        axes[0].text(0.02, 0.95, note, transform=axes[0].transAxes, va="top", fontsize=9,
-                     color="C3", bbox={"boxstyle": "round", "fc": "white", "ec": "C3"})
-    fig.tight_layout()
+        fig.text(0.5, 0.01, note, ha="center", va="bottom", fontsize=9, color="C3",
+                 bbox={"boxstyle": "round", "fc": "white", "ec": "C3"})
+        fig.tight_layout(rect=(0.0, 0.09, 1.0, 1.0))
+    else:
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
