@@ -147,13 +147,16 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
     return path
 
 
-def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, label="two-step"):
+def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, label="two-step",
+                      reference=(1.5, "AB2")):
     """Designed beta per state against fs (``None`` rows: no design), with reference points.
 
     Parameters
     ----------
     paper : dict fs -> sequence, optional
         Published coefficients in our state order, drawn as large markers.
+    reference : (float, str)
+        A horizontal reference line and its label (the classical member).
     """
     path = check_writable(path)
     fs = np.asarray(fs, dtype=float)
@@ -170,8 +173,8 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
     if paper:
         ax.plot([], [], "o", ms=11, mfc="none", mew=2, color="0.3",
                 label="paper (30, 25 Hz; order [beta_dot, beta, zeta_dot, zeta])")
-    ax.axhline(1.5, color="0.5", lw=0.8, ls="--")
-    ax.text(fs.max(), 1.5, " AB2", va="center", fontsize=8, color="0.4")
+    ax.axhline(reference[0], color="0.5", lw=0.8, ls="--")
+    ax.text(fs.max(), reference[0], " " + reference[1], va="center", fontsize=8, color="0.4")
     ax.set_xlabel("frame rate fs [Hz]")
     ax.set_ylabel("coefficient beta [-]")
     ax.set_title(title or "designed coefficients against the frame rate", fontsize=10)

@@ -118,7 +118,8 @@ def render_markdown(d: dict) -> str:
           f"- **Ordering of the paper's β** (NOTES item 14): of the 24 assignments, "
           f"{v30['best_order']} gives the lowest J at 30 Hz and {v25['best_order']} at 25 Hz "
           f"({'as guessed' if d['order_guess_is_best'] else 'NOT the guess ' + d['order_guess']})."
-          " The paper's vector lists the rates before the angles.",
+          + (" Each printed pair lists the rate before the angle." if d["order_guess_is_best"]
+             else ""),
           f"- **β at 30 Hz**: ours is within {_pct(v30['distance'], '.1f')} of the paper's "
           f"(largest entry difference {_worst(v30, names)}); **at 25 Hz** within "
           f"{_pct(v25['distance'], '.1f')} (largest {_worst(v25, names)}).",
@@ -198,7 +199,8 @@ def render_markdown(d: dict) -> str:
           f"({', '.join(names)}); J at the paper's β read in the order "
           f"{d['order_guess']}; distance = ‖β_ours − β_paper‖/‖β_paper‖ in that order.", "",
           "| reading | item | β at 30 Hz | β at 25 Hz | J ours / J paper's β, 30 Hz | "
-          "J ours / J paper's β, 25 Hz | distance 30 / 25 Hz | best ordering |",
+          "J ours / J paper's β, 25 Hz | distance 30 / 25 Hz | best ordering of the paper's β "
+          "at 30 Hz (J there; distance 30 / 25 Hz, each under its rate's best ordering) |",
           "|---|---|---|---|---|---|---|---|"]
     for r in d["readings"]:
         a, b = r["30"], r["25"]
@@ -206,7 +208,9 @@ def render_markdown(d: dict) -> str:
                  f"{fb(b['beta'])} | {_f(a['J'], '.4g')} / {_f(a['J_paper'], '.4g')} | "
                  f"{_f(b['J'], '.4g')} / {_f(b['J_paper'], '.4g')} | "
                  f"{_pct(a['distance'], '.1f')} / {_pct(b['distance'], '.1f')} | "
-                 f"{a['best_order']} |")
+                 f"{a['best_order']} ({_f(a['J_paper_best_order'], '.4g')}; "
+                 f"{_pct(a['distance_best_order'], '.1f')} / "
+                 f"{_pct(b['distance_best_order'], '.1f')}) |")
     L += ["", "Which reading the defaults use, and why (distances from the table):", "",
           f"- all defaults (`default`): {_reading_phrase(d, 'default')}.",
           "- item 10, inflow: **frozen** (λ = λ0 in the linearization; the rotor model's "

@@ -402,8 +402,12 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
                 "J": Jd,
                 "J_paper": Jp if math.isfinite(Jp) else None,
                 "best_order": table[0]["order"],
+                "J_paper_best_order": table[0]["J"],
                 "distance": None if beta is None else float(
                     np.linalg.norm(beta - paper_guess) / np.linalg.norm(paper_guess)),
+                "distance_best_order": None if beta is None else float(
+                    np.linalg.norm(beta - np.asarray(table[0]["beta"]))
+                    / np.linalg.norm(paper_guess)),
             }
         rows.append(row)
     out["readings"] = rows
@@ -530,6 +534,7 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
         title="rotor: optimized two-step coefficients against frame rate").name)
     figures["beta1_vs_fs"] = str(plot_beta_vs_rate(
         sw["fs"], sw["beta1"], names, out / "beta1_vs_fs.png", label="one-step",
+        reference=(1.0, "Euler"),
         title="rotor: optimized one-step coefficients against frame rate").name)
     data["simulations"] = sims
     data["figures"] = figures
