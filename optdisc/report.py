@@ -32,6 +32,10 @@ def _vs(dec, claim=0.29, tol=0.03):
     return "more than claimed" if dec > claim else "less than claimed"
 
 
+def _rate_or_note(e):
+    return f"{e['rate']:.2f} Hz" if e["rate"] is not None else f"none ({e['note']})"
+
+
 def _worst(e, names):
     i = max(range(len(names)), key=lambda k: abs(e["rel_diff"][k]))
     return f"{_pct(abs(e['rel_diff'][i]), '.1f')}, beta[{names[i]}]"
@@ -169,7 +173,7 @@ def render_markdown(d: dict) -> str:
           f" | {_pct(dec['by_stability_two_step'], '.1f')} | no limit | — |",
           f"| rate with J = J_AB2(35 Hz) = {eq['target_J']:.4g} | 35 Hz | "
           f"{_f(eq['two_step']['rate'], '.2f')} Hz | {_pct(dec['by_fidelity_two_step'], '.1f')}"
-          f" | {_f(eq['one_step']['rate'], '.2f')} Hz {eq['one_step']['note']} | "
+          f" | {_rate_or_note(eq['one_step'])} | "
           f"{_pct(dec['by_fidelity_one_step'], '.1f')} |",
           f"| the paper's example rates | 35 Hz | 25 Hz | {_pct(dec['paper_rates'], '.1f')} | "
           "| |", ""]
@@ -177,7 +181,7 @@ def render_markdown(d: dict) -> str:
           "Accurate: scipy DOP853, rtol 1e-10, atol 1e-12, split at the step. Simulation: the "
           "nonlinear right-hand side once per frame, Butterworth prefilter (2nd order, cutoff "
           "fs Hz), zero-order hold output. ∫eᵀe dt over 0-1 s by Gauss-Legendre per frame.", "",
-          "| run | ∫eᵀe dt [rad² s] | max |e| β, ζ [deg] | linearized ρ | diverged |",
+          "| run | ∫eᵀe dt [rad² s] | max abs error β, ζ [deg] | linearized ρ | diverged |",
           "|---|---|---|---|---|"]
     for s in sims.values():
         me = ", ".join(f"{57.29577951 * v:.3g}" for v in s["max_abs_error"])
