@@ -22,6 +22,7 @@ import os
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,6 +145,10 @@ class SerialExecutor(cf.Executor):
         return fut
 
 
+#: Submission order of the tasks (typical cost, most expensive first).
+_COST_RANK = {"paper": 0, "ipopt": 1, "ipopt-reduced": 2}
+
+
 def _fs_label(fs: float) -> str:
     return f"fs{fs:g}"
 
@@ -203,23 +208,28 @@ def run_task(spec: dict) -> dict:
     ``{"status": "failed", "error": ...}``.
     """
     t0 = time.perf_counter()
-    try:
-        problem = _problem(spec)
-        if spec["kind"] == "design":
-            from .design import design
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            problem = _problem(spec)
+            if spec["kind"] == "design":
+                from .design import design
 
-            res = design(problem, spec["solver"], **spec["options"])
-            result = res.as_dict()
-        else:
-            from .fidelity import evaluate
-            from .formulas import get_formula
+                res = design(problem, spec["solver"], **spec["options"])
+                result = res.as_dict()
+            else:
+                from .fidelity import evaluate
+                from .formulas import get_formula
 
-            fid = evaluate(problem, get_formula(spec["formula"]).beta_vector(problem.n))
-            result = fid.as_dict()
-        out = {"status": "ok", "result": _plain_json(result)}
-    except Exception as exc:  # noqa: BLE001 - reported per task, the study goes on
-        out = {"status": "failed", "error": _describe(exc),
-               "traceback": traceback.format_exc(limit=6)}
+                fid = evaluate(problem, get_formula(spec["formula"]).beta_vector(problem.n))
+                result = fid.as_dict()
+            out = {"status": "ok", "result": _plain_json(result)}
+        except Exception as exc:  # noqa: BLE001 - reported per task, the study goes on
+            out = {"status": "failed", "error": _describe(exc),
+                   "traceback": traceback.format_exc(limit=6)}
+    if out["status"] == "ok":  # e.g. the Lemma's conditions failing at the answer
+        out["result"]["warnings"] = sorted({f"{w.category.__name__}: {w.message}"
+                                            for w in caught})
     out["wall_s"] = time.perf_counter() - t0
     return out
 
@@ -374,6 +384,9 @@ def run_study(
         else:
             todo.append(t)
 
+    # the slowest kind first (the paper's algorithm takes thousands of cheap iterations), so
+    # that a pool is not left waiting on one long task at the end
+    todo.sort(key=lambda t: _COST_RANK.get(t.get("solver"), len(_COST_RANK)))
     bar = _Progress(progress, len(tasks), stream)
     for rec in records.values():
         bar.update(rec)

@@ -1,0 +1,246 @@
+"""Study runner and bundle: numbers equal a direct design, reuse, refusal of another study's
+folder, failing tasks, process pool and Dask executors, the ``optdisc run`` CLI."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import json
+from concurrent.futures.process import BrokenProcessPool
+
+import pytest
+
+from optdisc.cli import main
+from optdisc.design import design
+from optdisc.environment import Environment
+from optdisc.errors import ConfigError, ModelNotFoundError
+from optdisc.fidelity import evaluate
+from optdisc.formulas import get_formula
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+from optdisc.runner import SerialExecutor, run_study, run_task, study_tasks
+from optdisc.study import parse_study
+
+# The rotor at 35 Hz with the fast reduced-space solver (about 0.1 s a design) and AB2 for
+# comparison; a non-default environment so that the comparison exercises passing it through.
+ROTOR = """
+name = "rotor-mini"
+[model]
+ref = "rotor"
+parameters = { inflow = "frozen" }
+[design]
+rates = [35]
+formulas = ["two-step"]
+solvers = ["ipopt-reduced"]
+compare = ["ab2"]
+[environment]
+alpha = 0.7
+input_noise = 0.5
+"""
+
+# fs = 2 Hz: no stable two-step formula for the rotor is found (spectral radius >= 2.6), so
+# that design fails inside its worker; the 35 Hz design and both AB2 evaluations succeed.
+FAILING = ROTOR.replace("rates = [35]", "rates = [2, 35]").replace("rotor-mini", "rotor-fail")
+
+
+def _run(text, out, **kw):
+    kw.setdefault("progress", "none")
+    kw.setdefault("plots", False)
+    return run_study(parse_study(text, source="study.toml"), out, **kw)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # the Lemma warning of the direct design
+def test_bundle_numbers_equal_direct_design(tmp_path):
+    res = _run(ROTOR, tmp_path / "b")
+    assert res.ok and len(res.records) == 2
+    data = json.loads((tmp_path / "b" / "results.json").read_text())
+    rec = next(t for t in data["tasks"] if t["id"] == "fs35-two-step-ipopt-reduced")
+    # the same settings through the API, in this process
+    env = Environment(alpha=0.7, input_noise=0.5)
+    problem = make_problem(load_plant("rotor", {"inflow": "frozen"}), 35.0, 2, env)
+    direct = design(problem, "ipopt-reduced")
+    # exact: the same deterministic computation; JSON round-trips doubles exactly (repr)
+    assert rec["result"]["J"] == direct.J
+    assert rec["result"]["beta"] == [float(b) for b in direct.beta]
+    ab2 = next(t for t in data["tasks"] if t["id"] == "fs35-ab2")
+    assert ab2["result"]["J"] == evaluate(problem, get_formula("ab2").beta_vector(4)).J
+    for k in ("python", "numpy", "scipy", "casadi", "control", "optdisc"):
+        assert data["software"][k]
+    assert data["study"]["settings"]["environment"] == {"alpha": 0.7, "input_noise": 0.5}
+
+
+def test_bundle_equals_design_cli(tmp_path, capsys):
+    res = _run(ROTOR.replace("[environment]\nalpha = 0.7\ninput_noise = 0.5\n", ""),
+               tmp_path / "b")
+    rec = res.record("fs35-two-step-ipopt-reduced")
+    rc = main(["design", "rotor", "--fs", "35", "--steps", "2", "--solver", "ipopt-reduced",
+               "--set", "inflow=frozen", "--json"])
+    assert rc == 0
+    cli = json.loads(capsys.readouterr().out)
+    assert cli["J"] == rec.result["J"]
+    assert cli["beta"] == rec.result["beta"]
+
+
+def test_summary_files_one_row_per_task(tmp_path):
+    res = _run(ROTOR, tmp_path / "b")
+    rows = list(csv.DictReader((tmp_path / "b" / "summary.csv").open()))
+    assert [r["id"] for r in rows] == [r.id for r in res.records]
+    assert float(rows[0]["J"]) == res.records[0].result["J"]
+    md = (tmp_path / "b" / "summary.md").read_text()
+    assert "fs35-two-step-ipopt-reduced" in md and "fs35-ab2" in md
+
+
+def test_rerun_reuses_unless_force(tmp_path):
+    first = _run(ROTOR, tmp_path / "b")
+    assert first.reused == 0
+    again = _run(ROTOR, tmp_path / "b")
+    assert again.reused == 2
+    assert [r.result for r in again.records] == [r.result for r in first.records]
+    # one more rate: only its tasks run
+    more = _run(ROTOR.replace("rates = [35]", "rates = [35, 40]"), tmp_path / "b")
+    assert more.reused == 2 and len(more.records) == 4
+    forced = _run(ROTOR, tmp_path / "b", force=True)
+    assert forced.reused == 0
+
+
+def test_changed_setting_is_not_reused(tmp_path):
+    _run(ROTOR, tmp_path / "b")
+    changed = _run(ROTOR.replace("alpha = 0.7", "alpha = 0.8"), tmp_path / "b")
+    assert changed.reused == 0
+
+
+def test_folder_of_another_study_refused(tmp_path):
+    _run(ROTOR, tmp_path / "b")
+    other = ROTOR.replace("rotor-mini", "another-study")
+    with pytest.raises(ConfigError, match=r"holds results of a different study \('rotor-mini'"):
+        _run(other, tmp_path / "b")
+    res = _run(other, tmp_path / "b", force=True)
+    assert res.ok
+    assert json.loads((tmp_path / "b" / "results.json").read_text())["study"]["name"] == \
+        "another-study"
+
+
+def test_folder_with_foreign_results_json_refused(tmp_path):
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "results.json").write_text('{"something": "else"}')
+    with pytest.raises(ConfigError, match="not an optdisc study results file"):
+        _run(ROTOR, tmp_path / "b")
+
+
+def test_failing_task_others_written(tmp_path):
+    res = _run(FAILING, tmp_path / "b")
+    assert not res.ok
+    assert [r.id for r in res.failed] == ["fs2-two-step-ipopt-reduced"]
+    assert "NoStableStartError" in res.failed[0].error and "fs = 2 Hz" in res.failed[0].error
+    data = json.loads((tmp_path / "b" / "results.json").read_text())
+    assert data["failed"] == ["fs2-two-step-ipopt-reduced"]
+    ok = {t["id"] for t in data["tasks"] if t["status"] == "ok"}
+    assert ok == {"fs2-ab2", "fs35-two-step-ipopt-reduced", "fs35-ab2"}
+    md = (tmp_path / "b" / "summary.md").read_text()
+    assert "## Failed tasks" in md and "NoStableStartError" in md
+    # a re-run retries the failed task only
+    again = _run(FAILING, tmp_path / "b")
+    assert again.reused == 3 and [r.id for r in again.failed] == ["fs2-two-step-ipopt-reduced"]
+
+
+class _CrashingExecutor(cf.Executor):
+    """Stands in for a pool whose worker dies: the future of one task raises."""
+
+    def submit(self, fn, /, spec):
+        fut = cf.Future()
+        if spec["id"] == "fs35-ab2":
+            fut.set_exception(BrokenProcessPool("worker died"))
+        else:
+            fut.set_result(fn(spec))
+        return fut
+
+
+def test_executor_failure_is_a_failed_task(tmp_path):
+    res = _run(ROTOR, tmp_path / "b", executor=_CrashingExecutor())
+    assert [r.id for r in res.failed] == ["fs35-ab2"]
+    assert "worker failed: BrokenProcessPool: worker died" in res.failed[0].error
+    assert res.record("fs35-two-step-ipopt-reduced").ok
+
+
+def test_missing_model_fails_early(tmp_path):
+    with pytest.raises(ModelNotFoundError, match="no_such_model"):
+        _run(ROTOR.replace('ref = "rotor"', 'ref = "no_such_model"'), tmp_path / "b")
+    assert not (tmp_path / "b").exists()
+
+
+def test_scenario_input_checked_against_model(tmp_path):
+    text = ROTOR + "[scenario]\nrates = [35]\nstep = { pitch = 0.05 }\n"
+    with pytest.raises(ConfigError, match=r"scenario\.step\.pitch: the model has no input "
+                                          r"'pitch'; its inputs: theta"):
+        _run(text, tmp_path / "b")
+
+
+def test_tasks_are_plain_data():
+    tasks = study_tasks(parse_study(FAILING))
+    assert len({t["key"] for t in tasks}) == len(tasks) == 4
+    json.dumps(tasks)  # plain data: picklable, and what a remote worker receives
+    out = run_task(tasks[-1])
+    assert out["status"] == "ok" and out["result"]["fs"] == 35.0
+
+
+def test_process_pool(tmp_path):
+    # two spawned worker processes: the tasks pickle and rebuild the plant in the worker
+    res = _run(ROTOR, tmp_path / "b", jobs=2)
+    serial = _run(ROTOR, tmp_path / "c", executor=SerialExecutor())
+    assert res.ok
+    assert [r.result["J"] for r in res.records] == [r.result["J"] for r in serial.records]
+
+
+def test_dask_executor(tmp_path):
+    distributed = pytest.importorskip(
+        "distributed", reason="dask[distributed] is not installed (pip install -e .[test])")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        res = _run(FAILING, tmp_path / "b", executor=client.get_executor())
+    assert [r.id for r in res.failed] == ["fs2-two-step-ipopt-reduced"]
+    serial = _run(ROTOR, tmp_path / "c")
+    assert res.record("fs35-two-step-ipopt-reduced").result["J"] == \
+        serial.record("fs35-two-step-ipopt-reduced").result["J"]
+
+
+def test_progress_lines_and_callable(tmp_path):
+    import io
+
+    stream = io.StringIO()
+    _run(ROTOR, tmp_path / "b", progress="lines", stream=stream)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("[1/2] ") and lines[1].startswith("[2/2] ")
+    seen = []
+    _run(ROTOR, tmp_path / "b", progress=lambda done, total, rec: seen.append((done, total)))
+    assert seen == [(1, 2), (2, 2)]
+    with pytest.raises(ConfigError, match="progress must be"):
+        _run(ROTOR, tmp_path / "b", progress="fancy")
+
+
+def test_cli_run_plots_and_exit_status(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(FAILING + "[scenario]\nrates = [35]\nstep = { theta = 0.0524 }\n"
+                     "duration = 0.6\n")
+    rc = main(["run", str(study), "--out", str(tmp_path / "b")])
+    assert rc == 1
+    captured = capsys.readouterr()
+    assert "optdisc: error: 1 of 4 tasks failed: fs2-two-step-ipopt-reduced" in captured.err
+    for name in ("results.json", "summary.md", "summary.csv", "J_vs_fs.png", "beta_vs_fs.png",
+                 "step_fs35.png"):
+        assert (tmp_path / "b" / name).stat().st_size > 0, name
+    data = json.loads((tmp_path / "b" / "results.json").read_text())
+    resp = data["responses"]["35"]
+    assert set(resp) == {"fs35-two-step-ipopt-reduced", "fs35-ab2"}
+    assert all(v["status"] == "ok" and not v["diverged"] for v in resp.values())
+    rc = main(["run", str(study), "--out", str(tmp_path / "b"), "--json", "--no-plots"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 1 and out["reused"] == 3 and out["failed"][0]["id"] == "fs2-two-step-ipopt-reduced"
+
+
+def test_cli_run_bad_study(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(ROTOR.replace("rates = [35]", "rates = []"))
+    assert main(["run", str(study), "--out", str(tmp_path / "b")]) == 2
+    assert "optdisc: error:" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "b" / "missing.toml")]) == 2
