@@ -64,10 +64,13 @@ def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     if X.size == 0:
         return X
     for _ in range(_DOUBLING_MAX_ITERATIONS):
-        D = A @ X @ A.T
-        X += D
-        if np.abs(D).max() <= _DOUBLING_TOL * np.abs(X).max():
+        X_next = X + A @ X @ A.T
+        # stop when the sum no longer changes in any entry (not only relative to the largest:
+        # a small, slowly decaying block must converge too); A^(2^k) falls doubly
+        # exponentially, so this costs a few iterations beyond the largest entries'
+        if np.array_equal(X_next, X):
             break
+        X = X_next
         A = A @ A
     else:
         raise SolverError(
@@ -79,7 +82,6 @@ def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (X + X.T)
 
 
-_DOUBLING_TOL = 1e-17  # the last term added is below round-off of the sum
 _DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
 
 

@@ -246,6 +246,17 @@ def test_solve_dlyap_matches_scipy_on_well_conditioned_random():
     assert solve_dlyap(np.zeros((0, 0)), np.zeros((0, 0))).shape == (0, 0)
 
 
+def test_solve_dlyap_converges_in_every_entry():
+    """A large fast block beside a small slowly decaying one: the doubling sum must not stop
+    when only the large entries have converged (exact: q / (1 - f^2) per diagonal entry)."""
+    f = np.array([0.5, 0.9999, -0.99])
+    q = np.array([1e12, 1e-6, 3.0])
+    X = solve_dlyap(np.diag(f), np.diag(q))
+    # the slow entry sums ~1e4 effective terms: round-off ~1e-13 relative
+    np.testing.assert_allclose(np.diag(X), q / (1 - f**2), rtol=1e-11)
+    assert np.count_nonzero(X - np.diag(np.diag(X))) == 0
+
+
 def test_expm_matches_scipy():
     rng = np.random.default_rng(3)
     for n in (1, 2, 7, 14, 36):
