@@ -81,10 +81,12 @@ def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, not
                             fontsize=9, bbox={"fc": "white", "ec": "none", "alpha": 0.85})
         if result.diverged:
             ax.axvspan(result.diverged_at, result.t_end, color="C3", alpha=0.15)
-            ax.text(0.5 * (result.diverged_at + result.t_end), 0.5,
+            wide = (result.t_end - result.diverged_at) > 0.4 * result.t_end
+            ax.text(0.5 * (result.diverged_at + result.t_end) if wide else 0.5, 0.5,
                     f"DIVERGED at\nt = {result.diverged_at:.3g} s\n(simulation stopped)",
-                    transform=ax.get_xaxis_transform(), ha="center", va="center", color="C3",
-                    fontsize=12, weight="bold")
+                    transform=ax.get_xaxis_transform() if wide else ax.transAxes,
+                    ha="center", va="center", color="C3", fontsize=12, weight="bold",
+                    bbox={"fc": "white", "ec": "C3", "alpha": 0.85})
     axes[0].legend(loc="lower right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(0.0, result.t_end)
