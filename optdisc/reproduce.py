@@ -339,7 +339,9 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
                 sweep[f"beta{steps}"].append(res.beta.tolist())
                 sweep[f"converged{steps}"].append(bool(res.converged))
                 warm[steps] = res.beta
-        say(f"  fs = {fs:5.1f} Hz: J_opt2 = {sweep['opt2'][-1]}")
+        j1, j2 = sweep["opt1"][-1], sweep["opt2"][-1]
+        say(f"  fs = {fs:5.1f} Hz: J optimized one-step {j1 if j1 is None else f'{j1:.4g}'}, "
+            f"two-step {j2 if j2 is None else f'{j2:.4g}'}")
     out["sweep"] = sweep
 
     # 5. equal fidelity: the rate at which each optimized formula's J equals AB2's at 35 Hz
