@@ -236,7 +236,8 @@ def _write_md(path: Path, study, records, software, responses) -> Path:
                   "nonlinear plant (`optdisc.simulate`), per frame rate:", ""]
         for fs, by in sorted(responses.items()):
             lines.append(f"- {fs:g} Hz (`step_fs{fs:g}.png`): " + "; ".join(
-                f"{k}: " + ("failed: " + v["error"] if v["status"] != "ok" else
+                f"{v.get('label', k)} (`{k}`): "
+                + ("failed: " + v["error"] if v["status"] != "ok" else
                             "diverged" if v["diverged"] else f"{v['error_integral']:.3e}")
                 for k, v in by.items()))
     lines += ["", "Plots: `J_vs_fs.png`, `beta_vs_fs.png`"
@@ -332,7 +333,7 @@ def _plots(out: Path, study, records, responses) -> list:
             ax.plot(first["t"], [row[k] for row in first["y"]], color="k", lw=1.8,
                     label="accurate (nonlinear)")
             for task_id, v in ok.items():
-                label = task_id.split("-", 1)[1] + (" (diverged)" if v["diverged"] else "")
+                label = v.get("label", task_id) + (" (diverged)" if v["diverged"] else "")
                 ax.plot(v["t"], [row[k] for row in v["y_hat"]], ls="--", lw=1.0, label=label)
             ax.set_ylabel(name)
             ax.grid(True, alpha=0.3)

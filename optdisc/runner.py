@@ -402,8 +402,11 @@ def run_study(
         ordered = tuple(records[i] for i in ids)
         responses = {}
         rtasks = response_tasks(study, ordered, plant) if plots else []
+        done = {}
         for t, res in _execute(ex, run_response_task, rtasks):
-            responses.setdefault(t["fs"], {})[t["of"]] = res
+            done[(t["fs"], t["of"])] = res
+        for t in rtasks:  # in task order (legends, summary)
+            responses.setdefault(t["fs"], {})[t["of"]] = done[(t["fs"], t["of"])]
     finally:
         bar.close()
         if own:
@@ -436,15 +439,24 @@ def step_amplitudes(study: Study, input_names) -> list[float]:
 
 
 def response_tasks(study: Study, records, plant) -> list[dict]:
-    """Step-response simulations at the scenario's rates, one per ok design or evaluation."""
+    """Step-response simulations at the scenario's rates: the best (lowest J) optimized formula
+    of each family (the solvers usually agree) and every classical formula."""
     amps = step_amplitudes(study, plant.input_names)
     out = []
     for fs in study.scenario.rates:
-        for rec in records:
-            if not rec.ok or rec.settings["fs"] != fs:
-                continue
+        chosen = []
+        for family in study.design.formulas:
+            designs = [r for r in records if r.ok and r.kind == "design" and
+                       r.settings["fs"] == fs and r.settings["family"] == family and
+                       r.result.get("J") is not None]
+            if designs:
+                best = min(designs, key=lambda r: r.result["J"])
+                chosen.append((best, f"optimized {family} ({best.settings['solver']})"))
+        chosen += [(r, r.settings["formula"]) for r in records
+                   if r.ok and r.kind == "evaluate" and r.settings["fs"] == fs]
+        for rec, label in chosen:
             out.append({
-                "of": rec.id, "fs": fs, "steps": rec.settings["steps"],
+                "of": rec.id, "label": label, "fs": fs, "steps": rec.settings["steps"],
                 "beta": list(rec.result["beta"]), "model": study.model.ref,
                 "parameters": dict(study.model.parameters),
                 "environment": dict(study.environment), "step": amps,
@@ -467,12 +479,12 @@ def run_response_task(spec: dict) -> dict:
         sig = InputSignal("step", np.asarray(spec["step"], dtype=float), spec["step_time"])
         sim = simulate(plant, spec["fs"], spec["beta"], spec["steps"],
                        Environment(**spec["environment"]), sig, spec["duration"])
-        return {"status": "ok", "t": sim.t.tolist(), "y": sim.y.tolist(),
+        return {"status": "ok", "label": spec["label"], "t": sim.t.tolist(), "y": sim.y.tolist(),
                 "y_hat": sim.y_hat.tolist(), "output_names": list(sim.output_names),
                 "diverged": bool(sim.diverged), "diverged_at": sim.diverged_at,
                 "error_integral": None if sim.diverged else float(sim.error_integral)}
     except Exception as exc:  # noqa: BLE001
-        return {"status": "failed", "error": _describe(exc)}
+        return {"status": "failed", "label": spec["label"], "error": _describe(exc)}
 
 
 def _settings(spec: dict) -> dict:
