@@ -150,3 +150,26 @@ def test_cli_codegen_json_and_compiles(tmp_path, capsys):
 def test_c_identifier():
     assert c_identifier("two-mass") == "two_mass"
     assert c_identifier("3dof") == "m_3dof"
+
+
+def test_cli_codegen_from_study_design(tmp_path, capsys):
+    from optdisc.runner import run_study
+    from optdisc.study import parse_study
+
+    study = parse_study('name = "mini"\n[model]\nref = "rotor"\n[design]\nrates = [35]\n'
+                        'formulas = ["two-step"]\nsolvers = ["ipopt-reduced"]\n')
+    res = run_study(study, tmp_path / "b", progress="none", plots=False)
+    rec = res.record("fs35-two-step-ipopt-reduced")
+    ref = f"{tmp_path / 'b' / 'results.json'}#{rec.id}"
+    rc = main(["codegen", "rotor", "--design", ref, "--out", str(tmp_path / "c"), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["beta"] == rec.result["beta"] and out["fs"] == 35.0 and out["steps"] == 2
+    assert rec.id in (tmp_path / "c" / "rotor_frame.h").read_text()
+    # a contradicting --fs, and an id that is not in the bundle, are refused by name
+    assert main(["codegen", "rotor", "--design", ref, "--fs", "30", "--out",
+                 str(tmp_path / "d")]) == 2
+    assert "--fs 30 contradicts the design" in capsys.readouterr().err
+    assert main(["codegen", "rotor", "--design", ref + "x", "--out", str(tmp_path / "d")]) == 2
+    assert "no task 'fs35-two-step-ipopt-reducedx'; ok tasks: fs35-two-step-ipopt-reduced" in \
+        capsys.readouterr().err
