@@ -167,6 +167,26 @@ def check_plant_stable(A: np.ndarray, names=None) -> None:
         )
 
 
+def _check_resolvable(blocks, fs) -> None:
+    """Refuse a continuous mode so slow that one frame shrinks it by less than the stability
+    margin of Phi_bar: its eigenvalue exp(lambda dt) of Phi_bar would read as unstable."""
+    from .fidelity import STABILITY_MARGIN
+
+    for A, what in blocks:
+        if A.size == 0:
+            continue
+        ev = np.linalg.eigvals(A)
+        worst = ev[np.argmax(ev.real)]
+        if np.exp(worst.real / fs) >= 1.0 - STABILITY_MARGIN:
+            raise UnstablePlantError(
+                f"the {what} has a mode (eigenvalue {worst:.6g}) that decays by less than the "
+                f"stability margin {STABILITY_MARGIN:g} per frame at fs = {fs:g} Hz, so the "
+                "discretization could not be told from an unstable one (the mode is "
+                "numerically marginally stable): move its real part below "
+                f"{-STABILITY_MARGIN * fs:.3g} rad/s or lower fs"
+            )
+
+
 def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> DesignProblem:
     """Assemble the design problem.
 
@@ -246,6 +266,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     Nn = layout.size
     eta = layout.eta
 
+    _check_resolvable(((plant.A, "plant"), (filt.A, "prefilter"), (inp.A, "input model")), fs)
     Phi_c, W_c = expm_gramian(Abar, Q, dt)
     Phi = np.zeros((Nn, Nn))
     Phi[np.ix_(eta, eta)] = Phi_c

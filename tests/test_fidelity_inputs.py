@@ -63,6 +63,20 @@ def test_unstable_or_marginal_plant(A, kind):
     assert "slightly stable" in msg  # the paper's remedy for marginal modes
 
 
+def test_numerically_marginal_modes(rotor):
+    """A mode that a frame shrinks by less than the stability margin (1e-9) would make a
+    stable discretization read as unstable (J None); it is refused up front, naming the block.
+    -1e-7 rad/s at 35 Hz is still resolved and gives a finite J."""
+    fine = make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-7))
+    assert evaluate(fine, np.full(4, 1.5)).stable
+    with pytest.raises(UnstablePlantError, match=r"the input model has a mode \(eigenvalue "
+                       r"-1e-08\) that decays by less than the stability margin 1e-09 per frame "
+                       r"at fs = 35 Hz.*move its real part below -3.5e-08 rad/s"):
+        make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-8))
+    with pytest.raises(UnstablePlantError, match="the plant has a mode"):
+        make_problem(_ss([[-1e-12]], [[1.0]], [[1.0]]), 10.0)
+
+
 def test_plant_with_nan():
     with pytest.raises(ParameterValueError, match="plant: A is not finite"):
         make_problem(_ss([[np.nan]], [[1.0]], [[1.0]]), 10.0)
