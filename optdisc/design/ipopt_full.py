@@ -116,6 +116,14 @@ MIN_TRUST_RADIUS = 1e-3
 #: The box counts as inactive when every |beta_i - center_i| < radius (1 - BOX_ACTIVE_RTOL).
 BOX_ACTIVE_RTOL = 1e-6
 
+#: An interior answer is accepted when the exact adjoint gradient at it (from fresh Lyapunov
+#: solves, not IPOPT's own measure) satisfies |dJ/dbeta|_inf <= GRAD_RTOL * J; otherwise IPOPT
+#: is restarted there. IPOPT's dual infeasibility on the full space is a residual of the
+#: stationarity in P as well as in beta, and the reduced gradient amplifies the former by up
+#: to 1/(1 - rho^2) (rho ~ 0.9997 from the slow input model): measured 2e-5 with J = 1.3e-3 on
+#: a 16-state plant after one solve.
+GRAD_RTOL = 1e-8
+
 #: P is scaled as ``P = D P_s D`` with ``D_i = sqrt(max(P0_ii, floor * max_j P0_jj))`` so that
 #: the unknowns ``P_s`` are correlation-like numbers of order one at the start.
 P_SCALE_FLOOR = 1e-8
@@ -266,9 +274,12 @@ class FullSpaceNLP:
             x0.append(_lower_nz(np.linalg.cholesky(c * S1)))
             lam_g.append(np.zeros(self.n_r))
         J = float(np.sum(P * pr.M)) + pr.const
+        # adjoint gradient dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii (optdisc.fidelity)
+        grad = 2.0 * np.einsum("ij,ij->i", L[pr.layout.xhat, :] @ (F @ P), pr.N)
         s = 1.0 / J if J > 0 else 1.0
         return {"x0": np.concatenate(x0), "lam_g0": s * np.concatenate(lam_g),
-                "p": np.concatenate([[c, s], d]), "J": J, "c": c, "lyapunov_solves": solves}
+                "p": np.concatenate([[c, s], d]), "J": J, "c": c, "gradient": grad,
+                "lyapunov_solves": solves}
 
     def bounds(self, c: float, center=None, radius=None):
         """``(lbx, ubx, lbg, ubg)``: ``|beta - center|_inf <= radius`` (no box when ``radius``
@@ -398,15 +409,15 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     nlp, solver = _solver_for(problem, certificate, ipopt)
     beta = start.beta.copy()
     st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
-    lyap, iterations, evaluations = start.lyapunov_solves, 0, 0
+    lyap, iterations, evaluations = start.lyapunov_solves + st["lyapunov_solves"], 0, 0
     history, status, converged, outer = [], "not started", False, 0
     while True:
         if outer >= max_outer:
             raise SolverError(
-                f"IPOPT (full space) at fs = {problem.fs:g} Hz: the box on beta was still "
-                f"active after {max_outer} solves (last status {status})")
+                f"IPOPT (full space) at fs = {problem.fs:g} Hz: no converged answer after "
+                f"{max_outer} solves (last status {status}; the box on beta was still active "
+                "or the adjoint gradient still above tolerance)")
         outer += 1
-        lyap += st["lyapunov_solves"]
         lbx, ubx, lbg, ubg = nlp.bounds(st["c"], beta, radius)
         sol = solver(x0=st["x0"], lam_g0=st["lam_g0"], p=st["p"], lbx=lbx, ubx=ubx,
                      lbg=lbg, ubg=ubg)
@@ -432,22 +443,21 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         inside = radius is None or bool(
             np.all(np.abs(new - beta) < radius * (1.0 - BOX_ACTIVE_RTOL)))
         beta = new
-        if inside:
-            converged = status == "Solve_Succeeded"
-            rec = IterationRecord(outer, float("nan"), float("nan"),
-                                  float("inf") if radius is None else radius,
-                                  tuple(float(b) for b in beta))
-            history.append(rec)
-            if progress is not None:
-                progress(rec)
-            break
         st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
-        rec = IterationRecord(outer, st["J"], float("nan"), radius,
+        lyap += st["lyapunov_solves"]
+        gnorm = float(np.max(np.abs(st["gradient"]))) if st["gradient"].size else 0.0
+        rec = IterationRecord(outer, st["J"], gnorm, float("inf") if radius is None else radius,
                               tuple(float(b) for b in beta))
         history.append(rec)
         if progress is not None:
             progress(rec)
-        radius *= 2.0  # the box was active: the answer lies further, allow a longer step
+        if inside and gnorm <= GRAD_RTOL * abs(st["J"]):
+            converged = status == "Solve_Succeeded"
+            break
+        if not inside:
+            radius *= 2.0  # the box was active: the answer lies further, allow a longer step
+        # else: interior answer whose exact (adjoint) gradient is not yet small: solve again
+        # from the exactly feasible start with exact multipliers (refinement)
     wall = time.perf_counter() - t0
     res = finish(
         problem, beta, solver="ipopt", beta0=start.beta, iterations=iterations,
