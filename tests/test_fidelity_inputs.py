@@ -290,6 +290,29 @@ def test_cli_text_output():
     assert "stable" in r.stdout and "J     =" in r.stdout and "beta[zeta_dot] = 1.2" in r.stdout
 
 
+def test_cli_environment_options_reach_the_problem(capsys):
+    """Every environment option of `optdisc evaluate` lands in the problem: the CLI's numbers
+    equal the library's for the same Environment, and differ from the defaults'."""
+    args = ["evaluate", "rotor", "--fs", "40", "--beta", "1.3,1.6,1.2,1.45", "--steps", "2",
+            "--prefilter-order", "3", "--prefilter-cutoff-hz", "20", "--input-pole", "-2",
+            "--input-noise", "0.3", "--prefilter-noise", "1e-4", "--discretization-noise",
+            "1e-6", "--alpha", "0.3", "--hold", "extrapolate", "--initial-covariance", "sphere",
+            "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    env = Environment(alpha=0.3, prefilter_order=3, prefilter_cutoff_hz=20.0, input_pole=-2.0,
+                      input_noise=0.3, prefilter_noise=1e-4, discretization_noise=1e-6,
+                      hold="extrapolate", initial_covariance="sphere")
+    b = np.array([1.3, 1.6, 1.2, 1.45])
+    fid = evaluate(make_problem(load_plant("rotor"), 40.0, 2, env), b)
+    for key in ("J", "e_ss2", "e_t2", "spectral_radius"):
+        assert out[key] == pytest.approx(getattr(fid, key), rel=1e-12), key
+    assert out["alpha"] == 0.3 and out["hold"] == "extrapolate" and out["beta"] == b.tolist()
+    assert out["augmented_size"] == 4 + 4 + 3 + 3 + 4 + 1
+    default = evaluate(make_problem(load_plant("rotor"), 40.0, 2), b)
+    assert abs(out["J"] - default.J) > 1e-3 * default.J
+
+
 @pytest.mark.parametrize("args,match", [
     (["--fs", "0", "--formula", "ab2"], "fs must be positive and finite"),
     (["--fs", "nan", "--formula", "ab2"], "fs must be positive and finite"),
