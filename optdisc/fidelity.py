@@ -51,7 +51,7 @@ def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
     Smith's doubling iteration ``X <- X + A X A^T``, ``A <- A^2`` (from ``X = Q``, ``A = F``)
     sums ``X = sum_k F^k Q F^kT`` in ``log2`` of the number of frames the slowest mode needs
-    to decay (about 17 iterations for the rotor at 35 Hz, rho = 0.9997). It is used instead
+    to decay (18 iterations for the rotor at 35 Hz, rho = 0.9997). It is used instead
     of ``scipy.linalg.solve_discrete_lyapunov`` because that routine's bilinear transform
     goes through ``(F - I)^-1``, which loses accuracy when rho is close to 1: on the two-mass
     drive at 1200 Hz (two-step, rho ~ 0.9996) it left a residual of 1e-3 and an error of
