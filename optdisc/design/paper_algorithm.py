@@ -35,7 +35,9 @@ __all__ = ["solve", "DEFAULTS"]
 #: difference of large terms (P and L carry the slow input-model mode, which the error does
 #: not see), and we measured its rounding noise at about 1e-10 relative on the rotor; when eps
 #: underflows while the predicted decrease ``g^T H^{-1} g`` is below ``noise * |J|`` the
-#: iteration has reached J's rounding level and counts as converged.
+#: iteration has reached J's rounding level and counts as converged. The floor is also at
+#: least ``100 eps sum|P_ij M_ij|`` (the rounding of the sum ``tr(P M)`` itself: measured
+#: noise about ``eps/8 sum|P_ij M_ij|``), which matters when J is tiny against P's entries.
 #: ``max_iter`` 10000: the algorithm converges linearly (H of Eq. 65 is not the Hessian of J)
 #: and needs thousands of iterations on the rotor at low frame rates.
 #: ``rtol`` 1e-13 on the relative decrease of J and ``gtol`` 1e-10 (times
@@ -129,10 +131,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 break
         if eps < eps_min:
             predicted = float(g @ d)
-            if predicted <= float(opt["noise"]) * abs(J):
+            floor = max(float(opt["noise"]) * abs(J),
+                        100.0 * np.finfo(float).eps * float(np.sum(np.abs(sens.P * problem.M))))
+            if predicted <= floor:
                 converged = True
                 message = (f"J at its rounding level: step size underflow with predicted "
-                           f"decrease {predicted:.3g} <= noise * |J|, gradient norm {gnorm:.3g}")
+                           f"decrease {predicted:.3g} <= rounding floor {floor:.3g}, gradient norm {gnorm:.3g}")
                 break
             converged = False
             message = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "

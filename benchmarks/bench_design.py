@@ -1,0 +1,129 @@
+"""Design benchmarks: the three solvers side by side (rotor at 30 Hz, random plants by size).
+
+Run ``python benchmarks/bench_design.py`` (``--quick`` for a shorter size table). Prints
+median wall times of the whole :func:`optdisc.design.design` call, iterations and Lyapunov
+solves, the time of one Lyapunov solve of the same size, and time against plant size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+
+import numpy as np
+
+from optdisc.design import design
+from optdisc.design.checks import LemmaWarning
+from optdisc.fidelity import solve_dlyap
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+
+__all__ = ["random_stable_plant", "main"]
+
+SOLVERS = ("paper", "ipopt", "ipopt-reduced")
+
+
+def random_stable_plant(n: int, m: int = 1, seed: int = 0):
+    """Seeded random stable (A, B, C, D) with eigenvalues of real part <= -0.5 and imaginary
+    parts of a few rad/s (so that a 20-50 Hz frame rate is meaningful for every n)."""
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((n, n))
+    Y = rng.standard_normal((n, n))
+    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T) / np.sqrt(n)
+    p = min(n, 2)
+    return A, rng.standard_normal((n, m)), rng.standard_normal((p, n)), np.zeros((p, m))
+
+
+def timed(problem, solver, repeats):
+    times, res = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = design(problem, solver)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), res
+
+
+def lyap_time(problem, beta, repeats=50):
+    F = problem.phibar(beta)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        solve_dlyap(F, problem.Z)
+    return (time.perf_counter() - t0) / repeats
+
+
+def rotor_table(repeats):
+    problem = make_problem(load_plant("rotor", {}), 30.0, 2)
+    print(f"## Rotor, two-step, 30 Hz (augmented size {problem.size}); median of {repeats}")
+    rows = []
+    for s in SOLVERS:
+        rows.append((s, *timed(problem, s, repeats if s != "paper" else max(1, repeats // 5))))
+    t1 = lyap_time(problem, rows[-1][2].beta)
+    print(f"one Lyapunov solve of size {problem.size}: {t1 * 1e3:.3f} ms")
+    print("| solver | median wall (ms) | iterations | Lyapunov solves | wall in Lyapunov solves"
+          " | J |")
+    print("|---|---|---|---|---|---|")
+    for s, t, r in rows:
+        print(f"| {s} | {t * 1e3:.1f} | {r.iterations} | {r.lyapunov_solves} | {t / t1:.0f} | "
+              f"{r.J:.10g} |")
+    best = min(rows, key=lambda x: x[1])
+    print(f"fastest: {best[0]} {best[1] * 1e3:.1f} ms (target <= 50 ms: "
+          f"{'met' if best[1] <= 0.05 else 'NOT met'})\n")
+
+
+def size_table(sizes, full_limit_s, fs):
+    print(f"## Random stable single-input plants, two-step, fs = {fs:g} Hz: wall time (s)")
+    print("| n | augmented size | one Lyapunov solve (ms) | " + " | ".join(SOLVERS)
+          + " | ipopt-reduced (L-BFGS) | max rel dJ |")
+    print("|---|---|---|" + "---|" * (len(SOLVERS) + 2))
+    skip_full = False
+    for n in sizes:
+        problem = make_problem(random_stable_plant(n, 1, seed=n), fs, 2)
+        cells, Js = [], []
+        for s in SOLVERS + ("lbfgs",):
+            if s == "ipopt" and skip_full:
+                cells.append("skipped")
+                continue
+            if s == "paper" and n > 32:
+                cells.append("skipped")
+                continue
+            t0 = time.perf_counter()
+            try:
+                if s == "lbfgs":
+                    r = design(problem, "ipopt-reduced", hessian="limited-memory")
+                else:
+                    r = design(problem, s)
+            except Exception as exc:  # report, keep benchmarking
+                cells.append(f"failed ({type(exc).__name__})")
+                continue
+            t = time.perf_counter() - t0
+            Js.append(r.J)
+            cells.append(f"{t:.3f} ({r.iterations} it{'' if r.converged else ', NOT conv.'})")
+            if s == "ipopt" and t > full_limit_s:
+                skip_full = True
+        t1 = lyap_time(problem, r.beta, repeats=10)
+        spread = (max(Js) - min(Js)) / min(Js) if Js else float("nan")
+        print(f"| {n} | {problem.size} | {t1 * 1e3:.2f} | " + " | ".join(cells)
+              + f" | {spread:.1e} |", flush=True)
+    print(f"(full-space IPOPT skipped after the first size over {full_limit_s:g} s; the paper's "
+          f"algorithm skipped above n = 32)\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=11)
+    ap.add_argument("--quick", action="store_true", help="sizes 2, 4, 8, 16 only")
+    ap.add_argument("--full-limit", type=float, default=5.0,
+                    help="stop the full-space solver after a size taking longer (s)")
+    ap.add_argument("--fs", type=float, default=50.0, help="frame rate of the random plants")
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore", LemmaWarning)
+    rotor_table(args.repeats)
+    sizes = (2, 4, 8, 16) if args.quick else (2, 4, 8, 16, 20, 32, 50)
+    size_table(sizes, args.full_limit, args.fs)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
