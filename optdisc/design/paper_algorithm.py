@@ -136,7 +136,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             if predicted <= floor:
                 converged = True
                 message = (f"J at its rounding level: step size underflow with predicted "
-                           f"decrease {predicted:.3g} <= rounding floor {floor:.3g}, gradient norm {gnorm:.3g}")
+                           f"decrease {predicted:.3g} <= rounding floor {floor:.3g}, "
+                           f"gradient norm {gnorm:.3g}")
                 break
             converged = False
             message = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "
