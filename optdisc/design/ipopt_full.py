@@ -1,63 +1,89 @@
 """Full-space IPOPT design: beta, P and a Lyapunov stability certificate as NLP variables.
 
-The NLP (CasADi SX, exact Hessian, IPOPT)::
+The NLP (CasADi SX, exact Hessian of the Lagrangian, IPOPT)::
 
-    minimize    tr(P M) + const                                   over beta, P, R
+    minimize    s (tr(P M) + const)                               over beta, P, R
     subject to  Phi_bar P Phi_bar^T - P + Z = 0                   (Eq. 46, upper triangle)
                 F R R^T F^T - R R^T + c I = 0                     (certificate, lower triangle)
                 diag(R) >= sqrt(c) / 2
+                |beta - beta_k|_inf <= radius                     (globalization, see below)
 
-with ``Phi_bar = Phi + Pi diag(beta) N``, P symmetric (its upper triangle, N(N+1)/2 unknowns)
-and R lower triangular.
+with ``Phi_bar = Phi + Pi diag(beta) N``, P symmetric (its upper triangle, N(N+1)/2 unknowns),
+R lower triangular, ``F`` the simulator block of ``Phi_bar`` (below) and ``s = 1/J(beta_k)``.
 
-Why a certificate (the trap). For an unstable ``Phi_bar`` Eq. (46) still has a solution
-whenever no two eigenvalues satisfy ``lam_i lam_j = 1``; it is indefinite and ``tr(P M)``
-can be made arbitrarily negative there. Without further constraints IPOPT happily walks into
-that region (``certificate=False`` reproduces it; see the tests).
+The trap. For an unstable ``Phi_bar`` Eq. (46) still has a solution (unless two eigenvalues
+satisfy ``lam_i lam_j = 1``); it is indefinite and ``tr(P M)`` is unbounded below there.
+Without the certificate IPOPT walks there: rotor, one-step, 30 Hz, from beta = 0.5 (J = 2.94)
+a single solve ends at beta_zeta ~ 1.6e6, spectral radius 1.5e6, objective -1.2e11
+(``tests/test_design_ipopt_full.py``).
 
-Why the certificate is exact. Let ``S = R R^T`` (positive semidefinite for *any* R).
+The certificate is exact. Let ``S = R R^T`` (positive semidefinite for *any* R).
 
-* Sound: a feasible point has ``S = F S F^T + c I >= c I > 0`` and ``F S F^T - S = -c I < 0``,
-  and for any eigenpair ``F^T v = lam v``: ``(|lam|^2 - 1) v^* S v = -c |v|^2 < 0`` with
-  ``v^* S v > 0``, hence ``|lam| < 1``: every feasible F is stable. (The positivity of S
-  comes from the equation itself; the bound on diag(R) is not needed for soundness.) With a
-  constraint residual E (IPOPT stops at ``|E|_inf <= constr_viol_tol``) the same argument
-  holds while ``|E|_2 < c``.
+* Sound: a feasible point has ``S = F S F^T + c I >= c I > 0``, and for every eigenpair
+  ``F^T v = lam v``: ``(|lam|^2 - 1) v^* S v = -c |v|^2 < 0`` with ``v^* S v > 0``, hence
+  ``|lam| < 1``. Every feasible F is stable; the positivity of S comes from the equation
+  itself, the bound on diag(R) is not needed for soundness. With a residual E (IPOPT stops at
+  ``|E|_inf <= constr_viol_tol``) the argument holds while ``|E|_2 < c``.
 * Complete: for a stable F the unique solution is ``S = c sum_k F^k F^kT >= c I``; every
   Cholesky pivot of S is a Schur complement of a matrix ``>= c I``, hence ``>= c``, so
-  ``R = chol(S)`` has ``diag(R) >= sqrt(c)``: the bound ``sqrt(c)/2`` excludes no stable design.
-  It only fixes the column signs of R (``R diag(+-1)`` gives the same S) and keeps infeasible
-  iterates away from ``R_ii = 0``, where the parametrization degenerates.
-* Boundary: as F approaches instability S grows without bound, so the stable set is open and
-  IPOPT cannot converge onto its edge with finite variables. J is finite inside, so the optimum
-  is interior and the certificate constraints are inactive there: they change the path, not
-  the answer.
+  ``R = chol(S)`` has ``diag(R) >= sqrt(c)``: the bound ``sqrt(c)/2`` excludes no stable
+  design. It only fixes the column signs of R (``R diag(+-1)`` gives the same S) and keeps
+  infeasible iterates away from ``R_ii = 0``, where the parametrization degenerates.
+* As F approaches instability S grows without bound: IPOPT cannot converge onto the edge of
+  the stable set with finite variables. J is finite inside, so the optimum is interior and the
+  certificate is inactive there: it changes the path, not the answer.
 
 Which F. ``Phi_bar`` is block upper triangular: the rows of the continuous states (prefilter,
-plant, input model) and of the history block do not depend on beta nor read the simulator
-states ``x_hat_k, x_hat_{k-1}``. Its spectrum is that of the simulator block
-``F = Phi_bar[sim, sim]`` (n or 2n states) together with the beta-independent rest, which is
-checked once numerically. So by default (``certificate="block"``) the certificate is on the
-simulator block only: for the rotor two-step 36 entries of R instead of 153. ``"full"`` puts it
-on all of ``Phi_bar`` (the brief's original N(N+1)/2 form); the block form is used only when
-the zero coupling is verified on the matrices, otherwise "full" is used.
+plant, input model) and of the history block neither depend on beta nor read the simulator
+states ``x_hat_k, x_hat_{k-1}``. So the spectrum of ``Phi_bar`` is that of the simulator block
+``F = Phi_bar[sim, sim]`` (n or 2n states) plus that of the beta-independent rest, which is
+checked once. By default (``certificate="block"``) the certificate covers the simulator block
+only: 36 entries of R for the rotor two-step instead of 153. It is used only when the zero
+coupling is verified on the matrices; otherwise, or with ``certificate="full"``, it covers all
+of ``Phi_bar`` (the brief's N(N+1)/2 form). The full form is badly conditioned for the rotor:
+``S_1`` of the whole ``Phi_bar`` at AB2, 35 Hz has condition number 3e10 (slow input-model
+pole, non-normal coupling), that of the simulator block 2.6e3; IPOPT fails with the full form
+there (with and without the box).
 
-Scaling. ``c = 1 / lambda_max(S_1)`` with ``S_1`` the solution for ``c = 1`` at the start, so
-the initial S has largest eigenvalue 1 and R entries of order one whatever the margin of the
-start (a start close to instability has a huge ``S_1``).
+Why not P itself. ``P = sum_k Phi_bar^k Z Phi_bar^kT >= 0`` because Z >= 0, but Z is singular
+(the paper's ``Z = X0`` has rank one). A PSD P with ``Phi_bar P Phi_bar^T - P = -Z`` proves
+stability only of the modes Z excites (the controllable part of ``{Phi_bar, Z}``), and
+near-uncontrollable modes would make it arbitrarily ill conditioned. A separate S with a
+full-rank right-hand side is exact for every mode.
 
-Why not P itself. ``P = sum_k Phi_bar^k Z Phi_bar^kT >= 0`` only because Z >= 0, and Z is
-singular (for the paper's set-up ``Z = X0`` has rank one: the input model's initial state). A
-PSD P with ``Phi_bar P Phi_bar^T - P = -Z`` proves stability only of the modes that Z excites
-(the controllable part of ``{Phi_bar, Z}``), and near-uncontrollable modes would make such a
-certificate arbitrarily ill conditioned. A separate S with a full-rank right-hand side is exact
-for every mode at the price of n(2n+1) (two-step) extra unknowns.
+Scaling. ``c = 1/lambda_max(S_1)`` at each start (``S_1``: solution for ``c = 1``), so S
+starts with largest eigenvalue 1. P is scaled as ``P = D P_s D``, ``D = sqrt(diag P(beta_k))``
+(floored), and each row of Eq. (46) by ``1/(d_i d_j)``: entries of order one (P of the rotor
+reaches 2e3). The objective is scaled by ``s = 1/J(beta_k)`` (J of the rotor: 0.007-1.3).
 
-Tolerances. J of the rotor is 0.01-1; the objective is scaled by ``1/J(beta0)``
-(``obj_scaling_factor``) and ``tol = 1e-10`` is asked of the scaled problem, so that J agrees
-with the Lyapunov-based solvers to far better than 1e-6 relative (J is stationary at the answer:
-an error d in beta changes J by O(d^2)). ``constr_viol_tol = 1e-10`` keeps P consistent with
-beta. Any IPOPT option passed to :func:`solve` overrides these defaults.
+Start and multipliers. Every IPOPT solve starts exactly feasible (P, L and S_1 by Lyapunov
+solves at ``beta_k``) with the exact multipliers (from the adjoint L; see
+:meth:`FullSpaceNLP.start`) and ``warm_start_init_point``. IPOPT's own least-squares estimate
+failed: with zero multipliers the Hessian of the Lagrangian is zero in P (the objective is
+linear in P), the first step was 1e4 long and IPOPT never recovered.
+
+Globalization. Even so, a Newton step in the full space trusts the linearization of P(beta),
+which is poor far from the answer and near instability: single solves (500 iterations) from
+the default starts failed (``Maximum_Iterations_Exceeded``, ``Restoration_Failed``) at every
+rotor case tried (one-step 20, 30 Hz; two-step 18, 20, 25, 30, 35 Hz) except one-step 50 Hz.
+Each solve is therefore confined to a box ``|beta - beta_k|_inf <= radius`` (initial
+:data:`TRUST_RADIUS`): a failed solve is repeated on a box four times smaller; an answer on the
+edge of the box becomes the next start with a box twice as large; an interior answer is
+accepted when the exact adjoint gradient there (fresh Lyapunov solves) is below
+``GRAD_RTOL * J``, else it is refined by one more solve from the exact start at it. Every
+rotor case of issue 4 (12 rates, both formulas) then converges in 1-8 solves.
+``trust_radius=None`` makes one solve without a box. The box, not the certificate, is what
+makes IPOPT converge from far away (without the certificate but with the box the rotor cases
+also converge); the certificate is what makes an unstable answer impossible.
+
+Tolerances. ``tol = 1e-10`` on the scaled NLP and the gradient test give J agreeing with the
+Lyapunov-based solvers to about 1e-12 relative on the rotor (J is stationary: an error d in
+beta changes J by O(d^2)). ``constr_viol_tol = 1e-8`` on the scaled Eq. (46) rows: the
+residual floor of the Lyapunov solves in these units is ~1e-10.
+
+Cost. Building the SX expressions, their Hessian and the IPOPT instance takes ~0.15 s for the
+rotor and grows steeply with n (the constraint Jacobian in P is dense: N^2/2 rows with O(N^2)
+entries); solvers are cached per problem, so repeated designs of the same problem pay it once.
 """
 
 from __future__ import annotations
@@ -96,8 +122,8 @@ DEFAULT_IPOPT_OPTIONS = {
     "mu_strategy": "adaptive",
 }
 
-#: IPOPT return statuses accepted as an answer (anything else raises :class:`SolverError`).
-#: ``Solved_To_Acceptable_Level`` gives a result with ``converged=False``.
+#: IPOPT return statuses accepted from one solve (anything else: a smaller box, or
+#: :class:`SolverError`). The answer itself is judged by the exact gradient (GRAD_RTOL).
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 #: IPOPT statuses that are not retried on a smaller box (the caller's budget ran out).
@@ -452,7 +478,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         if progress is not None:
             progress(rec)
         if inside and gnorm <= GRAD_RTOL * abs(st["J"]):
-            converged = status == "Solve_Succeeded"
+            converged = True  # interior, exact gradient small; IPOPT's status is in message
             break
         if not inside:
             radius *= 2.0  # the box was active: the answer lies further, allow a longer step
