@@ -1,0 +1,143 @@
+"""Compare the design solvers on the rotor and look for multiple local minima.
+
+    python scripts/compare_solvers.py --out DIR [--rates 18,20,...] [--starts 20]
+
+Writes ``DIR/comparison.md`` and ``DIR/comparison.json``: every solver from its default start
+at every rate, for the one- and two-step formulas (the same rows as ``optdisc compare``), and a
+multi-start study: ``--starts`` seeded random stable starts per case (beta uniform in
+``[0, 2.5]^n``, unstable draws rejected), each designed by ``ipopt-reduced`` and by the
+paper's algorithm; distinct answers (relative difference in J above 1e-6) are local minima.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from optdisc.cli import emit_json
+from optdisc.cli.compare import compare_problem, markdown_table, rows_as_dicts
+from optdisc.design import SOLVERS, design
+from optdisc.design.checks import LemmaWarning
+from optdisc.design.ipopt_reduced import exact_hessian
+from optdisc.errors import OptdiscError
+from optdisc.fidelity import STABILITY_MARGIN, spectral_radius
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+
+__all__ = ["main", "random_stable_starts", "multistart"]
+
+RATES = (18, 20, 22, 25, 28, 30, 32, 35, 40, 45, 50, 60)
+MULTISTART_RATES = (18, 30, 45)
+#: Two answers are the same local minimum when their J agree to this (the required agreement
+#: between solvers).
+SAME_J = 1e-6
+
+
+def random_stable_starts(problem, count, seed, low=0.0, high=2.5, max_draws=20000):
+    """``count`` seeded random stable beta (uniform in ``[low, high]^n``, rejection)."""
+    rng = np.random.default_rng(seed)
+    out, draws = [], 0
+    while len(out) < count and draws < max_draws:
+        b = rng.uniform(low, high, problem.n)
+        draws += 1
+        if spectral_radius(problem.phibar(b)) < 1.0 - STABILITY_MARGIN:
+            out.append(b)
+    return out, draws
+
+
+def multistart(problem, count, seed, solvers=("ipopt-reduced", "paper")):
+    """Design from ``count`` random stable starts; distinct minima by J (``SAME_J``)."""
+    starts, draws = random_stable_starts(problem, count, seed)
+    results = []
+    for b0 in starts:
+        for s in solvers:
+            try:
+                r = design(problem, s, beta0=b0)
+            except OptdiscError as exc:
+                results.append({"solver": s, "beta0": b0, "error": str(exc)})
+                continue
+            results.append({"solver": s, "beta0": b0, "J": r.J, "beta": r.beta,
+                            "converged": r.converged, "iterations": r.iterations})
+    Js = sorted(x["J"] for x in results if "J" in x and x["converged"])
+    minima = []
+    for J in Js:
+        if not minima or (J - minima[-1]["J"]) / minima[-1]["J"] > SAME_J:
+            minima.append({"J": J, "count": 0})
+        minima[-1]["count"] += 1
+    for m in minima:
+        m["beta"] = next(x["beta"] for x in results
+                         if "J" in x and abs(x["J"] - m["J"]) / m["J"] <= SAME_J)
+        # a local minimum, not a saddle: exact Hessian positive definite, gradient ~ 0
+        H, sens = exact_hessian(problem, m["beta"])
+        m["min_hessian_eig"] = float(np.linalg.eigvalsh(H).min())
+        m["gradient_norm"] = float(np.max(np.abs(sens.gradient)))
+    return {"fs": problem.fs, "steps": problem.steps, "starts": len(starts), "draws": draws,
+            "runs": len(results), "failures": sum("error" in x for x in results),
+            "unconverged": sum(("J" in x) and not x["converged"] for x in results),
+            "minima": minima, "spread_rel_J": (Js[-1] - Js[0]) / Js[0] if Js else None}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, type=Path, help="output directory")
+    ap.add_argument("--rates", default=",".join(map(str, RATES)))
+    ap.add_argument("--multistart-rates", default=",".join(map(str, MULTISTART_RATES)))
+    ap.add_argument("--starts", type=int, default=20, help="random starts per case")
+    ap.add_argument("--seed", type=int, default=4)
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore", LemmaWarning)
+    args.out.mkdir(parents=True, exist_ok=True)
+    plant = load_plant("rotor", {})
+    rates = [float(x) for x in args.rates.split(",") if x.strip()]
+    ms_rates = [float(x) for x in args.multistart_rates.split(",") if x.strip()]
+
+    rows, md = [], ["# Design solvers compared on the rotor", ""]
+    t0 = time.perf_counter()
+    for steps in (1, 2):
+        srows = []
+        for fs in rates:
+            print(f"compare: {steps}-step, {fs:g} Hz", file=sys.stderr, flush=True)
+            srows.extend(compare_problem(make_problem(plant, fs, steps), tuple(SOLVERS)))
+        rows.extend(srows)
+        worst = max((r.rel_dJ for r in srows if np.isfinite(r.rel_dJ)), default=float("nan"))
+        md += [f"## {steps}-step formula, default starts", "",
+               markdown_table(srows, plant.state_names), "",
+               f"Largest relative difference in J from the best: {worst:.2e}.", ""]
+
+    ms = []
+    md += ["## Multi-start: local minima", "",
+           f"{args.starts} seeded random stable starts per case (beta uniform in [0, 2.5]^4), "
+           f"each designed by ipopt-reduced and by the paper's algorithm (seed {args.seed}).",
+           "", "| fs (Hz) | steps | starts (draws) | runs | failed | not converged | "
+           "distinct minima (J: count) | relative spread of J |",
+           "|---|---|---|---|---|---|---|---|"]
+    for steps in (1, 2):
+        for fs in ms_rates:
+            print(f"multistart: {steps}-step, {fs:g} Hz", file=sys.stderr, flush=True)
+            m = multistart(make_problem(plant, fs, steps), args.starts,
+                           args.seed + int(10 * fs) + steps)
+            ms.append(m)
+            mins = "; ".join(f"{x['J']:.10g}: {x['count']} (beta "
+                             + ", ".join(f"{b:.4f}" for b in x["beta"])
+                             + f"; min eig of Hessian {x['min_hessian_eig']:.2e}, |grad| "
+                             f"{x['gradient_norm']:.1e})" for x in m["minima"])
+            spread = "-" if m["spread_rel_J"] is None else f"{m['spread_rel_J']:.1e}"
+            md.append(f"| {fs:g} | {steps} | {m['starts']} ({m['draws']}) | {m['runs']} | "
+                      f"{m['failures']} | {m['unconverged']} | {mins} | {spread} |")
+    md += ["", f"Total run time {time.perf_counter() - t0:.0f} s."]
+    (args.out / "comparison.md").write_text("\n".join(md) + "\n")
+    with open(args.out / "comparison.json", "w") as f:
+        emit_json({"model": "rotor", "state_names": list(plant.state_names),
+                   "rows": rows_as_dicts(rows), "multistart": ms}, stream=f)
+    print(f"wrote {args.out / 'comparison.md'} and {args.out / 'comparison.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
