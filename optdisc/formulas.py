@@ -23,10 +23,14 @@ def check_steps(steps) -> int:
 
 def check_beta(beta, n: int, names=None) -> np.ndarray:
     """Return ``beta`` as a float vector of length ``n`` (a scalar is broadcast)."""
-    arr = np.asarray(beta, dtype=float)
+    try:
+        arr = np.asarray(beta, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"beta must be numbers, got {beta!r}") from None
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
-    arr = arr.reshape(-1)
+    if arr.ndim != 1:
+        raise DimensionError(f"beta must be a vector, got an array of shape {arr.shape}")
     if arr.size != n:
         label = f" ({', '.join(names)})" if names is not None else ""
         raise DimensionError(f"beta has {arr.size} entries, expected one per state: {n}{label}")
