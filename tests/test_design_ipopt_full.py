@@ -52,9 +52,10 @@ def test_rotor_answer_stable_stationary_and_locally_optimal(rotor, steps, fs):
     g = cost_and_gradient(problem, r.beta).gradient
     assert np.max(np.abs(g)) <= 10 * GRAD_RTOL * r.J
     # Locally optimal: J grows along +-h on every axis and along random directions. With a
-    # gradient below 1e-8 J, h = 1e-3 and a curvature of order J (measured: the Hessian's
-    # smallest eigenvalue is > 1e-2 J here), the increase 0.5 h^2 lambda dominates the
-    # first-order term by three orders of magnitude.
+    # gradient below 1e-7 J, h = 1e-3 (inf-norm of the step) and a Hessian whose smallest
+    # eigenvalue is 0.14-0.46 J in these four cases (measured by central differences of the
+    # adjoint gradient), the increase 0.5 h^2 lambda >= 7e-8 J dominates the first-order term
+    # (<= 4e-10 J for 4 states) and the rounding of J (~1e-15 J).
     rng = np.random.default_rng(int(fs) * 10 + steps)
     dirs = np.vstack([np.eye(problem.n), -np.eye(problem.n),
                       rng.standard_normal((8, problem.n))])

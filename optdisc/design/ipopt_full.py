@@ -395,6 +395,11 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     Returns
     -------
     DesignResult
+        ``iterations`` sums IPOPT's iterations over the box solves, ``evaluations`` its
+        objective evaluations, ``lyapunov_solves`` those of the start search and of the exact
+        start of every box solve (3 each: P, L, S_1; none inside IPOPT). ``history`` has one
+        record per accepted box solve: J and the exact gradient norm at its answer, and
+        ``epsilon`` = the half-width of the box it was solved in.
 
     Raises
     ------
