@@ -201,3 +201,21 @@ def test_full_certificate_agrees_on_a_small_plant():
     assert "certificate block" in a.message and "certificate full" in b.message
     assert a.stable and b.stable and a.converged and b.converged
     assert abs(a.J - b.J) <= 1e-9 * a.J
+
+
+def test_solver_cache_reuses_and_releases():
+    """A second design of the same problem reuses the built solver (same answer), and the
+    cache does not keep a problem alive once the caller drops it."""
+    import gc
+
+    rng = np.random.default_rng(99)
+    problem = make_problem(_random_stable_plant(rng, 2, 1), 20.0, 2)
+    a = solve(problem)
+    assert problem in ipopt_full._CACHE
+    b = solve(problem)
+    assert len(ipopt_full._CACHE[problem]) == 1
+    np.testing.assert_array_equal(a.beta, b.beta)  # deterministic: same solver, same start
+    n_before = len(ipopt_full._CACHE)
+    del problem
+    gc.collect()
+    assert len(ipopt_full._CACHE) == n_before - 1

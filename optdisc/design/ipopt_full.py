@@ -220,10 +220,12 @@ class FullSpaceNLP:
         The states the certificate covers.
     """
 
-    def __init__(self, problem: DesignProblem, certificate="block"):
+    def __init__(self, problem: DesignProblem, certificate="block", *, weak: bool = False):
         cert = _check_certificate(certificate)
         n, Nn = problem.n, problem.size
-        self.problem = problem
+        # the solver cache keys on the problem weakly; a strong reference here would keep
+        # every cached problem (and its solver) alive for ever
+        self._problem = weakref.ref(problem) if weak else (lambda: problem)
         beta = ca.SX.sym("beta", n)
         self.n_beta, self.n_p = n, Nn * (Nn + 1) // 2
         p = ca.SX.sym("p", self.n_p)
@@ -257,6 +259,10 @@ class FullSpaceNLP:
         self.nlp = {"x": ca.vertcat(*xs), "p": ca.vertcat(c, scale, d), "f": f,
                     "g": ca.vertcat(*gs)}
         self._rdiag = np.cumsum([0] + [ns - j for j in range(ns - 1)]) if ns else np.zeros(0, int)
+
+    @property
+    def problem(self) -> DesignProblem:
+        return self._problem()
 
     @property
     def n_x(self) -> int:
@@ -366,7 +372,7 @@ def _solver_for(problem: DesignProblem, certificate: str, ipopt: dict):
     key = (certificate, repr(sorted(ipopt.items())))
     per_problem = _CACHE.setdefault(problem, {})
     if key not in per_problem:
-        nlp = FullSpaceNLP(problem, certificate)
+        nlp = FullSpaceNLP(problem, certificate, weak=True)
         solver = ca.nlpsol("optdisc_ipopt_full", "ipopt", nlp.nlp,
                            {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
         per_problem[key] = (nlp, solver)
