@@ -169,6 +169,8 @@ def test_bad_input(rotor):
         solve(problem, certificate="sometimes")
     with pytest.raises(ParameterValueError, match="trust_radius"):
         solve(problem, trust_radius=-1.0)
+    with pytest.raises(ParameterValueError, match="No such IPOPT option: bogus_option"):
+        solve(problem, beta0=PAPER_BETA[30.0], ipopt={"bogus_option": 1})
 
 
 @pytest.mark.parametrize("steps", [1, 2])

@@ -373,8 +373,13 @@ def _solver_for(problem: DesignProblem, certificate: str, ipopt: dict):
     per_problem = _CACHE.setdefault(problem, {})
     if key not in per_problem:
         nlp = FullSpaceNLP(problem, certificate, weak=True)
-        solver = ca.nlpsol("optdisc_ipopt_full", "ipopt", nlp.nlp,
-                           {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        try:
+            solver = ca.nlpsol("optdisc_ipopt_full", "ipopt", nlp.nlp,
+                               {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        except RuntimeError as exc:  # an unknown IPOPT option or a value of the wrong type
+            reason = str(exc).strip().splitlines()[-1]
+            raise ParameterValueError(
+                f"IPOPT rejected the options {ipopt}: {reason}") from None
         per_problem[key] = (nlp, solver)
     return per_problem[key]
 
