@@ -81,9 +81,13 @@ Lyapunov-based solvers to about 1e-12 relative on the rotor (J is stationary: an
 beta changes J by O(d^2)). ``constr_viol_tol = 1e-8`` on the scaled Eq. (46) rows: the
 residual floor of the Lyapunov solves in these units is ~1e-10.
 
-Cost. Building the SX expressions, their Hessian and the IPOPT instance takes ~0.15 s for the
-rotor and grows steeply with n (the constraint Jacobian in P is dense: N^2/2 rows with O(N^2)
-entries); solvers are cached per problem, so repeated designs of the same problem pay it once.
+Cost. Building the SX expressions, their Hessian and the IPOPT instance takes ~0.1 s for the
+rotor (a design then takes 20-40 ms); solvers are cached per problem, so repeated designs of
+the same problem pay it once. The constraint Jacobian in P is dense (N(N+1)/2 rows with O(N^2)
+entries each, the Kronecker structure of the Lyapunov operator), so one IPOPT iteration costs
+O(N^6) against O(N^3) for a Lyapunov solve: measured on random two-step plants at 50 Hz, n = 8
+(N = 29) takes ~2.5 s and n = 16 (N = 53) minutes. The reduced-space solver is the one for
+large plants.
 """
 
 from __future__ import annotations
@@ -111,7 +115,9 @@ __all__ = [
     "SUCCESS_STATUSES",
 ]
 
-#: IPOPT options used unless the caller overrides them (see the module docstring).
+#: IPOPT options used unless the caller overrides them (``ipopt={...}``; see the module
+#: docstring, "Tolerances"). ``max_iter`` is per box solve: a solve that needs more is
+#: retried on a smaller box unless the caller set the limit.
 DEFAULT_IPOPT_OPTIONS = {
     "print_level": 0,
     "sb": "yes",
@@ -135,7 +141,8 @@ _OWN = ("certificate", "certificate_scale", "scale_p", "trust_radius", "max_oute
         "ipopt", "auto_start", "progress")
 
 #: Initial half-width of the box ``|beta - beta_k|_inf <= radius`` of each IPOPT solve (see
-#: the module docstring, "Globalization"); halved... on failure, doubled when active.
+#: the module docstring, "Globalization"); quartered after a failed solve, doubled when the
+#: answer lies on its edge.
 TRUST_RADIUS = 0.25
 #: Below this half-width a failed IPOPT solve is reported instead of retried.
 MIN_TRUST_RADIUS = 1e-3
@@ -146,8 +153,9 @@ BOX_ACTIVE_RTOL = 1e-6
 #: solves, not IPOPT's own measure) satisfies |dJ/dbeta|_inf <= GRAD_RTOL * J; otherwise IPOPT
 #: is restarted there. IPOPT's dual infeasibility on the full space is a residual of the
 #: stationarity in P as well as in beta, and the reduced gradient amplifies the former by up
-#: to 1/(1 - rho^2) (rho ~ 0.9997 from the slow input model): measured 2e-5 with J = 1.3e-3 on
-#: a 16-state plant after one solve.
+#: to 1/(1 - rho^2) (rho ~ 0.9997 from the slow input model). Measured on a random 16-state
+#: plant: IPOPT reported Solve_Succeeded at |grad| = 2e-5 with J = 1.32e-3; with this rule
+#: the answer has J = 1.18e-3 and |grad| = 1e-11.
 GRAD_RTOL = 1e-8
 
 #: P is scaled as ``P = D P_s D`` with ``D_i = sqrt(max(P0_ii, floor * max_j P0_jj))`` so that
