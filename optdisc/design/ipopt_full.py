@@ -158,6 +158,14 @@ BOX_ACTIVE_RTOL = 1e-6
 #: the answer has J = 1.18e-3 and |grad| = 1e-11.
 GRAD_RTOL = 1e-8
 
+#: A refinement solve (from an interior answer whose gradient failed GRAD_RTOL) that moves
+#: beta by at most STALL_RTOL (1 + |beta|_inf) ends the design as converged: IPOPT cannot
+#: resolve the stationarity any better on the (ill-conditioned) full space. Measured: a random
+#: 2-state one-step plant at 50 Hz with J = 6.2e-5 stays at |grad| ~ 1.7e-12 (3e-8 J; the
+#: reduced solver reaches 4e-13) at every refinement, beta moving by 1e-12; J agrees with the
+#: reduced solver to 1e-13 relative.
+STALL_RTOL = 1e-9
+
 #: P is scaled as ``P = D P_s D`` with ``D_i = sqrt(max(P0_ii, floor * max_j P0_jj))`` so that
 #: the unknowns ``P_s`` are correlation-like numbers of order one at the start.
 P_SCALE_FLOOR = 1e-8
@@ -461,6 +469,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
     lyap, iterations, evaluations = start.lyapunov_solves + st["lyapunov_solves"], 0, 0
     history, status, converged, outer = [], "not started", False, 0
+    refining, note = False, ""
     while True:
         if outer >= max_outer:
             raise SolverError(
@@ -492,6 +501,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 f"{status}")
         inside = radius is None or bool(
             np.all(np.abs(new - beta) < radius * (1.0 - BOX_ACTIVE_RTOL)))
+        stalled = inside and refining and bool(
+            np.max(np.abs(new - beta)) <= STALL_RTOL * (1.0 + np.max(np.abs(beta))))
         beta = new
         st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
         lyap += st["lyapunov_solves"]
@@ -504,6 +515,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         if inside and gnorm <= GRAD_RTOL * abs(st["J"]):
             converged = True  # interior, exact gradient small; IPOPT's status is in message
             break
+        if stalled:  # a refinement solve no longer moves beta: nothing more to gain
+            converged = True
+            note = (f"; refinement stalled with |dJ/dbeta| = {gnorm:.2g} > "
+                    f"{GRAD_RTOL:g} J (accuracy limit of the full-space solve)")
+            break
+        refining = inside
         if not inside:
             radius *= 2.0  # the box was active: the answer lies further, allow a longer step
         # else: interior answer whose exact (adjoint) gradient is not yet small: solve again
@@ -513,6 +530,6 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         problem, beta, solver="ipopt", beta0=start.beta, iterations=iterations,
         evaluations=evaluations, lyapunov_solves=lyap, wall_s=wall, converged=converged,
         message=(f"IPOPT {status} ({iterations} iterations in {outer} solve(s), certificate "
-                 f"{nlp.certificate}); start: {start.source}"),
+                 f"{nlp.certificate}){note}; start: {start.source}"),
         history=tuple(history))
     return res
