@@ -173,15 +173,17 @@ def test_bad_input(rotor):
         solve(problem, beta0=PAPER_BETA[30.0], ipopt={"bogus_option": 1})
 
 
-@pytest.mark.parametrize("steps", [1, 2])
-def test_random_three_state_plant_matches_nelder_mead(steps):
-    """A seeded random stable 3-state plant: scipy's Nelder-Mead on fidelity.cost (no
-    derivatives, no NLP) from the same start reaches the same J to 1e-8 relative. (Measured:
-    Nelder-Mead stalls at its budget of 3000 evaluations with J within 1e-11 relative of
-    IPOPT's and beta within 4e-6: J is flat to second order at the minimum, so beta is
-    compared only to 1e-4.)"""
-    rng = np.random.default_rng(314 + steps)
-    problem = make_problem(_random_stable_plant(rng, 3, 1), 20.0, steps)
+@pytest.mark.parametrize("seed,n,steps,fs", [(315, 3, 1, 20.0), (316, 3, 2, 20.0),
+                                             (21, 2, 1, 50.0)])
+def test_random_plant_matches_nelder_mead(seed, n, steps, fs):
+    """Seeded random stable plants: scipy's Nelder-Mead on fidelity.cost (no derivatives, no
+    NLP) from the same start reaches the same J to 1e-8 relative. (Measured on the 3-state
+    cases: Nelder-Mead stops at its budget of 3000 evaluations with J within 1e-11 relative
+    of IPOPT's and beta within 4e-6: J is flat to second order at the minimum, so beta is
+    compared only to 1e-4.) The 2-state 50 Hz case has J = 6e-5 and ends by the stalled
+    refinement rule (STALL_RTOL)."""
+    rng = np.random.default_rng(seed)
+    problem = make_problem(_random_stable_plant(rng, n, 1), fs, steps)
     r = solve(problem)
     assert r.stable and r.converged
     J0 = cost(problem, r.beta0)
@@ -189,7 +191,10 @@ def test_random_three_state_plant_matches_nelder_mead(steps):
                        options={"xatol": 1e-9, "fatol": 1e-13, "maxfev": 3000})
     J_nm = nm.fun * J0
     assert abs(J_nm - r.J) <= 1e-8 * r.J, (J_nm, r.J)
-    assert r.J <= J_nm * (1 + 1e-10)  # IPOPT's answer is not worse
+    # IPOPT's answer is not worse, up to the rounding of J itself: for the 2-state 50 Hz case
+    # J evaluated at betas 1e-12 apart scatters by up to 5e-10 relative (measured; P large,
+    # J = tr(P M) small), and Nelder-Mead picks the low end of that scatter.
+    assert r.J <= J_nm * (1 + 1e-9)
     np.testing.assert_allclose(nm.x, r.beta, atol=1e-4)
 
 
