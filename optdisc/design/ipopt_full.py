@@ -71,7 +71,7 @@ Each solve is therefore confined to a box ``|beta - beta_k|_inf <= radius`` (ini
 edge of the box becomes the next start with a box twice as large; an interior answer is
 accepted when the exact adjoint gradient there (fresh Lyapunov solves) is below
 ``GRAD_RTOL * J``, else it is refined by one more solve from the exact start at it. Every
-rotor case of issue 4 (12 rates, both formulas) then converges in 1-8 solves.
+rotor case of issue 4 (12 rates, both formulas) then converges in 2-8 solves.
 ``trust_radius=None`` makes one solve without a box. The box, not the certificate, is what
 makes IPOPT converge from far away (without the certificate but with the box the rotor cases
 also converge); the certificate is what makes an unstable answer impossible.
@@ -286,7 +286,8 @@ class FullSpaceNLP:
 
     def start(self, beta, *, certificate_scale=None, scale_p=True) -> dict:
         """Feasible start at a stable ``beta``: ``x0``, exact multipliers ``lam_g0``, the
-        parameters ``p``, ``J``, ``c`` and the number of Lyapunov solves (3, or 2 without
+        parameters ``p``, ``J``, ``c``, the adjoint ``gradient`` dJ/dbeta and the number of
+        Lyapunov solves (3, or 2 without
         certificate).
 
         ``P = P(beta)``, ``L`` the adjoint (``Phi_bar^T L Phi_bar - L + M = 0``), and
