@@ -287,8 +287,7 @@ class FullSpaceNLP:
     def start(self, beta, *, certificate_scale=None, scale_p=True) -> dict:
         """Feasible start at a stable ``beta``: ``x0``, exact multipliers ``lam_g0``, the
         parameters ``p``, ``J``, ``c``, the adjoint ``gradient`` dJ/dbeta and the number of
-        Lyapunov solves (3, or 2 without
-        certificate).
+        Lyapunov solves (3, or 2 without certificate).
 
         ``P = P(beta)``, ``L`` the adjoint (``Phi_bar^T L Phi_bar - L + M = 0``), and
         ``R = chol(c S_1)``. With ``sum_(i<=j) lam_ij G_ij = tr(Lam G)`` for
