@@ -1,18 +1,27 @@
 """Reduced-space IPOPT design: beta the only decision variables, J and its adjoint gradient
 from Lyapunov solves inside a CasADi callback.
 
-Hessian: ``hessian_approximation = "limited-memory"`` (L-BFGS). The exact Hessian of J costs
-2 n extra Lyapunov solves per evaluation (dP/dbeta_j and dL/dbeta_j), which defeats the point
-of the reduced space for large plants, and the Eq. (65) matrix is not the Hessian of J (it
-freezes P and L), so it would be a poor exact-Hessian stand-in; L-BFGS with the exact gradient
-needs no extra solves.
+Hessian (option ``hessian``): ``"exact"`` computes d2J/dbeta2 from 2 n + 2 extra Lyapunov
+solves per evaluation (:func:`exact_hessian`); ``"limited-memory"`` is IPOPT's L-BFGS on the
+exact gradient. The default ``"auto"`` takes the exact Hessian for n <= ``EXACT_HESSIAN_MAX_N``
+states and L-BFGS above. Why: for the rotor (n = 4) the exact Newton iteration converges in
+5-17 iterations everywhere, while L-BFGS reaches the same J (to 1e-12) but then cannot meet
+``tol`` at some rates (3000 iterations at 18, 20 and 45 Hz two-step: J's rounding noise, about
+1e-13 relative, stalls its line search; at 18 Hz the gradient stays at 5e-7 along a flat
+direction while J is already right to 2e-14), so with L-BFGS an "acceptable" exit is allowed:
+gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. For large n the exact
+Hessian costs n times a gradient, and L-BFGS wins (measured: n = 8 two-step, 1.4 s exact
+against 0.35 s L-BFGS). The Eq. (65) matrix is not the Hessian of J (it freezes P and L) and
+is not used here.
 
-Unstable beta: where ``Phi_bar(beta)`` is unstable the callback raises, CasADi reports a
-failed evaluation to IPOPT, and IPOPT's line search cuts the step back ("evaluation error",
-verified in the tests: a start near the stability boundary with a long first step still ends
-stable). The answer is checked for stability and IPOPT's return status must be
-``Solve_Succeeded`` (``stats()["success"]``); otherwise :class:`~optdisc.errors.SolverError`
-names the status.
+Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
+gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
+back (verified in the tests: from the default start at 25 Hz two-step two trial points are
+unstable and the answer is stable and optimal). The answer is checked for stability, and
+IPOPT's return status must be a success (``stats()["success"]``); otherwise
+:class:`~optdisc.errors.SolverError` names the status. The iteration limit
+(``Maximum_Iterations_Exceeded``) is not an error: the last iterate is returned with
+``converged=False``.
 """
 
 from __future__ import annotations
@@ -29,22 +38,35 @@ from .checks import finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
-__all__ = ["solve", "exact_hessian", "IPOPT_DEFAULTS"]
+__all__ = ["solve", "exact_hessian", "IPOPT_DEFAULTS", "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N"]
 
-#: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-12 on
-#: the scaled NLP error (for an unconstrained problem: the scaled gradient norm) and
-#: ``acceptable_iter = 0`` (no early "acceptable" exit): tighter than the required 1e-6
-#: relative agreement in J. ``nlp_scaling_method = none``: J is O(1e-2..1) here and
-#: gradient-based scaling would change what ``tol`` means between problems.
+#: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
+EXACT_HESSIAN_MAX_N = 6
+
+#: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-10 on
+#: the NLP error (unconstrained, unscaled: the gradient's infinity norm; the adjoint gradient
+#: is accurate to ~1e-13, J's rounding noise would defeat 1e-12) and ``acceptable_iter = 0``
+#: (no early "acceptable" exit with the exact Hessian). Near the optimum J - J* ~ |g|^2 /
+#: lambda_min(H), far below the required 1e-6 relative agreement in J.
+#: ``nlp_scaling_method = none``: J is O(1e-2..1) here and gradient-based scaling would
+#: change what ``tol`` means between problems.
 IPOPT_DEFAULTS = {
     "print_level": 0,
     "sb": "yes",
     "tol": 1e-10,
     "acceptable_iter": 0,
     "max_iter": 3000,
+    "hessian_approximation": "exact",
+    "nlp_scaling_method": "none",
+}
+
+#: Added to :data:`IPOPT_DEFAULTS` with ``hessian="limited-memory"`` (see the module docstring).
+LBFGS_DEFAULTS = {
     "hessian_approximation": "limited-memory",
     "limited_memory_max_history": 20,
-    "nlp_scaling_method": "none",
+    "acceptable_tol": 1e-6,
+    "acceptable_obj_change_tol": 1e-12,
+    "acceptable_iter": 10,
 }
 
 _OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian")
@@ -244,11 +266,14 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     user = dict(options.get("ipopt") or {})
     if "max_iter" in options and options["max_iter"] is not None:
         user["max_iter"] = int(options["max_iter"])
-    hessian = options.get("hessian") or "exact"
-    if hessian not in ("exact", "limited-memory"):
+    hessian = options.get("hessian") or "auto"
+    if hessian not in ("auto", "exact", "limited-memory"):
         raise ParameterValueError(
-            f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
-    ipopt_opts = {**IPOPT_DEFAULTS, "hessian_approximation": hessian, **user}
+            f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
+    if hessian == "auto":
+        hessian = "exact" if problem.n <= EXACT_HESSIAN_MAX_N else "limited-memory"
+    extra = LBFGS_DEFAULTS if hessian == "limited-memory" else {}
+    ipopt_opts = {**IPOPT_DEFAULTS, **extra, **user}
     progress = options.get("progress")
 
     t0 = time.perf_counter()
