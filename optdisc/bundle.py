@@ -256,6 +256,9 @@ def _plots(out: Path, study, records, responses) -> list:
     families = list(study.design.formulas)
     steps_of = {"one-step": 1, "two-step": 2}
     panels = families or ["classical"]
+    # one colour per solver and per classical formula, the same in every panel and plot
+    names = list(study.design.solvers) + list(study.design.compare)
+    colors = {k: f"C{i % 10}" for i, k in enumerate(names)}
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
     for ax, fam in zip(axes[0], panels):
         series = {}
@@ -269,12 +272,12 @@ def _plots(out: Path, study, records, responses) -> list:
                 continue
             series.setdefault((r.kind, _label(r)), []).append(
                 (r.settings["fs"], r.result.get("J")))
-        for (kind, label), pts in series.items():
+        for (kind, label), pts in sorted(series.items(), key=lambda kv: kv[0][0] != "design"):
             pts.sort()
             fs = [p[0] for p in pts if p[1] is not None]
             J = [p[1] for p in pts if p[1] is not None]
             style = dict(marker="o", ls="-") if kind == "design" else dict(marker="s", ls="--")
-            lines = ax.semilogy(fs, J, label=label, **style)
+            lines = ax.semilogy(fs, J, label=label, color=colors[label.split()[-1]], **style)
             bad = [p[0] for p in pts if p[1] is None]
             if bad:  # drawn along the top edge of the axes: J is infinite there
                 ax.plot(bad, [0.96] * len(bad), ls="none", marker="x", ms=9,
@@ -306,7 +309,7 @@ def _plots(out: Path, study, records, responses) -> list:
                                  and r.settings["solver"] == solver)
                     if pts:
                         ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o",
-                                label=solver, alpha=0.8)
+                                label=solver, alpha=0.8, color=colors[solver])
                 ax.set_title(f"{fam}: beta[{name}]", fontsize=9)
                 ax.grid(True, alpha=0.3)
                 if i == len(families) - 1:

@@ -407,10 +407,15 @@ def run_study(
             done[(t["fs"], t["of"])] = res
         for t in rtasks:  # in task order (legends, summary)
             responses.setdefault(t["fs"], {})[t["of"]] = done[(t["fs"], t["of"])]
+    except BaseException:  # Ctrl-C: do not wait for the queued tasks
+        if own:
+            ex.shutdown(wait=False, cancel_futures=True)
+            own = False
+        raise
     finally:
         bar.close()
         if own:
-            ex.shutdown(wait=True, cancel_futures=True)
+            ex.shutdown(wait=True)
     files = bundle.write_bundle(study, out, ordered, responses=responses, plots=plots,
                                 wall_s=time.perf_counter() - t0)
     return StudyResult(study, out, ordered, responses, time.perf_counter() - t0, tuple(files))

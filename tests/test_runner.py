@@ -214,6 +214,9 @@ def test_progress_lines_and_callable(tmp_path):
     seen = []
     _run(ROTOR, tmp_path / "b", progress=lambda done, total, rec: seen.append((done, total)))
     assert seen == [(1, 2), (2, 2)]
+    bar = io.StringIO()  # tqdm writes its bar to the stream
+    _run(ROTOR, tmp_path / "b", progress="bar", stream=bar)
+    assert "2/2" in bar.getvalue()
     with pytest.raises(ConfigError, match="progress must be"):
         _run(ROTOR, tmp_path / "b", progress="fancy")
 
