@@ -72,20 +72,18 @@ def rotor_table(repeats):
           f"{'met' if best[1] <= 0.05 else 'NOT met'})\n")
 
 
-def size_table(sizes, full_limit_s, fs):
+def size_table(sizes, full_limit_s, paper_limit_s, fs):
     print(f"## Random stable single-input plants, two-step, fs = {fs:g} Hz: wall time (s)")
     print("| n | augmented size | one Lyapunov solve (ms) | " + " | ".join(SOLVERS)
           + " | ipopt-reduced (L-BFGS) | max rel dJ |")
     print("|---|---|---|" + "---|" * (len(SOLVERS) + 2))
-    skip_full = False
+    skip = set()
+    limits = {"ipopt": full_limit_s, "paper": paper_limit_s}
     for n in sizes:
         problem = make_problem(random_stable_plant(n, 1, seed=n), fs, 2)
         cells, Js = [], []
         for s in SOLVERS + ("lbfgs",):
-            if s == "ipopt" and skip_full:
-                cells.append("skipped")
-                continue
-            if s == "paper" and n > 32:
+            if s in skip:
                 cells.append("skipped")
                 continue
             t0 = time.perf_counter()
@@ -100,14 +98,15 @@ def size_table(sizes, full_limit_s, fs):
             t = time.perf_counter() - t0
             Js.append(r.J)
             cells.append(f"{t:.3f} ({r.iterations} it{'' if r.converged else ', NOT conv.'})")
-            if s == "ipopt" and t > full_limit_s:
-                skip_full = True
+            if t > limits.get(s, float("inf")):
+                skip.add(s)
         t1 = lyap_time(problem, r.beta, repeats=10)
         spread = (max(Js) - min(Js)) / min(Js) if Js else float("nan")
         print(f"| {n} | {problem.size} | {t1 * 1e3:.2f} | " + " | ".join(cells)
               + f" | {spread:.1e} |", flush=True)
-    print(f"(full-space IPOPT skipped after the first size over {full_limit_s:g} s; the paper's "
-          f"algorithm skipped above n = 32)\n")
+    print(f"(a solver is skipped for the larger sizes once one design takes longer than its "
+          f"limit: full-space IPOPT {full_limit_s:g} s, the paper's algorithm "
+          f"{paper_limit_s:g} s)\n")
 
 
 def main(argv=None) -> int:
@@ -116,12 +115,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="sizes 2, 4, 8, 16 only")
     ap.add_argument("--full-limit", type=float, default=5.0,
                     help="stop the full-space solver after a size taking longer (s)")
+    ap.add_argument("--paper-limit", type=float, default=20.0,
+                    help="stop the paper's algorithm after a size taking longer (s)")
     ap.add_argument("--fs", type=float, default=50.0, help="frame rate of the random plants")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", LemmaWarning)
     rotor_table(args.repeats)
     sizes = (2, 4, 8, 16) if args.quick else (2, 4, 8, 16, 20, 32, 50)
-    size_table(sizes, args.full_limit, args.fs)
+    size_table(sizes, args.full_limit, args.paper_limit, args.fs)
     return 0
 
 
