@@ -170,6 +170,8 @@ def test_cli_codegen_from_study_design(tmp_path, capsys):
     assert main(["codegen", "rotor", "--design", ref, "--fs", "30", "--out",
                  str(tmp_path / "d")]) == 2
     assert "--fs 30 contradicts the design" in capsys.readouterr().err
+    assert main(["codegen", "pendulum", "--design", ref, "--out", str(tmp_path / "d")]) == 2
+    assert "was made for model 'rotor', not 'pendulum'" in capsys.readouterr().err
     assert main(["codegen", "rotor", "--design", ref + "x", "--out", str(tmp_path / "d")]) == 2
     assert "no task 'fs35-two-step-ipopt-reducedx'; ok tasks: fs35-two-step-ipopt-reduced" in \
         capsys.readouterr().err

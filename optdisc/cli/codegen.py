@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..bundle import find_design
 from ..codegen import generate_c
 from ..errors import ConfigError
@@ -53,6 +55,10 @@ def run(args) -> int:
         entry, data = find_design(args.design)
         s = entry["settings"]
         study_model = data["study"]["settings"]["model"]
+        ref = s.get("model", study_model.get("ref"))
+        if args.model != ref and Path(args.model).resolve() != Path(ref).resolve():
+            raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
+                              f"{args.model!r}")
         _check_same("--fs", args.fs, s["fs"], args.design)
         _check_same("--steps", args.steps, s["steps"], args.design)
         # the design's own parameter overrides, then any --set on top
