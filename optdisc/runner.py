@@ -68,6 +68,8 @@ class TaskRecord:
         Wall time of the task in its worker.
     reused : bool
         Taken from an earlier run's ``results.json``.
+    traceback : str or None
+        The worker's (shortened) traceback of a failure, for debugging.
     """
 
     id: str
@@ -79,15 +81,19 @@ class TaskRecord:
     error: str | None = None
     wall_s: float = 0.0
     reused: bool = False
+    traceback: str | None = None
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
 
     def as_dict(self) -> dict:
-        return {"id": self.id, "key": self.key, "kind": self.kind, "settings": self.settings,
-                "status": self.status, "result": self.result, "error": self.error,
-                "wall_s": self.wall_s}
+        out = {"id": self.id, "key": self.key, "kind": self.kind, "settings": self.settings,
+               "status": self.status, "result": self.result, "error": self.error,
+               "wall_s": self.wall_s}
+        if self.traceback:
+            out["traceback"] = self.traceback
+        return out
 
 
 @dataclass(frozen=True)
@@ -391,30 +397,45 @@ def run_study(
     for rec in records.values():
         bar.update(rec)
     own = executor is None
-    ex = _make_executor(_check_jobs(jobs)) if own else executor
+    njobs = _check_jobs(jobs)
+    pool = []  # the default executor, started when there is work (not for a fully reused run)
+
+    def get_executor():
+        if not own:
+            return executor
+        if not pool:
+            pool.append(_make_executor(njobs))
+        return pool[0]
+
     try:
-        for t, res in _execute(ex, run_task, todo):
-            rec = TaskRecord(t["id"], t["key"], t["kind"], _settings(t), res["status"],
-                             res.get("result"), res.get("error"), res.get("wall_s", 0.0))
-            records[t["id"]] = rec
-            bar.update(rec)
+        if todo:
+            for t, res in _execute(get_executor(), run_task, todo):
+                rec = TaskRecord(t["id"], t["key"], t["kind"], _settings(t), res["status"],
+                                 res.get("result"), res.get("error"), res.get("wall_s", 0.0),
+                                 traceback=res.get("traceback"))
+                records[t["id"]] = rec
+                bar.update(rec)
         bar.close()
         ordered = tuple(records[i] for i in ids)
         responses = {}
         rtasks = response_tasks(study, ordered, plant) if plots else []
+        if rtasks and bar.mode == "lines":
+            print(f"simulating {len(rtasks)} step responses at "
+                  f"{', '.join(f'{f:g}' for f in study.scenario.rates)} Hz", file=stream,
+                  flush=True)
         done = {}
-        for t, res in _execute(ex, run_response_task, rtasks):
+        for t, res in _execute(get_executor(), run_response_task, rtasks) if rtasks else ():
             done[(t["fs"], t["of"])] = res
         for t in rtasks:  # in task order (legends, summary)
             responses.setdefault(t["fs"], {})[t["of"]] = done[(t["fs"], t["of"])]
     except BaseException:  # Ctrl-C: do not wait for the queued tasks
-        if own:
+        for ex in pool:
             ex.shutdown(wait=False, cancel_futures=True)
-            own = False
+        pool.clear()
         raise
     finally:
         bar.close()
-        if own:
+        for ex in pool:
             ex.shutdown(wait=True)
     files = bundle.write_bundle(study, out, ordered, responses=responses, plots=plots,
                                 wall_s=time.perf_counter() - t0)
