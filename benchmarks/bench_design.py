@@ -7,18 +7,26 @@ solves, the time of one Lyapunov solve of the same size, and time against plant 
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
-import warnings
+import os
 
-import numpy as np
+# One BLAS thread (set before numpy loads; override by exporting the variables): on this 2-core
+# machine, shared with other jobs, multithreaded BLAS made a 155x155 Lyapunov solve 4-10x
+# slower (measured 21-510 ms against 5.7 ms single-threaded).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from optdisc.design import design
-from optdisc.design.checks import LemmaWarning
-from optdisc.fidelity import solve_dlyap
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from optdisc.design import design  # noqa: E402
+from optdisc.design.checks import LemmaWarning  # noqa: E402
+from optdisc.fidelity import solve_dlyap  # noqa: E402
+from optdisc.loading import load_plant  # noqa: E402
+from optdisc.problem import make_problem  # noqa: E402
 
 __all__ = ["random_stable_plant", "main"]
 
@@ -75,7 +83,7 @@ def rotor_table(repeats):
 def size_table(sizes, full_limit_s, paper_limit_s, fs):
     print(f"## Random stable single-input plants, two-step, fs = {fs:g} Hz: wall time (s)")
     print("| n | augmented size | one Lyapunov solve (ms) | " + " | ".join(SOLVERS)
-          + " | ipopt-reduced (L-BFGS) | max rel dJ |")
+          + " | ipopt-reduced (L-BFGS) | max rel dJ (converged) |")
     print("|---|---|---|" + "---|" * (len(SOLVERS) + 2))
     skip = set()
     limits = {"ipopt": full_limit_s, "paper": paper_limit_s}
@@ -96,12 +104,13 @@ def size_table(sizes, full_limit_s, paper_limit_s, fs):
                 cells.append(f"failed ({type(exc).__name__})")
                 continue
             t = time.perf_counter() - t0
-            Js.append(r.J)
+            if r.converged:
+                Js.append(r.J)
             cells.append(f"{t:.3f} ({r.iterations} it{'' if r.converged else ', NOT conv.'})")
             if t > limits.get(s, float("inf")):
                 skip.add(s)
         t1 = lyap_time(problem, r.beta, repeats=10)
-        spread = (max(Js) - min(Js)) / min(Js) if Js else float("nan")
+        spread = (max(Js) - min(Js)) / min(Js) if Js else float("nan")  # converged only
         print(f"| {n} | {problem.size} | {t1 * 1e3:.2f} | " + " | ".join(cells)
               + f" | {spread:.1e} |", flush=True)
     print(f"(a solver is skipped for the larger sizes once one design takes longer than its "
