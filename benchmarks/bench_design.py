@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 
 from optdisc.design import design  # noqa: E402
 from optdisc.design.checks import LemmaWarning  # noqa: E402
+from optdisc.design.start import stable_start  # noqa: E402
 from optdisc.fidelity import solve_dlyap  # noqa: E402
 from optdisc.loading import load_plant  # noqa: E402
 from optdisc.problem import make_problem  # noqa: E402
@@ -80,7 +81,7 @@ def rotor_table(repeats):
           f"{'met' if best[1] <= 0.05 else 'NOT met'})\n")
 
 
-def size_table(sizes, full_limit_s, paper_limit_s, fs):
+def size_table(sizes, full_limit_s, paper_limit_s, fs, cap_s):
     print(f"## Random stable single-input plants, two-step, fs = {fs:g} Hz: wall time (s)")
     print("| n | augmented size | one Lyapunov solve (ms) | " + " | ".join(SOLVERS)
           + " | ipopt-reduced (L-BFGS) | max rel dJ (converged) |")
@@ -97,11 +98,16 @@ def size_table(sizes, full_limit_s, paper_limit_s, fs):
             t0 = time.perf_counter()
             try:
                 if s == "lbfgs":
-                    r = design(problem, "ipopt-reduced", hessian="limited-memory")
+                    r = design(problem, "ipopt-reduced", hessian="limited-memory",
+                               ipopt={"max_wall_time": cap_s})
+                elif s == "ipopt-reduced":
+                    r = design(problem, s, ipopt={"max_wall_time": cap_s})
                 else:
                     r = design(problem, s)
             except Exception as exc:  # report, keep benchmarking
-                cells.append(f"failed ({type(exc).__name__})")
+                t = time.perf_counter() - t0
+                why = "wall-time cap" if "WallTime" in str(exc) else type(exc).__name__
+                cells.append(f"stopped at {t:.0f} s ({why})")
                 continue
             t = time.perf_counter() - t0
             if r.converged:
@@ -109,12 +115,12 @@ def size_table(sizes, full_limit_s, paper_limit_s, fs):
             cells.append(f"{t:.3f} ({r.iterations} it{'' if r.converged else ', NOT conv.'})")
             if t > limits.get(s, float("inf")):
                 skip.add(s)
-        t1 = lyap_time(problem, r.beta, repeats=10)
+        t1 = lyap_time(problem, stable_start(problem).beta, repeats=10)
         spread = (max(Js) - min(Js)) / min(Js) if Js else float("nan")  # converged only
         print(f"| {n} | {problem.size} | {t1 * 1e3:.2f} | " + " | ".join(cells)
               + f" | {spread:.1e} |", flush=True)
-    print(f"(a solver is skipped for the larger sizes once one design takes longer than its "
-          f"limit: full-space IPOPT {full_limit_s:g} s, the paper's algorithm "
+    print(f"(reduced-space designs capped at {cap_s:g} s of IPOPT wall time; a solver is "
+          f"skipped for the larger sizes once one design takes longer than its limit: full-space IPOPT {full_limit_s:g} s, the paper's algorithm "
           f"{paper_limit_s:g} s)\n")
 
 
@@ -126,12 +132,14 @@ def main(argv=None) -> int:
                     help="stop the full-space solver after a size taking longer (s)")
     ap.add_argument("--paper-limit", type=float, default=20.0,
                     help="stop the paper's algorithm after a size taking longer (s)")
+    ap.add_argument("--cap", type=float, default=60.0,
+                    help="IPOPT wall-time cap (s) for the reduced-space designs of the size table")
     ap.add_argument("--fs", type=float, default=50.0, help="frame rate of the random plants")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", LemmaWarning)
     rotor_table(args.repeats)
     sizes = (2, 4, 8, 16) if args.quick else (2, 4, 8, 16, 20, 32, 50)
-    size_table(sizes, args.full_limit, args.paper_limit, args.fs)
+    size_table(sizes, args.full_limit, args.paper_limit, args.fs, args.cap)
     return 0
 
 

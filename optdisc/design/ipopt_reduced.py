@@ -5,14 +5,15 @@ Hessian (option ``hessian``): ``"exact"`` computes d2J/dbeta2 from 2 n + 2 extra
 solves per evaluation (:func:`exact_hessian`); ``"limited-memory"`` is IPOPT's L-BFGS on the
 exact gradient. The default ``"auto"`` takes the exact Hessian for n <= ``EXACT_HESSIAN_MAX_N``
 states and L-BFGS above. Why: for the rotor (n = 4) the exact Newton iteration converges in
-5-17 iterations everywhere, while L-BFGS reaches the same J (to 1e-12) but then cannot meet
+5-23 iterations everywhere, while L-BFGS reaches the same J (to 1e-12) but then cannot meet
 ``tol`` at some rates (3000 iterations at 18, 20 and 45 Hz two-step: J's rounding noise, about
 1e-13 relative, stalls its line search; at 18 Hz the gradient stays at 5e-7 along a flat
 direction while J is already right to 2e-14), so with L-BFGS an "acceptable" exit is allowed:
-gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. For large n the exact
-Hessian costs n times a gradient, and L-BFGS wins (measured: n = 8 two-step, 1.4 s exact
-against 0.35 s L-BFGS). The Eq. (65) matrix is not the Hessian of J (it freezes P and L) and
-is not used here.
+gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. The exact Hessian
+costs about n gradients, yet on the random two-step test plants it still won up to n = 20
+(seeded plants of benchmarks/bench_design.py, one BLAS thread, loaded machine: n = 8 0.12 s
+against 0.11 s, n = 16 0.66 s against 2.2 s, n = 20 1.1-1.5 s against 4.6 s). The Eq. (65) matrix is not the Hessian of J
+(it freezes P and L) and is not used here.
 
 Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
@@ -43,7 +44,7 @@ from .start import resolve_start
 __all__ = ["solve", "exact_hessian", "IPOPT_DEFAULTS", "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N"]
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
-EXACT_HESSIAN_MAX_N = 6
+EXACT_HESSIAN_MAX_N = 20
 
 #: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-10 on
 #: the NLP error (unconstrained, unscaled: the gradient's infinity norm; the adjoint gradient
