@@ -120,7 +120,8 @@ def size_table(sizes, full_limit_s, paper_limit_s, fs, cap_s):
         print(f"| {n} | {problem.size} | {t1 * 1e3:.2f} | " + " | ".join(cells)
               + f" | {spread:.1e} |", flush=True)
     print(f"(reduced-space designs capped at {cap_s:g} s of IPOPT wall time; a solver is "
-          f"skipped for the larger sizes once one design takes longer than its limit: full-space IPOPT {full_limit_s:g} s, the paper's algorithm "
+          f"skipped for the larger sizes once one design takes longer than its limit: "
+          f"full-space IPOPT {full_limit_s:g} s, the paper's algorithm "
           f"{paper_limit_s:g} s)\n")
 
 
