@@ -12,8 +12,8 @@ direction while J is already right to 2e-14), so with L-BFGS an "acceptable" exi
 gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. The exact Hessian
 costs about n gradients, yet on the random two-step test plants it still won up to n = 20
 (seeded plants of benchmarks/bench_design.py, one BLAS thread, loaded machine: n = 8 0.12 s
-against 0.11 s, n = 16 0.66 s against 2.2 s, n = 20 1.1-1.5 s against 4.6 s). The Eq. (65) matrix is not the Hessian of J (it
-freezes P and L) and is not used here.
+against 0.11 s, n = 16 0.66 s against 2.2 s, n = 20 1.1-1.5 s against 4.6 s).
+The Eq. (65) matrix is not the Hessian of J (it freezes P and L) and is not used here.
 
 Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
