@@ -188,7 +188,12 @@ def test_process_pool(tmp_path):
     res = _run(ROTOR, tmp_path / "b", jobs=2)
     serial = _run(ROTOR, tmp_path / "c", executor=SerialExecutor())
     assert res.ok
-    assert [r.result["J"] for r in res.records] == [r.result["J"] for r in serial.records]
+    # Not bitwise: worker processes may run BLAS with another thread count, which changes the
+    # order of floating-point reductions; J's own rounding noise is ~1e-13 relative
+    # (docs/design.md, Caveats), so 1e-10 separates rounding from a wrong result.
+    assert [r.id for r in res.records] == [r.id for r in serial.records]
+    for a, b in zip(res.records, serial.records):
+        assert a.result["J"] == pytest.approx(b.result["J"], rel=1e-10), a.id
 
 
 def test_dask_executor(tmp_path):
