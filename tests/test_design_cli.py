@@ -36,11 +36,14 @@ def test_design_table_and_progress(capsys):
     assert "[ipopt]" in err  # progress lines go to stderr
 
 
-def test_design_iteration_limit_exit_status(capsys):
-    argv = ("design", "rotor", "--fs", "35", "--solver", "paper", "--max-iter", "2", "--json")
+@pytest.mark.parametrize("solver", ["paper", "ipopt", "ipopt-reduced"])
+def test_design_iteration_limit_exit_status(capsys, solver):
+    # every solver: the iteration limit gives a printed, unconverged result and exit 3
+    argv = ("design", "rotor", "--fs", "35", "--solver", solver, "--max-iter", "2", "--json")
     code, out, _ = run(capsys, *argv)
     assert code == 3
-    assert json.loads(out)["converged"] is False
+    d = json.loads(out)
+    assert d["converged"] is False and d["stable"] and d["solver"] == solver
     code, out, _ = run(capsys, *argv, "--allow-unconverged")
     assert code == 0
 

@@ -105,9 +105,9 @@ def test_iteration_limit(rotor):
     problem = make_problem(rotor, 30.0, 2)
     r = design(problem, "ipopt-reduced", max_iter=1)
     assert not r.converged and "Maximum_Iterations_Exceeded" in r.message and r.stable
-    # the full-space solver treats its iteration limit as a failure and says so
-    with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
-        design(problem, "ipopt", max_iter=1)
+    # the full-space solver likewise returns its last iterate, not converged
+    r = design(problem, "ipopt", max_iter=1)
+    assert not r.converged and "Maximum_Iterations_Exceeded" in r.message and r.stable
 
 
 @pytest.mark.parametrize("solver", ["ipopt-reduced", "ipopt"])

@@ -153,10 +153,19 @@ def test_start_is_feasible_and_multipliers_are_exact(rotor):
     assert np.min(np.diag(R)) >= np.sqrt(st["c"]) * (1 - 1e-12)
 
 
-def test_ipopt_failure_raises_with_status(rotor):
+def test_iteration_limit_returns_unconverged_last_iterate(rotor):
+    # the caller's iteration limit is not a failure: IPOPT's last iterate comes back marked
+    # not converged, its J recomputed by finish() (other IPOPT failures raise SolverError
+    # naming the status: tests/test_design_ipopt.py::test_ipopt_failure_status_in_message)
     problem = make_problem(rotor, 35.0, 2)
-    with pytest.raises(SolverError, match="return status Maximum_Iterations_Exceeded"):
-        solve(problem, max_iter=2)
+    r = solve(problem, max_iter=2)
+    assert not r.converged and r.stable and r.iterations == 2
+    assert "Maximum_Iterations_Exceeded" in r.message
+    assert r.J == pytest.approx(cost(problem, r.beta), rel=1e-12)
+    # the same limit through ipopt={...} counts as the caller's too
+    r2 = solve(problem, ipopt={"max_iter": 2})
+    assert not r2.converged
+    np.testing.assert_array_equal(r2.beta, r.beta)
 
 
 def test_bad_input(rotor):
@@ -214,6 +223,7 @@ def test_solver_cache_reuses_and_releases():
     """A second design of the same problem reuses the built solver (same answer), and the
     cache does not keep a problem alive once the caller drops it."""
     import gc
+    import weakref
 
     rng = np.random.default_rng(99)
     problem = make_problem(_random_stable_plant(rng, 2, 1), 20.0, 2)
@@ -222,7 +232,9 @@ def test_solver_cache_reuses_and_releases():
     b = solve(problem)
     assert len(ipopt_full._CACHE[problem]) == 1
     np.testing.assert_array_equal(a.beta, b.beta)  # deterministic: same solver, same start
+    gc.collect()  # first drop problems of earlier tests that were only waiting for the gc
     n_before = len(ipopt_full._CACHE)
+    ref = weakref.ref(problem)
     del problem
     gc.collect()
-    assert len(ipopt_full._CACHE) == n_before - 1
+    assert ref() is None and len(ipopt_full._CACHE) == n_before - 1

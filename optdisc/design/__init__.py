@@ -26,6 +26,10 @@ def get_solver(name: str):
     return getattr(importlib.import_module(module), func)
 
 
-def design(problem, solver: str = "paper", beta0=None, **options) -> DesignResult:
-    """Minimize J over beta for ``problem`` with ``solver`` (see :data:`SOLVERS`)."""
+def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> DesignResult:
+    """Minimize J over beta for ``problem`` with ``solver`` (see :data:`SOLVERS`).
+
+    The default ``"ipopt-reduced"`` is the CLI's default too (``optdisc design``); pass
+    ``solver="paper"`` for the paper's algorithm.
+    """
     return get_solver(solver)(problem, beta0=beta0, **options)

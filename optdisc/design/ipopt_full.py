@@ -436,9 +436,13 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     NoStableStartError
         The automatic stable start fails.
     SolverError
-        IPOPT fails (its return status is named): ``Maximum_Iterations_Exceeded`` at once,
-        any other failure after the box has shrunk below :data:`MIN_TRUST_RADIUS`; or the
-        box is still active after ``max_outer`` solves.
+        IPOPT fails (its return status is named): a CPU or wall-time limit at once, any other
+        failure after the box has shrunk below :data:`MIN_TRUST_RADIUS`; the box is still
+        active after ``max_outer`` solves; or the caller's iteration limit stopped IPOPT at an
+        unstable iterate. The caller's iteration limit (``max_iter``, or ``max_iter`` in
+        ``ipopt``) reached at a stable iterate is not an error: that iterate is returned with
+        ``converged=False`` and the status ``Maximum_Iterations_Exceeded`` in the message.
+        The default limit (50 per solve) only shrinks the box.
     ParameterValueError
         An unknown or invalid option.
     """
@@ -485,6 +489,25 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         iterations += int(stats.get("iter_count", 0))
         evaluations += int(stats.get("n_call_nlp_f", 0))
         if status not in SUCCESS_STATUSES:
+            if status == "Maximum_Iterations_Exceeded" and "max_iter" in user:
+                # the caller's iteration limit, not a failure of the method: return IPOPT's
+                # last iterate marked not converged (as ipopt-reduced and the paper's
+                # algorithm do), provided it is stable
+                last, _, _ = nlp.split(sol["x"], st["p"])
+                rho = spectral_radius(problem.phibar(last))
+                if rho >= 1.0 - STABILITY_MARGIN:
+                    raise SolverError(
+                        f"IPOPT (full space) at fs = {problem.fs:g} Hz: return status {status} "
+                        f"(iteration limit {ipopt['max_iter']} per solve) at an unstable "
+                        f"iterate beta = {last.tolist()} (spectral radius {rho:.6g})")
+                return finish(
+                    problem, last, solver="ipopt", beta0=start.beta, iterations=iterations,
+                    evaluations=evaluations, lyapunov_solves=lyap,
+                    wall_s=time.perf_counter() - t0, converged=False,
+                    message=(f"IPOPT status {status}: iteration limit ({ipopt['max_iter']} per "
+                             f"solve) reached in solve {outer} (certificate {nlp.certificate}); "
+                             f"last iterate returned; start: {start.source}"),
+                    history=tuple(history))
             if radius is None or radius <= MIN_TRUST_RADIUS or status in final:
                 box = "" if radius is None else f", box half-width on beta {radius:g}"
                 raise SolverError(
