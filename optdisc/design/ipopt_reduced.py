@@ -41,7 +41,8 @@ from .checks import finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
-__all__ = ["solve", "exact_hessian", "IPOPT_DEFAULTS", "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N"]
+__all__ = ["solve", "exact_hessian", "check_bounds", "IPOPT_DEFAULTS", "LBFGS_DEFAULTS",
+           "EXACT_HESSIAN_MAX_N"]
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 20
@@ -72,7 +73,43 @@ LBFGS_DEFAULTS = {
     "acceptable_iter": 10,
 }
 
-_OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian")
+_OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian", "bounds")
+
+
+def check_bounds(bounds, beta0) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bound vectors on beta from the ``bounds`` option.
+
+    ``None`` (the default): unbounded, the same problem as the other solvers. ``(lo, hi)``: the
+    same box for every coefficient, e.g. ``(0, 3)`` (Euler and AB2 sit at 1 and 1.5; a weight
+    outside is an extrapolation no integration formula would use). The start must lie in the
+    box (an unstable projected start would stall IPOPT at its first point).
+    """
+    b0 = np.asarray(beta0, dtype=float)
+    if bounds is None:
+        return np.full(b0.size, -np.inf), np.full(b0.size, np.inf)
+    try:
+        lo, hi = (float(v) for v in bounds)
+    except (TypeError, ValueError):
+        raise ParameterValueError(
+            f"bounds must be None or a pair (lo, hi), got {bounds!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ParameterValueError(f"bounds must be finite with lo < hi, got ({lo:g}, {hi:g})")
+    outside = (b0 < lo) | (b0 > hi)
+    if np.any(outside):
+        raise ParameterValueError(
+            f"the start beta0 = {b0.tolist()} lies outside the bounds ({lo:g}, {hi:g}) "
+            f"(coefficient(s) {np.flatnonzero(outside).tolist()}); give a start inside the box")
+    return np.full(b0.size, lo), np.full(b0.size, hi)
+
+
+def _at_bounds(beta, lo, hi) -> str:
+    """Message fragment naming how many coefficients ended on a bound (empty if none)."""
+    tol = 1e-6 * np.maximum(1.0, np.abs(beta))
+    k = int(np.sum((beta - lo <= tol) | (hi - beta <= tol)))
+    if not k:
+        return ""
+    return (f"; {k} coefficient(s) on the bounds ({lo[0]:g}, {hi[0]:g}): a box-constrained "
+            f"optimum, the gradient there is not zero")
 
 
 class _SharedLyapunov:
@@ -282,7 +319,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     **options
         ``max_iter`` (IPOPT's, default 3000), ``ipopt`` (dict of IPOPT options merged over
         :data:`IPOPT_DEFAULTS`), ``auto_start`` (False: an unstable ``beta0`` raises),
-        ``progress`` (callable receiving an :class:`IterationRecord` per IPOPT iteration).
+        ``progress`` (callable receiving an :class:`IterationRecord` per IPOPT iteration),
+        ``hessian`` (``"auto"``, ``"exact"``, ``"limited-memory"``), ``bounds`` (``None``,
+        the default, or ``(lo, hi)``: a box on every coefficient, see :func:`check_bounds`).
 
     Raises
     ------
@@ -313,6 +352,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     t0 = time.perf_counter()
     start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
     n = problem.n
+    lo, hi = check_bounds(options.get("bounds"), start.beta)
     oracle = _Oracle(problem)
     fcb = _Cost("J", oracle, n)
     x = ca.MX.sym("beta", n)
@@ -361,7 +401,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     solver = ca.nlpsol("ipopt_reduced", "ipopt", nlp,
                        {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
                         "error_on_fail": False, "show_eval_warnings": False})
-    sol = solver(x0=ca.DM(start.beta))
+    sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
     stats = solver.stats()
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
@@ -376,7 +416,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                          lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves,
                          wall_s=wall, converged=False,
                          message=f"IPOPT status {status}: iteration limit "
-                         f"({ipopt_opts['max_iter']}) reached; start: {start.source}",
+                         f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
+                         f"{_at_bounds(beta, lo, hi)}",
                          history=tuple(history))
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
@@ -390,8 +431,10 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
                  converged=True,
                  message=f"IPOPT status {status}; {oracle.failures} trial point(s) unstable "
-                 f"(cut back); start: {start.source}", history=tuple(history))
+                 f"(cut back); start: {start.source}{_at_bounds(beta, lo, hi)}",
+                 history=tuple(history))
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
                           f"(spectral radius {res.spectral_radius:.6g}, status {status})")
     return res
+
