@@ -4,7 +4,8 @@ from Lyapunov solves inside a CasADi callback.
 Hessian (option ``hessian``): ``"exact"`` computes d2J/dbeta2 from 2 n + 2 extra Lyapunov
 solves per evaluation (:func:`exact_hessian`); ``"limited-memory"`` is IPOPT's L-BFGS on the
 exact gradient. The default ``"auto"`` takes the exact Hessian for n <= ``EXACT_HESSIAN_MAX_N``
-states and L-BFGS above. Why: for the rotor (n = 4) the exact Newton iteration converges in
+states and L-BFGS above (each exact Hessian costs 2 n + 2 Lyapunov solves of size about 3 n).
+Why: for the rotor (n = 4) the exact Newton iteration converges in
 5-23 iterations everywhere, while L-BFGS reaches the same J (to 1e-12) but then cannot meet
 ``tol`` at some rates (3000 iterations at 18, 20 and 45 Hz two-step: J's rounding noise, about
 1e-13 relative, stalls its line search; at 18 Hz the gradient stays at 5e-7 along a flat
@@ -13,7 +14,21 @@ gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. The 
 costs about n gradients, yet on the random two-step test plants it still won up to n = 20
 (seeded plants of benchmarks/bench_design.py, one BLAS thread, loaded machine: n = 8 0.12 s
 against 0.11 s, n = 16 0.66 s against 2.2 s, n = 20 1.1-1.5 s against 4.6 s).
+Above n = 20 the measurements are of box-constrained designs (option ``bounds``, below),
+because the unbounded ones did not converge with either Hessian: with the box (0, 3), n = 32
+5.3 s (16 iterations) exact against 7.2 s (73) L-BFGS, n = 50 11.3 s (19) exact against no
+convergence in 60 s (307 iterations) L-BFGS; hence ``EXACT_HESSIAN_MAX_N = 50``.
 The Eq. (65) matrix is not the Hessian of J (it freezes P and L) and is not used here.
+
+Bounds (option ``bounds``, default ``None``). On plants with many states and few outputs
+the unbounded problem can be ill-posed: on the 32-state plant of benchmarks/bench_design.py
+400 exact-Hessian iterations took beta to [-7.4, 29.7] with J still falling (1.43e-3, gradient
+6.5e-2), no minimizer in sight. ``bounds=(0, 3)`` puts every coefficient in a box: Euler and
+AB2 sit at 1 and 1.5, and a weight outside (0, 3) extrapolates the derivative further than any
+integration formula would. The box is not the default because it changes real answers: the
+rotor one-step design at 18 Hz has a coefficient outside it (J 1.027 in the box against 0.532
+without). The message counts the coefficients that end on a bound (there the gradient is not
+zero: the answer is the box-constrained optimum, not comparable with the other solvers').
 
 Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
@@ -45,7 +60,7 @@ __all__ = ["solve", "exact_hessian", "check_bounds", "IPOPT_DEFAULTS", "LBFGS_DE
            "EXACT_HESSIAN_MAX_N"]
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
-EXACT_HESSIAN_MAX_N = 20
+EXACT_HESSIAN_MAX_N = 50
 
 #: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-10 on
 #: the NLP error (unconstrained, unscaled: the gradient's infinity norm; the adjoint gradient
