@@ -117,3 +117,36 @@ def test_unstable_beta0(rotor, solver):
         design(problem, solver, beta0=[1.5] * 4)
     r = design(problem, solver, beta0=[1.5] * 4, auto_start=True)
     assert r.stable and r.converged
+
+
+def test_reduced_box_bounds_kkt(rotor):
+    # rotor one-step at 18 Hz: the unbounded optimum has a coefficient outside (0, 3), so the
+    # box is active. Check the box-constrained optimum by its KKT conditions with the exact
+    # adjoint gradient: interior components stationary, components on a bound pushing outward.
+    problem = make_problem(rotor, 18.0, 1)
+    free = design(problem, "ipopt-reduced")
+    r = design(problem, "ipopt-reduced", bounds=(0.0, 3.0))
+    assert r.converged and r.stable and "on the bounds (0, 3)" in r.message
+    assert np.any((free.beta < 0.0) | (free.beta > 3.0))  # why the box is active here
+    assert np.all((r.beta >= 0.0) & (r.beta <= 3.0))
+    assert r.J >= free.J  # a box cannot do better than the unbounded optimum
+    g = cost_and_gradient(problem, r.beta, with_hessian=False).gradient
+    tol = 1e-6 * max(1.0, np.max(np.abs(r.beta)))  # as ipopt_reduced._at_bounds
+    lower, upper = r.beta <= tol, r.beta >= 3.0 - tol
+    inner = ~(lower | upper)
+    assert np.any(lower | upper)
+    # interior: same gradient test as the unbounded designs (IPOPT tol 1e-10 on the
+    # gradient's infinity norm, plus the barrier's influence near the box: 1e-8 * J)
+    assert np.all(np.abs(g[inner]) <= 1e-8 * r.J + 1e-10)
+    assert np.all(g[lower] > 0.0) and np.all(g[upper] < 0.0)
+
+
+def test_reduced_bounds_bad_input(rotor):
+    from optdisc.errors import ParameterValueError
+
+    problem = make_problem(rotor, 35.0, 2)
+    for bad in ((1.0, 0.0), (0.0, float("inf")), "0,3", (1.0,)):
+        with pytest.raises(ParameterValueError, match="bounds"):
+            design(problem, "ipopt-reduced", bounds=bad)
+    with pytest.raises(ParameterValueError, match=r"outside the bounds \(0, 1\)"):
+        design(problem, "ipopt-reduced", beta0=[1.5] * 4, bounds=(0.0, 1.0))

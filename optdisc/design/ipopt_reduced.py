@@ -368,6 +368,11 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
     n = problem.n
     lo, hi = check_bounds(options.get("bounds"), start.beta)
+    if options.get("bounds") is not None:
+        # IPOPT relaxes bounds by 1e-8 by default: its answer then lies up to 3e-8 outside
+        # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
+        # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
+        ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     oracle = _Oracle(problem)
     fcb = _Cost("J", oracle, n)
     x = ca.MX.sym("beta", n)
