@@ -8,7 +8,7 @@ import pytest
 from test_design_paper import random_stable_plant
 
 from optdisc.design import SOLVERS, design
-from optdisc.design.ipopt_reduced import exact_hessian
+from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, exact_hessian
 from optdisc.errors import SolverError, UnstableDesignError
 from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient
 from optdisc.loading import load_plant
@@ -131,7 +131,7 @@ def test_reduced_box_bounds_kkt(rotor):
     assert np.all((r.beta >= 0.0) & (r.beta <= 3.0))
     assert r.J >= free.J  # a box cannot do better than the unbounded optimum
     g = cost_and_gradient(problem, r.beta, with_hessian=False).gradient
-    tol = 1e-6 * max(1.0, np.max(np.abs(r.beta)))  # as ipopt_reduced._at_bounds
+    tol = ON_BOUND_RTOL * 3.0  # as ipopt_reduced._at_bounds
     lower, upper = r.beta <= tol, r.beta >= 3.0 - tol
     inner = ~(lower | upper)
     assert np.any(lower | upper)

@@ -117,9 +117,18 @@ def check_bounds(bounds, beta0) -> tuple[np.ndarray, np.ndarray]:
     return np.full(b0.size, lo), np.full(b0.size, hi)
 
 
+#: A coefficient within this fraction of the box width from a bound counts as on it.
+ON_BOUND_RTOL = 1e-4
+
+
 def _at_bounds(beta, lo, hi) -> str:
-    """Message fragment naming how many coefficients ended on a bound (empty if none)."""
-    tol = 1e-6 * np.maximum(1.0, np.abs(beta))
+    """Message fragment naming how many coefficients ended on a bound (empty if none).
+
+    On a bound means within :data:`ON_BOUND_RTOL` of the box width: IPOPT's barrier leaves an
+    active coefficient about mu / |g_i| inside (measured 1e-6 to 1e-5 on the benchmark plants,
+    against >= 0.17 for the free ones).
+    """
+    tol = ON_BOUND_RTOL * (hi - lo)
     k = int(np.sum((beta - lo <= tol) | (hi - beta <= tol)))
     if not k:
         return ""
