@@ -125,6 +125,7 @@ def test_reduced_box_bounds_kkt(rotor):
     # adjoint gradient: interior components stationary, components on a bound pushing outward.
     problem = make_problem(rotor, 18.0, 1)
     free = design(problem, "ipopt-reduced")
+    assert "bounds" not in free.message  # unbounded: nothing to report
     r = design(problem, "ipopt-reduced", bounds=(0.0, 3.0))
     assert r.converged and r.stable and "on the bounds (0, 3)" in r.message
     assert np.any((free.beta < 0.0) | (free.beta > 3.0))  # why the box is active here

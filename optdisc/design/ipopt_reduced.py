@@ -128,6 +128,8 @@ def _at_bounds(beta, lo, hi) -> str:
     active coefficient about mu / |g_i| inside (measured 1e-6 to 1e-5 on the benchmark plants,
     against >= 0.17 for the free ones).
     """
+    if not np.all(np.isfinite(lo)):  # no bounds
+        return ""
     tol = ON_BOUND_RTOL * (hi - lo)
     k = int(np.sum((beta - lo <= tol) | (hi - beta <= tol)))
     if not k:
