@@ -39,8 +39,8 @@ def random_stable_plant(n: int, m: int = 1, seed: int = 0):
 
     ``A = -X X^T / n - 0.5 I + 2 (Y - Y^T) / sqrt(n)`` (X, Y standard normal): the symmetric part
     is negative definite, so every eigenvalue has real part <= -0.5 (measured for the seeded
-    plants n = 4..50: real parts in [-2.5, -1.0], imaginary parts up to 5.1 rad/s, the fastest
-    |lambda| 4.4-5.3 rad/s). Like ``control.rss`` the poles are well inside the stable half
+    plants n = 4..50: real parts in [-3.6, -1.0], imaginary parts up to 5.1 rad/s, the fastest
+    |lambda| 3.9-5.3 rad/s). Like ``control.rss`` the poles are well inside the stable half
     plane with random B, C; unlike it, their spread does not grow with n, so one frame rate
     suits every size. At the table's 50 Hz the fastest pole is |lambda| dt ~ 0.1 rad per frame
     (about 60 frames per period of the fastest mode: ordinary real-time practice); the rotor's
