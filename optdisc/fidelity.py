@@ -35,10 +35,17 @@ __all__ = [
     "spectral_radius",
     "solve_dlyap",
     "STABILITY_MARGIN",
+    "is_stable",
 ]
 
 #: A discretization counts as stable when its spectral radius is below ``1 - STABILITY_MARGIN``.
 STABILITY_MARGIN = 1e-9
+
+
+def is_stable(rho: float) -> bool:
+    """The one definition of a stable discretization: spectral radius below
+    ``1 - STABILITY_MARGIN``."""
+    return bool(rho < 1.0 - STABILITY_MARGIN)
 
 
 def spectral_radius(F: np.ndarray) -> float:
@@ -122,7 +129,7 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
     b = problem.check_beta(beta)
     F = problem.phibar(b)
     rho = spectral_radius(F)
-    stable = rho < 1.0 - STABILITY_MARGIN
+    stable = is_stable(rho)
     if not stable:
         return Fidelity(None, None, None, False, rho, b, problem.steps, problem.fs,
                         problem.state_names)
@@ -143,7 +150,7 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
 def cost(problem: DesignProblem, beta) -> float:
     """``J(beta) = tr(P M) + const`` from one Lyapunov solve; ``inf`` when unstable."""
     F = problem.phibar(beta)
-    if spectral_radius(F) >= 1.0 - STABILITY_MARGIN:
+    if not is_stable(spectral_radius(F)):
         return float("inf")
     P = solve_dlyap(F, problem.Z)
     return float(np.sum(P * problem.M)) + problem.const
@@ -174,7 +181,7 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     b = problem.check_beta(beta)
     F = problem.phibar(b)
     rho = spectral_radius(F)
-    if rho >= 1.0 - STABILITY_MARGIN:
+    if not is_stable(rho):
         raise UnstableDesignError(
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )

@@ -18,7 +18,7 @@ import scipy.optimize as sopt
 from .design import SOLVERS, design, get_solver
 from .environment import Environment
 from .errors import NoStableStartError, OptdiscError, SolverError, UnstableDesignError
-from .fidelity import STABILITY_MARGIN, cost, spectral_radius
+from .fidelity import cost, is_stable, spectral_radius
 from .formulas import get_formula
 from .loading import load_plant
 from .problem import make_problem
@@ -113,7 +113,7 @@ def ordering_table(problem, paper_beta) -> list[dict]:
         J = cost(problem, b)
         rows.append({"order": _perm_label(perm, names), "perm": list(perm),
                      "beta": b.tolist(), "J": J if math.isfinite(J) else None,
-                     "stable": bool(rho < 1.0 - STABILITY_MARGIN), "spectral_radius": rho})
+                     "stable": is_stable(rho), "spectral_radius": rho})
     rows.sort(key=lambda r: (r["J"] is None, r["J"] if r["J"] is not None else 0.0))
     return rows
 
@@ -278,7 +278,7 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
 
     def ab2_stable(fs):
         pr = make_problem(lin, fs, 2)
-        return spectral_radius(pr.phibar(ab2.beta_vector(4))) < 1.0 - STABILITY_MARGIN
+        return is_stable(spectral_radius(pr.phibar(ab2.beta_vector(4))))
 
     rho = {f: spectral_radius(make_problem(lin, f, 2).phibar(ab2.beta_vector(4)))
            for f in (35.0, 30.0)}
@@ -296,7 +296,7 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
 
     def opt_stable(fs):
         r, _ = min_spectral_radius(make_problem(lin, fs, 2), starts)
-        return r < 1.0 - STABILITY_MARGIN
+        return is_stable(r)
 
     lowest[2] = bisect_rate(opt_stable, LOWEST_RATE_SEARCHED, 40.0, tol=0.05)
     # one-step: x_hat block I + dt diag(beta) A; with beta = c for every state its eigenvalues

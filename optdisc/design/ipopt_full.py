@@ -100,7 +100,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import ConfigError, ParameterValueError, SolverError, UnstableDesignError
-from ..fidelity import STABILITY_MARGIN, solve_dlyap, spectral_radius
+from ..fidelity import is_stable, solve_dlyap, spectral_radius
 from ..problem import DesignProblem
 from .checks import finish
 from .result import DesignResult, IterationRecord
@@ -211,7 +211,7 @@ def _simulator_block(problem: DesignProblem) -> np.ndarray | None:
     # beta enters only the x_hat rows (Pi); the rest must not read the simulator states
     if np.any(problem.Pi[rest, :]) or np.any(problem.Phi[np.ix_(rest, sim)]):
         return None
-    if spectral_radius(problem.Phi[np.ix_(rest, rest)]) >= 1.0 - STABILITY_MARGIN:
+    if not is_stable(spectral_radius(problem.Phi[np.ix_(rest, rest)])):
         return None
     return sim
 
@@ -495,7 +495,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 # algorithm do), provided it is stable
                 last, _, _ = nlp.split(sol["x"], st["p"])
                 rho = spectral_radius(problem.phibar(last))
-                if rho >= 1.0 - STABILITY_MARGIN:
+                if not is_stable(rho):
                     raise SolverError(
                         f"IPOPT (full space) at fs = {problem.fs:g} Hz: return status {status} "
                         f"(iteration limit {ipopt['max_iter']} per solve) at an unstable "
@@ -517,7 +517,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             continue
         new, _, _ = nlp.split(sol["x"], st["p"])
         rho = spectral_radius(problem.phibar(new))
-        if rho >= 1.0 - STABILITY_MARGIN:
+        if not is_stable(rho):
             raise UnstableDesignError(
                 f"IPOPT (full space, certificate {nlp.certificate}) returned an unstable "
                 f"design beta = {new.tolist()} (spectral radius {rho:.6g}) with status "

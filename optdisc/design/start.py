@@ -24,7 +24,7 @@ import numpy as np
 import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, UnstableDesignError
-from ..fidelity import STABILITY_MARGIN, cost, spectral_radius
+from ..fidelity import cost, is_stable, spectral_radius
 from ..formulas import FORMULAS
 from ..problem import DesignProblem
 
@@ -63,7 +63,6 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
         When no stable point is found.
     """
     n = problem.n
-    limit = 1.0 - STABILITY_MARGIN
     solves = 0
     best_rho = np.inf
     classical = [f for f in FORMULAS.values() if f.steps == problem.steps]
@@ -72,7 +71,7 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
         b = f.beta_vector(n)
         r = _rho(problem, b)
         best_rho = min(best_rho, r)
-        if r < limit:
+        if is_stable(r):
             candidates.append((cost(problem, b), b, r, f"classical member {f.name}"))
             solves += 1
     if not candidates:
@@ -80,7 +79,7 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
             b = np.full(n, float(c))
             r = _rho(problem, b)
             best_rho = min(best_rho, r)
-            if r < limit:
+            if is_stable(r):
                 candidates.append((cost(problem, b), b, r, f"scalar member beta = {c:g}"))
                 solves += 1
     if candidates:
@@ -91,7 +90,7 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
         nonlocal best_rho
         r = _rho(problem, x)
         best_rho = min(best_rho, r)
-        if r < limit:
+        if is_stable(r):
             raise _Found(np.array(x, dtype=float))
         return r
 
@@ -128,7 +127,7 @@ def resolve_start(problem: DesignProblem, beta0=None, *, auto_start: bool = Fals
         return stable_start(problem)
     b = problem.check_beta(beta0)
     r = _rho(problem, b)
-    if r < 1.0 - STABILITY_MARGIN:
+    if is_stable(r):
         return StartPoint(b, cost(problem, b), r, "given beta0", 1)
     if auto_start:
         return stable_start(problem)
