@@ -67,7 +67,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta0 : array_like, optional
         Stable starting point; default: the automatic stable start.
     **options
-        ``max_iter`` (500), ``rtol`` (1e-13), ``gtol`` (1e-10, scaled by ``1 + |J|``),
+        ``max_iter`` (10000), ``rtol`` (1e-13), ``gtol`` (1e-10, scaled by ``1 + |J|``),
         ``eps_min`` (2**-40), ``auto_start`` (False: an unstable ``beta0`` raises),
         ``progress`` (callable receiving each :class:`IterationRecord`).
 
