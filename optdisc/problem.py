@@ -12,7 +12,7 @@ from .errors import DimensionError, ParameterValueError, UnstablePlantError
 from .formulas import check_beta, check_steps
 from .holds import HoldContext, get_hold
 from .plant import Linearization, Plant
-from .vanloan import expm_gramian, expm_moments, expm_output_gramian, integrated_gramian
+from .integrals import interval_integrals
 
 __all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]
 
@@ -267,17 +267,27 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     eta = layout.eta
 
     _check_resolvable(((plant.A, "plant"), (filt.A, "prefilter"), (inp.A, "input model")), fs)
-    Phi_c, W_c = expm_gramian(Abar, Q, dt)
+    # the hold's polynomial C_hat(tau) = sum_j G_j (tau/dt)^j (Eq. 16) fixes the moments needed
+    Us = np.zeros((m, Nn))
+    Us[:, eta] = Us_eta
+    S_xhat = np.zeros((n, Nn))
+    S_xhat[:, xhat] = np.eye(n)
+    S_prev = None
+    if steps == 2:
+        S_prev = np.zeros((n, Nn))
+        S_prev[:, xhat_prev] = np.eye(n)
+    hold = get_hold(env.hold)
+    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, steps))
+    # every frame integral of Eqs. (21), (22), (38) and (39) from one doubling pass
+    ints = interval_integrals(Abar, dt, Q=Q, R=Cc.T @ Cc, degree=len(G) - 1)
+    Phi_c, W_c = ints.Phi, ints.W
     Phi = np.zeros((Nn, Nn))
     Phi[np.ix_(eta, eta)] = Phi_c
     Phi[np.ix_(xhat, xhat)] = np.eye(n)
     Nmat = np.zeros((n, Nn))
-    Us = np.zeros((m, Nn))
-    Us[:, eta] = Us_eta
     if steps == 1:
         Nmat[:, xhat] = dt * A
         Nmat[:, eta] = dt * B @ Us_eta
-        S_prev = None
     else:
         Us_prev = np.zeros((m, Nn))  # u_f,k-1 from the history block
         Us_prev[:, hist] = Us_eta[:, read_idx]
@@ -288,8 +298,6 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         Nmat[:, xhat] = dt * A
         Nmat[:, xhat_prev] = -dt * A
         Nmat += dt * B @ (Us - Us_prev)
-        S_prev = np.zeros((n, Nn))
-        S_prev[:, xhat_prev] = np.eye(n)
     Pi = np.zeros((Nn, n))
     Pi[xhat, :] = np.eye(n)
 
@@ -316,14 +324,9 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     Z = (1.0 - alpha) / dt * Theta + alpha * X0
 
     # M = int_0^dt Cbar(s)^T Cbar(s) ds, Cbar(s) = Cc Phi_c(s) S_eta - C_hat(s) (Eqs. 28, 38)
-    S_xhat = np.zeros((n, Nn))
-    S_xhat[:, xhat] = np.eye(n)
-    hold = get_hold(env.hold)
-    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, steps))
-    deg = len(G) - 1
     M = np.zeros((Nn, Nn))
-    M[np.ix_(eta, eta)] = expm_output_gramian(Abar, Cc.T @ Cc, dt)
-    moments = expm_moments(Abar, dt, deg)
+    M[np.ix_(eta, eta)] = ints.G
+    moments = ints.moments
     for j, Gj in enumerate(G):
         Rj = np.zeros((p, Nn))
         Rj[:, eta] = Cc @ moments[j]  # int (s/dt)^j Cc Phi_c(s) ds
@@ -335,7 +338,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
 
     # tr M' is part of e_ss^2 (Eq. 37) whatever alpha; only J's constant is weighted by it
     if np.any(Q):
-        V = integrated_gramian(Abar, W_c, Q, dt)
+        V = ints.V
         trace_Mprime = float(np.trace(Cc @ V @ Cc.T))
     else:
         trace_Mprime = 0.0

@@ -20,7 +20,7 @@ from optdisc.fidelity import (
 )
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
-from optdisc.vanloan import expm
+from optdisc.integrals import expm
 
 
 def _scalar(a, b=1.0, c=1.0, d=0.0):

@@ -43,7 +43,7 @@ def _casadi_J(problem):
     b = ca.MX.sym("beta", n)
     F = ca.DM(problem.Phi) + ca.mtimes(ca.DM(problem.Pi), ca.mtimes(ca.diag(b), ca.DM(problem.N)))
     K = ca.DM.eye(N * N) - ca.kron(F, F)
-    P = ca.reshape(ca.solve(K, ca.vec(ca.DM(problem.Z))), N, N)
+    P = ca.reshape(ca.solve(K, ca.vec(ca.DM(problem.Z)), "lapacklu"), N, N)
     J = ca.trace(ca.mtimes(P, ca.DM(problem.M))) + problem.const
     return b, F, J
 
@@ -77,8 +77,10 @@ def test_gradient_and_eq65_match_casadi(cid, problems):
     b, F, J = _casadi_J(problem)
     fun = ca.Function("J", [b], [J, ca.gradient(J, b)])
     J_ad, g_ad = (np.asarray(v).ravel() for v in fun(beta))
-    # the kron solve of size N^2 and the doubling sum agree to ~1e-10 relative on J: both are
-    # backward stable and J is well conditioned on these cases; the gradient likewise
+    # the kron system I - F kron F is badly conditioned (cond ~1e20 at rotor AB2 35 Hz, where
+    # rho = 0.9997); solved by LAPACK's pivoted LU it agrees with the doubling sum to ~5e-10 on J
+    # (the doubling sum agrees with a 40-digit mpmath sum to 1e-13). CasADi's default symbolic
+    # solver of MX systems loses another two digits there, hence lapacklu.
     assert s.J == pytest.approx(float(J_ad[0]), rel=1e-8)
     assert np.max(np.abs(s.gradient - g_ad)) <= 1e-7 * np.max(np.abs(g_ad))
 

@@ -1,0 +1,167 @@
+"""Integrals of matrix exponentials over one frame, by Taylor series and interval doubling.
+
+The fidelity measure needs, for the continuous augmented matrix ``A`` (Eq. 17) and one frame
+``t = dt``:
+
+* ``Phi = exp(A t)`` (Eq. 21);
+* ``W = int_0^t exp(A s) Q exp(A^T s) ds`` (Eq. 22, the noise covariance over a frame);
+* ``V = int_0^t W(s) ds = int_0^t (t - r) exp(A r) Q exp(A^T r) dr`` (the double integral of
+  Eq. 39);
+* ``G = int_0^t exp(A^T s) R exp(A s) ds`` (the plant-output block of M, Eq. 38);
+* ``F_j = int_0^t (s/t)^j exp(A s) ds`` for ``j = 0..degree`` (the cross terms of M with a
+  polynomial hold).
+
+Method. Van Loan's block exponentials give these integrals from one exponential of a matrix
+that holds ``-A`` (or ``-A^T``) next to ``A``; for a stable plant with a fast mode the ``-A``
+block grows like ``exp(|lambda| t)`` and the integral is the difference of overflowing terms.
+Here no growing exponential ever appears. The interval is split into ``2^s`` pieces of length
+``h`` with ``||A||_1 h <= 1/2``; on a piece every integral is the Taylor series of its integrand,
+e.g. ``W(h) = sum_k L^k(Q) h^(k+1)/(k+1)!`` with ``L(X) = A X + X A^T``, which converges in
+about 18 terms. The pieces are then joined by exact doubling identities
+
+* ``Phi(2h) = Phi(h)^2``,
+* ``W(2h) = W(h) + Phi W(h) Phi^T``,
+* ``V(2h) = V(h) + h W(h) + Phi V(h) Phi^T``,
+* ``G(2h) = G(h) + Phi^T G(h) Phi``,
+* ``int_0^{2h} s^j exp(A s) ds = m_j(h) + Phi sum_k binom(j, k) h^(j-k) m_k(h)``,
+
+every one of which adds terms with non-negative weights (positive semidefinite terms for the
+Gramians), so nothing cancels and the rounding error grows only with the number of doublings
+``s = log2(||A|| t) + 1``. ``Phi`` is the scaling-and-squaring exponential with a Taylor base.
+
+References
+----------
+C. F. Van Loan, "Computing integrals involving the matrix exponential", IEEE Trans. Automat.
+Control 23(3), 1978 (the integrals). N. J. Higham, "The scaling and squaring method for the
+matrix exponential revisited", SIAM J. Matrix Anal. Appl. 26(4), 2005 (the doubling).
+
+Examples
+--------
+>>> import numpy as np
+>>> out = interval_integrals(np.array([[-1e4]]), 0.01, Q=np.eye(1))
+>>> bool(abs(out.W[0, 0] - 0.5e-4) < 1e-18)  # (1 - exp(-200)) / 2e4
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+
+__all__ = ["IntervalIntegrals", "interval_integrals", "expm"]
+
+#: Largest ``||A||_1 h`` of a piece; the Taylor series then converge in under 20 terms.
+_PIECE_NORM = 0.5
+_MAX_TERMS = 40
+
+
+@dataclass(frozen=True)
+class IntervalIntegrals:
+    """The integrals over ``[0, t]`` listed in the module docstring (``None`` where the
+    corresponding weight ``Q`` or ``R`` was not given)."""
+
+    t: float
+    Phi: np.ndarray
+    W: np.ndarray | None
+    V: np.ndarray | None
+    G: np.ndarray | None
+    moments: tuple[np.ndarray, ...]
+    doublings: int
+
+
+def _series_converged(term: np.ndarray, acc: np.ndarray) -> bool:
+    return bool(np.max(np.abs(term), initial=0.0) <= 1e-20 * np.max(np.abs(acc), initial=0.0))
+
+
+def _piece(A, h, Q, R, degree):
+    """Taylor series of every integral over one short piece ``[0, h]``."""
+    n = A.shape[0]
+    Ah = A * h
+    # Phi and the moments m_j = int_0^h s^j exp(A s) ds = sum_k A^k h^(k+j+1) / (k! (k+j+1))
+    Phi = np.eye(n)
+    mom = [np.eye(n) * h ** (j + 1) / (j + 1) for j in range(degree + 1)]
+    term = np.eye(n)  # (A h)^k / k!
+    for k in range(1, _MAX_TERMS):
+        term = term @ Ah / k
+        Phi = Phi + term
+        for j in range(degree + 1):
+            mom[j] = mom[j] + term * (h ** (j + 1) / (k + j + 1))
+        if _series_converged(term, Phi):
+            break
+    W = V = None
+    if Q is not None:
+        # W = sum_k L^k(Q) h^(k+1) / (k+1)!,  V = sum_k L^k(Q) h^(k+2) / (k+2)!
+        Lk = Q * h  # L^k(Q) h^(k+1) / (k+1)!  for k = 0
+        W = Lk.copy()
+        V = Lk * (h / 2.0)
+        for k in range(1, _MAX_TERMS):
+            Lk = (A @ Lk + Lk @ A.T) * (h / (k + 1))
+            W = W + Lk
+            V = V + Lk * (h / (k + 2))
+            if _series_converged(Lk, W):
+                break
+    G = None
+    if R is not None:
+        Lk = R * h
+        G = Lk.copy()
+        for k in range(1, _MAX_TERMS):
+            Lk = (A.T @ Lk + Lk @ A) * (h / (k + 1))
+            G = G + Lk
+            if _series_converged(Lk, G):
+                break
+    return Phi, W, V, G, mom
+
+
+def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0) -> IntervalIntegrals:
+    """``exp(A t)`` and the frame integrals of the module docstring, without growing terms.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+        Continuous system matrix (any; the fidelity measure passes stable ones).
+    t : float
+        Interval length (the frame dt), positive.
+    Q : (n, n) array_like, optional
+        Weight of the controllability-type integrals ``W`` and ``V``.
+    R : (n, n) array_like, optional
+        Weight of the observability-type integral ``G``.
+    degree : int
+        Highest power ``j`` of the normalized moments ``int_0^t (s/t)^j exp(A s) ds``.
+
+    Returns
+    -------
+    IntervalIntegrals
+    """
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    Q = None if Q is None else np.asarray(Q, dtype=float)
+    R = None if R is None else np.asarray(R, dtype=float)
+    norm = float(np.abs(A).sum(axis=0).max()) if n else 0.0
+    s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
+    h = t / 2.0**s
+    Phi, W, V, G, mom = _piece(A, h, Q, R, degree)
+    for _ in range(s):
+        if V is not None:
+            V = V + h * W + Phi @ V @ Phi.T
+        if W is not None:
+            W = W + Phi @ W @ Phi.T
+        if G is not None:
+            G = G + Phi.T @ G @ Phi
+        shifted = [
+            sum(comb(j, k) * h ** (j - k) * mom[k] for k in range(j + 1))
+            for j in range(degree + 1)
+        ]
+        mom = [mom[j] + Phi @ shifted[j] for j in range(degree + 1)]
+        Phi = Phi @ Phi
+        h *= 2.0
+    sym = (lambda X: None if X is None else 0.5 * (X + X.T))
+    moments = tuple(mom[j] / t**j for j in range(degree + 1))
+    return IntervalIntegrals(t, Phi, sym(W), sym(V), sym(G), moments, s)
+
+
+def expm(A) -> np.ndarray:
+    """``exp(A)`` by scaling and squaring with a Taylor base (see :func:`interval_integrals`)."""
+    return interval_integrals(A, 1.0).Phi
+
