@@ -156,9 +156,12 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0) -> Inter
         mom = [mom[j] + Phi @ shifted[j] for j in range(degree + 1)]
         Phi = Phi @ Phi
         h *= 2.0
-    sym = (lambda X: None if X is None else 0.5 * (X + X.T))
     moments = tuple(mom[j] / t**j for j in range(degree + 1))
-    return IntervalIntegrals(t, Phi, sym(W), sym(V), sym(G), moments, s)
+    return IntervalIntegrals(t, Phi, _sym(W), _sym(V), _sym(G), moments, s)
+
+
+def _sym(X):
+    return None if X is None else 0.5 * (X + X.T)
 
 
 def expm(A) -> np.ndarray:

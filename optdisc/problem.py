@@ -11,8 +11,8 @@ from .environment import LTI, Environment, as_lti, intensity_matrix
 from .errors import DimensionError, ParameterValueError, UnstablePlantError
 from .formulas import check_beta, check_steps
 from .holds import HoldContext, get_hold
-from .plant import Linearization, Plant
 from .integrals import interval_integrals
+from .plant import Linearization, Plant
 
 __all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]
 

@@ -18,9 +18,9 @@ from optdisc.fidelity import (
     solve_dlyap,
     spectral_radius,
 )
+from optdisc.integrals import expm
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
-from optdisc.integrals import expm
 
 
 def _scalar(a, b=1.0, c=1.0, d=0.0):
