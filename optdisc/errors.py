@@ -13,6 +13,8 @@ __all__ = [
     "SolverError",
     "NoStableStartError",
     "ConfigError",
+    "NumericalAccuracyError",
+    "NothingToOptimiseError",
 ]
 
 
@@ -66,3 +68,13 @@ class NoStableStartError(OptdiscError, RuntimeError):
 
 class ConfigError(OptdiscError, ValueError):
     """A study file or command-line setting is invalid."""
+
+
+class NumericalAccuracyError(SolverError):
+    """A computed fidelity value failed its accuracy guard (a Lyapunov residual, a negative or
+    non-finite integral, an indefinite covariance): it is not J to the stated accuracy."""
+
+
+class NothingToOptimiseError(ConfigError):
+    """The design problem has no excitation (``Z = 0``) or no error weight (``M = 0``), so J is
+    identically zero and every coefficient vector is optimal."""

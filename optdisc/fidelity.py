@@ -14,6 +14,24 @@ the ``⊗`` of the printed Eq. (63) is the coefficient matrix B. Holding P and L
 second derivative is ``2 (Pi^T L Pi)_ij (N P N^T)_ij``; Eq. (65) drops the factor 2 that
 matches the factor 2 of Eq. (63). We keep it, so a full step ``epsilon = 1`` in Eq. (66) is the
 Newton step of the Lagrangian with P and L frozen.
+
+Accuracy guard. Every J this module returns has passed :func:`check_accuracy`: each Lyapunov
+solution has a residual below ``RESIDUAL_RTOL`` relative to its data, is finite and symmetric
+positive semidefinite to rounding, and ``J``, ``e_ss^2`` and ``e_t^2`` are finite and
+non-negative to rounding. :func:`evaluate` also estimates the error of J: to first order a
+solution ``P`` with residual ``R`` changes ``J = tr(P M)`` by ``tr(R L)``, ``L`` the adjoint of
+Eq. (62). The error estimate of J is the larger of ``|tr(R L)|`` and the gap between
+``tr(P M)`` and its dual ``tr(L Q)`` (equal in exact arithmetic), plus the rounding of the
+trace, and must stay below ``ACCURACY_RTOL * J``.
+A failure raises :class:`~optdisc.errors.NumericalAccuracyError` naming the residual and the
+mode of ``Phi_bar`` closest to the unit circle.
+
+Spectral radii. ``Phi_bar`` is block upper triangular: the simulator block (the rows and
+columns of ``x_hat`` and its history) above the exactly discretized prefilter, plant, input
+model and input history. Its eigenvalues are those of the two diagonal blocks, so
+``spectral_radius`` (all of ``Phi_bar``, which decides stability) is the larger of
+``simulator_spectral_radius`` (the formula applied to the linearized plant: the simulator's own
+margin) and the radius of the exact block (``exp(lambda dt)`` of the slowest continuous mode).
 """
 
 from __future__ import annotations
@@ -22,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SolverError
+from .errors import NumericalAccuracyError, SolverError, UnstableDesignError
 from .problem import DesignProblem
 
 __all__ = [
@@ -36,7 +54,22 @@ __all__ = [
     "solve_dlyap",
     "STABILITY_MARGIN",
     "is_stable",
+    "simulator_spectral_radius",
+    "check_accuracy",
+    "RESIDUAL_RTOL",
+    "ACCURACY_RTOL",
 ]
+
+#: Largest residual ``|F X F^T - X + Q|_max`` of a Lyapunov solution, relative to its data
+#: ``|F|_max^2 |X|_max + |Q|_max``. The doubling sum leaves about ``N eps`` (1e-15 on the
+#: rotor); 1e-11 leaves a margin for large, slowly decaying problems while flagging a solve
+#: that has lost digits.
+RESIDUAL_RTOL = 1e-11
+
+#: Relative accuracy that a reported J must have (first-order error bound, see above).
+ACCURACY_RTOL = 1e-9
+
+_EPS = np.finfo(float).eps
 
 #: A discretization counts as stable when its spectral radius is below ``1 - STABILITY_MARGIN``.
 STABILITY_MARGIN = 1e-9
@@ -51,6 +84,68 @@ def is_stable(rho: float) -> bool:
 def spectral_radius(F: np.ndarray) -> float:
     """Largest eigenvalue modulus of ``F``."""
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
+
+
+def simulator_spectral_radius(problem: DesignProblem, F: np.ndarray) -> float:
+    """Spectral radius of the simulator block of ``Phi_bar`` (``x_hat`` and its history)."""
+    idx = problem.layout.simulator
+    return spectral_radius(F[np.ix_(idx, idx)])
+
+
+def _worst_mode(F: np.ndarray) -> str:
+    ev = np.linalg.eigvals(F) if F.size else np.zeros(0)
+    if not ev.size or not np.all(np.isfinite(ev)):
+        return "Phi_bar has no finite eigenvalues"
+    lam = ev[np.argmax(np.abs(ev))]
+    return f"the mode of Phi_bar closest to the unit circle is {complex(lam):.9g} (|z| = {abs(lam):.12g})"
+
+
+def lyapunov_residual(F: np.ndarray, X: np.ndarray, Q: np.ndarray) -> float:
+    """``|F X F^T - X + Q|_max / (|F|_max^2 |X|_max + |Q|_max)`` (0 for an all-zero problem)."""
+    R = F @ X @ F.T - X + Q
+    scale = np.max(np.abs(F)) ** 2 * np.max(np.abs(X)) + np.max(np.abs(Q))
+    return float(np.max(np.abs(R)) / scale) if scale > 0 else 0.0
+
+
+def check_accuracy(F: np.ndarray, X: np.ndarray, Q: np.ndarray, what: str) -> None:
+    """Raise :class:`NumericalAccuracyError` unless ``X`` solves ``F X F^T - X + Q = 0`` to
+    ``RESIDUAL_RTOL`` and is finite, symmetric and positive semidefinite to rounding."""
+    if not np.all(np.isfinite(X)):
+        raise NumericalAccuracyError(f"the Lyapunov solution {what} is not finite; {_worst_mode(F)}")
+    res = lyapunov_residual(F, X, Q)
+    if not res <= RESIDUAL_RTOL:
+        raise NumericalAccuracyError(
+            f"the Lyapunov solution {what} has a residual {res:.3g} relative to its data (limit "
+            f"{RESIDUAL_RTOL:g}); {_worst_mode(F)}"
+        )
+    top = float(np.max(np.abs(X)))
+    if top > 0:
+        asym = float(np.max(np.abs(X - X.T))) / top
+        low = float(np.min(np.linalg.eigvalsh(0.5 * (X + X.T)))) / top
+        if asym > 1e-12 or low < -1e3 * X.shape[0] * _EPS:
+            raise NumericalAccuracyError(
+                f"the covariance {what} is not symmetric positive semidefinite (asymmetry "
+                f"{asym:.3g}, smallest eigenvalue {low:.3g} relative to its largest entry); "
+                f"{_worst_mode(F)}"
+            )
+
+
+def _nonnegative(value: float, scale: float, what: str, F: np.ndarray) -> float:
+    """``value`` (a trace of PSD products, ideally >= 0) clipped at 0 within its rounding,
+    else :class:`NumericalAccuracyError`."""
+    tol = 1e3 * _EPS * scale
+    if not np.isfinite(value) or value < -tol:
+        raise NumericalAccuracyError(
+            f"{what} = {value:.6g} is {'not finite' if not np.isfinite(value) else 'negative'} "
+            f"(rounding level {tol:.3g}); {_worst_mode(F)}"
+        )
+    return max(float(value), 0.0)
+
+
+def _trace_product(P: np.ndarray, M: np.ndarray) -> tuple[float, float]:
+    """``tr(P M)`` for symmetric P, M, and the sum of the magnitudes of its terms."""
+    prod = P * M
+    return float(np.sum(prod)), float(np.sum(np.abs(prod)))
 
 
 def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -71,7 +166,13 @@ def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     if X.size == 0:
         return X
     for _ in range(_DOUBLING_MAX_ITERATIONS):
-        X_next = X + A @ X @ A.T
+        with np.errstate(over="ignore", invalid="ignore"):
+            X_next = X + A @ X @ A.T
+        if not np.all(np.isfinite(X_next)):
+            raise NumericalAccuracyError(
+                "discrete Lyapunov solve overflowed (is Phi_bar stable? spectral radius "
+                f"{spectral_radius(F):.12g})"
+            )
         # stop when the sum no longer changes in any entry (not only relative to the largest:
         # a small, slowly decaying block must converge too); A^(2^k) falls doubly
         # exponentially, so this costs a few iterations beyond the largest entries'
@@ -96,8 +197,10 @@ _DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
 class Fidelity:
     """The fidelity of one discretization.
 
-    ``J``, ``e_ss2`` and ``e_t2`` are ``None`` when the discretization is unstable (the
-    measure is then infinite: the simulation error grows without bound).
+    ``J``, ``e_ss2`` and ``e_t2`` are ``None`` exactly when ``stable`` is false (the measure is
+    then infinite: the simulation error grows without bound); a stable discretization always
+    carries a J that passed the accuracy guard (otherwise :func:`evaluate` raises).
+    ``J_error_bound`` is the estimate of J's absolute error (see the module docstring).
     """
 
     J: float | None
@@ -105,6 +208,8 @@ class Fidelity:
     e_t2: float | None
     stable: bool
     spectral_radius: float
+    simulator_spectral_radius: float
+    J_error_bound: float | None
     beta: np.ndarray
     steps: int
     fs: float
@@ -117,6 +222,8 @@ class Fidelity:
             "e_t2": self.e_t2,
             "stable": self.stable,
             "spectral_radius": self.spectral_radius,
+            "simulator_spectral_radius": self.simulator_spectral_radius,
+            "J_error_bound": self.J_error_bound,
             "fs": self.fs,
             "steps": self.steps,
             "beta": [float(b) for b in self.beta],
@@ -125,40 +232,80 @@ class Fidelity:
 
 
 def evaluate(problem: DesignProblem, beta) -> Fidelity:
-    """J, e_ss^2 and e_t^2 for ``beta`` (two Lyapunov solves when both parts are present)."""
+    """J, e_ss^2 and e_t^2 for ``beta``, each checked by the accuracy guard.
+
+    Raises
+    ------
+    NumericalAccuracyError
+        When a value fails the guard (see the module docstring).
+    """
     b = problem.check_beta(beta)
-    F = problem.phibar(b)
+    ec = problem.error_coordinates
+    F = problem.phibar_error(b)
     rho = spectral_radius(F)
+    rho_sim = simulator_spectral_radius(problem, F)
     stable = is_stable(rho)
     if not stable:
-        return Fidelity(None, None, None, False, rho, b, problem.steps, problem.fs,
-                        problem.state_names)
-    alpha, dt, M = problem.env.alpha, problem.dt, problem.M
-    e_ss2 = 0.0
-    if np.any(problem.Theta) or problem.trace_Mprime:
-        P_ss = solve_dlyap(F, problem.Theta)
-        e_ss2 = (float(np.sum(P_ss * M)) + problem.trace_Mprime) / dt
-    e_t2 = 0.0
-    if np.any(problem.X0):
-        P_t = solve_dlyap(F, problem.X0)
-        e_t2 = float(np.sum(P_t * M))
+        return Fidelity(None, None, None, False, rho, rho_sim, None, b, problem.steps,
+                        problem.fs, problem.state_names)
+    alpha, dt, M = problem.env.alpha, problem.dt, ec.M
+    L = solve_dlyap(F.T, M)
+    check_accuracy(F.T, L, M, "L (Eq. 62)")
+    e_ss2 = e_t2 = 0.0
+    bound = 0.0
+    for weight, Q, what in (((1.0 - alpha) / dt, ec.Theta, "P_ss (Eq. 35)"),
+                            (alpha, ec.X0, "P_t (Eq. 42)")):
+        if not (np.any(Q) or (what.startswith("P_ss") and problem.trace_Mprime)):
+            continue
+        P = solve_dlyap(F, Q)
+        check_accuracy(F, P, Q, what)
+        tr, mag = _trace_product(P, M)
+        # error of tr(P M): the first-order effect tr(R L) of the residual R, or the gap to the
+        # dual value tr(L Q) (equal in exact arithmetic) if larger, plus the trace's rounding
+        R = F @ P @ F.T - P + Q
+        err = (max(abs(float(np.sum(R * L))), abs(tr - float(np.sum(L * Q))))
+               + P.shape[0] * _EPS * mag)
+        if what.startswith("P_ss"):
+            e_ss2 = _nonnegative((tr + problem.trace_Mprime) / dt, mag / dt, "e_ss^2", F)
+            bound += weight * err
+        else:
+            e_t2 = _nonnegative(tr, mag, "e_t^2", F)
+            bound += weight * err
     J = (1.0 - alpha) * e_ss2 + alpha * e_t2
-    return Fidelity(J, e_ss2, e_t2, True, rho, b, problem.steps, problem.fs,
+    if bound > ACCURACY_RTOL * J:
+        raise NumericalAccuracyError(
+            f"J = {J:.6g} is accurate only to {bound:.3g} (relative {bound / J if J else np.inf:.3g}"
+            f", limit {ACCURACY_RTOL:g}); {_worst_mode(F)}"
+        )
+    return Fidelity(J, e_ss2, e_t2, True, rho, rho_sim, bound, b, problem.steps, problem.fs,
                     problem.state_names)
 
 
 def cost(problem: DesignProblem, beta) -> float:
-    """``J(beta) = tr(P M) + const`` from one Lyapunov solve; ``inf`` when unstable."""
-    F = problem.phibar(beta)
+    """``J(beta) = tr(P M) + const`` from one Lyapunov solve; ``inf`` when unstable.
+
+    Raises
+    ------
+    NumericalAccuracyError
+        When the Lyapunov solution or J fails the guard.
+    """
+    ec = problem.error_coordinates
+    F = problem.phibar_error(beta)
     if not is_stable(spectral_radius(F)):
         return float("inf")
-    P = solve_dlyap(F, problem.Z)
-    return float(np.sum(P * problem.M)) + problem.const
+    P = solve_dlyap(F, ec.Z)
+    check_accuracy(F, P, ec.Z, "P (Eq. 46)")
+    tr, mag = _trace_product(P, ec.M)
+    return _nonnegative(tr, mag, "tr(P M)", F) + problem.const
 
 
 @dataclass(frozen=True)
 class Sensitivity:
-    """J with its gradient and the matrix of Eq. (65) at one beta (``P``, ``L`` kept)."""
+    """J with its gradient and the matrix of Eq. (65) at one beta.
+
+    ``P`` (Eq. 46) and ``L`` (Eq. 62) are in the paper's coordinates (``phibar``); J and the
+    derivatives are computed in error coordinates (see :class:`optdisc.problem.ErrorCoordinates`).
+    """
 
     J: float
     gradient: np.ndarray
@@ -176,28 +323,32 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     UnstableDesignError
         When ``Phi_bar(beta)`` is not stable.
     """
-    from .errors import UnstableDesignError
-
     b = problem.check_beta(beta)
-    F = problem.phibar(b)
+    ec = problem.error_coordinates
+    F = problem.phibar_error(b)
     rho = spectral_radius(F)
     if not is_stable(rho):
         raise UnstableDesignError(
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )
-    P = solve_dlyap(F, problem.Z)
-    L = solve_dlyap(F.T, problem.M)
+    P = solve_dlyap(F, ec.Z)
+    check_accuracy(F, P, ec.Z, "P (Eq. 46)")
+    L = solve_dlyap(F.T, ec.M)
+    check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
     xh = problem.layout.xhat
-    N = problem.N
-    # dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the x_hat rows
+    N = ec.N
+    # the same formulas hold in error coordinates (T^-1 Pi = Pi); dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the x_hat rows
     LFP = L[xh, :] @ (F @ P)
     grad = 2.0 * np.einsum("ij,ij->i", LFP, N)
     if with_hessian:
         H = 2.0 * L[np.ix_(xh, xh)] * (N @ P @ N.T)
     else:
         H = np.zeros((b.size, b.size))
-    J = float(np.sum(P * problem.M)) + problem.const
-    return Sensitivity(J, grad, H, P, L, rho)
+    tr, mag = _trace_product(P, ec.M)
+    J = _nonnegative(tr, mag, "tr(P M)", F) + problem.const
+    if not (np.all(np.isfinite(grad)) and np.all(np.isfinite(H))):
+        raise NumericalAccuracyError(f"the gradient of J at beta = {b.tolist()} is not finite")
+    return Sensitivity(J, grad, H, ec.to_paper_covariance(P), ec.to_paper_adjoint(L), rho)
 
 
 def newton_matrix(problem: DesignProblem, beta) -> np.ndarray:

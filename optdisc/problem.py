@@ -14,7 +14,7 @@ from .holds import HoldContext, get_hold
 from .integrals import interval_integrals
 from .plant import Linearization, Plant
 
-__all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]
+__all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "make_problem", "check_fs"]
 
 
 def check_fs(fs) -> float:
@@ -45,6 +45,12 @@ class Layout:
     p: np.ndarray
     u: np.ndarray
     size: int
+
+    @property
+    def simulator(self) -> np.ndarray:
+        """Indices of the simulator's own states ``x_hat`` and its history: the beta-dependent
+        diagonal block of the block upper triangular ``Phi_bar``."""
+        return np.concatenate([self.xhat, self.xhat_prev])
 
     @property
     def eta(self) -> np.ndarray:
@@ -109,6 +115,7 @@ class DesignProblem:
     hold_coefficients: tuple
     trace_Mprime: float
     const: float
+    error_coordinates: ErrorCoordinates
     model: str = "plant"
     extra: dict = field(default_factory=dict)
 
@@ -131,6 +138,64 @@ class DesignProblem:
         out = self.Phi.copy()
         out[self.layout.xhat, :] += b[:, None] * self.N
         return out
+
+    def phibar_error(self, beta) -> np.ndarray:
+        """``Phi_bar`` in error coordinates: ``T^-1 Phi_bar T = Phi_e + Pi diag(beta) N_e``."""
+        b = self.check_beta(beta)
+        ec = self.error_coordinates
+        out = ec.Phi.copy()
+        out[self.layout.xhat, :] += b[:, None] * ec.N
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class ErrorCoordinates:
+    """The problem's matrices in error coordinates, where the fidelity measure is computed.
+
+    The augmented state ``x_bar = T x_e`` with ``x_e`` holding ``x_hat_k - x_k`` (and
+    ``x_hat_{k-1} - x_k``) in place of the simulator's states. In the paper's coordinates the
+    covariance P of an accurate simulation has large, nearly equal blocks for ``x_hat`` and
+    ``x``, and ``J = tr(P M)`` is their small difference (eight digits lost on a lag plant at
+    ``p dt = 100``); in error coordinates the terms of the trace are of the size of J. ``T`` is
+    unit triangular with entries 0 and 1, so ``T^-1 Pi = Pi`` and
+    ``T^-1 Phi_bar(beta) T = Phi_e + Pi diag(beta) N_e`` keeps the affine form of Eq. (51): J,
+    its gradient and the Eq. (65) matrix have the same formulas in either coordinates.
+    """
+
+    T: np.ndarray
+    Tinv: np.ndarray
+    Phi: np.ndarray
+    N: np.ndarray
+    Theta: np.ndarray
+    X0: np.ndarray
+    Z: np.ndarray
+    M: np.ndarray
+
+    def to_paper_covariance(self, Pe: np.ndarray) -> np.ndarray:
+        """``P = T P_e T^T``."""
+        return self.T @ Pe @ self.T.T
+
+    def to_paper_adjoint(self, Le: np.ndarray) -> np.ndarray:
+        """``L = T^-T L_e T^-1``."""
+        return self.Tinv.T @ Le @ self.Tinv
+
+
+def _error_coordinates(layout: Layout, Phi, N, Theta, X0, Z, M) -> ErrorCoordinates:
+    size = layout.size
+    T = np.eye(size)
+    Tinv = np.eye(size)
+    for sim in (layout.xhat, layout.xhat_prev):
+        if sim.size:
+            T[sim, layout.p] = 1.0
+            Tinv[sim, layout.p] = -1.0
+
+    def cov(X):
+        out = Tinv @ X @ Tinv.T
+        return 0.5 * (out + out.T)
+
+    Me = T.T @ M @ T
+    return ErrorCoordinates(T=T, Tinv=Tinv, Phi=Tinv @ Phi @ T, N=N @ T, Theta=cov(Theta),
+                            X0=cov(X0), Z=cov(Z), M=0.5 * (Me + Me.T))
 
 
 def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
@@ -348,5 +413,6 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         output_names=tuple(output_names), layout=layout, prefilter=filt, input_model=inp,
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
-        trace_Mprime=trace_Mprime, const=const, model=model,
+        trace_Mprime=trace_Mprime, const=const,
+        error_coordinates=_error_coordinates(layout, Phi, Nmat, Theta, X0, Z, M), model=model,
     )

@@ -16,6 +16,7 @@ from optdisc.environment import LTI, Environment
 from optdisc.errors import (
     ConfigError,
     DimensionError,
+    NumericalAccuracyError,
     OptdiscError,
     ParameterValueError,
     UnstablePlantError,
@@ -66,9 +67,16 @@ def test_unstable_or_marginal_plant(A, kind):
 def test_numerically_marginal_modes(rotor):
     """A mode that a frame shrinks by less than the stability margin (1e-9) would make a
     stable discretization read as unstable (J None); it is refused up front, naming the block.
-    -1e-7 rad/s at 35 Hz is still resolved and gives a finite J."""
-    fine = make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-7))
+    -1e-7 rad/s at 35 Hz is still resolved, but its J cannot be had to 1e-9: the frame factor
+    exp(-1e-7 / 35) = 1 - 2.9e-9 is stored to eps, so 1 - rho, and with it the input's variance
+    over the frames, carries a relative rounding error of eps / 2.9e-9 = 8e-8. The accuracy
+    guard says so instead of returning that J; -1e-5 rad/s (1 - rho = 2.9e-7) passes it."""
+    fine = make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-5))
     assert evaluate(fine, np.full(4, 1.5)).stable
+    slow = make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-7))
+    with pytest.raises(NumericalAccuracyError, match=r"J = 0.0570\d* is accurate only to .*"
+                       r"closest to the unit circle is 0.99999999"):
+        evaluate(slow, np.full(4, 1.5))
     with pytest.raises(UnstablePlantError, match=r"the input model has a mode \(eigenvalue "
                        r"-1e-08\) that decays by less than the stability margin 1e-09 per frame "
                        r"at fs = 35 Hz.*move its real part below -3.5e-08 rad/s"):
