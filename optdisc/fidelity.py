@@ -97,7 +97,8 @@ def _worst_mode(F: np.ndarray) -> str:
     if not ev.size or not np.all(np.isfinite(ev)):
         return "Phi_bar has no finite eigenvalues"
     lam = ev[np.argmax(np.abs(ev))]
-    return f"the mode of Phi_bar closest to the unit circle is {complex(lam):.9g} (|z| = {abs(lam):.12g})"
+    return (f"the mode of Phi_bar closest to the unit circle is {complex(lam):.9g} "
+            f"(|z| = {abs(lam):.12g})")
 
 
 def lyapunov_residual(F: np.ndarray, X: np.ndarray, Q: np.ndarray) -> float:
@@ -111,7 +112,9 @@ def check_accuracy(F: np.ndarray, X: np.ndarray, Q: np.ndarray, what: str) -> No
     """Raise :class:`NumericalAccuracyError` unless ``X`` solves ``F X F^T - X + Q = 0`` to
     ``RESIDUAL_RTOL`` and is finite, symmetric and positive semidefinite to rounding."""
     if not np.all(np.isfinite(X)):
-        raise NumericalAccuracyError(f"the Lyapunov solution {what} is not finite; {_worst_mode(F)}")
+        raise NumericalAccuracyError(
+            f"the Lyapunov solution {what} is not finite; {_worst_mode(F)}"
+        )
     res = lyapunov_residual(F, X, Q)
     if not res <= RESIDUAL_RTOL:
         raise NumericalAccuracyError(
@@ -274,8 +277,8 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
     J = (1.0 - alpha) * e_ss2 + alpha * e_t2
     if bound > ACCURACY_RTOL * J:
         raise NumericalAccuracyError(
-            f"J = {J:.6g} is accurate only to {bound:.3g} (relative {bound / J if J else np.inf:.3g}"
-            f", limit {ACCURACY_RTOL:g}); {_worst_mode(F)}"
+            f"J = {J:.6g} is accurate only to {bound:.3g} (relative "
+            f"{bound / J if J else np.inf:.3g}, limit {ACCURACY_RTOL:g}); {_worst_mode(F)}"
         )
     return Fidelity(J, e_ss2, e_t2, True, rho, rho_sim, bound, b, problem.steps, problem.fs,
                     problem.state_names)
@@ -337,7 +340,8 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
     xh = problem.layout.xhat
     N = ec.N
-    # the same formulas hold in error coordinates (T^-1 Pi = Pi); dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the x_hat rows
+    # the same formulas hold in error coordinates (T^-1 Pi = Pi);
+    # dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the x_hat rows
     LFP = L[xh, :] @ (F @ P)
     grad = 2.0 * np.einsum("ij,ij->i", LFP, N)
     if with_hessian:
