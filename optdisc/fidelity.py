@@ -18,11 +18,13 @@ Newton step of the Lagrangian with P and L frozen.
 Accuracy guard. Every J this module returns has passed :func:`check_accuracy`: each Lyapunov
 solution has a residual below ``RESIDUAL_RTOL`` relative to its data, is finite and symmetric
 positive semidefinite to rounding, and ``J``, ``e_ss^2`` and ``e_t^2`` are finite and
-non-negative to rounding. :func:`evaluate` also estimates the error of J: to first order a
-solution ``P`` with residual ``R`` changes ``J = tr(P M)`` by ``tr(R L)``, ``L`` the adjoint of
-Eq. (62). The error estimate of J is the larger of ``|tr(R L)|`` and the gap between
-``tr(P M)`` and its dual ``tr(L Q)`` (equal in exact arithmetic), plus the rounding of the
-trace, and must stay below ``ACCURACY_RTOL * J``.
+non-negative to rounding. :func:`evaluate` also estimates the error of J: ``J = tr(P M)``
+equals its dual ``tr(L Q)`` in exact arithmetic (``L`` the adjoint of Eq. 62, from an
+independent solve), so their gap plus the rounding of the trace is the estimate, and it must
+stay below ``ACCURACY_RTOL * J``. (The first-order effect ``tr(R L)`` of the residual ``R`` is
+not used: evaluated in floating point, ``R`` is dominated by its own rounding and overstates
+the error a hundredfold on stiff plants.) The estimate is checked against 50-digit
+computations in the tests.
 A failure raises :class:`~optdisc.errors.NumericalAccuracyError` naming the residual and the
 mode of ``Phi_bar`` closest to the unit circle.
 
@@ -263,11 +265,9 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
         P = solve_dlyap(F, Q)
         check_accuracy(F, P, Q, what)
         tr, mag = _trace_product(P, M)
-        # error of tr(P M): the first-order effect tr(R L) of the residual R, or the gap to the
-        # dual value tr(L Q) (equal in exact arithmetic) if larger, plus the trace's rounding
-        R = F @ P @ F.T - P + Q
-        err = (max(abs(float(np.sum(R * L))), abs(tr - float(np.sum(L * Q))))
-               + P.shape[0] * _EPS * mag)
+        # error of tr(P M): the gap to its dual value tr(L Q) (equal in exact arithmetic, from
+        # an independent solve) plus the trace's rounding
+        err = abs(tr - float(np.sum(L * Q))) + P.shape[0] * _EPS * mag
         if what.startswith("P_ss"):
             e_ss2 = _nonnegative((tr + problem.trace_Mprime) / dt, mag / dt, "e_ss^2", F)
             bound += weight * err

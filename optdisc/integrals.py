@@ -9,7 +9,11 @@ The fidelity measure needs, for the continuous augmented matrix ``A`` (Eq. 17) a
   Eq. 39);
 * ``G = int_0^t exp(A^T s) R exp(A s) ds`` (the plant-output block of M, Eq. 38);
 * ``F_j = int_0^t (s/t)^j exp(A s) ds`` for ``j = 0..degree`` (the cross terms of M with a
-  polynomial hold).
+  polynomial hold);
+* with ``psi=True``, the same for ``Psi(s) = exp(A s) - I`` without forming the difference:
+  ``Psi = Psi(t)``, ``F^Psi_j = int_0^t (s/t)^j Psi(s) ds`` and
+  ``G^Psi = int_0^t Psi(s)^T R Psi(s) ds`` (M in error coordinates, where the plant's own
+  change over a frame, not its state, is weighted).
 
 Method. Van Loan's block exponentials give these integrals from one exponential of a matrix
 that holds ``-A`` (or ``-A^T``) next to ``A``; for a stable plant with a fast mode the ``-A``
@@ -24,6 +28,8 @@ about 18 terms. The pieces are then joined by exact doubling identities
 * ``V(2h) = V(h) + h W(h) + Phi V(h) Phi^T``,
 * ``G(2h) = G(h) + Phi^T G(h) Phi``,
 * ``int_0^{2h} s^j exp(A s) ds = m_j(h) + Phi sum_k binom(j, k) h^(j-k) m_k(h)``,
+* ``Psi(2h) = Psi (2 I + Psi)`` and, from ``Psi(h + u) = Psi(u) Phi(h) + Psi(h)``, the
+  analogous identities for the moments of ``Psi`` and for ``G^Psi``,
 
 every one of which adds terms with non-negative weights (positive semidefinite terms for the
 Gramians), so nothing cancels and the rounding error grows only with the number of doublings
@@ -69,6 +75,9 @@ class IntervalIntegrals:
     G: np.ndarray | None
     moments: tuple[np.ndarray, ...]
     doublings: int
+    Psi: np.ndarray | None = None
+    psi_moments: tuple[np.ndarray, ...] = ()
+    G_psi: np.ndarray | None = None
 
 
 def _series_converged(term: np.ndarray, acc: np.ndarray) -> bool:
@@ -114,7 +123,33 @@ def _piece(A, h, Q, R, degree):
     return Phi, W, V, G, mom
 
 
-def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0) -> IntervalIntegrals:
+def _piece_psi(A, h, R, degree):
+    """Taylor series of ``Psi(h)``, its moments ``int_0^h s^j Psi(s) ds`` and
+    ``G^Psi(h) = int_0^h Psi^T R Psi ds = sum_{k,l>=1} (A^T)^k R A^l h^(k+l+1)/(k! l! (k+l+1))``."""
+    n = A.shape[0]
+    Ah = A * h
+    terms = []  # (A h)^k / k!, k >= 1
+    term = np.eye(n)
+    for k in range(1, _MAX_TERMS):
+        term = term @ Ah / k
+        terms.append(term)
+        if _series_converged(term, terms[0]):
+            break
+    Psi = sum(terms)
+    mom = [sum(tk * (h ** (j + 1) / (k + j + 1)) for k, tk in enumerate(terms, start=1))
+           for j in range(degree + 1)]
+    Gp = None
+    if R is not None:
+        Gp = np.zeros((n, n))
+        RT = [R @ tl for tl in terms]
+        for k, tk in enumerate(terms, start=1):
+            for l, rtl in enumerate(RT, start=1):
+                Gp = Gp + tk.T @ rtl * (h / (k + l + 1))
+    return Psi, mom, Gp
+
+
+def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
+                       psi: bool = False) -> IntervalIntegrals:
     """``exp(A t)`` and the frame integrals of the module docstring, without growing terms.
 
     Parameters
@@ -129,6 +164,8 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0) -> Inter
         Weight of the observability-type integral ``G``.
     degree : int
         Highest power ``j`` of the normalized moments ``int_0^t (s/t)^j exp(A s) ds``.
+    psi : bool
+        Also compute the integrals of ``Psi(s) = exp(A s) - I`` (``G^Psi`` needs ``R``).
 
     Returns
     -------
@@ -142,7 +179,19 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0) -> Inter
     s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
     h = t / 2.0**s
     Phi, W, V, G, mom = _piece(A, h, Q, R, degree)
+    if psi:
+        Psi, pmom, Gp = _piece_psi(A, h, R, degree)
     for _ in range(s):
+        if psi:
+            # Psi(h + u) = Psi(u) Phi(h) + Psi(h) for u in [0, h]
+            if Gp is not None:
+                cross = Phi.T @ pmom[0].T @ R @ Psi
+                Gp = Gp + Phi.T @ Gp @ Phi + cross + cross.T + h * (Psi.T @ R @ Psi)
+            pmom = [pmom[j] + sum(comb(j, k) * h ** (j - k) * (pmom[k] @ Phi
+                                                               + h ** (k + 1) / (k + 1) * Psi)
+                                  for k in range(j + 1))
+                    for j in range(degree + 1)]
+            Psi = Psi @ (2.0 * np.eye(n) + Psi)
         if V is not None:
             V = V + h * W + Phi @ V @ Phi.T
         if W is not None:
@@ -157,7 +206,10 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0) -> Inter
         Phi = Phi @ Phi
         h *= 2.0
     moments = tuple(mom[j] / t**j for j in range(degree + 1))
-    return IntervalIntegrals(t, Phi, _sym(W), _sym(V), _sym(G), moments, s)
+    if not psi:
+        return IntervalIntegrals(t, Phi, _sym(W), _sym(V), _sym(G), moments, s)
+    return IntervalIntegrals(t, Phi, _sym(W), _sym(V), _sym(G), moments, s, Psi,
+                             tuple(pmom[j] / t**j for j in range(degree + 1)), _sym(Gp))
 
 
 def _sym(X):

@@ -180,8 +180,18 @@ class ErrorCoordinates:
         return self.Tinv.T @ Le @ self.Tinv
 
 
-def _error_coordinates(layout: Layout, Phi, N, Theta, X0, Z, M) -> ErrorCoordinates:
+def _error_coordinates(layout: Layout, Phi, Psi, N, Theta, X0, Z, Cc, G, ints,
+                       dt) -> ErrorCoordinates:
+    """The matrices of :class:`ErrorCoordinates`, formed without cancellation.
+
+    ``Phi`` holds ``Phi_c = I + Psi`` on the continuous block; ``T^-1 Phi T`` is taken of the
+    identity part (its differences of equal entries are exact) and of ``Psi`` separately, so
+    the truncation error ``x_hat_{k+1} - x_{k+1}`` of an accurate formula keeps its digits. M
+    is integrated directly in error coordinates: ``Cbar_e(s) = Cc Psi(s) S_eta + sum_j
+    (s/dt)^j K_j`` with ``K_0 = Cc S_eta - G_0 T`` and ``K_j = -G_j T``.
+    """
     size = layout.size
+    eta = layout.eta
     T = np.eye(size)
     Tinv = np.eye(size)
     for sim in (layout.xhat, layout.xhat_prev):
@@ -193,8 +203,21 @@ def _error_coordinates(layout: Layout, Phi, N, Theta, X0, Z, M) -> ErrorCoordina
         out = Tinv @ X @ Tinv.T
         return 0.5 * (out + out.T)
 
-    Me = T.T @ M @ T
-    return ErrorCoordinates(T=T, Tinv=Tinv, Phi=Tinv @ Phi @ T, N=N @ T, Theta=cov(Theta),
+    Phi_id = Phi.copy()
+    Phi_id[np.ix_(eta, eta)] = np.eye(eta.size)
+    Phi_psi = np.zeros_like(Phi)
+    Phi_psi[np.ix_(eta, eta)] = Psi
+    Phi_e = Tinv @ Phi_id @ T + Tinv @ Phi_psi @ T
+    S_eta = np.zeros((eta.size, size))
+    S_eta[np.arange(eta.size), eta] = 1.0
+    K = [Cc @ S_eta - G[0] @ T] + [-Gj @ T for Gj in G[1:]]
+    Me = S_eta.T @ ints.G_psi @ S_eta
+    for j, Kj in enumerate(K):
+        cross = S_eta.T @ ints.psi_moments[j].T @ Cc.T @ Kj
+        Me += cross + cross.T
+        for i, Ki in enumerate(K):
+            Me += Ki.T @ Kj * (dt / (i + j + 1))
+    return ErrorCoordinates(T=T, Tinv=Tinv, Phi=Phi_e, N=N @ T, Theta=cov(Theta),
                             X0=cov(X0), Z=cov(Z), M=0.5 * (Me + Me.T))
 
 
@@ -344,7 +367,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     hold = get_hold(env.hold)
     G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, steps))
     # every frame integral of Eqs. (21), (22), (38) and (39) from one doubling pass
-    ints = interval_integrals(Abar, dt, Q=Q, R=Cc.T @ Cc, degree=len(G) - 1)
+    ints = interval_integrals(Abar, dt, Q=Q, R=Cc.T @ Cc, degree=len(G) - 1, psi=True)
     Phi_c, W_c = ints.Phi, ints.W
     Phi = np.zeros((Nn, Nn))
     Phi[np.ix_(eta, eta)] = Phi_c
@@ -414,5 +437,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
         trace_Mprime=trace_Mprime, const=const,
-        error_coordinates=_error_coordinates(layout, Phi, Nmat, Theta, X0, Z, M), model=model,
+        error_coordinates=_error_coordinates(layout, Phi, ints.Psi, Nmat, Theta, X0, Z, Cc, G,
+                                             ints, dt),
+        model=model,
     )
