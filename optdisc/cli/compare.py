@@ -39,6 +39,8 @@ class ComparisonRow:
     d_beta: float
     rel_dJ: float
     message: str
+    spectral_radius: float = float("nan")
+    simulator_spectral_radius: float = float("nan")
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -75,7 +77,8 @@ def compare_problem(problem, solvers, beta0=None, **options) -> list[ComparisonR
         rows.append(ComparisonRow(problem.fs, problem.steps, name, status, float(res.J),
                                   tuple(float(b) for b in res.beta), res.iterations,
                                   res.lyapunov_solves, wall, res.converged, res.stable,
-                                  d_beta, float(rel), msg))
+                                  d_beta, float(rel), msg, res.spectral_radius,
+                                  res.simulator_spectral_radius))
     return rows
 
 
@@ -86,13 +89,15 @@ def rows_as_dicts(rows) -> list[dict]:
 def markdown_table(rows, state_names) -> str:
     """The comparison as a Markdown table."""
     head = ("| fs (Hz) | steps | solver | status | J | beta (" + ", ".join(state_names)
-            + ") | iterations | Lyapunov solves | wall (ms) | max abs d_beta | rel dJ |")
-    lines = [head, "|" + "---|" * 11]
+            + ") | rho | rho simulator | iterations | Lyapunov solves | wall (ms) | "
+            "max abs d_beta | rel dJ |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         beta = ", ".join(f"{b:.6f}" for b in r.beta) if r.beta else "-"
         lines.append(
             f"| {r.fs:g} | {r.steps} | {r.solver} | {r.status} | {r.J:.10g} | {beta} | "
-            f"{r.iterations} | {r.lyapunov_solves} | {r.wall_s * 1e3:.1f} | {r.d_beta:.2e} | "
+            f"{r.spectral_radius:.6f} | {r.simulator_spectral_radius:.6f} | {r.iterations} | "
+            f"{r.lyapunov_solves} | {r.wall_s * 1e3:.1f} | {r.d_beta:.2e} | "
             f"{r.rel_dJ:.2e} |")
     return "\n".join(lines)
 

@@ -114,6 +114,7 @@ def run(args) -> int:
     print(f"e_ss2  = {res.e_ss2:.6e}")
     print(f"e_t2   = {res.e_t2:.6e}")
     print(f"spectral radius {res.spectral_radius:.6f} ({'stable' if res.stable else 'UNSTABLE'})"
+          f", simulator block {res.simulator_spectral_radius:.6f}"
           f", |grad|_inf {res.gradient_norm:.2e}")
     print(f"{res.iterations} iterations, {res.evaluations} evaluations, "
           f"{res.lyapunov_solves} Lyapunov solves, {res.wall_s * 1e3:.1f} ms")

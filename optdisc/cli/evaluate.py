@@ -40,9 +40,11 @@ def run(args) -> int:
     for name, b in zip(problem.state_names, beta):
         print(f"  beta[{name:<{w}}] = {b:.6g}")
     print(f"spectral radius of Phi_bar: {fid.spectral_radius:.6f}"
-          f" ({'stable' if fid.stable else 'UNSTABLE'})")
+          f" ({'stable' if fid.stable else 'UNSTABLE'}); of the simulator block: "
+          f"{fid.simulator_spectral_radius:.6f} (the formula's own margin)")
     if fid.stable:
-        print(f"J     = {fid.J:.6e}   (alpha = {problem.env.alpha:g})")
+        print(f"J     = {fid.J:.6e}   (alpha = {problem.env.alpha:g}; estimated error "
+              f"{fid.J_error_bound:.1e})")
         print(f"e_ss2 = {fid.e_ss2:.6e}   (mean-squared steady-state error)")
         print(f"e_t2  = {fid.e_t2:.6e}   (integral squared transient error)")
     else:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import importlib
 
-from ..errors import ConfigError
+import numpy as np
+
+from ..errors import ConfigError, NothingToOptimiseError
 from .result import DesignResult, IterationRecord
 
 __all__ = ["SOLVERS", "design", "get_solver", "DesignResult", "IterationRecord"]
@@ -31,5 +33,23 @@ def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> Des
 
     The default ``"ipopt-reduced"`` is the CLI's default too (``optdisc design``); pass
     ``solver="paper"`` for the paper's algorithm.
+
+    Raises
+    ------
+    NothingToOptimiseError
+        When J is identically zero: no excitation (``Z = 0``, e.g. ``alpha = 0`` with no noise)
+        or no error weight (``M = 0``).
     """
-    return get_solver(solver)(problem, beta0=beta0, **options)
+    solve = get_solver(solver)
+    if not np.any(problem.Z) and not problem.const:
+        raise NothingToOptimiseError(
+            f"nothing to optimise: J is identically zero at fs = {problem.fs:g} Hz because "
+            f"nothing excites the error (alpha = {problem.env.alpha:g} weights the transient "
+            "part, and the input, prefilter and discretization noises are all zero); raise "
+            "alpha or give a noise intensity"
+        )
+    if not np.any(problem.M):
+        raise NothingToOptimiseError(
+            "nothing to optimise: the error weight M is zero (the plant has no output)"
+        )
+    return solve(problem, beta0=beta0, **options)

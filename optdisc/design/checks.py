@@ -131,7 +131,8 @@ def finish(
     hist = tuple(h if isinstance(h, IterationRecord) else IterationRecord(*h) for h in history)
     return DesignResult(
         beta=b, state_names=tuple(problem.state_names), J=J, e_ss2=e_ss2, e_t2=e_t2,
-        stable=bool(fid.stable), spectral_radius=float(fid.spectral_radius), solver=solver,
+        stable=bool(fid.stable), spectral_radius=float(fid.spectral_radius),
+        simulator_spectral_radius=float(fid.simulator_spectral_radius), solver=solver,
         iterations=int(iterations), evaluations=int(evaluations),
         lyapunov_solves=int(lyapunov_solves), wall_s=float(wall_s), converged=bool(converged),
         message=str(message), gradient_norm=gnorm, controllable=ctrb, observable=obsv,

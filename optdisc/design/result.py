@@ -34,6 +34,9 @@ class DesignResult:
         solver).
     stable : bool
     spectral_radius : float
+        Of all of ``Phi_bar`` (decides stability).
+    simulator_spectral_radius : float
+        Of the simulator block of ``Phi_bar``: the formula's own margin on the linearized plant.
     solver : str
         ``"paper"``, ``"ipopt"`` or ``"ipopt-reduced"``.
     iterations : int
@@ -63,6 +66,7 @@ class DesignResult:
     e_t2: float
     stable: bool
     spectral_radius: float
+    simulator_spectral_radius: float
     solver: str
     iterations: int
     evaluations: int
@@ -92,6 +96,7 @@ class DesignResult:
             "e_t2": self.e_t2,
             "stable": self.stable,
             "spectral_radius": self.spectral_radius,
+            "simulator_spectral_radius": self.simulator_spectral_radius,
             "solver": self.solver,
             "iterations": self.iterations,
             "evaluations": self.evaluations,
