@@ -14,7 +14,8 @@ from .holds import HoldContext, get_hold
 from .integrals import interval_integrals
 from .plant import Linearization, Plant
 
-__all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "make_problem", "check_fs"]
+__all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "make_problem", "check_fs",
+           "MAX_MODE_DT"]
 
 
 def check_fs(fs) -> float:
@@ -255,15 +256,32 @@ def check_plant_stable(A: np.ndarray, names=None) -> None:
         )
 
 
+#: Largest |lambda| dt of a continuous mode (plant, prefilter, input model) that the fidelity
+#: measure accepts. The frame integrals take log2(|lambda| dt) + 1 doublings; against 50-digit
+#: references the error of J grows from 6e-14 at 6e3 to 3e-11 at 6e7 and 3e-9 at 2e8 (rotor,
+#: AB2 at 35 Hz, Butterworth cutoff swept), so 1e7 keeps a wide margin to the 1e-9 accuracy.
+MAX_MODE_DT = 1e7
+
+
 def _check_resolvable(blocks, fs) -> None:
     """Refuse a continuous mode so slow that one frame shrinks it by less than the stability
-    margin of Phi_bar: its eigenvalue exp(lambda dt) of Phi_bar would read as unstable."""
+    margin of Phi_bar (its eigenvalue exp(lambda dt) of Phi_bar would read as unstable), or so
+    fast that ``|lambda| dt > MAX_MODE_DT`` (outside the range where J is accurate)."""
     from .fidelity import STABILITY_MARGIN
 
     for A, what in blocks:
         if A.size == 0:
             continue
         ev = np.linalg.eigvals(A)
+        fastest = ev[np.argmax(np.abs(ev))]
+        if abs(fastest) / fs > MAX_MODE_DT:
+            raise ParameterValueError(
+                f"the {what} has a mode (eigenvalue {fastest:.6g} rad/s) with |lambda| dt = "
+                f"{abs(fastest) / fs:.3g} at fs = {fs:g} Hz, beyond the range |lambda| dt <= "
+                f"{MAX_MODE_DT:g} in which J is computed to its stated accuracy; such a mode "
+                "settles within 1e-6 of a frame: replace it by its static gain (e.g. no "
+                "prefilter, or a lower cutoff)"
+            )
         worst = ev[np.argmax(ev.real)]
         if np.exp(worst.real / fs) >= 1.0 - STABILITY_MARGIN:
             raise UnstablePlantError(

@@ -90,3 +90,24 @@ def test_simulator_radius_is_the_formula_margin():
     ref = np.max(np.abs(np.linalg.eigvals(comp)))
     assert fid.simulator_spectral_radius == pytest.approx(ref, rel=1e-12)
     assert fid.simulator_spectral_radius < fid.spectral_radius
+
+
+@pytest.mark.parametrize("args, culprit", [
+    (["--prefilter-cutoff-hz", "1e9"], "the prefilter has a mode"),
+    (["--input-pole=-1e9"], "the input model has a mode"),
+])
+def test_modes_beyond_the_accurate_range(capsys, args, culprit):
+    """|lambda| dt = 1.8e8 and 2.9e7 at 35 Hz: a range error naming the block and value, not a
+    J of unknown accuracy (at 1.8e8 the error against a 50-digit reference is 3e-9)."""
+    assert main(["evaluate", "rotor", "--fs", "35", "--formula", "ab2", *args]) == 2
+    err = capsys.readouterr().err
+    assert culprit in err and "|lambda| dt = " in err and "Traceback" not in err
+
+
+def test_cutoff_1000_fs_is_accurate():
+    """The top of the stated range (cutoff 1000 fs, |lambda| dt = 6.3e3) passes the guard."""
+    from optdisc.loading import load_plant
+
+    problem = make_problem(load_plant("rotor"), 35.0, 2, Environment(prefilter_cutoff_hz=35e3))
+    fid = evaluate(problem, np.full(4, 1.5))
+    assert fid.J_error_bound <= ACCURACY_RTOL * fid.J

@@ -226,8 +226,9 @@ def rotor():
     return lin.A, lin.B, lin.C
 
 
-def test_rotor_prefilter_cutoff_100_fs(rotor):
-    _check(rotor, 35.0, 1.5, 2, cutoff_hz=3500.0)
+@pytest.mark.parametrize("ratio", [100.0, 1000.0])
+def test_rotor_prefilter_cutoff_far_above_fs(rotor, ratio):
+    _check(rotor, 35.0, 1.5, 2, cutoff_hz=35.0 * ratio)
 
 
 def test_rotor_10_khz(rotor):
