@@ -165,7 +165,16 @@ def render_markdown(d: dict) -> str:
           "(bisection on min ρ; upper bound) |",
           f"| optimized one-step | — | — | — | none: {low['one_step_note']} (checked: "
           f"β = {low['one_step_check']['beta']:.3g} at {low['one_step_check']['fs']:g} Hz "
-          f"has ρ = {low['one_step_check']['spectral_radius']:.4f}) |", "",
+          f"has ρ = {low['one_step_check']['spectral_radius']:.4f}) |",
+          f"| AB2, simulator block only | ρ_sim = {ab2['rho_sim_35']:.5f} | "
+          f"ρ_sim = {ab2['rho_sim_30']:.5f} | | |",
+          f"| optimized two-step, simulator block only | — | ρ_sim = "
+          f"{v30['design']['simulator_spectral_radius']:.5f} | ρ_sim = "
+          f"{v25['design']['simulator_spectral_radius']:.5f} | |", "",
+          "ρ is the spectral radius of all of Φ̄ and decides stability; below 1 it is set by "
+          "the slowest continuous mode (the input model's exp(-0.01 dt)), the same for every "
+          "stable formula. ρ_sim, of the simulator block alone (the formula applied to the "
+          "linearized plant), is the formula's own margin.", "",
           "## The 29 % claim", "",
           "| check | AB2 | optimized two-step | decrease | optimized one-step | decrease |",
           "|---|---|---|---|---|---|",

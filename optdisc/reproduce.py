@@ -18,7 +18,7 @@ import scipy.optimize as sopt
 from .design import SOLVERS, design, get_solver
 from .environment import Environment
 from .errors import NoStableStartError, OptdiscError, SolverError, UnstableDesignError
-from .fidelity import cost, is_stable, spectral_radius
+from .fidelity import cost, is_stable, simulator_spectral_radius, spectral_radius
 from .formulas import get_formula
 from .loading import load_plant
 from .problem import make_problem
@@ -280,10 +280,14 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
         pr = make_problem(lin, fs, 2)
         return is_stable(spectral_radius(pr.phibar(ab2.beta_vector(4))))
 
-    rho = {f: spectral_radius(make_problem(lin, f, 2).phibar(ab2.beta_vector(4)))
-           for f in (35.0, 30.0)}
+    rho, rho_sim = {}, {}
+    for f in (35.0, 30.0):
+        pr = make_problem(lin, f, 2)
+        F = pr.phibar(ab2.beta_vector(4))
+        rho[f], rho_sim[f] = spectral_radius(F), simulator_spectral_radius(pr, F)
     f_ab2 = bisect_rate(ab2_stable, 20.0, 40.0)
-    out["ab2"] = {"rho_35": rho[35.0], "rho_30": rho[30.0], "stable_35": rho[35.0] < 1,
+    out["ab2"] = {"rho_35": rho[35.0], "rho_30": rho[30.0], "rho_sim_35": rho_sim[35.0],
+                  "rho_sim_30": rho_sim[30.0], "stable_35": rho[35.0] < 1,
                   "stable_30": rho[30.0] < 1, "lowest_stable_rate": f_ab2,
                   "J_35": cost(make_problem(lin, 35.0, 2), ab2.beta_vector(4))}
 
