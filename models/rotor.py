@@ -56,9 +56,9 @@ import math
 
 import casadi as ca
 
-from optdisc import Parameter, Plant, TrimSpec, resolve_parameters
+from optdisc import Parameter, Plant, SignalInfo, TrimSpec, resolve_parameters
 
-__all__ = ["PARAMETERS", "make_plant", "closed_form_trim", "equations", "inflow_ratio"]
+__all__ = ["PARAMETERS", "SIGNALS", "make_plant", "closed_form_trim", "equations", "inflow_ratio"]
 
 PARAMETERS = (
     Parameter("W", 16400.0, "lb", "vehicle weight (thrust at trim)"),
@@ -77,6 +77,16 @@ PARAMETERS = (
     Parameter("inflow", "frozen", "", "induced inflow lam: frozen at lam0 or coupled to theta",
               choices=("frozen", "coupled")),
 )
+
+#: Units and descriptions of the signals; the blade angles are bounded by +-90 degrees, beyond
+#: which the small-angle blade model has no meaning.
+SIGNALS = {
+    "beta": SignalInfo("rad", "flap angle of the blade", -math.pi / 2, math.pi / 2),
+    "beta_dot": SignalInfo("rad/s", "flap rate"),
+    "zeta": SignalInfo("rad", "lag angle of the blade", -math.pi / 2, math.pi / 2),
+    "zeta_dot": SignalInfo("rad/s", "lag rate"),
+    "theta": SignalInfo("rad", "blade pitch (collective)"),
+}
 
 
 def _values(params) -> dict:
@@ -160,6 +170,7 @@ def make_plant(**overrides) -> Plant:
         input_names=("theta",),
         output_names=("beta", "zeta"),
         parameters=params,
+        signals=SIGNALS,
         trim=TrimSpec(
             guess={"theta": 0.15, "beta": 0.05, "zeta": -0.1},
             equations={"thrust": thrust},

@@ -16,13 +16,14 @@ from .errors import (
 )
 from .loading import known_models, load_plant
 from .parameters import Parameter, resolve_parameters
-from .plant import Linearization, OperatingPoint, Plant, TrimSpec
+from .plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Plant",
     "TrimSpec",
+    "SignalInfo",
     "OperatingPoint",
     "Linearization",
     "Parameter",

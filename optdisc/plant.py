@@ -11,7 +11,22 @@ import numpy as np
 from .errors import DimensionError, ModelError, ParameterValueError, TrimError
 from .parameters import Parameter
 
-__all__ = ["Plant", "TrimSpec", "OperatingPoint", "Linearization"]
+__all__ = ["Plant", "TrimSpec", "OperatingPoint", "Linearization", "SignalInfo"]
+
+
+@dataclass(frozen=True)
+class SignalInfo:
+    """Unit, description and plausible range of one state, input or output of a plant.
+
+    Optional documentation for generated code and FMUs: ``unit`` and ``description`` label the
+    signal; ``min`` and ``max`` bound the values a simulator may take as physical (an FMU
+    refuses a frame whose state or input leaves them). ``None`` means unbounded.
+    """
+
+    unit: str = ""
+    description: str = ""
+    min: float | None = None
+    max: float | None = None
 
 
 @dataclass(frozen=True)
@@ -141,6 +156,9 @@ class Plant:
         fixed at zero).
     description : str
         What the model is, with its source.
+    signals : mapping name -> SignalInfo, optional
+        Units, descriptions and bounds of states, inputs or outputs, by signal name (a state
+        and an output of the same name share one entry).
 
     Examples
     --------
@@ -166,6 +184,7 @@ class Plant:
         parameters: Iterable[Parameter] | Mapping[str, Parameter] | None = None,
         trim: TrimSpec | None = None,
         description: str = "",
+        signals: Mapping[str, SignalInfo] | None = None,
     ):
         x = _column(states, "states")
         u = _column(inputs, "inputs")
@@ -198,6 +217,8 @@ class Plant:
         elif not isinstance(parameters, Mapping):
             parameters = {q.name: q for q in parameters}
         self.parameters: dict[str, Parameter] = dict(parameters)
+        self.signals: dict[str, SignalInfo] = _check_signals(
+            signals, self.state_names + self.input_names + self.output_names, self.name)
         self._x, self._u, self._f, self._h = x, u, f, h
         try:
             self.rhs_function = ca.Function(
@@ -253,6 +274,11 @@ class Plant:
     def p(self) -> int:
         """Number of outputs."""
         return self._h.size1()
+
+    @property
+    def units(self) -> dict[str, str]:
+        """Declared units by signal name (signals without a unit are left out)."""
+        return {k: v.unit for k, v in self.signals.items() if v.unit}
 
     @property
     def symbols(self):
@@ -417,6 +443,24 @@ class Plant:
             input_names=self.input_names,
             output_names=self.output_names,
         )
+
+
+def _check_signals(signals, names, model) -> dict[str, SignalInfo]:
+    out = {}
+    for key, info in dict(signals or {}).items():
+        if key not in names:
+            raise ModelError(f"model {model!r}: signal information for {key!r}, which is not a "
+                             f"state, input or output ({', '.join(dict.fromkeys(names))})")
+        if not isinstance(info, SignalInfo):
+            raise ModelError(f"model {model!r}: signals[{key!r}] must be a SignalInfo, got "
+                             f"{type(info).__name__}")
+        lo = -np.inf if info.min is None else float(info.min)
+        hi = np.inf if info.max is None else float(info.max)
+        if np.isnan(lo) or np.isnan(hi) or not lo < hi:
+            raise ModelError(f"model {model!r}: signal {key!r} has bounds min = {info.min!r}, "
+                             f"max = {info.max!r}; need min < max")
+        out[str(key)] = info
+    return out
 
 
 def _first_line(exc) -> str:

@@ -1,0 +1,528 @@
+"""FMI 2.0 Co-Simulation FMUs that run the nonlinear plant with a designed formula.
+
+:func:`build_fmu` packs one real-time frame of the formula (the C of
+:func:`optdisc.codegen.generate_c`) into a Functional Mock-up Unit any FMI 2.0 tool can load
+(FMPy, Simulink, OpenModelica, dSPACE, NI VeriStand, ...):
+
+* ``modelDescription.xml``: the model's inputs (causality ``input``, start at the trim) and
+  outputs (``output``), the simulator states (``state.NAME``, local, start at the trim,
+  settable before initialization, with the model's bounds as ``min``/``max``), the formula's
+  coefficients (``formula.beta.NAME``) and the model parameters (``parameter.NAME``) as
+  parameters whose only allowed value is the compiled one (``min = max = start``), a fixed
+  communication step ``1/fs`` (``canHandleVariableCommunicationStepSize="false"``), units and
+  descriptions where the model declares them, a GUID derived from the content, and the
+  design's provenance (optdisc version, family, J, the spectral radius of the whole
+  discretization and of its simulator block) in the description and in a vendor annotation;
+* ``sources/``: the generated frame, the FMI glue (:mod:`optdisc.fmi2_glue`) and the FMI 2.0
+  headers copied from the installed FMPy package, listed as source files, so any FMI tool
+  (e.g. ``fmpy.build.build_platform_binary``) can compile them;
+* ``binaries/linux64/MODEL.so`` compiled with the system C compiler when there is one (on
+  Linux x86-64); otherwise the FMU is a source FMU and the result says so.
+
+Variable names follow the structured naming convention: a model name that is not an FMI
+identifier (``[A-Za-z_][A-Za-z0-9_]*``) is sanitized (other characters become ``_``, a leading
+digit gets a ``_``), the original name goes into the variable's description, and the mapping
+is returned in :attr:`FmuBuild.renamed`; names that collide after sanitizing are refused.
+
+References: FMI 2.0.4 standard, https://fmi-standard.org; FMPy, https://github.com/CATIA-Systems/FMPy.
+
+Examples
+--------
+>>> from optdisc import load_plant
+>>> from optdisc.fmu import build_fmu
+>>> fmu = build_fmu(load_plant("rotor"), 35.0, [1.5] * 4, 2, "rotor_ab2.fmu",
+...                 formula="ab2")                                        # doctest: +SKIP
+>>> import fmpy; fmpy.validate_fmu("rotor_ab2.fmu")                       # doctest: +SKIP
+[]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import math
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import uuid
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .errors import ConfigError, UnstableDesignError
+from .fidelity import evaluate, is_stable, spectral_radius
+from .formulas import check_beta, check_steps
+
+__all__ = [
+    "FmuBuild",
+    "build_fmu",
+    "check_fmu_path",
+    "fmi_name",
+    "fmi_headers_dir",
+    "simulator_spectral_radius",
+    "FMI_PLATFORM",
+]
+
+#: FMI 2.0 platform folder of the binaries this module compiles.
+FMI_PLATFORM = "linux64"
+_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_ZIP_TIME = (2000, 1, 1, 0, 0, 0)  # fixed member times: the same design gives the same bytes
+
+
+@dataclass(frozen=True)
+class FmuBuild:
+    """What :func:`build_fmu` wrote."""
+
+    path: Path
+    model_identifier: str
+    guid: str
+    fs: float
+    steps: int
+    beta: tuple[float, ...]
+    formula: str
+    family: str
+    J: float
+    spectral_radius: float
+    simulator_spectral_radius: float
+    binary: str | None
+    binary_note: str
+    variables: dict[str, dict]
+    renamed: dict[str, str] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {
+            "path": str(self.path), "model_identifier": self.model_identifier,
+            "guid": self.guid, "fs": self.fs, "steps": self.steps, "beta": list(self.beta),
+            "formula": self.formula, "family": self.family, "J": self.J,
+            "spectral_radius": self.spectral_radius,
+            "simulator_spectral_radius": self.simulator_spectral_radius,
+            "binary": self.binary, "binary_note": self.binary_note,
+            "variables": self.variables, "renamed": self.renamed,
+        }
+
+
+def fmi_name(name: str) -> str:
+    """An FMI identifier for a model signal or parameter name (see the module docstring)."""
+    text = str(name)
+    if _IDENT.fullmatch(text):
+        return text
+    out = re.sub(r"[^A-Za-z0-9_]", "_", text)
+    return "_" + out if not out or out[0].isdigit() else out
+
+
+def simulator_spectral_radius(problem, beta) -> float:
+    """Spectral radius of the simulator block of ``Phi_bar(beta)``.
+
+    The rows and columns of ``x_hat_k`` and ``x_hat_{k-1}`` (``problem.layout``): the
+    recursion the formula itself runs, without the modes of the plant, prefilter and input
+    model that ``Phi_bar`` also carries (those are ``exp(lambda dt)`` of stable blocks, so
+    ``Phi_bar`` is stable exactly when this block is).
+    """
+    idx = np.concatenate([problem.layout.xhat, problem.layout.xhat_prev])
+    F = problem.phibar(beta)
+    return spectral_radius(F[np.ix_(idx, idx)])
+
+
+def fmi_headers_dir() -> Path:
+    """The folder of the FMI 2.0 C headers shipped with the installed FMPy package.
+
+    Raises
+    ------
+    ConfigError
+        FMPy is not installed (``pip install optdisc[fmu]``) or ships no FMI 2.0 headers.
+    """
+    spec = importlib.util.find_spec("fmpy")
+    if spec is None or not spec.origin:
+        raise ConfigError("building an FMU needs the FMI headers of FMPy: pip install "
+                          "optdisc[fmu] (or pip install fmpy)")
+    folder = Path(spec.origin).parent / "c-code"
+    missing = [h for h in _HEADERS if not (folder / h).is_file()]
+    if missing:
+        raise ConfigError(f"the installed FMPy ({folder}) lacks the FMI 2.0 headers {missing}")
+    return folder
+
+
+def check_fmu_path(path) -> Path:
+    """An output path ``NAME.fmu`` whose folder exists and is writable (checked before any
+    computation)."""
+    p = Path(path)
+    if p.suffix.lower() != ".fmu":
+        raise ConfigError(f"the output {str(p)!r} must be a file name ending in .fmu")
+    if p.is_dir():
+        raise ConfigError(f"the output {str(p)!r} is a folder, not an .fmu file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"cannot write {str(p)!r}: the folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise ConfigError(f"cannot write {str(p)!r}: permission denied")
+    return p
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+def _c_str(text: str) -> str:
+    return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _c_list(items, conv) -> str:
+    return "{" + ", ".join(conv(v) for v in items) + "}"
+
+
+def _c_bound(v) -> str:
+    return repr(float(v)) if np.isfinite(v) else ("HUGE_VAL" if v > 0 else "-HUGE_VAL")
+
+
+def _bounds(plant, names):
+    lo, hi = [], []
+    for nm in names:
+        info = plant.signals.get(nm)
+        lo.append(-math.inf if info is None or info.min is None else float(info.min))
+        hi.append(math.inf if info is None or info.max is None else float(info.max))
+    return lo, hi
+
+
+class _Names:
+    """FMI names of the model's signals and parameters, sanitized and checked for
+    collisions."""
+
+    def __init__(self, plant):
+        self.renamed: dict[str, str] = {}
+        self._owner: dict[str, str] = {}
+        self.u = [self._add(nm, "", f"input {nm!r}") for nm in plant.input_names]
+        self.y = [self._add(nm, "", f"output {nm!r}") for nm in plant.output_names]
+        self.x = [self._add(nm, "state.", f"state {nm!r}") for nm in plant.state_names]
+        self.beta = [self._add(nm, "formula.beta.", f"coefficient of {nm!r}")
+                     for nm in plant.state_names]
+        self.fs = self._add("fs", "formula.", "frame rate")
+        self.steps = self._add("steps", "formula.", "number of steps")
+        self.p = {k: self._add(k, "parameter.", f"parameter {k!r}") for k in plant.parameters}
+
+    def _add(self, name, prefix, what) -> str:
+        if any(ch in str(name) for ch in "\r\n\t"):
+            raise ConfigError(f"the {what} contains a line break or tab, which no FMI variable "
+                              "name may hold; rename it in the model")
+        base = fmi_name(name)
+        if base != name:
+            self.renamed[str(name)] = base
+        full = prefix + base
+        if full in self._owner:
+            raise ConfigError(f"the {what} and the {self._owner[full]} both become the FMI "
+                              f"variable {full!r}; rename one of them in the model")
+        self._owner[full] = what
+        return full
+
+
+def _description(plant, kind, name, fmi) -> str:
+    info = plant.signals.get(name)
+    text = info.description if info is not None and info.description else f"{kind} {name}"
+    if fmi.rpartition(".")[2] != name:
+        text += f" (model name {name!r})"
+    return text
+
+
+def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) -> tuple:
+    """The modelDescription.xml text (with the GUID placeholder) and the variable table."""
+    units = set()
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "2.0", "modelName": plant.name, "guid": "@GUID@",
+        "description": prov["description"], "generationTool": f"optdisc {prov['optdisc']}",
+        "variableNamingConvention": "structured", "numberOfEventIndicators": "0",
+    })
+    cs = ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": model_id, "needsExecutionTool": "false",
+        "canHandleVariableCommunicationStepSize": "false", "canInterpolateInputs": "false",
+        "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canNotUseMemoryManagementFunctions": "false", "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true", "providesDirectionalDerivative": "false",
+    })
+    src = ET.SubElement(cs, "SourceFiles")
+    for f in sources:
+        ET.SubElement(src, "File", {"name": f})
+    unit_defs = ET.SubElement(root, "UnitDefinitions")
+    logs = ET.SubElement(root, "LogCategories")
+    ET.SubElement(logs, "Category", {"name": "logStatusError",
+                                     "description": "refused calls (fmi2Error)"})
+    ET.SubElement(logs, "Category", {"name": "logStatusDiscard",
+                                     "description": "discarded frames (fmi2Discard)"})
+    ET.SubElement(logs, "Category", {"name": "logAll", "description": "all messages"})
+    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": _fmt(1.0 / fs)})
+    va = ET.SubElement(root, "VendorAnnotations")
+    tool = ET.SubElement(va, "Tool", {"name": "optdisc"})
+    ET.SubElement(tool, "Design", {k: str(v) for k, v in prov["annotation"].items()})
+    mv = ET.SubElement(root, "ModelVariables")
+    table: dict[str, dict] = {}
+    index = {}
+
+    def var(name, vr, causality, variability, initial, typ, desc, **attrs):
+        sv = ET.SubElement(mv, "ScalarVariable", {"name": name, "valueReference": str(vr)})
+        if desc:
+            sv.set("description", desc)
+        sv.set("causality", causality)
+        sv.set("variability", variability)
+        if initial:
+            sv.set("initial", initial)
+        t = ET.SubElement(sv, typ)
+        for k, v in attrs.items():
+            if v is None or v == "":
+                continue
+            if k == "unit":
+                units.add(v)
+            t.set(k, v if isinstance(v, str) else _fmt(v))
+        index[name] = len(index) + 1
+        table[name] = {"valueReference": vr, "causality": causality, "type": typ}
+
+    def bound(v):
+        return None if not math.isfinite(v) else v
+
+    n, m, p = plant.n, plant.m, plant.p
+    u_lo, u_hi = _bounds(plant, plant.input_names)
+    x_lo, x_hi = _bounds(plant, plant.state_names)
+    vr = 0
+    for i, nm in enumerate(plant.input_names):
+        var(names.u[i], vr, "input", "continuous", None, "Real",
+            _description(plant, "input", nm, names.u[i]) + " (sampled once per frame)",
+            unit=plant.units.get(nm), min=bound(u_lo[i]), max=bound(u_hi[i]),
+            start=float(op.u0[i]))
+        vr += 1
+    for i, nm in enumerate(plant.output_names):
+        var(names.y[i], vr, "output", "discrete", "calculated", "Real",
+            _description(plant, "output", nm, names.y[i]) + " = h(x, u)",
+            unit=plant.units.get(nm))
+        vr += 1
+    for i, nm in enumerate(plant.state_names):
+        var(names.x[i], vr, "local", "discrete", "exact", "Real",
+            "simulator state " + _description(plant, "state", nm, names.x[i]),
+            unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
+            start=float(op.x0[i]))
+        vr += 1
+    for i, nm in enumerate(plant.state_names):
+        var(names.beta[i], vr, "parameter", "fixed", "exact", "Real",
+            f"formula coefficient of {nm} (compiled: only this value)",
+            min=float(b[i]), max=float(b[i]), start=float(b[i]))
+        vr += 1
+    var(names.fs, vr, "local", "constant", "exact", "Real",
+        "frame rate; the communication step is a whole number of frames 1/fs", unit="Hz",
+        start=float(fs))
+    vr += 1
+    real_params = [(k, q) for k, q in plant.parameters.items() if not isinstance(q.value, str)]
+    str_params = [(k, q) for k, q in plant.parameters.items() if isinstance(q.value, str)]
+    for k, q in real_params:
+        var(names.p[k], vr, "parameter", "fixed", "exact", "Real",
+            (q.description or f"model parameter {k}") + " (compiled: only this value)",
+            unit=q.unit or None, min=float(q.value), max=float(q.value), start=float(q.value))
+        vr += 1
+    for k, q in str_params:
+        var(names.p[k], vr, "parameter", "fixed", "exact", "String",
+            (q.description or f"model option {k}") + " (compiled: only this value)",
+            start=str(q.value))
+        vr += 1
+    var(names.steps, vr, "local", "constant", "exact", "Integer",
+        "1: one-step formula, 2: two-step formula", start=str(int(steps)))
+    for u in sorted(units):
+        ET.SubElement(unit_defs, "Unit", {"name": u})
+    if not units:
+        root.remove(unit_defs)
+    ms = ET.SubElement(root, "ModelStructure")
+    outs = ET.SubElement(ms, "Outputs")
+    x, u_sym, _, h = plant.symbols
+    for i in range(p):
+        deps = [str(index[names.u[j]]) for j in range(m) if ca.depends_on(h[i], u_sym[j])]
+        ET.SubElement(outs, "Unknown", {"index": str(index[names.y[i]]),
+                                        "dependencies": " ".join(deps)})
+    inits = ET.SubElement(ms, "InitialUnknowns")
+    for i in range(p):
+        ET.SubElement(inits, "Unknown", {"index": str(index[names.y[i]])})
+    ET.indent(root, "  ")
+    xml = '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode")
+    c_tables = {
+        "@U_NAMES@": _c_list(names.u, _c_str), "@Y_NAMES@": _c_list(names.y, _c_str),
+        "@X_NAMES@": _c_list(names.x, _c_str),
+        "@U_MIN@": _c_list(u_lo, _c_bound), "@U_MAX@": _c_list(u_hi, _c_bound),
+        "@X_MIN@": _c_list(x_lo, _c_bound), "@X_MAX@": _c_list(x_hi, _c_bound),
+        "@NP@": str(len(real_params)), "@NS@": str(len(str_params)),
+        "@P_NAMES@": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
+        "@P_VALUES@": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
+        "@S_NAMES@": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
+        "@S_VALUES@": _c_list([q.value for _, q in str_params] + [""], _c_str),
+    }
+    return xml, table, c_tables
+
+
+def _find_compiler(compiler):
+    if compiler is False:
+        return None, "source FMU only (compilation not requested)"
+    machine = platform.machine().lower()
+    if not sys.platform.startswith("linux") or machine not in ("x86_64", "amd64"):
+        return None, (f"source FMU only: binaries are compiled here for {FMI_PLATFORM} "
+                      f"(Linux x86-64), not {sys.platform}/{machine}")
+    cc = compiler if isinstance(compiler, str) else (shutil.which("cc") or shutil.which("gcc"))
+    if cc is None or shutil.which(cc) is None:
+        return None, "source FMU only: no C compiler (cc or gcc) found"
+    return shutil.which(cc), ""
+
+
+def _compile(cc, src_dir: Path, sources, out: Path) -> str:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
+           "-I", str(src_dir), *[str(src_dir / s) for s in sources], "-o", str(out), "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ConfigError(f"compiling the FMU binary failed ({' '.join(cmd)}):\n{res.stderr}")
+    return res.stderr.strip()
+
+
+def build_fmu(
+    plant,
+    fs: float,
+    beta,
+    steps: int,
+    out,
+    *,
+    formula: str = "",
+    operating_point=None,
+    J: float | None = None,
+    environment=None,
+    compiler: str | bool | None = None,
+) -> FmuBuild:
+    """Write an FMI 2.0 Co-Simulation FMU of one frame of the formula on ``plant``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The nonlinear plant (parameter values as built).
+    fs : float
+        Frame rate, Hz: the FMU's fixed communication step is ``1/fs``.
+    beta : array_like
+        Coefficients, one per state.
+    steps : {1, 2}
+    out : path
+        The ``.fmu`` file (its folder must exist).
+    formula : str
+        Name of the formula or design, for the description.
+    operating_point : OperatingPoint, optional
+        Start values (default ``plant.trim()``).
+    J : float, optional
+        The design's figure of merit, when known (e.g. from a study); default: evaluated here
+        at ``environment``.
+    environment : Environment, optional
+        Environment of the J evaluation (default: the paper's).
+    compiler : str, bool or None
+        ``None``: compile with ``cc``/``gcc`` when available; ``False``: source FMU only; a
+        string: that compiler.
+
+    Returns
+    -------
+    FmuBuild
+
+    Raises
+    ------
+    UnstableDesignError
+        The formula is unstable at ``fs`` on the linearized plant (naming the simulator's
+        spectral radius).
+    ConfigError
+        Unwritable output, names that collide as FMI names, FMPy (the FMI headers) missing.
+    """
+    from . import __version__
+    from .codegen import c_identifier, generate_c
+    from .fmi2_glue import GLUE_TEMPLATE
+    from .problem import check_fs, make_problem
+
+    path = check_fmu_path(out)
+    headers = fmi_headers_dir()
+    fs = check_fs(fs)
+    steps = check_steps(steps)
+    b = check_beta(beta, plant.n, plant.state_names)
+    names = _Names(plant)
+    problem = make_problem(plant, fs, steps, environment)
+    fid = evaluate(problem, b)
+    rho_sim = simulator_spectral_radius(problem, b)
+    if not (fid.stable and is_stable(rho_sim)):
+        raise UnstableDesignError(
+            f"refusing to build an FMU: the {steps}-step formula with beta = "
+            f"{[float(v) for v in b]} at fs = {fs:g} Hz is unstable on the linearized "
+            f"{plant.name!r} model (simulator spectral radius {rho_sim:.6f}, of the whole "
+            f"discretization {fid.spectral_radius:.6f}; stable needs < 1)")
+    J_value = float(fid.J) if J is None else float(J)
+    if not math.isfinite(J_value) or J_value < 0:
+        raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")
+    op = operating_point if operating_point is not None else plant.trim()
+    model_id = c_identifier(plant.name)
+    family = "two-step" if steps == 2 else "one-step"
+    label = formula or family
+    prov_text = (
+        f"{plant.name} simulated by the {family} formula {label} at fs = {fs:g} Hz "
+        f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
+        f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
+        f"{__version__}. Model: {plant.description or plant.name}")
+    prov = {
+        "description": prov_text, "optdisc": __version__,
+        "annotation": {
+            "optdiscVersion": __version__, "model": plant.name, "formula": label,
+            "family": family, "steps": steps, "fs": _fmt(fs),
+            "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
+            "spectralRadius": _fmt(fid.spectral_radius),
+            "simulatorSpectralRadius": _fmt(rho_sim),
+            "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
+        },
+    }
+    sources = [f"{model_id}_frame.c", f"{model_id}_fmi2.c"]
+    with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
+        root = Path(tmp)
+        src_dir = root / "sources"
+        gen = generate_c(plant, fs, b, steps, src_dir, formula=label, prefix=model_id,
+                         operating_point=op, check_stable=False)
+        for hname in _HEADERS:
+            shutil.copyfile(headers / hname, src_dir / hname)
+        xml, table, c_tables = _model_description(plant, names, op, b, fs, steps, prov,
+                                                  model_id, sources)
+        glue = GLUE_TEMPLATE.replace("@ID@", model_id).replace("@PRE@", gen.prefix)
+        glue = glue.replace("@P@", gen.prefix.upper())
+        for token, text in c_tables.items():
+            glue = glue.replace(token, text)
+        digest = hashlib.sha256()
+        for text in (xml, glue, gen.source.read_text(), gen.header.read_text()):
+            digest.update(text.encode("utf-8"))
+        guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+        xml, glue = xml.replace("@GUID@", guid), glue.replace("@GUID@", guid)
+        (src_dir / f"{model_id}_fmi2.c").write_text(glue, encoding="utf-8")
+        (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
+        cc, note = _find_compiler(compiler)
+        binary = None
+        if cc is not None:
+            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
+            warnings = _compile(cc, src_dir, sources, root / rel)
+            binary = rel
+            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
+                f" (warnings: {warnings})" if warnings else "")
+        tmp_zip = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
+                for f in sorted(p for p in root.rglob("*") if p.is_file()):
+                    info = zipfile.ZipInfo(f.relative_to(root).as_posix(), _ZIP_TIME)
+                    info.compress_type = zipfile.ZIP_DEFLATED
+                    info.external_attr = 0o644 << 16
+                    zf.writestr(info, f.read_bytes())
+            os.replace(tmp_zip, path)
+        except OSError as exc:
+            raise ConfigError(f"cannot write {str(path)!r}: {exc}") from None
+        finally:
+            if tmp_zip.exists():
+                tmp_zip.unlink()
+    return FmuBuild(
+        path=path, model_identifier=model_id, guid=guid, fs=fs, steps=steps,
+        beta=tuple(float(v) for v in b), formula=label, family=family, J=J_value,
+        spectral_radius=float(fid.spectral_radius), simulator_spectral_radius=rho_sim,
+        binary=binary, binary_note=note, variables=table, renamed=dict(names.renamed),
+    )
