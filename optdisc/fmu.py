@@ -162,7 +162,13 @@ def check_fmu_path(path) -> Path:
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise ConfigError(f"cannot write {str(p)!r}: the folder {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+    try:  # a real probe (permission bits do not tell for root or read-only file systems)
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
+    if p.exists() and not os.access(p, os.W_OK):
         raise ConfigError(f"cannot write {str(p)!r}: permission denied")
     return p
 
@@ -286,7 +292,7 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
     def bound(v):
         return None if not math.isfinite(v) else v
 
-    n, m, p = plant.n, plant.m, plant.p
+    m, p = plant.m, plant.p
     u_lo, u_hi = _bounds(plant, plant.input_names)
     x_lo, x_hi = _bounds(plant, plant.state_names)
     vr = 0
@@ -336,7 +342,7 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
         root.remove(unit_defs)
     ms = ET.SubElement(root, "ModelStructure")
     outs = ET.SubElement(ms, "Outputs")
-    x, u_sym, _, h = plant.symbols
+    _, u_sym, _, h = plant.symbols
     for i in range(p):
         deps = [str(index[names.u[j]]) for j in range(m) if ca.depends_on(h[i], u_sym[j])]
         ET.SubElement(outs, "Unknown", {"index": str(index[names.y[i]]),
@@ -462,7 +468,8 @@ def build_fmu(
     family = "two-step" if steps == 2 else "one-step"
     label = formula or family
     prov_text = (
-        f"{plant.name} simulated by the {family} formula {label} at fs = {fs:g} Hz "
+        f"{plant.name} simulated by the {family} formula"
+        f"{'' if label == family else ' ' + label} at fs = {fs:g} Hz "
         f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
         f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
         f"{__version__}. Model: {plant.description or plant.name}")
