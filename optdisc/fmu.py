@@ -442,6 +442,7 @@ def build_fmu(
     """
     from . import __version__
     from .codegen import c_identifier, generate_c
+    from .environment import Environment
     from .fmi2_glue import GLUE_TEMPLATE
     from .problem import check_fs, make_problem
 
@@ -451,7 +452,8 @@ def build_fmu(
     steps = check_steps(steps)
     b = check_beta(beta, plant.n, plant.state_names)
     names = _Names(plant)
-    problem = make_problem(plant, fs, steps, environment)
+    env = environment if environment is not None else Environment()
+    problem = make_problem(plant, fs, steps, env)
     fid = evaluate(problem, b)
     rho_sim = simulator_spectral_radius(problem, b)
     if not (fid.stable and is_stable(rho_sim)):
@@ -467,12 +469,21 @@ def build_fmu(
     model_id = c_identifier(plant.name)
     family = "two-step" if steps == 2 else "one-step"
     label = formula or family
+    if env.prefilter is not None:
+        prefilter = "the design's own LTI prefilter"
+    elif env.prefilter_order == 0:
+        prefilter = "no prefilter"
+    else:
+        cutoff = env.prefilter_cutoff_hz if env.prefilter_cutoff_hz is not None else fs
+        prefilter = f"Butterworth prefilter of order {env.prefilter_order}, cutoff {cutoff:g} Hz"
     prov_text = (
         f"{plant.name} simulated by the {family} formula"
         f"{'' if label == family else ' ' + label} at fs = {fs:g} Hz "
         f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
         f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
-        f"{__version__}. Model: {plant.description or plant.name}")
+        f"{__version__}. Feed inputs sampled once per frame after the design's "
+        f"{prefilter}; J assumes the outputs are held by a {env.hold} hold. "
+        f"Model: {plant.description or plant.name}")
     prov = {
         "description": prov_text, "optdisc": __version__,
         "annotation": {
@@ -481,6 +492,7 @@ def build_fmu(
             "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
             "spectralRadius": _fmt(fid.spectral_radius),
             "simulatorSpectralRadius": _fmt(rho_sim),
+            "prefilter": prefilter, "hold": env.hold,
             "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
         },
     }

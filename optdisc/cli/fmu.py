@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..bundle import find_design
+from ..environment import Environment
 from ..errors import ConfigError
 from ..fmu import build_fmu, check_fmu_path, fmi_headers_dir
 from ..formulas import check_steps, get_formula
@@ -52,8 +53,8 @@ def _check_same(name, given, stored, ref):
 
 
 def _design(args, sets):
-    """``(plant, fs, steps, beta, label, J)`` of ``--design``; refuses another model and
-    ``--set`` values other than the design's."""
+    """``(plant, fs, steps, beta, label, J, environment)`` of ``--design``; refuses another
+    model and ``--set`` values other than the design's."""
     entry, data = find_design(args.design)
     s = entry["settings"]
     study_model = data["study"]["settings"]["model"]
@@ -75,16 +76,18 @@ def _design(args, sets):
                     f"{k}={sets.get(k, q.value)}; drop the --set or design for that value")
     label = f"{args.design.rpartition('/')[2]} ({entry['kind']})"
     result = entry["result"]
-    return plant, float(s["fs"]), int(s["steps"]), result["beta"], label, result.get("J")
+    env = Environment(**s.get("environment", {}))
+    return (plant, float(s["fs"]), int(s["steps"]), result["beta"], label, result.get("J"),
+            env)
 
 
 def run(args) -> int:
     sets = parse_sets(args.sets)
     check_fmu_path(args.out)  # before anything is computed
     fmi_headers_dir()
-    J = None
+    J, env = None, None
     if args.design:
-        plant, fs, steps, beta, label, J = _design(args, sets)
+        plant, fs, steps, beta, label, J, env = _design(args, sets)
     else:
         if args.fs is None:
             raise ConfigError("--fs is required (unless --design gives it)")
@@ -102,7 +105,7 @@ def run(args) -> int:
         plant = load_plant(args.model, sets)
         if args.formula:
             beta = get_formula(args.formula).beta_vector(plant.n)
-    res = build_fmu(plant, fs, beta, steps, args.out, formula=label, J=J,
+    res = build_fmu(plant, fs, beta, steps, args.out, formula=label, J=J, environment=env,
                     compiler=False if args.source_only else None)
     if args.json:
         emit_json(res.as_dict())
