@@ -230,8 +230,9 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
                         inst->d.u[i], describe(inst->d.u[i]));
     for (i = 0; i < NX; ++i)
         if (bad_value(inst->d.x_start[i], x_min[i], x_max[i]))
-            return FAIL(inst, "initialization: state %s = %.17g is %s [%g, %g]", x_name[i],
-                        inst->d.x_start[i], describe(inst->d.x_start[i]), x_min[i], x_max[i]);
+            return FAIL(inst, "initialization: state %s = %.17g is %s [%.17g, %.17g]",
+                        x_name[i], inst->d.x_start[i], describe(inst->d.x_start[i]), x_min[i],
+                        x_max[i]);
     if (@PRE@_frame_init_at(&inst->d.s, inst->d.x_start, inst->d.u) != 0)
         return FAIL(inst, "initialization: the right-hand side failed at the start point");
     for (i = 0; i < NX; ++i)
@@ -539,10 +540,17 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                 double v = inst->d.s.x[i];
                 inst->d.s = before;
                 inst->d.terminated = 1;
-                log_msg(inst, fmi2Discard, "logStatusDiscard",
-                        "fmi2DoStep: the frame from t = %.17g gives state %s = %.17g, %s "
-                        "[%g, %g]; frame discarded, state kept at t = %.17g",
-                        now(inst), x_name[i], v, describe(v), x_min[i], x_max[i], now(inst));
+                if (isfinite(v))
+                    log_msg(inst, fmi2Discard, "logStatusDiscard",
+                            "fmi2DoStep: the frame from t = %.17g gives state %s = %.17g, "
+                            "outside its bounds [%.17g, %.17g]; frame discarded, state kept "
+                            "at t = %.17g", now(inst), x_name[i], v, x_min[i], x_max[i],
+                            now(inst));
+                else
+                    log_msg(inst, fmi2Discard, "logStatusDiscard",
+                            "fmi2DoStep: the frame from t = %.17g gives state %s = %g, not "
+                            "finite; frame discarded, state kept at t = %.17g", now(inst),
+                            x_name[i], v, now(inst));
                 return fmi2Discard;
             }
         }

@@ -355,6 +355,21 @@ def test_nan_input_is_fmi2_error_and_bound_is_fmi2_discard(rotor_dir):
 
 
 @needs_cc
+def test_non_finite_state_is_fmi2_discard(fmus, tmp_path):
+    """The pendulum declares no bounds: a torque of 1e308 overflows the rate to inf."""
+    path = fmus["pendulum"][0]
+    with zipfile.ZipFile(path) as zf:
+        zf.extractall(tmp_path / "p")
+    s = Slave(tmp_path / "p", read_model_description(str(path)), "p")
+    s.start()
+    s.set(tau=1e308)
+    assert s.status_of(s.fmu.doStep, 0.0, 1000 * 0.01) == fmi2Discard
+    assert "= inf, not finite; frame discarded" in s.messages[-1][1]
+    assert np.all(np.isfinite(s.get("state.phi", "state.phi_dot", "phi")))
+    s.fmu.freeInstance()
+
+
+@needs_cc
 def test_instances_do_not_share_state_and_fmu_state_roundtrip(rotor_dir):
     d, md = rotor_dir
     dt = 1.0 / 35.0

@@ -164,3 +164,22 @@ def test_rhs_rejects_non_finite_and_wrong_size():
         plant.rhs([np.nan, 0.0], [0.0])
     with pytest.raises(DimensionError, match="3 entries, expected 2"):
         plant.rhs([0.0, 0.0, 0.0], [0.0])
+
+
+def test_signal_info_units_and_checks():
+    from optdisc import SignalInfo
+
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    kw = dict(states=x, inputs=u, rhs=ca.vertcat(x[1], -x[0] - x[1] + u), outputs=x[0],
+              state_names=("p", "v"), input_names=("f",), output_names=("p",))
+    plant = Plant(**kw, signals={"p": SignalInfo("m", "position", -1.0, 1.0),
+                                 "f": SignalInfo("N")})
+    assert plant.units == {"p": "m", "f": "N"} and plant.signals["p"].max == 1.0
+    assert Plant(**kw).signals == {} and Plant(**kw).units == {}
+    with pytest.raises(ModelError, match="'q', which is not a state, input or output"):
+        Plant(**kw, signals={"q": SignalInfo("m")})
+    with pytest.raises(ModelError, match="signal 'v' has bounds min = 2.0, max = 1.0"):
+        Plant(**kw, signals={"v": SignalInfo(min=2.0, max=1.0)})
+    with pytest.raises(ModelError, match="must be a SignalInfo"):
+        Plant(**kw, signals={"v": "m/s"})
