@@ -520,7 +520,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         return FAIL(inst, "fmi2DoStep: communication step size %.17g s is not a whole number "
                     "of frames of %.17g s (fs = %g Hz, fixed step)", communicationStepSize, DT,
                     @P@_FRAME_FS);
-    if (fabs(currentCommunicationPoint - t) > slack)
+    /* the FMU keeps its own frame count; a master that sums t += h drifts by rounding, so
+     * the communication point need only name the same frame (within a quarter frame) */
+    if (fabs(currentCommunicationPoint - t) > 0.25 * DT)
         return FAIL(inst, "fmi2DoStep: communication point %.17g s is not the FMU's time "
                     "%.17g s (frame %lld)", currentCommunicationPoint, t, inst->d.k);
     for (i = 0; i < NU; ++i)

@@ -67,7 +67,6 @@ __all__ = [
     "check_fmu_path",
     "fmi_name",
     "fmi_headers_dir",
-    "simulator_spectral_radius",
     "FMI_PLATFORM",
 ]
 
@@ -119,13 +118,14 @@ def fmi_name(name: str) -> str:
     return "_" + out if not out or out[0].isdigit() else out
 
 
-def simulator_spectral_radius(problem, beta) -> float:
+def _simulator_spectral_radius(problem, beta) -> float:
     """Spectral radius of the simulator block of ``Phi_bar(beta)``.
 
     The rows and columns of ``x_hat_k`` and ``x_hat_{k-1}`` (``problem.layout``): the
     recursion the formula itself runs, without the modes of the plant, prefilter and input
     model that ``Phi_bar`` also carries (those are ``exp(lambda dt)`` of stable blocks, so
-    ``Phi_bar`` is stable exactly when this block is).
+    ``Phi_bar`` is stable exactly when this block is). Kept here until the fidelity module
+    offers it.
     """
     idx = np.concatenate([problem.layout.xhat, problem.layout.xhat_prev])
     F = problem.phibar(beta)
@@ -455,7 +455,7 @@ def build_fmu(
     env = environment if environment is not None else Environment()
     problem = make_problem(plant, fs, steps, env)
     fid = evaluate(problem, b)
-    rho_sim = simulator_spectral_radius(problem, b)
+    rho_sim = _simulator_spectral_radius(problem, b)
     if not (fid.stable and is_stable(rho_sim)):
         raise UnstableDesignError(
             f"refusing to build an FMU: the {steps}-step formula with beta = "

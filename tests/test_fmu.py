@@ -301,6 +301,12 @@ def test_wrong_step_size_is_fmi2_error(rotor_dir):
     assert np.array_equal(s.get(*STATES), x0)  # refused steps change nothing
     assert s.status_of(s.fmu.doStep, 0.5 * dt, dt) == fmi2Error  # not the FMU's time
     assert "is not the FMU's time" in s.messages[-1][1]
+    # a master's rounding drift of the communication point is tolerated (the FMU counts frames)
+    u = Slave(d, md, "drift")
+    u.start()
+    u.fmu.doStep(0.0, dt)
+    u.fmu.doStep(dt + 1e-9, dt)
+    u.fmu.freeInstance()
     # one step of 2 frames equals two steps of one frame (in a second instance)
     s.set(theta=0.2)
     s.fmu.doStep(0.0, 2 * dt)
@@ -410,6 +416,17 @@ def test_instances_do_not_share_state_and_fmu_state_roundtrip(rotor_dir):
     assert b.status_of(b.set, **{"formula.beta.zeta": 1.25}) == fmi2Error
     a.fmu.freeInstance()
     b.fmu.freeInstance()
+    for i in range(5):  # repeated instantiation: each new instance starts at the trim
+        c = Slave(d, md, f"c{i}")
+        c.start()
+        np.testing.assert_array_equal(c.get(*STATES), md_start(md))
+        c.fmu.doStep(0.0, dt)
+        c.fmu.freeInstance()
+
+
+def md_start(md):
+    by = {v.name: v for v in md.modelVariables}
+    return np.array([float(by[n].start) for n in STATES])
 
 
 @needs_cc
