@@ -528,3 +528,17 @@ def test_cli_fmu_json(tmp_path, capsys):
     by = {v.name: v for v in md.modelVariables}
     assert float(by["parameter.phi_trim"].start) == 20.0
     assert float(by["state.phi"].start) == pytest.approx(np.deg2rad(20.0), rel=1e-12)
+
+
+def test_without_fmpy_the_command_says_what_to_install(tmp_path):
+    """A real process in which FMPy cannot be imported."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['fmpy'] = None; from optdisc.cli import main; "
+            f"sys.exit(main(['fmu', 'rotor', '--fs', '35', '--formula', 'ab2', '--out', "
+            f"{str(tmp_path / 'a.fmu')!r}]))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert "pip install optdisc[fmu]" in res.stderr and "Traceback" not in res.stderr
+    assert not list(tmp_path.iterdir())
