@@ -482,7 +482,7 @@ def build_fmu(
         f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
         f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
         f"{__version__}. Feed inputs sampled once per frame after the design's "
-        f"{prefilter}; J assumes the outputs are held by a {env.hold} hold. "
+        f"{prefilter}; J assumes a {env.hold} reconstruction of the outputs. "
         f"Model: {plant.description or plant.name}")
     prov = {
         "description": prov_text, "optdisc": __version__,
