@@ -57,9 +57,14 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from . import __version__
+from .codegen import c_identifier, generate_c
+from .environment import Environment
 from .errors import ConfigError, UnstableDesignError
 from .fidelity import evaluate, is_stable, spectral_radius
+from .fmi2_glue import GLUE_TEMPLATE
 from .formulas import check_beta, check_steps
+from .problem import check_fs, make_problem
 
 __all__ = [
     "FmuBuild",
@@ -440,12 +445,6 @@ def build_fmu(
     ConfigError
         Unwritable output, names that collide as FMI names, FMPy (the FMI headers) missing.
     """
-    from . import __version__
-    from .codegen import c_identifier, generate_c
-    from .environment import Environment
-    from .fmi2_glue import GLUE_TEMPLATE
-    from .problem import check_fs, make_problem
-
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
     fs = check_fs(fs)
