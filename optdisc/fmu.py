@@ -61,7 +61,7 @@ from . import __version__
 from .codegen import c_identifier, generate_c
 from .environment import Environment
 from .errors import ConfigError, UnstableDesignError
-from .fidelity import evaluate, is_stable, spectral_radius
+from .fidelity import evaluate, is_stable
 from .fmi2_glue import GLUE_TEMPLATE
 from .formulas import check_beta, check_steps
 from .problem import check_fs, make_problem
@@ -121,20 +121,6 @@ def fmi_name(name: str) -> str:
         return text
     out = re.sub(r"[^A-Za-z0-9_]", "_", text)
     return "_" + out if not out or out[0].isdigit() else out
-
-
-def _simulator_spectral_radius(problem, beta) -> float:
-    """Spectral radius of the simulator block of ``Phi_bar(beta)``.
-
-    The rows and columns of ``x_hat_k`` and ``x_hat_{k-1}`` (``problem.layout``): the
-    recursion the formula itself runs, without the modes of the plant, prefilter and input
-    model that ``Phi_bar`` also carries (those are ``exp(lambda dt)`` of stable blocks, so
-    ``Phi_bar`` is stable exactly when this block is). Kept here until the fidelity module
-    offers it.
-    """
-    idx = np.concatenate([problem.layout.xhat, problem.layout.xhat_prev])
-    F = problem.phibar(beta)
-    return spectral_radius(F[np.ix_(idx, idx)])
 
 
 def fmi_headers_dir() -> Path:
@@ -454,7 +440,7 @@ def build_fmu(
     env = environment if environment is not None else Environment()
     problem = make_problem(plant, fs, steps, env)
     fid = evaluate(problem, b)
-    rho_sim = _simulator_spectral_radius(problem, b)
+    rho_sim = fid.simulator_spectral_radius
     if not (fid.stable and is_stable(rho_sim)):
         raise UnstableDesignError(
             f"refusing to build an FMU: the {steps}-step formula with beta = "
