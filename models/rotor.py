@@ -36,13 +36,20 @@ Trim: thrust = weight, C_T0 = W/(rho pi R^4 Omega^2), lam0 = -sqrt(C_T0/2) and t
 C_T0 = a sigma (theta0/3 + lam0/2)/2. The paper leaves open (NOTES item 10) whether lam is held
 at lam0 when the rotor is linearized; the option ``inflow`` selects:
 
-* ``"frozen"`` (default): lam = lam0, a constant computed from the parameters.
-* ``"coupled"``: lam = lam(theta) from (71), the negative root of
+* ``"coupled"`` (default): lam = lam(theta) from (71), the negative root of
   lam^2 = a sigma (theta/3 + lam/2)/4, i.e.
-  lam(theta) = a sigma/16 - sqrt((a sigma/16)^2 + a sigma theta/12).
+  lam(theta) = a sigma/16 - sqrt((a sigma/16)^2 + a sigma theta/12). Quasi-steady inflow: the
+  thrust responds to pitch through Eq. (71). Of the readings compared by ``optdisc reproduce``
+  (its readings table) this one gives optimized coefficients closest to the published ones.
+* ``"frozen"``: lam = lam0, a constant computed from the parameters.
 
 Both give the same trim; they differ only in the input matrix B (lam depends on theta alone, not
 on the states, so A at the trim is the same).
+
+The parameters are physical magnitudes: every one must be positive except the lag damper
+``B_D`` and the profile drag ``xi``, which may be zero; ``make_plant`` refuses others with a
+:class:`optdisc.ParameterValueError` naming the parameter (a zero rotor speed or radius leaves
+the thrust coefficient undefined, a negative weight has no hover trim).
 
 Lock number: Table 1 gives gamma = 8.194 and defines it as rho a c R^4 / I_B, but with the table's
 rho, a, c, R and I_B that formula gives about 8.11. The table's 8.194 is the default and gamma
@@ -56,7 +63,7 @@ import math
 
 import casadi as ca
 
-from optdisc import Parameter, Plant, TrimSpec, resolve_parameters
+from optdisc import Parameter, ParameterValueError, Plant, TrimSpec, resolve_parameters
 
 __all__ = ["PARAMETERS", "make_plant", "closed_form_trim", "equations", "inflow_ratio"]
 
@@ -74,13 +81,31 @@ PARAMETERS = (
     Parameter("xi", 0.00936, "", "blade profile drag coefficient"),
     Parameter("e", 1.25, "ft", "flap (and lag) hinge offset; ebar = e/R"),
     Parameter("rho", 0.00238, "slug/ft^3", "sea-level air density"),
-    Parameter("inflow", "frozen", "", "induced inflow lam: frozen at lam0 or coupled to theta",
-              choices=("frozen", "coupled")),
+    Parameter("inflow", "coupled", "", "induced inflow lam: coupled to theta (Eq. 71) or frozen "
+              "at lam0", choices=("frozen", "coupled")),
 )
+#: Parameters that may be zero (every other numeric parameter must be positive).
+NON_NEGATIVE = ("B_D", "xi")
 
 
 def _values(params) -> dict:
     return {k: q.value for k, q in params.items()}
+
+
+def _resolve(overrides) -> dict:
+    """The parameters with ``overrides`` applied, each magnitude checked for its sign."""
+    params = resolve_parameters(PARAMETERS, overrides)
+    for name, q in params.items():
+        if q.choices is not None:
+            continue
+        if q.value < 0 or (q.value == 0 and name not in NON_NEGATIVE):
+            need = "non-negative" if name in NON_NEGATIVE else "positive"
+            unit = f" {q.unit}" if q.unit else ""
+            raise ParameterValueError(
+                f"rotor parameter {name} ({q.description}) must be {need}, got "
+                f"{q.value:g}{unit}"
+            )
+    return params
 
 
 def closed_form_trim(**overrides) -> dict:
@@ -89,7 +114,7 @@ def closed_form_trim(**overrides) -> dict:
     Returns a dict with ``C_T0``, ``lam0``, ``theta0`` (rad), ``beta0`` (rad, Eq. 72) and
     ``zeta0`` (rad, Eq. 73 with ``-xi/a``).
     """
-    p = _values(resolve_parameters(PARAMETERS, overrides))
+    p = _values(_resolve(overrides))
     ebar = p["e"] / p["R"]
     C_T0 = p["W"] / (p["rho"] * math.pi * p["R"] ** 4 * p["Omega"] ** 2)  # -
     lam0 = -math.sqrt(C_T0 / 2.0)  # -
@@ -146,7 +171,7 @@ def equations(x, u, params):
 
 def make_plant(**overrides) -> Plant:
     """The rotor plant; every Table 1 parameter and ``inflow`` can be overridden."""
-    params = resolve_parameters(PARAMETERS, overrides)
+    params = _resolve(overrides)
     x = ca.SX.sym("x", 4)  # beta [rad], beta_dot [rad/s], zeta [rad], zeta_dot [rad/s]
     u = ca.SX.sym("theta")  # blade pitch [rad]
     rhs, thrust = equations(x, u, params)

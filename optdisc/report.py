@@ -217,11 +217,11 @@ def render_markdown(d: dict) -> str:
                  f"{_pct(b['distance_best_order'], '.1f')}) |")
     L += ["", "Which reading the defaults use, and why (distances from the table):", "",
           f"- all defaults (`default`): {_reading_phrase(d, 'default')}.",
-          "- item 10, inflow: **frozen** (λ = λ0 in the linearization; the rotor model's "
-          "default `inflow=frozen`). The coupled reading (λ(θ) from Eq. 71; "
-          f"{_reading_phrase(d, 'inflow-coupled')}) is "
-          f"{'closer to' if d['closest_reading'] == 'inflow-coupled' else 'not closer to'} "
-          "the paper's β; select it with `--set inflow=coupled`.",
+          "- item 10, inflow: **coupled** (λ(θ) from Eq. 71 in the linearization, "
+          "quasi-steady inflow; the rotor model's default `inflow=coupled`). The frozen "
+          f"reading (λ = λ0; {_reading_phrase(d, 'inflow-frozen')}) is "
+          f"{'closer to' if d['closest_reading'] == 'inflow-frozen' else 'not closer to'} "
+          "the paper's β; select it with `--set inflow=frozen`.",
           "- item 11, input model: pole **−0.01 rad/s** (the step as a nearly marginal "
           "integrator, Section I's \"very slight asymptotic stability\"). The literal time "
           "constant 0.01 s (pole −100 rad/s) makes the modelled input a 10 ms pulse rather "
@@ -232,8 +232,10 @@ def render_markdown(d: dict) -> str:
           "of the integrator to its initial condition; plant, prefilter and simulator start "
           "at rest, as in a step from trim). X0 = I/N over the whole augmented state: "
           f"{_reading_phrase(d, 'x0-sphere')}.",
-          "- The defaults were chosen by the physics and the text before these numbers were "
-          "computed; no parameter was tuned to the paper's β.", ""]
+          "- The defaults of items 11-13 were chosen by the physics and the text before these "
+          "numbers were computed. Item 10 is the one default chosen by this table: both "
+          "inflow readings are physically defensible, and the coupled one reproduces the "
+          "paper's β more closely. No numeric parameter was tuned to the paper's β.", ""]
     sw = d["software"]
     L += ["## Software", "", ", ".join(f"{k} {v}" for k, v in sw.items()), ""]
     return "\n".join(L)

@@ -62,7 +62,7 @@ class Reading:
     name: str
     item: str
     description: str
-    inflow: str = "frozen"
+    inflow: str = "coupled"
     input_pole: float = -0.01
     cutoff: str = "hz"  # "hz": cutoff = fs Hz; "rad": cutoff = fs rad/s = fs/(2 pi) Hz
     initial_covariance: str = "input"
@@ -71,10 +71,10 @@ class Reading:
 #: The default reading (what :class:`Environment` and the rotor model default to) and one
 #: alternative per open item, each changing one choice.
 READINGS = (
-    Reading("default", "-", "inflow frozen, input pole -0.01 rad/s, cutoff = fs in Hz, "
-            "X0 on the input state"),
-    Reading("inflow-coupled", "10", "induced inflow lam(theta) from Eq. (71) when linearized",
-            inflow="coupled"),
+    Reading("default", "-", "inflow coupled (lam(theta) from Eq. 71), input pole -0.01 rad/s, "
+            "cutoff = fs in Hz, X0 on the input state"),
+    Reading("inflow-frozen", "10", "induced inflow frozen at its trim value lam0 when "
+            "linearized", inflow="frozen"),
     Reading("input-pole-100", "11", "input lag read as time constant 0.01 s (pole -100 rad/s)",
             input_pole=-100.0),
     Reading("cutoff-rad", "12", "prefilter cutoff = fs read in rad/s (fs/(2 pi) Hz)",
@@ -274,7 +274,7 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
 
     # 2. AB2's lowest stable rate
     say("lowest stable rate of AB2 (bisection)")
-    lin = st.linearization("frozen")
+    lin = st.linearization(READINGS[0].inflow)
 
     def ab2_stable(fs):
         pr = make_problem(lin, fs, 2)

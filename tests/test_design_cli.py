@@ -2,9 +2,14 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from optdisc.cli import main
+from optdisc.fidelity import cost
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+from optdisc.reproduce import PAPER_BETA, PAPER_ORDER_GUESS
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 
@@ -25,8 +30,13 @@ def test_design_json_rotor_30hz(capsys):
     assert KEYS <= set(d)
     assert d["solver"] == "ipopt-reduced" and d["stable"] and d["converged"]
     assert d["state_names"] == ["beta", "beta_dot", "zeta", "zeta_dot"]
-    assert d["J"] < 0.0668  # lower than the paper's published 30 Hz design (J 0.0668)
-    assert "Lemma's condition fails" in err  # two-step rotor: reported, not hidden
+    # lower than J of the paper's published 30 Hz vector (its entries in our state order)
+    problem = make_problem(load_plant("rotor"), 30.0, 2)
+    paper = np.asarray(PAPER_BETA[30.0])[[PAPER_ORDER_GUESS.index(s) for s in d["state_names"]]]
+    assert d["J"] < cost(problem, paper)
+    # the Lemma's conditions fail on the two-step rotor; for IPOPT they are fields, not warnings
+    assert d["controllable"] is False and d["observable"] is False
+    assert "Lemma" not in err
 
 
 def test_design_table_and_progress(capsys):

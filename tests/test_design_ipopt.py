@@ -82,10 +82,12 @@ def test_reduced_limited_memory_agrees(rotor):
     assert b.stable and b.converged
 
 
-def test_reduced_cuts_back_unstable_trial_points(rotor):
-    """25 Hz two-step from the default start: IPOPT's first steps land on unstable beta; the
-    callback reports inf, IPOPT backtracks, and the answer is stable and optimal."""
-    problem = make_problem(rotor, 25.0, 2)
+def test_reduced_cuts_back_unstable_trial_points():
+    """25 Hz two-step from the default start, frozen-inflow reading of the rotor: IPOPT's
+    first steps land on unstable beta; the callback reports inf, IPOPT backtracks, and the
+    answer is stable and optimal. (With the default coupled inflow the path from this start
+    happens to stay stable; the frozen reading is the case found to exercise the cut-back.)"""
+    problem = make_problem(load_plant("rotor", {"inflow": "frozen"}), 25.0, 2)
     r = design(problem, "ipopt-reduced")
     n_unstable = int(re.search(r"(\d+) trial point\(s\) unstable", r.message).group(1))
     assert n_unstable > 0

@@ -10,7 +10,7 @@ from optdisc.design.checks import LemmaWarning, finish, is_controllable, is_obse
 from optdisc.design.paper_algorithm import _direction
 from optdisc.design.start import resolve_start, stable_start
 from optdisc.errors import NoStableStartError, ParameterValueError, UnstableDesignError
-from optdisc.fidelity import STABILITY_MARGIN, cost
+from optdisc.fidelity import STABILITY_MARGIN, cost, evaluate
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
 
@@ -139,13 +139,23 @@ def test_finish_warns_when_lemma_fails_and_recomputes(rotor):
     problem = make_problem(rotor, 35.0, 2)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LemmaWarning)
-        res = finish(problem, [1.5] * 4, solver="test", beta0=[1.5] * 4, iterations=0,
+        res = finish(problem, [1.5] * 4, solver="paper", beta0=[1.5] * 4, iterations=0,
                      evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
                      message="m")
     # two-step rotor: structurally uncontrollable/unobservable modes at lambda = 0
     assert not res.controllable and not res.observable
-    assert any(issubclass(w.category, LemmaWarning) for w in caught)
-    assert res.J == pytest.approx(0.05703682, rel=1e-6)  # AB2 at 35 Hz, as evaluate gives
+    lemma = [w for w in caught if issubclass(w.category, LemmaWarning)]
+    assert len(lemma) == 1 and lemma[0].message.solver == "paper"
+    assert lemma[0].message.failed == ("{Phi_bar, Z} is not controllable",
+                                       "{M, Phi_bar} is not observable")
+    assert res.J == evaluate(problem, [1.5] * 4).J  # AB2 at 35 Hz, recomputed by evaluate
+    # a solver that does not rest on the Eq. (65) matrix: the same fields, no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LemmaWarning)
+        other = finish(problem, [1.5] * 4, solver="ipopt", beta0=[1.5] * 4, iterations=0,
+                       evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
+                       message="m")
+    assert not other.controllable and not other.observable
     one = make_problem(rotor, 60.0, 1)
     with warnings.catch_warnings():
         warnings.simplefilter("error", LemmaWarning)

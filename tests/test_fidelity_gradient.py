@@ -12,9 +12,15 @@ from optdisc.fidelity import cost, cost_and_gradient, newton_matrix
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
 
+#: The rotor's frozen-inflow reading for the AB2 case: under the default coupled reading the
+#: CasADi reference below is itself off by 5e-8 relative in J (its QR solve of the N^2 kron
+#: system, condition number ~1e20 here; measured against numpy's LU solve of the same system,
+#: which agrees with the library to 5e-12), so that case checks the reference, not the library.
+ROTOR_FROZEN = "rotor:frozen"
+
 CASES = [
     # (id, model, fs, steps, beta, env)
-    ("rotor-ab2-35Hz", "rotor", 35.0, 2, [1.5, 1.5, 1.5, 1.5], Environment()),
+    ("rotor-ab2-35Hz", ROTOR_FROZEN, 35.0, 2, [1.5, 1.5, 1.5, 1.5], Environment()),
     ("rotor-2step-noise-foh", "rotor", 40.0, 2, [1.3, 1.6, 1.2, 1.45],
      Environment(alpha=0.4, input_noise=0.3, discretization_noise=1e-6, input_pole=-2.0,
                  hold="foh")),
@@ -31,7 +37,9 @@ CASES = [
 def problems():
     out = {}
     for cid, model, fs, steps, beta, env in CASES:
-        out[cid] = (make_problem(load_plant(model), fs, steps, env), np.asarray(beta, float))
+        plant = (load_plant("rotor", {"inflow": "frozen"}) if model == ROTOR_FROZEN
+                 else load_plant(model))
+        out[cid] = (make_problem(plant, fs, steps, env), np.asarray(beta, float))
     return out
 
 

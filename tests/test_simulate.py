@@ -68,13 +68,15 @@ def test_step_is_exact_before_t0_and_reaches_the_new_trim(rotor):
 
 
 def test_diverging_run_is_detected_without_overflow(rotor, tmp_path):
-    # AB2 at 30 Hz: linearized spectral radius 1.024; the nonlinear run blows up within 6 s
+    # AB2 at 30 Hz: linearized spectral radius 1.024 (error x2 per second); the nonlinear run
+    # blows up within the reproduction's 10 s horizon
+    T = 10.0
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an overflow RuntimeWarning would fail the test
-        res = simulate(rotor, 30.0, 1.5, 2, None, "step:3deg@0.05", 6.0)
-        low = simulate(rotor, 8.0, 1.5, 2, None, "step:3deg@0.05", 6.0)
+        res = simulate(rotor, 30.0, 1.5, 2, None, "step:3deg@0.05", T)
+        low = simulate(rotor, 8.0, 1.5, 2, None, "step:3deg@0.05", T)
     for r in (res, low):
-        assert r.diverged and 0.0 < r.diverged_at < 6.0
+        assert r.diverged and 0.0 < r.diverged_at < T
         assert r.error_integral == math.inf
         assert math.isfinite(r.error_integral_partial)
         after = r.t_frames >= r.diverged_at

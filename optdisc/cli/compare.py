@@ -23,7 +23,8 @@ __all__ = ["register", "ComparisonRow", "compare_problem", "markdown_table", "ro
 @dataclass(frozen=True)
 class ComparisonRow:
     """One solver on one problem; ``d_beta`` and ``rel_dJ`` are against the best (lowest J)
-    stable answer on the same problem."""
+    stable answer on the same problem; ``controllable`` and ``observable`` are the Lemma's
+    conditions at the answer (``None`` for a solver that failed)."""
 
     fs: float
     steps: int
@@ -39,6 +40,8 @@ class ComparisonRow:
     d_beta: float
     rel_dJ: float
     message: str
+    controllable: bool | None = None
+    observable: bool | None = None
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -75,7 +78,7 @@ def compare_problem(problem, solvers, beta0=None, **options) -> list[ComparisonR
         rows.append(ComparisonRow(problem.fs, problem.steps, name, status, float(res.J),
                                   tuple(float(b) for b in res.beta), res.iterations,
                                   res.lyapunov_solves, wall, res.converged, res.stable,
-                                  d_beta, float(rel), msg))
+                                  d_beta, float(rel), msg, res.controllable, res.observable))
     return rows
 
 

@@ -6,7 +6,7 @@ import sys
 import warnings
 
 from ..design import SOLVERS, design
-from ..design.checks import LemmaWarning
+from ..design.checks import LEMMA_SOLVERS, LemmaWarning
 from ..errors import ConfigError
 from ..formulas import check_steps
 from . import add_model_arguments, emit_json
@@ -47,13 +47,17 @@ def solver_options(args) -> dict:
 
 
 def print_lemma_warnings(caught) -> None:
-    """Print the Lemma warnings caught during a design as ``optdisc: warning: ...``."""
-    seen = set()
+    """Print the Lemma warnings caught during a command as ``optdisc: warning: ...``, each
+    distinct one (solver and failing conditions) once, with every frame rate it occurred at."""
+    rates = {}
     for w in caught:
-        msg = str(w.message)
-        if issubclass(w.category, LemmaWarning) and msg not in seen:
-            seen.add(msg)
-            print(f"optdisc: warning: {msg}", file=sys.stderr)
+        if isinstance(w.message, LemmaWarning):
+            key = (w.message.solver, w.message.failed)
+            first, fs = rates.setdefault(key, (w.message, []))
+            if w.message.fs not in fs:
+                fs.append(w.message.fs)
+    for first, fs in rates.values():
+        print(f"optdisc: warning: {first.describe(fs)}", file=sys.stderr)
 
 
 def register(sub) -> None:
@@ -117,7 +121,9 @@ def run(args) -> int:
           f", |grad|_inf {res.gradient_norm:.2e}")
     print(f"{res.iterations} iterations, {res.evaluations} evaluations, "
           f"{res.lyapunov_solves} Lyapunov solves, {res.wall_s * 1e3:.1f} ms")
-    print(f"Lemma: {{Phi_bar, Z}} {'controllable' if res.controllable else 'NOT controllable'}, "
-          f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")
+    if res.solver in LEMMA_SOLVERS:  # the others: "controllable", "observable" in --json
+        print(f"Lemma: {{Phi_bar, Z}} "
+              f"{'controllable' if res.controllable else 'NOT controllable'}, "
+              f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")
     print(f"{'converged' if res.converged else 'NOT CONVERGED'}: {res.message}")
     return status

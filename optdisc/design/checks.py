@@ -18,6 +18,7 @@ __all__ = [
     "lemma_conditions",
     "finish",
     "PBH_RTOL",
+    "LEMMA_SOLVERS",
 ]
 
 #: Relative tolerance of the PBH rank tests. For each eigenvalue ``lam`` of ``Phi_bar`` we take
@@ -30,9 +31,39 @@ __all__ = [
 PBH_RTOL = 10.0 * np.finfo(float).eps
 
 
+#: Solvers whose search direction is built on the Eq. (65) matrix, so that the Lemma's
+#: conditions (which make that matrix positive definite) matter for them: :func:`finish` warns
+#: for these only. For every solver the conditions are recorded in the result
+#: (``controllable``, ``observable``).
+LEMMA_SOLVERS = ("paper",)
+
+
 class LemmaWarning(UserWarning):
     """A condition of the paper's Lemma (which makes the Eq. 65 matrix positive definite)
-    fails at a design."""
+    fails at a design.
+
+    Attributes
+    ----------
+    solver : str
+    fs : float
+        Frame rate of the design, Hz.
+    failed : tuple of str
+        The failing conditions, e.g. ``("{Phi_bar, Z} is not controllable",)``.
+    """
+
+    def __init__(self, solver: str, fs: float, failed):
+        self.solver, self.fs, self.failed = str(solver), float(fs), tuple(failed)
+        super().__init__(self.describe((self.fs,)))
+
+    def __reduce__(self):  # picklable (e.g. from a worker process) despite the signature
+        return type(self), (self.solver, self.fs, self.failed)
+
+    def describe(self, rates) -> str:
+        """The warning's text for the frame rates ``rates`` (Hz)."""
+        at = ", ".join(f"{f:g}" for f in rates)
+        return (f"{self.solver} design at fs = {at} Hz: the Lemma's condition fails ("
+                + "; ".join(self.failed)
+                + "), so the Eq. (65) matrix is not guaranteed positive definite")
 
 
 def _sqrt_psd(Q: np.ndarray) -> np.ndarray:
@@ -98,7 +129,8 @@ def finish(
 
     J, e_ss2 and e_t2 are recomputed by :func:`optdisc.fidelity.evaluate` (so every solver is
     judged by the same code), the gradient norm by the adjoint, and the Lemma's conditions by
-    PBH rank tests; a :class:`LemmaWarning` is issued when one fails. An unstable ``beta`` is
+    PBH rank tests; a :class:`LemmaWarning` is issued when one fails and ``solver`` is one of
+    :data:`LEMMA_SOLVERS` (for the others the result's fields carry them). An unstable ``beta`` is
     returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
     before that happens, this is only a last line of defence.
     """
@@ -116,18 +148,13 @@ def finish(
         converged = False
         message = (f"{message}; the answer is UNSTABLE (spectral radius "
                    f"{fid.spectral_radius:.6g} >= 1 - {STABILITY_MARGIN:g})")
-    if fid.stable and not (ctrb and obsv):
+    if fid.stable and not (ctrb and obsv) and solver in LEMMA_SOLVERS:
         failed = []
         if not ctrb:
             failed.append("{Phi_bar, Z} is not controllable")
         if not obsv:
             failed.append("{M, Phi_bar} is not observable")
-        warnings.warn(
-            f"{solver} design at fs = {problem.fs:g} Hz: the Lemma's condition fails ("
-            + "; ".join(failed)
-            + "), so the Eq. (65) matrix is not guaranteed positive definite",
-            LemmaWarning, stacklevel=2,
-        )
+        warnings.warn(LemmaWarning(solver, problem.fs, failed), stacklevel=2)
     hist = tuple(h if isinstance(h, IterationRecord) else IterationRecord(*h) for h in history)
     return DesignResult(
         beta=b, state_names=tuple(problem.state_names), J=J, e_ss2=e_ss2, e_t2=e_t2,
