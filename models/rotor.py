@@ -102,8 +102,7 @@ def _resolve(overrides) -> dict:
             need = "non-negative" if name in NON_NEGATIVE else "positive"
             unit = f" {q.unit}" if q.unit else ""
             raise ParameterValueError(
-                f"rotor parameter {name} ({q.description}) must be {need}, got "
-                f"{q.value:g}{unit}"
+                f"rotor parameter {name} = {q.value:g}{unit} must be {need}: {q.description}"
             )
     return params
 

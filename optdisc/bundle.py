@@ -77,9 +77,44 @@ def find_design(ref: str) -> tuple[dict, dict]:
         if entry.get("id") == task_id:
             if entry.get("status") != "ok":
                 raise ConfigError(f"{ref}: that task failed: {entry.get('error')}")
+            _check_design_entry(entry, data, ref)
             return entry, data
     ids = [e.get("id") for e in data.get("tasks", []) if e.get("status") == "ok"]
     raise ConfigError(f"{ref}: no task {task_id!r}; ok tasks: {', '.join(ids) or '(none)'}")
+
+
+def _check_design_entry(entry: dict, data: dict, ref: str) -> None:
+    """The fields a design entry must have to be used (``settings.fs``, ``settings.steps``,
+    ``result.beta``, ``kind``, the study's model); the error names the first one missing."""
+
+    def bad(field, why="is missing"):
+        raise ConfigError(f"{ref}: malformed design entry: field {field!r} {why}")
+
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    for key in ("settings", "result"):
+        if key not in entry:
+            bad(key)
+        if not isinstance(entry[key], dict):
+            bad(key, f"is not a table (got {type(entry[key]).__name__})")
+    settings, result = entry["settings"], entry["result"]
+    for key in ("fs", "steps"):
+        if key not in settings:
+            bad(f"settings.{key}")
+        if not number(settings[key]):
+            bad(f"settings.{key}", f"is not a number (got {settings[key]!r})")
+    beta = result.get("beta")
+    if beta is None:
+        bad("result.beta")
+    if not isinstance(beta, list) or not beta or not all(number(b) for b in beta):
+        bad("result.beta", f"is not a list of numbers (got {beta!r})")
+    if not isinstance(entry.get("kind"), str):
+        bad("kind")
+    study = data.get("study")
+    settings = study.get("settings") if isinstance(study, dict) else None
+    if not isinstance(settings, dict) or not isinstance(settings.get("model"), dict):
+        bad("study.settings.model")
 
 
 def read_previous(out_dir: Path, study, *, force: bool) -> dict:

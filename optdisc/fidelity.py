@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SolverError
-from .problem import DesignProblem
+from .problem import DesignProblem, check_problem
 
 __all__ = [
     "Fidelity",
@@ -126,7 +126,7 @@ class Fidelity:
 
 def evaluate(problem: DesignProblem, beta) -> Fidelity:
     """J, e_ss^2 and e_t^2 for ``beta`` (two Lyapunov solves when both parts are present)."""
-    b = problem.check_beta(beta)
+    b = check_problem(problem).check_beta(beta)
     F = problem.phibar(b)
     rho = spectral_radius(F)
     stable = is_stable(rho)
@@ -149,7 +149,7 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
 
 def cost(problem: DesignProblem, beta) -> float:
     """``J(beta) = tr(P M) + const`` from one Lyapunov solve; ``inf`` when unstable."""
-    F = problem.phibar(beta)
+    F = check_problem(problem).phibar(beta)
     if not is_stable(spectral_radius(F)):
         return float("inf")
     P = solve_dlyap(F, problem.Z)
@@ -178,7 +178,7 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     """
     from .errors import UnstableDesignError
 
-    b = problem.check_beta(beta)
+    b = check_problem(problem).check_beta(beta)
     F = problem.phibar(b)
     rho = spectral_radius(F)
     if not is_stable(rho):

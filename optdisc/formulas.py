@@ -22,11 +22,19 @@ def check_steps(steps) -> int:
 
 
 def check_beta(beta, n: int, names=None) -> np.ndarray:
-    """Return ``beta`` as a float vector of length ``n`` (a scalar is broadcast)."""
+    """Return ``beta`` as a float vector of length ``n`` (a scalar is broadcast); booleans and
+    complex numbers are refused."""
+    kinds = ({beta.dtype.kind} if isinstance(beta, np.ndarray)
+             else {np.asarray(v).dtype.kind for v in np.asarray(beta, dtype=object).ravel()})
     try:
         arr = np.asarray(beta, dtype=float)
     except (TypeError, ValueError):
-        raise ParameterValueError(f"beta must be numbers, got {beta!r}") from None
+        arr = None
+    if kinds & {"b", "c"}:
+        what = "booleans" if "b" in kinds else "complex numbers"
+        raise ParameterValueError(f"beta must be real numbers, not {what}: got {beta!r}")
+    if arr is None:
+        raise ParameterValueError(f"beta must be real numbers, got {beta!r}")
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.ndim != 1:

@@ -10,7 +10,13 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
-from .errors import ModelError, ModelNotFoundError, OptdiscError, UnknownParameterError
+from .errors import (
+    ConfigError,
+    ModelError,
+    ModelNotFoundError,
+    OptdiscError,
+    UnknownParameterError,
+)
 from .parameters import parse_value
 from .plant import Plant
 
@@ -42,9 +48,11 @@ def _module_from_path(path: Path):
     sys.modules[name] = module
     try:
         spec.loader.exec_module(module)
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:
         del sys.modules[name]
-        raise ModelError(f"model file {str(path)!r} failed to import: {exc}") from exc
+        raise ModelError(
+            f"model file {str(path)!r} failed to import: {_describe(exc)}"
+        ) from exc
     return module
 
 
@@ -93,6 +101,21 @@ def _is_windows_drive(ref: str) -> bool:
     return len(ref) > 2 and ref[1] == ":" and ref[2] in "\\/"
 
 
+def _describe(exc: BaseException) -> str:
+    """``TypeName: message`` (CasADi's multi-line messages reduced to their last line)."""
+    if isinstance(exc, SystemExit):
+        return f"SystemExit (sys.exit({exc.code!r}) called)"
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return f"{type(exc).__name__}: {lines[-1]}" if lines else type(exc).__name__
+
+
+def _source_of(factory) -> str:
+    try:
+        return inspect.getsourcefile(factory) or "?"
+    except TypeError:
+        return "?"
+
+
 def load_plant(ref: str, overrides: Mapping[str, object] | None = None) -> Plant:
     """Load a model and build its plant with parameter ``overrides``.
 
@@ -101,6 +124,11 @@ def load_plant(ref: str, overrides: Mapping[str, object] | None = None) -> Plant
     ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
     """
     factory, label = load_factory(ref)
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise ConfigError(
+            f"load_plant: overrides must be a mapping of parameter name to value, e.g. "
+            f"{{'Omega': 25.0}}; got {type(overrides).__name__} {overrides!r}"
+        )
     overrides = dict(overrides or {})
     if overrides:
         sig = inspect.signature(factory)
@@ -119,10 +147,10 @@ def load_plant(ref: str, overrides: Mapping[str, object] | None = None) -> Plant
         plant = factory(**overrides)
     except OptdiscError:
         raise
-    except RuntimeError as exc:  # CasADi reports e.g. dimension mismatches as RuntimeError
-        detail = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    except (Exception, SystemExit) as exc:  # anything a user's factory raises, CasADi's too
         raise ModelError(
-            f"model {ref!r}: building the plant failed: {detail[-1] if detail else exc!r}"
+            f"model {ref!r} ({_source_of(factory)}): building the plant failed: "
+            f"{_describe(exc)}"
         ) from exc
     if not isinstance(plant, Plant):
         raise ModelError(

@@ -411,12 +411,31 @@ class Plant:
         x0 = self._vec(x0, self.n, "x0")
         u0 = self._vec(u0, self.m, "u0")
         A, B, C, D = (np.asarray(M.full(), dtype=float) for M in self.jacobian_function(x0, u0))
+        self._check_jacobians_finite({"A": A, "B": B, "C": C, "D": D})
         return Linearization(
             A=A, B=B, C=C, D=D, x0=x0, u0=u0,
             state_names=self.state_names,
             input_names=self.input_names,
             output_names=self.output_names,
         )
+
+    def _check_jacobians_finite(self, mats) -> None:
+        """Raise :class:`ModelError` naming the first non-finite Jacobian entries."""
+        rows = {"A": self.state_names, "B": self.state_names, "C": self.output_names,
+                "D": self.output_names}
+        cols = {"A": self.state_names, "B": self.input_names, "C": self.state_names,
+                "D": self.input_names}
+        bad = []
+        for key, M in mats.items():
+            for i, j in zip(*np.nonzero(~np.isfinite(M))):
+                bad.append(f"{key}[{rows[key][i]}, {cols[key][j]}] = {M[i, j]}")
+        if bad:
+            shown = ", ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
+            raise ModelError(
+                f"model {self.name!r}: the linearization is not finite at the operating point "
+                f"({shown}): the model's derivatives are undefined there (e.g. 0/0, sqrt or "
+                "abs at 0); no stability or fidelity can be computed"
+            )
 
 
 def _first_line(exc) -> str:

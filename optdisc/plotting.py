@@ -13,21 +13,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .errors import ConfigError  # noqa: E402
+from .outputs import check_output_file  # noqa: E402
 
 __all__ = ["plot_time_history", "plot_cost_vs_rate", "plot_beta_vs_rate", "check_writable"]
 
 
 def check_writable(path) -> Path:
-    """Create ``path``'s folder if needed and check a file can be written there."""
-    p = Path(path)
-    folder = p.parent if p.suffix else p
+    """Check the file ``path`` can be written (:func:`optdisc.outputs.check_output_file`) and
+    create its folder."""
+    p = check_output_file(path)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".optdisc-write-test"
-        probe.write_text("")
-        probe.unlink()
+        p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError(f"cannot write to {str(folder)!r}: {exc.strerror or exc}") from None
+        raise ConfigError(f"cannot write to {str(p.parent)!r}: {exc.strerror or exc}") from None
     return p
 
 

@@ -8,13 +8,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .environment import LTI, Environment, as_lti, intensity_matrix
-from .errors import DimensionError, ParameterValueError, UnstablePlantError
+from .errors import ConfigError, DimensionError, ParameterValueError, UnstablePlantError
 from .formulas import check_beta, check_steps
 from .holds import HoldContext, get_hold
 from .plant import Linearization, Plant
 from .vanloan import expm_gramian, expm_moments, expm_output_gramian, integrated_gramian
 
-__all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]
+__all__ = ["Layout", "DesignProblem", "make_problem", "check_fs", "check_problem"]
 
 
 def check_fs(fs) -> float:
@@ -187,6 +187,22 @@ def _check_resolvable(blocks, fs) -> None:
             )
 
 
+def check_problem(problem, what: str = "problem") -> DesignProblem:
+    """``problem`` itself when it is a :class:`DesignProblem`, else a :class:`ConfigError`
+    naming ``what`` and saying how to build one."""
+    if not isinstance(problem, DesignProblem):
+        raise ConfigError(
+            f"{what} must be an optdisc DesignProblem (from optdisc.problem.make_problem("
+            f"plant, fs, steps, env)), got {type(problem).__name__} {_short(problem)}"
+        )
+    return problem
+
+
+def _short(obj) -> str:
+    text = repr(obj)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> DesignProblem:
     """Assemble the design problem.
 
@@ -206,6 +222,11 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     DesignProblem
     """
     env = env if env is not None else Environment()
+    if not isinstance(env, Environment):
+        raise ConfigError(
+            f"env must be an optdisc.environment.Environment (e.g. Environment(alpha=0.5)), "
+            f"got {type(env).__name__} {_short(env)}"
+        )
     steps = check_steps(steps)
     fs = check_fs(fs)
     dt = 1.0 / fs

@@ -368,6 +368,11 @@ def run_study(
     from . import bundle
 
     t0 = time.perf_counter()
+    if not isinstance(study, Study):
+        raise ConfigError(
+            f"study must be a Study (read a study file with optdisc.study.load_study(path)), "
+            f"got {type(study).__name__} {study!r:.60}"
+        )
     stream = stream if stream is not None else sys.stderr
     if not (callable(progress) or progress in ("auto", "bar", "lines", "none")):
         raise ConfigError(f"progress must be 'auto', 'bar', 'lines', 'none' or a callable, "

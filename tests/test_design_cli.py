@@ -130,3 +130,40 @@ def test_compare_reports_failing_solver_and_unknown_solver(capsys):
     assert {r["status"] for r in d["rows"]} == {"not converged"}
     code, _, err = run(capsys, "compare", "rotor", "--fs", "35", "--solvers", "newton")
     assert code == 2 and "unknown solver 'newton'" in err
+
+
+def _warnings(err):
+    return [ln for ln in err.splitlines() if ln.startswith("optdisc: warning:")]
+
+
+def test_lemma_warning_only_for_the_papers_algorithm(capsys):
+    """The flagship design prints no Lemma warning with the default solver (the conditions are
+    fields of the JSON result); the paper's algorithm, whose direction rests on the Eq. (65)
+    matrix, prints it exactly once."""
+    code, out, err = run(capsys, "design", "rotor", "--fs", "30")
+    assert code == 0 and "Lemma" not in err and "Lemma" not in out
+    code, out, err = run(capsys, "design", "rotor", "--fs", "30", "--solver", "paper")
+    assert code == 0
+    (w,) = _warnings(err)
+    assert "paper design at fs = 30 Hz: the Lemma's condition fails" in w
+    assert "Lemma: {Phi_bar, Z} NOT controllable" in out
+    code, out, err = run(capsys, "design", "rotor", "--fs", "30", "--solver", "paper", "--json")
+    assert code == 0 and len(_warnings(err)) == 1
+    d = json.loads(out)
+    assert d["controllable"] is False and d["observable"] is False
+
+
+def test_compare_prints_each_distinct_lemma_warning_once(capsys):
+    code, out, err = run(capsys, "compare", "rotor", "--fs", "25,30,35", "--json")
+    assert code == 0, err
+    (w,) = _warnings(err)
+    assert w.startswith("optdisc: warning: paper design at fs = 25, 30, 35 Hz: the Lemma's "
+                        "condition fails ({Phi_bar, Z} is not controllable; {M, Phi_bar} is "
+                        "not observable)")
+    rows = json.loads(out)["rows"]
+    assert len(rows) == 9
+    assert all(r["controllable"] is False and r["observable"] is False for r in rows)
+    # without the paper's algorithm: no warning at all
+    code, out, err = run(capsys, "compare", "rotor", "--fs", "30,35", "--solvers",
+                         "ipopt,ipopt-reduced")
+    assert code == 0 and not _warnings(err)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import re
 import sys
 
 import numpy as np
@@ -67,8 +68,25 @@ def emit_json(obj, stream=None) -> None:
     stream.write("\n")
 
 
+#: A value that starts with "-" but is a number or a comma-separated list of numbers, in any
+#: notation: "-1e-3", "-.5", "-1.5,2,-3e2". argparse's own pattern knows only "-12" and "-1.5",
+#: so "--input-pole -1e-3" would be read as an unknown option.
+_NEGATIVE_NUMBERS = re.compile(
+    r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,-?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$"
+)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, taking negative numbers in e-notation (and comma lists of numbers)
+    as option values; subcommand parsers inherit it."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBERS
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="optdisc",
         description="Design and evaluate open multistep integration formulas for real-time "
         "simulation.",

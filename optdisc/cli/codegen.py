@@ -9,6 +9,7 @@ from ..codegen import generate_c
 from ..errors import ConfigError
 from ..formulas import check_steps, get_formula
 from ..loading import load_plant
+from ..outputs import check_output_dir
 from ..problem import check_fs
 from . import add_model_arguments, emit_json, parse_sets
 from .options import parse_float_list
@@ -50,6 +51,7 @@ def _check_same(name, given, stored, ref):
 
 
 def run(args) -> int:
+    check_output_dir(args.out, "--out")
     overrides = parse_sets(args.sets)
     if args.design:
         entry, data = find_design(args.design)

@@ -30,8 +30,10 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..design import get_solver
+    from ..outputs import check_output_dir
     from ..reproduce import reproduce
 
+    check_output_dir(args.out, "--out")  # before the work
     get_solver(args.solver)  # unknown name: error before the work
     progress = None if (args.quiet or args.json) else (
         lambda msg: print(f"reproduce: {msg}", file=sys.stderr, flush=True))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..outputs import check_output_dir
 from ..runner import run_study
 from ..study import load_study
 from . import emit_json
@@ -40,6 +41,7 @@ def register(sub) -> None:
 def run(args) -> int:
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
+    check_output_dir(out, "--out")
     result = run_study(study, out, jobs=args.jobs, force=args.force,
                        progress="none" if args.quiet or args.json else "auto",
                        plots=not args.no_plots)

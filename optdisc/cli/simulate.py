@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from ..formulas import get_formula
 from ..loading import load_plant
+from ..outputs import check_output_file, plot_formats
 from ..problem import check_fs
 from ..simulate import MAX_FRAMES, simulate
 from . import add_model_arguments, emit_json, parse_sets
@@ -48,6 +49,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.plot is not None:
+        check_output_file(args.plot, "--plot", plot_formats())  # fail before the work
     fs = check_fs(args.fs)
     plant = load_plant(args.model, parse_sets(args.sets))
     env = environment_from_args(args)
@@ -56,14 +59,10 @@ def run(args) -> int:
         beta = get_formula(args.formula).beta_vector(plant.n)
     else:
         beta = parse_float_list(args.beta, "--beta")
-    if args.plot:
-        from ..plotting import check_writable
-
-        check_writable(args.plot)  # fail before the work
     res = simulate(plant, fs, beta, steps, env, args.input, args.t_end)
     out = res.as_dict()
     out["formula"] = args.formula
-    if args.plot:
+    if args.plot is not None:
         from ..plotting import plot_time_history
 
         label = args.formula or "beta = [" + ", ".join(f"{b:g}" for b in res.beta) + "]"
@@ -85,6 +84,6 @@ def run(args) -> int:
     w = max(len(s) for s in res.output_names)
     for name, v in zip(res.output_names, out["max_abs_error"]):
         print(f"  max |e[{name:<{w}}]| = {v:.6e}")
-    if args.plot:
+    if args.plot is not None:
         print(f"wrote {args.plot}")
     return 0

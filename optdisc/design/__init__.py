@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import importlib
+import numbers
 
 from ..errors import ConfigError
+from ..problem import check_problem
 from .result import DesignResult, IterationRecord
 
 __all__ = ["SOLVERS", "design", "get_solver", "DesignResult", "IterationRecord"]
@@ -31,5 +33,18 @@ def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> Des
 
     The default ``"ipopt-reduced"`` is the CLI's default too (``optdisc design``); pass
     ``solver="paper"`` for the paper's algorithm.
+
+    Raises
+    ------
+    ConfigError
+        ``problem`` is not a :class:`optdisc.problem.DesignProblem`, ``solver`` is unknown, or
+        ``max_iter`` is not a non-negative integer.
     """
-    return get_solver(solver)(problem, beta0=beta0, **options)
+    check_problem(problem)
+    solve = get_solver(solver)
+    max_iter = options.get("max_iter")
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(
+            max_iter, numbers.Integral) or max_iter < 0):
+        raise ConfigError(f"max_iter must be a non-negative integer (iterations), got "
+                          f"{max_iter!r}")
+    return solve(problem, beta0=beta0, **options)
