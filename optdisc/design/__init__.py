@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import numbers
 
-from ..errors import ConfigError
+from ..errors import ConfigError, ParameterValueError
 from ..problem import check_problem
 from .result import DesignResult, IterationRecord
 
@@ -37,7 +37,8 @@ def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> Des
     Raises
     ------
     ConfigError
-        ``problem`` is not a :class:`optdisc.problem.DesignProblem`, ``solver`` is unknown, or
+        ``problem`` is not a :class:`optdisc.problem.DesignProblem` or ``solver`` is unknown.
+    ParameterValueError
         ``max_iter`` is not a non-negative integer.
     """
     check_problem(problem)
@@ -45,6 +46,6 @@ def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> Des
     max_iter = options.get("max_iter")
     if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(
             max_iter, numbers.Integral) or max_iter < 0):
-        raise ConfigError(f"max_iter must be a non-negative integer (iterations), got "
-                          f"{max_iter!r}")
+        raise ParameterValueError(
+            f"max_iter must be a non-negative integer (iterations), got {max_iter!r}")
     return solve(problem, beta0=beta0, **options)
