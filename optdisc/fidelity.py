@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import NumericalAccuracyError, SolverError, UnstableDesignError
-from .problem import DesignProblem
+from .problem import DesignProblem, check_problem
 
 __all__ = [
     "Fidelity",
@@ -244,7 +244,7 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
     NumericalAccuracyError
         When a value fails the guard (see the module docstring).
     """
-    b = problem.check_beta(beta)
+    b = check_problem(problem).check_beta(beta)
     ec = problem.error_coordinates
     F = problem.phibar_error(b)
     rho = spectral_radius(F)
@@ -292,7 +292,7 @@ def cost(problem: DesignProblem, beta) -> float:
     NumericalAccuracyError
         When the Lyapunov solution or J fails the guard.
     """
-    ec = problem.error_coordinates
+    ec = check_problem(problem).error_coordinates
     F = problem.phibar_error(beta)
     if not is_stable(spectral_radius(F)):
         return float("inf")
@@ -326,7 +326,7 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     UnstableDesignError
         When ``Phi_bar(beta)`` is not stable.
     """
-    b = problem.check_beta(beta)
+    b = check_problem(problem).check_beta(beta)
     ec = problem.error_coordinates
     F = problem.phibar_error(b)
     rho = spectral_radius(F)

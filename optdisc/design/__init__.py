@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import importlib
+import numbers
 
 import numpy as np
 
-from ..errors import ConfigError, NothingToOptimiseError
+from ..errors import ConfigError, NothingToOptimiseError, ParameterValueError
+from ..problem import check_problem
 from .result import DesignResult, IterationRecord
 
 __all__ = ["SOLVERS", "design", "get_solver", "DesignResult", "IterationRecord"]
@@ -36,11 +38,21 @@ def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> Des
 
     Raises
     ------
+    ConfigError
+        ``problem`` is not a :class:`optdisc.problem.DesignProblem` or ``solver`` is unknown.
+    ParameterValueError
+        ``max_iter`` is not a non-negative integer.
     NothingToOptimiseError
         When J is identically zero: no excitation (``Z = 0``, e.g. ``alpha = 0`` with no noise)
         or no error weight (``M = 0``).
     """
+    check_problem(problem)
     solve = get_solver(solver)
+    max_iter = options.get("max_iter")
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(
+            max_iter, numbers.Integral) or max_iter < 0):
+        raise ParameterValueError(
+            f"max_iter must be a non-negative integer (iterations), got {max_iter!r}")
     if not np.any(problem.Z) and not problem.const:
         raise NothingToOptimiseError(
             f"nothing to optimise: J is identically zero at fs = {problem.fs:g} Hz because "
