@@ -4,33 +4,23 @@ Plant."""
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import importlib.util
 import inspect
+import os
 import sys
 from collections.abc import Mapping
 from pathlib import Path
 
+from .bundled import DEFAULT_FACTORY, MODELS_DIR, known_models
 from .errors import ModelError, ModelNotFoundError, OptdiscError, UnknownParameterError
 from .parameters import parse_value
 from .plant import Plant
 
 __all__ = ["load_plant", "load_factory", "known_models", "MODELS_DIR", "DEFAULT_FACTORY"]
 
-#: The folder of bundled models (``models/`` at the project's top level, installed as the
-#: ``models`` package).
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-DEFAULT_FACTORY = "make_plant"
-
-
-def known_models() -> list[str]:
-    """Names of the models in ``models/`` (every ``*.py`` with a ``make_plant``)."""
-    if not MODELS_DIR.is_dir():
-        return []
-    return sorted(
-        p.stem
-        for p in MODELS_DIR.glob("*.py")
-        if not p.stem.startswith("_") and DEFAULT_FACTORY in p.read_text(encoding="utf-8")
-    )
+#: The package the bundled models install as.
+MODELS_PACKAGE = "optdisc.models"
 
 
 def _module_from_path(path: Path):
@@ -48,38 +38,78 @@ def _module_from_path(path: Path):
     return module
 
 
+def _import_module(name: str):
+    """Import module ``name`` as ``python -m`` would: from the current directory first.
+
+    The ``optdisc`` console script's ``sys.path`` starts at its own folder, not at the current
+    directory, so a ``my_plant:make_plant`` in the current directory would not be found otherwise.
+    A top-level package that is already imported (``optdisc`` itself) is not looked up again.
+    """
+    top = name.partition(".")[0]
+    if top not in sys.modules:
+        spec = importlib.machinery.PathFinder.find_spec(top, [os.getcwd()])
+        if spec is not None and spec.loader is not None:
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[top] = module
+            try:
+                spec.loader.exec_module(module)
+            except Exception as exc:
+                del sys.modules[top]
+                raise ModelError(f"model module {top!r} failed to import: {exc}") from exc
+    return importlib.import_module(name)
+
+
+def _bundled_module(name: str):
+    """The module of bundled model ``name``, imported as ``optdisc.models.<name>``.
+
+    A source checkout run without installing (``PYTHONPATH=.``) has no ``optdisc.models``
+    package; the file in :data:`MODELS_DIR` is loaded instead.
+    """
+    try:
+        return importlib.import_module(f"{MODELS_PACKAGE}.{name}")
+    except ModuleNotFoundError as exc:
+        if exc.name != MODELS_PACKAGE:
+            raise
+    return _module_from_path(MODELS_DIR / f"{name}.py")
+
+
 def load_factory(ref: str):
     """Return ``(factory, label)`` for a model reference.
 
-    ``ref`` is one of: the name of a file in ``models/`` (``"rotor"``); a path to a Python file
-    (``"path/to/my_plant.py"``, optionally ``"path.py:factory"``); or ``"package.module:factory"``
-    (``":factory"`` may be omitted for ``make_plant``).
+    ``ref`` is one of: the name of a bundled model (``"rotor"``, also spelt
+    ``"optdisc.models.rotor"``); a path to a Python file (``"path/to/my_plant.py"``, optionally
+    ``"path.py:factory"``); or ``"package.module:factory"``, imported from the current directory
+    first, then from ``sys.path`` (``":factory"`` may be omitted for ``make_plant``).
     """
     if not isinstance(ref, str) or not ref.strip():
         raise ModelNotFoundError(f"empty model reference {ref!r}")
     target, _, factory_name = ref.partition(":") if not _is_windows_drive(ref) else (ref, "", "")
     factory_name = factory_name or DEFAULT_FACTORY
     path = Path(target)
+    if target.startswith(MODELS_PACKAGE + "."):
+        bundled = target[len(MODELS_PACKAGE) + 1:]  # "optdisc.models.rotor[:factory]"
+    else:
+        bundled = target if ":" not in ref else None  # "rotor"; "rotor:f" is a module name
     if target.endswith(".py") or path.is_file():
         if not path.is_file():
             raise ModelNotFoundError(f"model file {target!r} does not exist")
         module = _module_from_path(path.resolve())
         label = path.stem
+    elif bundled in known_models():
+        module = _bundled_module(bundled)
+        label = bundled
     elif "." in target or ":" in ref:
         try:
-            module = importlib.import_module(target)
+            module = _import_module(target)
         except ImportError as exc:
             raise ModelNotFoundError(f"cannot import model module {target!r}: {exc}") from None
         label = target.rsplit(".", 1)[-1]
     else:
         known = known_models()
-        if target not in known:
-            raise ModelNotFoundError(
-                f"unknown model {target!r}. Known models: {', '.join(known) or '(none)'}; "
-                "or give a path to a .py file or package.module:factory"
-            )
-        module = _module_from_path(MODELS_DIR / f"{target}.py")
-        label = target
+        raise ModelNotFoundError(
+            f"unknown model {target!r}. Known models: {', '.join(known) or '(none)'}; "
+            "or give a path to a .py file or package.module:factory"
+        )
     factory = getattr(module, factory_name, None)
     if factory is None or not callable(factory):
         raise ModelError(

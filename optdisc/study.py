@@ -44,6 +44,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from .bundled import study_path
 from .environment import Environment
 from .errors import ConfigError, OptdiscError
 
@@ -463,14 +464,15 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
 def load_study(path) -> Study:
     """Read and validate a study file (see the module docstring for the format).
 
+    ``path`` is a path to the file or the name of a bundled study (``"rotor"``; see
+    :func:`optdisc.bundled.known_studies`).
+
     Raises
     ------
     ConfigError
         The file is missing, not TOML or invalid; the message names the key and the value.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"study file {str(path)!r} does not exist")
+    p = study_path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:

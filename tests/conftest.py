@@ -1,7 +1,30 @@
-"""Shared test helpers: central-difference Jacobians of a plant's numeric rhs and outputs."""
+"""Shared test helpers: the bundled models as ``optdisc.models``, central-difference Jacobians
+of a plant's numeric rhs and outputs, seeded random stable plants."""
+
+import importlib.util
+import sys
 
 import numpy as np
 import pytest
+
+import optdisc
+from optdisc.bundled import MODELS_DIR
+
+
+def _bundled_models_importable():
+    """An install maps the repository's ``models/`` to ``optdisc.models``; a source checkout run
+    with ``PYTHONPATH=.`` has no such package, so register the folder under that name here."""
+    if importlib.util.find_spec("optdisc.models") is not None:
+        return
+    spec = importlib.util.spec_from_file_location(
+        "optdisc.models", MODELS_DIR / "__init__.py", submodule_search_locations=[str(MODELS_DIR)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["optdisc.models"] = module
+    spec.loader.exec_module(module)
+    optdisc.models = module
+
+
+_bundled_models_importable()
 
 
 def _central(fun, z0, rel_step=1e-6):
@@ -47,3 +70,20 @@ def check_jacobians():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20240611)
+
+
+def _random_stable_plant(rng, n, m, p=None):
+    """A seeded random stable (A, B, C, D): eigenvalues with real parts <= -0.5 rad/s."""
+    p = p or min(n, 2)
+    X = rng.standard_normal((n, n))
+    Y = rng.standard_normal((n, n))
+    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T)
+    B = rng.standard_normal((n, m))
+    C = rng.standard_normal((p, n))
+    return A, B, C, np.zeros((p, m))
+
+
+@pytest.fixture
+def random_stable_plant():
+    """``random_stable_plant(rng, n, m, p=None)`` -> a seeded random stable (A, B, C, D)."""
+    return _random_stable_plant

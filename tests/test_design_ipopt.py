@@ -5,7 +5,6 @@ import re
 
 import numpy as np
 import pytest
-from test_design_paper import random_stable_plant
 
 from optdisc.design import SOLVERS, design
 from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, exact_hessian
@@ -46,7 +45,7 @@ def test_rotor_sweep_all_solvers_agree(rotor):
 
 
 @pytest.mark.parametrize("n,m,steps", [(2, 1, 2), (3, 2, 2), (4, 1, 1), (6, 2, 2)])
-def test_random_plants_all_solvers_agree(n, m, steps):
+def test_random_plants_all_solvers_agree(n, m, steps, random_stable_plant):
     rng = np.random.default_rng(7000 + 100 * n + 10 * m + steps)
     problem = make_problem(random_stable_plant(rng, n, m), 20.0, steps)
     res = {s: design(problem, s) for s in ALL}

@@ -17,17 +17,6 @@ from optdisc.problem import make_problem
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 
 
-def random_stable_plant(rng, n, m, p=None):
-    """A seeded random stable (A, B, C, D): eigenvalues with real parts <= -0.5 rad/s."""
-    p = p or min(n, 2)
-    X = rng.standard_normal((n, n))
-    Y = rng.standard_normal((n, n))
-    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T)
-    B = rng.standard_normal((n, m))
-    C = rng.standard_normal((p, n))
-    return A, B, C, np.zeros((p, m))
-
-
 @pytest.fixture(scope="module")
 def rotor():
     return load_plant("rotor", {})
@@ -50,7 +39,7 @@ def test_rotor_two_step_35hz_from_ab2_monotone_and_stationary(rotor):
 
 
 @pytest.mark.parametrize("n,m", [(2, 1), (3, 2), (5, 1), (6, 3)])
-def test_random_plants_monotone_gradient_small(n, m):
+def test_random_plants_monotone_gradient_small(n, m, random_stable_plant):
     rng = np.random.default_rng(1000 + 10 * n + m)
     problem = make_problem(random_stable_plant(rng, n, m), 20.0, 2)
     res = design(problem, "paper")

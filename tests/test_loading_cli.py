@@ -7,8 +7,8 @@ import textwrap
 
 import numpy as np
 import pytest
+from optdisc.models import rotor
 
-from models import rotor
 from optdisc import ModelError, ModelNotFoundError, Plant, UnknownParameterError, load_plant
 from optdisc.cli import main
 
@@ -99,10 +99,28 @@ def test_by_path(tmp_path):
 
 
 def test_by_module_factory():
-    plant = load_plant("models.pendulum:make_plant", {"phi_trim": "45"})
+    plant = load_plant("optdisc.models.pendulum:make_plant", {"phi_trim": "45"})
     assert plant.name == "pendulum"
     assert plant.trim().x0[0] == pytest.approx(np.pi / 4, abs=1e-15)
-    assert load_plant("models.two_mass").m == 2  # ":make_plant" may be omitted
+    assert load_plant("optdisc.models.two_mass").m == 2  # ":make_plant" may be omitted
+
+
+def test_module_factory_from_current_directory_first(tmp_path, monkeypatch):
+    """``module:factory`` looks in the current directory before ``sys.path`` (as ``python -m``
+    does; the console script's ``sys.path`` does not hold the current directory)."""
+    here, elsewhere = tmp_path / "here", tmp_path / "elsewhere"
+    here.mkdir()
+    elsewhere.mkdir()
+    (here / "cwd_first_plant.py").write_text(GOOD)
+    (elsewhere / "cwd_first_plant.py").write_text(GOOD.replace("k=16.0", "k=4.0"))
+    monkeypatch.syspath_prepend(str(elsewhere))
+    monkeypatch.chdir(here)
+    monkeypatch.delitem(sys.modules, "cwd_first_plant", raising=False)
+    assert load_plant("cwd_first_plant:make_plant").linearize().A[1, 0] == -16.0
+    monkeypatch.delitem(sys.modules, "cwd_first_plant")
+    monkeypatch.chdir(tmp_path)  # not in the current directory: found on sys.path
+    assert load_plant("cwd_first_plant:make_plant").linearize().A[1, 0] == -4.0
+    monkeypatch.delitem(sys.modules, "cwd_first_plant")
 
 
 def test_unknown_name_lists_known_models():
@@ -118,7 +136,7 @@ def test_missing_file_and_module():
     with pytest.raises(ModelNotFoundError, match="cannot import model module"):
         load_plant("no_such_pkg.module:make_plant")
     with pytest.raises(ModelError, match="no factory function 'nope'"):
-        load_plant("models.rotor:nope")
+        load_plant("optdisc.models.rotor:nope")
 
 
 # -- the CLI ------------------------------------------------------------------------------------

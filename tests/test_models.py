@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from optdisc.models import pendulum, rotor, spring_mass, two_mass
 
-from models import pendulum, rotor, spring_mass, two_mass
 from optdisc import ParameterValueError, UnknownParameterError, known_models, load_plant
 
 MODELS = ["rotor", "pendulum", "two_mass", "spring_mass"]

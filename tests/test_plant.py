@@ -3,8 +3,8 @@
 import casadi as ca
 import numpy as np
 import pytest
+from optdisc.models import rotor
 
-from models import rotor
 from optdisc import (
     DimensionError,
     ModelError,

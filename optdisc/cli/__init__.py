@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 
+from .. import __version__
 from ..errors import OptdiscError
 
 __all__ = ["main", "COMMANDS", "add_model_arguments", "parse_sets", "emit_json"]
@@ -22,7 +23,8 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``MODEL`` positional argument and ``--set NAME=VALUE`` overrides."""
     parser.add_argument(
         "model", metavar="MODEL",
-        help="model name in models/ (e.g. rotor), a path to a .py file, or package.module:factory",
+        help="a bundled model (e.g. rotor or optdisc.models.rotor), a path to a .py file, or "
+        "package.module:factory (looked up in the current directory first)",
     )
     parser.add_argument(
         "--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
@@ -73,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Design and evaluate open multistep integration formulas for real-time "
         "simulation.",
     )
+    parser.add_argument("--version", action="version", version=f"optdisc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMANDS:

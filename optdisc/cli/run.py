@@ -1,10 +1,12 @@
-"""``optdisc run STUDY.toml``: every design and evaluation of a study, into a result bundle."""
+"""``optdisc run STUDY``: every design and evaluation of a study, into a result bundle."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
+from ..bundled import known_studies, study_path
+from ..errors import OptdiscError
 from ..runner import run_study
 from ..study import load_study
 from . import emit_json
@@ -22,7 +24,10 @@ def register(sub) -> None:
         "results.json, summary.md, summary.csv and PNG plots into the output folder. "
         "Finished designs of an earlier run of the same study in that folder are reused.",
     )
-    p.add_argument("study", metavar="STUDY.toml", help="the study file (see docs/studies.md)")
+    p.add_argument("study", metavar="STUDY", nargs="?",
+                   help="a study file (see docs/studies.md) or the name of a bundled study")
+    p.add_argument("--list", action="store_true",
+                   help="list the bundled studies and exit")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="bundle folder (default: results/<study name>)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
@@ -37,7 +42,18 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _list_studies() -> int:
+    for name in known_studies():
+        study = load_study(name)
+        print(f"{name:<14} {study.description or study.name}  ({study_path(name)})")
+    return 0
+
+
 def run(args) -> int:
+    if args.list:
+        return _list_studies()
+    if args.study is None:
+        raise OptdiscError("give a study file or the name of a bundled study (optdisc run --list)")
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
     result = run_study(study, out, jobs=args.jobs, force=args.force,
