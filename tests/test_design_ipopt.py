@@ -26,6 +26,7 @@ def rotor():
     return load_plant("rotor", {})
 
 
+@pytest.mark.slow
 def test_rotor_sweep_all_solvers_agree(rotor):
     """Every rate, both formulas, every solver from its default start: stable and J within
     1e-6 relative of the best. (One test: ~1 min, dominated by the paper's algorithm.)"""

@@ -218,6 +218,7 @@ def test_cli_bad_input_in_process(tmp_path, capsys):
             assert m in cap.err, (argv, m, cap.err)
 
 
+@pytest.mark.slow
 def test_cli_bad_input_subprocess(tmp_path):
     for argv, messages in _bad_cases(tmp_path):
         res = subprocess.run([sys.executable, "-m", "optdisc", *argv], capture_output=True,

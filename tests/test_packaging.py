@@ -111,3 +111,18 @@ def test_cli_run_bundled_study_by_name(tmp_path, capsys):
                  "--quiet"]) == 0
     assert "study 'spring_mass'" in capsys.readouterr().out
     assert (tmp_path / "b" / "results.json").is_file()
+
+
+def test_no_test_module_imports_another():
+    """Test modules share helpers only through conftest.py and tests/_*.py."""
+    tests = ROOT / "tests"
+    test_modules = {p.stem for p in tests.glob("test_*.py")}
+    for path in tests.glob("test_*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[-1] not in test_modules, (path.name, name)
