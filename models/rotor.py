@@ -4,7 +4,8 @@ Source: Section IV and Table 1 of "Optimal Open Multistep Discretization Formula
 Simulation" (generic rotor patterned on the UH-60; the equations are adapted there from its
 Ref. 12 with a viscous lag damper added). Units are the paper's: lb, ft, slug, s, rad.
 
-Reading of the damaged transcription of Eqs. (69)-(70) (NOTES item 7), decided by derivation::
+Reading of the damaged transcription of Eqs. (69)-(70) (reading 7 of docs/paper.md), decided
+by derivation::
 
     flap:  beta'' = -Omega^2 (1 + 3 ebar/2) beta - 2 beta zeta' Omega
                     + gamma Omega^2/8 [theta + 4 lam/3 - beta'/Omega
@@ -33,8 +34,8 @@ with ebar = e/R. Reasons:
 
 Inflow, Eq. (71): lam = -sqrt(C_T/2), C_T = T/(rho pi R^4 Omega^2) = a sigma (theta/3 + lam/2)/2.
 Trim: thrust = weight, C_T0 = W/(rho pi R^4 Omega^2), lam0 = -sqrt(C_T0/2) and theta0 from
-C_T0 = a sigma (theta0/3 + lam0/2)/2. The paper leaves open (NOTES item 10) whether lam is held
-at lam0 when the rotor is linearized; the option ``inflow`` selects:
+C_T0 = a sigma (theta0/3 + lam0/2)/2. The paper leaves open (reading 10 of docs/paper.md)
+whether lam is held at lam0 when the rotor is linearized; the option ``inflow`` selects:
 
 * ``"frozen"`` (default): lam = lam0, a constant computed from the parameters.
 * ``"coupled"``: lam = lam(theta) from (71), the negative root of

@@ -139,7 +139,8 @@ class Environment:
     prefilter_order : int
         Order of the Butterworth prefilter on every input (0 = none).
     prefilter_cutoff_hz : float, optional
-        Its cutoff in Hz; ``None`` means equal to the frame rate fs (in Hz, NOTES item 12).
+        Its cutoff in Hz; ``None`` means equal to the frame rate fs (in Hz; reading 12 of
+        docs/paper.md).
     prefilter : control.StateSpace or (A, B, C[, D]), optional
         Any stable LTI prefilter with m inputs and m outputs; replaces the Butterworth.
     input_pole : float

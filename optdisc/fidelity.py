@@ -1,13 +1,13 @@
 """The fidelity measure J (Eqs. 35-46) of a formula with coefficients beta, its gradient
 (adjoint, Eq. 62-63) and the matrix of Eq. (65).
 
-Weight of tr{M'} (NOTES item 3). From Eq. (4), ``J = (1 - a) e_ss^2 + a e_t^2`` with
+Weight of tr{M'} (reading 3 of docs/paper.md). From Eq. (4), ``J = (1 - a) e_ss^2 + a e_t^2`` with
 ``e_ss^2 = [tr(P_ss M) + tr M'] / dt`` (Eq. 37) and ``e_t^2 = tr(P_t M)`` (Eq. 44). The
 Lyapunov equation is linear in its constant term, so ``P = (1 - a)/dt P_ss + a P_t`` solves
 Eq. (46) and ``J = tr(P M) + (1 - a)/dt tr M'``. Eq. (45) prints ``a/dt``; that contradicts
 Eqs. (4) and (37) and is a misprint. (With the paper's alpha = 1 and no noise the term is 0.)
 
-Gradient (NOTES item 5). With ``Phi_bar = Phi + Pi B N``, ``dPhi_bar/dbeta_i =
+Gradient (reading 5 of docs/paper.md). With ``Phi_bar = Phi + Pi B N``, ``dPhi_bar/dbeta_i =
 Pi e_i e_i^T N``; differentiating the Lagrangian (59) with ``L`` from Eq. (62) gives
 ``dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii = 2 [Pi^T L Phi P N^T + (Pi^T L Pi) B (N P N^T)]_ii``:
 the ``⊗`` of the printed Eq. (63) is the coefficient matrix B. Holding P and L fixed, the

@@ -119,7 +119,7 @@ def render_markdown(d: dict) -> str:
     # verdict
     v30, v25 = d["designs"]["30"], d["designs"]["25"]
     L += ["## Verdict", "",
-          f"- **Ordering of the paper's β** (NOTES item 14): of the 24 assignments, "
+          f"- **Ordering of the paper's β** (reading 14 of docs/paper.md): of the 24 assignments, "
           f"{v30['best_order']} gives the lowest J at 30 Hz and {v25['best_order']} at 25 Hz "
           f"({'as guessed' if d['order_guess_is_best'] else 'NOT the guess ' + d['order_guess']})."
           + (" Each printed pair lists the rate before the angle." if d["order_guess_is_best"]
@@ -149,8 +149,8 @@ def render_markdown(d: dict) -> str:
           "35 Hz; our time-domain error integrals (3-degree step, 1 s) are "
           f"{_f(_ei(sims, 'fig5_optimized_25hz'), '.3g')} against "
           f"{_f(_ei(sims, 'fig2_ab2_35hz'), '.3g')} rad² s.",
-          f"- **Readings** (NOTES items 10-13): the reading closest to the paper's β is "
-          f"`{d['closest_reading']}`; see the table below.", ""]
+          f"- **Readings** (readings 10-13 of docs/paper.md): the reading closest to the paper's "
+          f"β is `{d['closest_reading']}`; see the table below.", ""]
     L += ["## Designed β beside the paper's", "",
           "Paper entries assigned to our states by the ordering with the lowest J "
           "(table below); relative difference (ours − paper)/paper.", ""]
@@ -198,7 +198,7 @@ def render_markdown(d: dict) -> str:
     L += ["## J and β against the frame rate", "", f"![J]({d['figures']['J_vs_fs']})", "",
           f"![beta]({d['figures']['beta_vs_fs']})", "",
           f"![beta1]({d['figures']['beta1_vs_fs']})", ""]
-    L += ["## Readings of the open modelling choices (NOTES items 10-13)", "",
+    L += ["## Readings of the open modelling choices (readings 10-13 of docs/paper.md)", "",
           "Each row changes one choice from the default. β in our state order "
           f"({', '.join(names)}); J at the paper's β read in the order "
           f"{d['order_guess']}; distance = ‖β_ours − β_paper‖/‖β_paper‖ in that order.", "",

@@ -43,11 +43,12 @@ PAPER_BETA = {
     30.0: (1.78325, 1.00791, 1.65778, 1.41291),
     25.0: (1.75576, 0.91654, 1.66885, 1.42628),
 }
-#: The state order we find for the printed vectors (NOTES item 14); checked in the report by
-#: evaluating all 24 orderings.
+#: The state order we find for the printed vectors (reading 14 of docs/paper.md); checked in the
+#: report by evaluating all 24 orderings.
 PAPER_ORDER_GUESS = ("beta_dot", "beta", "zeta_dot", "zeta")
 #: Options per solver: the paper's algorithm converges linearly here (about 1000-3000
-#: iterations to its own rtol 1e-13 on the rotor), so its iteration cap is raised from 500.
+#: iterations to its own rtol 1e-13 on the rotor); 6000 iterations bound the reproduction's
+#: run time with room to spare.
 SOLVER_OPTIONS = {"paper": {"max_iter": 6000}, "ipopt-reduced": {"max_iter": 300}}
 #: Lower end of the search for the lowest rate with a stable optimized design, Hz.
 LOWEST_RATE_SEARCHED = 2.0
@@ -57,7 +58,7 @@ RATE_TOL = 0.01
 
 @dataclass(frozen=True)
 class Reading:
-    """One reading of the open modelling choices of Section IV (NOTES items 10-13)."""
+    """One reading of the open modelling choices of Section IV (readings 10-13 of docs/paper.md)."""
 
     name: str
     item: str
@@ -382,7 +383,7 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
     out["decrease"] = dec
 
     # 6. the readings table
-    say("readings of NOTES items 10-13")
+    say("readings 10-13 of the open modelling choices")
     rows = []
     for rd in READINGS:
         row = {"name": rd.name, "item": rd.item, "description": rd.description}

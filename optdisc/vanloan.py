@@ -37,9 +37,9 @@ def expm(A: np.ndarray) -> np.ndarray:
     """Matrix exponential by scaling and squaring with Pade approximants (Higham 2005).
 
     Written with numpy only: on this project's small matrices ``scipy.linalg.expm`` spends
-    most of its time in threaded LAPACK/BLAS calls that stall on a busy 2-core machine (15 ms
-    instead of 0.03 ms for a 14 x 14 matrix), which put the set-up of one design problem over
-    its 20 ms budget. Agrees with ``scipy.linalg.expm`` to round-off (tested).
+    most of its time in threaded LAPACK/BLAS calls, which stall when the cores are busy and
+    dominate the set-up of a design problem (``python benchmarks/bench_fidelity.py`` times the
+    set-up). Agrees with ``scipy.linalg.expm`` to round-off (tested).
     """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]

@@ -71,7 +71,8 @@ Each solve is therefore confined to a box ``|beta - beta_k|_inf <= radius`` (ini
 edge of the box becomes the next start with a box twice as large; an interior answer is
 accepted when the exact adjoint gradient there (fresh Lyapunov solves) is below
 ``GRAD_RTOL * J``, else it is refined by one more solve from the exact start at it. Every
-rotor case of issue 4 (12 rates, both formulas) then converges in 2-8 solves.
+rotor case of the solver sweep (12 rates, both formulas; ``tests/test_design_ipopt.py``) then
+converges in 2-8 solves.
 ``trust_radius=None`` makes one solve without a box. The box, not the certificate, is what
 makes IPOPT converge from far away (without the certificate but with the box the rotor cases
 also converge); the certificate is what makes an unstable answer impossible.
@@ -81,13 +82,12 @@ Lyapunov-based solvers to about 1e-12 relative on the rotor (J is stationary: an
 beta changes J by O(d^2)). ``constr_viol_tol = 1e-8`` on the scaled Eq. (46) rows: the
 residual floor of the Lyapunov solves in these units is ~1e-10.
 
-Cost. Building the SX expressions, their Hessian and the IPOPT instance takes ~0.1 s for the
-rotor (a design then takes 20-40 ms); solvers are cached per problem, so repeated designs of
-the same problem pay it once. The constraint Jacobian in P is dense (N(N+1)/2 rows with O(N^2)
-entries each, the Kronecker structure of the Lyapunov operator), so one IPOPT iteration costs
-O(N^6) against O(N^3) for a Lyapunov solve: measured on random two-step plants at 50 Hz, n = 8
-(N = 29) takes ~2.5 s and n = 16 (N = 53) minutes. The reduced-space solver is the one for
-large plants.
+Cost. Building the SX expressions, their Hessian and the IPOPT instance costs several times
+a design of the rotor, so solvers are cached per problem and repeated designs of the same
+problem pay it once. The constraint Jacobian in P is dense (N(N+1)/2 rows with O(N^2) entries
+each, the Kronecker structure of the Lyapunov operator), so one IPOPT iteration costs O(N^6)
+against O(N^3) for a Lyapunov solve: the reduced-space solver is the one for large plants
+(timings by plant size in docs/design.md, from ``python benchmarks/bench_design.py``).
 """
 
 from __future__ import annotations
@@ -380,7 +380,7 @@ def _positive(name, value, allow_none=False):
 
 
 #: Solvers already built, per problem: building the SX expressions, their exact Hessian and
-#: the IPOPT instance costs about 0.15 s for the rotor, the solve itself 0.02-0.05 s.
+#: the IPOPT instance costs more than a solve (see the module docstring).
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 

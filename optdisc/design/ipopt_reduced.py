@@ -11,13 +11,11 @@ Why: for the rotor (n = 4) the exact Newton iteration converges in
 1e-13 relative, stalls its line search; at 18 Hz the gradient stays at 5e-7 along a flat
 direction while J is already right to 2e-14), so with L-BFGS an "acceptable" exit is allowed:
 gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. The exact Hessian
-costs about n gradients, yet on the random two-step test plants it still won up to n = 20
-(seeded plants of benchmarks/bench_design.py, one BLAS thread, loaded machine: n = 8 0.12 s
-against 0.11 s, n = 16 0.66 s against 2.2 s, n = 20 1.1-1.5 s against 4.6 s).
-Above n = 20 the measurements are of box-constrained designs (option ``bounds``, below),
-because the unbounded ones did not converge with either Hessian: with the box (0, 3), n = 32
-5.3 s (16 iterations) exact against 7.2 s (73) L-BFGS, n = 50 11.3 s (19) exact against no
-convergence in 60 s (307 iterations) L-BFGS; hence ``EXACT_HESSIAN_MAX_N = 50``.
+costs about n gradients, yet it needs so many fewer iterations that it is the faster choice on
+the random plants of ``benchmarks/bench_design.py`` up to n = 50 (above n = 20 with the box of
+option ``bounds``, where the unbounded designs do not converge with either Hessian); hence
+``EXACT_HESSIAN_MAX_N = 50``. The timings, and the command that measures them, are in
+docs/design.md.
 The Eq. (65) matrix is not the Hessian of J (it freezes P and L) and is not used here.
 
 Bounds (option ``bounds``, default ``None``). On plants with many states and few outputs
