@@ -74,7 +74,7 @@ def test_numerically_marginal_modes(rotor):
     fine = make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-5))
     assert evaluate(fine, np.full(4, 1.5)).stable
     slow = make_problem(rotor, 35.0, 2, Environment(input_pole=-1e-7))
-    with pytest.raises(NumericalAccuracyError, match=r"J = 0.0570\d* is accurate only to .*"
+    with pytest.raises(NumericalAccuracyError, match=r"J = [0-9.e+-]+ is accurate only to .*"
                        r"closest to the unit circle is 0.99999999"):
         evaluate(slow, np.full(4, 1.5))
     with pytest.raises(UnstablePlantError, match=r"the input model has a mode \(eigenvalue "

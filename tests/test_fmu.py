@@ -415,9 +415,9 @@ def test_instances_do_not_share_state_and_fmu_state_roundtrip(rotor_dir):
     b.set(**{"parameter.Omega": 27.0, "formula.beta.zeta": 1.5})  # the compiled values: fine
     assert b.status_of(b.set, **{"formula.beta.zeta": 1.25}) == fmi2Error
     vr_inflow = b.vr["parameter.inflow"]
-    assert b.fmu.getString([vr_inflow]) == [b"frozen"]
-    b.fmu.setString([vr_inflow], ["frozen"])
-    assert b.status_of(b.fmu.setString, [vr_inflow], ["coupled"]) == fmi2Error
+    assert b.fmu.getString([vr_inflow]) == [b"coupled"]
+    b.fmu.setString([vr_inflow], ["coupled"])  # the compiled value: fine
+    assert b.status_of(b.fmu.setString, [vr_inflow], ["frozen"]) == fmi2Error
     assert b.fmu.getInteger([b.vr["formula.steps"]]) == [2]
     assert b.get("formula.fs")[0] == 35.0
     a.fmu.freeInstance()

@@ -71,7 +71,13 @@ def test_runtime_imports_are_runtime_dependencies():
 
 
 def test_one_test_extra():
-    assert set(PYPROJECT["project"]["optional-dependencies"]) == {"test"}
+    """One ``test`` extra (no duplicate ``dev``); every other extra is an optional feature whose
+    requirements the test extra also installs, so the tests exercise it."""
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    assert "test" in extras and "dev" not in extras
+    for name, reqs in extras.items():
+        for req in reqs:
+            assert req in extras["test"], (name, req)
 
 
 def test_version(capsys):
