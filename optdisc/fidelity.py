@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SolverError
+from .lyapunov import STABILITY_MARGIN, is_stable, solve_dlyap, spectral_radius
 from .problem import DesignProblem
 
 __all__ = [
@@ -37,59 +37,6 @@ __all__ = [
     "STABILITY_MARGIN",
     "is_stable",
 ]
-
-#: A discretization counts as stable when its spectral radius is below ``1 - STABILITY_MARGIN``.
-STABILITY_MARGIN = 1e-9
-
-
-def is_stable(rho: float) -> bool:
-    """The one definition of a stable discretization: spectral radius below
-    ``1 - STABILITY_MARGIN``."""
-    return bool(rho < 1.0 - STABILITY_MARGIN)
-
-
-def spectral_radius(F: np.ndarray) -> float:
-    """Largest eigenvalue modulus of ``F``."""
-    return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
-
-
-def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Solve ``F X F^T - X + Q = 0`` (``F`` stable) and return the symmetrized X.
-
-    Smith's doubling iteration ``X <- X + A X A^T``, ``A <- A^2`` (from ``X = Q``, ``A = F``)
-    sums ``X = sum_k F^k Q F^kT`` in ``log2`` of the number of frames the slowest mode needs
-    to decay (18 iterations for the rotor at 35 Hz, rho = 0.9997). It is used instead
-    of ``scipy.linalg.solve_discrete_lyapunov`` because that routine's bilinear transform
-    goes through ``(F - I)^-1``, which loses accuracy when rho is close to 1: on the two-mass
-    drive at 1200 Hz (two-step, rho ~ 0.9996) it left a residual of 1e-3 and an error of
-    1.6e-5 in J (J is a small difference of large covariances there), against < 1e-9 for the
-    doubling sum (checked against brute-force simulation in the tests). It is also as fast at
-    the sizes of this problem (N <= ~25).
-    """
-    X = np.array(Q, dtype=float)
-    A = np.array(F, dtype=float)
-    if X.size == 0:
-        return X
-    for _ in range(_DOUBLING_MAX_ITERATIONS):
-        X_next = X + A @ X @ A.T
-        # stop when the sum no longer changes in any entry (not only relative to the largest:
-        # a small, slowly decaying block must converge too); A^(2^k) falls doubly
-        # exponentially, so this costs a few iterations beyond the largest entries'
-        if np.array_equal(X_next, X):
-            break
-        X = X_next
-        A = A @ A
-    else:
-        raise SolverError(
-            "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
-            f"{spectral_radius(F):.12g})"
-        )
-    if not np.all(np.isfinite(X)):
-        raise SolverError("discrete Lyapunov solve returned non-finite values")
-    return 0.5 * (X + X.T)
-
-
-_DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
 
 
 @dataclass(frozen=True)

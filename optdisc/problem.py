@@ -11,6 +11,7 @@ from .environment import LTI, Environment, as_lti, intensity_matrix
 from .errors import DimensionError, ParameterValueError, UnstablePlantError
 from .formulas import check_beta, check_steps
 from .holds import HoldContext, get_hold
+from .lyapunov import STABILITY_MARGIN, is_stable
 from .plant import Linearization, Plant
 from .vanloan import expm_gramian, expm_moments, expm_output_gramian, integrated_gramian
 
@@ -170,14 +171,12 @@ def check_plant_stable(A: np.ndarray, names=None) -> None:
 def _check_resolvable(blocks, fs) -> None:
     """Refuse a continuous mode so slow that one frame shrinks it by less than the stability
     margin of Phi_bar: its eigenvalue exp(lambda dt) of Phi_bar would read as unstable."""
-    from .fidelity import STABILITY_MARGIN
-
     for A, what in blocks:
         if A.size == 0:
             continue
         ev = np.linalg.eigvals(A)
         worst = ev[np.argmax(ev.real)]
-        if np.exp(worst.real / fs) >= 1.0 - STABILITY_MARGIN:
+        if not is_stable(np.exp(worst.real / fs)):
             raise UnstablePlantError(
                 f"the {what} has a mode (eigenvalue {worst:.6g}) that decays by less than the "
                 f"stability margin {STABILITY_MARGIN:g} per frame at fs = {fs:g} Hz, so the "

@@ -283,8 +283,8 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
     rho = {f: spectral_radius(make_problem(lin, f, 2).phibar(ab2.beta_vector(4)))
            for f in (35.0, 30.0)}
     f_ab2 = bisect_rate(ab2_stable, 20.0, 40.0)
-    out["ab2"] = {"rho_35": rho[35.0], "rho_30": rho[30.0], "stable_35": rho[35.0] < 1,
-                  "stable_30": rho[30.0] < 1, "lowest_stable_rate": f_ab2,
+    out["ab2"] = {"rho_35": rho[35.0], "rho_30": rho[30.0], "stable_35": is_stable(rho[35.0]),
+                  "stable_30": is_stable(rho[30.0]), "lowest_stable_rate": f_ab2,
                   "J_35": cost(make_problem(lin, 35.0, 2), ab2.beta_vector(4))}
 
     # 3. lowest rate with a stable optimized design (min spectral radius < 1), per formula
@@ -498,7 +498,7 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
                              "linear_spectral_radius": data["ab2"]["rho_30"]}
     # common axes: the accurate trajectories and the stable runs, 10% margin
     deg = 180.0 / math.pi
-    stable_runs = [r for k, r in results.items() if sims[k]["linear_spectral_radius"] < 1.0]
+    stable_runs = [r for k, r in results.items() if is_stable(sims[k]["linear_spectral_radius"])]
     ylims = []
     for i in range(plant.p):
         vals = np.concatenate([np.r_[r.y[:, i], r.y_hat[:, i]] for r in stable_runs]
@@ -512,7 +512,7 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
     for name, r in results.items():
         rho_lin = sims[name]["linear_spectral_radius"]
         note = None
-        if rho_lin >= 1.0:
+        if not is_stable(rho_lin):
             note = (f"UNSTABLE: spectral radius of the linearized discretization "
                     f"{rho_lin:.4f} > 1\n(error grows by x{rho_lin ** r.fs:.2f} per second; "
                     f"the nonlinear run diverges at t = {long.diverged_at:.3g} s)"

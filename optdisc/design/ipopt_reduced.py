@@ -46,11 +46,10 @@ import time
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
-from scipy.linalg.lapack import dtrsyl
 
 from ..errors import ParameterValueError, SolverError, UnstableDesignError
 from ..fidelity import cost_and_gradient
+from ..lyapunov import DiscreteLyapunov
 from ..problem import DesignProblem
 from .checks import finish
 from .result import DesignResult, IterationRecord
@@ -138,36 +137,6 @@ def _at_bounds(beta, lo, hi) -> str:
             f"optimum, the gradient there is not zero")
 
 
-class _SharedLyapunov:
-    """Many discrete Lyapunov solves with the same F: ``F X F^T - X + Q = 0`` and, with
-    ``transpose=True``, ``F^T X F - X + Q = 0``.
-
-    The same bilinear transform as :func:`scipy.linalg.solve_discrete_lyapunov`
-    (``A = (F + I)^{-1} (F - I)``, ``A X + X A^T = -2 (F + I)^{-1} Q (F + I)^{-T}``), but the
-    real Schur form of A is computed once and each right-hand side costs one LAPACK ``trsyl``
-    (measured 3.4 ms against 5.7 ms per solve at size 155, agreement 1e-13 relative).
-    """
-
-    def __init__(self, F: np.ndarray):
-        eye = np.eye(F.shape[0])
-        self.Ainv = np.linalg.inv(F + eye)
-        self.T, self.U = sla.schur(self.Ainv @ (F - eye), output="real")
-
-    def solve(self, Q: np.ndarray, transpose: bool = False) -> np.ndarray:
-        Ai = self.Ainv.T if transpose else self.Ainv
-        rhs = self.U.T @ (-2.0 * (Ai @ Q @ Ai.T)) @ self.U
-        if transpose:  # (U T^T U^T) X + X (U T U^T) = C
-            Y, scale, info = dtrsyl(self.T, self.T, rhs, trana="T", tranb="N")
-        else:  # (U T U^T) X + X (U T^T U^T) = C
-            Y, scale, info = dtrsyl(self.T, self.T, rhs, trana="N", tranb="T")
-        if info < 0:
-            raise SolverError(f"LAPACK trsyl failed (info {info}) in a Lyapunov solve")
-        X = self.U @ (Y * scale) @ self.U.T
-        if not np.all(np.isfinite(X)):
-            raise SolverError("discrete Lyapunov solve returned non-finite values")
-        return 0.5 * (X + X.T)
-
-
 def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
     """The exact Hessian d2J/dbeta2 (2 n + 2 Lyapunov solves) and the
     :class:`~optdisc.fidelity.Sensitivity` at ``beta``.
@@ -190,7 +159,7 @@ def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
     V = F.T @ L @ Pi  # column j: F^T L pi_j
     NPFt = N @ P @ F.T
     LPi = L @ Pi
-    lyap = _SharedLyapunov(F)
+    lyap = DiscreteLyapunov(F)
     extra = np.zeros((n, n))
     for j in range(n):
         Qp = np.outer(Pi[:, j], W[:, j])
