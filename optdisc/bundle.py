@@ -11,15 +11,14 @@ import csv
 import datetime as _dt
 import json
 import math
-import platform
 from pathlib import Path
 
 from .errors import ConfigError
+from .serialize import software_versions
 
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
-    "software_versions",
     "read_previous",
     "read_results",
     "find_design",
@@ -28,26 +27,6 @@ __all__ = [
 
 FORMAT = "optdisc-study-results"
 FORMAT_VERSION = 1
-
-
-def software_versions() -> dict:
-    """Versions of python, numpy, scipy, casadi, control and optdisc."""
-    import casadi
-    import control
-    import numpy
-    import scipy
-
-    from . import __version__
-
-    return {
-        "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "scipy": scipy.__version__,
-        "casadi": casadi.__version__,
-        "control": control.__version__,
-        "optdisc": __version__,
-        "platform": platform.platform(),
-    }
 
 
 def read_results(path) -> dict:

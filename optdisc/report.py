@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .cli import _jsonable
+from .serialize import jsonable
 
 __all__ = ["render_markdown", "write_report"]
 
@@ -245,6 +245,6 @@ def write_report(data: dict, out_dir) -> tuple[Path, Path]:
     md = out / "report.md"
     js = out / "report.json"
     md.write_text(render_markdown(data), encoding="utf-8")
-    js.write_text(json.dumps(_jsonable(data), indent=1, allow_nan=False) + "\n",
+    js.write_text(json.dumps(jsonable(data), indent=1, allow_nan=False) + "\n",
                   encoding="utf-8")
     return md, js

@@ -7,7 +7,6 @@ import contextlib
 import io
 import itertools
 import math
-import platform
 import time
 import warnings
 from dataclasses import dataclass, replace
@@ -22,6 +21,7 @@ from .fidelity import cost, is_stable, spectral_radius
 from .formulas import get_formula
 from .loading import load_plant
 from .problem import make_problem
+from .serialize import software_versions
 
 __all__ = [
     "PAPER_BETA",
@@ -34,7 +34,6 @@ __all__ = [
     "bisect_rate",
     "run_study",
     "reproduce",
-    "software_versions",
     "FIGURE_RUNS",
 ]
 
@@ -419,19 +418,6 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
     out["designs_run"] = st.designs
     out["wall_s_study"] = time.perf_counter() - t_start
     return out
-
-
-def software_versions() -> dict:
-    """Versions of Python and the numerical packages of the run."""
-    import casadi
-    import matplotlib
-    import scipy
-
-    from . import __version__
-
-    return {"optdisc": __version__, "python": platform.python_version(),
-            "numpy": np.__version__, "scipy": scipy.__version__, "casadi": casadi.__version__,
-            "matplotlib": matplotlib.__version__, "platform": platform.platform()}
 
 
 #: The Figs. 2-5 runs: name, frame rate, formula ("ab2" or the optimized design's rate).

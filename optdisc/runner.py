@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ConfigError
+from .serialize import dumps
 from .study import FORMULA_FAMILIES, Study
 
 __all__ = [
@@ -247,9 +248,7 @@ def _describe(exc: BaseException) -> str:
 
 def _plain_json(obj):
     """Round-trip through JSON so results are plain (and equal to what the bundle reads)."""
-    from .cli import _jsonable
-
-    return json.loads(json.dumps(_jsonable(obj), allow_nan=False))
+    return json.loads(dumps(obj))
 
 
 class _Progress:

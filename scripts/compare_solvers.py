@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optdisc.cli import emit_json
-from optdisc.cli.compare import compare_problem, markdown_table, rows_as_dicts
+from optdisc.comparison import compare_problem, markdown_table, rows_as_dicts
 from optdisc.design import SOLVERS, design
 from optdisc.design.checks import LemmaWarning
 from optdisc.design.ipopt_reduced import exact_hessian
@@ -28,6 +27,7 @@ from optdisc.errors import OptdiscError
 from optdisc.fidelity import STABILITY_MARGIN, spectral_radius
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
+from optdisc.serialize import emit_json
 
 __all__ = ["main", "random_stable_starts", "multistart"]
 

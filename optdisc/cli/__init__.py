@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 
-import numpy as np
-
 from ..errors import OptdiscError
+from ..serialize import emit_json
 
 __all__ = ["main", "COMMANDS", "add_model_arguments", "parse_sets", "emit_json"]
 
@@ -39,32 +37,6 @@ def parse_sets(items) -> dict[str, str]:
             raise OptdiscError(f"--set expects NAME=VALUE, got {item!r}")
         out[name.strip()] = value.strip()
     return out
-
-
-def _jsonable(obj):
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if np.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, complex):
-        return [obj.real, obj.imag]
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
-def emit_json(obj, stream=None) -> None:
-    """Print ``obj`` as one JSON object (numpy arrays become nested lists, inf/nan null)."""
-    stream = stream or sys.stdout
-    json.dump(_jsonable(obj), stream, indent=2, allow_nan=False)
-    stream.write("\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,92 @@
+"""Every design solver on the same design problem, side by side: J, beta, iterations, cost
+and the distance to the best answer."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .design import design
+from .errors import OptdiscError
+
+__all__ = ["ComparisonRow", "compare_problem", "markdown_table", "rows_as_dicts"]
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    """One solver on one problem; ``d_beta`` and ``rel_dJ`` are against the best (lowest J)
+    stable answer on the same problem."""
+
+    fs: float
+    steps: int
+    solver: str
+    status: str
+    J: float
+    beta: tuple[float, ...]
+    iterations: int
+    lyapunov_solves: int
+    wall_s: float
+    converged: bool
+    stable: bool
+    d_beta: float
+    rel_dJ: float
+    message: str
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def compare_problem(problem, solvers, beta0=None, **options) -> list[ComparisonRow]:
+    """Run each solver on ``problem``; a failing solver gives a row with status ``error``.
+
+    ``wall_s`` is the wall time of the whole :func:`optdisc.design.design` call (start search
+    and final checks included).
+    """
+    raw = []
+    for name in solvers:
+        t0 = time.perf_counter()
+        try:
+            res = design(problem, name, beta0=beta0, **options)
+        except OptdiscError as exc:
+            raw.append((name, None, time.perf_counter() - t0, str(exc)))
+        else:
+            raw.append((name, res, time.perf_counter() - t0, res.message))
+    ok = [r for _, r, _, _ in raw if r is not None and r.stable]
+    best = min(ok, key=lambda r: r.J) if ok else None
+    rows = []
+    for name, res, wall, msg in raw:
+        if res is None:
+            rows.append(ComparisonRow(problem.fs, problem.steps, name, "error", float("nan"), (),
+                                      0, 0, wall, False, False, float("nan"), float("nan"), msg))
+            continue
+        status = "converged" if res.converged else "not converged"
+        if not res.stable:
+            status = "unstable"
+        d_beta = float(np.max(np.abs(res.beta - best.beta))) if best is not None else np.nan
+        rel = abs(res.J - best.J) / abs(best.J) if best is not None else np.nan
+        rows.append(ComparisonRow(problem.fs, problem.steps, name, status, float(res.J),
+                                  tuple(float(b) for b in res.beta), res.iterations,
+                                  res.lyapunov_solves, wall, res.converged, res.stable,
+                                  d_beta, float(rel), msg))
+    return rows
+
+
+def rows_as_dicts(rows) -> list[dict]:
+    """The rows as JSON-ready dicts."""
+    return [r.as_dict() for r in rows]
+
+
+def markdown_table(rows, state_names) -> str:
+    """The comparison as a Markdown table."""
+    head = ("| fs (Hz) | steps | solver | status | J | beta (" + ", ".join(state_names)
+            + ") | iterations | Lyapunov solves | wall (ms) | max abs d_beta | rel dJ |")
+    lines = [head, "|" + "---|" * 11]
+    for r in rows:
+        beta = ", ".join(f"{b:.6f}" for b in r.beta) if r.beta else "-"
+        lines.append(
+            f"| {r.fs:g} | {r.steps} | {r.solver} | {r.status} | {r.J:.10g} | {beta} | "
+            f"{r.iterations} | {r.lyapunov_solves} | {r.wall_s * 1e3:.1f} | {r.d_beta:.2e} | "
+            f"{r.rel_dJ:.2e} |")
+    return "\n".join(lines)

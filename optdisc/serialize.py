@@ -1,0 +1,67 @@
+"""JSON output of results: plain values (numpy arrays as lists, inf/nan as null) and the
+software versions a result was computed with."""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+
+import numpy as np
+
+__all__ = ["jsonable", "dumps", "emit_json", "software_versions"]
+
+
+def jsonable(obj):
+    """``obj`` with numpy arrays and scalars as plain lists and numbers, non-finite floats as
+    ``None``, complex numbers as ``[re, im]`` and mapping keys as strings."""
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, complex):
+        return [obj.real, obj.imag]
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    return obj
+
+
+def dumps(obj, **kwargs) -> str:
+    """``json.dumps(jsonable(obj))`` with ``allow_nan=False`` (strict JSON)."""
+    return json.dumps(jsonable(obj), allow_nan=False, **kwargs)
+
+
+def emit_json(obj, stream=None) -> None:
+    """Print ``obj`` as one JSON object (numpy arrays become nested lists, inf/nan null)."""
+    stream = stream or sys.stdout
+    json.dump(jsonable(obj), stream, indent=2, allow_nan=False)
+    stream.write("\n")
+
+
+def software_versions() -> dict:
+    """Versions of python, numpy, scipy, casadi, control, matplotlib and optdisc, and the
+    platform."""
+    import casadi
+    import control
+    import matplotlib
+    import scipy
+
+    from . import __version__
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "control": control.__version__,
+        "matplotlib": matplotlib.__version__,
+        "optdisc": __version__,
+        "platform": platform.platform(),
+    }
