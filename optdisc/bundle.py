@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .errors import ConfigError
 from .serialize import software_versions
+from .study import FORMULA_FAMILIES
 
 __all__ = [
     "FORMAT",
@@ -233,7 +234,7 @@ def _plots(out: Path, study, records, responses) -> list:
 
     files = []
     families = list(study.design.formulas)
-    steps_of = {"one-step": 1, "two-step": 2}
+    steps_of = FORMULA_FAMILIES
     panels = families or ["classical"]
     # one colour per solver and per classical formula, the same in every panel and plot
     names = list(study.design.solvers) + list(study.design.compare)

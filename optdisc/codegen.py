@@ -6,9 +6,10 @@ the model name, made a C identifier, so several plants link into one program):
 * the right-hand side ``f(x, u)`` and the outputs ``h(x, u)`` by CasADi's code generator
   (``casadi.CodeGenerator`` with ``casadi_real = double``; every symbol prefixed), pasted into
   the source so it needs nothing but ``<math.h>``;
-* the hand-written frame ``x_{k+1} = x_k + dt (beta .* xdot_k + (1 - beta) .* xdot_{k-1})``
-  (two-step) or ``x_{k+1} = x_k + dt beta .* xdot_k`` (one-step) with the designed ``beta``,
-  the frame rate and the trim point as constants;
+* the frame update of the formula family (:meth:`optdisc.family.FormulaFamily.c_update`:
+  ``x_{k+1} = x_k + dt (beta .* xdot_k + (1 - beta) .* xdot_{k-1})`` for the two-step
+  family, ``x_{k+1} = x_k + dt beta .* xdot_k`` for the one-step family) with the designed
+  ``beta``, the frame rate and the trim point as constants;
 * ``PREFIX_frame_init`` (``x = x0``, ``xdot_prev = f(x0, u0)``) and ``PREFIX_frame_step``.
 
 All work memory is in the caller's ``PREFIX_frame_state`` struct, sized at generation time
@@ -27,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import ConfigError, UnstableDesignError
-from .formulas import check_beta, check_steps
+from .formulas import get_family
 
 __all__ = ["GeneratedCode", "c_identifier", "generate_c", "check_design_stable"]
 
@@ -81,7 +82,7 @@ def check_design_stable(plant, fs: float, steps: int, beta) -> float:
     fid = evaluate(problem, beta)
     if not fid.stable:
         raise UnstableDesignError(
-            f"refusing to generate code: the {steps}-step formula with beta = "
+            f"refusing to generate code: the {problem.steps}-step formula with beta = "
             f"{[float(b) for b in beta]} at fs = {fs:g} Hz is unstable on the linearized "
             f"{plant.name!r} model (spectral radius {fid.spectral_radius:.6f} >= 1)"
         )
@@ -123,7 +124,8 @@ def generate_c(
         Frame rate in Hz (``dt = 1/fs`` is a constant of the code).
     beta : array_like
         Coefficients, one per state (state order of the plant).
-    steps : {1, 2}
+    steps : int, str or FormulaFamily
+        The formula family (see :func:`optdisc.formulas.get_family`).
     out_dir : path
         Created if needed.
     formula : str
@@ -145,9 +147,10 @@ def generate_c(
     from .problem import check_fs
 
     fs = check_fs(fs)
-    steps = check_steps(steps)
-    b = check_beta(beta, plant.n, plant.state_names)
-    rho = check_design_stable(plant, fs, steps, b) if check_stable else None
+    fam = get_family(steps)
+    steps = fam.steps
+    b = fam.check_parameters(beta, plant.state_names)
+    rho = check_design_stable(plant, fs, fam, b) if check_stable else None
     op = operating_point if operating_point is not None else plant.trim()
     pre = c_identifier(prefix if prefix is not None else plant.name)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", pre):
@@ -169,9 +172,21 @@ def generate_c(
     xdot0 = plant.rhs(op.x0, op.u0)
     dt = 1.0 / fs
     P = pre.upper()
-    family = "two-step" if steps == 2 else "one-step"
-    update = ("x_{k+1} = x_k + dt*(beta .* xdot_k + (1 - beta) .* xdot_{k-1})" if steps == 2
-              else "x_{k+1} = x_k + dt*beta .* xdot_k")
+    family = fam.name
+    update = fam.update_text
+    lags = fam.derivative_memory
+    prev_size = f"{P}_FRAME_NX" if lags == 1 else f"{P}_FRAME_NX * {lags}"
+    prev_doc = ("derivative of the previous frame, xdot_{k-1}" if lags == 1 else
+                f"derivatives of the {lags} previous frames, xdot_{{k-1}} first")
+    shift_c = "".join(f"        s->xdot_prev[{j} * {P}_FRAME_NX + i] = "
+                      f"s->xdot_prev[{j - 1} * {P}_FRAME_NX + i];\n"
+                      for j in range(lags - 1, 0, -1))
+    fill_c = "".join(f"        s->xdot_prev[{j} * {P}_FRAME_NX + i] = s->xdot_prev[i];\n"
+                     for j in range(1, lags))
+    init_loop = (f"    for (i = 0; i < {P}_FRAME_NX; ++i) s->xdot[i] = s->xdot_prev[i];"
+                 if lags == 1 else
+                 f"    for (i = 0; i < {P}_FRAME_NX; ++i) {{\n{fill_c}"
+                 f"        s->xdot[i] = s->xdot_prev[i];\n    }}")
 
     def sig_table(names, kind):
         return "\n".join(
@@ -215,7 +230,7 @@ extern "C" {{
 #define {P}_FRAME_NX {n}   /* states */
 #define {P}_FRAME_NU {m}   /* inputs */
 #define {P}_FRAME_NY {p}   /* outputs */
-#define {P}_FRAME_STEPS {steps}   /* 1: one-step, 2: two-step formula */
+#define {P}_FRAME_STEPS {steps}   /* derivative values per update ({family} formula) */
 #define {P}_FRAME_FS {_c_double(fs)}   /* frame rate, Hz */
 #define {P}_FRAME_DT {_c_double(dt)}   /* frame time, s */
 #define {P}_FRAME_SZ_ARG {sz["arg"]}
@@ -230,7 +245,7 @@ extern const double {pre}_frame_u0[{P}_FRAME_NU];
 
 typedef struct {{
     double x[{P}_FRAME_NX];          /* simulator state x_k */
-    double xdot_prev[{P}_FRAME_NX];  /* derivative of the previous frame, xdot_{{k-1}} */
+    double xdot_prev[{prev_size}];  /* {prev_doc} */
     double xdot[{P}_FRAME_NX];       /* derivative of the last frame, xdot_k */
     long long k;                     /* frames stepped since init */
     /* CasADi work memory (fixed size; no allocation) */
@@ -267,11 +282,7 @@ int {pre}_output_work(long long* sz_arg, long long* sz_res, long long* sz_iw,
 
 #endif /* {P}_FRAME_H */
 """
-    if steps == 2:
-        update_c = ("        s->x[i] += dt * (beta[i] * s->xdot[i]"
-                    " + (1.0 - beta[i]) * s->xdot_prev[i]);")
-    else:
-        update_c = "        s->x[i] += dt * (beta[i] * s->xdot[i]);"
+    update_c = fam.c_update(f"{P}_FRAME_NX")
     source = f"""/* {pre}_frame.c: generated by optdisc (do not edit); see {pre}_frame.h.
  * Part 1: CasADi {ca.__version__} code generation of the right-hand side and the outputs.
  * Part 2: the frame update of the {family} formula at fs = {fs:g} Hz.
@@ -315,7 +326,7 @@ int {pre}_frame_init_at({pre}_frame_state* s, const double* x0, const double* u0
     s->arg[1] = u0;
     s->res[0] = s->xdot_prev;
     if ({pre}_rhs(s->arg, s->res, s->iw, s->w, 0)) return 2;
-    for (i = 0; i < {P}_FRAME_NX; ++i) s->xdot[i] = s->xdot_prev[i];
+{init_loop}
     s->k = 0;
     return 0;
 }}
@@ -339,7 +350,7 @@ int {pre}_frame_step({pre}_frame_state* s, const double* u, double* y) {{
     if ({pre}_rhs(s->arg, s->res, s->iw, s->w, 0)) return 2;
     for (i = 0; i < {P}_FRAME_NX; ++i) {{
 {update_c}
-        s->xdot_prev[i] = s->xdot[i];
+{shift_c}        s->xdot_prev[i] = s->xdot[i];
     }}
     s->k += 1;
     return 0;

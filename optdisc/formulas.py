@@ -1,77 +1,80 @@
-"""One- and two-step open integration formulas (Eqs. 47-50) and their registry of named
-members."""
+"""The registry of formula families and of their named classical members.
+
+:data:`FAMILIES` lists the families (one module each: :mod:`optdisc.family_one_step`,
+:mod:`optdisc.family_two_step`; the interface is :class:`optdisc.family.FormulaFamily`);
+:data:`FORMULAS` their classical members by name. Adding a family means writing its module
+and adding it to :data:`FAMILIES`; everything else (the CLI's ``--steps`` and ``--formula``
+choices, study validation, the design problem, the stable start, simulation and code
+generation) reads it from here.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from types import MappingProxyType
 
 import casadi as ca
-import numpy as np
 
-from .errors import ConfigError, DimensionError, ParameterValueError
+from .errors import ConfigError
+from .family import Formula, FormulaFamily, check_beta
+from .family_one_step import ONE_STEP
+from .family_two_step import TWO_STEP
 
-__all__ = ["Formula", "FORMULAS", "get_formula", "step_function", "check_beta", "check_steps"]
+__all__ = [
+    "FAMILIES",
+    "FORMULAS",
+    "Formula",
+    "FormulaFamily",
+    "get_family",
+    "get_formula",
+    "step_choices",
+    "check_steps",
+    "step_function",
+    "check_beta",
+]
+
+#: Formula families by name.
+FAMILIES = MappingProxyType({f.name: f for f in (ONE_STEP, TWO_STEP)})
+
+#: Named classical members of every family.
+FORMULAS = MappingProxyType({m.name: m for f in FAMILIES.values() for m in f.members})
+
+
+def step_choices() -> tuple[int, ...]:
+    """The numbers of steps a family is registered for (the CLI's ``--steps`` choices)."""
+    return tuple(sorted({f.steps for f in FAMILIES.values()}))
+
+
+def get_family(key) -> FormulaFamily:
+    """The family named ``key`` (``"two-step"``), registered for ``key`` steps (``2``), or
+    ``key`` itself when it is a :class:`FormulaFamily` (an unregistered family works
+    everywhere a registered one does)."""
+    if isinstance(key, FormulaFamily):
+        return key
+    if isinstance(key, str):
+        if key in FAMILIES:
+            return FAMILIES[key]
+        raise ConfigError(f"unknown formula family {key!r}; known families: "
+                          f"{', '.join(FAMILIES)}")
+    for f in FAMILIES.values():
+        try:
+            if not isinstance(key, bool) and bool(key == f.steps):
+                return f
+        except (TypeError, ValueError):  # an array or another object: not a step count
+            break
+    raise _bad_steps(key)
+
+
+def _bad_steps(steps) -> ConfigError:
+    choices = " or ".join(str(s) for s in step_choices())
+    return ConfigError(f"steps must be {choices}, got {steps!r}")
 
 
 def check_steps(steps) -> int:
-    """Validate the number of steps of the formula family (1: Eq. 47, 2: Eqs. 48-50)."""
-    if steps not in (1, 2):
-        raise ConfigError(f"steps must be 1 or 2, got {steps!r}")
-    return int(steps)
-
-
-def check_beta(beta, n: int, names=None) -> np.ndarray:
-    """Return ``beta`` as a float vector of length ``n`` (a scalar is broadcast)."""
-    try:
-        arr = np.asarray(beta, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterValueError(f"beta must be numbers, got {beta!r}") from None
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.ndim != 1:
-        raise DimensionError(f"beta must be a vector, got an array of shape {arr.shape}")
-    if arr.size != n:
-        label = f" ({', '.join(names)})" if names is not None else ""
-        raise DimensionError(f"beta has {arr.size} entries, expected one per state: {n}{label}")
-    if not np.all(np.isfinite(arr)):
-        raise ParameterValueError(f"beta is not finite: {arr.tolist()}")
-    return arr
-
-
-@dataclass(frozen=True)
-class Formula:
-    """A named member of the one- or two-step family.
-
-    ``x_{k+1} = x_k + dt [B x'_k + (I - B) x'_{k-1}]`` for ``steps == 2`` (J. M. Smith's
-    T-integration per state) and ``x_{k+1} = x_k + dt B x'_k`` for ``steps == 1``, with the
-    same coefficient ``beta`` on every state.
-    """
-
-    name: str
-    steps: int
-    beta: float
-    description: str
-
-    def beta_vector(self, n: int) -> np.ndarray:
-        """The coefficient vector for ``n`` states."""
-        return np.full(n, float(self.beta))
-
-
-FORMULAS = MappingProxyType(
-    {
-        f.name: f
-        for f in (
-            Formula("euler", 1, 1.0, "forward Euler, one-step, beta = 1"),
-            Formula("ab2", 2, 1.5, "Adams-Bashforth 2: x+ = x + dt (1.5 x'_k - 0.5 x'_{k-1})"),
-            Formula("euler2", 2, 1.0, "forward Euler written as a two-step member (beta = 1)"),
-            Formula(
-                "ab2-half", 2, 1.25,
-                "two-step member half way between Euler and AB2 (beta = 1.25)",
-            ),
-        )
-    }
-)
+    """Validate a number of steps against the registered families (1: Eq. 47, 2: Eqs.
+    48-50)."""
+    if isinstance(steps, str):
+        raise _bad_steps(steps)
+    return int(get_family(steps).steps)
 
 
 def get_formula(name: str) -> Formula:
@@ -82,26 +85,12 @@ def get_formula(name: str) -> Formula:
     return FORMULAS[key]
 
 
-def step_function(steps: int, n: int) -> ca.Function:
-    """The update of one real-time frame as a named CasADi ``Function``.
+def step_function(steps, n: int) -> ca.Function:
+    """The update of one real-time frame as a named CasADi ``Function`` (the family's
+    :meth:`~optdisc.family.FormulaFamily.frame_function`).
 
     Inputs ``x`` (state), ``xdot`` (derivative at this frame), ``xdot_prev`` (derivative of
     the previous frame; ignored by the one-step formula), ``beta`` (per-state coefficients) and
     ``dt``; output ``x_next``.
     """
-    steps = check_steps(steps)
-    x = ca.SX.sym("x", n)
-    xd = ca.SX.sym("xdot", n)
-    xdp = ca.SX.sym("xdot_prev", n)
-    beta = ca.SX.sym("beta", n)
-    dt = ca.SX.sym("dt")
-    if steps == 1:
-        x_next = x + dt * beta * xd
-        name = "one_step_frame"
-    else:
-        x_next = x + dt * (beta * xd + (1 - beta) * xdp)
-        name = "two_step_frame"
-    return ca.Function(
-        name, [x, xd, xdp, beta, dt], [x_next],
-        ["x", "xdot", "xdot_prev", "beta", "dt"], ["x_next"],
-    )
+    return get_family(steps).frame_function(n)

@@ -4,18 +4,20 @@ augmented discrete system of Eqs. (17)-(58)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .environment import LTI, Environment, as_lti, intensity_matrix
 from .errors import DimensionError, ParameterValueError, UnstablePlantError
-from .formulas import check_beta, check_steps
+from .family import FormulaFamily, FrameContext, Layout
+from .formulas import get_family
 from .holds import HoldContext, get_hold
 from .lyapunov import STABILITY_MARGIN, is_stable
 from .plant import Linearization, Plant
 from .vanloan import expm_gramian, expm_moments, expm_output_gramian, integrated_gramian
 
-__all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]
+__all__ = ["Layout", "DesignProblem", "make_problem", "check_fs"]  # Layout: from .family
 
 
 def check_fs(fs) -> float:
@@ -27,47 +29,6 @@ def check_fs(fs) -> float:
     if not np.isfinite(v) or v <= 0:
         raise ParameterValueError(f"fs must be positive and finite (Hz), got {fs!r}")
     return v
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Index ranges of the blocks of the augmented state ``x_bar``.
-
-    One-step: ``[x_hat_k | x_f | x | x_u]``; two-step: ``[x_hat_k | x_hat_{k-1} | x_f |
-    history | x | x_u]`` where ``history`` holds the previous frame's values of the
-    continuous states the sampled input reads (``x_f,k-1`` behind a strictly proper prefilter,
-    as in Eq. 55).
-    """
-
-    xhat: np.ndarray
-    xhat_prev: np.ndarray
-    f: np.ndarray
-    hist: np.ndarray
-    p: np.ndarray
-    u: np.ndarray
-    size: int
-
-    @property
-    def eta(self) -> np.ndarray:
-        """Indices of the continuous state ``eta = [x_f, x, x_u]`` (Eq. 18) in ``x_bar``."""
-        return np.concatenate([self.f, self.p, self.u])
-
-    def block_names(self, state_names, m) -> list[str]:
-        """A label per augmented state, for reports."""
-        names = [""] * self.size
-        for i, k in enumerate(self.xhat):
-            names[k] = f"xhat[{state_names[i]}]"
-        for i, k in enumerate(self.xhat_prev):
-            names[k] = f"xhat_prev[{state_names[i]}]"
-        for i, k in enumerate(self.f):
-            names[k] = f"xf[{i}]"
-        for i, k in enumerate(self.hist):
-            names[k] = f"hist[{i}]"
-        for i, k in enumerate(self.p):
-            names[k] = f"x[{state_names[i]}]"
-        for i, k in enumerate(self.u):
-            names[k] = f"xu[{i}]"
-        return names
 
 
 def _rng(start, size):
@@ -112,11 +73,17 @@ class DesignProblem:
     const: float
     model: str = "plant"
     extra: dict = field(default_factory=dict)
+    family: FormulaFamily | None = None
 
     @property
     def n(self) -> int:
-        """Number of plant states (= number of free coefficients)."""
+        """Number of plant states (= number of free coefficients of the built-in families)."""
         return self.plant.n
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """A name per free coefficient of the family."""
+        return self.family.parameter_names(self.state_names)
 
     @property
     def size(self) -> int:
@@ -124,13 +91,24 @@ class DesignProblem:
         return self.layout.size
 
     def check_beta(self, beta) -> np.ndarray:
-        return check_beta(beta, self.n, self.state_names)
+        """``beta`` checked by the family: a float vector, one entry per coefficient."""
+        return self.family.check_parameters(beta, self.state_names)
+
+    @cached_property
+    def coefficient_rows(self) -> np.ndarray:
+        """The row of ``Phi_bar`` each coefficient acts on (the unit entry of its column of
+        ``Pi``)."""
+        return np.argmax(self.Pi, axis=0)
 
     def phibar(self, beta) -> np.ndarray:
         """``Phi + Pi diag(beta) N``."""
         b = self.check_beta(beta)
         out = self.Phi.copy()
-        out[self.layout.xhat, :] += b[:, None] * self.N
+        rows = self.coefficient_rows
+        if np.unique(rows).size == rows.size:
+            out[rows, :] += b[:, None] * self.N
+        else:  # several coefficients on one row
+            np.add.at(out, rows, b[:, None] * self.N)
         return out
 
 
@@ -186,7 +164,7 @@ def _check_resolvable(blocks, fs) -> None:
             )
 
 
-def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> DesignProblem:
+def make_problem(source, fs, steps=2, env: Environment | None = None) -> DesignProblem:
     """Assemble the design problem.
 
     Parameters
@@ -195,8 +173,9 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         The plant; a :class:`Plant` is trimmed and linearized with its default trim.
     fs : float
         Frame rate in Hz (dt = 1/fs).
-    steps : {1, 2}
-        One-step formula (Eq. 47) or two-step formula under Eq. (50).
+    steps : int, str or FormulaFamily
+        The formula family: a number of steps (1: Eq. 47, 2: Eq. 50), a family name of
+        :data:`optdisc.formulas.FAMILIES` or a family object.
     env : Environment, optional
         Prefilter, input model, noises, X0, hold, alpha (default ``Environment()``).
 
@@ -205,7 +184,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     DesignProblem
     """
     env = env if env is not None else Environment()
-    steps = check_steps(steps)
+    family = get_family(steps)
     fs = check_fs(fs)
     dt = 1.0 / fs
     plant, state_names, output_names, model = _as_linear(source)
@@ -240,57 +219,26 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     Us_eta[:, jf] = filt.C
     Us_eta[:, ju] = filt.D @ inp.C
 
-    # discrete augmented layout
-    start = 0
-    xhat = _rng(start, n)
-    start += n
-    xhat_prev = _rng(start, n if steps == 2 else 0)
-    start += xhat_prev.size
-    f = _rng(start, nf)
-    start += nf
-    reads = []  # eta blocks the sampled input reads: their last values are kept (Eq. 55)
-    if steps == 2:
-        if nf and np.any(filt.C):
-            reads.append(jf)
-        if nu and np.any(Us_eta[:, ju]):
-            reads.append(ju)
+    # discrete augmented layout: the family's (x_hat, its memory) around eta
+    reads = []  # eta blocks the sampled input reads: a family with memory keeps them (Eq. 55)
+    if nf and np.any(filt.C):
+        reads.append(jf)
+    if nu and np.any(Us_eta[:, ju]):
+        reads.append(ju)
     read_idx = np.concatenate(reads) if reads else np.zeros(0, dtype=int)
-    hist = _rng(start, read_idx.size)
-    start += hist.size
-    pp = _rng(start, n)
-    start += n
-    uu = _rng(start, nu)
-    start += nu
-    layout = Layout(xhat, xhat_prev, f, hist, pp, uu, start)
+    layout = family.layout(n, nf, nu, read_idx.size)
     Nn = layout.size
     eta = layout.eta
+    xhat, uu = layout.xhat, layout.u
 
     _check_resolvable(((plant.A, "plant"), (filt.A, "prefilter"), (inp.A, "input model")), fs)
     Phi_c, W_c = expm_gramian(Abar, Q, dt)
-    Phi = np.zeros((Nn, Nn))
+    block = family.matrices(FrameContext(A, B, dt, layout, Us_eta, read_idx))
+    Phi = block.Phi.copy()
     Phi[np.ix_(eta, eta)] = Phi_c
-    Phi[np.ix_(xhat, xhat)] = np.eye(n)
-    Nmat = np.zeros((n, Nn))
+    Nmat, Pi, S_prev = block.N, block.Pi, block.S_prev
     Us = np.zeros((m, Nn))
     Us[:, eta] = Us_eta
-    if steps == 1:
-        Nmat[:, xhat] = dt * A
-        Nmat[:, eta] = dt * B @ Us_eta
-        S_prev = None
-    else:
-        Us_prev = np.zeros((m, Nn))  # u_f,k-1 from the history block
-        Us_prev[:, hist] = Us_eta[:, read_idx]
-        Phi[np.ix_(xhat, xhat_prev)] = dt * A
-        Phi[xhat, :] += dt * B @ Us_prev
-        Phi[np.ix_(xhat_prev, xhat)] = np.eye(n)
-        Phi[np.ix_(hist, eta[read_idx])] = np.eye(hist.size)
-        Nmat[:, xhat] = dt * A
-        Nmat[:, xhat_prev] = -dt * A
-        Nmat += dt * B @ (Us - Us_prev)
-        S_prev = np.zeros((n, Nn))
-        S_prev[:, xhat_prev] = np.eye(n)
-    Pi = np.zeros((Nn, n))
-    Pi[xhat, :] = np.eye(n)
 
     Theta = np.zeros((Nn, Nn))
     Theta[np.ix_(xhat, xhat)] = intensity_matrix(
@@ -318,7 +266,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     S_xhat = np.zeros((n, Nn))
     S_xhat[:, xhat] = np.eye(n)
     hold = get_hold(env.hold)
-    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, steps))
+    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, family.steps))
     deg = len(G) - 1
     M = np.zeros((Nn, Nn))
     M[np.ix_(eta, eta)] = expm_output_gramian(Abar, Cc.T @ Cc, dt)
@@ -340,9 +288,9 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         trace_Mprime = 0.0
     const = (1.0 - alpha) / dt * trace_Mprime
     return DesignProblem(
-        fs=fs, dt=dt, steps=steps, env=env, plant=plant, state_names=tuple(state_names),
+        fs=fs, dt=dt, steps=family.steps, env=env, plant=plant, state_names=tuple(state_names),
         output_names=tuple(output_names), layout=layout, prefilter=filt, input_model=inp,
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
-        trace_Mprime=trace_Mprime, const=const, model=model,
+        trace_Mprime=trace_Mprime, const=const, model=model, family=family,
     )

@@ -6,11 +6,12 @@ The real-time simulation of a frame ``k`` (``t_k = k dt``) does what a simulator
 * sample the prefiltered input ``u_f,k = u0 + C_f x_f(t_k) + D_f (u(t_k) - u0)`` (the analog
   Butterworth of the environment, in deviation from the trim input; unit DC gain);
 * evaluate the nonlinear right-hand side once, ``x_hat'_k = f(x_hat_k, u_f,k)``
-  (``plant.rhs_function``), and step with :func:`optdisc.formulas.step_function`;
-* release ``y_hat(t)`` for ``t in [t_k, t_k+1)`` with the hold: ``zoh``:
-  ``h(x_hat_k, u_f,k)``; ``foh``: ``h(x_hat_k + tau x_hat'_k, u_f,k)``; ``extrapolate``:
-  ``h(x_hat_k + (tau/dt)(x_hat_k - x_hat_k-1), u_f,k)`` (the nonlinear versions of the linear
-  holds of :mod:`optdisc.holds`).
+  (``plant.rhs_function``), and step with the family's frame function
+  (:meth:`optdisc.family.FormulaFamily.frame_function`);
+* release ``y_hat(t)`` for ``t in [t_k, t_k+1)`` with the hold, ``h(s(tau), u_f,k)`` with
+  ``s(tau)`` from :meth:`optdisc.holds.Hold.reconstruct` (``zoh``: ``x_hat_k``; ``foh``:
+  ``x_hat_k + tau x_hat'_k``; ``extrapolate``: ``x_hat_k + (tau/dt)(x_hat_k - x_hat_k-1)``:
+  the nonlinear versions of the linear holds the fidelity measure uses).
 
 It starts from the trim point with the derivative history at trim (``x_hat'_-1 = f(x0, u0)``,
 zero at a trim) and ``x_hat_-1 = x0``: the same initial condition as the fidelity measure's
@@ -37,7 +38,7 @@ from scipy.integrate import solve_ivp
 
 from .environment import Environment
 from .errors import ConfigError, DimensionError, ParameterValueError
-from .formulas import check_beta, check_steps, step_function
+from .formulas import get_family
 from .holds import get_hold
 from .plant import OperatingPoint, Plant
 from .problem import check_fs
@@ -321,8 +322,9 @@ def simulate(
         Frame rate, Hz.
     beta : float or array_like
         Formula coefficients, one per state (a scalar is broadcast).
-    steps : {1, 2}
-        One-step (Eq. 47) or two-step (Eqs. 48-50) formula.
+    steps : int, str or FormulaFamily
+        The formula family (see :func:`optdisc.formulas.get_family`): 1 (Eq. 47), 2 (Eqs.
+        48-50), a family name or a family object.
     env : Environment, optional
         Supplies the prefilter (Butterworth of ``env.prefilter_order`` at the cutoff, ``fs``
         by default) and the hold; the input model and X0 are not used here.
@@ -358,11 +360,13 @@ def simulate(
         raise ConfigError(f"simulate needs a Plant (the nonlinear model), got {type(plant)!r}")
     env = env if env is not None else Environment()
     fs = check_fs(fs)
-    steps = check_steps(steps)
-    b = check_beta(beta, plant.n, plant.state_names)
-    hold_name = get_hold(env.hold if hold is None else hold).name
-    if hold_name == "extrapolate" and steps == 1:
-        raise ConfigError("hold 'extrapolate' needs x_hat_{k-1}: use steps=2 or hold 'foh'")
+    family = get_family(steps)
+    steps = family.steps
+    b = family.check_parameters(beta, plant.state_names)
+    held = get_hold(env.hold if hold is None else hold)
+    hold_name = held.name
+    if held.needs_previous_state and not family.lags:
+        raise ConfigError(f"hold {hold_name!r} needs x_hat_{{k-1}}: use steps=2 or hold 'foh'")
     sig = parse_input(input_signal, plant.m) if isinstance(input_signal, str) else input_signal
     try:
         t_end = float(t_end)
@@ -415,11 +419,12 @@ def simulate(
 
     # real-time frames
     f = plant.rhs_function
-    step = step_function(steps, n)
+    step = family.frame_function(n)
+    memory = family.derivative_memory
     xh = np.full((frames + 1, n), np.nan)
     xd = np.full((frames + 1, n), np.nan)
     xh[0] = x0
-    xdot_prev = np.asarray(f(x0, u0)).reshape(-1)
+    xdot_prev = np.tile(np.asarray(f(x0, u0)).reshape(-1), memory)  # newest first
     diverged_at = None
     last = frames  # last frame index with a valid x_hat
     with np.errstate(over="ignore", invalid="ignore"):
@@ -434,18 +439,14 @@ def simulate(
             xd[k] = np.asarray(f(xk, u_f[k])).reshape(-1)
             if k < frames:
                 xh[k + 1] = np.asarray(step(xk, xd[k], xdot_prev, b, dt)).reshape(-1)
-                xdot_prev = xd[k]
+                xdot_prev = xd[k] if memory == 1 else np.concatenate([xd[k], xdot_prev[:-n]])
     diverged = diverged_at is not None
 
     # output reconstruction y_hat(t) = h(state(t), u_f,k) within frame k
     xh_prev = np.vstack([x0[None, :], xh[:-1]])
 
     def held_state(k, tau):
-        if hold_name == "zoh":
-            return np.repeat(xh[k][None, :], tau.size, axis=0) if np.ndim(k) == 0 else xh[k]
-        if hold_name == "foh":
-            return xh[k] + tau[:, None] * xd[k]
-        return xh[k] + (tau / dt)[:, None] * (xh[k] - xh_prev[k])
+        return held.reconstruct(xh[k], xd[k], xh_prev[k], tau, dt)
 
     h = plant.output_function
 

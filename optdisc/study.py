@@ -46,6 +46,7 @@ from pathlib import Path
 
 from .environment import Environment
 from .errors import ConfigError, OptdiscError
+from .formulas import FAMILIES
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -63,8 +64,9 @@ __all__ = [
     "ENVIRONMENT_KEYS",
 ]
 
-#: Optimized formula families a study may name, and their number of steps.
-FORMULA_FAMILIES = {"one-step": 1, "two-step": 2}
+#: Optimized formula families a study may name (:data:`optdisc.formulas.FAMILIES`), and their
+#: number of steps.
+FORMULA_FAMILIES = {name: family.steps for name, family in FAMILIES.items()}
 
 #: Keys of ``[environment]`` (the fields of :class:`optdisc.Environment` that a TOML file can
 #: hold: scalars, per-channel lists and strings; LTI prefilters and input models need the API).
@@ -210,7 +212,7 @@ class DesignSpec:
     """Frame rates, optimized families, solvers, classical formulas and solver options."""
 
     rates: tuple[float, ...]
-    formulas: tuple[str, ...] = ("one-step", "two-step")
+    formulas: tuple[str, ...] = tuple(FAMILIES)
     solvers: tuple[str, ...] = ("paper",)
     compare: tuple[str, ...] = ()
     options: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
@@ -399,7 +401,7 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     from .formulas import FORMULAS
 
     rates = _rates(d["rates"], "design.rates", source, allow_empty=False)
-    formulas = _names(d.get("formulas", ["one-step", "two-step"]), "design.formulas", source,
+    formulas = _names(d.get("formulas", list(FAMILIES)), "design.formulas", source,
                       FORMULA_FAMILIES, allow_empty=True)
     solvers = _names(d.get("solvers", ["paper"]), "design.solvers", source, SOLVERS,
                      allow_empty=True)

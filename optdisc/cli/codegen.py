@@ -7,7 +7,7 @@ from pathlib import Path
 from ..bundle import find_design
 from ..codegen import generate_c
 from ..errors import ConfigError
-from ..formulas import check_steps, get_formula
+from ..formulas import check_steps, get_formula, step_choices
 from ..loading import load_plant
 from ..problem import check_fs
 from . import add_model_arguments, emit_json, parse_sets
@@ -33,7 +33,7 @@ def register(sub) -> None:
     g.add_argument("--design", metavar="RESULTS.json#ID",
                    help="a design of a study bundle, e.g. results/rotor/results.json#"
                    "fs30-two-step-paper")
-    p.add_argument("--steps", type=int, choices=(1, 2), default=None,
+    p.add_argument("--steps", type=int, choices=step_choices(), default=None,
                    help="one- or two-step formula (default: the formula's or the design's, "
                    "else 2)")
     p.add_argument("--prefix", default=None,

@@ -8,7 +8,7 @@ import warnings
 from ..design import SOLVERS, design
 from ..design.checks import LemmaWarning
 from ..errors import ConfigError
-from ..formulas import check_steps
+from ..formulas import check_steps, step_choices
 from . import add_model_arguments, emit_json
 from .options import add_environment_arguments, parse_float_list, problem_from_args
 
@@ -22,7 +22,7 @@ EXIT_UNCONVERGED = 3
 
 def add_solver_arguments(p) -> None:
     """``--steps``, ``--beta0``, ``--auto-start``, ``--max-iter``, ``--allow-unconverged``."""
-    p.add_argument("--steps", type=int, choices=(1, 2), default=2,
+    p.add_argument("--steps", type=int, choices=step_choices(), default=2,
                    help="one- or two-step formula (default 2)")
     p.add_argument("--beta0", default=None, metavar="B1,...",
                    help="stable starting coefficients, one per state (default: automatic "

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..environment import Environment
 from ..errors import ConfigError
-from ..formulas import FORMULAS, check_steps, get_formula
+from ..formulas import FORMULAS, check_steps, get_formula, step_choices
 from ..holds import HOLDS
 from ..loading import load_plant
 from ..problem import DesignProblem, check_fs, make_problem
@@ -70,7 +70,7 @@ def add_formula_arguments(p: argparse.ArgumentParser, *, required: bool = True) 
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
     g.add_argument("--beta", help="coefficients, one per state in the model's state order")
-    p.add_argument("--steps", type=int, choices=(1, 2), default=None,
+    p.add_argument("--steps", type=int, choices=step_choices(), default=None,
                    help="one- or two-step formula (default: the named formula's, else 2)")
 
 

@@ -2,11 +2,13 @@
 
 Search, in this order (the first stable point wins):
 
-1. The classical members of the family (:data:`optdisc.formulas.FORMULAS` with the problem's
-   number of steps: AB2, Euler, the AB2/Euler midpoint for two steps; Euler for one step);
-   among the stable ones the one with the lowest J.
-2. A scan of the scalar member ``beta = c`` (every state the same coefficient) over
-   ``c`` in ``SCALAR_GRID``; the stable one with the lowest J.
+1. The classical members of the problem's formula family
+   (:meth:`~optdisc.family.FormulaFamily.start_candidates`: AB2, Euler, the AB2/Euler
+   midpoint for two steps; Euler for one step); among the stable ones the one with the
+   lowest J.
+2. The family's scalar members (:meth:`~optdisc.family.FormulaFamily.scalar_candidates`:
+   ``beta = c`` on every state) over ``c`` in ``SCALAR_GRID``; the stable one with the lowest
+   J.
 3. Nelder-Mead on the spectral radius of ``Phi_bar(beta)`` from each classical member; it
    stops as soon as a stable point is met (the spectral radius is not smooth, but Nelder-Mead
    needs no derivatives).
@@ -25,7 +27,6 @@ import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, UnstableDesignError
 from ..fidelity import cost, is_stable, spectral_radius
-from ..formulas import FORMULAS
 from ..problem import DesignProblem
 
 __all__ = ["StartPoint", "stable_start", "resolve_start", "SCALAR_GRID"]
@@ -62,25 +63,24 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
     NoStableStartError
         When no stable point is found.
     """
-    n = problem.n
+    family = problem.family
+    n = len(problem.parameter_names)
     solves = 0
     best_rho = np.inf
-    classical = [f for f in FORMULAS.values() if f.steps == problem.steps]
+    classical = family.start_candidates(n)
     candidates = []
-    for f in classical:
-        b = f.beta_vector(n)
+    for name, b in classical:
         r = _rho(problem, b)
         best_rho = min(best_rho, r)
         if is_stable(r):
-            candidates.append((cost(problem, b), b, r, f"classical member {f.name}"))
+            candidates.append((cost(problem, b), b, r, f"classical member {name}"))
             solves += 1
     if not candidates:
-        for c in SCALAR_GRID:
-            b = np.full(n, float(c))
+        for label, b in family.scalar_candidates(n, SCALAR_GRID):
             r = _rho(problem, b)
             best_rho = min(best_rho, r)
             if is_stable(r):
-                candidates.append((cost(problem, b), b, r, f"scalar member beta = {c:g}"))
+                candidates.append((cost(problem, b), b, r, label))
                 solves += 1
     if candidates:
         J, b, r, src = min(candidates, key=lambda t: t[0])
@@ -94,15 +94,15 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
             raise _Found(np.array(x, dtype=float))
         return r
 
-    for f in classical:
+    for name, b0 in classical:
         try:
-            sopt.minimize(obj, f.beta_vector(n), method="Nelder-Mead",
+            sopt.minimize(obj, b0, method="Nelder-Mead",
                           options={"maxfev": max_nm_evals, "xatol": 1e-10, "fatol": 1e-14,
                                    "initial_simplex": None})
         except _Found as found:
             b = found.beta
             return StartPoint(b, cost(problem, b), _rho(problem, b),
-                              f"Nelder-Mead on the spectral radius from {f.name}", solves + 1)
+                              f"Nelder-Mead on the spectral radius from {name}", solves + 1)
     raise NoStableStartError(
         f"no stable {problem.steps}-step formula found at fs = {problem.fs:g} Hz: classical "
         f"members, scalar members beta in [{SCALAR_GRID[0]:g}, {SCALAR_GRID[-1]:g}] and a "

@@ -1,0 +1,260 @@
+"""The interface of a formula family: what a family of open integration formulas gives the
+design problem, the nonlinear simulation, the code generator and the stable start.
+
+A family is one object (a :class:`FormulaFamily` subclass instance) in one module; the
+registry :data:`optdisc.formulas.FAMILIES` lists the built-in ones. Everything that depends
+on the formula goes through it:
+
+========================  ============================================================
+coefficients              :meth:`~FormulaFamily.parameter_names`,
+                          :meth:`~FormulaFamily.check_parameters` (one per state today)
+classical members         :attr:`~FormulaFamily.members` (:class:`Formula`)
+augmented layout          :meth:`~FormulaFamily.layout` (``lags`` previous frames kept)
+linear model              :meth:`~FormulaFamily.matrices`: its block of ``Phi``, ``Pi``,
+                          ``N`` with ``Phi_bar(beta) = Phi + Pi diag(beta) N``
+nonlinear frame           :meth:`~FormulaFamily.frame_function` (used by ``simulate``)
+C update                  :meth:`~FormulaFamily.c_update` (used by ``generate_c``)
+start-point candidates    :meth:`~FormulaFamily.start_candidates`,
+                          :meth:`~FormulaFamily.scalar_candidates`
+========================  ============================================================
+
+``Phi_bar`` is affine in the family's free parameters: each parameter ``p`` scales one row
+``N[p]`` added to the row of ``Phi_bar`` that column ``p`` of ``Pi`` selects (``Pi`` has one
+unit entry per column). A constraint on the coefficients (consistency, an order condition)
+is written into ``Phi`` and ``N`` by the family, as the two-step family does with
+``beta_{k-1} = 1 - beta_k``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .errors import DimensionError, ParameterValueError
+
+__all__ = [
+    "Formula",
+    "FormulaFamily",
+    "FrameContext",
+    "FamilyMatrices",
+    "Layout",
+    "check_beta",
+]
+
+
+def check_beta(beta, n: int, names=None) -> np.ndarray:
+    """Return ``beta`` as a float vector of length ``n`` (a scalar is broadcast)."""
+    try:
+        arr = np.asarray(beta, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"beta must be numbers, got {beta!r}") from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.ndim != 1:
+        raise DimensionError(f"beta must be a vector, got an array of shape {arr.shape}")
+    if arr.size != n:
+        label = f" ({', '.join(names)})" if names is not None else ""
+        raise DimensionError(f"beta has {arr.size} entries, expected one per state: {n}{label}")
+    if not np.all(np.isfinite(arr)):
+        raise ParameterValueError(f"beta is not finite: {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Formula:
+    """A named classical member of a family: the same coefficient ``beta`` on every state.
+
+    ``family`` is the name of the family it belongs to (``"one-step"``, ``"two-step"``);
+    ``steps`` that family's number of steps.
+    """
+
+    name: str
+    steps: int
+    beta: float
+    description: str
+    family: str = ""
+
+    def beta_vector(self, n: int) -> np.ndarray:
+        """The coefficient vector for ``n`` states."""
+        return np.full(n, float(self.beta))
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Index ranges of the blocks of the augmented state ``x_bar``.
+
+    ``[x_hat_k | x_hat memory | x_f | input memory | x | x_u]``: the simulator state, the
+    simulator states of the ``lags`` previous frames (``xhat_prev``: ``x_hat_{k-1}`` first),
+    the prefilter, the previous frames' values of the continuous states the sampled input
+    reads (``hist``: ``x_f,k-1`` behind a strictly proper prefilter, as in Eq. 55), the
+    plant and the input model. One-step: no memory; two-step: one frame.
+    """
+
+    xhat: np.ndarray
+    xhat_prev: np.ndarray
+    f: np.ndarray
+    hist: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
+    size: int
+
+    @property
+    def eta(self) -> np.ndarray:
+        """Indices of the continuous state ``eta = [x_f, x, x_u]`` (Eq. 18) in ``x_bar``."""
+        return np.concatenate([self.f, self.p, self.u])
+
+    def block_names(self, state_names, m) -> list[str]:
+        """A label per augmented state, for reports."""
+        n = len(state_names)
+        names = [""] * self.size
+        for i, k in enumerate(self.xhat):
+            names[k] = f"xhat[{state_names[i]}]"
+        for i, k in enumerate(self.xhat_prev):
+            lag = "" if i < n else f"{i // n + 1}"
+            names[k] = f"xhat_prev{lag}[{state_names[i % n]}]"
+        for i, k in enumerate(self.f):
+            names[k] = f"xf[{i}]"
+        for i, k in enumerate(self.hist):
+            names[k] = f"hist[{i}]"
+        for i, k in enumerate(self.p):
+            names[k] = f"x[{state_names[i]}]"
+        for i, k in enumerate(self.u):
+            names[k] = f"xu[{i}]"
+        return names
+
+
+def _rng(start, size):
+    return np.arange(start, start + size, dtype=int)
+
+
+@dataclass(frozen=True)
+class FrameContext:
+    """What a family's :meth:`~FormulaFamily.matrices` may read.
+
+    ``A, B`` are the plant's linearization (the simulator computes ``x_hat' = A x_hat + B
+    u_f``), ``dt`` the frame time; ``Us_eta`` maps ``eta`` to the sampled input ``u_f``;
+    ``input_reads`` are the ``eta`` indices (relative to ``eta``) of the states the sampled
+    input reads, in the order the input memory ``layout.hist`` keeps them (per lag).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    dt: float
+    layout: Layout
+    Us_eta: np.ndarray
+    input_reads: np.ndarray
+
+    @property
+    def Us(self) -> np.ndarray:
+        """The sampled input ``u_f,k`` as a map of the augmented state."""
+        Us = np.zeros((self.Us_eta.shape[0], self.layout.size))
+        Us[:, self.layout.eta] = self.Us_eta
+        return Us
+
+
+@dataclass(frozen=True)
+class FamilyMatrices:
+    """A family's block of the augmented discrete system.
+
+    ``Phi`` holds the family's entries of the transition matrix (the simulator rows and the
+    memory rows; zero on ``eta`` x ``eta``, where the design problem puts ``Phi_c``); ``Pi``
+    (size x parameters, one unit entry per column) and ``N`` (parameters x size) give
+    ``Phi_bar(beta) = Phi + Phi_c + Pi diag(beta) N``; ``S_prev`` selects ``x_hat_{k-1}``
+    from the augmented state (``None`` when the family keeps no previous frame).
+    """
+
+    Phi: np.ndarray
+    Pi: np.ndarray
+    N: np.ndarray
+    S_prev: np.ndarray | None
+
+
+class FormulaFamily:
+    """Base class of a family of open integration formulas with one coefficient per state.
+
+    Subclasses set :attr:`name`, :attr:`steps`, :attr:`lags`, :attr:`description`,
+    :attr:`update_text`, :attr:`members` and implement :meth:`matrices`,
+    :meth:`frame_function` and :meth:`c_update`.
+    """
+
+    #: Registry key, the name studies use (``design.formulas``) and reports print.
+    name: str = ""
+    #: Derivative values one update reads (the CLI's ``--steps``).
+    steps: int = 0
+    #: Previous frames the augmented state keeps (x_hat and the input's states).
+    lags: int = 0
+    description: str = ""
+    #: The update in formula form, for reports and generated code.
+    update_text: str = ""
+    #: Classical members, tried first by the stable start.
+    members: tuple[Formula, ...] = ()
+    #: Previous derivatives the nonlinear frame keeps (``xdot_prev``, newest first).
+    derivative_memory: int = 1
+
+    def __repr__(self) -> str:
+        return f"<formula family {self.name!r}>"
+
+    # -- coefficients ---------------------------------------------------------------------
+    def parameter_names(self, state_names) -> tuple[str, ...]:
+        """A name per free coefficient (here one per state: the state's name)."""
+        return tuple(state_names)
+
+    def check_parameters(self, beta, state_names) -> np.ndarray:
+        """``beta`` as a float vector, one entry per coefficient (a scalar is broadcast)."""
+        return check_beta(beta, len(self.parameter_names(state_names)), tuple(state_names))
+
+    # -- linear model ---------------------------------------------------------------------
+    def layout(self, n: int, nf: int, nu: int, n_reads: int) -> Layout:
+        """The augmented layout with ``lags`` previous frames of x_hat and of the ``n_reads``
+        input-read states."""
+        start = 0
+        xhat = _rng(start, n)
+        start += n
+        xhat_prev = _rng(start, n * self.lags)
+        start += xhat_prev.size
+        f = _rng(start, nf)
+        start += nf
+        hist = _rng(start, n_reads * self.lags)
+        start += hist.size
+        pp = _rng(start, n)
+        start += n
+        uu = _rng(start, nu)
+        start += nu
+        return Layout(xhat, xhat_prev, f, hist, pp, uu, start)
+
+    def coefficient_matrix(self, layout: Layout, n: int) -> np.ndarray:
+        """``Pi``: coefficient ``i`` acts on the row of ``x_hat_i``."""
+        Pi = np.zeros((layout.size, n))
+        Pi[layout.xhat, :] = np.eye(n)
+        return Pi
+
+    def matrices(self, ctx: FrameContext) -> FamilyMatrices:  # pragma: no cover
+        """The family's block of ``Phi``, ``Pi``, ``N`` (see :class:`FamilyMatrices`)."""
+        raise NotImplementedError
+
+    # -- nonlinear frame and generated code -----------------------------------------------
+    def frame_function(self, n: int) -> ca.Function:  # pragma: no cover
+        """One real-time frame as a CasADi ``Function``: inputs ``x``, ``xdot`` (derivative
+        at this frame), ``xdot_prev`` (``derivative_memory`` previous derivatives stacked,
+        newest first), ``beta``, ``dt``; output ``x_next``."""
+        raise NotImplementedError
+
+    def c_update(self, nx: str) -> str:  # pragma: no cover
+        """C statement(s) advancing state ``i`` inside the frame loop; may read ``beta[i]``,
+        ``dt``, ``s->xdot[i]`` and ``s->xdot_prev[j * NX + i]`` (``j + 1`` frames back; ``NX``
+        is the macro named by ``nx``, the state count) and update ``s->x[i]``. The code
+        generator shifts ``xdot_prev`` after the loop body."""
+        raise NotImplementedError
+
+    # -- design start ---------------------------------------------------------------------
+    def start_candidates(self, n: int) -> list[tuple[str, np.ndarray]]:
+        """``(name, beta)`` of the classical members: the stable start tries them first and
+        starts its Nelder-Mead search from them."""
+        return [(f.name, f.beta_vector(n)) for f in self.members]
+
+    def scalar_candidates(self, n: int, grid) -> list[tuple[str, np.ndarray]]:
+        """``(label, beta)`` of the scalar members ``beta = c`` on every state, ``c`` in
+        ``grid``."""
+        return [(f"scalar member beta = {c:g}", np.full(n, float(c))) for c in grid]

@@ -1,0 +1,53 @@
+"""The one-step family (Eq. 47): ``x_{k+1} = x_k + dt B x'_k`` with a coefficient per state."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext
+
+__all__ = ["OneStepFamily", "ONE_STEP"]
+
+
+class OneStepFamily(FormulaFamily):
+    """``x_{k+1} = x_k + dt diag(beta) x'_k`` (Eq. 47); ``beta = 1`` is forward Euler.
+
+    The augmented state keeps no previous frame, so ``Phi`` is the identity on ``x_hat`` and
+    ``N = dt [A S_xhat + B U_s]``.
+    """
+
+    name = "one-step"
+    steps = 1
+    lags = 0
+    description = "one-step formulas x+ = x + dt B x'_k (Eq. 47)"
+    update_text = "x_{k+1} = x_k + dt*beta .* xdot_k"
+    members = (Formula("euler", 1, 1.0, "forward Euler, one-step, beta = 1", "one-step"),)
+
+    def matrices(self, ctx: FrameContext) -> FamilyMatrices:
+        lay, dt = ctx.layout, ctx.dt
+        n, size = lay.xhat.size, lay.size
+        Phi = np.zeros((size, size))
+        Phi[np.ix_(lay.xhat, lay.xhat)] = np.eye(n)
+        N = np.zeros((n, size))
+        N[:, lay.xhat] = dt * ctx.A
+        N[:, lay.eta] = dt * ctx.B @ ctx.Us_eta
+        return FamilyMatrices(Phi, self.coefficient_matrix(lay, n), N, None)
+
+    def frame_function(self, n: int) -> ca.Function:
+        x = ca.SX.sym("x", n)
+        xd = ca.SX.sym("xdot", n)
+        xdp = ca.SX.sym("xdot_prev", n)
+        beta = ca.SX.sym("beta", n)
+        dt = ca.SX.sym("dt")
+        return ca.Function(
+            "one_step_frame", [x, xd, xdp, beta, dt], [x + dt * beta * xd],
+            ["x", "xdot", "xdot_prev", "beta", "dt"], ["x_next"],
+        )
+
+    def c_update(self, nx: str) -> str:
+        return "        s->x[i] += dt * (beta[i] * s->xdot[i]);"
+
+
+#: The registered one-step family.
+ONE_STEP = OneStepFamily()
