@@ -227,10 +227,9 @@ def _write_md(path: Path, study, records, software, responses) -> Path:
 
 
 def _plots(out: Path, study, records, responses) -> list:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate
 
     files = []
     families = list(study.design.formulas)
@@ -252,23 +251,18 @@ def _plots(out: Path, study, records, responses) -> list:
                 continue
             series.setdefault((r.kind, _label(r)), []).append(
                 (r.settings["fs"], r.result.get("J")))
-        for (kind, label), pts in sorted(series.items(), key=lambda kv: kv[0][0] != "design"):
+        ordered = sorted(series.items(), key=lambda kv: kv[0][0] != "design")
+        for slot, ((kind, label), pts) in enumerate(ordered):
             pts.sort()
-            fs = [p[0] for p in pts if p[1] is not None]
-            J = [p[1] for p in pts if p[1] is not None]
             style = dict(marker="o", ls="-") if kind == "design" else dict(marker="s", ls="--")
-            lines = ax.semilogy(fs, J, label=label, color=colors[label.split()[-1]], **style)
-            bad = [p[0] for p in pts if p[1] is None]
-            if bad:  # drawn along the top edge of the axes: J is infinite there
-                ax.plot(bad, [0.96] * len(bad), ls="none", marker="x", ms=9,
-                        color=lines[0].get_color(), label=f"{label}: unstable",
-                        transform=ax.get_xaxis_transform(), clip_on=False)
+            draw_cost_vs_rate(ax, [p[0] for p in pts], [p[1] for p in pts], label=label,
+                              color=colors[label.split()[-1]], slot=slot, ms=6, **style)
         ax.set_title(f"{fam} formulas" if fam != "classical" else "classical formulas")
         ax.set_xlabel("frame rate fs (Hz)")
         ax.set_ylabel("fidelity J (lower is better)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"{study.name}: J against frame rate (x at the top: unstable, J infinite)")
+    fig.suptitle(f"{study.name}: J against frame rate ({UNSTABLE_NOTE})")
     fig.tight_layout()
     p = out / "J_vs_fs.png"
     fig.savefig(p, dpi=110)
@@ -288,8 +282,8 @@ def _plots(out: Path, study, records, responses) -> list:
                                  if r.ok and r.kind == "design" and r.settings["family"] == fam
                                  and r.settings["solver"] == solver)
                     if pts:
-                        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o",
-                                label=solver, alpha=0.8, color=colors[solver])
+                        draw_beta_vs_rate(ax, [p[0] for p in pts], [p[1] for p in pts],
+                                          label=solver, alpha=0.8, color=colors[solver], ms=6)
                 ax.set_title(f"{fam}: beta[{name}]", fontsize=9)
                 ax.grid(True, alpha=0.3)
                 if i == len(families) - 1:

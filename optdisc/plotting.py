@@ -1,5 +1,10 @@
 """PNG figures (matplotlib, Agg backend): time histories of a simulation, J and the designed
-beta against the frame rate."""
+beta against the frame rate.
+
+The J-against-rate and beta-against-rate drawings (:func:`draw_cost_vs_rate`,
+:func:`draw_beta_vs_rate`) are used by the reproduction's figures and by a study bundle's
+plots alike: a rate where a formula is unstable (J infinite) is a gap in its line and an
+``x`` on the top edge of the axes, labelled "unstable"."""
 
 from __future__ import annotations
 
@@ -14,7 +19,20 @@ import numpy as np  # noqa: E402
 
 from .errors import ConfigError  # noqa: E402
 
-__all__ = ["plot_time_history", "plot_cost_vs_rate", "plot_beta_vs_rate", "check_writable"]
+__all__ = [
+    "plot_time_history",
+    "plot_cost_vs_rate",
+    "plot_beta_vs_rate",
+    "draw_cost_vs_rate",
+    "draw_beta_vs_rate",
+    "UNSTABLE_NOTE",
+    "check_writable",
+]
+
+#: Legend/title wording of the unstable markers, the same in every figure.
+UNSTABLE_NOTE = "x on the top edge: unstable, J infinite"
+_UNSTABLE_Y = 0.97  # axes fraction of the first series' unstable markers
+_UNSTABLE_DY = 0.03  # offset per further series, so markers of several series stay apart
 
 
 def check_writable(path) -> Path:
@@ -109,9 +127,59 @@ def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, not
     return path
 
 
+def draw_cost_vs_rate(ax, fs, J, *, label, color=None, slot=0, **style):
+    """Draw one formula's J against fs on ``ax`` (log axis); ``None`` or infinite entries
+    (unstable) leave a gap and are marked by an ``x`` on the top edge of the axes.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    fs : sequence of float
+    J : sequence of float or None
+    label : str
+        Legend label; the unstable markers get ``"<label>: unstable"``.
+    color : str, optional
+    slot : int
+        Index of the series on these axes: its unstable markers sit ``slot`` steps below
+        the top edge, so those of several series do not cover each other.
+    **style
+        Passed to ``Axes.semilogy`` (default ``"o-"``, marker size 3.5).
+
+    Returns
+    -------
+    matplotlib.lines.Line2D
+        The J line.
+    """
+    fs = np.asarray(fs, dtype=float)
+    y = np.array([np.nan if v is None else float(v) for v in J], dtype=float)
+    y[~np.isfinite(y)] = np.nan
+    kw = {"marker": "o", "ls": "-", "ms": 3.5, **style}
+    line, = ax.semilogy(fs, y, color=color, label=label, **kw)
+    ax.margins(y=0.15)  # headroom: the data stays below the unstable markers
+    bad = np.isnan(y)
+    if np.any(bad):
+        ax.plot(fs[bad], np.full(int(bad.sum()), _UNSTABLE_Y - _UNSTABLE_DY * slot), ls="none",
+                marker="x", ms=8, mew=2, color=line.get_color(), clip_on=False,
+                transform=ax.get_xaxis_transform(), label=f"{label}: unstable")
+    return line
+
+
+def draw_beta_vs_rate(ax, fs, beta, *, label, color=None, **style):
+    """Draw one coefficient against fs on ``ax``; ``None`` entries (no design) are gaps.
+
+    Returns
+    -------
+    matplotlib.lines.Line2D
+    """
+    y = np.array([np.nan if v is None else float(v) for v in beta], dtype=float)
+    kw = {"marker": "o", "ls": "-", "ms": 3.5, **style}
+    line, = ax.plot(np.asarray(fs, dtype=float), y, color=color, label=label, **kw)
+    return line
+
+
 def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
-    """J against fs on a log axis; ``None`` entries (unstable) are gaps marked with an x on
-    the bottom edge.
+    """J against fs on a log axis, one line per formula; unstable rates are gaps marked with
+    an x on the top edge (:func:`draw_cost_vs_rate`).
 
     Parameters
     ----------
@@ -122,25 +190,16 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
         Vertical reference lines.
     """
     path = check_writable(path)
-    fs = np.asarray(fs, dtype=float)
     fig, ax = plt.subplots(figsize=(10.5, 4.8))
-    finite = [v for vals in series.values() for v in vals if v is not None]
-    lo = min(finite) / 3 if finite else 1e-3
     for i, (label, vals) in enumerate(series.items()):
-        y = np.array([np.nan if v is None else v for v in vals], dtype=float)
-        line, = ax.semilogy(fs, y, "o-", ms=3.5, color=f"C{i}", label=label)
-        bad = np.isnan(y)
-        if np.any(bad):
-            ax.plot(fs[bad], np.full(bad.sum(), lo * (1.25 ** i)), "x", color=line.get_color(),
-                    ms=7, mew=2, clip_on=False,
-                    label=f"{label}: unstable ({bad.sum()} rates, J infinite)")
+        draw_cost_vs_rate(ax, fs, vals, label=label, color=f"C{i}", slot=i)
     for x, text in marks or ():
         ax.axvline(x, color="0.5", lw=0.8, ls=":")
-        ax.text(x, 0.98, text, rotation=90, va="top", ha="right", fontsize=8,
+        ax.text(x, 0.9, text, rotation=90, va="top", ha="right", fontsize=8,
                 transform=ax.get_xaxis_transform())
     ax.set_xlabel("frame rate fs [Hz]")
     ax.set_ylabel("fidelity J [rad$^2$ s] (log)")
-    ax.set_title(title or "J against the frame rate", fontsize=10)
+    ax.set_title(f"{title or 'J against the frame rate'} ({UNSTABLE_NOTE})", fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
@@ -166,8 +225,8 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     markers = "osD^v"
     for i, name in enumerate(state_names):
-        ax.plot(fs, B[:, i], "-", marker=markers[i % 5], ms=3.5, color=f"C{i}",
-                label=f"{label} optimum: beta[{name}]")
+        draw_beta_vs_rate(ax, fs, B[:, i], marker=markers[i % 5], color=f"C{i}",
+                          label=f"{label} optimum: beta[{name}]")
         if paper:
             xs = sorted(paper)
             ax.plot(xs, [paper[x][i] for x in xs], markers[i % 5], ms=11, mfc="none",
