@@ -1,5 +1,32 @@
-"""optdisc: optimal open multistep discretization formulas for real-time simulation."""
+"""optdisc: optimal open multistep discretization formulas for real-time simulation.
 
+The pipeline, in data-path order (docs/architecture.md):
+
+>>> import optdisc
+>>> plant = optdisc.load_plant("rotor")                      # model
+>>> problem = optdisc.make_problem(plant, 30.0, 2,            # problem: frame rate, family,
+...                                optdisc.Environment())     #   environment
+>>> fid = optdisc.evaluate(problem, optdisc.get_formula("ab2").beta_vector(plant.n))
+>>> fid.stable                                                # fidelity (AB2 at 30 Hz)
+False
+>>> res = optdisc.design(problem)                             # design
+>>> bool(res.stable and res.converged)
+True
+>>> sim = optdisc.simulate(plant, 30.0, res.beta, 2,          # applications
+...                        input_signal="step:3deg@0.05")
+>>> sim.diverged
+False
+
+Code generation (:func:`generate_c`), studies (:func:`load_study`, :func:`run_study`), the
+solver comparison (:func:`compare_problem`) and the paper's reproduction (:func:`reproduce`)
+build on these.
+"""
+
+from ._version import __version__
+from .codegen import GeneratedCode, generate_c
+from .comparison import ComparisonRow, compare_problem
+from .design import SOLVERS, DesignResult, design
+from .environment import LTI, Environment
 from .errors import (
     ConfigError,
     DimensionError,
@@ -14,13 +41,24 @@ from .errors import (
     UnstableDesignError,
     UnstablePlantError,
 )
+from .family import Formula, FormulaFamily
+from .fidelity import Fidelity, Sensitivity, cost, cost_and_gradient, evaluate
+from .formulas import FAMILIES, FORMULAS, get_family, get_formula
+from .holds import HOLDS, Hold, get_hold
 from .loading import known_models, load_plant
+from .lyapunov import is_stable, solve_dlyap, spectral_radius
 from .parameters import Parameter, resolve_parameters
 from .plant import Linearization, OperatingPoint, Plant, TrimSpec
-
-__version__ = "0.1.0"
+from .problem import DesignProblem, make_problem
+from .reproduce import reproduce
+from .runner import StudyResult, run_study
+from .serialize import jsonable
+from .simulate import InputSignal, SimulationResult, parse_input, simulate
+from .study import Study, load_study, parse_study
 
 __all__ = [
+    "__version__",
+    # model
     "Plant",
     "TrimSpec",
     "OperatingPoint",
@@ -29,6 +67,50 @@ __all__ = [
     "resolve_parameters",
     "load_plant",
     "known_models",
+    # problem: environment, holds, formula families
+    "Environment",
+    "LTI",
+    "HOLDS",
+    "Hold",
+    "get_hold",
+    "FAMILIES",
+    "FORMULAS",
+    "FormulaFamily",
+    "Formula",
+    "get_family",
+    "get_formula",
+    "DesignProblem",
+    "make_problem",
+    # fidelity
+    "evaluate",
+    "cost",
+    "cost_and_gradient",
+    "Fidelity",
+    "Sensitivity",
+    "is_stable",
+    "spectral_radius",
+    "solve_dlyap",
+    # design
+    "design",
+    "SOLVERS",
+    "DesignResult",
+    # applications
+    "simulate",
+    "parse_input",
+    "InputSignal",
+    "SimulationResult",
+    "generate_c",
+    "GeneratedCode",
+    "compare_problem",
+    "ComparisonRow",
+    "Study",
+    "load_study",
+    "parse_study",
+    "run_study",
+    "StudyResult",
+    "reproduce",
+    "jsonable",
+    # errors
     "OptdiscError",
     "DimensionError",
     "ModelError",

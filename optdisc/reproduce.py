@@ -9,7 +9,9 @@ import itertools
 import math
 import time
 import warnings
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 
 import numpy as np
 import scipy.optimize as sopt
@@ -32,7 +34,11 @@ __all__ = [
     "ordering_table",
     "min_spectral_radius",
     "bisect_rate",
-    "run_study",
+    "AB2Stability",
+    "RateSweep",
+    "ReproductionData",
+    "Reproduction",
+    "compute_reproduction",
     "reproduce",
     "FIGURE_RUNS",
 ]
@@ -156,7 +162,7 @@ def _solver_available(name) -> bool:
     return True
 
 
-class _Study:
+class _RotorCases:
     """Holds the plant(s) and caches; every number of the report is computed here."""
 
     def __init__(self, solver, check_solver, progress, fast_solver="ipopt-reduced"):
@@ -211,8 +217,74 @@ def _rel(a, b):
     return (np.asarray(a) - np.asarray(b)) / np.abs(np.asarray(b))
 
 
-def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
-              fs_grid=None, progress=None) -> dict:
+@dataclass(frozen=True)
+class AB2Stability:
+    """AB2 on the rotor: spectral radii at 35 and 30 Hz, its lowest stable rate (bisection,
+    :data:`RATE_TOL`) and its J at 35 Hz (the equal-fidelity target)."""
+
+    rho_35: float
+    rho_30: float
+    stable_35: bool
+    stable_30: bool
+    lowest_stable_rate: float
+    J_35: float
+
+
+@dataclass(frozen=True)
+class RateSweep:
+    """J against fs for Euler, AB2 and the optimized one-step (``1``) and two-step (``2``)
+    formulas; ``None`` where a formula is unstable or no stable design was found."""
+
+    fs: list
+    euler: list
+    ab2: list
+    opt1: list
+    opt2: list
+    beta1: list
+    beta2: list
+    converged1: list
+    converged2: list
+    solver1: list
+    solver2: list
+
+
+@dataclass(frozen=True)
+class ReproductionData:
+    """Every number of the reproduction report (:func:`compute_reproduction`).
+
+    ``ab2`` and ``sweep`` are read by the figures; the other sections are JSON documents
+    (their keys are the ones of ``report.json``, see :mod:`optdisc.report`).
+    """
+
+    solver: str
+    check_solver: str | None
+    paper_beta: Mapping
+    designs: Mapping
+    order_guess: str
+    order_guess_is_best: bool
+    ab2: AB2Stability
+    lowest_stable_optimized: Mapping
+    sweep: RateSweep
+    equal_fidelity: Mapping
+    decrease: Mapping
+    readings: list
+    closest_reading: str
+    designs_run: int
+    wall_s_study: float
+
+    def design_beta(self, fs: str):
+        """The optimized two-step beta at ``fs`` (``"30"`` or ``"25"``), ``None`` if none."""
+        d = self.designs[fs]["design"]
+        return None if d is None else np.asarray(d["beta"])
+
+    def as_dict(self) -> dict:
+        """The sections as the JSON document of ``report.json``."""
+        return {f.name: (asdict(v) if f.name in ("ab2", "sweep") else v)
+                for f in fields(self) for v in (getattr(self, f.name),)}
+
+
+def compute_reproduction(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
+                         fs_grid=None, progress=None) -> ReproductionData:
     """Compute every number of the reproduction report (no files written).
 
     Parameters
@@ -228,11 +300,10 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
 
     Returns
     -------
-    dict
-        JSON-friendly; see :func:`optdisc.report.write_report` for its use.
+    ReproductionData
     """
     t_start = time.perf_counter()
-    st = _Study(solver, check_solver, progress)
+    st = _RotorCases(solver, check_solver, progress)
     say = st.say
     fs_grid = np.arange(18.0, 60.001, 2.0) if fs_grid is None else np.asarray(fs_grid, float)
     ab2 = get_formula("ab2")
@@ -318,7 +389,8 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
     # 4. J against fs for Euler, AB2 and the optimized one- and two-step formulas
     say(f"J against fs on {fs_grid.size} rates")
     sweep = {"fs": fs_grid.tolist(), "euler": [], "ab2": [], "opt1": [], "opt2": [],
-             "beta1": [], "beta2": [], "converged1": [], "converged2": []}
+             "beta1": [], "beta2": [], "converged1": [], "converged2": [], "solver1": [],
+             "solver2": []}
     warm = {1: None, 2: None}
     for fs in fs_grid:
         p1, p2 = make_problem(lin, fs, 1), make_problem(lin, fs, 2)
@@ -327,7 +399,7 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
             sweep[key].append(J if math.isfinite(J) else None)
         for steps, pr in ((1, p1), (2, p2)):
             res, used = st.design_fast(pr, beta0=warm[steps])
-            sweep.setdefault(f"solver{steps}", []).append(used)
+            sweep[f"solver{steps}"].append(used)
             if res is None or not res.stable:
                 sweep[f"opt{steps}"].append(None)
                 sweep[f"beta{steps}"].append(None)
@@ -417,7 +489,40 @@ def run_study(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
     out["closest_reading"] = best["name"]
     out["designs_run"] = st.designs
     out["wall_s_study"] = time.perf_counter() - t_start
-    return out
+    out["ab2"] = AB2Stability(**out["ab2"])
+    out["sweep"] = RateSweep(**out["sweep"])
+    return ReproductionData(**out)
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """The outcome of :func:`reproduce`: the numbers, the time histories, the figures (file
+    names in ``out_dir``) and the software versions."""
+
+    data: ReproductionData
+    simulations: Mapping
+    figures: Mapping[str, str]
+    figure_axes_deg: list
+    software: Mapping
+    wall_s: float
+    out_dir: Path
+
+    def as_dict(self) -> dict:
+        """The document written as ``report.json``."""
+        return {**self.data.as_dict(), "simulations": self.simulations,
+                "figures": dict(self.figures), "figure_axes_deg": self.figure_axes_deg,
+                "software": self.software, "wall_s": self.wall_s}
+
+    def summary(self) -> dict:
+        """The headline sections (what ``optdisc reproduce --json`` prints): the report
+        without the ordering tables, the time histories and the software."""
+        doc = self.as_dict()
+        keys = ("designs", "ab2", "lowest_stable_optimized", "equal_fidelity", "decrease",
+                "readings", "closest_reading", "wall_s", "figures")
+        out = {k: doc[k] for k in keys}
+        out["designs"] = {fs: {k: v for k, v in d.items() if k != "orderings"}
+                          for fs, d in out["designs"].items()}
+        return out
 
 
 #: The Figs. 2-5 runs: name, frame rate, formula ("ab2" or the optimized design's rate).
@@ -435,7 +540,7 @@ LONG_T_END = 10.0
 
 
 def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
-              check_solver: str = "ipopt-reduced", progress=None) -> dict:
+              check_solver: str = "ipopt-reduced", progress=None) -> Reproduction:
     """Run the whole reproduction and write figures, ``report.md`` and ``report.json``.
 
     Parameters
@@ -443,17 +548,15 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
     out_dir : str or Path
         Output folder (created; must be writable).
     solver, check_solver : str
-        See :func:`run_study`.
+        See :func:`compute_reproduction`.
     progress : callable, optional
         Receives one-line progress messages.
 
     Returns
     -------
-    dict
+    Reproduction
         The report's data (also in ``report.json``).
     """
-    from pathlib import Path
-
     from .plotting import check_writable, plot_beta_vs_rate, plot_cost_vs_rate, plot_time_history
     from .report import write_report
     from .simulate import simulate
@@ -462,14 +565,13 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
     out = Path(out_dir)
     check_writable(out / "report.json")
     say = progress or (lambda msg: None)
-    data = run_study(solver=solver, check_solver=check_solver, progress=progress)
+    data = compute_reproduction(solver=solver, check_solver=check_solver, progress=progress)
     plant = load_plant("rotor")
     names = plant.state_names
     ab2 = get_formula("ab2")
     betas = {"ab2": ab2.beta_vector(plant.n)}
     for key, fs in (("opt30", "30"), ("opt25", "25")):
-        d = data["designs"][fs]["design"]
-        betas[key] = None if d is None else np.asarray(d["beta"])
+        betas[key] = data.design_beta(fs)
     say("time histories (nonlinear plant, 3-degree step in theta at 0.05 s)")
     sims, results = {}, {}
     for name, fs, which, title in FIGURE_RUNS:
@@ -481,7 +583,7 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
         sims[name] = {**r.as_dict(), "title": title, "linear_spectral_radius": lin_rho}
     long = simulate(plant, 30.0, betas["ab2"], 2, None, FIGURE_INPUT, LONG_T_END)
     sims["ab2_30hz_long"] = {**long.as_dict(), "title": "AB2 at 30 Hz, 10 s",
-                             "linear_spectral_radius": data["ab2"]["rho_30"]}
+                             "linear_spectral_radius": data.ab2.rho_30}
     # common axes: the accurate trajectories and the stable runs, 10% margin
     deg = 180.0 / math.pi
     stable_runs = [r for k, r in results.items() if is_stable(sims[k]["linear_spectral_radius"])]
@@ -509,27 +611,24 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
     figures["ab2_30hz_long"] = str(plot_time_history(
         long, out / "fig3b_ab2_30hz_10s.png",
         title="AB2 at 30 Hz over 10 s (own axes)").name)
-    sw = data["sweep"]
-    marks = [(data["ab2"]["lowest_stable_rate"], "AB2 stability limit"), (35.0, "35 Hz")]
+    sw = data.sweep
+    marks = [(data.ab2.lowest_stable_rate, "AB2 stability limit"), (35.0, "35 Hz")]
     figures["J_vs_fs"] = str(plot_cost_vs_rate(
-        sw["fs"], {"Euler (one-step, beta = 1)": sw["euler"], "AB2 (two-step, beta = 1.5)":
-                   sw["ab2"], "optimized one-step": sw["opt1"], "optimized two-step":
-                   sw["opt2"]}, out / "J_vs_fs.png", marks=marks,
+        sw.fs, {"Euler (one-step, beta = 1)": sw.euler, "AB2 (two-step, beta = 1.5)":
+                sw.ab2, "optimized one-step": sw.opt1, "optimized two-step":
+                sw.opt2}, out / "J_vs_fs.png", marks=marks,
         title="rotor: fidelity J against frame rate (default reading)").name)
-    paper_ours = {float(k): data["designs"][k]["paper_beta_in_our_order"] for k in ("30", "25")}
+    paper_ours = {float(k): data.designs[k]["paper_beta_in_our_order"] for k in ("30", "25")}
     figures["beta_vs_fs"] = str(plot_beta_vs_rate(
-        sw["fs"], sw["beta2"], names, out / "beta_vs_fs.png", paper=paper_ours,
+        sw.fs, sw.beta2, names, out / "beta_vs_fs.png", paper=paper_ours,
         title="rotor: optimized two-step coefficients against frame rate").name)
     figures["beta1_vs_fs"] = str(plot_beta_vs_rate(
-        sw["fs"], sw["beta1"], names, out / "beta1_vs_fs.png", label="one-step",
+        sw.fs, sw.beta1, names, out / "beta1_vs_fs.png", label="one-step",
         reference=(1.0, "Euler"),
         title="rotor: optimized one-step coefficients against frame rate").name)
-    data["simulations"] = sims
-    data["figures"] = figures
-    data["figure_axes_deg"] = ylims
-    data["software"] = software_versions()
-    data["wall_s"] = time.perf_counter() - t_start
-    write_report(data, out)
-    data["wall_s"] = time.perf_counter() - t_start
-    say(f"wrote {out / 'report.md'} ({data['wall_s']:.1f} s)")
-    return data
+    result = Reproduction(data, sims, figures, ylims, software_versions(),
+                          time.perf_counter() - t_start, out)
+    write_report(result.as_dict(), out)
+    result = replace(result, wall_s=time.perf_counter() - t_start)
+    say(f"wrote {out / 'report.md'} ({result.wall_s:.1f} s)")
+    return result

@@ -162,7 +162,7 @@ def _fs_label(fs: float) -> str:
 
 def task_key(spec: dict) -> str:
     """Hash of a task's settings (everything but its id) and of the optdisc version."""
-    from . import __version__
+    from ._version import __version__
 
     data = {k: v for k, v in spec.items() if k != "id"}
     data["optdisc"] = __version__

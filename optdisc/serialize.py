@@ -53,7 +53,7 @@ def software_versions() -> dict:
     import matplotlib
     import scipy
 
-    from . import __version__
+    from ._version import __version__
 
     return {
         "python": platform.python_version(),

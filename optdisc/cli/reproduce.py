@@ -35,17 +35,11 @@ def run(args) -> int:
     get_solver(args.solver)  # unknown name: error before the work
     progress = None if (args.quiet or args.json) else (
         lambda msg: print(f"reproduce: {msg}", file=sys.stderr, flush=True))
-    data = reproduce(args.out, solver=args.solver, check_solver=args.check_solver,
-                     progress=progress)
+    result = reproduce(args.out, solver=args.solver, check_solver=args.check_solver,
+                       progress=progress)
     if args.json:
-        keys = ("designs", "ab2", "lowest_stable_optimized", "equal_fidelity", "decrease",
-                "readings", "closest_reading", "wall_s", "figures")
-        summary = {k: data[k] for k in keys}
-        for d in summary["designs"].values():
-            d.pop("orderings", None)
-        summary["out"] = args.out
-        emit_json(summary)
+        emit_json({**result.summary(), "out": args.out})
         return 0
-    print(f"wrote {args.out}/report.md, report.json and {len(data['figures'])} figures "
-          f"in {data['wall_s']:.1f} s")
+    print(f"wrote {args.out}/report.md, report.json and {len(result.figures)} figures "
+          f"in {result.wall_s:.1f} s")
     return 0

@@ -1,0 +1,134 @@
+"""Imports go one way along the data path (docs/architecture.md): no module of optdisc imports
+from a later stage or from the CLI, and the import graph has no cycles.
+
+The imports are read from the source with ``ast`` (module-level and function-level ones
+alike: a lazy import is still a dependency)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "optdisc"
+
+#: The stages of docs/architecture.md, in data-path order, and their modules (``design`` and
+#: ``cli`` stand for the subpackages and all their modules).
+STAGES = (
+    ("numerics", ("errors", "_version", "serialize", "vanloan", "lyapunov")),
+    ("model", ("parameters", "plant", "loading", "models")),
+    ("problem", ("environment", "holds", "family", "family_one_step", "family_two_step",
+                 "formulas", "problem")),
+    ("fidelity", ("fidelity",)),
+    ("design", ("design",)),
+    ("applications", ("simulate", "codegen", "comparison", "plotting", "study", "runner",
+                      "bundle", "reproduce", "report")),
+    ("api", ("__init__",)),
+    ("cli", ("cli", "__main__")),
+)
+STAGE_OF = {mod: i for i, (_, mods) in enumerate(STAGES) for mod in mods}
+STAGE_NAMES = [name for name, _ in STAGES]
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE).with_suffix("")
+    parts = rel.parts
+    if parts[-1] == "__init__" and len(parts) > 1:
+        parts = parts[:-1]
+    return ".".join(("optdisc",) + parts) if parts != ("__init__",) else "optdisc"
+
+
+def _stage(module: str) -> int:
+    """Stage of ``optdisc.X[.Y]`` (the package itself is the public API)."""
+    if module == "optdisc":
+        return STAGE_OF["__init__"]
+    top = module.split(".")[1]
+    if top not in STAGE_OF:
+        raise AssertionError(
+            f"module optdisc.{top} has no stage: add it to the layering table of "
+            "docs/architecture.md and to STAGES in tests/test_architecture.py")
+    return STAGE_OF[top]
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    """The optdisc modules ``path`` imports (``from . import name`` resolved to the
+    submodule when ``name`` is one, else to the package)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    is_pkg = path.name == "__init__.py"
+    here = module.split(".") if is_pkg else module.split(".")[:-1]
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "optdisc")
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = here[: len(here) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.split(".")[0] != "optdisc":
+                continue
+            for alias in node.names:
+                sub = f"{target}.{alias.name}"
+                found.add(sub if _exists(sub) else target)
+    found.discard(module)
+    return found
+
+
+def _exists(module: str) -> bool:
+    rel = Path(*module.split(".")[1:])
+    return (PACKAGE / rel).with_suffix(".py").is_file() or (PACKAGE / rel / "__init__.py").is_file()
+
+
+def _graph() -> dict[str, set[str]]:
+    return {(m := _module_name(p)): _imports(p, m) for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+GRAPH = _graph()
+
+
+def test_every_module_has_a_stage():
+    for module in GRAPH:
+        _stage(module)
+
+
+@pytest.mark.parametrize("module", sorted(GRAPH))
+def test_imports_go_down_the_data_path(module):
+    """A module imports only from its own stage or earlier ones (the CLI is the last stage:
+    nothing imports from it; the public API imports every stage but the CLI)."""
+    mine = _stage(module)
+    later = sorted(f"{dep} ({STAGE_NAMES[_stage(dep)]})" for dep in GRAPH[module]
+                   if _stage(dep) > mine)
+    assert not later, (f"{module} ({STAGE_NAMES[mine]}) imports from a later stage: "
+                       f"{', '.join(later)}")
+
+
+def test_no_import_cycles():
+    graph = {m: {d for d in deps if d in GRAPH} for m, deps in GRAPH.items()}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(m):
+        state[m] = 1
+        path.append(m)
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                cycle = path[path.index(d):] + [d]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if d not in state:
+                visit(d)
+        path.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+
+
+def test_the_checker_sees_imports():
+    """The scan is not vacuous: known edges are found, including relative and lazy ones."""
+    assert "optdisc.problem" in GRAPH["optdisc.fidelity"]
+    assert "optdisc.lyapunov" in GRAPH["optdisc.problem"]
+    assert "optdisc.fidelity" in GRAPH["optdisc.codegen"]  # a function-level import
+    assert "optdisc.design.checks" in GRAPH["optdisc.design.ipopt_reduced"]
