@@ -24,8 +24,10 @@ build on these.
 
 from ._version import __version__
 from .codegen import GeneratedCode, generate_c
-from .comparison import ComparisonRow, compare_problem
+from .comparison import ComparisonRow, compare_problem, comparison_table
 from .design import SOLVERS, DesignResult, design
+from .design.checks import LemmaWarning
+from .design.ipopt_reduced import exact_hessian
 from .environment import LTI, Environment
 from .errors import (
     ConfigError,
@@ -87,6 +89,7 @@ __all__ = [
     "cost_and_gradient",
     "Fidelity",
     "Sensitivity",
+    "exact_hessian",
     "is_stable",
     "spectral_radius",
     "solve_dlyap",
@@ -94,6 +97,7 @@ __all__ = [
     "design",
     "SOLVERS",
     "DesignResult",
+    "LemmaWarning",
     # applications
     "simulate",
     "parse_input",
@@ -103,6 +107,7 @@ __all__ = [
     "GeneratedCode",
     "compare_problem",
     "ComparisonRow",
+    "comparison_table",
     "Study",
     "load_study",
     "parse_study",

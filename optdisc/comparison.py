@@ -11,7 +11,7 @@ import numpy as np
 from .design import design
 from .errors import OptdiscError
 
-__all__ = ["ComparisonRow", "compare_problem", "markdown_table", "rows_as_dicts"]
+__all__ = ["ComparisonRow", "compare_problem", "comparison_table", "rows_as_dicts"]
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def rows_as_dicts(rows) -> list[dict]:
     return [r.as_dict() for r in rows]
 
 
-def markdown_table(rows, state_names) -> str:
+def comparison_table(rows, state_names) -> str:
     """The comparison as a Markdown table."""
     head = ("| fs (Hz) | steps | solver | status | J | beta (" + ", ".join(state_names)
             + ") | iterations | Lyapunov solves | wall (ms) | max abs d_beta | rel dJ |")

@@ -39,7 +39,9 @@ def _rng(start, size):
 class DesignProblem:
     """All the β-independent matrices of the fidelity measure for one frame rate.
 
-    ``Phi_bar(beta) = Phi + Pi diag(beta) N`` (Eq. 51); ``J = tr(P M) + const`` with
+    ``Phi_bar(beta) = Phi + Pi diag(beta) N`` (Eq. 51), with ``Phi``'s simulator rows, ``Pi``
+    and ``N`` from the formula ``family`` (:class:`optdisc.family.FormulaFamily`);
+    ``J = tr(P M) + const`` with
     ``Phi_bar P Phi_bar^T - P + Z = 0`` (Eq. 46, with our weight of tr M', see
     :mod:`optdisc.fidelity`).
     """
@@ -75,6 +77,10 @@ class DesignProblem:
     extra: dict = field(default_factory=dict)
     family: FormulaFamily | None = None
 
+    def __post_init__(self):
+        if self.family is None:  # built without make_problem: the family registered for steps
+            object.__setattr__(self, "family", get_family(self.steps))
+
     @property
     def n(self) -> int:
         """Number of plant states (= number of free coefficients of the built-in families)."""
@@ -100,15 +106,18 @@ class DesignProblem:
         ``Pi``)."""
         return np.argmax(self.Pi, axis=0)
 
+    @cached_property
+    def _rows_distinct(self) -> bool:
+        return bool(np.unique(self.coefficient_rows).size == self.coefficient_rows.size)
+
     def phibar(self, beta) -> np.ndarray:
         """``Phi + Pi diag(beta) N``."""
         b = self.check_beta(beta)
         out = self.Phi.copy()
-        rows = self.coefficient_rows
-        if np.unique(rows).size == rows.size:
-            out[rows, :] += b[:, None] * self.N
+        if self._rows_distinct:
+            out[self.coefficient_rows, :] += b[:, None] * self.N
         else:  # several coefficients on one row
-            np.add.at(out, rows, b[:, None] * self.N)
+            np.add.at(out, self.coefficient_rows, b[:, None] * self.N)
         return out
 
 

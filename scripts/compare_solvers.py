@@ -12,6 +12,7 @@ paper's algorithm; distinct answers (relative difference in J above 1e-6) are lo
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 import warnings
@@ -19,15 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optdisc.comparison import compare_problem, markdown_table, rows_as_dicts
-from optdisc.design import SOLVERS, design
-from optdisc.design.checks import LemmaWarning
-from optdisc.design.ipopt_reduced import exact_hessian
-from optdisc.errors import OptdiscError
-from optdisc.fidelity import STABILITY_MARGIN, spectral_radius
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.serialize import emit_json
+import optdisc
 
 __all__ = ["main", "random_stable_starts", "multistart"]
 
@@ -45,7 +38,7 @@ def random_stable_starts(problem, count, seed, low=0.0, high=2.5, max_draws=2000
     while len(out) < count and draws < max_draws:
         b = rng.uniform(low, high, problem.n)
         draws += 1
-        if spectral_radius(problem.phibar(b)) < 1.0 - STABILITY_MARGIN:
+        if optdisc.is_stable(optdisc.spectral_radius(problem.phibar(b))):
             out.append(b)
     return out, draws
 
@@ -57,8 +50,8 @@ def multistart(problem, count, seed, solvers=("ipopt-reduced", "paper")):
     for b0 in starts:
         for s in solvers:
             try:
-                r = design(problem, s, beta0=b0)
-            except OptdiscError as exc:
+                r = optdisc.design(problem, s, beta0=b0)
+            except optdisc.OptdiscError as exc:
                 results.append({"solver": s, "beta0": b0, "error": str(exc)})
                 continue
             results.append({"solver": s, "beta0": b0, "J": r.J, "beta": r.beta,
@@ -73,7 +66,7 @@ def multistart(problem, count, seed, solvers=("ipopt-reduced", "paper")):
         m["beta"] = next(x["beta"] for x in results
                          if "J" in x and abs(x["J"] - m["J"]) / m["J"] <= SAME_J)
         # a local minimum, not a saddle: exact Hessian positive definite, gradient ~ 0
-        H, sens = exact_hessian(problem, m["beta"])
+        H, sens = optdisc.exact_hessian(problem, m["beta"])
         m["min_hessian_eig"] = float(np.linalg.eigvalsh(H).min())
         m["gradient_norm"] = float(np.max(np.abs(sens.gradient)))
     return {"fs": problem.fs, "steps": problem.steps, "starts": len(starts), "draws": draws,
@@ -91,9 +84,9 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=20, help="random starts per case")
     ap.add_argument("--seed", type=int, default=4)
     args = ap.parse_args(argv)
-    warnings.simplefilter("ignore", LemmaWarning)
+    warnings.simplefilter("ignore", optdisc.LemmaWarning)
     args.out.mkdir(parents=True, exist_ok=True)
-    plant = load_plant("rotor", {})
+    plant = optdisc.load_plant("rotor", {})
     rates = [float(x) for x in args.rates.split(",") if x.strip()]
     ms_rates = [float(x) for x in args.multistart_rates.split(",") if x.strip()]
 
@@ -103,11 +96,12 @@ def main(argv=None) -> int:
         srows = []
         for fs in rates:
             print(f"compare: {steps}-step, {fs:g} Hz", file=sys.stderr, flush=True)
-            srows.extend(compare_problem(make_problem(plant, fs, steps), tuple(SOLVERS)))
+            srows.extend(optdisc.compare_problem(optdisc.make_problem(plant, fs, steps),
+                                                 tuple(optdisc.SOLVERS)))
         rows.extend(srows)
         worst = max((r.rel_dJ for r in srows if np.isfinite(r.rel_dJ)), default=float("nan"))
         md += [f"## {steps}-step formula, default starts", "",
-               markdown_table(srows, plant.state_names), "",
+               optdisc.comparison_table(srows, plant.state_names), "",
                f"Largest relative difference in J from the best: {worst:.2e}.", ""]
 
     ms = []
@@ -120,7 +114,7 @@ def main(argv=None) -> int:
     for steps in (1, 2):
         for fs in ms_rates:
             print(f"multistart: {steps}-step, {fs:g} Hz", file=sys.stderr, flush=True)
-            m = multistart(make_problem(plant, fs, steps), args.starts,
+            m = multistart(optdisc.make_problem(plant, fs, steps), args.starts,
                            args.seed + int(10 * fs) + steps)
             ms.append(m)
             mins = "; ".join(f"{x['J']:.10g}: {x['count']} (beta "
@@ -132,9 +126,10 @@ def main(argv=None) -> int:
                       f"{m['failures']} | {m['unconverged']} | {mins} | {spread} |")
     md += ["", f"Total run time {time.perf_counter() - t0:.0f} s."]
     (args.out / "comparison.md").write_text("\n".join(md) + "\n")
-    with open(args.out / "comparison.json", "w") as f:
-        emit_json({"model": "rotor", "state_names": list(plant.state_names),
-                   "rows": rows_as_dicts(rows), "multistart": ms}, stream=f)
+    doc = {"model": "rotor", "state_names": list(plant.state_names),
+           "rows": [r.as_dict() for r in rows], "multistart": ms}
+    (args.out / "comparison.json").write_text(
+        json.dumps(optdisc.jsonable(doc), indent=2, allow_nan=False) + "\n")
     print(f"wrote {args.out / 'comparison.md'} and {args.out / 'comparison.json'}")
     return 0
 

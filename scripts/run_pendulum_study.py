@@ -11,17 +11,16 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from optdisc.runner import run_study
-from optdisc.study import load_study
+import optdisc
 
 STUDY = Path(__file__).resolve().parent.parent / "studies" / "pendulum.toml"
 
 
 def main(out_dir="results/pendulum") -> int:
-    study = load_study(STUDY)
+    study = optdisc.load_study(STUDY)
     study = dataclasses.replace(
         study, design=dataclasses.replace(study.design, solvers=("paper",)))
-    result = run_study(study, out_dir, jobs=2)
+    result = optdisc.run_study(study, out_dir, jobs=2)
     for r in result.records:
         if r.ok and r.kind == "design":
             beta = ", ".join(f"{name} {b:.4f}" for name, b in r.result["beta_by_state"].items())

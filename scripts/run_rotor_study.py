@@ -10,15 +10,14 @@ summary.md, summary.csv, plots) goes to ``results/rotor`` (or the folder given a
 import sys
 from pathlib import Path
 
-from optdisc.runner import run_study
-from optdisc.study import load_study
+import optdisc
 
 STUDY = Path(__file__).resolve().parent.parent / "studies" / "rotor.toml"
 
 
 def main(out_dir="results/rotor") -> int:
-    study = load_study(STUDY)
-    result = run_study(study, out_dir, jobs=2)
+    study = optdisc.load_study(STUDY)
+    result = optdisc.run_study(study, out_dir, jobs=2)
     print(f"{len(result.records)} tasks in {result.wall_s:.1f} s; bundle in {out_dir}/")
     print(f"{'fs (Hz)':>8} {'best two-step J':>16} {'solver':>14} {'AB2 J':>12}")
     for fs in study.design.rates:

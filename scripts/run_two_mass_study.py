@@ -11,19 +11,16 @@ from pathlib import Path
 
 from distributed import Client, LocalCluster
 
-from optdisc.codegen import generate_c
-from optdisc.loading import load_plant
-from optdisc.runner import run_study
-from optdisc.study import load_study
+import optdisc
 
 STUDY = Path(__file__).resolve().parent.parent / "studies" / "two_mass.toml"
 
 
 def main(out_dir="results/two_mass", scheduler=None) -> int:
-    study = load_study(STUDY)
+    study = optdisc.load_study(STUDY)
     cluster = None if scheduler else LocalCluster(n_workers=2, threads_per_worker=1)
     with Client(scheduler or cluster) as client:
-        result = run_study(study, out_dir, executor=client.get_executor())
+        result = optdisc.run_study(study, out_dir, executor=client.get_executor())
     if cluster is not None:
         cluster.close()
     print(f"{len(result.records)} tasks in {result.wall_s:.1f} s, {len(result.failed)} failed; "
@@ -32,8 +29,8 @@ def main(out_dir="results/two_mass", scheduler=None) -> int:
                and r.settings["fs"] == 2000 and r.settings["steps"] == 2]
     if designs:
         best = min(designs, key=lambda r: r.result["J"])
-        plant = load_plant(study.model.ref, study.model.parameters)
-        code = generate_c(plant, 2000, best.result["beta"], 2, Path(out_dir) / "c",
+        plant = optdisc.load_plant(study.model.ref, study.model.parameters)
+        code = optdisc.generate_c(plant, 2000, best.result["beta"], 2, Path(out_dir) / "c",
                           formula=best.id)
         print(f"C frame of {best.id} (J = {best.result['J']:.4e}): {code.source}")
     return 0 if result.ok else 1

@@ -220,3 +220,43 @@ def test_generated_c_runs_the_familys_update(tmp_path):
     scale = np.max(np.abs(ref), axis=0)
     assert np.max(np.abs(c_rows - ref) / scale) < 1e-12
     assert np.ptp(ref, axis=0).max() > 1e-4  # the step moved the state
+
+
+class SplitTwoStep(FormulaFamily):
+    """The two-step family with each coefficient split in two halves acting on the same row:
+    ``Phi_bar(b, c) = Phi + Pi_1 diag(b) N/2 + Pi_1 diag(c) N/2`` (two coefficients per
+    state, as a family with several coefficients per state has)."""
+
+    name = "test-split-two-step"
+    steps = 2
+    lags = 1
+
+    def __init__(self):
+        from optdisc.formulas import FAMILIES
+
+        self.base = FAMILIES["two-step"]
+
+    def parameter_names(self, state_names):
+        return tuple(f"{s}.{half}" for half in ("a", "b") for s in state_names)
+
+    def matrices(self, ctx):
+        m = self.base.matrices(ctx)
+        return FamilyMatrices(m.Phi, np.hstack([m.Pi, m.Pi]), np.vstack([m.N, m.N]) / 2.0,
+                              m.S_prev)
+
+
+def test_several_coefficients_on_one_row():
+    """Phi_bar stays affine when coefficients share a row: (b, b) gives the two-step
+    Phi_bar(b), and J follows."""
+    plant = load_plant("rotor")
+    split = make_problem(plant, 40.0, SplitTwoStep())
+    ref = make_problem(plant, 40.0, 2)
+    assert split.parameter_names[:2] == ("beta.a", "beta_dot.a") and len(split.parameter_names) == 8
+    b = np.array([1.2, 1.6, 1.4, 1.5])
+    # rounding of a sum of two halves: a few eps of the largest entry of N
+    tol = 1e-14 * np.abs(ref.N).max()
+    assert np.allclose(split.phibar(np.r_[b, b]), ref.phibar(b), rtol=0, atol=tol)
+    c = np.array([0.3, 0.2, 0.1, 0.4])
+    assert np.allclose(split.phibar(np.r_[b - c, b + c]), ref.phibar(b), rtol=0, atol=tol)
+    assert not np.allclose(split.phibar(np.r_[b, b + c]), ref.phibar(b), rtol=0, atol=tol)
+    assert cost(split, np.r_[b, b]) == pytest.approx(cost(ref, b), rel=1e-12)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import warnings
 
-from ..comparison import compare_problem, markdown_table, rows_as_dicts
+from ..comparison import compare_problem, comparison_table, rows_as_dicts
 from ..design import SOLVERS
 from ..design.checks import LemmaWarning
 from ..errors import ConfigError
@@ -70,7 +70,7 @@ def run(args) -> int:
         return status
     print(f"model {model}, {args.steps}-step formula; d_beta and dJ against the lowest J at "
           f"each rate")
-    print(markdown_table(rows, names))
+    print(comparison_table(rows, names))
     for r in bad:
         print(f"optdisc: {r.solver} at fs = {r.fs:g} Hz: {r.status}: {r.message}",
               file=sys.stderr)
