@@ -132,3 +132,24 @@ def test_the_checker_sees_imports():
     assert "optdisc.lyapunov" in GRAPH["optdisc.problem"]
     assert "optdisc.fidelity" in GRAPH["optdisc.codegen"]  # a function-level import
     assert "optdisc.design.checks" in GRAPH["optdisc.design.ipopt_reduced"]
+
+
+SCRIPTS = PACKAGE.parent / "scripts"
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in SCRIPTS.glob("*.py")))
+def test_scripts_use_only_the_public_api(script):
+    """The examples in scripts/ import ``optdisc`` itself, never a submodule, and use only
+    names of ``optdisc.__all__``."""
+    import optdisc
+
+    tree = ast.parse((SCRIPTS / script).read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("optdisc"):
+            raise AssertionError(f"{script}: from {node.module} import ...: use import optdisc")
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                assert not a.name.startswith("optdisc."), f"{script}: import {a.name}"
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id == "optdisc"):
+            assert node.attr in optdisc.__all__, f"{script}: optdisc.{node.attr} not public"
