@@ -87,6 +87,11 @@ class DesignProblem:
         return self.plant.n
 
     @property
+    def n_params(self) -> int:
+        """Number of free coefficients of the family."""
+        return self.Pi.shape[1]
+
+    @property
     def parameter_names(self) -> tuple[str, ...]:
         """A name per free coefficient of the family."""
         return self.family.parameter_names(self.state_names)

@@ -204,7 +204,8 @@ def _problem(spec: dict):
     from .problem import make_problem
 
     plant = load_plant(spec["model"], spec["parameters"])
-    return make_problem(plant, spec["fs"], spec["steps"], Environment(**spec["environment"]))
+    family = spec.get("family") or spec["steps"]  # a design names its family
+    return make_problem(plant, spec["fs"], family, Environment(**spec["environment"]))
 
 
 def run_task(spec: dict) -> dict:

@@ -7,7 +7,7 @@ from pathlib import Path
 from ..bundle import find_design
 from ..codegen import generate_c
 from ..errors import ConfigError
-from ..formulas import check_steps, get_formula, step_choices
+from ..formulas import FORMULAS, check_steps, get_formula, step_choices
 from ..loading import load_plant
 from ..problem import check_fs
 from . import add_model_arguments, emit_json, parse_sets
@@ -28,7 +28,7 @@ def register(sub) -> None:
     p.add_argument("--fs", type=float, default=None,
                    help="frame rate in Hz (required unless --design gives it)")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--formula", help="named formula (euler, ab2, ...)")
+    g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
     g.add_argument("--beta", help="coefficients, one per state in the model's state order")
     g.add_argument("--design", metavar="RESULTS.json#ID",
                    help="a design of a study bundle, e.g. results/rotor/results.json#"

@@ -339,14 +339,14 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         raise ParameterValueError(
             f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
     if hessian == "auto":
-        hessian = "exact" if problem.n <= EXACT_HESSIAN_MAX_N else "limited-memory"
+        hessian = "exact" if problem.n_params <= EXACT_HESSIAN_MAX_N else "limited-memory"
     extra = LBFGS_DEFAULTS if hessian == "limited-memory" else {}
     ipopt_opts = {**IPOPT_DEFAULTS, **extra, **user}
     progress = options.get("progress")
 
     t0 = time.perf_counter()
     start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
-    n = problem.n
+    n = problem.n_params
     lo, hi = check_bounds(options.get("bounds"), start.beta)
     if options.get("bounds") is not None:
         # IPOPT relaxes bounds by 1e-8 by default: its answer then lies up to 3e-8 outside

@@ -64,7 +64,7 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
         When no stable point is found.
     """
     family = problem.family
-    n = len(problem.parameter_names)
+    n = problem.n_params
     solves = 0
     best_rho = np.inf
     classical = family.start_candidates(n)
