@@ -103,6 +103,38 @@ class DiscreteLyapunov:
             raise SolverError("discrete Lyapunov solve returned non-finite values")
         return 0.5 * (X + X.T)
 
+    def solve_many(self, Qs, transpose: bool = False) -> np.ndarray:
+        """:meth:`solve` for a stack of right-hand sides ``Qs`` (shape ``(k, N, N)``), summed
+        together: the same iteration per right-hand side (each stops when its own sum no
+        longer changes), with one batched product per step for all of them.
+
+        Raises
+        ------
+        SolverError
+            A sum does not converge or is not finite.
+        """
+        X = np.array(Qs, dtype=float)
+        if X.size == 0:
+            return X
+        active = np.arange(X.shape[0])
+        for j in range(_DOUBLING_MAX_ITERATIONS):
+            A = self._power(j, transpose)
+            Xa = X[active]
+            X_next = Xa + A @ Xa @ A.T
+            same = np.all(X_next == Xa, axis=(1, 2))
+            X[active[~same]] = X_next[~same]
+            active = active[~same]
+            if not active.size:
+                break
+        else:
+            raise SolverError(
+                "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
+                f"{spectral_radius(self.F):.12g})"
+            )
+        if not np.all(np.isfinite(X)):
+            raise SolverError("discrete Lyapunov solve returned non-finite values")
+        return 0.5 * (X + np.swapaxes(X, 1, 2))
+
 
 def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """Solve ``F X F^T - X + Q = 0`` (``F`` stable) and return the symmetrized X.

@@ -59,3 +59,17 @@ def test_unstable_F_raises():
     with np.errstate(over="ignore", invalid="ignore"), \
             pytest.raises(SolverError, match="discrete Lyapunov solve"):
         DiscreteLyapunov(np.array([[1.01]])).solve(np.eye(1))
+
+
+@pytest.mark.parametrize("transpose", [False, True])
+def test_batched_solves_are_the_single_solves(near_one, transpose):
+    """solve_many (the exact Hessian's 2n right-hand sides at once) does each right-hand
+    side's own iteration: the same bits as one solve at a time."""
+    _, F = near_one
+    rng = np.random.default_rng(3)
+    a, b = rng.standard_normal((2, 5, F.shape[0]))
+    Qs = np.einsum("ki,kj->kij", a, b)
+    Qs = Qs + np.swapaxes(Qs, 1, 2)
+    lyap = DiscreteLyapunov(F)
+    many = lyap.solve_many(Qs, transpose=transpose)
+    assert np.array_equal(many, np.array([lyap.solve(Q, transpose=transpose) for Q in Qs]))

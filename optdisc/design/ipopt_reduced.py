@@ -160,14 +160,14 @@ def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
     NPFt = N @ P @ F.T
     LPi = L @ Pi
     lyap = DiscreteLyapunov(F)
+    Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j (F P nu_j)^T
+    Ql = np.einsum("ji,kj->jik", N, V)  # Ql[j] = nu_j (F^T L pi_j)^T
+    Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
+    Ls = lyap.solve_many(Ql + np.swapaxes(Ql, 1, 2), transpose=True)
     extra = np.zeros((n, n))
     for j in range(n):
-        Qp = np.outer(Pi[:, j], W[:, j])
-        Pj = lyap.solve(Qp + Qp.T)
-        Ql = np.outer(N[j, :], V[:, j])
-        Lj = lyap.solve(Ql + Ql.T, transpose=True)
-        extra[:, j] = 2.0 * (np.einsum("ik,ki->i", NPFt, Lj @ Pi)
-                             + np.einsum("ik,ki->i", N @ Pj @ F.T, LPi))
+        extra[:, j] = 2.0 * (np.einsum("ik,ki->i", NPFt, Ls[j] @ Pi)
+                             + np.einsum("ik,ki->i", N @ Ps[j] @ F.T, LPi))
     H = s.hessian + extra
     return 0.5 * (H + H.T), s
 
