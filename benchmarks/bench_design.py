@@ -25,8 +25,8 @@ import numpy as np  # noqa: E402
 from optdisc.design import design  # noqa: E402
 from optdisc.design.checks import LemmaWarning  # noqa: E402
 from optdisc.design.start import stable_start  # noqa: E402
-from optdisc.fidelity import solve_dlyap  # noqa: E402
 from optdisc.loading import load_plant  # noqa: E402
+from optdisc.lyapunov import solve_dlyap  # noqa: E402
 from optdisc.problem import make_problem  # noqa: E402
 
 __all__ = ["random_stable_plant", "main"]
