@@ -199,7 +199,7 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
                 transform=ax.get_xaxis_transform())
     ax.set_xlabel("frame rate fs [Hz]")
     ax.set_ylabel("fidelity J [rad$^2$ s] (log)")
-    ax.set_title(f"{title or 'J against the frame rate'} ({UNSTABLE_NOTE})", fontsize=10)
+    ax.set_title(f"{title or 'J against the frame rate'}; {UNSTABLE_NOTE}", fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
