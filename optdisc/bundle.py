@@ -14,8 +14,8 @@ import math
 from pathlib import Path
 
 from .errors import ConfigError
+from .formulas import get_formula
 from .serialize import software_versions
-from .study import FORMULA_FAMILIES
 
 __all__ = [
     "FORMAT",
@@ -233,7 +233,6 @@ def _plots(out: Path, study, records, responses) -> list:
 
     files = []
     families = list(study.design.formulas)
-    steps_of = FORMULA_FAMILIES
     panels = families or ["classical"]
     # one colour per solver and per classical formula, the same in every panel and plot
     names = list(study.design.solvers) + list(study.design.compare)
@@ -247,7 +246,7 @@ def _plots(out: Path, study, records, responses) -> list:
             if r.kind == "design" and r.settings["family"] != fam:
                 continue
             if r.kind == "evaluate" and fam != "classical" and \
-                    r.settings["steps"] != steps_of[fam]:
+                    get_formula(r.settings["formula"]).family != fam:
                 continue
             series.setdefault((r.kind, _label(r)), []).append(
                 (r.settings["fs"], r.result.get("J")))
