@@ -11,15 +11,15 @@ import csv
 import datetime as _dt
 import json
 import math
-import platform
 from pathlib import Path
 
 from .errors import ConfigError
+from .formulas import get_formula
+from .serialize import software_versions
 
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
-    "software_versions",
     "read_previous",
     "read_results",
     "find_design",
@@ -28,26 +28,6 @@ __all__ = [
 
 FORMAT = "optdisc-study-results"
 FORMAT_VERSION = 1
-
-
-def software_versions() -> dict:
-    """Versions of python, numpy, scipy, casadi, control and optdisc."""
-    import casadi
-    import control
-    import numpy
-    import scipy
-
-    from . import __version__
-
-    return {
-        "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "scipy": scipy.__version__,
-        "casadi": casadi.__version__,
-        "control": control.__version__,
-        "optdisc": __version__,
-        "platform": platform.platform(),
-    }
 
 
 def read_results(path) -> dict:
@@ -282,14 +262,12 @@ def _write_md(path: Path, study, records, software, responses) -> Path:
 
 
 def _plots(out: Path, study, records, responses) -> list:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate
 
     files = []
     families = list(study.design.formulas)
-    steps_of = {"one-step": 1, "two-step": 2}
     panels = families or ["classical"]
     # one colour per solver and per classical formula, the same in every panel and plot
     names = list(study.design.solvers) + list(study.design.compare)
@@ -303,27 +281,22 @@ def _plots(out: Path, study, records, responses) -> list:
             if r.kind == "design" and r.settings["family"] != fam:
                 continue
             if r.kind == "evaluate" and fam != "classical" and \
-                    r.settings["steps"] != steps_of[fam]:
+                    get_formula(r.settings["formula"]).family != fam:
                 continue
             series.setdefault((r.kind, _label(r)), []).append(
                 (r.settings["fs"], r.result.get("J")))
-        for (kind, label), pts in sorted(series.items(), key=lambda kv: kv[0][0] != "design"):
+        ordered = sorted(series.items(), key=lambda kv: kv[0][0] != "design")
+        for slot, ((kind, label), pts) in enumerate(ordered):
             pts.sort()
-            fs = [p[0] for p in pts if p[1] is not None]
-            J = [p[1] for p in pts if p[1] is not None]
             style = dict(marker="o", ls="-") if kind == "design" else dict(marker="s", ls="--")
-            lines = ax.semilogy(fs, J, label=label, color=colors[label.split()[-1]], **style)
-            bad = [p[0] for p in pts if p[1] is None]
-            if bad:  # drawn along the top edge of the axes: J is infinite there
-                ax.plot(bad, [0.96] * len(bad), ls="none", marker="x", ms=9,
-                        color=lines[0].get_color(), label=f"{label}: unstable",
-                        transform=ax.get_xaxis_transform(), clip_on=False)
+            draw_cost_vs_rate(ax, [p[0] for p in pts], [p[1] for p in pts], label=label,
+                              color=colors[label.split()[-1]], slot=slot, ms=6, **style)
         ax.set_title(f"{fam} formulas" if fam != "classical" else "classical formulas")
         ax.set_xlabel("frame rate fs (Hz)")
         ax.set_ylabel("fidelity J (lower is better)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"{study.name}: J against frame rate (x at the top: unstable, J infinite)")
+    fig.suptitle(f"{study.name}: J against frame rate ({UNSTABLE_NOTE})")
     fig.tight_layout()
     p = out / "J_vs_fs.png"
     fig.savefig(p, dpi=110)
@@ -343,8 +316,8 @@ def _plots(out: Path, study, records, responses) -> list:
                                  if r.ok and r.kind == "design" and r.settings["family"] == fam
                                  and r.settings["solver"] == solver)
                     if pts:
-                        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o",
-                                label=solver, alpha=0.8, color=colors[solver])
+                        draw_beta_vs_rate(ax, [p[0] for p in pts], [p[1] for p in pts],
+                                          label=solver, alpha=0.8, color=colors[solver], ms=6)
                 ax.set_title(f"{fam}: beta[{name}]", fontsize=9)
                 ax.grid(True, alpha=0.3)
                 if i == len(families) - 1:

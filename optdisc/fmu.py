@@ -57,7 +57,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .codegen import c_identifier, generate_c
 from .environment import Environment
 from .errors import ConfigError, UnstableDesignError

@@ -4,18 +4,21 @@ augmented discrete system of Eqs. (17)-(58)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .environment import LTI, Environment, as_lti, intensity_matrix
 from .errors import ConfigError, DimensionError, ParameterValueError, UnstablePlantError
-from .formulas import check_beta, check_steps
+from .family import FormulaFamily, FrameContext, Layout
+from .formulas import get_family
 from .holds import HoldContext, get_hold
 from .integrals import interval_integrals
+from .lyapunov import STABILITY_MARGIN
 from .plant import Linearization, Plant
 
 __all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "make_problem", "check_fs",
-           "check_problem", "MAX_MODE_DT"]
+           "check_problem", "MAX_MODE_DT"]  # Layout: from .family
 
 
 def check_fs(fs) -> float:
@@ -29,53 +32,6 @@ def check_fs(fs) -> float:
     return v
 
 
-@dataclass(frozen=True)
-class Layout:
-    """Index ranges of the blocks of the augmented state ``x_bar``.
-
-    One-step: ``[x_hat_k | x_f | x | x_u]``; two-step: ``[x_hat_k | x_hat_{k-1} | x_f |
-    history | x | x_u]`` where ``history`` holds the previous frame's values of the
-    continuous states the sampled input reads (``x_f,k-1`` behind a strictly proper prefilter,
-    as in Eq. 55).
-    """
-
-    xhat: np.ndarray
-    xhat_prev: np.ndarray
-    f: np.ndarray
-    hist: np.ndarray
-    p: np.ndarray
-    u: np.ndarray
-    size: int
-
-    @property
-    def simulator(self) -> np.ndarray:
-        """Indices of the simulator's own states ``x_hat`` and its history: the beta-dependent
-        diagonal block of the block upper triangular ``Phi_bar``."""
-        return np.concatenate([self.xhat, self.xhat_prev])
-
-    @property
-    def eta(self) -> np.ndarray:
-        """Indices of the continuous state ``eta = [x_f, x, x_u]`` (Eq. 18) in ``x_bar``."""
-        return np.concatenate([self.f, self.p, self.u])
-
-    def block_names(self, state_names, m) -> list[str]:
-        """A label per augmented state, for reports."""
-        names = [""] * self.size
-        for i, k in enumerate(self.xhat):
-            names[k] = f"xhat[{state_names[i]}]"
-        for i, k in enumerate(self.xhat_prev):
-            names[k] = f"xhat_prev[{state_names[i]}]"
-        for i, k in enumerate(self.f):
-            names[k] = f"xf[{i}]"
-        for i, k in enumerate(self.hist):
-            names[k] = f"hist[{i}]"
-        for i, k in enumerate(self.p):
-            names[k] = f"x[{state_names[i]}]"
-        for i, k in enumerate(self.u):
-            names[k] = f"xu[{i}]"
-        return names
-
-
 def _rng(start, size):
     return np.arange(start, start + size, dtype=int)
 
@@ -84,7 +40,9 @@ def _rng(start, size):
 class DesignProblem:
     """All the β-independent matrices of the fidelity measure for one frame rate.
 
-    ``Phi_bar(beta) = Phi + Pi diag(beta) N`` (Eq. 51); ``J = tr(P M) + const`` with
+    ``Phi_bar(beta) = Phi + Pi diag(beta) N`` (Eq. 51), with ``Phi``'s simulator rows, ``Pi``
+    and ``N`` from the formula ``family`` (:class:`optdisc.family.FormulaFamily`);
+    ``J = tr(P M) + const`` with
     ``Phi_bar P Phi_bar^T - P + Z = 0`` (Eq. 46, with our weight of tr M', see
     :mod:`optdisc.fidelity`).
     """
@@ -119,11 +77,26 @@ class DesignProblem:
     error_coordinates: ErrorCoordinates
     model: str = "plant"
     extra: dict = field(default_factory=dict)
+    family: FormulaFamily | None = None
+
+    def __post_init__(self):
+        if self.family is None:  # built without make_problem: the family registered for steps
+            object.__setattr__(self, "family", get_family(self.steps))
 
     @property
     def n(self) -> int:
-        """Number of plant states (= number of free coefficients)."""
+        """Number of plant states (= number of free coefficients of the built-in families)."""
         return self.plant.n
+
+    @property
+    def n_params(self) -> int:
+        """Number of free coefficients of the family."""
+        return self.Pi.shape[1]
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """A name per free coefficient of the family."""
+        return self.family.parameter_names(self.state_names)
 
     @property
     def size(self) -> int:
@@ -131,13 +104,27 @@ class DesignProblem:
         return self.layout.size
 
     def check_beta(self, beta) -> np.ndarray:
-        return check_beta(beta, self.n, self.state_names)
+        """``beta`` checked by the family: a float vector, one entry per coefficient."""
+        return self.family.check_parameters(beta, self.state_names)
+
+    @cached_property
+    def coefficient_rows(self) -> np.ndarray:
+        """The row of ``Phi_bar`` each coefficient acts on (the unit entry of its column of
+        ``Pi``)."""
+        return np.argmax(self.Pi, axis=0)
+
+    @cached_property
+    def _rows_distinct(self) -> bool:
+        return bool(np.unique(self.coefficient_rows).size == self.coefficient_rows.size)
 
     def phibar(self, beta) -> np.ndarray:
         """``Phi + Pi diag(beta) N``."""
         b = self.check_beta(beta)
         out = self.Phi.copy()
-        out[self.layout.xhat, :] += b[:, None] * self.N
+        if self._rows_distinct:
+            out[self.coefficient_rows, :] += b[:, None] * self.N
+        else:  # several coefficients on one row
+            np.add.at(out, self.coefficient_rows, b[:, None] * self.N)
         return out
 
     def phibar_error(self, beta) -> np.ndarray:
@@ -145,7 +132,10 @@ class DesignProblem:
         b = self.check_beta(beta)
         ec = self.error_coordinates
         out = ec.Phi.copy()
-        out[self.layout.xhat, :] += b[:, None] * ec.N
+        if self._rows_distinct:
+            out[self.coefficient_rows, :] += b[:, None] * ec.N
+        else:
+            np.add.at(out, self.coefficient_rows, b[:, None] * ec.N)
         return out
 
 
@@ -181,7 +171,7 @@ class ErrorCoordinates:
         return self.Tinv.T @ Le @ self.Tinv
 
 
-def _error_coordinates(layout: Layout, Phi, Psi, N, Theta, X0, Z, Cc, G, ints,
+def _error_coordinates(layout: Layout, Phi, Psi, Pi, N, Theta, X0, Z, Cc, G, ints,
                        dt) -> ErrorCoordinates:
     """The matrices of :class:`ErrorCoordinates`, formed without cancellation.
 
@@ -195,10 +185,10 @@ def _error_coordinates(layout: Layout, Phi, Psi, N, Theta, X0, Z, Cc, G, ints,
     eta = layout.eta
     T = np.eye(size)
     Tinv = np.eye(size)
-    for sim in (layout.xhat, layout.xhat_prev):
-        if sim.size:
-            T[sim, layout.p] = 1.0
-            Tinv[sim, layout.p] = -1.0
+    sim = layout.simulator
+    plant_of = np.tile(layout.p, sim.size // layout.p.size) if layout.p.size else layout.p
+    T[sim, plant_of] = 1.0
+    Tinv[sim, plant_of] = -1.0
 
     def cov(X):
         out = Tinv @ X @ Tinv.T
@@ -209,6 +199,9 @@ def _error_coordinates(layout: Layout, Phi, Psi, N, Theta, X0, Z, Cc, G, ints,
     Phi_psi = np.zeros_like(Phi)
     Phi_psi[np.ix_(eta, eta)] = Psi
     Phi_e = Tinv @ Phi_id @ T + Tinv @ Phi_psi @ T
+    if np.any(Pi[eta, :]):
+        raise ConfigError("a formula family's coefficients must act on simulator rows only "
+                          "(Pi has entries on the rows of the continuous state)")
     S_eta = np.zeros((eta.size, size))
     S_eta[np.arange(eta.size), eta] = 1.0
     K = [Cc @ S_eta - G[0] @ T] + [-Gj @ T for Gj in G[1:]]
@@ -267,8 +260,6 @@ def _check_resolvable(blocks, fs) -> None:
     """Refuse a continuous mode so slow that one frame shrinks it by less than the stability
     margin of Phi_bar (its eigenvalue exp(lambda dt) of Phi_bar would read as unstable), or so
     fast that ``|lambda| dt > MAX_MODE_DT`` (outside the range where J is accurate)."""
-    from .fidelity import STABILITY_MARGIN
-
     for A, what in blocks:
         if A.size == 0:
             continue
@@ -309,7 +300,7 @@ def _short(obj) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> DesignProblem:
+def make_problem(source, fs, steps=2, env: Environment | None = None) -> DesignProblem:
     """Assemble the design problem.
 
     Parameters
@@ -318,8 +309,9 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         The plant; a :class:`Plant` is trimmed and linearized with its default trim.
     fs : float
         Frame rate in Hz (dt = 1/fs).
-    steps : {1, 2}
-        One-step formula (Eq. 47) or two-step formula under Eq. (50).
+    steps : int, str or FormulaFamily
+        The formula family: a number of steps (1: Eq. 47, 2: Eq. 50), a family name of
+        :data:`optdisc.formulas.FAMILIES` or a family object.
     env : Environment, optional
         Prefilter, input model, noises, X0, hold, alpha (default ``Environment()``).
 
@@ -333,7 +325,7 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
             f"env must be an optdisc.environment.Environment (e.g. Environment(alpha=0.5)), "
             f"got {type(env).__name__} {_short(env)}"
         )
-    steps = check_steps(steps)
+    family = get_family(steps)
     fs = check_fs(fs)
     dt = 1.0 / fs
     plant, state_names, output_names, model = _as_linear(source)
@@ -368,65 +360,33 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
     Us_eta[:, jf] = filt.C
     Us_eta[:, ju] = filt.D @ inp.C
 
-    # discrete augmented layout
-    start = 0
-    xhat = _rng(start, n)
-    start += n
-    xhat_prev = _rng(start, n if steps == 2 else 0)
-    start += xhat_prev.size
-    f = _rng(start, nf)
-    start += nf
-    reads = []  # eta blocks the sampled input reads: their last values are kept (Eq. 55)
-    if steps == 2:
-        if nf and np.any(filt.C):
-            reads.append(jf)
-        if nu and np.any(Us_eta[:, ju]):
-            reads.append(ju)
+    # discrete augmented layout: the family's (x_hat, its memory) around eta
+    reads = []  # eta blocks the sampled input reads: a family with memory keeps them (Eq. 55)
+    if nf and np.any(filt.C):
+        reads.append(jf)
+    if nu and np.any(Us_eta[:, ju]):
+        reads.append(ju)
     read_idx = np.concatenate(reads) if reads else np.zeros(0, dtype=int)
-    hist = _rng(start, read_idx.size)
-    start += hist.size
-    pp = _rng(start, n)
-    start += n
-    uu = _rng(start, nu)
-    start += nu
-    layout = Layout(xhat, xhat_prev, f, hist, pp, uu, start)
+    layout = family.layout(n, nf, nu, read_idx.size)
     Nn = layout.size
     eta = layout.eta
+    xhat, uu = layout.xhat, layout.u
 
     _check_resolvable(((plant.A, "plant"), (filt.A, "prefilter"), (inp.A, "input model")), fs)
-    # the hold's polynomial C_hat(tau) = sum_j G_j (tau/dt)^j (Eq. 16) fixes the moments needed
+    block = family.matrices(FrameContext(A, B, dt, layout, Us_eta, read_idx))
+    Nmat, Pi, S_prev = block.N, block.Pi, block.S_prev
     Us = np.zeros((m, Nn))
     Us[:, eta] = Us_eta
+    # the hold's polynomial C_hat(tau) = sum_j G_j (tau/dt)^j (Eq. 16) fixes the moments needed
     S_xhat = np.zeros((n, Nn))
     S_xhat[:, xhat] = np.eye(n)
-    S_prev = None
-    if steps == 2:
-        S_prev = np.zeros((n, Nn))
-        S_prev[:, xhat_prev] = np.eye(n)
     hold = get_hold(env.hold)
-    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, steps))
+    G = hold.coefficients(HoldContext(A, B, C, D, dt, S_xhat, S_prev, Us, family.steps))
     # every frame integral of Eqs. (21), (22), (38) and (39) from one doubling pass
     ints = interval_integrals(Abar, dt, Q=Q, R=Cc.T @ Cc, degree=len(G) - 1, psi=True)
     Phi_c, W_c = ints.Phi, ints.W
-    Phi = np.zeros((Nn, Nn))
+    Phi = block.Phi.copy()
     Phi[np.ix_(eta, eta)] = Phi_c
-    Phi[np.ix_(xhat, xhat)] = np.eye(n)
-    Nmat = np.zeros((n, Nn))
-    if steps == 1:
-        Nmat[:, xhat] = dt * A
-        Nmat[:, eta] = dt * B @ Us_eta
-    else:
-        Us_prev = np.zeros((m, Nn))  # u_f,k-1 from the history block
-        Us_prev[:, hist] = Us_eta[:, read_idx]
-        Phi[np.ix_(xhat, xhat_prev)] = dt * A
-        Phi[xhat, :] += dt * B @ Us_prev
-        Phi[np.ix_(xhat_prev, xhat)] = np.eye(n)
-        Phi[np.ix_(hist, eta[read_idx])] = np.eye(hist.size)
-        Nmat[:, xhat] = dt * A
-        Nmat[:, xhat_prev] = -dt * A
-        Nmat += dt * B @ (Us - Us_prev)
-    Pi = np.zeros((Nn, n))
-    Pi[xhat, :] = np.eye(n)
 
     Theta = np.zeros((Nn, Nn))
     Theta[np.ix_(xhat, xhat)] = intensity_matrix(
@@ -471,12 +431,12 @@ def make_problem(source, fs, steps: int = 2, env: Environment | None = None) -> 
         trace_Mprime = 0.0
     const = (1.0 - alpha) / dt * trace_Mprime
     return DesignProblem(
-        fs=fs, dt=dt, steps=steps, env=env, plant=plant, state_names=tuple(state_names),
+        fs=fs, dt=dt, steps=family.steps, env=env, plant=plant, state_names=tuple(state_names),
         output_names=tuple(output_names), layout=layout, prefilter=filt, input_model=inp,
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
         trace_Mprime=trace_Mprime, const=const,
-        error_coordinates=_error_coordinates(layout, Phi, ints.Psi, Nmat, Theta, X0, Z, Cc, G,
-                                             ints, dt),
-        model=model,
+        error_coordinates=_error_coordinates(layout, Phi, ints.Psi, Pi, Nmat, Theta, X0, Z, Cc,
+                                             G, ints, dt),
+        model=model, family=family,
     )

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ConfigError
+from .serialize import dumps
 from .study import FORMULA_FAMILIES, Study
 
 __all__ = [
@@ -161,7 +162,7 @@ def _fs_label(fs: float) -> str:
 
 def task_key(spec: dict) -> str:
     """Hash of a task's settings (everything but its id) and of the optdisc version."""
-    from . import __version__
+    from ._version import __version__
 
     data = {k: v for k, v in spec.items() if k != "id"}
     data["optdisc"] = __version__
@@ -203,7 +204,8 @@ def _problem(spec: dict):
     from .problem import make_problem
 
     plant = load_plant(spec["model"], spec["parameters"])
-    return make_problem(plant, spec["fs"], spec["steps"], Environment(**spec["environment"]))
+    family = spec.get("family") or spec["steps"]  # a design names its family
+    return make_problem(plant, spec["fs"], family, Environment(**spec["environment"]))
 
 
 def run_task(spec: dict) -> dict:
@@ -247,9 +249,7 @@ def _describe(exc: BaseException) -> str:
 
 def _plain_json(obj):
     """Round-trip through JSON so results are plain (and equal to what the bundle reads)."""
-    from .cli import _jsonable
-
-    return json.loads(json.dumps(_jsonable(obj), allow_nan=False))
+    return json.loads(dumps(obj))
 
 
 class _Progress:

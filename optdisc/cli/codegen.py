@@ -7,7 +7,7 @@ from pathlib import Path
 from ..bundle import find_design
 from ..codegen import generate_c
 from ..errors import ConfigError
-from ..formulas import check_steps, get_formula
+from ..formulas import FORMULAS, check_steps, get_formula, step_choices
 from ..loading import load_plant
 from ..outputs import check_output_dir
 from ..problem import check_fs
@@ -29,12 +29,12 @@ def register(sub) -> None:
     p.add_argument("--fs", type=float, default=None,
                    help="frame rate in Hz (required unless --design gives it)")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--formula", help="named formula (euler, ab2, ...)")
+    g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
     g.add_argument("--beta", help="coefficients, one per state in the model's state order")
     g.add_argument("--design", metavar="RESULTS.json#ID",
                    help="a design of a study bundle, e.g. results/rotor/results.json#"
                    "fs30-two-step-paper")
-    p.add_argument("--steps", type=int, choices=(1, 2), default=None,
+    p.add_argument("--steps", type=int, choices=step_choices(), default=None,
                    help="one- or two-step formula (default: the formula's or the design's, "
                    "else 2)")
     p.add_argument("--prefix", default=None,

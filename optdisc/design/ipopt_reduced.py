@@ -44,11 +44,10 @@ import time
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
-from scipy.linalg.lapack import dtrsyl
 
 from ..errors import ParameterValueError, SolverError, UnstableDesignError
 from ..fidelity import cost_and_gradient
+from ..lyapunov import DiscreteLyapunov
 from ..problem import DesignProblem
 from .checks import finish
 from .result import DesignResult, IterationRecord
@@ -136,36 +135,6 @@ def _at_bounds(beta, lo, hi) -> str:
             f"optimum, the gradient there is not zero")
 
 
-class _SharedLyapunov:
-    """Many discrete Lyapunov solves with the same F: ``F X F^T - X + Q = 0`` and, with
-    ``transpose=True``, ``F^T X F - X + Q = 0``.
-
-    The same bilinear transform as :func:`scipy.linalg.solve_discrete_lyapunov`
-    (``A = (F + I)^{-1} (F - I)``, ``A X + X A^T = -2 (F + I)^{-1} Q (F + I)^{-T}``), but the
-    real Schur form of A is computed once and each right-hand side costs one LAPACK ``trsyl``
-    (measured 3.4 ms against 5.7 ms per solve at size 155, agreement 1e-13 relative).
-    """
-
-    def __init__(self, F: np.ndarray):
-        eye = np.eye(F.shape[0])
-        self.Ainv = np.linalg.inv(F + eye)
-        self.T, self.U = sla.schur(self.Ainv @ (F - eye), output="real")
-
-    def solve(self, Q: np.ndarray, transpose: bool = False) -> np.ndarray:
-        Ai = self.Ainv.T if transpose else self.Ainv
-        rhs = self.U.T @ (-2.0 * (Ai @ Q @ Ai.T)) @ self.U
-        if transpose:  # (U T^T U^T) X + X (U T U^T) = C
-            Y, scale, info = dtrsyl(self.T, self.T, rhs, trana="T", tranb="N")
-        else:  # (U T U^T) X + X (U T^T U^T) = C
-            Y, scale, info = dtrsyl(self.T, self.T, rhs, trana="N", tranb="T")
-        if info < 0:
-            raise SolverError(f"LAPACK trsyl failed (info {info}) in a Lyapunov solve")
-        X = self.U @ (Y * scale) @ self.U.T
-        if not np.all(np.isfinite(X)):
-            raise SolverError("discrete Lyapunov solve returned non-finite values")
-        return 0.5 * (X + X.T)
-
-
 def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
     """The exact Hessian d2J/dbeta2 (2 n + 2 Lyapunov solves) and the
     :class:`~optdisc.fidelity.Sensitivity` at ``beta``.
@@ -188,15 +157,15 @@ def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
     V = F.T @ L @ Pi  # column j: F^T L pi_j
     NPFt = N @ P @ F.T
     LPi = L @ Pi
-    lyap = _SharedLyapunov(F)
+    lyap = DiscreteLyapunov(F)
+    Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j (F P nu_j)^T
+    Ql = np.einsum("ji,kj->jik", N, V)  # Ql[j] = nu_j (F^T L pi_j)^T
+    Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
+    Ls = lyap.solve_many(Ql + np.swapaxes(Ql, 1, 2), transpose=True)
     extra = np.zeros((n, n))
     for j in range(n):
-        Qp = np.outer(Pi[:, j], W[:, j])
-        Pj = lyap.solve(Qp + Qp.T)
-        Ql = np.outer(N[j, :], V[:, j])
-        Lj = lyap.solve(Ql + Ql.T, transpose=True)
-        extra[:, j] = 2.0 * (np.einsum("ik,ki->i", NPFt, Lj @ Pi)
-                             + np.einsum("ik,ki->i", N @ Pj @ F.T, LPi))
+        extra[:, j] = 2.0 * (np.einsum("ik,ki->i", NPFt, Ls[j] @ Pi)
+                             + np.einsum("ik,ki->i", N @ Ps[j] @ F.T, LPi))
     H = s.hessian + extra
     return 0.5 * (H + H.T), s
 
@@ -368,14 +337,14 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         raise ParameterValueError(
             f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
     if hessian == "auto":
-        hessian = "exact" if problem.n <= EXACT_HESSIAN_MAX_N else "limited-memory"
+        hessian = "exact" if problem.n_params <= EXACT_HESSIAN_MAX_N else "limited-memory"
     extra = LBFGS_DEFAULTS if hessian == "limited-memory" else {}
     ipopt_opts = {**IPOPT_DEFAULTS, **extra, **user}
     progress = options.get("progress")
 
     t0 = time.perf_counter()
     start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
-    n = problem.n
+    n = problem.n_params
     lo, hi = check_bounds(options.get("bounds"), start.beta)
     if options.get("bounds") is not None:
         # IPOPT relaxes bounds by 1e-8 by default: its answer then lies up to 3e-8 outside
