@@ -220,11 +220,14 @@ def _rel(a, b):
 
 @dataclass(frozen=True)
 class AB2Stability:
-    """AB2 on the rotor: spectral radii at 35 and 30 Hz, its lowest stable rate (bisection,
-    :data:`RATE_TOL`) and its J at 35 Hz (the equal-fidelity target)."""
+    """AB2 on the rotor: spectral radii at 35 and 30 Hz (all of Phi_bar, and its simulator
+    block alone), its lowest stable rate (bisection, :data:`RATE_TOL`) and its J at 35 Hz (the
+    equal-fidelity target)."""
 
     rho_35: float
     rho_30: float
+    rho_sim_35: float
+    rho_sim_30: float
     stable_35: bool
     stable_30: bool
     lowest_stable_rate: float
