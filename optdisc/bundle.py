@@ -1,8 +1,12 @@
 """The result bundle of a study: results.json, summary.md, summary.csv and PNG plots.
 
 ``results.json`` holds the study's settings, the software versions, and every task (design or
-evaluation) with its settings, settings key, status, result or error. It is also what a re-run
-reads to reuse finished tasks, and what ``optdisc codegen --design results.json#ID`` reads.
+evaluation) with its settings, settings key, status, result or error; it is what
+``optdisc codegen --design results.json#ID`` reads. The bundle is derived from the folder's
+journal (:mod:`optdisc.journal`), which is what a re-run reuses, and written as a whole: every
+file goes to a staging folder inside the bundle folder, is fsynced, and only when all of them
+are written are they renamed into place (``results.json`` last). A failure while writing (a
+full disk, a folder made read-only) leaves the previous bundle whole.
 """
 
 from __future__ import annotations
@@ -11,10 +15,13 @@ import csv
 import datetime as _dt
 import json
 import math
+import os
 import platform
+import shutil
 from pathlib import Path
 
-from .errors import ConfigError
+from .errors import BundleError, ConfigError
+from .journal import fsync_folder
 
 __all__ = [
     "FORMAT",
@@ -24,7 +31,11 @@ __all__ = [
     "read_results",
     "find_design",
     "write_bundle",
+    "remove_leftovers",
 ]
+
+#: Prefix of the staging folder a bundle is written into before it is renamed into place.
+STAGING_PREFIX = ".staging-"
 
 FORMAT = "optdisc-study-results"
 FORMAT_VERSION = 1
@@ -127,11 +138,73 @@ def _label(rec) -> str:
     return f"{s['family']} {s['solver']}" if rec.kind == "design" else s["formula"]
 
 
-def write_bundle(study, out_dir, records, *, responses=None, plots=True, wall_s=0.0) -> list:
-    """Write results.json, summary.md, summary.csv and the plots; return the file paths."""
+def remove_leftovers(out_dir) -> None:
+    """Remove the staging folders and temporary files a killed run left in ``out_dir`` (call
+    it holding the folder's lock)."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    responses = responses or {}
+    if not out.is_dir():
+        return
+    for p in out.iterdir():
+        if p.name.startswith(STAGING_PREFIX) and p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        elif p.name.startswith(".") and p.name.endswith(".tmp") and p.is_file():
+            try:
+                p.unlink()
+            except OSError:
+                pass
+
+
+def _fsync_file(path: Path) -> None:
+    with open(path, "rb") as fh:
+        os.fsync(fh.fileno())
+
+
+def write_bundle(study, out_dir, records, *, responses=None, plots=True, wall_s=0.0) -> list:
+    """Write results.json, summary.md, summary.csv and the plots; return the file paths.
+
+    The files are written into a staging folder in ``out_dir`` and fsynced, then renamed into
+    place, ``results.json`` last: on a failure no file of the previous bundle has changed.
+
+    Raises
+    ------
+    BundleError
+        A file cannot be written (disk full, folder not writable); the message names the
+        folder and the system error, and the previous bundle is unchanged.
+    """
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BundleError(f"cannot create the output folder {str(out)!r}: {exc}") from None
+    stage = out / f"{STAGING_PREFIX}{os.getpid()}"
+    try:
+        shutil.rmtree(stage, ignore_errors=True)
+        stage.mkdir()
+        staged = _write_files(stage, study, records, responses or {}, plots, wall_s)
+        for p in staged:
+            _fsync_file(p)
+        fsync_folder(stage)
+    except OSError as exc:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise BundleError(
+            f"cannot write the bundle in {str(out)!r}: {exc}; the previous bundle there (if "
+            "any) is unchanged") from None
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    try:
+        last = [p for p in staged if p.name == "results.json"]
+        for p in [p for p in staged if p.name != "results.json"] + last:
+            os.replace(p, out / p.name)
+        fsync_folder(out)
+    except OSError as exc:  # a rename needs no space: seen only when the folder vanishes
+        raise BundleError(f"cannot move the bundle into {str(out)!r}: {exc}") from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return [out / p.name for p in staged]
+
+
+def _write_files(out: Path, study, records, responses, plots, wall_s) -> list:
     files = []
     data = {
         "format": FORMAT,

@@ -13,6 +13,8 @@ __all__ = [
     "SolverError",
     "NoStableStartError",
     "ConfigError",
+    "BundleError",
+    "FolderLockedError",
 ]
 
 
@@ -66,3 +68,11 @@ class NoStableStartError(OptdiscError, RuntimeError):
 
 class ConfigError(OptdiscError, ValueError):
     """A study file or command-line setting is invalid."""
+
+
+class BundleError(OptdiscError, OSError):
+    """A study's result folder cannot be written (not a folder, not writable, disk full)."""
+
+
+class FolderLockedError(BundleError):
+    """Another run holds the lock on a study's result folder."""

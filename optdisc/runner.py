@@ -5,12 +5,18 @@ Every design (frame rate x formula family x solver) and every evaluation of a cl
 on a plain-data ``spec`` (model reference, overrides, fs, steps, solver, options, environment
 keyword arguments); the worker rebuilds the plant and the design problem itself, so the tasks
 pickle and run on any :class:`concurrent.futures.Executor`: a process pool (the default with
-``jobs > 1``), the in-process :class:`SerialExecutor` (``jobs == 1``), or a Dask cluster's
-``distributed.Client(...).get_executor()``.
+``jobs > 1``), the in-process :class:`SerialExecutor` (``jobs == 1``), a Dask cluster
+(``dask="tcp://scheduler:8786"`` or ``dask="local:N"``), or any executor passed in.
 
 A task never raises: an error inside it (a model factory that fails, a rate with no stable
-start, ...) comes back as a failed record carrying the error, and the other tasks go on. Tasks
-whose settings key is already in the results folder are reused unless ``force``.
+start, ...) comes back as a failed record carrying the error, and the other tasks go on.
+
+Nothing finished is lost: the submitting process appends every finished task to the folder's
+journal (:mod:`optdisc.journal`) at once, and a re-run reuses the journal's tasks whose
+settings key is unchanged (unless ``force``). The folder is locked for the run
+(:mod:`optdisc.folderlock`); pool workers die with the submitting process (kill -9 included);
+Ctrl-C stops the run in a moment, keeping what finished. At most a few tasks per worker are
+submitted at a time, so a study of any size runs in bounded memory.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import concurrent.futures as cf
 import hashlib
 import json
 import os
+import shlex
 import sys
 import time
 import traceback
@@ -27,13 +34,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ConfigError
+from .errors import BundleError, ConfigError
 from .study import FORMULA_FAMILIES, Study
 
 __all__ = [
+    "LARGE_STUDY",
     "TaskRecord",
     "StudyResult",
+    "StudyInterrupted",
     "SerialExecutor",
+    "check_dask",
+    "check_out_dir",
     "study_tasks",
     "task_key",
     "run_task",
@@ -137,6 +148,26 @@ class StudyResult:
             if r.id == task_id:
                 return r
         raise KeyError(f"no task {task_id!r} in study {self.study.name!r}")
+
+
+#: A study of more tasks than this is refused, with the count and an estimated time, unless
+#: confirmed (``yes=True``, ``optdisc run --yes`` or ``confirm_large = true`` in the study).
+LARGE_STUDY = 10_000
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`run_study`; the finished tasks are kept in the journal.
+
+    Attributes
+    ----------
+    done, total : int
+        Tasks finished (journaled, or reused) and tasks of the study.
+    journal : pathlib.Path
+    """
+
+    def __init__(self, done: int, total: int, journal):
+        super().__init__(f"interrupted: {done} of {total} tasks finished, kept in {journal}")
+        self.done, self.total, self.journal = done, total, Path(journal)
 
 
 class SerialExecutor(cf.Executor):
@@ -287,19 +318,247 @@ class _Progress:
             self.bar = None
 
 
-def _make_executor(jobs: int):
-    if jobs == 1:
-        return SerialExecutor()
+def _worker_init(parent_pid: int) -> None:
+    """Initializer of every pool worker: exit with the parent, leave Ctrl-C to the parent.
+
+    On Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` makes the kernel kill the worker the moment
+    its parent dies (kill -9 included); a watchdog thread polling the parent PID does the
+    same, within a second, where prctl is missing.
+    """
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the pool on Ctrl-C
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+            pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
+                     name="optdisc-parent-watchdog").start()
+
+
+#: ``PR_SET_PDEATHSIG`` of ``<linux/prctl.h>``.
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent_pid: int, period: float = 1.0) -> None:
+    while True:
+        time.sleep(period)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+@dataclass
+class _Engine:
+    """Where the tasks run: an executor, how many tasks to keep submitted, how to stop."""
+
+    executor: cf.Executor
+    window: Callable[[], int]
+    close: Callable[[], None]
+    abort: Callable[[], None]
+    what: str
+    renew: Callable[[], cf.Executor] | None = None
+
+
+def _serial_engine() -> _Engine:
+    return _Engine(SerialExecutor(), lambda: 1, lambda: None, lambda: None, "this process")
+
+
+def _pool_engine(jobs: int) -> _Engine:
     import multiprocessing as mp
 
-    # spawn: workers start clean (no fork of a process holding threads or CasADi state)
-    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+    def make():
+        # spawn: workers start clean (no fork of a process holding threads or CasADi state)
+        return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                      initializer=_worker_init, initargs=(os.getpid(),))
+
+    engine = _Engine(make(), lambda: 2 * jobs, lambda: None, lambda: None,
+                     f"{jobs} worker processes")
+
+    def close():
+        engine.executor.shutdown(wait=True)
+
+    def abort():  # Ctrl-C or a journal that cannot be written: stop the running tasks too
+        ex = engine.executor
+        procs = list((getattr(ex, "_processes", None) or {}).values())
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            try:
+                p.kill()
+            except (OSError, ValueError, AttributeError):
+                pass
+        for p in procs:
+            try:
+                p.join(timeout=2.0)
+            except (OSError, ValueError, AttributeError, AssertionError):
+                pass
+
+    def renew():  # a worker died (killed, out of memory): the pool is broken, start another
+        abort()
+        engine.executor = make()
+        return engine.executor
+
+    engine.close, engine.abort, engine.renew = close, abort, renew
+    return engine
 
 
-def _execute(ex, fn, tasks):
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ConfigError("--dask needs Dask's distributed scheduler: pip install "
+                          "'optdisc[dask]' (or dask[distributed])") from None
+    return distributed
+
+
+def check_dask(spec) -> str | int | None:
+    """Validate a ``dask`` argument of :func:`run_study`: ``None``, ``"local:N"`` (returns N)
+    or a scheduler address such as ``"tcp://host:8786"`` (returned as given).
+
+    Raises
+    ------
+    ConfigError
+        Not a string, ``local:`` without a positive worker count, or distributed is not
+        installed.
+    """
+    if spec is None:
+        return None
+    if not isinstance(spec, str) or not spec.strip():
+        raise ConfigError(f"dask must be a scheduler address or 'local:N', got {spec!r}")
+    _import_distributed()
+    if spec.startswith("local:"):
+        n = spec[len("local:"):]
+        if not n.isdigit() or int(n) < 1:
+            raise ConfigError(f"--dask local:N needs a positive number of workers N, got "
+                              f"{spec!r}")
+        return int(n)
+    return spec.strip()
+
+
+def _worker_optdisc() -> str:
+    """Run on each Dask worker before the tasks: the optdisc version it imports."""
+    from . import __version__
+
+    return __version__
+
+
+class _OrphanGuard:
+    """Dask worker plugin of a ``local:N`` cluster: its workers exit with the submitting
+    process (see :func:`_worker_init`)."""
+
+    name = "optdisc-orphan-guard"
+
+    def __init__(self, parent_pid: int):
+        self.parent_pid = parent_pid
+
+    def setup(self, worker=None):
+        import threading
+
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+                import signal
+
+                ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL),
+                                                        0, 0, 0)
+            except (OSError, AttributeError):  # pragma: no cover
+                pass
+        threading.Thread(target=_watch_ancestor, args=(self.parent_pid,), daemon=True,
+                         name="optdisc-parent-watchdog").start()
+
+    def teardown(self, worker=None):
+        pass
+
+
+def _watch_ancestor(pid: int, period: float = 1.0) -> None:
+    """Exit when process ``pid`` is gone (a worker's direct parent may be a nanny)."""
+    while True:
+        time.sleep(period)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # alive, another user's: cannot happen for our parent
+            pass
+
+
+def _dask_engine(spec, stream) -> _Engine:
+    distributed = _import_distributed()
+    cluster = None
+    if isinstance(spec, int):
+        import logging
+
+        cluster = distributed.LocalCluster(n_workers=spec, threads_per_worker=1,
+                                           processes=True, dashboard_address=None,
+                                           silence_logs=logging.ERROR)
+        client = distributed.Client(cluster)
+        try:
+            client.register_plugin(_OrphanGuard(os.getpid()))
+        except AttributeError:  # pragma: no cover - distributed < 2023.9
+            client.register_worker_plugin(_OrphanGuard(os.getpid()))
+        what = f"a local Dask cluster of {spec} worker processes"
+    else:
+        try:
+            client = distributed.Client(spec, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ConfigError(f"--dask {spec}: cannot connect to a Dask scheduler there "
+                              f"({_describe(exc)}); start one with `dask scheduler` and workers "
+                              "with `dask worker ADDRESS` (docs/studies.md)") from None
+        what = f"the Dask scheduler at {spec}"
+    try:
+        versions = client.run(_worker_optdisc)
+    except Exception as exc:  # noqa: BLE001 - any failure to run optdisc on a worker
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        raise ConfigError(f"the Dask workers of {what} cannot run optdisc: {_describe(exc)}; "
+                          "install optdisc where the workers run") from None
+    from . import __version__
+
+    wrong = {w: v for w, v in versions.items() if v != __version__}
+    if wrong:
+        client.close()
+        raise ConfigError(f"Dask workers run another optdisc version than this one "
+                          f"({__version__}): {wrong}; install the same version on every worker")
+    print(f"{what}: {len(versions)} workers", file=stream, flush=True)
+    cache = {"t": 0.0, "n": 1}
+
+    def window():  # keep every worker thread busy, and no more queued (bounded memory)
+        now = time.monotonic()
+        if now - cache["t"] > 5.0:
+            try:
+                cache["n"] = max(1, sum(client.nthreads().values()))
+            except Exception:  # noqa: BLE001 - a scheduler hiccup: keep the last count
+                pass
+            cache["t"] = now
+        return 2 * cache["n"] + 2
+
+    def close():
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+    def abort():
+        try:
+            client.cancel(list(client.futures.values()), force=True)
+        except Exception:  # noqa: BLE001 - stopping anyway
+            pass
+        close()
+
+    return _Engine(client.get_executor(pure=False), window, close, abort, what)
+
+
+def _execute(engine: _Engine, fn, tasks):
     """Yield ``(task, result)`` as tasks finish (in order, one at a time, on a
-    :class:`SerialExecutor`); an exception of the executor itself (a crashed worker, an
-    unpicklable task) becomes a failed result."""
+    :class:`SerialExecutor`), with at most ``engine.window()`` tasks submitted at a time. An
+    exception of the executor itself (a crashed worker, an unpicklable task) becomes a failed
+    result; a broken process pool is replaced for the tasks not yet submitted."""
 
     def outcome(fut):
         try:
@@ -308,13 +567,35 @@ def _execute(ex, fn, tasks):
             return {"status": "failed", "error": f"worker failed: {_describe(exc)}",
                     "wall_s": 0.0}
 
-    if isinstance(ex, SerialExecutor):
+    if isinstance(engine.executor, SerialExecutor):
         for t in tasks:
-            yield t, outcome(ex.submit(fn, t))
+            yield t, outcome(engine.executor.submit(fn, t))
         return
-    futures = {ex.submit(fn, t): t for t in tasks}
-    for fut in cf.as_completed(futures):
-        yield futures[fut], outcome(fut)
+    queue = list(tasks)
+    queue.reverse()
+    pending: dict = {}
+    while queue or pending:
+        refused = None
+        while queue and len(pending) < engine.window():
+            try:
+                fut = engine.executor.submit(fn, queue[-1])
+            except cf.BrokenExecutor as exc:
+                if pending:
+                    break  # the running tasks report the broken pool first
+                if engine.renew is not None and refused is None:
+                    refused = exc
+                    engine.renew()
+                    continue
+                refused = exc
+                break
+            pending[fut] = queue.pop()
+        if not pending:  # an executor that refuses the task even after a renewal
+            yield queue.pop(), {"status": "failed", "wall_s": 0.0,
+                                "error": f"worker failed: {_describe(refused)}"}
+            continue
+        done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+        for fut in done:
+            yield pending.pop(fut), outcome(fut)
 
 
 def _check_jobs(jobs) -> int:
@@ -323,6 +604,136 @@ def _check_jobs(jobs) -> int:
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ConfigError(f"jobs must be a positive integer, got {jobs!r}")
     return jobs
+
+
+def check_out_dir(out_dir) -> Path:
+    """Check that ``out_dir`` can be a bundle folder: a folder, or a path whose first existing
+    ancestor is a folder (nothing is created here).
+
+    Raises
+    ------
+    ConfigError
+        ``out_dir`` is a file or lies under one.
+    """
+    p = Path(out_dir)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"--out {str(p)!r} is a file, not a folder; give a folder for the "
+                          "bundle")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"--out {str(p)!r} lies under {str(parent)!r}, which is a "
+                                  "file; give a folder for the bundle")
+            break
+    return p
+
+
+def _make_folder(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BundleError(f"cannot create the output folder {str(out)!r}: {exc}") from None
+
+
+def _now() -> str:
+    import datetime as _dt
+
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _task_entry(study: Study, rec: TaskRecord) -> dict:
+    """The journal record of a finished task (self-contained: settings, result, study)."""
+    return {"type": "task", "study": study.identity, **rec.as_dict(), "finished": _now()}
+
+
+def _from_entry(entry: dict, task: dict) -> TaskRecord:
+    return TaskRecord(task["id"], task["key"], task["kind"], _settings(task), "ok",
+                      entry.get("result"), None, entry.get("wall_s", 0.0), True)
+
+
+def _response_key(spec: dict) -> str:
+    return task_key({"response": spec})
+
+
+def _journal_state(journal, study: Study, out: Path, force: bool, stream) -> tuple[dict, dict]:
+    """Check the folder belongs to ``study`` and return the reusable ``(tasks, responses)`` by
+    settings key: the journal's, or a journal-less bundle's ``results.json`` tasks."""
+    from . import bundle
+
+    contents = journal.contents
+    if contents.torn:
+        print(f"note: {journal.path}: ignoring a torn last line (a write cut off by a crash)",
+              file=stream, flush=True)
+    if contents.bad_lines:
+        print(f"note: {journal.path}: skipping unreadable line(s) {list(contents.bad_lines)}",
+              file=stream, flush=True)
+    mine = [r for r in contents.records if r.get("study") == study.identity]
+    other = [r for r in contents.records if r.get("study") != study.identity]
+    if force:
+        if contents.records:
+            journal.reset()
+        return {}, {}
+    if other:
+        run = next((r for r in reversed(other) if r.get("type") == "run"), {})
+        raise ConfigError(
+            f"output folder {str(out)!r} holds results of a different study "
+            f"({run.get('name')!r}, model {run.get('model')!r}) in its journal; this is study "
+            f"{study.name!r} (model {study.settings()['model']!r}). Choose another --out or "
+            "pass --force to overwrite")
+    if not mine:  # a fresh folder, or a bundle written before the journal existed
+        return bundle.read_previous(out, study, force=False), {}
+    tasks = {r["key"]: r for r in mine if r.get("type") == "task" and r.get("status") == "ok"
+             and "key" in r}
+    responses = {r["key"]: r["result"] for r in mine if r.get("type") == "response"
+                 and isinstance(r.get("result"), dict) and r["result"].get("status") == "ok"}
+    return tasks, responses
+
+
+def _group(task: dict) -> str:
+    return task.get("solver") or task["kind"]
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def _large_study_check(study, tasks, todo, journal, records, workers, stream) -> None:
+    """More than :data:`LARGE_STUDY` tasks: measure one task of each kind not timed yet (kept
+    in the journal), then refuse with the count and the estimated time."""
+    walls: dict[str, list[float]] = {}
+    for r in journal.contents.records:
+        if r.get("type") == "task" and r.get("study") == study.identity:
+            walls.setdefault(_group(r.get("settings") or {"kind": r.get("kind")}),
+                             []).append(float(r.get("wall_s", 0.0)))
+    pilots = 0
+    for t in list(todo):
+        g = _group(t)
+        if g in walls:
+            continue
+        res = run_task(t)
+        rec = TaskRecord(t["id"], t["key"], t["kind"], _settings(t), res["status"],
+                         res.get("result"), res.get("error"), res.get("wall_s", 0.0),
+                         traceback=res.get("traceback"))
+        journal.append(_task_entry(study, rec))
+        records[t["id"]] = rec
+        todo.remove(t)
+        walls[g] = [rec.wall_s]
+        pilots += 1
+    mean = {g: sum(v) / len(v) for g, v in walls.items()}
+    cpu = sum(mean[_group(t)] for t in todo)
+    where = (f"about {_duration(cpu / workers)} on {workers} worker(s)" if workers
+             else "divided among the Dask workers")
+    measured = (f"measured on {pilots} pilot task(s), kept in the journal" if pilots
+                else "measured on the tasks already in the journal")
+    raise ConfigError(
+        f"study {study.name!r} has {len(tasks)} tasks, more than {LARGE_STUDY:,}: "
+        f"{len(todo)} left to compute, {_duration(cpu)} of CPU time ({where}; {measured}). "
+        "Pass --yes (run_study(..., yes=True)) or set confirm_large = true in the study file "
+        "to run it")
 
 
 def run_study(
@@ -334,8 +745,18 @@ def run_study(
     progress: str | Callable = "auto",
     stream=None,
     plots: bool = True,
+    dask: str | None = None,
+    yes: bool = False,
+    command: str | None = None,
 ) -> StudyResult:
-    """Run every task of ``study`` and write the result bundle into ``out_dir``.
+    """Run every task of ``study``, journal each as it finishes, and write the result bundle.
+
+    Before the first task the options, the model and the folder are checked, and the folder
+    is locked (:class:`optdisc.folderlock.FolderLock`). Every finished task is appended to the
+    folder's journal (:mod:`optdisc.journal`) at once; a re-run after a crash, kill -9, Ctrl-C
+    or a full disk reuses the journal's tasks (keyed by their settings) and computes the rest.
+    The bundle (:mod:`optdisc.bundle`) is derived from the journal at the end and replaces the
+    previous one atomically.
 
     Parameters
     ----------
@@ -343,102 +764,178 @@ def run_study(
         From :func:`optdisc.study.load_study`.
     out_dir : path
         The bundle folder (created). A folder holding results of a different study is refused
-        unless ``force``; results of the same study are reused task by task (by settings key)
-        unless ``force``.
+        unless ``force``; finished tasks of the same study are reused unless ``force``.
     executor : concurrent.futures.Executor, optional
         Where the tasks run, e.g. ``distributed.Client(...).get_executor()``. Not shut down
         here. Default: a process pool of ``jobs`` workers (in-process when ``jobs == 1``).
     jobs : int, optional
         Workers of the default executor (``None``: one per CPU).
     force : bool
-        Recompute everything and overwrite a folder of another study.
+        Recompute everything (the journal is emptied) and overwrite a folder of another study.
     progress : "auto", "bar", "lines", "none" or callable
         ``"auto"``: a tqdm bar on a terminal, plain lines otherwise; a callable receives
         ``(done, total, TaskRecord)``.
     stream : file, optional
-        Where progress goes (default ``sys.stderr``).
+        Where progress and notes go (default ``sys.stderr``).
     plots : bool
         Write the PNG plots (and compute the step responses of the scenario).
+    dask : str, optional
+        Run the tasks on a Dask cluster: a scheduler address (``"tcp://host:8786"``) or
+        ``"local:N"`` for a ``LocalCluster`` of N worker processes started here. Excludes
+        ``executor``. The journal is written here, so a lost worker only costs its task,
+        which the scheduler runs again elsewhere.
+    yes : bool
+        Run a study of more than :data:`LARGE_STUDY` tasks (else refused with the count and
+        an estimated time, unless the study sets ``confirm_large``).
+    command : str, optional
+        What runs the study, recorded in the folder's lock (shown to a second run).
 
     Returns
     -------
     StudyResult
         ``result.ok`` is False when a task failed; the bundle is written in any case.
+
+    Raises
+    ------
+    StudyInterrupted
+        Ctrl-C: the running tasks are stopped, the finished ones stay in the journal.
+    FolderLockedError
+        Another run holds the folder.
+    BundleError
+        The folder or a file in it cannot be written (the previous bundle is unchanged).
+    ConfigError
+        An invalid argument, a folder of another study, or a large study without ``yes``.
     """
     from . import bundle
+    from .folderlock import FolderLock
+    from .journal import JOURNAL_NAME, Journal
 
     t0 = time.perf_counter()
     stream = stream if stream is not None else sys.stderr
     if not (callable(progress) or progress in ("auto", "bar", "lines", "none")):
         raise ConfigError(f"progress must be 'auto', 'bar', 'lines', 'none' or a callable, "
                           f"got {progress!r}")
-    out = Path(out_dir)
+    if not isinstance(study, Study):
+        raise ConfigError(f"run_study needs a Study (optdisc.study.load_study(path)), got "
+                          f"{study!r}")
+    njobs = _check_jobs(jobs)
+    dask_spec = check_dask(dask)
+    if dask_spec is not None and executor is not None:
+        raise ConfigError("give either executor or dask, not both")
+    out = check_out_dir(out_dir)
     plant = _check_model(study)
-    previous = bundle.read_previous(out, study, force=force)
     tasks = study_tasks(study)
     ids = [t["id"] for t in tasks]
     if len(set(ids)) != len(ids):  # pragma: no cover - ids are built from unique settings
         raise ConfigError(f"duplicate task ids in study {study.name!r}")
+    _make_folder(out)
+    command = command or shlex.join(sys.argv)
+    with FolderLock(out, command=command) as lock, Journal(out / JOURNAL_NAME) as journal:
+        if lock.note:
+            print(f"note: {out}: {lock.note}", file=stream, flush=True)
+        bundle.remove_leftovers(out)
+        previous, old_responses = _journal_state(journal, study, out, force, stream)
+        journal.append({"type": "run", "study": study.identity, "name": study.name,
+                        "model": study.settings()["model"], **lock.holder})
+        records: dict[str, TaskRecord] = {}
+        todo = []
+        for t in tasks:
+            old = previous.get(t["key"])
+            if old is not None and old.get("status") == "ok":
+                records[t["id"]] = _from_entry(old, t)
+            else:
+                todo.append(t)
+        if len(tasks) > LARGE_STUDY and todo and not (yes or study.confirm_large):
+            workers = None if dask_spec is not None else (
+                getattr(executor, "_max_workers", None) if executor is not None else njobs)
+            _large_study_check(study, tasks, todo, journal, records, workers, stream)
+        # the slowest kind first (the paper's algorithm takes thousands of cheap iterations),
+        # so that a pool is not left waiting on one long task at the end
+        todo.sort(key=lambda t: _COST_RANK.get(t.get("solver"), len(_COST_RANK)))
+        bar = _Progress(progress, len(tasks), stream)
+        engines: list[_Engine] = []
 
-    records: dict[str, TaskRecord] = {}
-    todo = []
-    for t in tasks:
-        old = previous.get(t["key"])
-        if old is not None and old.get("status") == "ok" and not force:
-            records[t["id"]] = TaskRecord(t["id"], t["key"], t["kind"], _settings(t), "ok",
-                                          old.get("result"), None, old.get("wall_s", 0.0), True)
-        else:
-            todo.append(t)
+        def engine() -> _Engine:  # started when there is work (not for a fully reused run)
+            if not engines:
+                if executor is not None:
+                    engines.append(_Engine(executor, lambda: 4 * (getattr(
+                        executor, "_max_workers", None) or 64), lambda: None, lambda: None,
+                        "the given executor"))
+                elif dask_spec is not None:
+                    engines.append(_dask_engine(dask_spec, stream))
+                elif njobs == 1:
+                    engines.append(_serial_engine())
+                else:
+                    engines.append(_pool_engine(njobs))
+            return engines[0]
 
-    # the slowest kind first (the paper's algorithm takes thousands of cheap iterations), so
-    # that a pool is not left waiting on one long task at the end
-    todo.sort(key=lambda t: _COST_RANK.get(t.get("solver"), len(_COST_RANK)))
-    bar = _Progress(progress, len(tasks), stream)
-    for rec in records.values():
-        bar.update(rec)
-    own = executor is None
-    njobs = _check_jobs(jobs)
-    pool = []  # the default executor, started when there is work (not for a fully reused run)
-
-    def get_executor():
-        if not own:
-            return executor
-        if not pool:
-            pool.append(_make_executor(njobs))
-        return pool[0]
-
-    try:
-        if todo:
-            for t, res in _execute(get_executor(), run_task, todo):
+        if bar.mode in ("lines", "bar"):
+            print(f"study {study.name!r}: {len(tasks)} tasks, {len(records)} reused from "
+                  f"{journal.path}, {len(todo)} to compute", file=stream, flush=True)
+        for rec in records.values():
+            bar.update(rec)
+        responses = {}
+        try:
+            for t, res in _execute(engine(), run_task, todo) if todo else ():
                 rec = TaskRecord(t["id"], t["key"], t["kind"], _settings(t), res["status"],
                                  res.get("result"), res.get("error"), res.get("wall_s", 0.0),
                                  traceback=res.get("traceback"))
+                journal.append(_task_entry(study, rec))
                 records[t["id"]] = rec
                 bar.update(rec)
-        bar.close()
-        ordered = tuple(records[i] for i in ids)
-        responses = {}
-        rtasks = response_tasks(study, ordered, plant) if plots else []
-        if rtasks and bar.mode == "lines":
-            print(f"simulating {len(rtasks)} step responses at "
-                  f"{', '.join(f'{f:g}' for f in study.scenario.rates)} Hz", file=stream,
-                  flush=True)
-        done = {}
-        for t, res in _execute(get_executor(), run_response_task, rtasks) if rtasks else ():
-            done[(t["fs"], t["of"])] = res
-        for t in rtasks:  # in task order (legends, summary)
-            responses.setdefault(t["fs"], {})[t["of"]] = done[(t["fs"], t["of"])]
-    except BaseException:  # Ctrl-C: do not wait for the queued tasks
-        for ex in pool:
-            ex.shutdown(wait=False, cancel_futures=True)
-        pool.clear()
-        raise
-    finally:
-        bar.close()
-        for ex in pool:
-            ex.shutdown(wait=True)
-    files = bundle.write_bundle(study, out, ordered, responses=responses, plots=plots,
-                                wall_s=time.perf_counter() - t0)
+            bar.close()
+            ordered = tuple(records[i] for i in ids)
+            rtasks = response_tasks(study, ordered, plant) if plots else []
+            done = {}
+            rtodo = []
+            for rt in rtasks:
+                k = _response_key(rt)
+                if k in old_responses:
+                    done[(rt["fs"], rt["of"])] = old_responses[k]
+                else:
+                    rtodo.append(rt)
+            if rtodo and bar.mode in ("lines", "bar"):
+                print(f"simulating {len(rtodo)} step responses at "
+                      f"{', '.join(f'{f:g}' for f in study.scenario.rates)} Hz", file=stream,
+                      flush=True)
+            for rt, res in _execute(engine(), run_response_task, rtodo) if rtodo else ():
+                journal.append({"type": "response", "study": study.identity,
+                                "key": _response_key(rt), "fs": rt["fs"], "of": rt["of"],
+                                "result": res, "finished": _now()})
+                done[(rt["fs"], rt["of"])] = res
+            for rt in rtasks:  # in task order (legends, summary)
+                responses.setdefault(rt["fs"], {})[rt["of"]] = done[(rt["fs"], rt["of"])]
+        except KeyboardInterrupt:  # Ctrl-C: stop the running tasks, keep the journal
+            bar.close()
+            for e in engines:
+                e.abort()
+            engines.clear()
+            raise StudyInterrupted(len(records), len(tasks), journal.path) from None
+        except BundleError as exc:  # the journal cannot be written: nothing more is kept
+            bar.close()
+            for e in engines:
+                e.abort()
+            engines.clear()
+            raise BundleError(f"{exc}. The run stopped; the {len(records)} tasks finished "
+                              "before are in the journal: make room (or make the folder "
+                              "writable) and run the same command again to resume") from None
+        except BaseException:
+            bar.close()
+            for e in engines:
+                e.abort()
+            engines.clear()
+            raise
+        finally:
+            bar.close()
+            for e in engines:
+                e.close()
+        try:
+            files = bundle.write_bundle(study, out, ordered, responses=responses, plots=plots,
+                                        wall_s=time.perf_counter() - t0)
+        except BundleError as exc:
+            raise BundleError(f"{exc}; all {len(tasks)} tasks are in the journal "
+                              f"{journal.path}: make room (or make the folder writable) and run "
+                              "the same command again to write the bundle") from None
     return StudyResult(study, out, ordered, responses, time.perf_counter() - t0, tuple(files))
 
 

@@ -6,6 +6,7 @@ known key when a key is misspelt). The format, section by section::
 
     name = "rotor-paper"                 # required: identifies the study (and its bundle)
     description = "..."                  # optional
+    confirm_large = false                # optional: run more than 10,000 tasks without --yes
 
     [model]
     ref = "rotor"                        # required: models/ name, path to a .py, or pkg.mod:factory
@@ -17,7 +18,7 @@ known key when a key is misspelt). The format, section by section::
     solvers = ["paper"]                  # keys of optdisc.design.SOLVERS (default ["paper"])
     compare = ["euler", "ab2"]           # named classical formulas evaluated (default none)
 
-    [design.options.paper]               # optional keyword options per solver
+    [design.options.paper]               # optional keyword options per solver (SOLVER_OPTIONS)
     max_iter = 200
 
     [environment]                        # optional; keys and defaults of optdisc.Environment
@@ -61,6 +62,8 @@ __all__ = [
     "parse_study",
     "FORMULA_FAMILIES",
     "ENVIRONMENT_KEYS",
+    "SOLVER_OPTIONS",
+    "check_solver_options",
 ]
 
 #: Optimized formula families a study may name, and their number of steps.
@@ -80,7 +83,22 @@ ENVIRONMENT_KEYS = (
     "hold",
 )
 
-_TOP_KEYS = ("name", "description", "model", "design", "environment", "scenario")
+#: The solver options a study may set, by solver, and the kind of value each takes: "count"
+#: (an integer >= 0), "positive" (a number > 0), "bool", "pair" (two numbers ``[lo, hi]``),
+#: "table" (IPOPT's own options: a table of numbers, strings and booleans) or a tuple of the
+#: allowed strings. The solvers' ``progress`` callback has no TOML form.
+SOLVER_OPTIONS = {
+    "paper": {"max_iter": "count", "rtol": "positive", "gtol": "positive",
+              "eps_min": "positive", "noise": "positive", "auto_start": "bool"},
+    "ipopt": {"certificate": ("block", "full", "off"), "certificate_scale": "positive",
+              "scale_p": "bool", "trust_radius": "positive", "max_outer": "count",
+              "max_iter": "count", "ipopt": "table", "auto_start": "bool"},
+    "ipopt-reduced": {"max_iter": "count", "ipopt": "table", "auto_start": "bool",
+                      "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair"},
+}
+
+_TOP_KEYS = ("name", "description", "confirm_large", "model", "design", "environment",
+             "scenario")
 _MODEL_KEYS = ("ref", "parameters")
 _DESIGN_KEYS = ("rates", "formulas", "solvers", "compare", "options")
 _SCENARIO_KEYS = ("rates", "step", "step_time", "duration")
@@ -151,7 +169,8 @@ def _rates(value, key: str, source: str, *, allow_empty: bool) -> tuple[float, .
     if not items and not allow_empty:
         raise ConfigError(f"{_where(source, key)} is empty: give at least one frame rate in Hz")
     rates = tuple(_number(v, f"{key}[{i}]", source, positive=True) for i, v in enumerate(items))
-    dup = sorted({r for r in rates if rates.count(r) > 1})
+    seen: set[float] = set()
+    dup = sorted({r for r in rates if r in seen or seen.add(r)})
     if dup:
         raise ConfigError(f"{_where(source, key)} lists {dup} more than once")
     return rates
@@ -187,6 +206,84 @@ def _plain(value, key: str, source: str):
         f"{_where(source, key)} must be a number, string, boolean or list, got {value!r} "
         f"({_typename(value)})"
     )
+
+
+def _option(value, kind, key: str, source: str):
+    where = _where(source, key)
+    if kind == "count":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r} ({_typename(value)})")
+        if value < 0:
+            raise ConfigError(f"{where} must be >= 0, got {value!r}")
+        return value
+    if kind == "positive":
+        _number(value, key, source, positive=True)
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r} "
+                              f"({_typename(value)})")
+        return value
+    if kind == "pair":
+        items = _list(value, key, source)
+        if len(items) != 2:
+            raise ConfigError(f"{where} must be a pair [lo, hi], got {value!r}")
+        lo, hi = (_number(v, f"{key}[{i}]", source) for i, v in enumerate(items))
+        if not lo < hi:
+            raise ConfigError(f"{where} must have lo < hi, got {value!r}")
+        return list(items)
+    if kind == "table":
+        table = _table(value, key, source)
+        for k, v in table.items():
+            if isinstance(v, list) or not isinstance(v, (bool, int, float, str)):
+                raise ConfigError(f"{_where(source, f'{key}.{k}')} must be a number, string "
+                                  f"or boolean, got {v!r} ({_typename(v)})")
+            _plain(v, f"{key}.{k}", source)
+        return dict(table)
+    name = _string(value, key, source)  # one of the strings in ``kind``
+    if name not in kind:
+        raise ConfigError(f"{where} must be one of {', '.join(map(repr, kind))}, got {name!r}"
+                          f"{_suggest(name, kind)}")
+    return name
+
+
+def check_solver_options(solver: str, options: Mapping, source: str = "") -> dict:
+    """Validate the options of ``solver`` against :data:`SOLVER_OPTIONS` (a solver of
+    :data:`optdisc.design.SOLVERS` missing there takes plain values, checked by the solver).
+
+    Returns
+    -------
+    dict
+        The options as plain TOML/JSON values.
+
+    Raises
+    ------
+    ConfigError
+        An unknown solver or option, or a value of the wrong type or range; the message names
+        the key ``design.options.<solver>.<key>`` and the value.
+    """
+    from .design import SOLVERS
+
+    if solver not in SOLVERS:
+        raise ConfigError(
+            f"{_where(source, '[design.options]')}: unknown solver {solver!r}"
+            f"{_suggest(solver, SOLVERS)}; known: {', '.join(SOLVERS)}"
+        )
+    if not isinstance(options, Mapping):
+        raise ConfigError(f"{_where(source, f'design.options.{solver}')} must be a table, got "
+                          f"{options!r} ({_typename(options)})")
+    if solver not in SOLVER_OPTIONS:  # a solver registered elsewhere: plain values, unchecked
+        return {k: _plain(v, f"design.options.{solver}.{k}", source) for k, v in options.items()}
+    known = SOLVER_OPTIONS[solver]
+    out = {}
+    for key, value in options.items():
+        if key not in known:
+            raise ConfigError(
+                f"{_where(source, f'[design.options.{solver}]')}: unknown option {key!r}"
+                f"{_suggest(key, known)}; known options: {', '.join(known)}"
+            )
+        out[key] = _option(value, known[key], f"design.options.{solver}.{key}", source)
+    return out
 
 
 @dataclass(frozen=True)
@@ -228,13 +325,7 @@ class DesignSpec:
         if not (self.formulas and self.solvers) and not self.compare:
             raise ConfigError("the study has nothing to do: no formulas/solvers and no compare")
         for solver, opts in self.options.items():
-            if solver not in SOLVERS:
-                raise ConfigError(
-                    f"[design.options]: unknown solver {solver!r}{_suggest(solver, SOLVERS)}; "
-                    f"known: {', '.join(SOLVERS)}"
-                )
-            if not isinstance(opts, Mapping):
-                raise ConfigError(f"design.options.{solver} must be a table, got {opts!r}")
+            check_solver_options(solver, opts)
 
 
 @dataclass(frozen=True)
@@ -276,6 +367,8 @@ class Study:
     ----------
     name : str
     description : str
+    confirm_large : bool
+        Run a study of more than :data:`optdisc.runner.LARGE_STUDY` tasks without asking.
     model : ModelSpec
     design : DesignSpec
     environment : mapping
@@ -292,10 +385,13 @@ class Study:
     scenario: ScenarioSpec = field(default_factory=ScenarioSpec)
     description: str = ""
     source: str = ""
+    confirm_large: bool = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
             raise ConfigError(f"study name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.confirm_large, bool):
+            raise ConfigError(f"confirm_large must be true or false, got {self.confirm_large!r}")
         for key in self.environment:
             if key not in ENVIRONMENT_KEYS:
                 raise ConfigError(
@@ -368,6 +464,10 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
         raise ConfigError(f"{_where(source, 'name')}: missing: give the study a name")
     name = _string(data["name"], "name", source)
     description = _string(data.get("description", ""), "description", source)
+    confirm_large = data.get("confirm_large", False)
+    if not isinstance(confirm_large, bool):
+        raise ConfigError(f"{_where(source, 'confirm_large')} must be true or false, got "
+                          f"{confirm_large!r} ({_typename(confirm_large)})")
 
     if "model" not in data:
         raise ConfigError(
@@ -407,14 +507,8 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     options_t = _table(d.get("options", {}), "design.options", source)
     options = {}
     for solver, opts in options_t.items():
-        if solver not in SOLVERS:
-            raise ConfigError(
-                f"{_where(source, '[design.options]')}: unknown solver {solver!r}"
-                f"{_suggest(solver, SOLVERS)}; known: {', '.join(SOLVERS)}"
-            )
         opts = _table(opts, f"design.options.{solver}", source)
-        options[solver] = {k: _plain(v, f"design.options.{solver}.{k}", source)
-                           for k, v in opts.items()}
+        options[solver] = check_solver_options(solver, opts, source)
 
     env_t = _table(data.get("environment", {}), "environment", source)
     _check_keys(env_t, ENVIRONMENT_KEYS, "environment", source)
@@ -453,6 +547,7 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
             environment=env,
             scenario=ScenarioSpec(**scenario_kw),
             source=source,
+            confirm_large=confirm_large,
         )
     except ConfigError as exc:
         msg = str(exc)

@@ -215,7 +215,9 @@ def test_progress_lines_and_callable(tmp_path):
     stream = io.StringIO()
     _run(ROTOR, tmp_path / "b", progress="lines", stream=stream)
     lines = stream.getvalue().splitlines()
-    assert len(lines) == 2 and lines[0].startswith("[1/2] ") and lines[1].startswith("[2/2] ")
+    assert len(lines) == 3 and lines[0].startswith("study 'rotor-mini': 2 tasks, 0 reused from ")
+    assert lines[0].endswith("journal.jsonl, 2 to compute")
+    assert lines[1].startswith("[1/2] ") and lines[2].startswith("[2/2] ")
     seen = []
     _run(ROTOR, tmp_path / "b", progress=lambda done, total, rec: seen.append((done, total)))
     assert seen == [(1, 2), (2, 2)]

@@ -2,31 +2,44 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
-from ..runner import run_study
+from ..errors import ConfigError
+from ..runner import StudyInterrupted, check_dask, check_out_dir, run_study
 from ..study import load_study
 from . import emit_json
 
-__all__ = ["register", "EXIT_TASK_FAILED"]
+__all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED"]
 
 #: Exit status when at least one task of the study failed (the bundle is written anyway).
 EXIT_TASK_FAILED = 1
+#: Exit status after Ctrl-C (128 + SIGINT); the finished tasks are kept in the journal.
+EXIT_INTERRUPTED = 130
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "run", help="run a design study (TOML file) and write a result bundle",
         description="Run every design and evaluation of a study file in parallel and write "
-        "results.json, summary.md, summary.csv and PNG plots into the output folder. "
-        "Finished designs of an earlier run of the same study in that folder are reused.",
+        "results.json, summary.md, summary.csv and PNG plots into the output folder. Every "
+        "finished task is kept in the folder's journal at once: running the same command "
+        "again after a crash, kill -9, Ctrl-C or a full disk reuses them and computes only "
+        "the rest. The folder is locked while a run uses it.",
     )
     p.add_argument("study", metavar="STUDY.toml", help="the study file (see docs/studies.md)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="bundle folder (default: results/<study name>)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N",
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="parallel worker processes (default 1: in this process)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run the tasks on a Dask cluster: a scheduler address "
+                   "(tcp://host:8786, see docs/studies.md) or local:N for a local cluster of "
+                   "N worker processes (needs pip install 'optdisc[dask]')")
+    p.add_argument("--yes", action="store_true",
+                   help="run a study of more than 10,000 tasks (otherwise refused with the "
+                   "count and an estimated time)")
     p.add_argument("--force", action="store_true",
                    help="recompute every task; overwrite a folder holding another study")
     p.add_argument("--no-plots", action="store_true",
@@ -38,11 +51,26 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.dask is not None and args.jobs is not None:
+        raise ConfigError("--jobs and --dask exclude each other (the Dask cluster's workers "
+                          "run the tasks)")
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError(f"--jobs must be a positive integer, got {args.jobs}")
+    check_dask(args.dask)
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
-    result = run_study(study, out, jobs=args.jobs, force=args.force,
-                       progress="none" if args.quiet or args.json else "auto",
-                       plots=not args.no_plots)
+    check_out_dir(out)
+    command = shlex.join(["optdisc", "run", str(args.study), "--out", str(out)])
+    try:
+        result = run_study(study, out, jobs=args.jobs or 1, force=args.force,
+                           progress="none" if args.quiet or args.json else "auto",
+                           plots=not args.no_plots, dask=args.dask, yes=args.yes,
+                           command=command)
+    except StudyInterrupted as exc:
+        print(f"optdisc: interrupted: {exc.done} of {exc.total} tasks finished and are kept in "
+              f"{exc.journal}; run the same command again to resume (they are reused)",
+              file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
     failed = result.failed
     if args.json:
         emit_json({
