@@ -28,7 +28,7 @@ from pathlib import Path
 
 from .errors import BundleError, FolderLockedError
 
-__all__ = ["LOCK_NAME", "FolderLock", "read_holder", "describe_holder"]
+__all__ = ["LOCK_NAME", "FolderLock", "check_unlocked", "read_holder", "describe_holder"]
 
 #: File name of the lock in a result folder.
 LOCK_NAME = ".optdisc.lock"
@@ -66,6 +66,33 @@ def _try_lock(fd: int) -> bool:
     except (BlockingIOError, PermissionError):  # EWOULDBLOCK; EACCES on some NFS clients
         return False
     return True
+
+
+def _locked_message(folder: Path) -> str:
+    return (f"output folder {str(folder)!r} is in use by another run: "
+            f"{describe_holder(read_holder(folder))}. Wait for it to finish, or choose "
+            "another --out")
+
+
+def check_unlocked(folder) -> None:
+    """Refuse at once when another process holds ``folder``'s lock (a quick probe before
+    the slower checks of a run; taking the lock is still :class:`FolderLock`'s job).
+
+    Raises
+    ------
+    FolderLockedError
+        The lock is held; the message names the holder.
+    """
+    path = Path(folder) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR)
+    except OSError:  # no lock file (or unreadable): nothing to probe
+        return
+    try:
+        if not _try_lock(fd):
+            raise FolderLockedError(_locked_message(Path(folder)))
+    finally:
+        os.close(fd)  # releases the probe's lock
 
 
 class FolderLock:
@@ -112,11 +139,7 @@ class FolderLock:
                 raise BundleError(f"cannot lock {str(self.path)!r}: {exc}") from None
             if not locked:
                 os.close(fd)
-                holder = read_holder(self.folder)
-                raise FolderLockedError(
-                    f"output folder {str(self.folder)!r} is in use by another run: "
-                    f"{describe_holder(holder)}. Wait for it to finish, or choose another "
-                    "--out")
+                raise FolderLockedError(_locked_message(self.folder))
             try:
                 same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
             except FileNotFoundError:

@@ -448,32 +448,35 @@ def _worker_optdisc() -> str:
     return __version__
 
 
-class _OrphanGuard:
-    """Dask worker plugin of a ``local:N`` cluster: its workers exit with the submitting
-    process (see :func:`_worker_init`)."""
+def _guard_dask_worker(parent_pid: int) -> None:
+    """Make a worker of a ``local:N`` Dask cluster exit with the submitting process (see
+    :func:`_worker_init`); its direct parent may be a nanny, so the watchdog polls
+    ``parent_pid`` itself."""
+    import threading
 
-    name = "optdisc-orphan-guard"
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
 
-    def __init__(self, parent_pid: int):
-        self.parent_pid = parent_pid
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL),
+                                                    0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover
+            pass
+    threading.Thread(target=_watch_ancestor, args=(parent_pid,), daemon=True,
+                     name="optdisc-parent-watchdog").start()
 
-    def setup(self, worker=None):
-        import threading
 
-        if sys.platform.startswith("linux"):
-            try:
-                import ctypes
-                import signal
+def _orphan_guard(distributed, parent_pid: int):
+    """A Dask worker plugin running :func:`_guard_dask_worker` on every worker."""
 
-                ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL),
-                                                        0, 0, 0)
-            except (OSError, AttributeError):  # pragma: no cover
-                pass
-        threading.Thread(target=_watch_ancestor, args=(self.parent_pid,), daemon=True,
-                         name="optdisc-parent-watchdog").start()
+    class OrphanGuard(distributed.WorkerPlugin):
+        name = "optdisc-orphan-guard"
 
-    def teardown(self, worker=None):
-        pass
+        def setup(self, worker):
+            _guard_dask_worker(parent_pid)
+
+    return OrphanGuard()
 
 
 def _watch_ancestor(pid: int, period: float = 1.0) -> None:
@@ -498,10 +501,11 @@ def _dask_engine(spec, stream) -> _Engine:
                                            processes=True, dashboard_address=None,
                                            silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
-        try:
-            client.register_plugin(_OrphanGuard(os.getpid()))
-        except AttributeError:  # pragma: no cover - distributed < 2023.9
-            client.register_worker_plugin(_OrphanGuard(os.getpid()))
+        guard = _orphan_guard(distributed, os.getpid())
+        if hasattr(client, "register_plugin"):
+            client.register_plugin(guard)
+        else:  # pragma: no cover - distributed < 2023.9
+            client.register_worker_plugin(guard)
         what = f"a local Dask cluster of {spec} worker processes"
     else:
         try:
@@ -807,7 +811,7 @@ def run_study(
         An invalid argument, a folder of another study, or a large study without ``yes``.
     """
     from . import bundle
-    from .folderlock import FolderLock
+    from .folderlock import FolderLock, check_unlocked
     from .journal import JOURNAL_NAME, Journal
 
     t0 = time.perf_counter()
@@ -823,6 +827,7 @@ def run_study(
     if dask_spec is not None and executor is not None:
         raise ConfigError("give either executor or dask, not both")
     out = check_out_dir(out_dir)
+    check_unlocked(out)  # refuse at once, before loading the model
     plant = _check_model(study)
     tasks = study_tasks(study)
     ids = [t["id"] for t in tasks]
@@ -835,8 +840,6 @@ def run_study(
             print(f"note: {out}: {lock.note}", file=stream, flush=True)
         bundle.remove_leftovers(out)
         previous, old_responses = _journal_state(journal, study, out, force, stream)
-        journal.append({"type": "run", "study": study.identity, "name": study.name,
-                        "model": study.settings()["model"], **lock.holder})
         records: dict[str, TaskRecord] = {}
         todo = []
         for t in tasks:
@@ -845,6 +848,13 @@ def run_study(
                 records[t["id"]] = _from_entry(old, t)
             else:
                 todo.append(t)
+        try:
+            journal.append({"type": "run", "study": study.identity, "name": study.name,
+                            "model": study.settings()["model"], **lock.holder})
+        except BundleError as exc:
+            raise BundleError(f"{exc}. Nothing was computed (the {len(records)} tasks finished "
+                              "before are in the journal): make room (or make the folder "
+                              "writable) and run the same command again") from None
         if len(tasks) > LARGE_STUDY and todo and not (yes or study.confirm_large):
             workers = None if dask_spec is not None else (
                 getattr(executor, "_max_workers", None) if executor is not None else njobs)
