@@ -39,6 +39,7 @@ from .study import FORMULA_FAMILIES, Study
 
 __all__ = [
     "LARGE_STUDY",
+    "POOL_RETRIES",
     "TaskRecord",
     "StudyResult",
     "StudyInterrupted",
@@ -558,11 +559,21 @@ def _dask_engine(spec, stream) -> _Engine:
     return _Engine(client.get_executor(pure=False), window, close, abort, what)
 
 
+#: Times a task whose worker process died is run again on a fresh pool (Dask has its own
+#: ``distributed.scheduler.allowed-failures``): a pool breaks as a whole, so the tasks of the
+#: other workers are lost with the one that died, and are retried.
+POOL_RETRIES = 2
+
+
 def _execute(engine: _Engine, fn, tasks):
     """Yield ``(task, result)`` as tasks finish (in order, one at a time, on a
-    :class:`SerialExecutor`), with at most ``engine.window()`` tasks submitted at a time. An
-    exception of the executor itself (a crashed worker, an unpicklable task) becomes a failed
-    result; a broken process pool is replaced for the tasks not yet submitted."""
+    :class:`SerialExecutor`), with at most ``engine.window()`` tasks submitted at a time.
+
+    An exception of the executor itself (an unpicklable task, a crashed worker) becomes a
+    failed result. When a worker of the process pool dies (killed, out of memory, a crash in
+    native code) the pool is replaced and the tasks it was running are submitted again, up to
+    :data:`POOL_RETRIES` times each.
+    """
 
     def outcome(fut):
         try:
@@ -578,6 +589,7 @@ def _execute(engine: _Engine, fn, tasks):
     queue = list(tasks)
     queue.reverse()
     pending: dict = {}
+    lost: dict[int, int] = {}  # id(task) -> times its worker died under it
     while queue or pending:
         refused = None
         while queue and len(pending) < engine.window():
@@ -599,7 +611,14 @@ def _execute(engine: _Engine, fn, tasks):
             continue
         done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
         for fut in done:
-            yield pending.pop(fut), outcome(fut)
+            t = pending.pop(fut)
+            if engine.renew is not None and not fut.cancelled() \
+                    and isinstance(fut.exception(), cf.BrokenExecutor) \
+                    and lost.get(id(t), 0) < POOL_RETRIES:
+                lost[id(t)] = lost.get(id(t), 0) + 1
+                queue.append(t)  # next, on the pool that replaces the broken one
+                continue
+            yield t, outcome(fut)
 
 
 def _check_jobs(jobs) -> int:

@@ -18,8 +18,8 @@ from optdisc.fidelity import evaluate
 from optdisc.formulas import get_formula
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
-from optdisc.runner import SerialExecutor, run_study, run_task, study_tasks
-from optdisc.study import parse_study
+from optdisc.runner import LARGE_STUDY, SerialExecutor, run_study, run_task, study_tasks
+from optdisc.study import load_study, parse_study
 
 # The rotor at 35 Hz with the fast reduced-space solver (about 0.1 s a design) and AB2 for
 # comparison; a non-default environment so that the comparison exercises passing it through.
@@ -254,3 +254,176 @@ def test_cli_run_bad_study(tmp_path, capsys):
     assert main(["run", str(study), "--out", str(tmp_path / "b")]) == 2
     assert "optdisc: error:" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "b" / "missing.toml")]) == 2
+
+
+# A spring-mass model that leaves a mark each time it is built: a run that computed anything
+# (or even loaded the model) leaves the file CALLS behind.
+COUNTED_PLANT = """
+import os
+
+import casadi as ca
+
+from optdisc import Plant
+
+
+def make_plant(calls=""):
+    with open(calls, "a") as fh:
+        fh.write(f"{os.getpid()}\\n")
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    rhs = ca.vertcat(x[1], -16 * x[0] - 1.6 * x[1] + 16 * u)
+    return Plant(states=x, inputs=u, rhs=rhs, outputs=x[0], name="counted")
+"""
+
+
+def _counted_study(tmp_path, extra=""):
+    (tmp_path / "counted.py").write_text(COUNTED_PLANT)
+    calls = tmp_path / "calls.txt"
+    study = tmp_path / "s.toml"
+    study.write_text(f"""
+name = "counted"
+[model]
+ref = "counted.py"
+parameters = {{ calls = "{calls}" }}
+[design]
+rates = [10, 20]
+formulas = ["two-step"]
+solvers = ["ipopt-reduced"]
+compare = ["ab2"]
+{extra}""")
+    return study, calls
+
+
+def test_out_that_is_a_file_fails_before_anything_runs(tmp_path, capsys):
+    study, calls = _counted_study(tmp_path)
+    (tmp_path / "taken").write_text("a file")
+    assert main(["run", str(study), "--out", str(tmp_path / "taken")]) == 2
+    assert "optdisc: error: --out " in capsys.readouterr().err
+    assert main(["run", str(study), "--out", str(tmp_path / "taken" / "b")]) == 2
+    assert "lies under" in capsys.readouterr().err
+    assert (tmp_path / "taken").read_text() == "a file"
+    assert not calls.exists()  # not even the model was built
+
+
+def test_bad_option_value_fails_before_anything_runs(tmp_path, capsys):
+    study, calls = _counted_study(tmp_path, "[design.options.ipopt-reduced]\nmax_iter = 'abc'\n")
+    assert main(["run", str(study), "--out", str(tmp_path / "b"), "--jobs", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "design.options.ipopt-reduced.max_iter must be an integer, got 'abc' (str)" in err
+    assert not calls.exists() and not (tmp_path / "b").exists()
+
+
+def test_cli_dask_option_checked(tmp_path, capsys):
+    study, calls = _counted_study(tmp_path)
+    assert main(["run", str(study), "--dask", "local:0"]) == 2
+    assert "--dask local:N needs a positive number of workers N, got 'local:0'" in \
+        capsys.readouterr().err
+    assert main(["run", str(study), "--dask", "local:2", "--jobs", "2"]) == 2
+    assert "--jobs and --dask exclude each other" in capsys.readouterr().err
+    assert not calls.exists()
+
+
+def test_run_study_needs_a_study(tmp_path):
+    with pytest.raises(ConfigError, match=r"run_study needs a Study .*got 's\.toml'"):
+        run_study("s.toml", tmp_path / "b")
+
+
+def test_large_study_needs_yes(tmp_path, capsys):
+    rates = ", ".join(f"{10 + 0.001 * i:.3f}" for i in range(LARGE_STUDY + 1))
+    study = tmp_path / "big.toml"
+    study.write_text(f'name = "big"\n[model]\nref = "spring_mass"\n[design]\nrates = [{rates}]\n'
+                     'formulas = []\ncompare = ["euler"]\n')
+    assert main(["run", str(study), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert f"study 'big' has {LARGE_STUDY + 1} tasks, more than 10,000: {LARGE_STUDY} left to " \
+        "compute" in err
+    assert "of CPU time (about " in err and "on 1 worker(s); measured on 1 pilot task" in err
+    assert "Pass --yes" in err and "confirm_large = true" in err
+    # the pilot task is a finished task, kept for the run that follows
+    lines = (tmp_path / "b" / "journal.jsonl").read_text().splitlines()
+    assert [json.loads(x)["type"] for x in lines] == ["run", "task"]
+
+
+def test_large_study_threshold_and_yes(tmp_path, monkeypatch):
+    import optdisc.runner as runner
+
+    monkeypatch.setattr(runner, "LARGE_STUDY", 3)
+    with pytest.raises(ConfigError, match=r"has 4 tasks, more than 3: 2 left to compute"):
+        _run(ROTOR.replace("rates = [35]", "rates = [35, 40]"), tmp_path / "b")
+    res = _run(ROTOR.replace("rates = [35]", "rates = [35, 40]"), tmp_path / "b", yes=True)
+    assert res.ok and res.reused == 2  # one pilot of each kind (a design, an evaluation)
+    text = "confirm_large = true\n" + ROTOR.replace("rates = [35]", "rates = [35, 40, 45]")
+    assert _run(text, tmp_path / "b").reused == 4
+
+
+def test_journal_holds_every_finished_task(tmp_path):
+    res = _run(ROTOR, tmp_path / "b")
+    lines = (tmp_path / "b" / "journal.jsonl").read_text().splitlines()
+    recs = [json.loads(x) for x in lines]
+    assert [r["type"] for r in recs] == ["run", "task", "task"]
+    for rec in recs[1:]:  # self-contained: settings and result, equal to results.json's
+        assert rec["study"] == res.study.identity and rec["finished"]
+        assert rec["result"] == res.record(rec["id"]).result
+        assert rec["settings"] == res.record(rec["id"]).settings
+
+
+def test_torn_last_journal_line_ignored_and_cut(tmp_path):
+    import io
+
+    _run(ROTOR, tmp_path / "b")
+    journal = tmp_path / "b" / "journal.jsonl"
+    whole = journal.read_bytes()
+    last = whole.rstrip(b"\n").rsplit(b"\n", 1)[1]
+    # a crash in the middle of the last task's line
+    journal.write_bytes(whole[:len(whole) - len(last) - 1] + last[:len(last) // 2])
+    stream = io.StringIO()
+    again = _run(ROTOR, tmp_path / "b", progress="lines", stream=stream)
+    assert "ignoring a torn last line" in stream.getvalue()
+    assert again.reused == 1 and again.ok
+    # cut off before appending: every line of the journal is whole again
+    recs = [json.loads(x) for x in journal.read_text().splitlines()]
+    assert [r["type"] for r in recs] == ["run", "task", "run", "task"]
+
+
+def test_journal_of_another_study_refused_force_starts_afresh(tmp_path):
+    _run(ROTOR, tmp_path / "b")
+    (tmp_path / "b" / "results.json").unlink()  # the journal alone identifies the folder
+    other = ROTOR.replace("rotor-mini", "another-study")
+    with pytest.raises(ConfigError, match=r"holds results of a different study \('rotor-mini'"):
+        _run(other, tmp_path / "b")
+    assert _run(other, tmp_path / "b", force=True).reused == 0
+    recs = [json.loads(x) for x in (tmp_path / "b" / "journal.jsonl").read_text().splitlines()]
+    assert {r["name"] for r in recs if r["type"] == "run"} == {"another-study"}
+
+
+def test_bundle_without_journal_reused(tmp_path):
+    """A bundle written before the journal existed: its results.json tasks are reused."""
+    first = _run(ROTOR, tmp_path / "b")
+    (tmp_path / "b" / "journal.jsonl").unlink()
+    again = _run(ROTOR, tmp_path / "b")
+    assert again.reused == 2
+    assert [r.result for r in again.records] == [r.result for r in first.records]
+
+
+# A model whose first build in a worker process kills that process (SIGKILL, as the kernel's
+# out-of-memory killer would): the marker file is removed first, so it happens once.
+KILLING_PLANT = COUNTED_PLANT.replace('''    x = ca.SX.sym("x", 2)''', '''    import multiprocessing
+    import signal
+
+    if multiprocessing.current_process().name != "MainProcess" and os.path.exists(calls +
+                                                                                 ".kill"):
+        os.unlink(calls + ".kill")
+        os.kill(os.getpid(), signal.SIGKILL)
+    x = ca.SX.sym("x", 2)''')
+
+
+def test_pool_worker_killed_mid_run_its_tasks_rerun(tmp_path):
+    study, calls = _counted_study(tmp_path)
+    (tmp_path / "counted.py").write_text(KILLING_PLANT)
+    (tmp_path / "calls.txt.kill").write_text("")
+    res = run_study(load_study(study), tmp_path / "b", jobs=2, progress="none", plots=False)
+    assert not (tmp_path / "calls.txt.kill").exists()  # a worker was killed
+    assert res.ok and len(res.records) == 4
+    serial = run_study(load_study(study), tmp_path / "c", progress="none", plots=False)
+    for a, b in zip(res.records, serial.records):
+        assert a.result["J"] == pytest.approx(b.result["J"], rel=1e-10), a.id

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from optdisc.errors import ConfigError
-from optdisc.study import load_study, parse_study
+from optdisc.study import SOLVER_OPTIONS, DesignSpec, load_study, parse_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 
@@ -156,3 +156,64 @@ def test_identity_depends_on_name_and_model_only():
     b = parse_study(MINIMAL.replace("rates = [10, 20]", "rates = [10, 20, 30]"))
     c = parse_study(MINIMAL.replace('name = "s"', 'name = "t"'))
     assert a.identity == b.identity != c.identity
+
+
+@pytest.mark.parametrize("table,pattern", [
+    ("[design.options.paper]\nmax_iter = 'abc'",
+     r"s\.toml: design\.options\.paper\.max_iter must be an integer, got 'abc' \(str\)"),
+    ("[design.options.paper]\nmax_iter = 2.5",
+     r"design\.options\.paper\.max_iter must be an integer, got 2\.5 \(float\)"),
+    ("[design.options.paper]\nmax_iter = -5", r"design\.options\.paper\.max_iter must be >= 0"),
+    ("[design.options.paper]\nrtol = 'tight'",
+     r"design\.options\.paper\.rtol must be a number, got 'tight'"),
+    ("[design.options.paper]\nauto_start = 'yes'",
+     r"design\.options\.paper\.auto_start must be true or false, got 'yes' \(str\)"),
+    ("[design.options.paper]\nmax_itr = 3",
+     r"\[design\.options\.paper\]: unknown option 'max_itr' \(did you mean 'max_iter'\?\)"),
+    ("[design.options.ipopt-reduced]\nhessian = 'exakt'",
+     r"design\.options\.ipopt-reduced\.hessian must be one of 'auto', 'exact', "
+     r"'limited-memory', got 'exakt' \(did you mean 'exact'\?\)"),
+    ("[design.options.ipopt-reduced]\nbounds = [3, 0]",
+     r"design\.options\.ipopt-reduced\.bounds must have lo < hi, got \[3, 0\]"),
+    ("[design.options.ipopt-reduced]\nipopt = { tol = [1] }",
+     r"design\.options\.ipopt-reduced\.ipopt\.tol must be a number, string or boolean"),
+    ("[design.options.ipopt]\nmax_outer = true",
+     r"design\.options\.ipopt\.max_outer must be an integer, got True \(bool\)"),
+    ("[design.options.ipop]\nmax_iter = 3",
+     r"\[design\.options\]: unknown solver 'ipop' \(did you mean 'ipopt'\?\)"),
+])
+def test_solver_option_values_checked_naming_the_key(table, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        parse_study(MINIMAL + table + "\n", source="s.toml")
+
+
+def test_valid_solver_options_kept_as_written():
+    s = parse_study(MINIMAL + "[design.options.ipopt-reduced]\nmax_iter = 300\nbounds = [0, 3]\n"
+                    "ipopt = { tol = 1e-8, mu_strategy = 'adaptive' }\n"
+                    "[design.options.paper]\nrtol = 1e-12\nauto_start = true\n")
+    assert s.design.options == {
+        "ipopt-reduced": {"max_iter": 300, "bounds": [0, 3],
+                          "ipopt": {"tol": 1e-8, "mu_strategy": "adaptive"}},
+        "paper": {"rtol": 1e-12, "auto_start": True}}
+
+
+def test_solver_options_table_matches_the_solvers():
+    """SOLVER_OPTIONS lists exactly the options each solver accepts (but the callback)."""
+    from optdisc.design import ipopt_full, ipopt_reduced, paper_algorithm
+
+    own = {"paper": set(paper_algorithm.DEFAULTS), "ipopt": set(ipopt_full._OWN),
+           "ipopt-reduced": set(ipopt_reduced._OWN)}
+    assert {k: set(v) for k, v in SOLVER_OPTIONS.items()} == \
+        {k: v - {"progress"} for k, v in own.items()}
+
+
+def test_solver_options_checked_in_code_too():
+    with pytest.raises(ConfigError, match=r"design\.options\.paper\.max_iter must be an integer"):
+        DesignSpec(rates=(10.0,), options={"paper": {"max_iter": "abc"}})
+
+
+def test_confirm_large():
+    assert parse_study(MINIMAL).confirm_large is False
+    assert parse_study("confirm_large = true\n" + MINIMAL).confirm_large is True
+    with pytest.raises(ConfigError, match=r"confirm_large must be true or false, got 'yes'"):
+        parse_study("confirm_large = 'yes'\n" + MINIMAL, source="s.toml")

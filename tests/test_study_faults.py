@@ -269,6 +269,33 @@ def test_dask_cluster_of_separate_processes_loses_a_worker(study_dir, reference)
     assert _results(out) == reference
 
 
+@needs_proc
+def test_dask_local_cluster_killed_then_resumed_locally(study_dir, reference):
+    """``--dask local:2`` killed with -9: its Dask workers die with it; the same study then
+    resumes on a local process pool and gives the uninterrupted run's numbers."""
+    pytest.importorskip("distributed", reason="needs dask[distributed] (pip install -e .[test])")
+    out = study_dir / "l"
+    proc = _start(["run", "s.toml", "--out", "l", "--dask", "local:2", "--no-plots"], study_dir)
+    try:
+        _wait_for(lambda: _task_lines(out) >= 2, proc, "two finished tasks")
+        workers = _children(proc.pid)
+        assert len(workers) >= 2
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _, err = proc.communicate()
+    assert "a local Dask cluster of 2 worker processes: 2 workers" in err
+    kept = _task_lines(out)
+    assert kept < N_TASKS, "killed too late to show a resume"
+    assert not _outlived(workers), "Dask workers outlived the killed run"
+    again = _run(["run", "s.toml", "--out", "l", "--jobs", "2", "--no-plots"], study_dir)
+    assert again.returncode == 0, again.stderr
+    assert f"{N_TASKS} tasks ({kept} reused)" in again.stdout
+    assert _results(out) == reference
+
+
 def _mount_tmpfs(where: Path, size: str) -> None:
     where.mkdir()
     try:
