@@ -363,12 +363,11 @@ class _Engine:
     window: Callable[[], int]
     close: Callable[[], None]
     abort: Callable[[], None]
-    what: str
     renew: Callable[[], cf.Executor] | None = None
 
 
 def _serial_engine() -> _Engine:
-    return _Engine(SerialExecutor(), lambda: 1, lambda: None, lambda: None, "this process")
+    return _Engine(SerialExecutor(), lambda: 1, lambda: None, lambda: None)
 
 
 def _pool_engine(jobs: int) -> _Engine:
@@ -379,8 +378,7 @@ def _pool_engine(jobs: int) -> _Engine:
         return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
                                       initializer=_worker_init, initargs=(os.getpid(),))
 
-    engine = _Engine(make(), lambda: 2 * jobs, lambda: None, lambda: None,
-                     f"{jobs} worker processes")
+    engine = _Engine(make(), lambda: 2 * jobs, lambda: None, lambda: None)
 
     def close():
         engine.executor.shutdown(wait=True)
@@ -516,19 +514,23 @@ def _dask_engine(spec, stream) -> _Engine:
                               f"({_describe(exc)}); start one with `dask scheduler` and workers "
                               "with `dask worker ADDRESS` (docs/studies.md)") from None
         what = f"the Dask scheduler at {spec}"
-    try:
-        versions = client.run(_worker_optdisc)
-    except Exception as exc:  # noqa: BLE001 - any failure to run optdisc on a worker
+
+    def close():
         client.close()
         if cluster is not None:
             cluster.close()
+
+    try:
+        versions = client.run(_worker_optdisc)
+    except Exception as exc:  # noqa: BLE001 - any failure to run optdisc on a worker
+        close()
         raise ConfigError(f"the Dask workers of {what} cannot run optdisc: {_describe(exc)}; "
                           "install optdisc where the workers run") from None
     from . import __version__
 
     wrong = {w: v for w, v in versions.items() if v != __version__}
     if wrong:
-        client.close()
+        close()
         raise ConfigError(f"Dask workers run another optdisc version than this one "
                           f"({__version__}): {wrong}; install the same version on every worker")
     print(f"{what}: {len(versions)} workers", file=stream, flush=True)
@@ -544,11 +546,6 @@ def _dask_engine(spec, stream) -> _Engine:
             cache["t"] = now
         return 2 * cache["n"] + 2
 
-    def close():
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
     def abort():
         try:
             client.cancel(list(client.futures.values()), force=True)
@@ -556,7 +553,7 @@ def _dask_engine(spec, stream) -> _Engine:
             pass
         close()
 
-    return _Engine(client.get_executor(pure=False), window, close, abort, what)
+    return _Engine(client.get_executor(pure=False), window, close, abort)
 
 
 #: Times a task whose worker process died is run again on a fresh pool (Dask has its own
@@ -881,6 +878,12 @@ def run_study(
         # the slowest kind first (the paper's algorithm takes thousands of cheap iterations),
         # so that a pool is not left waiting on one long task at the end
         todo.sort(key=lambda t: _COST_RANK.get(t.get("solver"), len(_COST_RANK)))
+        if not callable(progress) and progress != "none":
+            where = ("on the given executor" if executor is not None else
+                     f"with --dask {dask}" if dask_spec is not None else
+                     "in this process" if njobs == 1 else f"on {njobs} worker processes")
+            print(f"study {study.name!r}: {len(tasks)} tasks, {len(records)} reused from "
+                  f"{journal.path}, {len(todo)} to compute {where}", file=stream, flush=True)
         bar = _Progress(progress, len(tasks), stream)
         engines: list[_Engine] = []
 
@@ -888,8 +891,7 @@ def run_study(
             if not engines:
                 if executor is not None:
                     engines.append(_Engine(executor, lambda: 4 * (getattr(
-                        executor, "_max_workers", None) or 64), lambda: None, lambda: None,
-                        "the given executor"))
+                        executor, "_max_workers", None) or 64), lambda: None, lambda: None))
                 elif dask_spec is not None:
                     engines.append(_dask_engine(dask_spec, stream))
                 elif njobs == 1:
@@ -898,9 +900,6 @@ def run_study(
                     engines.append(_pool_engine(njobs))
             return engines[0]
 
-        if bar.mode in ("lines", "bar"):
-            print(f"study {study.name!r}: {len(tasks)} tasks, {len(records)} reused from "
-                  f"{journal.path}, {len(todo)} to compute", file=stream, flush=True)
         for rec in records.values():
             bar.update(rec)
         responses = {}

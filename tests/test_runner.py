@@ -216,7 +216,7 @@ def test_progress_lines_and_callable(tmp_path):
     _run(ROTOR, tmp_path / "b", progress="lines", stream=stream)
     lines = stream.getvalue().splitlines()
     assert len(lines) == 3 and lines[0].startswith("study 'rotor-mini': 2 tasks, 0 reused from ")
-    assert lines[0].endswith("journal.jsonl, 2 to compute")
+    assert lines[0].endswith("journal.jsonl, 2 to compute in this process")
     assert lines[1].startswith("[1/2] ") and lines[2].startswith("[2/2] ")
     seen = []
     _run(ROTOR, tmp_path / "b", progress=lambda done, total, rec: seen.append((done, total)))
@@ -243,6 +243,14 @@ def test_cli_run_plots_and_exit_status(tmp_path, capsys):
     resp = data["responses"]["35"]
     assert set(resp) == {"fs35-two-step-ipopt-reduced", "fs35-ab2"}
     assert all(v["status"] == "ok" and not v["diverged"] for v in resp.values())
+    # the step responses are journaled too (with their time series, for the plots)
+    recs = [json.loads(x) for x in (tmp_path / "b" / "journal.jsonl").read_text().splitlines()]
+    journaled = {r["of"]: r["result"] for r in recs if r["type"] == "response"}
+    assert set(journaled) == set(resp) and all(len(v["t"]) > 10 for v in journaled.values())
+    rc = main(["run", str(study), "--out", str(tmp_path / "b")])
+    assert rc == 1 and "simulating" not in capsys.readouterr().err  # reused
+    assert json.loads((tmp_path / "b" / "results.json").read_text())["responses"] == \
+        data["responses"]
     rc = main(["run", str(study), "--out", str(tmp_path / "b"), "--json", "--no-plots"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 1 and out["reused"] == 3 and out["failed"][0]["id"] == "fs2-two-step-ipopt-reduced"
