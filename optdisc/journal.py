@@ -6,8 +6,9 @@ fsynced before the task counts as finished, so a crash at any moment (kill -9, a
 full disk) loses at most the tasks still running. A torn last line (a crash in the middle of a
 write) is detected when the journal is read and ignored; :class:`Journal` cuts it off before
 appending. Every other file of the bundle is derived from the journal and replaced atomically
-(:func:`atomic_replace`: a temporary file in the same folder, fsync, rename), so a reader sees
-either the previous file or the new one, never a part of one.
+(:func:`optdisc.bundle.write_bundle`: written into a staging folder next to them, fsynced,
+then renamed into place), so a reader sees either the previous file or the new one, never a
+part of one.
 
 Each record carries ``"type"``:
 
@@ -45,7 +46,6 @@ __all__ = [
     "JournalContents",
     "Journal",
     "read_journal",
-    "atomic_replace",
     "fsync_folder",
 ]
 
@@ -127,34 +127,6 @@ def fsync_folder(folder) -> None:
         pass
     finally:
         os.close(fd)
-
-
-def atomic_replace(path, data: bytes) -> None:
-    """Replace ``path`` by ``data`` atomically: a temporary file in the same folder, written,
-    flushed and fsynced, then renamed over ``path`` (and the folder fsynced).
-
-    On any failure the temporary file is removed and ``path`` is left as it was.
-
-    Raises
-    ------
-    OSError
-        The write failed (e.g. ENOSPC, EACCES); ``path`` is unchanged.
-    """
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
-    fsync_folder(p.parent)
 
 
 class Journal:

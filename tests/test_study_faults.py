@@ -379,3 +379,40 @@ def test_full_disk_before_the_first_task(tmp_path, capsys):
         assert _task_lines(mnt / "b") == 4
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True, timeout=30)
+
+
+def test_full_disk_while_journaling_stops_the_run_journal_whole(tmp_path, capsys):
+    """The disk fills up while the journal grows: the run stops with a clear message, the
+    journal holds only whole records (a partly written one is cut off again), the previous
+    bundle is untouched, and with room again the same command completes from the journal."""
+    mnt = tmp_path / "small"
+    _mount_tmpfs(mnt, "256k")
+    try:
+        study = tmp_path / "f.toml"
+        study.write_text(FAST)
+        args = ["run", str(study), "--out", str(mnt / "b"), "--no-plots"]
+        assert main(args) == 0
+        before = (mnt / "b" / "results.json").read_bytes()
+        # two pages left: one for the lock's record, one for the journal, which is less than
+        # the ten new tasks' records need (about 8 KiB)
+        st = os.statvfs(mnt)
+        with open(mnt / "filler", "wb") as fh:
+            fh.write(b"\0" * (st.f_bavail * st.f_frsize - 2 * st.f_frsize))
+        study.write_text(FAST.replace("[10, 20]", "[10, 20, 30, 40, 50, 60, 70]"))
+        capsys.readouterr()
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "cannot write to the journal" in err and "No space left on device" in err
+        assert "The run stopped; the " in err and "run the same command again" in err
+        lines = (mnt / "b" / "journal.jsonl").read_bytes().split(b"\n")
+        assert lines[-1] == b""
+        recs = [json.loads(x) for x in lines[:-1]]  # every line whole
+        done = sum(r["type"] == "task" for r in recs)
+        assert 4 < done < 14
+        assert f"The run stopped; the {done} tasks finished before are in the journal" in err
+        assert (mnt / "b" / "results.json").read_bytes() == before
+        (mnt / "filler").unlink()
+        assert main(args) == 0
+        assert f"14 tasks ({done} reused)" in capsys.readouterr().out
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True, timeout=30)
