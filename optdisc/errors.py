@@ -15,6 +15,8 @@ __all__ = [
     "ConfigError",
     "NumericalAccuracyError",
     "NothingToOptimiseError",
+    "BundleError",
+    "FolderLockedError",
 ]
 
 
@@ -78,3 +80,11 @@ class NumericalAccuracyError(SolverError):
 class NothingToOptimiseError(ConfigError):
     """The design problem has no excitation (``Z = 0``) or no error weight (``M = 0``), so J is
     identically zero and every coefficient vector is optimal."""
+
+
+class BundleError(OptdiscError, OSError):
+    """A study's result folder cannot be written (not a folder, not writable, disk full)."""
+
+
+class FolderLockedError(BundleError):
+    """Another run holds the lock on a study's result folder."""

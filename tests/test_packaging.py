@@ -59,10 +59,16 @@ def _third_party_imports(folder: Path) -> set[str]:
 
 
 def test_runtime_imports_are_runtime_dependencies():
-    """Every third-party module that optdisc/ and models/ import is a runtime dependency (not
-    only in the test extra): tqdm draws the progress bar of ``optdisc run``."""
+    """Every third-party module that optdisc/ and models/ import is a runtime dependency, or
+    belongs to an optional feature extra (``dask``, ``fmu``) whose absence the feature reports;
+    never only in the test extra: tqdm draws the progress bar of ``optdisc run``."""
+    features = [r for name, reqs in PYPROJECT["project"]["optional-dependencies"].items()
+                if name != "test" for r in reqs]
     declared = {re.split(r"[<>=!~;\[ ]", d)[0].lower()
-                for d in PYPROJECT["project"]["dependencies"]}
+                for d in [*PYPROJECT["project"]["dependencies"], *features]}
+    # "dask[distributed]" brings the distribution "distributed" too
+    declared |= {e.strip().lower() for d in features for e in
+                 re.findall(r"\[([^\]]*)\]", d) for e in e.split(",")}
     dists = importlib.metadata.packages_distributions()
     used = _third_party_imports(ROOT / "optdisc") | _third_party_imports(ROOT / "models")
     assert "tqdm" in used
