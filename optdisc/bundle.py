@@ -257,7 +257,8 @@ def _state_names(records) -> list[str]:
 def _write_csv(path: Path, records) -> Path:
     names = _state_names(records)
     cols = ["id", "kind", "fs", "steps", "family", "solver", "formula", "status", "J", "e_ss2",
-            "e_t2", "stable", "spectral_radius", "converged", "iterations", "wall_s"]
+            "e_t2", "stable", "spectral_radius", "simulator_spectral_radius", "converged",
+            "iterations", "wall_s"]
     cols += [f"beta_{n}" for n in names] + ["reused", "error"]
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
@@ -270,7 +271,7 @@ def _write_csv(path: Path, records) -> Path:
                         s.get("solver", ""), s.get("formula", ""), r.status,
                         *(repr(res.get(k)) if isinstance(res.get(k), float) else res.get(k, "")
                           for k in ("J", "e_ss2", "e_t2", "stable", "spectral_radius",
-                                    "converged", "iterations")),
+                                    "simulator_spectral_radius", "converged", "iterations")),
                         f"{r.wall_s:.3f}", *(repr(b) if b is not None else "" for b in beta),
                         r.reused, r.error or ""])
     return path
@@ -294,23 +295,26 @@ def _write_md(path: Path, study, records, software, responses) -> Path:
         f"earlier run: {sum(r.reused for r in records)}",
         "",
         "J is the fidelity measure of the linearized design (infinite when the formula is "
-        "unstable: rho >= 1).",
+        "unstable: rho >= 1). rho is the spectral radius of the whole augmented transition "
+        "matrix (it decides stability; below 1 it is the slowest continuous mode's "
+        "exp(lambda dt)); rho_sim that of its simulator block alone: the formula's own margin.",
         "",
-        "| id | fs (Hz) | formula | J | rho | converged | iterations | "
+        "| id | fs (Hz) | formula | J | rho | rho_sim | converged | iterations | "
         + " | ".join(f"beta[{n}]" for n in names) + " |",
-        "|---" * (7 + len(names)) + "|",
+        "|---" * (8 + len(names)) + "|",
     ]
     for r in records:
         res = r.result or {}
         if not r.ok:
-            lines.append(f"| {r.id} | {r.settings['fs']:g} | {_label(r)} | FAILED | | | | "
+            lines.append(f"| {r.id} | {r.settings['fs']:g} | {_label(r)} | FAILED | | | | | "
                          + " | ".join("" for _ in names) + " |")
             continue
         J = res.get("J")
         lines.append(
             f"| {r.id} | {r.settings['fs']:g} | {_label(r)} | "
             f"{_fmt(J) if J is not None else 'inf (unstable)'} | "
-            f"{_fmt(res.get('spectral_radius'), '.6f')} | {_fmt(res.get('converged'))} | "
+            f"{_fmt(res.get('spectral_radius'), '.6f')} | "
+            f"{_fmt(res.get('simulator_spectral_radius'), '.6f')} | {_fmt(res.get('converged'))} | "
             f"{_fmt(res.get('iterations'))} | "
             + " | ".join(_fmt(b, ".6g") for b in res.get("beta", [])) + " |"
         )
