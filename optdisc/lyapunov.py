@@ -89,7 +89,7 @@ class DiscreteLyapunov:
             A = self._power(j, transpose)
             with np.errstate(over="ignore", invalid="ignore"):
                 X_next = X + A @ X @ A.T
-            if not np.all(np.isfinite(X_next)):
+            if not np.isfinite(X_next.sum()):  # one reduction: inf or nan anywhere shows
                 break  # diverging (F not stable): reported below
             # stop when the sum no longer changes in any entry (not only relative to the
             # largest: a small, slowly decaying block must converge too); A^(2^k) falls doubly
@@ -126,7 +126,7 @@ class DiscreteLyapunov:
             Xa = X[active]
             with np.errstate(over="ignore", invalid="ignore"):
                 X_next = Xa + A @ Xa @ A.T
-            if not np.all(np.isfinite(X_next)):
+            if not np.isfinite(X_next.sum()):  # one reduction: inf or nan anywhere shows
                 X[active] = X_next
                 break  # diverging (F not stable): reported below
             same = np.all(X_next == Xa, axis=(1, 2))
