@@ -465,12 +465,12 @@ def test_unstable_design_refused_naming_simulator_spectral_radius(tmp_path, caps
 
 
 def test_output_path_checked_before_computing(tmp_path, capsys, monkeypatch):
-    import optdisc.cli.fmu as cli_fmu
+    import optdisc.cli.options as cli_options
 
     def boom(*a, **k):  # the model must not even be loaded
         raise AssertionError("loaded the model before checking the output path")
 
-    monkeypatch.setattr(cli_fmu, "load_plant", boom)
+    monkeypatch.setattr(cli_options, "load_plant", boom)
     (tmp_path / "file").write_text("x")
     for out, text in ((tmp_path / "missing" / "a.fmu", "does not exist"),
                       (tmp_path / "file" / "a.fmu", "does not exist"),

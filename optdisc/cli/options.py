@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from ..bundle import find_design
 from ..environment import Environment
 from ..errors import ConfigError
 from ..formulas import FORMULAS, check_steps, get_formula, step_choices
@@ -21,6 +24,9 @@ __all__ = [
     "problem_from_args",
     "beta_from_args",
     "parse_float_list",
+    "add_frame_formula_arguments",
+    "FrameFormula",
+    "frame_formula_from_args",
 ]
 
 
@@ -112,3 +118,89 @@ def beta_from_args(args, problem: DesignProblem) -> np.ndarray:
     if getattr(args, "formula", None):
         return get_formula(args.formula).beta_vector(problem.n)
     return problem.check_beta(parse_float_list(args.beta, "--beta"))
+
+
+def add_frame_formula_arguments(p: argparse.ArgumentParser) -> None:
+    """``--fs``, ``--formula | --beta | --design RESULTS.json#ID`` and ``--steps``: the formula
+    of a real-time frame (``optdisc codegen``, ``optdisc fmu``)."""
+    p.add_argument("--fs", type=float, default=None,
+                   help="frame rate in Hz (required unless --design gives it)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
+    g.add_argument("--beta", "--coefficients", dest="beta",
+                   help="coefficients, one per state in the model's state order")
+    g.add_argument("--design", metavar="RESULTS.json#ID",
+                   help="a design of a study bundle, e.g. results/rotor/results.json#"
+                   "fs30-two-step-paper")
+    p.add_argument("--steps", type=int, choices=step_choices(), default=None,
+                   help="number of steps of the formula family (default: the formula's or the "
+                   "design's, else 2)")
+
+
+@dataclass(frozen=True)
+class FrameFormula:
+    """A formula resolved from :func:`add_frame_formula_arguments`: the plant it runs on, the
+    frame rate, the family's number of steps, its coefficients and, for ``--design``, the
+    design's J and environment (``None`` otherwise)."""
+
+    plant: object
+    fs: float
+    steps: int
+    beta: np.ndarray
+    label: str
+    J: float | None
+    environment: Environment | None
+
+
+def _check_same(name, given, stored, ref):
+    if given is not None and given != stored:
+        raise ConfigError(f"{name} {given:g} contradicts the design {ref} ({name} {stored:g}); "
+                          f"leave {name} out")
+
+
+def frame_formula_from_args(args) -> FrameFormula:
+    """Resolve ``--formula``/``--beta``/``--design`` with ``--fs``, ``--steps`` and ``--set``.
+
+    A ``--design`` must be for ``MODEL``; ``--fs``, ``--steps`` and ``--set`` values other than
+    the design's are refused, naming both.
+    """
+    sets = parse_sets(args.sets)
+    if args.design:
+        entry, data = find_design(args.design)
+        s = entry["settings"]
+        study_model = data["study"]["settings"]["model"]
+        ref = s.get("model", study_model.get("ref"))
+        if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+            raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
+                              f"{args.model!r}")
+        _check_same("--fs", args.fs, s["fs"], args.design)
+        _check_same("--steps", args.steps, s["steps"], args.design)
+        design_params = dict(s.get("parameters", study_model.get("parameters", {})))
+        plant = load_plant(args.model, design_params)
+        if sets:
+            wanted = load_plant(args.model, {**design_params, **sets})
+            for k, q in wanted.parameters.items():
+                made = plant.parameters[k].value
+                if q.value != made:
+                    raise ConfigError(
+                        f"the design {args.design} was made with {k} = {made!r}, not --set "
+                        f"{k}={sets.get(k, q.value)}; drop the --set or design for that value")
+        result = entry["result"]
+        return FrameFormula(plant, float(s["fs"]), int(s["steps"]),
+                            np.asarray(result["beta"], dtype=float),
+                            f"{args.design.rpartition('/')[2]} ({entry['kind']})",
+                            result.get("J"), Environment(**s.get("environment", {})))
+    if args.fs is None:
+        raise ConfigError("--fs is required (unless --design gives it)")
+    fs = check_fs(args.fs)
+    if args.formula:
+        f = get_formula(args.formula)
+        if args.steps is not None and args.steps != f.steps:
+            raise ConfigError(f"formula {f.name!r} is a {f.steps}-step formula; --steps "
+                              f"{args.steps} contradicts it")
+        plant = load_plant(args.model, sets)
+        return FrameFormula(plant, fs, f.steps, f.beta_vector(plant.n), f.name, None, None)
+    steps = check_steps(args.steps if args.steps is not None else 2)
+    beta = np.asarray(parse_float_list(args.beta, "--beta"), dtype=float)
+    return FrameFormula(load_plant(args.model, sets), fs, steps, beta, f"beta = {args.beta}",
+                        None, None)
