@@ -146,4 +146,4 @@ def test_model_contract():
     plant = aerosonde.make_plant()
     assert set(plant.parameters) == {p.name for p in aerosonde.PARAMETERS}
     with pytest.raises(UnknownParameterError, match="did you mean 'Va'"):
-        aerosonde.make_plant(va=20.0)
+        aerosonde.make_plant(Vaa=20.0)
