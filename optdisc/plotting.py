@@ -15,7 +15,8 @@ import numpy as np  # noqa: E402
 from .errors import ConfigError  # noqa: E402
 from .outputs import check_output_file  # noqa: E402
 
-__all__ = ["plot_time_history", "plot_cost_vs_rate", "plot_beta_vs_rate", "check_writable"]
+__all__ = ["plot_time_history", "plot_cost_vs_rate", "plot_beta_vs_rate", "plot_fidelity_map",
+           "check_writable"]
 
 
 def check_writable(path) -> Path:
@@ -181,6 +182,172 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_fidelity_map(fmap, path, *, title=None):
+    """Heatmaps (2-D grid) or line plots (1-D grid) of a fidelity map.
+
+    Two panels: J on a log colour scale (a log axis in 1-D), and the simulator's spectral
+    radius. On both the stability boundary is the contour ``simulator spectral radius = 1``
+    (in 1-D: the interpolated crossings, dashed); points where the formula is unstable are
+    grey and hatched, points that could not be evaluated (trim failed, unstable plant, model
+    error, J inaccurate) carry their own colour and hatch, each named in the legend with its
+    count; design points (``fmap.marks``) are white stars. Axes carry the parameters' units.
+
+    Parameters
+    ----------
+    fmap : optdisc.fidelity_map.FidelityMap
+    path : str or Path
+        PNG file to write.
+    title : str, optional
+    """
+    from matplotlib.colors import ListedColormap, LogNorm, TwoSlopeNorm
+    from matplotlib.patches import Patch
+
+    path = check_writable(path)
+    # statuses drawn as hatched cells: face colour, hatch, legend text
+    special = {
+        "unstable": ("0.80", "//", "formula unstable (J infinite)"),
+        "inaccurate": ("#e8c07d", "xx", "J not accurate: not shown"),
+        "trim_failed": ("#d98080", "\\\\", "trim failed"),
+        "plant_unstable": ("#b48fd0", "..", "plant unstable"),
+        "model_error": ("#8fb8d0", "++", "model refused the values"),
+    }
+    J = np.asarray(fmap.J, dtype=float)
+    rs = np.asarray(fmap.simulator_spectral_radius, dtype=float)
+    status = np.asarray(fmap.status)
+    axes = list(fmap.axes)
+    keep = [i for i, a in enumerate(axes) if len(a.values) > 1] or [0]
+    fixed_note = ", ".join(f"{a.name} = {a.values[0]:g}{(' ' + a.unit) if a.unit else ''}"
+                           for i, a in enumerate(axes) if i not in keep)
+    squeeze = tuple(slice(None) if i in keep else 0 for i in range(len(axes)))
+    J, rs, status = J[squeeze], rs[squeeze], status[squeeze]
+    axes = [axes[i] for i in keep]
+    units = sorted(set(getattr(fmap, "output_units", ()) or ()))
+    j_unit = (f"[{units[0]}$^2$ s]" if len(units) == 1 and units[0]
+              else "[output units$^2$ s]")
+    good = J[np.isfinite(J) & (J > 0)]
+    counts = {s: int(np.sum(status == s)) for s in special}
+    head = title or (f"{fmap.model}: {fmap.formula} ({fmap.steps}-step) at fs = {fmap.fs:g} Hz"
+                     + (f", {fixed_note}" if fixed_note else ""))
+    handles = [Patch(facecolor=c, hatch=h, edgecolor="0.35", label=f"{t} ({counts[s]})")
+               for s, (c, h, t) in special.items() if counts[s]]
+
+    if len(axes) == 2:
+        ax1v, ax2v = axes[0].values, axes[1].values
+        X, Y = np.meshgrid(ax1v, ax2v, indexing="ij")
+        fig, (pj, pr) = plt.subplots(1, 2, figsize=(12.5, 5.2))
+        for ax in (pj, pr):
+            ax.set_facecolor("white")
+        if good.size:
+            lo, hi = float(good.min()), float(good.max())
+            norm = LogNorm(lo, hi if hi > lo else lo * 10.0)
+            mj = pj.pcolormesh(X, Y, np.ma.masked_invalid(J), norm=norm, cmap="viridis",
+                               shading="nearest")
+            fig.colorbar(mj, ax=pj, label=f"J {j_unit} (log scale)")
+        else:
+            pj.text(0.5, 0.5, "no stable point: J infinite everywhere", ha="center",
+                    va="center", transform=pj.transAxes, fontsize=10,
+                    bbox={"fc": "white", "ec": "0.5"})
+        finite_r = rs[np.isfinite(rs)]
+        if finite_r.size:
+            rlo, rhi = float(finite_r.min()), float(finite_r.max())
+            span = max(1.0 - rlo, rhi - 1.0, 1e-3)  # symmetric about 1: blue stable, red not
+            mr = pr.pcolormesh(X, Y, np.ma.masked_invalid(rs), cmap="coolwarm",
+                               norm=TwoSlopeNorm(1.0, 1.0 - span, 1.0 + span),
+                               shading="nearest")
+            fig.colorbar(mr, ax=pr, label="simulator spectral radius [-] (white at 1)")
+        for s, (c, h, _t) in special.items():
+            mask = status == s
+            if not np.any(mask):
+                continue
+            for ax, face in ((pj, c), (pr, "none" if s in ("unstable", "inaccurate") else c)):
+                ax.pcolor(X, Y, np.ma.masked_where(~mask, np.ones_like(X)),
+                          cmap=ListedColormap([c if face != "none" else (0, 0, 0, 0)]),
+                          hatch=h, edgecolor="0.35", linewidth=0.0, shading="nearest")
+        boundary = np.isfinite(rs).sum() >= 4 and np.nanmin(rs) < 1.0 < np.nanmax(rs)
+        for ax in (pj, pr):
+            if boundary:
+                cs = ax.contour(X, Y, np.ma.masked_invalid(rs), levels=[1.0], colors="k",
+                                linewidths=1.6)
+                ax.clabel(cs, fmt={1.0: "stability boundary"}, fontsize=7)
+            for m in fmap.marks:
+                ax.plot(m[axes[0].name], m[axes[1].name], "*", ms=15, mfc="white", mec="k",
+                        mew=1.2, zorder=5)
+            ax.set_xlabel(axes[0].label)
+            ax.set_ylabel(axes[1].label)
+        pj.set_title("fidelity J", fontsize=10)
+        pr.set_title("simulator spectral radius (stable below 1)", fontsize=10)
+        from matplotlib.lines import Line2D
+
+        if boundary:
+            handles.append(Line2D([], [], color="k", lw=1.6,
+                                  label="stability boundary: simulator spectral radius = 1"))
+        if fmap.marks:
+            handles.append(Line2D([], [], ls="", marker="*", ms=12, mfc="white", mec="k",
+                                  label="design point"))
+        fig.suptitle(head, fontsize=11)
+        if handles:
+            fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 3),
+                       fontsize=8, frameon=False)
+            fig.tight_layout(rect=(0.0, 0.07 + 0.03 * ((len(handles) - 1) // 3), 1.0, 1.0))
+        else:
+            fig.tight_layout()
+    else:
+        ax0 = axes[0]
+        x = np.asarray(ax0.values, dtype=float)
+        fig, (pj, pr) = plt.subplots(2, 1, figsize=(8.5, 6.8), sharex=True)
+        half = 0.5 * (np.min(np.diff(x)) if x.size > 1 else 1.0)
+        pj.semilogy(x, np.where(np.isfinite(J) & (J > 0), J, np.nan), "o-", ms=4, color="C0",
+                    label="J")
+        pr.plot(x, np.where(np.isfinite(rs), rs, np.nan), "o-", ms=4, color="C3",
+                label="simulator spectral radius")
+        pr.axhline(1.0, color="k", lw=0.9, ls="-")
+        if not good.size:
+            pj.text(0.5, 0.5, "no stable point: J infinite everywhere", ha="center",
+                    va="center", transform=pj.transAxes, fontsize=10)
+        for s, (c, h, _t) in special.items():
+            for xi in x[status == s]:
+                for ax in (pj, pr):
+                    ax.axvspan(xi - half, xi + half, facecolor=c, hatch=h, edgecolor="0.35",
+                               linewidth=0.0, alpha=0.8, zorder=0)
+        ok = np.isfinite(rs)
+        crossings = []
+        for i in range(x.size - 1):
+            a, b = rs[i], rs[i + 1]
+            if ok[i] and ok[i + 1] and (a - 1.0) * (b - 1.0) < 0:
+                crossings.append(x[i] + (1.0 - a) / (b - a) * (x[i + 1] - x[i]))
+        for xc in crossings:
+            for ax in (pj, pr):
+                ax.axvline(xc, color="k", ls="--", lw=1.2)
+        from matplotlib.lines import Line2D
+
+        if crossings:
+            handles.append(Line2D([], [], color="k", ls="--", lw=1.2,
+                                  label="stability boundary: simulator spectral radius = 1"))
+        for m in fmap.marks:
+            for ax in (pj, pr):
+                ax.axvline(m[ax0.name], color="0.3", ls=":", lw=1.0)
+            for ax, vals in ((pj, J), (pr, rs)):
+                v = np.interp(m[ax0.name], x, vals)
+                if np.isfinite(v) and (ax is pr or v > 0):
+                    ax.plot(m[ax0.name], v, "*", ms=15, mfc="white", mec="k", zorder=5)
+        if fmap.marks:
+            handles.append(Line2D([], [], ls=":", color="0.3", marker="*", ms=12,
+                                  mfc="white", mec="k", label="design point"))
+        pj.set_ylabel(f"J {j_unit} (log)")
+        pr.set_ylabel("simulator spectral radius [-]")
+        pr.set_xlabel(ax0.label)
+        for ax in (pj, pr):
+            ax.grid(alpha=0.3, which="both")
+        pj.set_title(head, fontsize=10)
+        if handles:
+            pj.legend(handles=[Line2D([], [], color="C0", marker="o", ms=4, label="J")]
+                      + handles, fontsize=8, loc="best")
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

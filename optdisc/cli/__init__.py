@@ -18,7 +18,7 @@ __all__ = ["main", "COMMANDS", "add_model_arguments", "parse_sets", "emit_json"]
 #: Subcommand modules in ``optdisc.cli``; each defines ``register(subparsers)`` which adds a
 #: parser whose ``func(args) -> int`` runs the command.
 COMMANDS = ("trim", "evaluate", "design", "compare", "simulate", "reproduce", "run", "codegen",
-            "fmu")
+            "fmu", "map")
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,153 @@
+"""``optdisc map MODEL --fs HZ --grid NAME=LO:HI:N``: a fidelity map over model parameters."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..bundle import find_design
+from ..environment import Environment
+from ..errors import ConfigError
+from ..fidelity_map import fidelity_map, parse_grid
+from ..loading import load_plant
+from ..outputs import check_output_dir
+from . import add_model_arguments, emit_json, parse_sets
+from .options import (
+    add_environment_arguments,
+    add_formula_arguments,
+    environment_from_args,
+    parse_float_list,
+)
+
+__all__ = ["register"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "map", help="J and the spectral radii of a formula over a grid of model parameters",
+        description="Evaluate one formula over a one- or two-parameter grid of the model's "
+        "parameters (each point trimmed, linearized and assembled at the frame rate) and "
+        "write DIR/map.csv, DIR/map.json and DIR/map.png: J on a log colour scale and the "
+        "simulator spectral radius, with the stability boundary (simulator spectral radius = "
+        "1), unstable or failed points hatched and named, and design points marked. A point "
+        "whose trim fails, whose plant is unstable or whose J is not accurate is recorded "
+        "with the reason; the map is still written.",
+    )
+    add_model_arguments(p)
+    p.add_argument("--fs", type=float, default=None,
+                   help="frame rate in Hz (required unless --design gives it)")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=LO:HI:N",
+                   help="a grid axis: N values of parameter NAME from LO to HI (once or twice)")
+    add_formula_arguments(p, required=False)
+    p.add_argument("--design", metavar="RESULTS.json#ID",
+                   help="the coefficients, frame rate and environment of a design of a study "
+                   "bundle (its parameter values are marked on the map)")
+    add_environment_arguments(p)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for map.csv, map.json and map.png")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def _check_same(name, given, stored, ref):
+    if given is not None and given != stored:
+        raise ConfigError(f"{name} {given:g} contradicts the design {ref} ({name} {stored:g}); "
+                          f"leave {name} out")
+
+
+def _from_design(args, sets):
+    """``(fs, steps, beta, label, env, overrides, design_parameters)`` of ``--design``."""
+    entry, data = find_design(args.design)
+    s = entry["settings"]
+    study_model = data["study"]["settings"]["model"]
+    ref = s.get("model", study_model.get("ref"))
+    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+        raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
+                          f"{args.model!r}")
+    _check_same("--fs", args.fs, s["fs"], args.design)
+    _check_same("--steps", args.steps, s["steps"], args.design)
+    env = Environment(**s.get("environment", {}))
+    given = environment_from_args(args)
+    if given != Environment() and given != env:
+        raise ConfigError(f"the environment options contradict the design {args.design}, "
+                          "whose environment the map uses; leave them out")
+    design_params = dict(s.get("parameters", study_model.get("parameters", {})))
+    label = f"{args.design.rpartition('/')[2]} ({entry['kind']})"
+    return (float(s["fs"]), int(s["steps"]), entry["result"]["beta"], label, env,
+            {**design_params, **sets}, design_params)
+
+
+def _progress(items, total):
+    from tqdm import tqdm
+
+    return tqdm(items, total=total, desc="map", unit="point", leave=False, disable=None)
+
+
+def run(args) -> int:
+    check_output_dir(args.out, "--out")  # before anything is computed
+    if not args.grid:
+        raise ConfigError("give at least one --grid NAME=LO:HI:N")
+    if len(args.grid) > 2:
+        raise ConfigError(f"a map has one or two --grid axes, got {len(args.grid)}")
+    grids = [parse_grid(g) for g in args.grid]
+    given = [o for o, v in (("--formula", args.formula), ("--beta", args.beta),
+                            ("--design", args.design)) if v]
+    if len(given) != 1:
+        raise ConfigError("give exactly one of --formula, --beta and --design"
+                          + (f" (got {', '.join(given)})" if given else ""))
+    sets = parse_sets(args.sets)
+    marks = []
+    formula = beta = None
+    if args.design:
+        fs, steps, beta, label, env, overrides, design_params = _from_design(args, sets)
+        defaults = load_plant(args.model, design_params).parameters
+        names = [g.name for g in grids]
+        if all(n in defaults for n in names):  # unknown names are refused by the map itself
+            marks = [{n: float(defaults[n].value) for n in names}]
+    else:
+        if args.fs is None:
+            raise ConfigError("--fs is required (unless --design gives it)")
+        fs, steps, env, overrides = args.fs, args.steps, environment_from_args(args), sets
+        if args.formula:
+            formula, label = args.formula, args.formula
+        else:
+            beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
+    start = time.perf_counter()
+    fmap = fidelity_map(args.model, fs, grids, formula=formula, beta=beta, steps=steps, env=env,
+                        overrides=overrides, marks=marks, progress=_progress)
+    elapsed = time.perf_counter() - start
+    if args.design:
+        from dataclasses import replace
+
+        fmap = replace(fmap, formula=label)
+    from ..plotting import plot_fidelity_map
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"csv": out / "map.csv", "json": out / "map.json", "png": out / "map.png"}
+    fmap.write_csv(files["csv"])
+    with open(files["json"], "w", encoding="utf-8") as fh:
+        emit_json(fmap.as_dict(), fh)
+    plot_fidelity_map(fmap, files["png"])
+    counts = fmap.counts()
+    if args.json:
+        emit_json({**fmap.as_dict(), "files": {k: str(v) for k, v in files.items()},
+                   "elapsed_s": elapsed})
+        return 0
+    total = sum(counts.values())
+    print(f"{fmap.model}: {fmap.formula} ({fmap.steps}-step) at fs = {fmap.fs:g} Hz over "
+          + " x ".join(f"{a.label} {a.values[0]:g}..{a.values[-1]:g} ({a.values.size})"
+                       for a in fmap.axes)
+          + f": {total} points in {elapsed:.2f} s")
+    print("  " + ", ".join(f"{k} {v}" for k, v in counts.items() if v))
+    if counts["ok"]:
+        import numpy as np
+
+        J = fmap.J[np.isfinite(fmap.J)]
+        print(f"  J from {J.min():.4g} to {J.max():.4g} over the stable points")
+    for pt in fmap.points():
+        if pt["status"] not in ("ok", "unstable"):
+            where = ", ".join(f"{k}={v:g}" for k, v in pt["parameters"].items())
+            print(f"  {pt['status']} at {where}: {pt['reason']}")
+    print(f"wrote {files['csv']}, {files['json']} and {files['png']}")
+    return 0
