@@ -6,7 +6,8 @@ For every grid point of airspeed ``Va`` and altitude ``h`` (``LO:HI:N``, linearl
 the trim angle of attack, elevator and throttle, and the two complex pairs of the
 linearization, the short period (the faster) and the phugoid, with natural frequency
 ``|s|`` [rad/s] and damping ratio ``-Re(s)/|s|``; then the range of each over the grid. A point
-with an eigenvalue of real part >= 0, or modes that are not two complex pairs, is flagged.
+with an eigenvalue of real part >= 0, modes that are not two complex pairs, or no trim, is
+flagged.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import math
 import numpy as np
 
 from optdisc.cli import emit_json
+from optdisc.errors import TrimError
 from optdisc.loading import load_plant
 
 
@@ -39,7 +41,12 @@ def scan(vas, hs) -> list[dict]:
     for va in vas:
         for h in hs:
             plant = load_plant("aerosonde", {"Va": float(va), "h": float(h)})
-            op = plant.trim()
+            try:
+                op = plant.trim()
+            except TrimError as exc:
+                rows.append({"Va": float(va), "h": float(h), "trim_error": str(exc),
+                             "stable": False, "two_pairs": False, "eigenvalues": []})
+                continue
             ev = plant.linearize(op).eigenvalues
             m = modes(ev)
             rows.append({
@@ -73,7 +80,9 @@ def main(argv=None) -> int:
         sp = sorted(sp, key=abs, reverse=True)
         flag = "" if r["stable"] and r["two_pairs"] else "   <-- " + (
             "UNSTABLE" if not r["stable"] else "not two pairs")
-        if r["two_pairs"]:
+        if "trim_error" in r:
+            print(f"{r['Va']:5.1f} {r['h']:6.0f} no trim: {r['trim_error']}")
+        elif r["two_pairs"]:
             print(f"{r['Va']:5.1f} {r['h']:6.0f} {r['alpha_deg']:6.2f} {r['delta_e_deg']:6.2f} "
                   f"{r['delta_t']:6.3f}  {sp[0].real:8.4f}{sp[0].imag:+9.4f}j "
                   f"{r['short_period_omega']:6.3f} {r['short_period_zeta']:5.3f}  "
@@ -82,13 +91,14 @@ def main(argv=None) -> int:
         else:
             print(f"{r['Va']:5.1f} {r['h']:6.0f} eigenvalues {r['eigenvalues']}{flag}")
     ok = [r for r in rows if r["two_pairs"]]
-    for key, what in (("short_period_omega", "short-period |s| [rad/s]"),
+    for key, what in () if not ok else (("short_period_omega", "short-period |s| [rad/s]"),
                       ("short_period_zeta", "short-period damping ratio"),
                       ("phugoid_omega", "phugoid |s| [rad/s]"),
                       ("phugoid_zeta", "phugoid damping ratio")):
         v = [r[key] for r in ok]
         print(f"{what}: {min(v):.4g} .. {max(v):.4g} (ratio {max(v) / min(v):.3g})")
-    worst = max(max(s.real for s in r["eigenvalues"]) for r in rows)
+    worst = max((max(s.real for s in r["eigenvalues"]) for r in rows if r["eigenvalues"]),
+                default=float("nan"))
     print(f"all {len(rows)} points stable: {all(r['stable'] for r in rows)}; largest real part "
           f"{worst:.4g} 1/s")
     return 0
