@@ -264,3 +264,25 @@ def test_cli_map_from_a_design_marks_it(tmp_path, capsys):
     code, _, err = cli(capsys, "map", "rotor", "--alpha", 0.5, "--grid", "W=1:2:2",
                        "--design", ref, "--out", tmp_path / "m2")
     assert code == 2 and "environment options contradict the design" in err
+
+
+def test_cli_map_grids_over_a_parameter_the_design_set(tmp_path, capsys):
+    from optdisc.runner import run_study
+    from optdisc.study import parse_study
+
+    study = parse_study('name = "heavy"\n[model]\nref = "rotor"\nparameters = { W = 20000.0 }\n'
+                        '[design]\nrates = [35]\nformulas = ["two-step"]\n'
+                        'solvers = ["ipopt-reduced"]\n')
+    res = run_study(study, tmp_path / "b", progress="none", plots=False)
+    rec = res.record("fs35-two-step-ipopt-reduced")
+    ref = f"{tmp_path / 'b' / 'results.json'}#{rec.id}"
+    code, text, err = cli(capsys, "map", "rotor", "--grid", "W=12000:20000:3", "--design",
+                          ref, "--out", tmp_path / "m", "--json")
+    assert code == 0, err
+    data = json.loads(text)
+    assert data["design_points"] == [{"W": 20000.0}]  # the design's weight, marked
+    assert data["points"][-1]["J"] == pytest.approx(rec.result["J"], rel=1e-9)
+    # --set of the gridded parameter is still refused
+    code, _, err = cli(capsys, "map", "rotor", "--grid", "W=12000:20000:3", "--design", ref,
+                       "--set", "W=15000", "--out", tmp_path / "m2")
+    assert code == 2 and "'W' is both a grid axis and set to" in err

@@ -56,7 +56,7 @@ def _check_same(name, given, stored, ref):
 
 
 def _from_design(args, sets):
-    """``(fs, steps, beta, label, env, overrides, design_parameters)`` of ``--design``."""
+    """``(fs, steps, beta, label, env, design_parameters)`` of ``--design``."""
     entry, data = find_design(args.design)
     s = entry["settings"]
     study_model = data["study"]["settings"]["model"]
@@ -74,7 +74,7 @@ def _from_design(args, sets):
     design_params = dict(s.get("parameters", study_model.get("parameters", {})))
     label = f"{args.design.rpartition('/')[2]} ({entry['kind']})"
     return (float(s["fs"]), int(s["steps"]), entry["result"]["beta"], label, env,
-            {**design_params, **sets}, design_params)
+            design_params)
 
 
 def _progress(items, total):
@@ -99,9 +99,11 @@ def run(args) -> int:
     marks = []
     formula = beta = None
     if args.design:
-        fs, steps, beta, label, env, overrides, design_params = _from_design(args, sets)
+        fs, steps, beta, label, env, design_params = _from_design(args, sets)
         defaults = load_plant(args.model, design_params).parameters
         names = [g.name for g in grids]
+        # the grid replaces the design's own value of a gridded parameter (marked instead)
+        overrides = {**{k: v for k, v in design_params.items() if k not in names}, **sets}
         if all(n in defaults for n in names):  # unknown names are refused by the map itself
             marks = [{n: float(defaults[n].value) for n in names}]
     else:
