@@ -16,19 +16,20 @@ airspeed is the body velocity)::
     F_lift = qbar S [C_L(alpha) + C_L_q c q / (2 V_a) + C_L_delta_e delta_e]
     F_drag = qbar S [C_D(alpha) + C_D_q c q / (2 V_a) + C_D_delta_e delta_e]
     f_x = -m g sin(theta) - F_drag cos(alpha) + F_lift sin(alpha)
-          + rho S_prop C_prop [(k_motor delta_t)^2 - V_a^2] / 2          (Eq. 4.18)
+          + rho S_prop C_prop [(k_motor delta_t)^2 - V_a^2] / 2     (propeller thrust)
     f_z =  m g cos(theta) - F_drag sin(alpha) - F_lift cos(alpha)
     M   = qbar S c [C_m_0 + C_m_alpha alpha + C_m_q c q / (2 V_a) + C_m_delta_e delta_e]
 
-Lift and drag coefficients: the book's nonlinear models, Eqs. (4.9)-(4.11): the blended lift
+Lift and drag coefficients: the book's nonlinear models of Chapter 4: the blended lift
 
     C_L(alpha) = (1 - sigma) (C_L_0 + C_L_alpha alpha) + sigma 2 sign(alpha) sin^2(alpha) cos(alpha)
     sigma(alpha) = [1 + e^(-M (alpha - alpha0)) + e^(M (alpha + alpha0))]
                    / ([1 + e^(-M (alpha - alpha0))] [1 + e^(M (alpha + alpha0))])
 
 and the parabolic drag C_D(alpha) = C_D_p + (C_L_0 + C_L_alpha alpha)^2 / (pi e AR),
-AR = b^2 / S. The blended lift is used rather than the linear C_L_0 + C_L_alpha alpha because
-it is the book's model for simulation: it stays physical past stall (flat-plate lift), so a
+AR = b^2 / S. The derivative of sign(alpha) is taken as 0, exact away from alpha = 0 (and
+the flat-plate term has zero slope there). The blended lift is used rather than the linear
+C_L_0 + C_L_alpha alpha because it is the book's model for simulation: it stays physical past stall (flat-plate lift), so a
 simulator that leaves the trim far behind still runs the aircraft of the book. Inside the
 documented envelope the trim angle of attack is at most 0.27 rad (Va = 20 m/s, h = 3000 m),
 against alpha0 = 0.4712 rad, so sigma is below 5e-5 and the trims and linearizations are
@@ -39,8 +40,9 @@ T = T0 - L h, rho = rho0 (T / T0)^(g / (L R) - 1), with T0 = 288.15 K, L = 0.006
 rho0 = 1.225 kg/m^3, R = 287.053 J/(kg K) and g = 9.80665 m/s^2 (valid for 0 <= h <= 11000 m).
 Appendix E's own rho = 1.2682 kg/m^3 is not used; it is what ISA gives at about -360 m.
 
-Parameter values: Appendix E, Table E.2 of the 2012 printing (the 13.5 kg Aerosonde; the later
-on-line supplement's 11 kg / 25 kg variants are not used), as we reproduce them:
+Parameter values: Appendix E, Table E.2 of the 2012 printing (the 13.5 kg Aerosonde; other
+versions of the table, such as the on-line supplement's 11.0 kg aircraft, are not used), as we
+reproduce them from the book without a copy at hand:
 
 =====================  ==========  ===========================================
 m                      13.5 kg
@@ -81,6 +83,13 @@ slow, high corner to the fast, low one and the phugoid damping ratio changes abo
 angle of attack reaches 20 deg (C_L = 1.5) at 3000 m, beyond the maximum lift of a real small
 UAV, which the book's lift model (no stall below alpha0 = 27 deg) does not capture; the
 envelope stops at 20 m/s (trim alpha at most 15.5 deg, C_L = 1.21).
+
+Examples
+--------
+>>> from optdisc import load_plant
+>>> plant = load_plant("aerosonde", {"Va": 30.0, "h": 1000.0})
+>>> plant.state_names, plant.linearize().is_stable
+(('u', 'w', 'q', 'theta'), True)
 """
 
 from __future__ import annotations
@@ -218,8 +227,10 @@ def make_plant(**overrides) -> Plant:
     )
     # level-flight guess: lift = weight with the linear lift, elevator from C_m = 0
     qS = 0.5 * p["rho"] * p["Va"] ** 2 * p["S"]
-    a_guess = min(max((p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"], -0.2), 0.3)
-    de_guess = -(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"]
+    a_guess = (p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"] if p["C_L_alpha"] else 0.0
+    a_guess = min(max(a_guess, -0.2), 0.3)
+    de_guess = (-(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"]
+                if p["C_m_delta_e"] else 0.0)
     return Plant(
         states=x,
         inputs=u,

@@ -147,3 +147,9 @@ def test_model_contract():
     assert set(plant.parameters) == {p.name for p in aerosonde.PARAMETERS}
     with pytest.raises(UnknownParameterError, match="did you mean 'Va'"):
         aerosonde.make_plant(Vaa=20.0)
+
+
+def test_module_example():
+    import doctest
+
+    assert doctest.testmod(aerosonde, raise_on_error=False).failed == 0
