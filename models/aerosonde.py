@@ -26,14 +26,14 @@ Lift and drag coefficients: the book's nonlinear models of Chapter 4: the blende
     sigma(alpha) = [1 + e^(-M (alpha - alpha0)) + e^(M (alpha + alpha0))]
                    / ([1 + e^(-M (alpha - alpha0))] [1 + e^(M (alpha + alpha0))])
 
-and the parabolic drag C_D(alpha) = C_D_p + (C_L_0 + C_L_alpha alpha)^2 / (pi e AR),
-AR = b^2 / S. The derivative of sign(alpha) is taken as 0, exact away from alpha = 0 (and
-the flat-plate term has zero slope there). The blended lift is used rather than the linear
-C_L_0 + C_L_alpha alpha because it is the book's model for simulation: it stays physical past
-stall (flat-plate lift), so a simulator that leaves the trim far behind still runs the
-aircraft of the book. Inside the documented envelope the trim angle of attack is at most 0.27 rad (Va = 20 m/s, h = 3000 m),
-against alpha0 = 0.4712 rad, so sigma is below 5e-5 and the trims and linearizations are
-those of the linear lift model to that relative order.
+and the parabolic drag C_D(alpha) = C_D_p + (C_L_0 + C_L_alpha alpha)^2 / (pi e AR), AR = b^2 /
+S. The derivative of sign(alpha) is taken as 0, exact away from alpha = 0 (and the flat-plate
+term has zero slope there). The blended lift is used rather than the linear C_L_0 + C_L_alpha
+alpha because it is the book's model for simulation: it stays physical past stall (flat-plate
+lift), so a simulator that leaves the trim far behind still runs the aircraft of the book.
+Inside the documented envelope the trim angle of attack is at most 0.27 rad (Va = 20 m/s, h =
+3000 m), against alpha0 = 0.4712 rad, so sigma is below 5e-5 and the trims and linearizations
+are those of the linear lift model to that relative order.
 
 Air density: the International Standard Atmosphere troposphere at geopotential altitude ``h``,
 T = T0 - L h, rho = rho0 (T / T0)^(g / (L R) - 1), with T0 = 288.15 K, L = 0.0065 K/m,
