@@ -187,6 +187,10 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
     return path
 
 
+#: Above this many cells of one status a fidelity map hatches them as regions, not cell by cell.
+_HATCHED_CELLS = 2000
+
+
 def plot_fidelity_map(fmap, path, *, title=None):
     """Heatmaps (2-D grid) or line plots (1-D grid) of a fidelity map.
 
@@ -264,10 +268,18 @@ def plot_fidelity_map(fmap, path, *, title=None):
             mask = status == s
             if not np.any(mask):
                 continue
-            for ax, face in ((pj, c), (pr, "none" if s in ("unstable", "inaccurate") else c)):
-                ax.pcolor(X, Y, np.ma.masked_where(~mask, np.ones_like(X)),
-                          cmap=ListedColormap([c if face != "none" else (0, 0, 0, 0)]),
-                          hatch=h, edgecolor="0.35", linewidth=0.0, shading="nearest")
+            cells = np.ma.masked_where(~mask, np.ones_like(X))
+            for ax, fill in ((pj, True), (pr, s not in ("unstable", "inaccurate"))):
+                if mask.sum() <= _HATCHED_CELLS:  # one hatched polygon per cell
+                    ax.pcolor(X, Y, cells, cmap=ListedColormap([c if fill else (0, 0, 0, 0)]),
+                              hatch=h, edgecolor="0.35", linewidth=0.0, shading="nearest")
+                    continue
+                # many cells: one colour mesh, hatched as regions (a per-cell hatch is slow)
+                if fill:
+                    ax.pcolormesh(X, Y, cells, cmap=ListedColormap([c]), shading="nearest")
+                if min(X.shape) >= 2:
+                    ax.contourf(X, Y, mask.astype(float), levels=[0.5, 1.5], colors="none",
+                                hatches=[h])
         boundary = np.isfinite(rs).sum() >= 4 and np.nanmin(rs) < 1.0 < np.nanmax(rs)
         for ax in (pj, pr):
             if boundary:
@@ -310,10 +322,12 @@ def plot_fidelity_map(fmap, path, *, title=None):
             pj.text(0.5, 0.5, "no stable point: J infinite everywhere", ha="center",
                     va="center", transform=pj.transAxes, fontsize=10)
         for s, (c, h, _t) in special.items():
-            for xi in x[status == s]:
+            idx = np.flatnonzero(status == s)
+            # one band per run of consecutive points of this status
+            for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else ():
                 for ax in (pj, pr):
-                    ax.axvspan(xi - half, xi + half, facecolor=c, hatch=h, edgecolor="0.35",
-                               linewidth=0.0, alpha=0.8, zorder=0)
+                    ax.axvspan(x[run[0]] - half, x[run[-1]] + half, facecolor=c, hatch=h,
+                               edgecolor="0.35", linewidth=0.0, alpha=0.8, zorder=0)
         ok = np.isfinite(rs)
         crossings = []
         for i in range(x.size - 1):

@@ -21,6 +21,9 @@ from .options import (
 
 __all__ = ["register"]
 
+#: Points that could not be evaluated listed in the text output (all are in map.csv).
+_SHOWN = 10
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -147,9 +150,11 @@ def run(args) -> int:
 
         J = fmap.J[np.isfinite(fmap.J)]
         print(f"  J from {J.min():.4g} to {J.max():.4g} over the stable points")
-    for pt in fmap.points():
-        if pt["status"] not in ("ok", "unstable"):
-            where = ", ".join(f"{k}={v:g}" for k, v in pt["parameters"].items())
-            print(f"  {pt['status']} at {where}: {pt['reason']}")
+    failed = [pt for pt in fmap.points() if pt["status"] not in ("ok", "unstable")]
+    for pt in failed[:_SHOWN]:
+        where = ", ".join(f"{k}={v:g}" for k, v in pt["parameters"].items())
+        print(f"  {pt['status']} at {where}: {pt['reason']}")
+    if len(failed) > _SHOWN:
+        print(f"  ... and {len(failed) - _SHOWN} more points not evaluated (see map.csv)")
     print(f"wrote {files['csv']}, {files['json']} and {files['png']}")
     return 0
