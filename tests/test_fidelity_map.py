@@ -305,7 +305,7 @@ def _synthetic_map(n1, n2):
                        ("rad", "rad"), marks=({"p": 0.2, "q": 0.5},))
 
 
-@pytest.mark.parametrize("shape", [(12, 9), (60, 60), (40, 1)])
+@pytest.mark.parametrize("shape", [(12, 9), (80, 80), (40, 1)])
 def test_plot_fidelity_map_writes_a_png(tmp_path, shape):
     # small grids hatch cell by cell, large ones (> 2000 unstable cells) as regions; a
     # single-valued second axis is drawn as a line plot
