@@ -244,6 +244,15 @@ def _first_line(exc) -> str:
     return lines[0] if lines else type(exc).__name__
 
 
+def _check_environment(env: Environment, fs: float, steps: int, m: int) -> None:
+    """Raise the environment's own error (a prefilter or input model J cannot resolve at
+    ``fs``) once, before the grid, instead of at every point: the problem is assembled for a
+    first-order plant with pole ``-fs`` rad/s (one frame's time constant) and the model's
+    ``m`` inputs, which every environment that is valid at ``fs`` accepts."""
+    plant = (np.array([[-fs]]), np.ones((1, m)), np.ones((1, 1)), np.zeros((1, m)))
+    make_problem(plant, fs, steps, env)
+
+
 def check_grid_names(grids: Sequence[GridSpec], parameters: Mapping, fixed: Mapping,
                      model: str) -> None:
     """Refuse a grid parameter the model does not have (suggesting the closest name), an
@@ -352,6 +361,7 @@ def fidelity_map(
             raise ConfigError(
                 f"beta has {b.size} entries {list(b)}; model {base.name!r} needs {base.n} "
                 f"finite coefficients, one per state ({', '.join(base.state_names)})")
+    _check_environment(env, fs, steps, base.m)
     for m in marks:
         missing = [g.name for g in grids if g.name not in m]
         if missing:

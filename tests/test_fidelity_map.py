@@ -313,3 +313,11 @@ def test_plot_fidelity_map_writes_a_png(tmp_path, shape):
 
     path = plot_fidelity_map(_synthetic_map(*shape), tmp_path / "map.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_environment_error_is_raised_once_not_per_point(tmp_path, capsys):
+    code, _, err = cli(capsys, "map", "rotor", "--fs", 30, "--grid", "W=12000:22000:3",
+                       "--formula", "ab2", "--prefilter-cutoff-hz", "1e12", "--out",
+                       tmp_path / "m")
+    assert code == 2 and "the prefilter has a mode" in err
+    assert not (tmp_path / "m").exists()
