@@ -356,7 +356,10 @@ def fidelity_map(
     if formula is not None:
         b = get_formula(formula).beta_vector(base.n)
     else:
-        b = np.asarray(beta, dtype=float).reshape(-1)
+        try:
+            b = np.asarray(beta, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ConfigError(f"beta {beta!r} is not a sequence of numbers") from None
         if b.size != base.n or not np.all(np.isfinite(b)):
             raise ConfigError(
                 f"beta has {b.size} entries {list(b)}; model {base.name!r} needs {base.n} "

@@ -79,6 +79,8 @@ def test_option_and_doubly_given_parameters_are_refused():
                      overrides={"W": 15000.0})
     with pytest.raises(ConfigError, match="repeat a parameter"):
         fidelity_map("rotor", 35.0, [GridSpec("W", 1.0, 2.0, 2)] * 2, formula="ab2")
+    with pytest.raises(ConfigError, match="is not a sequence of numbers"):
+        fidelity_map("rotor", 35.0, [GridSpec("W", 12000.0, 22000.0, 2)], beta="fast")
     with pytest.raises(ConfigError, match="needs 4 finite coefficients"):
         fidelity_map("rotor", 35.0, [GridSpec("W", 12000.0, 22000.0, 2)], beta=[1.5, 1.5])
 
