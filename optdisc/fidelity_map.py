@@ -348,7 +348,11 @@ def fidelity_map(
         steps, label = f.steps, f.name
     else:
         steps = check_steps(2 if steps is None else steps)
-        label = "beta = " + ",".join(f"{float(b):g}" for b in np.ravel(beta))
+        try:
+            beta = np.asarray(beta, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ConfigError(f"beta {beta!r} is not a sequence of numbers") from None
+        label = "beta = " + ",".join(f"{b:g}" for b in beta)
     env = env if env is not None else Environment()
     fixed = dict(overrides or {})
     base = load_plant(model, fixed)  # checks --set and gives the parameters' units
@@ -356,10 +360,7 @@ def fidelity_map(
     if formula is not None:
         b = get_formula(formula).beta_vector(base.n)
     else:
-        try:
-            b = np.asarray(beta, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            raise ConfigError(f"beta {beta!r} is not a sequence of numbers") from None
+        b = beta
         if b.size != base.n or not np.all(np.isfinite(b)):
             raise ConfigError(
                 f"beta has {b.size} entries {list(b)}; model {base.name!r} needs {base.n} "
