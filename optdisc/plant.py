@@ -378,8 +378,11 @@ class Plant:
             try:
                 rf = ca.rootfinder(
                     "trim", "newton", resid_fn,
-                    {"abstol": tol * 1e-2, "max_iter": max_iter, "error_on_fail": False,
-                     "show_eval_warnings": False},
+                    # abstolStep: Newton stops on the residual, not on a small step (CasADi's
+                    # default step tolerance 1e-12 left 2.5 % of the rotor's envelope points at
+                    # residual 1.1e-10 > tol)
+                    {"abstol": tol * 1e-2, "abstolStep": 1e-16, "max_iter": max_iter,
+                     "error_on_fail": False, "show_eval_warnings": False},
                 )
             except RuntimeError as exc:  # raised at set-up for a structurally singular Jacobian
                 if "singular" not in str(exc):
