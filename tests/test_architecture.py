@@ -22,7 +22,7 @@ STAGES = (
     ("problem", ("environment", "holds", "family", "family_one_step", "family_two_step",
                  "formulas", "problem")),
     ("fidelity", ("fidelity",)),
-    ("design", ("design",)),
+    ("design", ("design", "envelope")),
     ("applications", ("simulate", "codegen", "fmi2_glue", "fmu", "comparison", "plotting",
                       "study", "journal", "folderlock", "runner", "bundle", "reproduce",
                       "report")),

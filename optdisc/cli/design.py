@@ -10,6 +10,8 @@ from ..design.checks import LEMMA_SOLVERS, LemmaWarning
 from ..errors import ConfigError
 from ..formulas import check_steps, step_choices
 from . import add_model_arguments, emit_json
+from .envelope import add_envelope_arguments, add_objective_arguments
+from .envelope import run_design as run_envelope_design
 from .options import add_environment_arguments, parse_float_list, problem_from_args
 
 __all__ = ["register", "add_solver_arguments", "solver_options", "EXIT_UNCONVERGED",
@@ -70,6 +72,8 @@ def register(sub) -> None:
                    "(full-space NLP)")
     add_solver_arguments(p)
     add_environment_arguments(p)
+    add_envelope_arguments(p)
+    add_objective_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--history", action="store_true",
                    help="with --json: include the per-iteration history")
@@ -92,6 +96,10 @@ def _progress_printer(solver: str):
 
 def run(args) -> int:
     check_steps(args.steps)
+    if args.envelope:
+        return run_envelope_design(args, EXIT_UNCONVERGED)
+    if args.weights is not None or args.objective != "sum":
+        raise ConfigError("--objective and --weights need --envelope NAME=V1,V2,...")
     problem, plant = problem_from_args(args)
     beta0 = None if args.beta0 is None else problem.check_beta(
         parse_float_list(args.beta0, "--beta0"))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from ..fidelity import evaluate
 from . import add_model_arguments, emit_json
+from .envelope import add_envelope_arguments
+from .envelope import run_evaluate as run_envelope_evaluate
 from .options import (
     add_environment_arguments,
     add_formula_arguments,
@@ -20,11 +22,14 @@ def register(sub) -> None:
     p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
     add_formula_arguments(p)
     add_environment_arguments(p)
+    add_envelope_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    if args.envelope:
+        return run_envelope_evaluate(args)
     problem, plant = problem_from_args(args)
     beta = beta_from_args(args, problem)
     fid = evaluate(problem, beta)

@@ -1,0 +1,129 @@
+"""``--envelope NAME=V1,V2,...`` for ``optdisc design`` and ``optdisc evaluate``: one formula
+over the product grid of operating points."""
+
+from __future__ import annotations
+
+import sys
+
+from ..envelope import (
+    OBJECTIVES,
+    check_envelope_options,
+    design_envelope,
+    evaluate_envelope,
+    make_envelope,
+    point_label,
+)
+from ..errors import ConfigError
+from ..formulas import get_formula
+from . import emit_json, parse_sets
+from .options import environment_from_args, parse_float_list, steps_from_args
+
+__all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args",
+           "run_design", "run_evaluate"]
+
+
+def add_envelope_arguments(p) -> None:
+    """``--envelope NAME=V1,V2,...`` (repeatable; the grid is the product)."""
+    p.add_argument("--envelope", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="operating points: a model parameter and its values (repeatable: the "
+                   "grid is the product, first parameter slowest); --set values are common "
+                   "to every point")
+
+
+def add_objective_arguments(p) -> None:
+    """``--objective sum|max`` and ``--weights`` (with ``--envelope``)."""
+    p.add_argument("--objective", choices=OBJECTIVES, default="sum",
+                   help="with --envelope: weighted sum of J (default) or worst weighted J")
+    p.add_argument("--weights", default=None, metavar="W1,...",
+                   help="with --envelope: one non-negative weight per point (default all 1)")
+
+
+def _parse_axes(items) -> dict:
+    axes = {}
+    for item in items:
+        name, eq, values = str(item).partition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise ConfigError(f"--envelope expects NAME=V1,V2,..., got {item!r}")
+        if name in axes:
+            raise ConfigError(f"--envelope {name} given twice")
+        if not values.strip():
+            raise ConfigError(f"--envelope {name}: no values (give NAME=V1,V2,...)")
+        axes[name] = parse_float_list(values, f"--envelope {name}")
+    return axes
+
+
+def envelope_from_args(args):
+    """The :class:`~optdisc.envelope.EnvelopeProblem` of the parsed arguments."""
+    axes = _parse_axes(args.envelope)
+    sets = parse_sets(args.sets)
+    both = sorted(set(axes) & set(sets))
+    if both:
+        raise ConfigError(f"parameter {both[0]!r} is given both by --set and by --envelope")
+    weights = getattr(args, "weights", None)
+    if weights is not None:
+        weights = parse_float_list(weights, "--weights")
+    return make_envelope(args.model, axes, args.fs, steps_from_args(args),
+                         environment_from_args(args), weights=weights, overrides=sets)
+
+
+def _print_points(points, weights) -> None:
+    w = max(len(point_label(p.parameters)) for p in points)
+    print(f"  {'point':<{w}}  {'weight':>6}  {'J':>14}  {'rho':>9}  {'rho_sim':>9}")
+    for p, wt in zip(points, weights):
+        J = f"{p.J:14.8e}" if p.stable else f"{'inf':>14}"
+        print(f"  {point_label(p.parameters):<{w}}  {wt:6g}  {J}  {p.spectral_radius:9.6f}  "
+              f"{p.simulator_spectral_radius:9.6f}{'' if p.stable else '  UNSTABLE'}")
+
+
+def run_design(args, exit_unconverged: int) -> int:
+    """``optdisc design MODEL --envelope ...``."""
+    if args.beta0 is not None:
+        raise ConfigError("--beta0 with --envelope: not supported (the start is searched "
+                          "over every point)")
+    check_envelope_options(args.objective, args.solver)
+    ep = envelope_from_args(args)
+
+    def show(it, value, gnorm):
+        print(f"[{args.solver}] iter {it:5d}  {args.objective} J {value:.10e}", file=sys.stderr,
+              flush=True)
+
+    res = design_envelope(ep, args.objective, args.solver, max_iter=args.max_iter,
+                          progress=None if args.json else show)
+    status = 0 if (res.converged or args.allow_unconverged) else exit_unconverged
+    if args.json:
+        emit_json({"model": args.model, **res.as_dict(), "state_names": list(ep.state_names),
+                   "alpha": ep.problems[0].env.alpha, "hold": ep.problems[0].env.hold})
+        return status
+    print(f"model {args.model}, fs = {ep.fs:g} Hz, {ep.steps}-step formula, {len(ep.points)} "
+          f"operating points, objective {res.objective}, solver {res.solver}")
+    for name, b in zip(res.parameter_names, res.beta):
+        print(f"  beta[{name}] = {b:.10f}")
+    _print_points(res.points, res.weights)
+    print(f"{res.objective} of weighted J = {res.value:.10e}; {res.iterations} iterations, "
+          f"{res.evaluations} evaluations, {res.wall_s * 1e3:.1f} ms")
+    print(f"{'converged' if res.converged else 'NOT CONVERGED'}: {res.message}")
+    return status
+
+
+def run_evaluate(args) -> int:
+    """``optdisc evaluate MODEL --envelope ... (--formula F | --beta B)``."""
+    ep = envelope_from_args(args)
+    if args.formula:
+        beta = get_formula(args.formula).beta_vector(ep.problems[0].n)
+    else:
+        beta = ep.check_beta(parse_float_list(args.beta, "--beta"))
+    fid = evaluate_envelope(ep, beta)
+    if args.json:
+        emit_json({"model": args.model, "formula": args.formula, **fid.as_dict(),
+                   "state_names": list(ep.state_names), "alpha": ep.problems[0].env.alpha,
+                   "hold": ep.problems[0].env.hold})
+        return 0
+    print(f"model {args.model}, fs = {ep.fs:g} Hz, {ep.steps}-step formula"
+          + (f" ({args.formula})" if args.formula else "") + f", {len(ep.points)} points")
+    _print_points(fid.points, fid.weights)
+    if fid.stable:
+        print(f"sum of weighted J = {fid.sum:.10e}, max = {fid.max:.10e}")
+    else:
+        print("unstable at some point: J is infinite there")
+    return 0

@@ -1,0 +1,933 @@
+"""Designs over a flight envelope: one formula for several operating points, and scheduled
+coefficients interpolated between designs.
+
+An envelope is the same model at several parameter values (the product of a grid per
+parameter, :func:`envelope_grid`); each point has its own trim and linearization and the same
+environment and frame rate (:func:`make_envelope`). A multi-point design
+(:func:`design_envelope`) chooses one coefficient vector ``beta`` for all of them:
+
+* ``objective="sum"``: minimize ``sum_i w_i J_i(beta)``. The gradient and the Eq. (65) matrix
+  of a sum are the sums of the points' (:func:`optdisc.fidelity.cost_and_gradient`), so the
+  paper's algorithm (``solver="paper"``) runs unchanged on them; IPOPT in the reduced space
+  (``solver="ipopt-reduced"``, the default) sums J, the adjoint gradients and the exact
+  Hessians (:func:`optdisc.design.ipopt_reduced.exact_hessian`).
+* ``objective="max"``: minimize ``max_i w_i J_i(beta)`` as the epigraph NLP
+  ``min t  s.t.  w_i J_i(beta) <= t`` (one constraint per point; smooth, unlike the max),
+  solved by IPOPT with the J_i, their gradients and exact Hessians from CasADi callbacks.
+
+Every point must stay stable: a trial ``beta`` unstable at any point, or whose J fails the
+accuracy guard of :mod:`optdisc.fidelity` at any point, counts as a failed evaluation (IPOPT
+cuts its step back, the paper's line search halves it). The answer is re-evaluated point by
+point with :func:`optdisc.fidelity.evaluate`; a guard failure there raises.
+
+The full-space solver (``"ipopt"``) is refused for envelopes: it carries P and a stability
+certificate as NLP variables and converges only through a sequence of trust-box solves each
+started exactly feasible (see :mod:`optdisc.design.ipopt_full`); an envelope of K points
+multiplies those unknowns by K (K x 171 for the rotor two-step) and its globalization is built
+for one point. The reduced-space solver handles any number of points at the cost of two
+Lyapunov solves per point and evaluation.
+
+A schedule (:func:`design_schedule`) designs at each knot of one parameter and interpolates
+the coefficients linearly between knots (clamped outside); J of the interpolated coefficients
+is checked at the midpoints between knots, with a :class:`ScheduleWarning` where a midpoint
+is unstable. :func:`optdisc.codegen.generate_scheduled_c` emits it as C.
+
+Example
+-------
+>>> import optdisc
+>>> env = optdisc.make_envelope("rotor", {"W": [12000, 22000]}, 30.0)
+>>> res = optdisc.design_envelope(env)
+>>> res.converged and all(p.stable for p in res.points)
+True
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import math
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+import scipy.optimize as sopt
+
+from .design import design
+from .design.ipopt_reduced import IPOPT_DEFAULTS, exact_hessian
+from .design.start import SCALAR_GRID, stable_start
+from .environment import Environment
+from .errors import (
+    ConfigError,
+    NoStableStartError,
+    NothingToOptimiseError,
+    NumericalAccuracyError,
+    OptdiscError,
+    ParameterValueError,
+    SolverError,
+    TrimError,
+    UnknownParameterError,
+    UnstableDesignError,
+    UnstablePlantError,
+)
+from .fidelity import cost, cost_and_gradient, evaluate, is_stable, spectral_radius
+from .loading import load_plant
+from .problem import check_fs, make_problem
+
+__all__ = [
+    "OBJECTIVES",
+    "ENVELOPE_SOLVERS",
+    "EnvelopeProblem",
+    "PointFidelity",
+    "EnvelopeFidelity",
+    "EnvelopeDesign",
+    "Schedule",
+    "ScheduleCheck",
+    "ScheduleWarning",
+    "envelope_grid",
+    "make_envelope",
+    "evaluate_envelope",
+    "design_envelope",
+    "design_schedule",
+    "point_label",
+    "common_start",
+    "check_envelope_options",
+]
+
+#: Objectives of a multi-point design.
+OBJECTIVES = ("sum", "max")
+
+#: Solvers per objective (``"ipopt"``, the full-space NLP, is refused: module docstring).
+ENVELOPE_SOLVERS = {"sum": ("ipopt-reduced", "paper"), "max": ("ipopt-reduced",)}
+
+
+def point_label(parameters: Mapping[str, float]) -> str:
+    """``"W=12000, Omega=27"``: an operating point in messages."""
+    return ", ".join(f"{k}={v:g}" for k, v in parameters.items())
+
+
+def envelope_grid(model, axes: Mapping[str, Sequence[float]]) -> tuple[dict, ...]:
+    """The operating points of the product grid ``axes`` (parameter name -> values), first
+    name slowest.
+
+    Raises
+    ------
+    UnknownParameterError
+        A name is not a numeric parameter of ``model`` (the closest one is suggested).
+    ParameterValueError
+        No axes, an empty axis, a non-numeric or non-finite value, or a repeated value.
+    """
+    if not isinstance(axes, Mapping) or not axes:
+        raise ParameterValueError("an envelope needs at least one parameter with values, e.g. "
+                                  "{'W': [12000, 16400, 22000]}")
+    plant = load_plant(model) if isinstance(model, str) else model
+    known = {k for k, p in plant.parameters.items() if p.choices is None}
+    values = {}
+    for name, vals in axes.items():
+        if name not in known:
+            close = difflib.get_close_matches(str(name), sorted(known), n=1, cutoff=0.4)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise UnknownParameterError(
+                f"model {plant.name!r} has no numeric parameter {name!r}{hint} Known: "
+                f"{', '.join(sorted(known)) or '(none)'}")
+        try:
+            arr = [float(v) for v in vals]
+        except (TypeError, ValueError):
+            raise ParameterValueError(
+                f"envelope parameter {name}: values must be numbers, got {vals!r}") from None
+        if not arr:
+            raise ParameterValueError(f"envelope parameter {name} has no values")
+        bad = [v for v in arr if not math.isfinite(v)]
+        if bad:
+            raise ParameterValueError(f"envelope parameter {name}: value {bad[0]!r} is not "
+                                      f"finite")
+        if len(set(arr)) != len(arr):
+            raise ParameterValueError(f"envelope parameter {name}: repeated value in {arr}")
+        values[str(name)] = arr
+    names = list(values)
+    return tuple(dict(zip(names, combo)) for combo in itertools.product(*values.values()))
+
+
+@dataclass(frozen=True)
+class EnvelopeProblem:
+    """The design problems of an envelope's operating points.
+
+    Attributes
+    ----------
+    model : str or Plant factory reference
+    points : tuple of dict
+        Parameter values of each point (only the envelope's parameters).
+    problems : tuple of DesignProblem
+        One per point, same frame rate, formula family and environment.
+    weights : numpy.ndarray
+        Non-negative weight of each point (default all 1).
+    fs : float
+    """
+
+    model: str
+    points: tuple
+    problems: tuple
+    weights: np.ndarray
+    fs: float
+
+    @property
+    def steps(self) -> int:
+        return self.problems[0].steps
+
+    @property
+    def n_params(self) -> int:
+        return self.problems[0].n_params
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return self.problems[0].parameter_names
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(self.problems[0].state_names)
+
+    def check_beta(self, beta) -> np.ndarray:
+        return self.problems[0].check_beta(beta)
+
+
+def _check_weights(weights, k: int) -> np.ndarray:
+    if weights is None:
+        return np.ones(k)
+    try:
+        w = np.asarray([float(v) for v in weights])
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"weights must be numbers, got {weights!r}") from None
+    if w.size != k:
+        raise ParameterValueError(f"{w.size} weight(s) given for {k} operating point(s); give "
+                                  f"one per point (the grid's product order)")
+    bad = np.flatnonzero(~np.isfinite(w) | (w < 0))
+    if bad.size:
+        raise ParameterValueError(f"weight {float(w[bad[0]])!r} of point {bad[0] + 1} is "
+                                  f"negative or not finite; weights must be finite and >= 0")
+    if not np.any(w > 0):
+        raise ParameterValueError("every weight is zero: nothing to optimise")
+    return w
+
+
+def make_envelope(model, envelope, fs, steps=2, env: Environment | None = None, *,
+                  weights=None, overrides: Mapping | None = None) -> EnvelopeProblem:
+    """Trim, linearize and build the design problem at every point of an envelope.
+
+    Parameters
+    ----------
+    model : str
+        Model reference (as :func:`optdisc.load_plant`).
+    envelope : mapping or sequence of mappings
+        ``{name: values}`` (the product grid, :func:`envelope_grid`) or the points themselves.
+    fs : float
+        Frame rate, Hz.
+    steps : int, str or FormulaFamily
+    env : Environment, optional
+    weights : sequence of float, optional
+        One non-negative weight per point.
+    overrides : mapping, optional
+        Further parameter values common to every point.
+
+    Raises
+    ------
+    UnknownParameterError, ParameterValueError
+        Bad grid or weights.
+    TrimError, UnstablePlantError
+        A point's trim fails or its plant is unstable (the point is named).
+    """
+    fs = check_fs(fs)
+    if isinstance(envelope, Mapping):
+        points = envelope_grid(model, envelope)
+    else:
+        points = tuple(dict(p) for p in envelope)
+        if not points:
+            raise ParameterValueError("an envelope needs at least one operating point")
+        axes = {}
+        for p in points:
+            for k, v in p.items():
+                axes.setdefault(k, []).append(v)
+        envelope_grid(model, {k: sorted(set(v)) for k, v in axes.items()})  # names, values
+    w = _check_weights(weights, len(points))
+    common = dict(overrides or {})
+    env = env if env is not None else Environment()
+    problems = []
+    for p in points:
+        try:
+            plant = load_plant(model, {**common, **p})
+            problems.append(make_problem(plant, fs, steps, env))
+        except (TrimError, UnstablePlantError, ParameterValueError) as exc:
+            raise type(exc)(f"operating point {point_label(p)}: {exc}") from exc
+    for p, prob in zip(points, problems):
+        if not np.any(prob.Z) and not prob.const:
+            raise NothingToOptimiseError(f"operating point {point_label(p)}: J is identically "
+                                         f"zero (no excitation)")
+    return EnvelopeProblem(str(model), points, tuple(problems), w, fs)
+
+
+@dataclass(frozen=True)
+class PointFidelity:
+    """J and the spectral radii of one formula at one operating point (J ``None`` when
+    unstable)."""
+
+    parameters: dict
+    J: float | None
+    stable: bool
+    spectral_radius: float
+    simulator_spectral_radius: float
+    e_ss2: float | None
+    e_t2: float | None
+
+    def as_dict(self) -> dict:
+        return {"parameters": dict(self.parameters), "J": self.J, "stable": self.stable,
+                "spectral_radius": self.spectral_radius,
+                "simulator_spectral_radius": self.simulator_spectral_radius,
+                "e_ss2": self.e_ss2, "e_t2": self.e_t2}
+
+
+def _points(ep: EnvelopeProblem, beta) -> tuple[PointFidelity, ...]:
+    out = []
+    for p, prob in zip(ep.points, ep.problems):
+        try:
+            f = evaluate(prob, beta)
+        except NumericalAccuracyError as exc:
+            raise NumericalAccuracyError(f"operating point {point_label(p)}: {exc}") from exc
+        out.append(PointFidelity(dict(p), f.J, bool(f.stable), float(f.spectral_radius),
+                                 float(f.simulator_spectral_radius), f.e_ss2, f.e_t2))
+    return tuple(out)
+
+
+def _objective_value(points, weights, objective: str) -> float:
+    if not all(p.stable for p in points):
+        return float("inf")
+    vals = weights * np.array([p.J for p in points])
+    return float(np.sum(vals) if objective == "sum" else np.max(vals))
+
+
+@dataclass(frozen=True)
+class EnvelopeFidelity:
+    """One coefficient vector evaluated at every point of an envelope.
+
+    ``sum`` and ``max`` are of the weighted J (``inf`` when any point is unstable).
+    """
+
+    beta: np.ndarray
+    parameter_names: tuple[str, ...]
+    points: tuple[PointFidelity, ...]
+    weights: np.ndarray
+    sum: float
+    max: float
+    fs: float
+    steps: int
+
+    @property
+    def stable(self) -> bool:
+        return all(p.stable for p in self.points)
+
+    def as_dict(self) -> dict:
+        return {"beta": [float(b) for b in self.beta],
+                "parameter_names": list(self.parameter_names),
+                "points": [p.as_dict() for p in self.points],
+                "weights": [float(w) for w in self.weights], "stable": self.stable,
+                "sum": self.sum, "max": self.max, "fs": self.fs, "steps": self.steps}
+
+
+def evaluate_envelope(ep: EnvelopeProblem, beta) -> EnvelopeFidelity:
+    """J and the spectral radii of ``beta`` at every point of ``ep``.
+
+    Raises
+    ------
+    NumericalAccuracyError
+        A stable point's J fails the accuracy guard (the point is named).
+    """
+    b = ep.check_beta(beta)
+    pts = _points(ep, b)
+    return EnvelopeFidelity(b, ep.parameter_names, pts, ep.weights,
+                            _objective_value(pts, ep.weights, "sum"),
+                            _objective_value(pts, ep.weights, "max"), ep.fs, ep.steps)
+
+
+@dataclass(frozen=True)
+class EnvelopeDesign:
+    """A multi-point design.
+
+    Attributes
+    ----------
+    beta : numpy.ndarray
+        The coefficients (layout ``parameter_names``).
+    parameter_names : tuple of str
+    points : tuple of PointFidelity
+        J and the spectral radii at each point (:func:`optdisc.fidelity.evaluate`).
+    weights : numpy.ndarray
+    objective : str
+        ``"sum"`` or ``"max"`` (of the weighted J).
+    value : float
+        The objective at ``beta``.
+    solver : str
+    converged : bool
+    message : str
+    iterations, evaluations : int
+    wall_s : float
+    fs : float
+    steps : int
+    beta0 : numpy.ndarray
+    """
+
+    beta: np.ndarray
+    parameter_names: tuple[str, ...]
+    points: tuple[PointFidelity, ...]
+    weights: np.ndarray
+    objective: str
+    value: float
+    solver: str
+    converged: bool
+    message: str
+    iterations: int
+    evaluations: int
+    wall_s: float
+    fs: float
+    steps: int
+    beta0: np.ndarray
+
+    @property
+    def stable(self) -> bool:
+        return all(p.stable for p in self.points)
+
+    def as_dict(self) -> dict:
+        return {"coefficients": [float(b) for b in self.beta],
+                "beta": [float(b) for b in self.beta],
+                "parameter_names": list(self.parameter_names),
+                "points": [p.as_dict() for p in self.points],
+                "weights": [float(w) for w in self.weights], "objective": self.objective,
+                "value": self.value, "sum": _objective_value(self.points, self.weights, "sum"),
+                "max": _objective_value(self.points, self.weights, "max"),
+                "stable": self.stable, "solver": self.solver,
+                "converged": self.converged, "message": self.message,
+                "iterations": self.iterations, "evaluations": self.evaluations,
+                "wall_s": self.wall_s, "fs": self.fs, "steps": self.steps,
+                "beta0": [float(b) for b in self.beta0]}
+
+
+class _Oracle:
+    """J_i, their gradients and Hessians at the last beta, for all points; ``None`` when a
+    point is unstable or fails the accuracy guard."""
+
+    def __init__(self, ep: EnvelopeProblem):
+        self.ep = ep
+        self.key = self.value = self.hkey = self.hvalue = None
+        self.evaluations = 0
+        self.failures = 0
+
+    def __call__(self, beta):
+        key = np.asarray(beta, dtype=float).tobytes()
+        if key != self.key:
+            self.evaluations += 1
+            self.key = key
+            try:
+                s = [cost_and_gradient(p, beta, with_hessian=False) for p in self.ep.problems]
+            except (UnstableDesignError, NumericalAccuracyError):
+                self.failures += 1
+                self.value = None
+            else:
+                self.value = (self.ep.weights * np.array([x.J for x in s]),
+                              self.ep.weights[:, None] * np.array([x.gradient for x in s]))
+        return self.value
+
+    def hessians(self, beta):
+        key = np.asarray(beta, dtype=float).tobytes()
+        if key != self.hkey:
+            self.hkey = key
+            try:
+                self.hvalue = np.array([w * exact_hessian(p, beta)[0] for w, p in
+                                        zip(self.ep.weights, self.ep.problems)])
+            except (UnstableDesignError, NumericalAccuracyError):
+                self.hvalue = None
+        return self.hvalue
+
+
+class _Values:
+    """What the CasADi callbacks evaluate: the vector of J_i (``"max"``) or their sum."""
+
+    def __init__(self, oracle: _Oracle, objective: str, n: int):
+        self.oracle, self.n = oracle, n
+        self.m = 1 if objective == "sum" else len(oracle.ep.problems)
+        self.sum = objective == "sum"
+
+    def f(self, b):
+        v = self.oracle(b)
+        if v is None:
+            return np.full(self.m, np.inf)
+        return np.array([v[0].sum()]) if self.sum else v[0]
+
+    def jac(self, b):
+        v = self.oracle(b)
+        if v is None:
+            return np.full((self.m, self.n), np.nan)
+        return v[1].sum(axis=0, keepdims=True) if self.sum else v[1]
+
+    def hess(self, b):
+        H = self.oracle.hessians(b)
+        if H is None:
+            return np.full((self.m, self.n, self.n), np.nan)
+        return H.sum(axis=0, keepdims=True) if self.sum else H
+
+
+def _vec(arg) -> np.ndarray:
+    return np.asarray(arg, dtype=float).ravel()
+
+
+class _Hess(ca.Callback):
+    """Jacobian of :class:`_Jac`: rows ``j m + i`` (column-major of the m-by-n Jacobian)."""
+
+    def __init__(self, name, values, opts=None):
+        ca.Callback.__init__(self)
+        self.values = values
+        self.construct(name, opts or {})
+
+    def get_n_in(self):
+        return 3
+
+    def get_n_out(self):
+        return 2
+
+    def get_sparsity_in(self, i):
+        m, n = self.values.m, self.values.n
+        return [ca.Sparsity.dense(n, 1), ca.Sparsity.dense(m, 1), ca.Sparsity.dense(m, n)][i]
+
+    def get_sparsity_out(self, i):
+        m, n = self.values.m, self.values.n
+        return ca.Sparsity.dense(m * n, n) if i == 0 else ca.Sparsity.dense(m * n, m)
+
+    def eval(self, arg):
+        m, n = self.values.m, self.values.n
+        H = self.values.hess(_vec(arg[0]))  # H[i, j, l] = d2 v_i / dbeta_j dbeta_l
+        return [ca.DM(H.transpose(1, 0, 2).reshape(m * n, n)), ca.DM.zeros(m * n, m)]
+
+
+class _Jac(ca.Callback):
+    def __init__(self, name, values, opts=None):
+        ca.Callback.__init__(self)
+        self.values = values
+        self._jac = None
+        self.construct(name, opts or {})
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.values.n, 1) if i == 0 else ca.Sparsity.dense(
+            self.values.m, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.values.m, self.values.n)
+
+    def eval(self, arg):
+        return [ca.DM(self.values.jac(_vec(arg[0])))]
+
+    def has_jacobian(self, *args):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Hess(name, self.values, opts)
+        return self._jac
+
+
+class _Fun(ca.Callback):
+    def __init__(self, name, values, opts=None):
+        ca.Callback.__init__(self)
+        self.values = values
+        self._jac = None
+        self.construct(name, opts or {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.values.n, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.values.m, 1)
+
+    def eval(self, arg):
+        return [ca.DM(self.values.f(_vec(arg[0])))]
+
+    def has_jacobian(self, *args):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Jac(name, self.values, opts)
+        return self._jac
+
+
+def _worst_rho(ep: EnvelopeProblem, b) -> float:
+    return max(spectral_radius(p.phibar(b)) for p in ep.problems)
+
+
+def _score(ep: EnvelopeProblem, b, objective: str) -> float:
+    """The weighted objective by :func:`optdisc.fidelity.cost` (``inf`` if a point is
+    unstable or fails the guard)."""
+    try:
+        vals = ep.weights * np.array([cost(p, b) for p in ep.problems])
+    except NumericalAccuracyError:
+        return float("inf")
+    return float(np.sum(vals) if objective == "sum" else np.max(vals))
+
+
+def common_start(ep: EnvelopeProblem, objective: str = "sum", beta0=None) -> np.ndarray:
+    """A beta stable at every point: ``beta0`` if given; else the best of the family's
+    classical and scalar members and each point's own stable start; else a Nelder-Mead
+    search on the largest spectral radius over the points.
+
+    Raises
+    ------
+    UnstableDesignError
+        ``beta0`` is unstable at a point (named).
+    NoStableStartError
+        A point has no stable coefficient set (named), or none common to all was found.
+    """
+    if beta0 is not None:
+        b = ep.check_beta(beta0)
+        for p, prob in zip(ep.points, ep.problems):
+            r = spectral_radius(prob.phibar(b))
+            if not is_stable(r):
+                raise UnstableDesignError(
+                    f"the start beta0 = {b.tolist()} is unstable at operating point "
+                    f"{point_label(p)} (spectral radius {r:.6g})")
+        return b
+    fam, n = ep.problems[0].family, ep.n_params
+    cands = [b for _, b in fam.start_candidates(n)]
+    cands += [b for _, b in fam.scalar_candidates(n, SCALAR_GRID)]
+    best = min(cands, key=lambda b: _score(ep, b, objective))
+    if np.isfinite(_score(ep, best, objective)):
+        return np.asarray(best, dtype=float)
+    own, missing = [], []
+    for p, prob in zip(ep.points, ep.problems):
+        try:
+            own.append(stable_start(prob).beta)
+        except NoStableStartError as exc:
+            missing.append(f"{point_label(p)} ({exc})")
+    if missing:
+        raise NoStableStartError("no stable coefficient set found at operating point(s) "
+                                 + "; ".join(missing))
+    cands = own + cands
+    best = min(cands, key=lambda b: _score(ep, b, objective))
+    if np.isfinite(_score(ep, best, objective)):
+        return np.asarray(best, dtype=float)
+
+    class _Found(Exception):
+        pass
+
+    def worst(x):
+        r = _worst_rho(ep, x)
+        if is_stable(r) and np.isfinite(_score(ep, x, objective)):
+            raise _Found(np.array(x, dtype=float))
+        return r
+
+    tried = float("inf")
+    for b0 in sorted(own, key=lambda b: _worst_rho(ep, b)):
+        try:
+            res = sopt.minimize(worst, b0, method="Nelder-Mead", options={"maxfev": 2000})
+            tried = min(tried, float(res.fun))
+        except _Found as found:
+            return found.args[0]
+    raise NoStableStartError(
+        f"every operating point has a stable coefficient set, but no single one stable at all "
+        f"{len(ep.points)} points was found at fs = {ep.fs:g} Hz (smallest worst-case spectral "
+        f"radius {tried:.8g}); narrow the envelope, raise the frame rate or use a schedule")
+
+
+def _solve_paper(ep: EnvelopeProblem, b0, max_iter, progress):
+    """The paper's iteration (Eqs. 63-67) on the weighted sum: summed gradients and Eq. (65)
+    matrices, step halving until the sum decreases with every point stable."""
+    rtol, gtol, eps_min, noise = 1e-13, 1e-10, 2.0 ** -40, 1e-9
+    max_iter = 10000 if max_iter is None else int(max_iter)
+    w = ep.weights
+    beta, evals, it = b0.copy(), 0, 0
+
+    def sens(b):
+        s = [cost_and_gradient(p, b) for p in ep.problems]
+        return (float(np.sum(w * [x.J for x in s])), sum(wi * x.gradient for wi, x in zip(w, s)),
+                sum(wi * x.hessian for wi, x in zip(w, s)))
+
+    J, g, H = sens(beta)
+    evals += 1
+    while True:
+        gnorm = float(np.max(np.abs(g)))
+        if progress is not None:
+            progress(it, J, gnorm)
+        if gnorm <= gtol * (1.0 + abs(J)):
+            return beta, it, evals, True, f"gradient norm {gnorm:.3g} <= gtol"
+        if it >= max_iter:
+            return beta, it, evals, False, f"iteration limit ({max_iter}) reached"
+        try:
+            d = sla.cho_solve(sla.cho_factor(H), g)
+        except (np.linalg.LinAlgError, ValueError):
+            ev = np.linalg.eigvalsh(0.5 * (H + H.T))
+            mu = 2.0 * abs(float(ev.min())) + 1e-10 * float(np.max(np.abs(ev)) or 1.0)
+            d = np.linalg.solve(H + mu * np.eye(H.shape[0]), g)
+        eps = 1.0
+        while True:
+            trial = beta - eps * d
+            Jt = _score(ep, trial, "sum")
+            evals += 1
+            if Jt < J:
+                break
+            eps *= 0.5
+            if eps < eps_min:
+                pred = float(g @ d)
+                if pred <= noise * abs(J):
+                    return beta, it, evals, True, (
+                        f"J at its rounding level: predicted decrease {pred:.3g}")
+                return beta, it, evals, False, f"step size underflow at iteration {it}"
+        it += 1
+        beta = trial
+        Jn, g, H = sens(beta)
+        evals += 1
+        if abs(J - Jn) <= rtol * abs(J):
+            return beta, it, evals, True, f"relative change in J {abs(J - Jn) / abs(J):.3g}"
+        J = Jn
+
+
+def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
+    n = ep.n_params
+    oracle = _Oracle(ep)
+    values = _Values(oracle, objective, n)
+    fun = _Fun(f"envelope_{objective}", values)
+    beta = ca.MX.sym("beta", n)
+    opts = dict(IPOPT_DEFAULTS)
+    if max_iter is not None:
+        opts["max_iter"] = int(max_iter)
+    if objective == "sum":
+        nlp = {"x": beta, "f": fun(beta)}
+        x0, bounds = b0, {}
+    else:
+        t = ca.MX.sym("t")
+        nlp = {"x": ca.vertcat(beta, t), "f": t, "g": fun(beta) - t}
+        v0 = values.f(b0)
+        x0 = np.concatenate([b0, [float(np.max(v0)) * (1.0 + 1e-3)]])
+        bounds = {"ubg": 0.0}
+    solver = ca.nlpsol("envelope_ipopt", "ipopt", nlp,
+                       {"ipopt": opts, "print_time": False, "error_on_fail": False,
+                        "show_eval_warnings": False})
+    sol = solver(x0=ca.DM(x0), **bounds)
+    stats = solver.stats()
+    status = stats.get("return_status", "unknown")
+    x = np.asarray(sol["x"], dtype=float).ravel()[:n]
+    iters = int(stats.get("iter_count", 0))
+    if progress is not None:
+        progress(iters, float(sol["f"]), float("nan"))
+    if not stats.get("success", False):
+        if status == "Maximum_Iterations_Exceeded":
+            return x, iters, oracle.evaluations, False, f"IPOPT status {status}"
+        raise SolverError(f"IPOPT (envelope, objective {objective}) failed at fs = {ep.fs:g} "
+                          f"Hz: return status {status} after {iters} iterations "
+                          f"({oracle.failures} evaluations unstable at some point)")
+    return x, iters, oracle.evaluations, True, (
+        f"IPOPT status {status}; {oracle.failures} trial point(s) unstable at some operating "
+        f"point (cut back)")
+
+
+def check_envelope_options(objective: str, solver: str) -> None:
+    """Raise :class:`ConfigError` unless ``solver`` can minimize ``objective`` over an
+    envelope (see :data:`ENVELOPE_SOLVERS`)."""
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"unknown objective {objective!r}; choose one of "
+                          f"{', '.join(OBJECTIVES)}")
+    if solver == "ipopt":
+        raise ConfigError(
+            "the full-space solver 'ipopt' does not take envelopes: it carries P and a "
+            "stability certificate per point as NLP variables and converges through trust-box "
+            "solves started feasible at one point; use 'ipopt-reduced' (default) or 'paper'")
+    if solver not in ENVELOPE_SOLVERS[objective]:
+        raise ConfigError(
+            f"objective {objective!r} needs solver "
+            f"{' or '.join(map(repr, ENVELOPE_SOLVERS[objective]))}, not {solver!r}"
+            + (": the paper's algorithm minimizes a smooth sum (its Eq. 65 matrix has no "
+               "counterpart for a max; the max is an epigraph NLP)" if solver == "paper"
+               else ""))
+
+
+def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "ipopt-reduced",
+                    beta0=None, *, max_iter: int | None = None,
+                    progress=None) -> EnvelopeDesign:
+    """One coefficient vector for every point of ``ep`` (see the module docstring).
+
+    Parameters
+    ----------
+    ep : EnvelopeProblem
+    objective : {"sum", "max"}
+        Weighted sum of J, or worst weighted J (epigraph NLP, IPOPT only).
+    solver : {"ipopt-reduced", "paper"}
+        ``"paper"`` with ``objective="sum"`` only; the full-space ``"ipopt"`` is refused.
+    beta0 : array_like, optional
+        A start stable at every point (default: :func:`common_start`).
+    max_iter : int, optional
+    progress : callable, optional
+        Called as ``progress(iteration, value, gradient_norm)``.
+
+    Raises
+    ------
+    ConfigError
+        Unknown objective, or a solver the objective does not support.
+    NoStableStartError, UnstableDesignError
+        No start stable at every point (the failing point is named).
+    SolverError
+        IPOPT failed, or the answer is unstable at a point.
+    """
+    if not isinstance(ep, EnvelopeProblem):
+        raise ConfigError(f"design_envelope needs an EnvelopeProblem (make_envelope), got "
+                          f"{type(ep).__name__}")
+    check_envelope_options(objective, solver)
+    if max_iter is not None and (isinstance(max_iter, bool) or int(max_iter) != max_iter
+                                 or max_iter < 0):
+        raise ParameterValueError(f"max_iter must be a non-negative integer, got {max_iter!r}")
+    t0 = time.perf_counter()
+    b0 = common_start(ep, objective, beta0)
+    if solver == "paper":
+        beta, iters, evals, conv, msg = _solve_paper(ep, b0, max_iter, progress)
+    else:
+        beta, iters, evals, conv, msg = _solve_ipopt(ep, b0, objective, max_iter, progress)
+    pts = _points(ep, beta)
+    unstable = [point_label(p.parameters) for p in pts if not p.stable]
+    if unstable:
+        raise SolverError(f"the envelope design beta = {beta.tolist()} is unstable at "
+                          f"operating point(s) {'; '.join(unstable)}")
+    return EnvelopeDesign(
+        beta=ep.check_beta(beta), parameter_names=ep.parameter_names, points=pts,
+        weights=ep.weights, objective=objective,
+        value=_objective_value(pts, ep.weights, objective), solver=solver,
+        converged=bool(conv), message=msg, iterations=int(iters), evaluations=int(evals),
+        wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=b0)
+
+
+class ScheduleWarning(UserWarning):
+    """The interpolated coefficients of a schedule are unstable between two knots."""
+
+
+@dataclass(frozen=True)
+class ScheduleCheck:
+    """J of the interpolated coefficients at one value of the scheduling variable."""
+
+    value: float
+    beta: np.ndarray
+    J: float | None
+    stable: bool
+    spectral_radius: float
+    simulator_spectral_radius: float
+
+    def as_dict(self) -> dict:
+        return {"value": self.value, "beta": [float(b) for b in self.beta], "J": self.J,
+                "stable": self.stable, "spectral_radius": self.spectral_radius,
+                "simulator_spectral_radius": self.simulator_spectral_radius}
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Coefficients designed at the knots of one parameter, interpolated linearly between
+    them and held constant outside the knots.
+
+    Attributes
+    ----------
+    variable : str
+        The scheduling parameter (e.g. ``"W"``).
+    knots : numpy.ndarray
+        Increasing knot values.
+    betas : numpy.ndarray
+        ``(len(knots), n_params)``: the design at each knot.
+    knot_J : numpy.ndarray
+        J of each knot's design at its knot.
+    midpoints : tuple of ScheduleCheck
+        The interpolated coefficients checked halfway between neighbouring knots.
+    parameter_names : tuple of str
+    fs : float
+    steps : int
+    """
+
+    variable: str
+    knots: np.ndarray
+    betas: np.ndarray
+    knot_J: np.ndarray
+    midpoints: tuple
+    parameter_names: tuple
+    fs: float
+    steps: int
+
+    def beta_at(self, value: float) -> np.ndarray:
+        """The interpolated coefficients at ``value`` (clamped to the end knots)."""
+        v = float(value)
+        if not math.isfinite(v):
+            raise ParameterValueError(f"schedule variable {self.variable} = {value!r} is not "
+                                      f"finite")
+        return np.array([np.interp(v, self.knots, self.betas[:, j])
+                         for j in range(self.betas.shape[1])])
+
+    @property
+    def stable(self) -> bool:
+        return all(c.stable for c in self.midpoints)
+
+    def as_dict(self) -> dict:
+        return {"variable": self.variable, "knots": self.knots.tolist(),
+                "betas": self.betas.tolist(), "knot_J": self.knot_J.tolist(),
+                "midpoints": [c.as_dict() for c in self.midpoints],
+                "parameter_names": list(self.parameter_names), "fs": self.fs,
+                "steps": self.steps, "stable": self.stable}
+
+
+def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment | None = None,
+                    *, solver: str = "ipopt-reduced", overrides: Mapping | None = None,
+                    **options) -> Schedule:
+    """Design at each knot of ``variable`` and check the interpolation at the midpoints.
+
+    Each knot's design starts from the previous knot's answer when that is stable there
+    (else from the automatic stable start). A midpoint where the interpolated coefficients
+    are unstable gets a :class:`ScheduleWarning` and ``stable=False`` in its check.
+
+    Raises
+    ------
+    UnknownParameterError, ParameterValueError
+        Bad variable or knots (fewer than two, not finite, repeated).
+    SolverError
+        A knot's design did not converge.
+    """
+    vals = sorted(float(v) for v in knots)
+    if len(vals) < 2:
+        raise ParameterValueError(f"a schedule needs at least two knots of {variable}, got "
+                                  f"{list(knots)!r}")
+    ep = make_envelope(model, {variable: vals}, fs, steps, env, overrides=overrides)
+    betas, knot_J, prev = [], [], None
+    for p, prob in zip(ep.points, ep.problems):
+        try:
+            res = design(prob, solver, beta0=prev, auto_start=True, **options)
+        except OptdiscError as exc:
+            raise type(exc)(f"schedule knot {point_label(p)}: {exc}") from exc
+        if not res.converged:
+            raise SolverError(f"schedule knot {point_label(p)}: the design did not converge "
+                              f"({res.message})")
+        betas.append(res.beta)
+        knot_J.append(res.J)
+        prev = res.beta
+    betas = np.array(betas)
+    sched = Schedule(variable, np.array(vals), betas, np.array(knot_J), (), ep.parameter_names,
+                     ep.fs, ep.steps)
+    mids = [0.5 * (a + b) for a, b in zip(vals[:-1], vals[1:])]
+    mep = make_envelope(model, {variable: mids}, fs, steps, env, overrides=overrides)
+    checks = []
+    for v, prob in zip(mids, mep.problems):
+        b = sched.beta_at(v)
+        f = evaluate(prob, b)
+        checks.append(ScheduleCheck(v, b, f.J, bool(f.stable), float(f.spectral_radius),
+                                    float(f.simulator_spectral_radius)))
+        if not f.stable:
+            warnings.warn(ScheduleWarning(
+                f"the interpolated schedule is unstable at {variable} = {v:g} (spectral "
+                f"radius {f.spectral_radius:.6g}); add a knot there"), stacklevel=2)
+    return Schedule(variable, np.array(vals), betas, np.array(knot_J), tuple(checks),
+                    ep.parameter_names, ep.fs, ep.steps)
