@@ -575,9 +575,12 @@ def _score(ep: EnvelopeProblem, b, objective: str) -> float:
     """The weighted objective by :func:`optdisc.fidelity.cost` (``inf`` if a point is
     unstable or fails the guard)."""
     try:
-        vals = ep.weights * np.array([cost(p, b) for p in ep.problems])
+        J = np.array([cost(p, b) for p in ep.problems])
     except NumericalAccuracyError:
         return float("inf")
+    if not np.all(np.isfinite(J)):  # unstable at a point (whatever its weight)
+        return float("inf")
+    vals = ep.weights * J
     return float(np.sum(vals) if objective == "sum" else np.max(vals))
 
 

@@ -1,0 +1,251 @@
+"""Multi-point (envelope) designs, their CLI, schedules and the bad input they refuse."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+import scipy.optimize as sopt
+
+import optdisc
+from optdisc.cli import main
+from optdisc.envelope import (
+    ScheduleWarning,
+    design_envelope,
+    design_schedule,
+    envelope_grid,
+    evaluate_envelope,
+    make_envelope,
+)
+from optdisc.errors import (
+    ConfigError,
+    NoStableStartError,
+    ParameterValueError,
+    TrimError,
+    UnknownParameterError,
+    UnstablePlantError,
+)
+from optdisc.fidelity import cost_and_gradient
+
+WEIGHTS = (12000.0, 16400.0, 22000.0)
+
+TOY = '''
+import casadi as ca
+from optdisc import Parameter, Plant, TrimSpec, resolve_parameters
+PARAMETERS = (Parameter("a", 1.0, "1/s", "pole"), Parameter("c", 1.0, "", "trim target"))
+def make_plant(**overrides):
+    p = resolve_parameters(PARAMETERS, overrides)
+    a, c = p["a"].value, p["c"].value
+    x = ca.SX.sym("x")
+    u = ca.SX.sym("u")
+    return Plant(states=x, inputs=u, rhs=-a * x + u, outputs=x, name="toy", parameters=p,
+                 state_names=("x",), input_names=("u",),
+                 trim=TrimSpec(guess={"u": 1.0}, equations={"level": u * u - c}))
+'''
+
+
+@pytest.fixture
+def toy(tmp_path):
+    """xdot = -a x + u, y = x; trimmed at u^2 = c (no trim for c < 0, unstable for a < 0)."""
+    path = tmp_path / "toy.py"
+    path.write_text(TOY)
+    return str(path)
+
+
+def run_json(capsys, argv):
+    code = main(argv + ["--json"])
+    out = capsys.readouterr().out
+    return code, json.loads(out)
+
+
+@pytest.fixture(scope="module")
+def rotor_envelope():
+    return make_envelope("rotor", {"W": list(WEIGHTS)}, 30.0)
+
+
+@pytest.fixture(scope="module")
+def hover_beta():
+    return optdisc.design(optdisc.make_problem(optdisc.load_plant("rotor"), 30.0, 2)).beta
+
+
+def _cli_point_J(capsys, W, beta):
+    code, out = run_json(capsys, ["evaluate", "rotor", "--fs", "30", "--set", f"W={W!r}",
+                                  "--beta", ",".join(repr(float(b)) for b in beta)])
+    assert code == 0 and out["stable"]
+    return out["J"]
+
+
+@pytest.mark.parametrize("objective", ["sum", "max"])
+def test_cli_envelope_design_matches_pointwise_evaluate_and_beats_hover(capsys, objective,
+                                                                         hover_beta):
+    code, res = run_json(capsys, ["design", "rotor", "--fs", "30", "--envelope",
+                                  "W=12000,16400,22000", "--objective", objective])
+    assert code == 0
+    assert res["converged"] and res["stable"] and res["objective"] == objective
+    assert [p["parameters"] for p in res["points"]] == [{"W": w} for w in WEIGHTS]
+    Js = []
+    for p in res["points"]:
+        assert p["stable"] and p["spectral_radius"] < 1 and p["simulator_spectral_radius"] < 1
+        # the same J from the single-point command at that weight (same code path: equal to
+        # rounding of the trim, 1e-12)
+        J = _cli_point_J(capsys, p["parameters"]["W"], res["coefficients"])
+        assert p["J"] == pytest.approx(J, rel=1e-12)
+        Js.append(J)
+    value = sum(Js) if objective == "sum" else max(Js)
+    assert res["value"] == pytest.approx(value, rel=1e-12)
+    # the hover (W = 16400) design over the same points, by the CLI's evaluate --envelope
+    code, hover = run_json(capsys, ["evaluate", "rotor", "--fs", "30", "--envelope",
+                                    "W=12000,16400,22000", "--beta",
+                                    ",".join(repr(float(b)) for b in hover_beta)])
+    assert code == 0 and hover["stable"]
+    # the envelope design is optimal for its objective, so no worse than the hover design;
+    # strictly better beyond J's relative accuracy (1e-9) since hover is not optimal here
+    assert value < hover[objective] * (1 - 1e-7)
+
+
+def test_sum_by_paper_agrees_with_ipopt(rotor_envelope, hover_beta):
+    ip = design_envelope(rotor_envelope, "sum", "ipopt-reduced")
+    paper = design_envelope(rotor_envelope, "sum", "paper", beta0=hover_beta)
+    assert ip.converged and paper.converged
+    # two methods (IPOPT with the exact Hessian; the paper's Eq. 65 iteration): the same
+    # minimum to the 1e-6 relative agreement the single-point solvers are held to
+    assert paper.value == pytest.approx(ip.value, rel=1e-6)
+    # the gradient of the sum vanishes at the answer (adjoint, independent of IPOPT's tol)
+    g = sum(cost_and_gradient(p, ip.beta).gradient for p in rotor_envelope.problems)
+    assert np.max(np.abs(g)) < 1e-7
+
+
+def test_max_agrees_with_slsqp_epigraph(rotor_envelope):
+    res = design_envelope(rotor_envelope, "max")
+    probs = rotor_envelope.problems
+
+    def cons(x):
+        return np.array([x[-1] - cost_and_gradient(p, x[:-1]).J for p in probs])
+
+    def cons_jac(x):
+        return np.array([np.concatenate([-cost_and_gradient(p, x[:-1]).gradient, [1.0]])
+                         for p in probs])
+
+    b0 = res.beta0
+    x0 = np.concatenate([b0, [max(cost_and_gradient(p, b0).J for p in probs) * 1.01]])
+    ref = sopt.minimize(lambda x: x[-1], x0, jac=lambda x: np.eye(x.size)[-1],
+                        constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}],
+                        method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    assert ref.success
+    ref_max = max(cost_and_gradient(p, ref.x[:-1]).J for p in probs)
+    assert res.value == pytest.approx(ref_max, rel=1e-7)
+    # and it is no worse in the worst case than the sum design
+    assert res.value <= design_envelope(rotor_envelope, "sum").points[-1].J * (1 + 1e-12)
+
+
+def test_weights_select_a_point(rotor_envelope):
+    """Weights (0, 0, 1): the sum is J at W = 22000 alone, so its minimum is the single-point
+    design there (the other points only have to stay stable, and they do)."""
+    ep = make_envelope("rotor", {"W": list(WEIGHTS)}, 30.0, weights=[0, 0, 1])
+    res = design_envelope(ep)
+    single = optdisc.design(rotor_envelope.problems[2])
+    assert res.value == pytest.approx(single.J, rel=1e-9)
+    np.testing.assert_allclose(res.beta, single.beta, rtol=1e-4)
+
+
+def test_product_grid_and_evaluate_formula(capsys):
+    code, out = run_json(capsys, ["evaluate", "rotor", "--fs", "30", "--envelope",
+                                  "W=12000,22000", "--envelope", "Omega=25.65,28.35",
+                                  "--formula", "ab2"])
+    assert code == 0
+    assert [p["parameters"] for p in out["points"]] == [
+        {"W": 12000.0, "Omega": 25.65}, {"W": 12000.0, "Omega": 28.35},
+        {"W": 22000.0, "Omega": 25.65}, {"W": 22000.0, "Omega": 28.35}]
+    # AB2 at 30 Hz: stable at the low rotor speed, unstable at the high one
+    assert [p["stable"] for p in out["points"]] == [True, False, True, False]
+    assert out["sum"] is None and out["max"] is None  # infinite, not a number
+    for p in out["points"]:
+        prob = optdisc.make_problem(optdisc.load_plant("rotor", p["parameters"]), 30.0, 2)
+        fid = optdisc.evaluate(prob, optdisc.get_formula("ab2").beta_vector(4))
+        assert p["spectral_radius"] == pytest.approx(fid.spectral_radius, rel=1e-14)
+
+
+def test_bad_envelope_input(capsys, toy):
+    with pytest.raises(UnknownParameterError, match="did you mean 'Omega'"):
+        envelope_grid("rotor", {"Omgea": [27.0]})
+    with pytest.raises(ParameterValueError, match="no values"):
+        envelope_grid("rotor", {"W": []})
+    with pytest.raises(ParameterValueError, match="not finite"):
+        envelope_grid("rotor", {"W": [1.0, float("inf")]})
+    with pytest.raises(ParameterValueError, match="at least one"):
+        envelope_grid("rotor", {})
+    with pytest.raises(ParameterValueError, match="2 weight"):
+        make_envelope("rotor", {"W": list(WEIGHTS)}, 30.0, weights=[1, 2])
+    with pytest.raises(ParameterValueError, match="negative"):
+        make_envelope("rotor", {"W": list(WEIGHTS)}, 30.0, weights=[1, -2, 1])
+    with pytest.raises(TrimError, match="operating point c=-1"):
+        make_envelope(toy, {"c": [1.0, -1.0]}, 30.0)
+    with pytest.raises(UnstablePlantError, match="operating point a=-1"):
+        make_envelope(toy, {"a": [-1.0, 1.0]}, 30.0)
+    with pytest.raises(NoStableStartError, match="operating point.*a=1000"):
+        design_envelope(make_envelope(toy, {"a": [1.0, 1000.0]}, 30.0))
+    ep = make_envelope(toy, {"a": [1.0, 2.0]}, 30.0)
+    with pytest.raises(ConfigError, match="paper"):
+        design_envelope(ep, "max", "paper")
+    with pytest.raises(ConfigError, match="full-space"):
+        design_envelope(ep, "sum", "ipopt")
+    # the CLI: message, exit 2, no traceback, before any computing
+    for argv, msg in [
+        (["--envelope", "Wt=1,2"], "did you mean 'W'"),
+        (["--envelope", "W=1,nan"], "not finite"),
+        (["--envelope", "W="], "no values"),
+        (["--envelope", "W=12000,16400", "--weights", "1"], "1 weight"),
+        (["--envelope", "W=12000,16400", "--weights", "1,-1"], "negative"),
+        (["--envelope", "W=12000,16400", "--objective", "max", "--solver", "paper"], "paper"),
+        (["--envelope", "W=12000", "--set", "W=1"], "both"),
+        (["--objective", "max"], "need --envelope"),
+    ]:
+        assert main(["design", "rotor", "--fs", "30"] + argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err, (argv, err)
+
+
+def test_schedule_interpolates_and_checks_midpoints():
+    sched = design_schedule("rotor", "W", [22000, 12000], 30.0)
+    np.testing.assert_array_equal(sched.knots, [12000.0, 22000.0])
+    for v, b, J in zip(sched.knots, sched.betas, sched.knot_J):
+        single = optdisc.design(optdisc.make_problem(optdisc.load_plant("rotor", {"W": v}),
+                                                     30.0, 2))
+        assert J == pytest.approx(single.J, rel=1e-9)
+        np.testing.assert_allclose(b, single.beta, rtol=1e-5)
+    (mid,) = sched.midpoints
+    assert mid.value == 17000.0 and mid.stable
+    np.testing.assert_allclose(mid.beta, sched.betas.mean(axis=0), rtol=1e-15)
+    np.testing.assert_allclose(sched.beta_at(0.0), sched.betas[0])  # clamped
+    np.testing.assert_allclose(sched.beta_at(14500.0), 0.75 * sched.betas[0]
+                               + 0.25 * sched.betas[1], rtol=1e-14)
+    prob = optdisc.make_problem(optdisc.load_plant("rotor", {"W": 17000.0}), 30.0, 2)
+    assert mid.J == pytest.approx(optdisc.evaluate(prob, mid.beta).J, rel=1e-12)
+    # the interpolated coefficients are near-optimal at the midpoint: within 1 % of the
+    # design made there (the rotor's lag damping moves by 18 % over the envelope)
+    assert mid.J <= optdisc.design(prob).J * 1.01
+
+
+def test_schedule_warns_where_a_midpoint_is_unstable(toy):
+    """One-step formula on xdot = -a x + u at 10 Hz, knots a = 2 and 80: the simulator
+    eigenvalue is 1 - beta a dt, so the interpolated beta at a = 41 has the closed-form radius
+    |1 - beta_mid 41 / 10|."""
+    with pytest.warns(ScheduleWarning, match="a = 41"):
+        sched = design_schedule(toy, "a", [2.0, 80.0], 10.0, 1)
+    (mid,) = sched.midpoints
+    assert not mid.stable and mid.J is None
+    assert mid.simulator_spectral_radius == pytest.approx(abs(1 - mid.beta[0] * 41 / 10),
+                                                          rel=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ScheduleWarning)
+        with pytest.raises(ParameterValueError, match="two knots"):
+            design_schedule(toy, "a", [2.0], 10.0, 1)
+
+
+def test_evaluate_envelope_is_pointwise(rotor_envelope, hover_beta):
+    fid = evaluate_envelope(rotor_envelope, hover_beta)
+    for p, prob in zip(fid.points, rotor_envelope.problems):
+        assert p.J == optdisc.evaluate(prob, hover_beta).J
+    assert fid.sum == pytest.approx(sum(p.J for p in fid.points), rel=1e-15)
