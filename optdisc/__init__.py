@@ -17,17 +17,32 @@ True
 >>> sim.diverged
 False
 
-Code generation (:func:`generate_c`), studies (:func:`load_study`, :func:`run_study`), the
-solver comparison (:func:`compare_problem`) and the paper's reproduction (:func:`reproduce`)
-build on these.
+Designs over an envelope of operating points (:func:`make_envelope`,
+:func:`design_envelope`, :func:`design_schedule`), code generation (:func:`generate_c`),
+studies (:func:`load_study`, :func:`run_study`), the solver comparison
+(:func:`compare_problem`) and the paper's reproduction (:func:`reproduce`) build on these.
 """
 
 from ._version import __version__
-from .codegen import GeneratedCode, generate_c
+from .codegen import GeneratedCode, generate_c, generate_scheduled_c
 from .comparison import ComparisonRow, compare_problem, comparison_table
 from .design import SOLVERS, DesignResult, design
 from .design.checks import LemmaWarning
 from .design.ipopt_reduced import exact_hessian
+from .envelope import (
+    EnvelopeDesign,
+    EnvelopeFidelity,
+    EnvelopeProblem,
+    PointFidelity,
+    Schedule,
+    ScheduleCheck,
+    ScheduleWarning,
+    design_envelope,
+    design_schedule,
+    envelope_grid,
+    evaluate_envelope,
+    make_envelope,
+)
 from .environment import LTI, Environment
 from .errors import (
     ConfigError,
@@ -110,12 +125,26 @@ __all__ = [
     "SOLVERS",
     "DesignResult",
     "LemmaWarning",
+    # design over an envelope
+    "envelope_grid",
+    "make_envelope",
+    "evaluate_envelope",
+    "design_envelope",
+    "design_schedule",
+    "EnvelopeProblem",
+    "EnvelopeFidelity",
+    "EnvelopeDesign",
+    "PointFidelity",
+    "Schedule",
+    "ScheduleCheck",
+    "ScheduleWarning",
     # applications
     "simulate",
     "parse_input",
     "InputSignal",
     "SimulationResult",
     "generate_c",
+    "generate_scheduled_c",
     "build_fmu",
     "FmuBuild",
     "GeneratedCode",

@@ -30,7 +30,8 @@ import numpy as np
 from .errors import ConfigError, UnstableDesignError
 from .formulas import get_family
 
-__all__ = ["GeneratedCode", "c_identifier", "generate_c", "check_design_stable"]
+__all__ = ["GeneratedCode", "c_identifier", "generate_c", "generate_scheduled_c",
+           "check_design_stable"]
 
 
 @dataclass(frozen=True)
@@ -368,3 +369,135 @@ int {pre}_frame_step({pre}_frame_state* s, const double* u, double* y) {{
         tuple(plant.state_names), tuple(plant.input_names), tuple(plant.output_names),
         tuple(float(v) for v in op.x0), tuple(float(v) for v in op.u0),
     )
+
+
+def _replace_once(text: str, old: str, new: str, what: str) -> str:
+    if text.count(old) != 1:
+        raise ConfigError(f"cannot emit the schedule: the generated {what} does not have the "
+                          f"expected frame function (found {text.count(old)} times)")
+    return text.replace(old, new)
+
+
+def generate_scheduled_c(
+    plant,
+    schedule,
+    out_dir,
+    *,
+    prefix: str | None = None,
+    operating_point=None,
+    check_stable: bool = True,
+    units: dict | None = None,
+) -> GeneratedCode:
+    """Write the frame of :func:`generate_c` with scheduled coefficients.
+
+    The scheduling variable ``sigma`` (e.g. the weight W) is an input of the frame:
+    ``PREFIX_frame_step_scheduled(s, sigma, u, y)`` interpolates the coefficient table of
+    ``schedule`` linearly in ``sigma`` (``PREFIX_frame_schedule_beta``; held at the end knots
+    outside them, as :meth:`optdisc.envelope.Schedule.beta_at`) and advances the frame with
+    them. ``PREFIX_frame_step`` keeps its meaning with the coefficients at the plant's own
+    value of the variable. The right-hand side is that of ``plant`` (its parameters fixed at
+    generation): the variable selects the coefficients, not the dynamics.
+
+    Parameters
+    ----------
+    plant : Plant
+    schedule : optdisc.envelope.Schedule
+    out_dir : path
+    prefix, operating_point, units
+        As for :func:`generate_c`.
+    check_stable : bool
+        Refuse a schedule whose interpolated coefficients are unstable at a checked midpoint.
+
+    Raises
+    ------
+    UnstableDesignError
+        A midpoint of the schedule is unstable (named).
+    """
+    knots = np.asarray(schedule.knots, dtype=float)
+    table = np.asarray(schedule.betas, dtype=float)
+    if check_stable:
+        bad = [c for c in schedule.midpoints if not c.stable]
+        if bad:
+            raise UnstableDesignError(
+                f"refusing to generate code: the interpolated schedule is unstable at "
+                f"{schedule.variable} = {bad[0].value:g} (spectral radius "
+                f"{bad[0].spectral_radius:.6f}); add a knot there")
+    own = plant.parameters.get(schedule.variable)
+    sigma0 = float(own.value) if own is not None and own.choices is None else float(knots[0])
+    gen = generate_c(plant, schedule.fs, schedule.beta_at(sigma0), schedule.steps, out_dir,
+                     formula=f"schedule in {schedule.variable} ({knots.size} knots)",
+                     prefix=prefix, operating_point=operating_point, check_stable=False,
+                     units=units)
+    pre, P = gen.prefix, gen.prefix.upper()
+    nb, k = table.shape[1], knots.size
+    src = gen.source.read_text(encoding="utf-8")
+    src = _replace_once(
+        src,
+        f"int {pre}_frame_step({pre}_frame_state* s, const double* u, double* y) {{\n"
+        f"    static const double dt = {P}_FRAME_DT;\n"
+        f"    const double* beta = {pre}_frame_beta;\n",
+        f"static int {pre}_frame_advance({pre}_frame_state* s, const double* beta,\n"
+        f"                               const double* u, double* y) {{\n"
+        f"    static const double dt = {P}_FRAME_DT;\n",
+        "source")
+    src += f"""
+/* ---------- part 3: the coefficient schedule in {_comment_safe(schedule.variable)} ---------- */
+const double {pre}_frame_schedule_knots[{P}_FRAME_SCHEDULE_KNOTS] = {_c_array(knots)};
+const double {pre}_frame_schedule_table[{P}_FRAME_SCHEDULE_KNOTS * {P}_FRAME_NBETA] =
+    {_c_array(table.ravel())};
+
+void {pre}_frame_schedule_beta(double sigma, double* beta) {{
+    const double* k = {pre}_frame_schedule_knots;
+    const double* b = {pre}_frame_schedule_table;
+    int i, j = 0;
+    double t;
+    if (sigma <= k[0]) {{
+        for (i = 0; i < {P}_FRAME_NBETA; ++i) beta[i] = b[i];
+        return;
+    }}
+    if (sigma >= k[{P}_FRAME_SCHEDULE_KNOTS - 1]) {{
+        for (i = 0; i < {P}_FRAME_NBETA; ++i)
+            beta[i] = b[({P}_FRAME_SCHEDULE_KNOTS - 1) * {P}_FRAME_NBETA + i];
+        return;
+    }}
+    while (sigma > k[j + 1]) ++j;  /* k[j] < sigma <= k[j + 1] */
+    t = (sigma - k[j]) / (k[j + 1] - k[j]);
+    for (i = 0; i < {P}_FRAME_NBETA; ++i)
+        beta[i] = b[j * {P}_FRAME_NBETA + i]
+                  + t * (b[(j + 1) * {P}_FRAME_NBETA + i] - b[j * {P}_FRAME_NBETA + i]);
+}}
+
+int {pre}_frame_step({pre}_frame_state* s, const double* u, double* y) {{
+    return {pre}_frame_advance(s, {pre}_frame_beta, u, y);
+}}
+
+int {pre}_frame_step_scheduled({pre}_frame_state* s, double sigma, const double* u,
+                               double* y) {{
+    double beta[{P}_FRAME_NBETA];
+    {pre}_frame_schedule_beta(sigma, beta);
+    return {pre}_frame_advance(s, beta, u, y);
+}}
+"""
+    hdr = gen.header.read_text(encoding="utf-8")
+    decl = f"int {pre}_frame_step({pre}_frame_state* s, const double* u, double* y);\n"
+    hdr = _replace_once(hdr, decl, decl + f"""
+/* Coefficient schedule in {_comment_safe(schedule.variable)}: {k} knots, {nb} coefficients
+ * per knot (row per knot, in the order of {pre}_frame_beta), linear between knots and held
+ * at the end knots outside them. {pre}_frame_beta is the schedule at
+ * {_comment_safe(schedule.variable)} = {sigma0:g}, the generator's value. */
+#define {P}_FRAME_SCHEDULE_KNOTS {k}
+#define {P}_FRAME_NBETA {nb}
+extern const double {pre}_frame_schedule_knots[{P}_FRAME_SCHEDULE_KNOTS];
+extern const double {pre}_frame_schedule_table[{P}_FRAME_SCHEDULE_KNOTS * {P}_FRAME_NBETA];
+
+/* The interpolated coefficients at sigma (NBETA values into beta). */
+void {pre}_frame_schedule_beta(double sigma, double* beta);
+
+/* One frame as {pre}_frame_step with the coefficients of the schedule at sigma, the
+ * scheduling variable of this frame. Returns 0 on success. */
+int {pre}_frame_step_scheduled({pre}_frame_state* s, double sigma, const double* u,
+                               double* y);
+""", "header")
+    gen.source.write_text(src, encoding="utf-8")
+    gen.header.write_text(hdr, encoding="utf-8")
+    return gen

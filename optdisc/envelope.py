@@ -869,8 +869,14 @@ class Schedule:
         if not math.isfinite(v):
             raise ParameterValueError(f"schedule variable {self.variable} = {value!r} is not "
                                       f"finite")
-        return np.array([np.interp(v, self.knots, self.betas[:, j])
-                         for j in range(self.betas.shape[1])])
+        k, B = self.knots, self.betas
+        if v <= k[0]:
+            return B[0].copy()
+        if v >= k[-1]:
+            return B[-1].copy()
+        j = int(np.searchsorted(k, v, side="left")) - 1  # k[j] < v <= k[j + 1]
+        t = (v - k[j]) / (k[j + 1] - k[j])  # the same operations as the generated C
+        return B[j] + t * (B[j + 1] - B[j])
 
     @property
     def stable(self) -> bool:

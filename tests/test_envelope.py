@@ -249,3 +249,12 @@ def test_evaluate_envelope_is_pointwise(rotor_envelope, hover_beta):
     for p, prob in zip(fid.points, rotor_envelope.problems):
         assert p.J == optdisc.evaluate(prob, hover_beta).J
     assert fid.sum == pytest.approx(sum(p.J for p in fid.points), rel=1e-15)
+
+
+def test_module_example_runs():
+    import doctest
+
+    import optdisc.envelope
+
+    res = doctest.testmod(optdisc.envelope)
+    assert res.attempted > 0 and res.failed == 0
