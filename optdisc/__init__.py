@@ -79,7 +79,7 @@ from .plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
 from .problem import DesignProblem, make_problem
 from .reproduce import reproduce
 from .runner import StudyResult, run_study
-from .serialize import jsonable
+from .serialize import jsonable, software_versions
 from .simulate import InputSignal, SimulationResult, parse_input, simulate
 from .study import Study, load_study, parse_study
 
@@ -158,6 +158,7 @@ __all__ = [
     "StudyResult",
     "reproduce",
     "jsonable",
+    "software_versions",
     # errors
     "OptdiscError",
     "DimensionError",
