@@ -272,22 +272,22 @@ def test_rotor_envelope_study_script(tmp_path):
     root = Path(__file__).resolve().parent.parent
     out = tmp_path / "bundle"
     env = {**os.environ, "PYTHONPATH": str(root)}
-    res = subprocess.run([sys.executable, str(root / "scripts" / "run_rotor_envelope_study.py"),
+    res = subprocess.run([sys.executable, str(root / "scripts" / "run_envelope_study.py"),
                           "--out", str(out), "--fs", "30"], capture_output=True, text=True,
                          env=env, timeout=600)
     assert res.returncode == 0, res.stderr
     doc = json.loads((out / "envelope.json").read_text())
     (rate,) = doc["rates"]
     rows = {f["formula"]: f for f in rate["formulas"]}
-    assert set(rows) == {"ab2", "hover", "envelope-sum", "envelope-max", "schedule-Omega"}
+    assert set(rows) == {"ab2", "single-point", "envelope-sum", "envelope-max", "schedule-Omega"}
     assert all(f["error"] is None for f in rows.values())
     # AB2 at 30 Hz loses stability at the high rotor speeds; every design is stable at all 25
     assert 0 < rows["ab2"]["stable_points"] < 25
-    for name in ("hover", "envelope-sum", "envelope-max", "schedule-Omega"):
+    for name in ("single-point", "envelope-sum", "envelope-max", "schedule-Omega"):
         assert rows[name]["stable_points"] == 25
     # each design wins its own objective over the single-point (hover) design
-    assert rows["envelope-sum"]["sum"] <= rows["hover"]["sum"]
-    assert rows["envelope-max"]["max"] <= rows["hover"]["max"]
+    assert rows["envelope-sum"]["sum"] <= rows["single-point"]["sum"]
+    assert rows["envelope-max"]["max"] <= rows["single-point"]["max"]
     # a point's J is J of that formula there
     p = rows["envelope-sum"]["points"][7]
     prob = optdisc.make_problem(optdisc.load_plant("rotor", p["parameters"]), 30.0, 2)
@@ -295,3 +295,21 @@ def test_rotor_envelope_study_script(tmp_path):
     with open(out / "points.csv", newline="") as fh:
         assert len(list(csv.DictReader(fh))) == 5 * 25
     assert "## fs = 30 Hz" in (out / "summary.md").read_text()
+
+
+def test_one_point_envelope_is_the_single_point_design():
+    ep = make_envelope("rotor", {"W": [19000.0]}, 25.0)
+    single = optdisc.design(ep.problems[0])
+    for objective in ("sum", "max"):
+        res = design_envelope(ep, objective)
+        assert res.converged
+        assert res.value == pytest.approx(single.J, rel=1e-9)
+        np.testing.assert_allclose(res.beta, single.beta, rtol=1e-5)
+
+
+def test_cli_iteration_limit_exits_3(capsys):
+    argv = ["design", "rotor", "--fs", "30", "--envelope", "W=12000,22000", "--solver", "paper",
+            "--max-iter", "2"]
+    assert main(argv) == 3
+    assert "NOT CONVERGED" in capsys.readouterr().out
+    assert main(argv + ["--allow-unconverged"]) == 0

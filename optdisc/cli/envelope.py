@@ -85,6 +85,8 @@ def run_design(args, exit_unconverged: int) -> int:
     ep = envelope_from_args(args)
 
     def show(it, value, gnorm):
+        if args.solver == "paper" and 10 <= it and it % 100:
+            return
         print(f"[{args.solver}] iter {it:5d}  {args.objective} J {value:.10e}", file=sys.stderr,
               flush=True)
 
