@@ -313,3 +313,34 @@ def test_cli_iteration_limit_exits_3(capsys):
     assert main(argv) == 3
     assert "NOT CONVERGED" in capsys.readouterr().out
     assert main(argv + ["--allow-unconverged"]) == 0
+
+
+def test_a_guard_failure_is_a_failed_trial_never_a_converged_answer(monkeypatch,
+                                                                    rotor_envelope):
+    """A trial point whose J fails the accuracy guard at one operating point counts as
+    failed (like an unstable one); a final answer that fails it raises instead of being
+    reported. (The guard itself is tested on real data in the fidelity tests; here only
+    what the envelope code does with its error.)"""
+    import optdisc.envelope as envelope
+    from optdisc.errors import NumericalAccuracyError
+
+    real = envelope.cost_and_gradient
+    bad_problem = rotor_envelope.problems[1]
+
+    def guarded(problem, beta, **kw):
+        if problem is bad_problem and beta[0] > 1.0:
+            raise NumericalAccuracyError("residual too large (test)")
+        return real(problem, beta, **kw)
+
+    monkeypatch.setattr(envelope, "cost_and_gradient", guarded)
+    oracle = envelope._Oracle(rotor_envelope)
+    assert oracle(np.array([1.2, 1.5, 1.5, 1.5])) is None and oracle.failures == 1
+    assert oracle(np.array([0.9, 1.5, 1.5, 1.5])) is not None
+
+    def failing_evaluate(problem, beta):
+        raise NumericalAccuracyError("J is accurate only to 1e-3 (test)")
+
+    monkeypatch.setattr(envelope, "cost_and_gradient", real)
+    monkeypatch.setattr(envelope, "evaluate", failing_evaluate)
+    with pytest.raises(NumericalAccuracyError, match="operating point W=12000"):
+        design_envelope(rotor_envelope)
