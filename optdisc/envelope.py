@@ -129,9 +129,9 @@ def envelope_grid(model, axes: Mapping[str, Sequence[float]]) -> tuple[dict, ...
     for name, vals in axes.items():
         if name not in known:
             close = difflib.get_close_matches(str(name), sorted(known), n=1, cutoff=0.4)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise UnknownParameterError(
-                f"model {plant.name!r} has no numeric parameter {name!r}{hint} Known: "
+                f"model {plant.name!r} has no numeric parameter {name!r}{hint}; known: "
                 f"{', '.join(sorted(known)) or '(none)'}")
         try:
             arr = [float(v) for v in vals]

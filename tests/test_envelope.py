@@ -344,3 +344,22 @@ def test_a_guard_failure_is_a_failed_trial_never_a_converged_answer(monkeypatch,
     monkeypatch.setattr(envelope, "evaluate", failing_evaluate)
     with pytest.raises(NumericalAccuracyError, match="operating point W=12000"):
         design_envelope(rotor_envelope)
+
+
+def test_cli_schedule(capsys, toy):
+    code = main(["design", toy, "--fs", "10", "--steps", "1", "--schedule", "a=2,80",
+                 "--json"])
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert code == 0
+    assert out["knots"] == [2.0, 80.0] and out["stable"] is False
+    (mid,) = out["midpoints"]
+    assert mid["value"] == 41.0 and mid["J"] is None
+    assert "unstable at a = 41" in cap.err
+    for argv, msg in [(["--schedule", "a=2"], "two knots"),
+                      (["--schedule", "ab=2,3"], "did you mean 'a'"),
+                      (["--schedule", "a=2,3", "--envelope", "a=1,2"], "neither"),
+                      (["--schedule", "a=2,3", "--set", "a=1"], "both")]:
+        assert main(["design", toy, "--fs", "10"] + argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err, (argv, err)

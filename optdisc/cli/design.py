@@ -10,7 +10,7 @@ from ..design.checks import LEMMA_SOLVERS, LemmaWarning
 from ..errors import ConfigError
 from ..formulas import check_steps, step_choices
 from . import add_model_arguments, emit_json
-from .envelope import add_envelope_arguments, add_objective_arguments
+from .envelope import add_envelope_arguments, add_objective_arguments, run_schedule
 from .envelope import run_design as run_envelope_design
 from .options import add_environment_arguments, parse_float_list, problem_from_args
 
@@ -96,6 +96,8 @@ def _progress_printer(solver: str):
 
 def run(args) -> int:
     check_steps(args.steps)
+    if args.schedule is not None:
+        return run_schedule(args, EXIT_UNCONVERGED)
     if args.envelope:
         return run_envelope_design(args, EXIT_UNCONVERGED)
     if args.weights is not None or args.objective != "sum":

@@ -4,11 +4,14 @@ over the product grid of operating points."""
 from __future__ import annotations
 
 import sys
+import warnings
 
 from ..envelope import (
     OBJECTIVES,
+    ScheduleWarning,
     check_envelope_options,
     design_envelope,
+    design_schedule,
     evaluate_envelope,
     make_envelope,
     point_label,
@@ -19,7 +22,7 @@ from . import emit_json, parse_sets
 from .options import environment_from_args, parse_float_list, steps_from_args
 
 __all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args",
-           "run_design", "run_evaluate"]
+           "run_design", "run_evaluate", "run_schedule"]
 
 
 def add_envelope_arguments(p) -> None:
@@ -36,6 +39,9 @@ def add_objective_arguments(p) -> None:
                    help="with --envelope: weighted sum of J (default) or worst weighted J")
     p.add_argument("--weights", default=None, metavar="W1,...",
                    help="with --envelope: one non-negative weight per point (default all 1)")
+    p.add_argument("--schedule", default=None, metavar="NAME=K1,K2,...",
+                   help="designs at the knots of one parameter, interpolated linearly, checked "
+                   "at the midpoints between knots")
 
 
 def _parse_axes(items) -> dict:
@@ -128,4 +134,45 @@ def run_evaluate(args) -> int:
         print(f"sum of weighted J = {fid.sum:.10e}, max = {fid.max:.10e}")
     else:
         print("unstable at some point: J is infinite there")
+    return 0
+
+
+def run_schedule(args, exit_unconverged: int) -> int:
+    """``optdisc design MODEL --schedule NAME=K1,K2,...``."""
+    if args.envelope or args.weights is not None or args.objective != "sum":
+        raise ConfigError("--schedule takes neither --envelope, --weights nor --objective")
+    if args.beta0 is not None:
+        raise ConfigError("--beta0 with --schedule: not supported (each knot starts from the "
+                          "previous knot's design)")
+    (name, knots), = _parse_axes([args.schedule]).items()
+    sets = parse_sets(args.sets)
+    if name in sets:
+        raise ConfigError(f"parameter {name!r} is given both by --set and by --schedule")
+    opts = {}
+    if args.max_iter is not None:
+        if args.max_iter < 1:
+            raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
+        opts["max_iter"] = int(args.max_iter)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ScheduleWarning)
+        sched = design_schedule(args.model, name, knots, args.fs, steps_from_args(args),
+                                environment_from_args(args), solver=args.solver,
+                                overrides=sets, **opts)
+    for w in caught:
+        if isinstance(w.message, ScheduleWarning):
+            print(f"optdisc: warning: {w.message}", file=sys.stderr)
+    if args.json:
+        emit_json({"model": args.model, **sched.as_dict(), "solver": args.solver})
+        return 0
+    print(f"model {args.model}, fs = {sched.fs:g} Hz, {sched.steps}-step formula, schedule in "
+          f"{sched.variable} ({sched.knots.size} knots), solver {args.solver}")
+    head = "".join(f"  {n:>12}" for n in sched.parameter_names)
+    print(f"  {'knot':>10}{head}  {'J':>14}")
+    for k, b, J in zip(sched.knots, sched.betas, sched.knot_J):
+        print(f"  {k:10g}" + "".join(f"  {v:12.8f}" for v in b) + f"  {J:14.8e}")
+    print("midpoints (interpolated coefficients):")
+    for c in sched.midpoints:
+        J = f"{c.J:14.8e}" if c.stable else f"{'inf':>14}"
+        print(f"  {c.value:10g}  J {J}  rho {c.spectral_radius:.6f}  rho_sim "
+              f"{c.simulator_spectral_radius:.6f}{'' if c.stable else '  UNSTABLE'}")
     return 0
