@@ -14,6 +14,12 @@ environment and frame rate (:func:`make_envelope`). A multi-point design
 * ``objective="max"``: minimize ``max_i w_i J_i(beta)`` as the epigraph NLP
   ``min t  s.t.  w_i J_i(beta) <= t`` (one constraint per point; smooth, unlike the max),
   solved by IPOPT with the J_i, their gradients and exact Hessians from CasADi callbacks.
+  It starts from the sum design, with multipliers from non-negative least squares on the
+  epigraph's optimality conditions there (:func:`_epigraph_multipliers`). From poorer starts
+  (or with IPOPT's zero multipliers) the first steps leave the feasible set far behind and
+  meet unstable points. On some problems it still stops at the iteration limit (measured:
+  rotor one-step, 30 Hz, alpha = 0.5 with input noise, W = 12000 and 22000 lb); the result is
+  then ``converged=False`` (exit status 3 on the command line), never a converged answer.
 
 Every point must stay stable: a trial ``beta`` unstable at any point, or whose J fails the
 accuracy guard of :mod:`optdisc.fidelity` at any point, counts as a failed evaluation (IPOPT
@@ -699,6 +705,29 @@ def _solve_paper(ep: EnvelopeProblem, b0, max_iter, progress):
         J = Jn
 
 
+#: The epigraph's start: t0 = (1 + _EPI_MU) max_i w_i J_i, IPOPT's initial barrier parameter
+#: _EPI_MU t0, and warm-start pushes of _EPI_PUSH (the start is a near-optimal point with
+#: its multipliers; IPOPT's default pushes of 1e-3 move it off that).
+_EPI_MU, _EPI_PUSH = 1e-4, 1e-8
+
+
+def _epigraph_multipliers(values, b0, t0) -> np.ndarray:
+    """Starting multipliers of ``w_i J_i(beta) - t <= 0`` at ``(b0, t0)``: non-negative least
+    squares on the stationarity conditions ``sum lam_i = 1``, ``sum lam_i w_i grad J_i = 0``
+    and the complementarity ``lam_i (t0 - w_i J_i) = 0`` (relative to t0).
+
+    IPOPT's default (zero) leaves the Lagrangian's Hessian in beta zero (t is linear), and
+    equal multipliers put weight on constraints far from active: in both cases the first
+    steps leave the feasible set far behind and meet unstable trial points.
+    """
+    v, G = values.f(b0), values.jac(b0)
+    k = v.size
+    A = np.vstack([G.T / t0, np.ones((1, k)), 10.0 * np.diag((t0 - v) / t0)])
+    rhs = np.concatenate([np.zeros(G.shape[1]), [1.0], np.zeros(k)])
+    lam, _ = sopt.nnls(A, rhs)
+    return lam
+
+
 def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     n = ep.n_params
     oracle = _Oracle(ep)
@@ -712,11 +741,24 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
         nlp = {"x": beta, "f": fun(beta)}
         x0, bounds = b0, {}
     else:
-        t = ca.MX.sym("t")
-        nlp = {"x": ca.vertcat(beta, t), "f": t, "g": fun(beta) - t}
+        # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
+        # start carries the multipliers of every constraint and of its slack's bound
+        k = len(ep.problems)
+        t, slack = ca.MX.sym("t"), ca.MX.sym("s", k)
+        nlp = {"x": ca.vertcat(beta, t, slack), "f": t, "g": fun(beta) - t + slack}
         v0 = values.f(b0)
-        x0 = np.concatenate([b0, [float(np.max(v0)) * (1.0 + 1e-3)]])
-        bounds = {"ubg": 0.0}
+        lam = _epigraph_multipliers(values, b0, float(np.max(v0)))
+        t0 = float(np.max(v0)) * (1.0 + _EPI_MU)
+        s0 = t0 - v0
+        x0 = np.concatenate([b0, [t0], s0])
+        lbx = np.concatenate([np.full(n + 1, -np.inf), np.zeros(k)])
+        # CasADi's sign convention: lam_x < 0 on an active lower bound; lam_g = -d f/d g
+        bounds = {"lbg": 0.0, "ubg": 0.0, "lbx": lbx, "lam_g0": lam,
+                  "lam_x0": np.concatenate([np.zeros(n + 1), -lam])}
+        opts.update({"warm_start_init_point": "yes", "mu_init": _EPI_MU * t0,
+                     "warm_start_bound_push": _EPI_PUSH, "warm_start_mult_bound_push": _EPI_PUSH,
+                     "warm_start_slack_bound_push": _EPI_PUSH, "warm_start_bound_frac": _EPI_PUSH,
+                     "warm_start_slack_bound_frac": _EPI_PUSH})
     solver = ca.nlpsol("envelope_ipopt", "ipopt", nlp,
                        {"ipopt": opts, "print_time": False, "error_on_fail": False,
                         "show_eval_warnings": False})
@@ -796,6 +838,15 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "
     b0 = common_start(ep, objective, beta0)
     if solver == "paper":
         beta, iters, evals, conv, msg = _solve_paper(ep, b0, max_iter, progress)
+    elif objective == "max" and len(ep.points) > 1:
+        # The epigraph NLP from a poor start wanders (IPOPT trades constraint violation for
+        # t and meets unstable trial points); the sum design is smooth and close to the
+        # worst-case one, so the epigraph starts from it.
+        bs, it_s, ev_s, conv_s, _ = _solve_ipopt(ep, b0, "sum", max_iter, progress)
+        start = bs if conv_s else b0
+        beta, iters, evals, conv, msg = _solve_ipopt(ep, start, "max", max_iter, progress)
+        iters, evals = iters + it_s, evals + ev_s
+        msg += f"; started from the {'sum design' if conv_s else 'common start'}"
     else:
         beta, iters, evals, conv, msg = _solve_ipopt(ep, b0, objective, max_iter, progress)
     pts = _points(ep, beta)
