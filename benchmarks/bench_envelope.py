@@ -1,0 +1,93 @@
+"""Speed of envelope work against the targets of the envelope issue, each as a ratio to one
+discrete Lyapunov solve of the problem's augmented size measured in the same run.
+
+Targets: the rotor two-step design at 30 Hz by the default solver in at most 50 Lyapunov-solve
+equivalents; an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
+grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
+(``--large``; it takes about a minute). Prints measured against target, and ``met`` or
+``NOT met``, with the machine load.
+
+Run: ``python benchmarks/bench_envelope.py [--large]``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import optdisc  # noqa: E402
+from optdisc.envelope import design_envelope, make_envelope  # noqa: E402
+from optdisc.fidelity_map import fidelity_map, parse_grid  # noqa: E402
+
+__all__ = ["main"]
+
+
+def _lyap_ms(problem, beta, repeats=200) -> float:
+    F = problem.phibar(beta)
+    optdisc.solve_dlyap(F, problem.Z)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        optdisc.solve_dlyap(F, problem.Z)
+    return 1e3 * (time.perf_counter() - t0) / repeats
+
+
+def _median_s(fn, repeats) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _line(what, measured, target, unit):
+    verdict = "met" if measured <= target else "NOT met"
+    print(f"| {what} | {measured:.3g} {unit} | <= {target:g} {unit} | {verdict} |")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--large", action="store_true", help="also the 50-state box design")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    print(f"machine load (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    rotor = optdisc.make_problem(optdisc.load_plant("rotor"), 30.0, 2)
+    t_lyap = _lyap_ms(rotor, np.full(4, 1.25))
+    print(f"one Lyapunov solve, rotor two-step at 30 Hz (size {rotor.size}): {t_lyap:.3f} ms\n")
+    print("| case | measured | target | |")
+    print("|---|---|---|---|")
+    t_design = _median_s(lambda: optdisc.design(rotor), args.repeats)
+    _line("rotor two-step 30 Hz design, default solver", 1e3 * t_design / t_lyap, 50,
+          "solve-equivalents")
+    axes = {"W": [12000, 14500, 17000, 19500, 22000],
+            "Omega": [25.65, 26.325, 27.0, 27.675, 28.35]}
+    ep = make_envelope("rotor", axes, 30.0, 2)
+    t_env = _median_s(lambda: design_envelope(ep, "sum"), max(1, args.repeats // 2))
+    _line("envelope design, 25 rotor points (sum, ipopt-reduced; problems built once)",
+          t_env, 1.0, "s")
+    t0 = time.perf_counter()
+    fidelity_map("rotor", 30.0, [parse_grid("W=12000:22000:40"),
+                                 parse_grid("Omega=25.65:28.35:25")], formula="ab2")
+    t_map = time.perf_counter() - t0
+    _line("J map of 1,000 rotor points (trim, linearize, assemble, evaluate each)", t_map,
+          2.0, "s")
+    if args.large:
+        from bench_design import random_stable_plant  # the benchmark plant of bench_design
+
+        big = optdisc.make_problem(random_stable_plant(50, 1, seed=50), 50.0, 2)
+        t0 = time.perf_counter()
+        optdisc.design(big, "ipopt-reduced", bounds=(0.0, 3.0))
+        _line("50-state plant, box (0, 3), ipopt-reduced", time.perf_counter() - t0, 2.0, "s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
