@@ -29,7 +29,27 @@ __all__ = ["load_plant", "load_factory", "known_models", "MODELS_DIR", "DEFAULT_
 MODELS_PACKAGE = "optdisc.models"
 
 
+#: Model files already executed, by (path, modification time, size): a map or an envelope loads
+#: the same file once per point, and re-executing it costs more than the plant it builds. An
+#: edited file (new time or size) is executed again.
+_FILE_MODULES: dict = {}
+
+
 def _module_from_path(path: Path):
+    try:
+        st = Path(path).stat()
+        key = (str(Path(path).resolve()), st.st_mtime_ns, st.st_size)
+    except OSError:
+        key = None
+    if key is not None and key in _FILE_MODULES:
+        return _FILE_MODULES[key]
+    module = _exec_model_file(path)
+    if key is not None:
+        _FILE_MODULES[key] = module
+    return module
+
+
+def _exec_model_file(path: Path):
     name = "optdisc_user_model_" + "".join(c if c.isalnum() else "_" for c in str(path))
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
