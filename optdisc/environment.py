@@ -3,6 +3,7 @@ alpha."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,14 @@ def butterworth(order: int, cutoff_hz: float, channels: int) -> LTI:
     if order == 0:
         return LTI(np.zeros((0, 0)), np.zeros((0, channels)), np.zeros((channels, 0)),
                    np.eye(channels))
+    blocks = _butterworth_block(int(order), float(cutoff_hz))
+    return LTI(*(np.kron(np.eye(channels), blk) for blk in blocks))
+
+
+@functools.lru_cache(maxsize=256)
+def _butterworth_block(order: int, cutoff_hz: float) -> tuple[np.ndarray, ...]:
+    """One channel's balanced realization (read-only arrays; cached: a map or an envelope asks
+    for the same filter at every point)."""
     wc = 2.0 * np.pi * cutoff_hz
     z, p, k = ss.butter(order, wc, btype="low", analog=True, output="zpk")
     a, b, c, d = ss.zpk2ss(z, p, k)
@@ -78,12 +87,10 @@ def butterworth(order: int, cutoff_hz: float, channels: int) -> LTI:
     a = a * (1.0 / scale)[:, None] * scale[None, :]
     b = b / scale[:, None]
     c = c * scale[None, :]
-    blocks = [np.asarray(v, dtype=float) for v in (a, b, c, d)]
-    A = np.kron(np.eye(channels), blocks[0])
-    B = np.kron(np.eye(channels), blocks[1])
-    C = np.kron(np.eye(channels), blocks[2])
-    D = np.kron(np.eye(channels), blocks[3])
-    return LTI(A, B, C, D)
+    blocks = tuple(np.array(v, dtype=float) for v in (a, b, c, d))
+    for blk in blocks:
+        blk.setflags(write=False)
+    return blocks
 
 
 def first_order_input_model(pole: float, channels: int) -> LTI:
