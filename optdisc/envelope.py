@@ -63,6 +63,7 @@ import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from .design import design
+from .design.callbacks import VectorCallback
 from .design.ipopt_reduced import IPOPT_DEFAULTS, exact_hessian
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
@@ -480,99 +481,6 @@ class _Values:
         return H.sum(axis=0, keepdims=True) if self.sum else H
 
 
-def _vec(arg) -> np.ndarray:
-    return np.asarray(arg, dtype=float).ravel()
-
-
-class _Hess(ca.Callback):
-    """Jacobian of :class:`_Jac`: rows ``j m + i`` (column-major of the m-by-n Jacobian)."""
-
-    def __init__(self, name, values, opts=None):
-        ca.Callback.__init__(self)
-        self.values = values
-        self.construct(name, opts or {})
-
-    def get_n_in(self):
-        return 3
-
-    def get_n_out(self):
-        return 2
-
-    def get_sparsity_in(self, i):
-        m, n = self.values.m, self.values.n
-        return [ca.Sparsity.dense(n, 1), ca.Sparsity.dense(m, 1), ca.Sparsity.dense(m, n)][i]
-
-    def get_sparsity_out(self, i):
-        m, n = self.values.m, self.values.n
-        return ca.Sparsity.dense(m * n, n) if i == 0 else ca.Sparsity.dense(m * n, m)
-
-    def eval(self, arg):
-        m, n = self.values.m, self.values.n
-        H = self.values.hess(_vec(arg[0]))  # H[i, j, l] = d2 v_i / dbeta_j dbeta_l
-        return [ca.DM(H.transpose(1, 0, 2).reshape(m * n, n)), ca.DM.zeros(m * n, m)]
-
-
-class _Jac(ca.Callback):
-    def __init__(self, name, values, opts=None):
-        ca.Callback.__init__(self)
-        self.values = values
-        self._jac = None
-        self.construct(name, opts or {})
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.values.n, 1) if i == 0 else ca.Sparsity.dense(
-            self.values.m, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.values.m, self.values.n)
-
-    def eval(self, arg):
-        return [ca.DM(self.values.jac(_vec(arg[0])))]
-
-    def has_jacobian(self, *args):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _Hess(name, self.values, opts)
-        return self._jac
-
-
-class _Fun(ca.Callback):
-    def __init__(self, name, values, opts=None):
-        ca.Callback.__init__(self)
-        self.values = values
-        self._jac = None
-        self.construct(name, opts or {})
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.values.n, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.values.m, 1)
-
-    def eval(self, arg):
-        return [ca.DM(self.values.f(_vec(arg[0])))]
-
-    def has_jacobian(self, *args):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _Jac(name, self.values, opts)
-        return self._jac
-
-
 def _worst_rho(ep: EnvelopeProblem, b) -> float:
     return max(spectral_radius(p.phibar(b)) for p in ep.problems)
 
@@ -732,7 +640,7 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     n = ep.n_params
     oracle = _Oracle(ep)
     values = _Values(oracle, objective, n)
-    fun = _Fun(f"envelope_{objective}", values)
+    fun = VectorCallback(f"envelope_{objective}", values)
     beta = ca.MX.sym("beta", n)
     opts = dict(IPOPT_DEFAULTS)
     if max_iter is not None:

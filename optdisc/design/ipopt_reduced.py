@@ -45,10 +45,16 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..errors import ParameterValueError, SolverError, UnstableDesignError
+from ..errors import (
+    NumericalAccuracyError,
+    ParameterValueError,
+    SolverError,
+    UnstableDesignError,
+)
 from ..fidelity import cost_and_gradient
 from ..lyapunov import DiscreteLyapunov
 from ..problem import DesignProblem
+from .callbacks import VectorCallback
 from .checks import finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
@@ -189,7 +195,7 @@ class _Oracle:
             self.evaluations += 1
             try:
                 s = cost_and_gradient(self.problem, beta, with_hessian=False)
-            except UnstableDesignError:
+            except (UnstableDesignError, NumericalAccuracyError):
                 # Non-finite values make IPOPT treat the trial point as an evaluation error
                 # and cut its step back (no exception: CasADi would print a traceback).
                 self.failures += 1
@@ -205,7 +211,7 @@ class _Oracle:
         if key != self.hkey:
             try:
                 H, _ = exact_hessian(self.problem, beta)
-            except UnstableDesignError:
+            except (UnstableDesignError, NumericalAccuracyError):
                 H = np.full((beta.size, beta.size), np.nan)
             else:
                 self.lyapunov_solves += 2 * beta.size + 2
@@ -213,92 +219,23 @@ class _Oracle:
         return self.hvalue
 
 
-class _Hess(ca.Callback):
-    """Jacobian of :class:`_Grad`: inputs (beta, dummy, grad), outputs (d2J/dbeta2, 0)."""
+class _ScalarValues:
+    """The oracle's J, gradient and exact Hessian as the 1-vector values of
+    :class:`~optdisc.design.callbacks.VectorCallback`."""
 
-    def __init__(self, name, oracle, n, opts=None):
-        ca.Callback.__init__(self)
+    m = 1
+
+    def __init__(self, oracle, n):
         self.oracle, self.n = oracle, n
-        self.construct(name, opts or {})
 
-    def get_n_in(self):
-        return 3
+    def f(self, b):
+        return np.array([self.oracle(b)[0]])
 
-    def get_n_out(self):
-        return 2
+    def jac(self, b):
+        return np.asarray(self.oracle(b)[1])[None, :]
 
-    def get_sparsity_in(self, i):
-        return [ca.Sparsity.dense(self.n, 1), ca.Sparsity.dense(1, 1),
-                ca.Sparsity.dense(1, self.n)][i]
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.n, self.n) if i == 0 else ca.Sparsity.dense(self.n, 1)
-
-    def eval(self, arg):
-        H = self.oracle.hessian(np.asarray(arg[0], dtype=float).ravel())
-        return [ca.DM(H), ca.DM.zeros(self.n, 1)]
-
-
-class _Grad(ca.Callback):
-    def __init__(self, name, oracle, n, opts=None):
-        ca.Callback.__init__(self)
-        self.oracle, self.n = oracle, n
-        self._jac = None
-        self.construct(name, opts or {})
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.n, 1) if i == 0 else ca.Sparsity.dense(1, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(1, self.n)
-
-    def eval(self, arg):
-        _, g = self.oracle(np.asarray(arg[0], dtype=float).ravel())
-        return [ca.DM(g).T]
-
-    def has_jacobian(self, *args):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _Hess(name, self.oracle, self.n, opts)
-        return self._jac
-
-
-class _Cost(ca.Callback):
-    def __init__(self, name, oracle, n, opts=None):
-        ca.Callback.__init__(self)
-        self.oracle, self.n = oracle, n
-        self._jac = None
-        self.construct(name, opts or {})
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.n, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(1, 1)
-
-    def eval(self, arg):
-        J, _ = self.oracle(np.asarray(arg[0], dtype=float).ravel())
-        return [ca.DM(J)]
-
-    def has_jacobian(self, *args):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _Grad(name, self.oracle, self.n, opts)
-        return self._jac
+    def hess(self, b):
+        return self.oracle.hessian(b)[None, :, :]
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -352,7 +289,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     oracle = _Oracle(problem)
-    fcb = _Cost("J", oracle, n)
+    fcb = VectorCallback("J", _ScalarValues(oracle, n))
     x = ca.MX.sym("beta", n)
     history: list[IterationRecord] = []
 
