@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..bundle import find_design
 from ..environment import Environment
 from ..errors import ConfigError
 from ..fidelity_map import fidelity_map, parse_grid
@@ -15,6 +14,7 @@ from . import add_model_arguments, emit_json, parse_sets
 from .options import (
     add_environment_arguments,
     add_formula_arguments,
+    design_entry_from_args,
     environment_from_args,
     parse_float_list,
 )
@@ -52,32 +52,15 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _check_same(name, given, stored, ref):
-    if given is not None and given != stored:
-        raise ConfigError(f"{name} {given:g} contradicts the design {ref} ({name} {stored:g}); "
-                          f"leave {name} out")
-
-
-def _from_design(args, sets):
-    """``(fs, steps, beta, label, env, design_parameters)`` of ``--design``."""
-    entry, data = find_design(args.design)
-    s = entry["settings"]
-    study_model = data["study"]["settings"]["model"]
-    ref = s.get("model", study_model.get("ref"))
-    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
-        raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
-                          f"{args.model!r}")
-    _check_same("--fs", args.fs, s["fs"], args.design)
-    _check_same("--steps", args.steps, s["steps"], args.design)
-    env = Environment(**s.get("environment", {}))
+def _from_design(args):
+    """``(fs, steps, beta, label, env, design_parameters)`` of ``--design``; the environment
+    options, if given, must be the design's."""
+    d = design_entry_from_args(args)
     given = environment_from_args(args)
-    if given != Environment() and given != env:
+    if given != Environment() and given != d.environment:
         raise ConfigError(f"the environment options contradict the design {args.design}, "
                           "whose environment the map uses; leave them out")
-    design_params = dict(s.get("parameters", study_model.get("parameters", {})))
-    label = f"{args.design.rpartition('/')[2]} ({entry['kind']})"
-    return (float(s["fs"]), int(s["steps"]), entry["result"]["beta"], label, env,
-            design_params)
+    return d.fs, d.steps, d.beta, d.label, d.environment, d.parameters
 
 
 def _progress(items, total):
@@ -102,7 +85,7 @@ def run(args) -> int:
     marks = []
     formula = beta = None
     if args.design:
-        fs, steps, beta, label, env, design_params = _from_design(args, sets)
+        fs, steps, beta, label, env, design_params = _from_design(args)
         defaults = load_plant(args.model, design_params).parameters
         names = [g.name for g in grids]
         # the grid replaces the design's own value of a gridded parameter (marked instead)

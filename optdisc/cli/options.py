@@ -27,6 +27,8 @@ __all__ = [
     "add_frame_formula_arguments",
     "FrameFormula",
     "frame_formula_from_args",
+    "DesignEntry",
+    "design_entry_from_args",
 ]
 
 
@@ -158,6 +160,39 @@ def _check_same(name, given, stored, ref):
                           f"leave {name} out")
 
 
+@dataclass(frozen=True)
+class DesignEntry:
+    """A ``--design RESULTS.json#ID`` checked against ``MODEL``, ``--fs`` and ``--steps``: its
+    frame rate, steps, coefficients, label, J, environment and model parameters."""
+
+    fs: float
+    steps: int
+    beta: np.ndarray
+    label: str
+    J: float | None
+    environment: Environment
+    parameters: dict
+
+
+def design_entry_from_args(args) -> DesignEntry:
+    """Read ``args.design``; a design for another model, or ``--fs``/``--steps`` other than
+    the design's, is refused naming both."""
+    entry, data = find_design(args.design)
+    s = entry["settings"]
+    study_model = data["study"]["settings"]["model"]
+    ref = s.get("model", study_model.get("ref"))
+    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+        raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
+                          f"{args.model!r}")
+    _check_same("--fs", args.fs, s["fs"], args.design)
+    _check_same("--steps", args.steps, s["steps"], args.design)
+    result = entry["result"]
+    return DesignEntry(float(s["fs"]), int(s["steps"]), np.asarray(result["beta"], dtype=float),
+                       f"{args.design.rpartition('/')[2]} ({entry['kind']})", result.get("J"),
+                       Environment(**s.get("environment", {})),
+                       dict(s.get("parameters", study_model.get("parameters", {}))))
+
+
 def frame_formula_from_args(args) -> FrameFormula:
     """Resolve ``--formula``/``--beta``/``--design`` with ``--fs``, ``--steps`` and ``--set``.
 
@@ -166,30 +201,17 @@ def frame_formula_from_args(args) -> FrameFormula:
     """
     sets = parse_sets(args.sets)
     if args.design:
-        entry, data = find_design(args.design)
-        s = entry["settings"]
-        study_model = data["study"]["settings"]["model"]
-        ref = s.get("model", study_model.get("ref"))
-        if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
-            raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
-                              f"{args.model!r}")
-        _check_same("--fs", args.fs, s["fs"], args.design)
-        _check_same("--steps", args.steps, s["steps"], args.design)
-        design_params = dict(s.get("parameters", study_model.get("parameters", {})))
-        plant = load_plant(args.model, design_params)
+        d = design_entry_from_args(args)
+        plant = load_plant(args.model, d.parameters)
         if sets:
-            wanted = load_plant(args.model, {**design_params, **sets})
+            wanted = load_plant(args.model, {**d.parameters, **sets})
             for k, q in wanted.parameters.items():
                 made = plant.parameters[k].value
                 if q.value != made:
                     raise ConfigError(
                         f"the design {args.design} was made with {k} = {made!r}, not --set "
                         f"{k}={sets.get(k, q.value)}; drop the --set or design for that value")
-        result = entry["result"]
-        return FrameFormula(plant, float(s["fs"]), int(s["steps"]),
-                            np.asarray(result["beta"], dtype=float),
-                            f"{args.design.rpartition('/')[2]} ({entry['kind']})",
-                            result.get("J"), Environment(**s.get("environment", {})))
+        return FrameFormula(plant, d.fs, d.steps, d.beta, d.label, d.J, d.environment)
     if args.fs is None:
         raise ConfigError("--fs is required (unless --design gives it)")
     fs = check_fs(args.fs)
