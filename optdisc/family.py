@@ -7,7 +7,8 @@ on the formula goes through it:
 
 ========================  ============================================================
 coefficients              :meth:`~FormulaFamily.parameter_names`,
-                          :meth:`~FormulaFamily.check_parameters` (one per state today)
+                          :meth:`~FormulaFamily.check_parameters`, the step weights
+                          :meth:`~FormulaFamily.coefficients`
 classical members         :attr:`~FormulaFamily.members` (:class:`Formula`)
 augmented layout          :meth:`~FormulaFamily.layout` (``lags`` previous frames kept)
 linear model              :meth:`~FormulaFamily.matrices`: its block of ``Phi``, ``Pi``,
@@ -206,6 +207,10 @@ class FormulaFamily:
     members: tuple[Formula, ...] = ()
     #: Previous derivatives the nonlinear frame keeps (``xdot_prev``, newest first).
     derivative_memory: int = 1
+    #: Order conditions imposed on the coefficients (0: free, 1: consistent, ...).
+    order: int = 0
+    #: ``"diagonal"`` (one coefficient per state and step) or ``"full"`` (n x n per step).
+    structure: str = "diagonal"
 
     def __repr__(self) -> str:
         return f"<formula family {self.name!r}>"
@@ -218,6 +223,25 @@ class FormulaFamily:
     def check_parameters(self, beta, state_names) -> np.ndarray:
         """``beta`` as a float vector, one entry per coefficient (a scalar is broadcast)."""
         return check_beta(beta, len(self.parameter_names(state_names)), tuple(state_names))
+
+    def coefficients(self, beta, n: int) -> np.ndarray:
+        """The step weights of the update ``x_{k+1} = x_k + dt sum_j B_j x'_{k-j}`` at the
+        parameters ``beta``: shape ``(steps, n)`` (diagonal ``B_j``, row ``j`` multiplies
+        ``x'_{k-j}``) or ``(steps, n, n)`` (full)."""
+        raise NotImplementedError(f"the {self.name} family does not list its step weights")
+
+    def parameters_from_coefficients(self, B, n: int) -> np.ndarray:
+        """The parameters ``beta`` whose :meth:`coefficients` are ``B`` (raises when ``B``
+        is not a member of the family)."""
+        raise NotImplementedError(f"the {self.name} family does not map step weights back")
+
+    def describe(self, beta, state_names) -> dict:
+        """``steps``, ``order``, ``structure``, the family's name and ``coefficients`` (a
+        list of ``steps`` lists of n numbers, or of n x n row-major nested lists) at
+        ``beta``, for JSON output."""
+        B = self.coefficients(beta, len(state_names))
+        return {"family": self.name, "steps": int(self.steps), "order": int(self.order),
+                "structure": self.structure, "coefficients": np.asarray(B).tolist()}
 
     # -- linear model ---------------------------------------------------------------------
     def layout(self, n: int, nf: int, nu: int, n_reads: int) -> Layout:

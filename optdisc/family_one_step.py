@@ -5,7 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext
+from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext, check_beta
 
 __all__ = ["OneStepFamily", "ONE_STEP"]
 
@@ -22,7 +22,15 @@ class OneStepFamily(FormulaFamily):
     lags = 0
     description = "one-step formulas x+ = x + dt B x'_k (Eq. 47)"
     update_text = "x_{k+1} = x_k + dt*beta .* xdot_k"
-    members = (Formula("euler", 1, 1.0, "forward Euler, one-step, beta = 1", "one-step"),)
+    members = (Formula("euler", 1, 1.0, "forward Euler, one-step, beta = 1", "one-step"),
+               Formula("ab1", 1, 1.0, "Adams-Bashforth 1 (forward Euler), beta = 1",
+                       "one-step"))
+
+    def coefficients(self, beta, n: int) -> np.ndarray:
+        return np.asarray(beta, dtype=float).reshape(1, n)
+
+    def parameters_from_coefficients(self, B, n: int) -> np.ndarray:
+        return check_beta(np.asarray(B, dtype=float).reshape(-1), n)
 
     def matrices(self, ctx: FrameContext) -> FamilyMatrices:
         lay, dt = ctx.layout, ctx.dt

@@ -5,7 +5,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext
+from .errors import ParameterValueError
+from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext, check_beta
 
 __all__ = ["TwoStepFamily", "TWO_STEP"]
 
@@ -33,6 +34,21 @@ class TwoStepFamily(FormulaFamily):
         Formula("ab2-half", 2, 1.25,
                 "two-step member half way between Euler and AB2 (beta = 1.25)", "two-step"),
     )
+
+    order = 1
+
+    def coefficients(self, beta, n: int) -> np.ndarray:
+        b = np.asarray(beta, dtype=float).reshape(n)
+        return np.vstack([b, 1.0 - b])
+
+    def parameters_from_coefficients(self, B, n: int) -> np.ndarray:
+        B = np.asarray(B, dtype=float).reshape(2, n)
+        worst = float(np.max(np.abs(B.sum(axis=0) - 1.0)))
+        if not worst <= 1e-12:
+            raise ParameterValueError(
+                f"two-step coefficients must satisfy B_0 + B_1 = I (Eq. 50); off by {worst:.3g}"
+                "; give --order 0 for the free two-step family")
+        return check_beta(B[0], n)
 
     def matrices(self, ctx: FrameContext) -> FamilyMatrices:
         lay, dt, A, B = ctx.layout, ctx.dt, ctx.A, ctx.B

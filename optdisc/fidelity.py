@@ -280,14 +280,15 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     L = solve_dlyap(F.T, ec.M)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
-    xh = problem.layout.xhat
+    rows = problem.coefficient_rows
     N = ec.N
     # the same formulas hold in error coordinates (T^-1 Pi = Pi);
-    # dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the x_hat rows
-    LFP = L[xh, :] @ (F @ P)
+    # dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the row each coefficient acts
+    # on (several coefficients may share a row), Pi^T L Pi = L[rows, rows]
+    LFP = L[rows, :] @ (F @ P)
     grad = 2.0 * np.einsum("ij,ij->i", LFP, N)
     if with_hessian:
-        H = 2.0 * L[np.ix_(xh, xh)] * (N @ P @ N.T)
+        H = 2.0 * L[np.ix_(rows, rows)] * (N @ P @ N.T)
     else:
         H = np.zeros((b.size, b.size))
     tr, mag = _trace_product(P, ec.M)

@@ -13,9 +13,11 @@ from __future__ import annotations
 from types import MappingProxyType
 
 import casadi as ca
+import numpy as np
 
 from .errors import ConfigError
 from .family import Formula, FormulaFamily, check_beta
+from .family_multistep import MAX_STEPS, MULTISTEP_FAMILIES, STRUCTURES, family_name
 from .family_one_step import ONE_STEP
 from .family_two_step import TWO_STEP
 
@@ -25,6 +27,8 @@ __all__ = [
     "Formula",
     "FormulaFamily",
     "get_family",
+    "family_for",
+    "default_order",
     "get_formula",
     "step_choices",
     "check_steps",
@@ -33,7 +37,7 @@ __all__ = [
 ]
 
 #: Formula families by name.
-FAMILIES = MappingProxyType({f.name: f for f in (ONE_STEP, TWO_STEP)})
+FAMILIES = MappingProxyType({f.name: f for f in (ONE_STEP, TWO_STEP, *MULTISTEP_FAMILIES)})
 
 #: Named classical members of every family.
 FORMULAS = MappingProxyType({m.name: m for f in FAMILIES.values() for m in f.members})
@@ -42,6 +46,40 @@ FORMULAS = MappingProxyType({m.name: m for f in FAMILIES.values() for m in f.mem
 def step_choices() -> tuple[int, ...]:
     """The numbers of steps a family is registered for (the CLI's ``--steps`` choices)."""
     return tuple(sorted({f.steps for f in FAMILIES.values()}))
+
+
+def default_order(steps: int) -> int:
+    """The default order level of ``steps`` steps: 0 (free) for one step, 1 (consistent)
+    otherwise, as the paper's two families."""
+    return 0 if int(steps) == 1 else 1
+
+
+def family_for(steps, order=None, structure: str = "diagonal") -> FormulaFamily:
+    """The registered family of ``steps`` steps (1..4) with the order conditions up to
+    ``order`` (default :func:`default_order`) and ``structure`` (``"diagonal"`` or
+    ``"full"``): the paper's one-step family for (1, 0, diagonal), its two-step family for
+    (2, 1, diagonal), an :class:`optdisc.family_multistep.MultistepFamily` otherwise.
+
+    Raises
+    ------
+    ConfigError
+        ``steps`` outside 1..4, ``order`` outside 0..steps, an unknown ``structure``.
+    """
+    s = check_steps(steps)
+    if order is None:
+        order = default_order(s)
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not (
+            0 <= order <= s):
+        raise ConfigError(f"order must be an integer from 0 to the number of steps ({s}), "
+                          f"got {order!r}")
+    if structure not in STRUCTURES:
+        raise ConfigError(f"structure must be one of {', '.join(STRUCTURES)}, got "
+                          f"{structure!r}")
+    if (s, int(order), structure) == (1, 0, "diagonal"):
+        return ONE_STEP
+    if (s, int(order), structure) == (2, 1, "diagonal"):
+        return TWO_STEP
+    return FAMILIES[family_name(s, int(order), structure)]
 
 
 def get_family(key) -> FormulaFamily:
@@ -55,13 +93,7 @@ def get_family(key) -> FormulaFamily:
             return FAMILIES[key]
         raise ConfigError(f"unknown formula family {key!r}; known families: "
                           f"{', '.join(FAMILIES)}")
-    for f in FAMILIES.values():
-        try:
-            if not isinstance(key, bool) and bool(key == f.steps):
-                return f
-        except (TypeError, ValueError):  # an array or another object: not a step count
-            break
-    raise _bad_steps(key)
+    return family_for(key)
 
 
 def _bad_steps(steps) -> ConfigError:
@@ -71,10 +103,16 @@ def _bad_steps(steps) -> ConfigError:
 
 def check_steps(steps) -> int:
     """Validate a number of steps against the registered families (1: Eq. 47, 2: Eqs.
-    48-50)."""
-    if isinstance(steps, str):
+    48-50, 3 and 4: :mod:`optdisc.family_multistep`)."""
+    if isinstance(steps, (str, bool)) or not isinstance(steps, (int, np.integer, float)):
         raise _bad_steps(steps)
-    return int(get_family(steps).steps)
+    try:
+        ok = float(steps) == int(steps) and 1 <= int(steps) <= MAX_STEPS
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise _bad_steps(steps)
+    return int(steps)
 
 
 def get_formula(name: str) -> Formula:

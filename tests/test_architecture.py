@@ -20,7 +20,7 @@ STAGES = (
                   "bundled")),
     ("model", ("parameters", "plant", "loading", "models")),
     ("problem", ("environment", "holds", "family", "family_one_step", "family_two_step",
-                 "formulas", "problem")),
+                 "family_multistep", "formulas", "problem")),
     ("fidelity", ("fidelity",)),
     ("design", ("design",)),
     ("applications", ("simulate", "codegen", "fmi2_glue", "fmu", "comparison", "plotting",

@@ -53,6 +53,11 @@ def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> Des
             max_iter, numbers.Integral) or max_iter < 0):
         raise ParameterValueError(
             f"max_iter must be a non-negative integer (iterations), got {max_iter!r}")
+    if problem.n_params == 0:
+        raise NothingToOptimiseError(
+            f"nothing to optimise: the {problem.family.name} family has no free coefficient "
+            f"(order {problem.family.order} of {problem.steps} steps leaves "
+            f"AB{problem.steps} only); evaluate it instead")
     if not np.any(problem.Z) and not problem.const:
         raise NothingToOptimiseError(
             f"nothing to optimise: J is identically zero at fs = {problem.fs:g} Hz because "

@@ -238,7 +238,7 @@ class FullSpaceNLP:
 
     def __init__(self, problem: DesignProblem, certificate="block", *, weak: bool = False):
         cert = _check_certificate(certificate)
-        n, Nn = problem.n, problem.size
+        n, Nn = problem.n_params, problem.size
         # the solver cache keys on the problem weakly; a strong reference here would keep
         # every cached problem (and its solver) alive for ever
         self._problem = weakref.ref(problem) if weak else (lambda: problem)
@@ -323,7 +323,7 @@ class FullSpaceNLP:
             lam_g.append(np.zeros(self.n_r))
         J = float(np.sum(P * pr.M)) + pr.const
         # adjoint gradient dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii (optdisc.fidelity)
-        grad = 2.0 * np.einsum("ij,ij->i", L[pr.layout.xhat, :] @ (F @ P), pr.N)
+        grad = 2.0 * np.einsum("ij,ij->i", L[pr.coefficient_rows, :] @ (F @ P), pr.N)
         s = 1.0 / J if J > 0 else 1.0
         return {"x0": np.concatenate(x0), "lam_g0": s * np.concatenate(lam_g),
                 "p": np.concatenate([[c, s], d]), "J": J, "c": c, "gradient": grad,

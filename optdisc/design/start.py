@@ -64,7 +64,7 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
         When no stable point is found.
     """
     family = problem.family
-    n = problem.n_params
+    n = problem.n  # the candidates are built for n states
     solves = 0
     best_rho = np.inf
     classical = family.start_candidates(n)
