@@ -178,7 +178,8 @@ class MultistepFamily(FormulaFamily):
         return check_beta(beta, n, self.parameter_names(state_names))
 
     def coefficients(self, beta, n: int) -> np.ndarray:
-        phi = np.asarray(beta, dtype=float).reshape(self.steps - self.order, -1)
+        phi = np.asarray(beta, dtype=float).reshape(self.steps - self.order,
+                                                    self._per_step(n))
         if self.structure == "diagonal":
             return self.b0[:, None] + self.Z @ phi
         eye = np.eye(n).ravel()

@@ -7,7 +7,7 @@ from pathlib import Path
 from ..bundle import find_design
 from ..codegen import generate_c
 from ..errors import ConfigError
-from ..formulas import FORMULAS, check_steps, get_formula, step_choices
+from ..formulas import FORMULAS, check_steps, get_family, get_formula, step_choices
 from ..loading import load_plant
 from ..outputs import check_output_dir
 from ..problem import check_fs
@@ -77,7 +77,7 @@ def run(args) -> int:
             if args.steps is not None and args.steps != f.steps:
                 raise ConfigError(f"formula {f.name!r} is a {f.steps}-step formula; --steps "
                                   f"{args.steps} contradicts it")
-            steps, beta, label = f.steps, None, f.name
+            steps, beta, label = get_family(f.family), None, f.name
         else:
             steps = check_steps(args.steps if args.steps is not None else 2)
             beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
@@ -89,7 +89,7 @@ def run(args) -> int:
         emit_json(gen.as_dict())
         return 0
     print(f"wrote {gen.source} and {gen.header}")
-    print(f"  {plant.name}: {steps}-step formula ({label}) at fs = {fs:g} Hz, linearized "
+    print(f"  {plant.name}: {gen.steps}-step formula ({label}) at fs = {fs:g} Hz, linearized "
           f"spectral radius {gen.spectral_radius:.6f}")
     print(f"  compile: cc -std=c99 -O2 -c {gen.source}   (link with -lm); "
           f"API: {gen.prefix}_frame_init, {gen.prefix}_frame_step")

@@ -8,9 +8,14 @@ import warnings
 from ..design import SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning
 from ..errors import ConfigError
-from ..formulas import check_steps, step_choices
+from ..formulas import check_steps
 from . import add_model_arguments, emit_json
-from .options import add_environment_arguments, parse_float_list, problem_from_args
+from .options import (
+    add_environment_arguments,
+    add_family_arguments,
+    parse_float_list,
+    problem_from_args,
+)
 
 __all__ = ["register", "add_solver_arguments", "solver_options", "EXIT_UNCONVERGED",
            "print_lemma_warnings"]
@@ -22,8 +27,7 @@ EXIT_UNCONVERGED = 3
 
 def add_solver_arguments(p) -> None:
     """``--steps``, ``--beta0``, ``--auto-start``, ``--max-iter``, ``--allow-unconverged``."""
-    p.add_argument("--steps", type=int, choices=step_choices(), default=2,
-                   help="one- or two-step formula (default 2)")
+    add_family_arguments(p, steps_default=2)
     p.add_argument("--beta0", default=None, metavar="B1,...",
                    help="stable starting coefficients, one per state (default: automatic "
                    "stable start)")
@@ -105,14 +109,16 @@ def run(args) -> int:
     status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
     if args.json:
         emit_json({"model": plant.name, **res.as_dict(history=args.history),
+                   **problem.family.describe(res.beta, problem.state_names),
                    "alpha": problem.env.alpha, "hold": problem.env.hold,
                    "augmented_size": problem.size})
         return status
     print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
           f"solver {res.solver}")
-    w = max(len(s) for s in res.state_names)
-    print(f"  {'state':<{w}}  {'beta0':>12}  {'beta':>12}")
-    for name, b0, b in zip(res.state_names, res.beta0, res.beta):
+    names = problem.parameter_names
+    w = max(len(s) for s in names)
+    print(f"  {'coefficient':<{w}}  {'beta0':>12}  {'beta':>12}")
+    for name, b0, b in zip(names, res.beta0, res.beta):
         print(f"  {name:<{w}}  {b0:12.6f}  {b:12.8f}")
     print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g})")
     print(f"e_ss2  = {res.e_ss2:.6e}")

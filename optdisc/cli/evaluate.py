@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..fidelity import evaluate
 from . import add_model_arguments, emit_json
 from .options import (
@@ -29,16 +31,20 @@ def run(args) -> int:
     beta = beta_from_args(args, problem)
     fid = evaluate(problem, beta)
     out = {"model": plant.name, "formula": args.formula, **fid.as_dict(),
+           **problem.family.describe(beta, problem.state_names),
            "alpha": problem.env.alpha, "hold": problem.env.hold,
            "augmented_size": problem.size}
     if args.json:
         emit_json(out)
         return 0
-    print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula"
-          + (f" ({args.formula})" if args.formula else ""))
-    w = max(len(s) for s in problem.state_names)
-    for name, b in zip(problem.state_names, beta):
+    print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
+          f"family {problem.family.name}" + (f" ({args.formula})" if args.formula else ""))
+    names = problem.parameter_names
+    w = max((len(s) for s in names), default=0)
+    for name, b in zip(names, beta):
         print(f"  beta[{name:<{w}}] = {b:.6g}")
+    for j, Bj in enumerate(problem.family.coefficients(beta, problem.n)):
+        print(f"  B{j} = {np.array2string(np.asarray(Bj), precision=6)}")
     print(f"spectral radius of Phi_bar: {fid.spectral_radius:.6f}"
           f" ({'stable' if fid.stable else 'UNSTABLE'}); of the simulator block: "
           f"{fid.simulator_spectral_radius:.6f} (the formula's own margin)")

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..environment import Environment
 from ..errors import ConfigError
-from ..formulas import FORMULAS, check_steps, get_formula, step_choices
+from ..family_multistep import STRUCTURES
+from ..formulas import FORMULAS, check_steps, family_for, get_family, get_formula, step_choices
 from ..holds import HOLDS
 from ..loading import load_plant
 from ..problem import DesignProblem, check_fs, make_problem
@@ -21,6 +22,9 @@ __all__ = [
     "problem_from_args",
     "beta_from_args",
     "parse_float_list",
+    "add_family_arguments",
+    "family_from_args",
+    "parse_coefficients",
 ]
 
 
@@ -65,13 +69,82 @@ def add_environment_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"output reconstruction (default {d.hold})")
 
 
+def add_family_arguments(p: argparse.ArgumentParser, *, steps_default=None) -> None:
+    """``--steps S`` (1..4), ``--order P`` and ``--structure diagonal|full``."""
+    p.add_argument("--steps", type=int, choices=step_choices(), default=steps_default,
+                   help="steps of the open formula, 1..4 (default: the named formula's, "
+                   "else 2)")
+    p.add_argument("--order", type=int, default=None,
+                   help="order conditions imposed per state: 0 free, 1 consistent "
+                   "(sum_j B_j = I), up to --steps (only AB-s); default 0 for one step, "
+                   "1 otherwise (the paper's families)")
+    p.add_argument("--structure", choices=STRUCTURES, default=None,
+                   help="coefficient structure: one coefficient per state and step "
+                   "(diagonal, default) or an n x n matrix per step (full)")
+
+
 def add_formula_arguments(p: argparse.ArgumentParser, *, required: bool = True) -> None:
-    """``--formula NAME | --beta B1,...`` and ``--steps``."""
+    """``--formula NAME | --beta B1,... | --coefficients "B0;B1;..."`` and the family
+    options."""
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
-    g.add_argument("--beta", help="coefficients, one per state in the model's state order")
-    p.add_argument("--steps", type=int, choices=step_choices(), default=None,
-                   help="one- or two-step formula (default: the named formula's, else 2)")
+    g.add_argument("--beta", help="the family's free coefficients, comma-separated (one per "
+                   "state for the paper's families)")
+    g.add_argument("--coefficients", metavar="B0;B1;...",
+                   help="step weights of any s-step formula: comma-separated numbers per "
+                   "step (n for diagonal B_j, n*n row-major for full), semicolons between "
+                   "steps; --order (default 0) says which conditions they must satisfy")
+    add_family_arguments(p)
+
+
+def parse_coefficients(text: str, n: int) -> tuple[np.ndarray, str]:
+    """``"B0;B1;..."`` -> the step weights (shape ``(s, n)`` or ``(s, n, n)``) and the
+    structure (``"diagonal"`` for n numbers per step, ``"full"`` for n*n)."""
+    groups = [parse_float_list(g, f"--coefficients step {j}")
+              for j, g in enumerate(str(text).split(";"))]
+    s = len(groups)
+    if not 1 <= s <= max(step_choices()):
+        raise ConfigError(f"--coefficients gives {s} steps (semicolon-separated groups); "
+                          f"1 to {max(step_choices())} are possible: {text!r}")
+    counts = {len(g) for g in groups}
+    if len(counts) != 1 or counts.pop() not in (n, n * n):
+        raise ConfigError(
+            f"--coefficients: each step needs {n} numbers (diagonal B_j) or {n * n} (full "
+            f"B_j, row-major), the same for every step; got {[len(g) for g in groups]} in "
+            f"{text!r}")
+    B = np.array(groups)
+    if B.shape[1] == n:
+        return B, "diagonal"
+    return B.reshape(s, n, n), "full"
+
+
+def family_from_args(args, n: int | None = None):
+    """The formula family the arguments select (named formula, ``--coefficients`` or
+    ``--steps/--order/--structure``); ``n`` states for ``--coefficients``."""
+    order = getattr(args, "order", None)
+    structure = getattr(args, "structure", None)
+    if getattr(args, "formula", None):
+        f = get_formula(args.formula)
+        fam = get_family(f.family)
+        for opt, given, own in (("--steps", args.steps, fam.steps), ("--order", order,
+                                 fam.order), ("--structure", structure, fam.structure)):
+            if given is not None and given != own:
+                raise ConfigError(f"formula {f.name!r} belongs to the {fam.name} family "
+                                  f"({opt} {own}); {opt} {given} contradicts it")
+        return fam
+    if getattr(args, "coefficients", None):
+        if n is None:
+            raise ConfigError("--coefficients needs the model's state count")
+        B, st = parse_coefficients(args.coefficients, n)
+        if structure is not None and structure != st and n > 1:
+            raise ConfigError(f"--coefficients gives {st} B_j; --structure {structure} "
+                              "contradicts it")
+        if args.steps is not None and args.steps != B.shape[0]:
+            raise ConfigError(f"--coefficients gives {B.shape[0]} steps; --steps "
+                              f"{args.steps} contradicts it")
+        return family_for(B.shape[0], 0 if order is None else order, st)
+    steps = check_steps(args.steps if args.steps is not None else 2)
+    return family_for(steps, order, structure or "diagonal")
 
 
 def environment_from_args(args) -> Environment:
@@ -88,27 +161,19 @@ def environment_from_args(args) -> Environment:
     )
 
 
-def steps_from_args(args) -> int:
-    if getattr(args, "formula", None):
-        f = get_formula(args.formula)
-        if args.steps is not None and args.steps != f.steps:
-            raise ConfigError(
-                f"formula {f.name!r} is a {f.steps}-step formula; "
-                f"--steps {args.steps} contradicts it"
-            )
-        return f.steps
-    return check_steps(args.steps if args.steps is not None else 2)
-
-
 def problem_from_args(args, fs=None) -> tuple[DesignProblem, object]:
     """Load the model and build the design problem from the parsed arguments."""
     plant = load_plant(args.model, parse_sets(args.sets))
     fs = check_fs(args.fs if fs is None else fs)
-    problem = make_problem(plant, fs, steps_from_args(args), environment_from_args(args))
+    family = family_from_args(args, plant.n)
+    problem = make_problem(plant, fs, family, environment_from_args(args))
     return problem, plant
 
 
 def beta_from_args(args, problem: DesignProblem) -> np.ndarray:
     if getattr(args, "formula", None):
         return get_formula(args.formula).beta_vector(problem.n)
+    if getattr(args, "coefficients", None):
+        B, _ = parse_coefficients(args.coefficients, problem.n)
+        return problem.check_beta(problem.family.parameters_from_coefficients(B, problem.n))
     return problem.check_beta(parse_float_list(args.beta, "--beta"))

@@ -12,8 +12,9 @@ from .options import (
     add_environment_arguments,
     add_formula_arguments,
     environment_from_args,
+    family_from_args,
+    parse_coefficients,
     parse_float_list,
-    steps_from_args,
 )
 
 __all__ = ["register"]
@@ -54,12 +55,16 @@ def run(args) -> int:
     fs = check_fs(args.fs)
     plant = load_plant(args.model, parse_sets(args.sets))
     env = environment_from_args(args)
-    steps = steps_from_args(args)
+    family = family_from_args(args, plant.n)
+    steps = family.steps
     if args.formula:
         beta = get_formula(args.formula).beta_vector(plant.n)
+    elif getattr(args, "coefficients", None):
+        beta = family.parameters_from_coefficients(
+            parse_coefficients(args.coefficients, plant.n)[0], plant.n)
     else:
         beta = parse_float_list(args.beta, "--beta")
-    res = simulate(plant, fs, beta, steps, env, args.input, args.t_end)
+    res = simulate(plant, fs, beta, family, env, args.input, args.t_end)
     out = res.as_dict()
     out["formula"] = args.formula
     if args.plot is not None:
