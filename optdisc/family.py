@@ -235,6 +235,17 @@ class FormulaFamily:
         is not a member of the family)."""
         raise NotImplementedError(f"the {self.name} family does not map step weights back")
 
+    def nested_family(self):
+        """The family with one step fewer at the same order and structure, embedded in this
+        one with ``B_{s-1} = 0`` (``None`` when there is none): its optimum is a start of
+        :func:`optdisc.design.search.search`."""
+        return None
+
+    def diagonal_family(self):
+        """The family of the same steps and order with diagonal ``B_j`` (itself when
+        diagonal)."""
+        return self
+
     def describe(self, beta, state_names) -> dict:
         """``steps``, ``order``, ``structure``, the family's name and ``coefficients`` (a
         list of ``steps`` lists of n numbers, or of n x n row-major nested lists) at

@@ -37,6 +37,8 @@ import numpy as np
 
 from .errors import ConfigError, DimensionError, ParameterValueError
 from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext, check_beta
+from .family_one_step import ONE_STEP
+from .family_two_step import TWO_STEP
 
 __all__ = [
     "MultistepFamily",
@@ -202,6 +204,14 @@ class MultistepFamily(FormulaFamily):
                 f"{self.order}); give --order 0 (free) or coefficients of that order")
         return flat[self.order:].reshape(-1)
 
+    def nested_family(self):
+        if self.steps - 1 < max(self.order, 1):
+            return None
+        return _lookup(self.steps - 1, self.order, self.structure)
+
+    def diagonal_family(self):
+        return _lookup(self.steps, self.order, "diagonal")
+
     # -- linear model ---------------------------------------------------------------------
     def matrices(self, ctx: FrameContext) -> FamilyMatrices:
         lay, dt, A, B = ctx.layout, ctx.dt, ctx.A, ctx.B
@@ -349,6 +359,15 @@ class MultistepFamily(FormulaFamily):
                                       else np.eye(n).ravel()),
                                  np.zeros((self.steps - 1) * self._per_step(n))]))
                 for c in grid]
+
+
+def _lookup(steps: int, order: int, structure: str) -> FormulaFamily:
+    if (steps, order, structure) == (1, 0, "diagonal"):
+        return ONE_STEP
+    if (steps, order, structure) == (2, 1, "diagonal"):
+        return TWO_STEP
+    name = family_name(steps, order, structure)
+    return next(f for f in MULTISTEP_FAMILIES if f.name == name)
 
 
 def family_name(steps: int, order: int, structure: str = "diagonal") -> str:

@@ -105,6 +105,48 @@ def _orderings(d):
     return lines
 
 
+def _beyond_section(d: dict) -> list[str]:
+    """The section "Beyond the paper": the open s-step families on the rotor."""
+    b = d["beyond"]
+    fs = b["fs"]
+    L = ["## Beyond the paper: open s-step families", "",
+         "Command: `optdisc reproduce --beyond`. Every open formula x+ = x + dt sum_j B_j "
+         "x'_(k-j) with s = 1..4 steps, per-state (diagonal) or full n x n B_j and the order "
+         "conditions up to p imposed per state (p = 0 free, 1 consistent, p = s only AB-s), "
+         "designed by reduced-space IPOPT from the classical members, the nested family's "
+         "optimum (B_(s-1) = 0), the diagonal optimum, the previous rate's optimum and one "
+         "seeded random start; the exactly discretized linearized plant (ZOH equivalent, "
+         "fed the same sampled prefilter output) as a reference. Figures "
+         "`beyond_J_vs_fs_diagonal.png`, `beyond_J_vs_fs_full.png`; a dash is a rate with "
+         "no stable converged design whose J passed the accuracy guard.", "",
+         f"AB2's J at 35 Hz (the equal-fidelity target): {_f(b['J_ab2_35'])}.", "",
+         "| formula | lowest stable rate on the grid [Hz] | rate matching AB2 at 35 Hz "
+         "[Hz] | rate reduction | J at 25 Hz | J at 35 Hz | J at 50 Hz | most distinct "
+         "minima seen |", "|---|---|---|---|---|---|---|---|"]
+
+    def at(c, f):
+        return _f(c["J"][fs.index(f)], ".4g") if f in fs and c["J"][fs.index(f)] else "-"
+
+    for c in b["curves"]:
+        red = "-" if c["rate_reduction"] is None else f"{100 * c['rate_reduction']:+.1f} %"
+        low = "-" if c["lowest_stable"] is None else f"{c['lowest_stable']:g}"
+        match = "-" if c["matching_rate"] is None else f"{c['matching_rate']:.1f}"
+        mins = max(c["minima"]) if c["minima"] else "-"
+        L.append(f"| {c['label']} | {low} | {match} | {red} | {at(c, 25.0)} | {at(c, 35.0)} "
+                 f"| {at(c, 50.0)} | {mins} |")
+    L += ["", "Best designed family at each rate: " + ", ".join(
+        f"{f:g} Hz: {w or '-'}" for f, w in zip(fs, b["best"])) + ".", ""]
+    sims = b.get("simulations", {})
+    ab2 = d["simulations"].get("fig2_ab2_35hz", {})
+    if sims and ab2:
+        L += ["Time domain (nonlinear rotor, 3-degree step in theta, as Figs. 2-5): integral "
+              f"of e^T e over 1 s for AB2 at 35 Hz {_f(ab2.get('error_integral'))}; "
+              + "; ".join(f"{v['family']} at 35 Hz {_f(v['error_integral'])} ("
+                          f"{'diverged' if v['diverged'] else 'bounded'})"
+                          for v in sims.values()) + ".", ""]
+    return L
+
+
 def render_markdown(d: dict) -> str:
     """The text of ``report.md``."""
     names = d["designs"]["30"]["design"]["state_names"]
@@ -245,6 +287,8 @@ def render_markdown(d: dict) -> str:
           "numbers were computed. Item 10 is the one default chosen by this table: both "
           "inflow readings are physically defensible, and the coupled one reproduces the "
           "paper's β more closely. No numeric parameter was tuned to the paper's β.", ""]
+    if "beyond" in d:
+        L += _beyond_section(d)
     sw = d["software"]
     L += ["## Software", "", ", ".join(f"{k} {v}" for k, v in sw.items()), ""]
     return "\n".join(L)

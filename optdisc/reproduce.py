@@ -301,6 +301,9 @@ def compute_reproduction(*, solver: str = "paper", check_solver: str = "ipopt-re
         Frame rates of the J-vs-fs sweep (default 18, 20, ..., 60 Hz).
     progress : callable, optional
         Receives one-line progress messages.
+    beyond : bool
+        Also sweep the open s-step families (:func:`optdisc.beyond.compute_beyond`, several
+        minutes) for the report's section "Beyond the paper" and its figures.
 
     Returns
     -------
@@ -548,7 +551,8 @@ LONG_T_END = 10.0
 
 
 def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
-              check_solver: str = "ipopt-reduced", progress=None) -> Reproduction:
+              check_solver: str = "ipopt-reduced", progress=None,
+              beyond: bool = False) -> Reproduction:
     """Run the whole reproduction and write figures, ``report.md`` and ``report.json``.
 
     Parameters
@@ -559,6 +563,9 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
         See :func:`compute_reproduction`.
     progress : callable, optional
         Receives one-line progress messages.
+    beyond : bool
+        Also sweep the open s-step families (:func:`optdisc.beyond.compute_beyond`, several
+        minutes) for the report's section "Beyond the paper" and its figures.
 
     Returns
     -------
@@ -634,9 +641,49 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
         sw.fs, sw.beta1, names, out / "beta1_vs_fs.png", label="one-step",
         reference=(1.0, "Euler"),
         title="rotor: optimized one-step coefficients against frame rate").name)
+    extra = {}
+    if beyond:
+        extra = _beyond(out, plant, figures, ylims, say)
     result = Reproduction(data, sims, figures, ylims, software_versions(),
                           time.perf_counter() - t_start, out)
-    write_report(result.as_dict(), out)
+    write_report({**result.as_dict(), **extra}, out)
     result = replace(result, wall_s=time.perf_counter() - t_start)
     say(f"wrote {out / 'report.md'} ({result.wall_s:.1f} s)")
     return result
+
+
+def _beyond(out, plant, figures, ylims, say) -> dict:
+    """The open s-step sweep, its two J-vs-fs figures and the time histories of the best
+    designed families at 35 Hz beside AB2's (Fig. 2)."""
+    from .beyond import compute_beyond
+    from .formulas import get_family
+    from .plotting import plot_cost_vs_rate, plot_time_history
+    from .simulate import simulate
+
+    b = compute_beyond(progress=say)
+    marks = [(35.0, "35 Hz")]
+    ref = {c.label: c.J for c in b.curves if c.kind in ("classical", "reference")}
+    for kind, fname in (("diagonal", "beyond_J_vs_fs_diagonal"), ("full", "beyond_J_vs_fs_full")):
+        series = {**{c.label: c.J for c in b.curves if c.kind == kind}, **ref}
+        figures[fname] = str(plot_cost_vs_rate(
+            b.fs, series, out / f"{fname}.png", marks=marks,
+            title=f"rotor: open s-step families ({kind} B_j), AB1-AB4, exact ZOH").name)
+    sims = {}
+    i35 = b.fs.index(35.0) if 35.0 in b.fs else None
+    if i35 is not None:
+        designed = [c for c in b.curves if c.kind in ("diagonal", "full") and c.J[i35]]
+        for kind in ("diagonal", "full"):
+            cand = [c for c in designed if c.kind == kind]
+            if not cand:
+                continue
+            c = min(cand, key=lambda c: c.J[i35])
+            fam = get_family(c.label)
+            beta = fam.parameters_from_coefficients(np.asarray(c.coefficients[i35]), plant.n)
+            r = simulate(plant, 35.0, beta, fam, None, FIGURE_INPUT, FIGURE_T_END)
+            name = f"beyond_{kind}_best_35hz"
+            figures[name] = str(plot_time_history(
+                r, out / f"{name}.png", ylims=ylims,
+                title=f"best {kind} family at 35 Hz: {c.label} (J {c.J[i35]:.3g})").name)
+            sims[name] = {"family": c.label, "J": c.J[i35],
+                          "error_integral": r.error_integral, "diverged": r.diverged}
+    return {"beyond": {**b.as_dict(), "simulations": sims}}

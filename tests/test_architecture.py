@@ -25,7 +25,7 @@ STAGES = (
     ("design", ("design",)),
     ("applications", ("simulate", "codegen", "fmi2_glue", "fmu", "comparison", "plotting",
                       "study", "journal", "folderlock", "runner", "bundle", "reproduce",
-                      "report")),
+                      "report", "beyond")),
     ("api", ("__init__",)),
     ("cli", ("cli", "__main__")),
 )

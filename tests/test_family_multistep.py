@@ -18,7 +18,12 @@ from _bruteforce import build_reference, fine_propagators, horizon_frames, simps
 from optdisc.codegen import generate_c
 from optdisc.design import design
 from optdisc.environment import Environment
-from optdisc.errors import DimensionError, NothingToOptimiseError, ParameterValueError
+from optdisc.errors import (
+    DimensionError,
+    NothingToOptimiseError,
+    OptdiscError,
+    ParameterValueError,
+)
 from optdisc.family_multistep import MultistepFamily, adams_weights, order_conditions
 from optdisc.fidelity import cost, cost_and_gradient, evaluate
 from optdisc.formulas import FAMILIES, family_for, get_family, get_formula
@@ -340,3 +345,64 @@ def test_cli_bad_input(args, needle):
     r = _cli("evaluate", "rotor", "--fs", "50", *args)
     assert r.returncode == 2
     assert needle in r.stderr and "Traceback" not in r.stderr
+
+
+def _nested_chain(plant, fs, env=None):
+    """J of the consistent diagonal families s = 2, 3, 4 by the search (each starting from
+    its nested family's optimum, embedded)."""
+    from optdisc.design.search import search
+
+    out = []
+    for s in (2, 3, 4):
+        pr = make_problem(plant, fs, family_for(s, 1), env)
+        try:
+            out.append(search(pr, starts=0).best.J)
+        except OptdiscError:
+            out.append(None)
+    return out
+
+
+def _assert_monotone(chain):
+    done = [j for j in chain if j is not None]
+    assert done, chain
+    for a, b in zip(chain, chain[1:]):
+        if a is not None and b is not None:
+            assert b <= a * (1 + 1e-9), chain
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fs", [30.0, 35.0, 45.0, 60.0])
+def test_nested_monotonicity_on_the_rotor(fs):
+    _assert_monotone(_nested_chain(ROTOR, fs))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(20))
+def test_nested_monotonicity_on_random_plants(seed):
+    rng = np.random.default_rng(500 + seed)
+    n = int(rng.integers(1, 4))
+    A = rng.normal(size=(n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + rng.uniform(0.3, 2.0)) * np.eye(n)
+    plant = control.ss(A, rng.normal(size=(n, 1)), rng.normal(size=(1, n)), np.zeros((1, 1)))
+    fs = float(rng.uniform(2.0, 8.0)) * max(np.max(np.abs(np.linalg.eigvals(A))), 1.0)
+    _assert_monotone(_nested_chain(plant, fs, Environment(input_pole=-0.5)))
+
+
+def test_search_reports_minima_and_embeds_the_nested_optimum():
+    from optdisc.design.search import embed, search
+
+    pr = make_problem(ROTOR, 50.0, family_for(3, 1))
+    res = search(pr, starts=2, seed=1)
+    assert res.distinct_minima >= 1 and res.runs >= 3
+    assert any("nested family two-step" in s for s in res.sources)
+    two = design(make_problem(ROTOR, 50.0, 2))
+    b = embed(get_family(2), two.beta, family_for(3, 1), 4)
+    assert cost(pr, b) == pytest.approx(two.J, rel=1e-10)
+    assert res.best.J <= two.J
+
+
+def test_cli_design_search_json():
+    r = _cli("design", "rotor", "--fs", "50", "--steps", "3", "--json", "--starts", "1")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["distinct_minima"] >= 1 and d["search_runs"] >= 3 and d["order"] == 1

@@ -7,6 +7,7 @@ import warnings
 
 from ..design import SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning
+from ..design.search import search
 from ..errors import ConfigError
 from ..formulas import check_steps
 from . import add_model_arguments, emit_json
@@ -77,6 +78,11 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--history", action="store_true",
                    help="with --json: include the per-iteration history")
+    p.add_argument("--starts", type=int, default=None, metavar="K",
+                   help="search: classical members, the nested and diagonal families' "
+                   "optima and K seeded random starts (default 4 for families with several "
+                   "coefficients per state, else 0: one start); reports the distinct minima")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
     p.set_defaults(func=run, formula=None)
 
 
@@ -102,14 +108,29 @@ def run(args) -> int:
     opts = solver_options(args)
     if not args.json:
         opts["progress"] = _progress_printer(args.solver)
+    starts = args.starts
+    if starts is None:
+        starts = 4 if problem.n_params > problem.n and beta0 is None else 0
+    if starts < 0:
+        raise ConfigError(f"--starts must be >= 0, got {starts}")
+    found = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LemmaWarning)
-        res = design(problem, args.solver, beta0=beta0, **opts)
+        if starts or (beta0 is None and problem.n_params > problem.n):
+            opts.pop("progress", None)
+            opts.pop("auto_start", None)
+            found = search(problem, args.solver, starts=starts, seed=args.seed, **opts)
+            res = found.best
+        else:
+            res = design(problem, args.solver, beta0=beta0, **opts)
     print_lemma_warnings(caught)
     status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
     if args.json:
         emit_json({"model": plant.name, **res.as_dict(history=args.history),
                    **problem.family.describe(res.beta, problem.state_names),
+                   **({} if found is None else {
+                       "distinct_minima": found.distinct_minima, "minima": found.minima,
+                       "search_runs": found.runs, "search_failed": found.failed}),
                    "alpha": problem.env.alpha, "hold": problem.env.hold,
                    "augmented_size": problem.size})
         return status
@@ -133,4 +154,7 @@ def run(args) -> int:
               f"{'controllable' if res.controllable else 'NOT controllable'}, "
               f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")
     print(f"{'converged' if res.converged else 'NOT CONVERGED'}: {res.message}")
+    if found is not None:
+        print(f"search: {found.runs} runs ({found.failed} failed), {found.distinct_minima} "
+              f"distinct minima: J = {', '.join(f'{j:.6g}' for j in found.minima)}")
     return status

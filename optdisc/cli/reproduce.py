@@ -24,6 +24,9 @@ def register(sub) -> None:
     p.add_argument("--check-solver", default="ipopt-reduced",
                    help="second solver for the 30 and 25 Hz designs (default ipopt-reduced)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.add_argument("--beyond", action="store_true",
+                   help="also sweep the open s-step families (s = 1..4, every order, "
+                   "diagonal and full) for the section 'Beyond the paper' (minutes)")
     p.add_argument("--json", action="store_true", help="print the report's summary as JSON")
     p.set_defaults(func=run)
 
@@ -38,7 +41,7 @@ def run(args) -> int:
     progress = None if (args.quiet or args.json) else (
         lambda msg: print(f"reproduce: {msg}", file=sys.stderr, flush=True))
     result = reproduce(args.out, solver=args.solver, check_solver=args.check_solver,
-                       progress=progress)
+                       progress=progress, beyond=args.beyond)
     if args.json:
         emit_json({**result.summary(), "out": args.out})
         return 0
