@@ -224,7 +224,8 @@ def study_tasks(study: Study) -> list[dict]:
 
             tasks.append({
                 **base, "id": f"{_fs_label(fs)}-{name}", "kind": "evaluate", "fs": fs,
-                "steps": get_formula(name).steps, "formula": name,
+                "steps": get_formula(name).steps, "family": get_formula(name).family,
+                "formula": name,
             })
     for t in tasks:
         t["key"] = task_key(t)
@@ -1001,6 +1002,7 @@ def response_tasks(study: Study, records, plant) -> list[dict]:
         for rec, label in chosen:
             out.append({
                 "of": rec.id, "label": label, "fs": fs, "steps": rec.settings["steps"],
+                "family": rec.settings.get("family") or rec.settings["steps"],
                 "beta": list(rec.result["beta"]), "model": study.model.ref,
                 "parameters": dict(study.model.parameters),
                 "environment": dict(study.environment), "step": amps,
@@ -1021,7 +1023,7 @@ def run_response_task(spec: dict) -> dict:
 
         plant = load_plant(spec["model"], spec["parameters"])
         sig = InputSignal("step", np.asarray(spec["step"], dtype=float), spec["step_time"])
-        sim = simulate(plant, spec["fs"], spec["beta"], spec["steps"],
+        sim = simulate(plant, spec["fs"], spec["beta"], spec.get("family") or spec["steps"],
                        Environment(**spec["environment"]), sig, spec["duration"])
         return {"status": "ok", "label": spec["label"], "t": sim.t.tolist(), "y": sim.y.tolist(),
                 "y_hat": sim.y_hat.tolist(), "output_names": list(sim.output_names),

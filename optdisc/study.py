@@ -71,6 +71,8 @@ __all__ = [
 #: Optimized formula families a study may name (:data:`optdisc.formulas.FAMILIES`), and their
 #: number of steps.
 FORMULA_FAMILIES = {name: family.steps for name, family in FAMILIES.items()}
+#: The families a study designs when it names none: the paper's two.
+DEFAULT_FAMILIES = ("one-step", "two-step")
 
 #: Keys of ``[environment]`` (the fields of :class:`optdisc.Environment` that a TOML file can
 #: hold: scalars, per-channel lists and strings; LTI prefilters and input models need the API).
@@ -310,7 +312,7 @@ class DesignSpec:
     """Frame rates, optimized families, solvers, classical formulas and solver options."""
 
     rates: tuple[float, ...]
-    formulas: tuple[str, ...] = tuple(FAMILIES)
+    formulas: tuple[str, ...] = DEFAULT_FAMILIES
     solvers: tuple[str, ...] = ("paper",)
     compare: tuple[str, ...] = ()
     options: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
@@ -502,7 +504,7 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     from .formulas import FORMULAS
 
     rates = _rates(d["rates"], "design.rates", source, allow_empty=False)
-    formulas = _names(d.get("formulas", list(FAMILIES)), "design.formulas", source,
+    formulas = _names(d.get("formulas", list(DEFAULT_FAMILIES)), "design.formulas", source,
                       FORMULA_FAMILIES, allow_empty=True)
     solvers = _names(d.get("solvers", ["paper"]), "design.solvers", source, SOLVERS,
                      allow_empty=True)

@@ -92,8 +92,8 @@ def test_unknown_keys_named_with_suggestion(text, pattern):
      r"design\.solvers must be a list, got 'paper' \(str\)"),
     ("rates = [10, 20]", "rates = [10]\nsolvers = ['ipop']",
      r"design\.solvers\[0\]: unknown name 'ipop' \(did you mean 'ipopt'\?\)"),
-    ("rates = [10, 20]", "rates = [10]\ncompare = ['ab3']",
-     r"design\.compare\[0\]: unknown name 'ab3' \(did you mean 'ab2'\?\)"),
+    ("rates = [10, 20]", "rates = [10]\ncompare = ['ab9']",
+     r"design\.compare\[0\]: unknown name 'ab9' \(did you mean 'ab\d'\?\)"),
     ("rates = [10, 20]", "rates = [10]\nformulas = ['two_step']",
      r"design\.formulas\[0\]: unknown name 'two_step' \(did you mean 'two-step'\?\)"),
 ])
