@@ -117,10 +117,13 @@ def _beyond_section(d: dict) -> list[str]:
          "optimum (B_(s-1) = 0), the diagonal optimum, the previous rate's optimum and one "
          "seeded random start; the exactly discretized linearized plant (ZOH equivalent, "
          "fed the same sampled prefilter output) as a reference. Figures "
-         "`beyond_J_vs_fs_diagonal.png`, `beyond_J_vs_fs_full.png`; a dash is a rate with "
-         "no stable converged design whose J passed the accuracy guard.", "",
+         "`beyond_J_vs_fs_diagonal.png`, `beyond_J_vs_fs_full.png`; for a designed family a "
+         "dash in the table (an x in the figures) is a rate where the starts gave no stable "
+         "converged design whose J passed the accuracy guard (not a proof that none "
+         "exists); rates are on the 5 Hz grid, the matching rate interpolates log J "
+         "linearly between grid rates.", "",
          f"AB2's J at 35 Hz (the equal-fidelity target): {_f(b['J_ab2_35'])}.", "",
-         "| formula | lowest stable rate on the grid [Hz] | rate matching AB2 at 35 Hz "
+         "| formula | lowest rate with a stable member/design [Hz] | rate matching AB2 at 35 Hz "
          "[Hz] | rate reduction | J at 25 Hz | J at 35 Hz | J at 50 Hz | most distinct "
          "minima seen |", "|---|---|---|---|---|---|---|---|"]
 
