@@ -63,7 +63,7 @@ from .environment import Environment
 from .errors import ConfigError, UnstableDesignError
 from .fidelity import evaluate, is_stable
 from .fmi2_glue import GLUE_TEMPLATE
-from .formulas import check_beta, check_steps
+from .formulas import get_family
 from .problem import check_fs, make_problem
 
 __all__ = [
@@ -434,11 +434,17 @@ def build_fmu(
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
     fs = check_fs(fs)
-    steps = check_steps(steps)
-    b = check_beta(beta, plant.n, plant.state_names)
+    fam = get_family(steps)
+    steps = int(fam.steps)
     names = _Names(plant)
     env = environment if environment is not None else Environment()
-    problem = make_problem(plant, fs, steps, env)
+    problem = make_problem(plant, fs, fam, env)
+    if problem.n_params != plant.n:
+        raise ConfigError(
+            f"the {fam.name} family has {problem.n_params} coefficients for {plant.n} states; "
+            "the FMU declares one coefficient per state (formula.beta.STATE), so it supports "
+            "families with one coefficient per state only")
+    b = problem.check_beta(beta)
     fid = evaluate(problem, b)
     rho_sim = fid.simulator_spectral_radius
     if not (fid.stable and is_stable(rho_sim)):
@@ -452,7 +458,7 @@ def build_fmu(
         raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")
     op = operating_point if operating_point is not None else plant.trim()
     model_id = c_identifier(plant.name)
-    family = "two-step" if steps == 2 else "one-step"
+    family = fam.name
     label = formula or family
     if env.prefilter is not None:
         prefilter = "the design's own LTI prefilter"
@@ -485,7 +491,7 @@ def build_fmu(
     with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
         root = Path(tmp)
         src_dir = root / "sources"
-        gen = generate_c(plant, fs, b, steps, src_dir, formula=label, prefix=model_id,
+        gen = generate_c(plant, fs, b, fam, src_dir, formula=label, prefix=model_id,
                          operating_point=op, check_stable=False)
         for hname in _HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)

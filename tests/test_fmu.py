@@ -522,7 +522,7 @@ def test_invalid_names_sanitized_and_collisions_refused(tmp_path):
 @needs_cc
 def test_cli_fmu_json(tmp_path, capsys):
     out = tmp_path / "p.fmu"
-    rc = main(["fmu", "pendulum", "--fs", "100", "--coefficients", "1.4,1.2", "--set",
+    rc = main(["fmu", "pendulum", "--fs", "100", "--beta", "1.4,1.2", "--set",
                "phi_trim=20", "--out", str(out), "--json"])
     assert rc == 0
     j = json.loads(capsys.readouterr().out)

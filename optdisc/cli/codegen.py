@@ -36,7 +36,7 @@ def run(args) -> int:
         emit_json(gen.as_dict())
         return 0
     print(f"wrote {gen.source} and {gen.header}")
-    print(f"  {plant.name}: {steps}-step formula ({label}) at fs = {fs:g} Hz, linearized "
+    print(f"  {plant.name}: {gen.steps}-step formula ({label}) at fs = {fs:g} Hz, linearized "
           f"spectral radius {gen.spectral_radius:.6f}")
     print(f"  compile: cc -std=c99 -O2 -c {gen.source}   (link with -lm); "
           f"API: {gen.prefix}_frame_init, {gen.prefix}_frame_step")

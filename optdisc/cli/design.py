@@ -7,12 +7,18 @@ import warnings
 
 from ..design import SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning
+from ..design.search import search
 from ..errors import ConfigError
-from ..formulas import check_steps, step_choices
+from ..formulas import check_steps
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments, add_objective_arguments, run_schedule
 from .envelope import run_design as run_envelope_design
-from .options import add_environment_arguments, parse_float_list, problem_from_args
+from .options import (
+    add_environment_arguments,
+    add_family_arguments,
+    parse_float_list,
+    problem_from_args,
+)
 
 __all__ = ["register", "add_solver_arguments", "solver_options", "EXIT_UNCONVERGED",
            "print_lemma_warnings"]
@@ -24,8 +30,7 @@ EXIT_UNCONVERGED = 3
 
 def add_solver_arguments(p) -> None:
     """``--steps``, ``--beta0``, ``--auto-start``, ``--max-iter``, ``--allow-unconverged``."""
-    p.add_argument("--steps", type=int, choices=step_choices(), default=2,
-                   help="one- or two-step formula (default 2)")
+    add_family_arguments(p, steps_default=2)
     p.add_argument("--beta0", default=None, metavar="B1,...",
                    help="stable starting coefficients, one per state (default: automatic "
                    "stable start)")
@@ -77,6 +82,11 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--history", action="store_true",
                    help="with --json: include the per-iteration history")
+    p.add_argument("--starts", type=int, default=None, metavar="K",
+                   help="search: classical members, the nested and diagonal families' "
+                   "optima and K seeded random starts (default 4 for families with several "
+                   "coefficients per state, else 0: one start); reports the distinct minima")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
     p.set_defaults(func=run, formula=None)
 
 
@@ -108,21 +118,38 @@ def run(args) -> int:
     opts = solver_options(args)
     if not args.json:
         opts["progress"] = _progress_printer(args.solver)
+    starts = args.starts
+    if starts is None:
+        starts = 4 if problem.n_params > problem.n and beta0 is None else 0
+    if starts < 0:
+        raise ConfigError(f"--starts must be >= 0, got {starts}")
+    found = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LemmaWarning)
-        res = design(problem, args.solver, beta0=beta0, **opts)
+        if starts or (beta0 is None and problem.n_params > problem.n):
+            opts.pop("progress", None)
+            opts.pop("auto_start", None)
+            found = search(problem, args.solver, starts=starts, seed=args.seed, **opts)
+            res = found.best
+        else:
+            res = design(problem, args.solver, beta0=beta0, **opts)
     print_lemma_warnings(caught)
     status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
     if args.json:
         emit_json({"model": plant.name, **res.as_dict(history=args.history),
+                   **problem.family.describe(res.beta, problem.state_names),
+                   **({} if found is None else {
+                       "distinct_minima": found.distinct_minima, "minima": found.minima,
+                       "search_runs": found.runs, "search_failed": found.failed}),
                    "alpha": problem.env.alpha, "hold": problem.env.hold,
                    "augmented_size": problem.size})
         return status
     print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
           f"solver {res.solver}")
-    w = max(len(s) for s in res.state_names)
-    print(f"  {'state':<{w}}  {'beta0':>12}  {'beta':>12}")
-    for name, b0, b in zip(res.state_names, res.beta0, res.beta):
+    names = problem.parameter_names
+    w = max(len(s) for s in names)
+    print(f"  {'coefficient':<{w}}  {'beta0':>12}  {'beta':>12}")
+    for name, b0, b in zip(names, res.beta0, res.beta):
         print(f"  {name:<{w}}  {b0:12.6f}  {b:12.8f}")
     print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g})")
     print(f"e_ss2  = {res.e_ss2:.6e}")
@@ -137,4 +164,7 @@ def run(args) -> int:
               f"{'controllable' if res.controllable else 'NOT controllable'}, "
               f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")
     print(f"{'converged' if res.converged else 'NOT CONVERGED'}: {res.message}")
+    if found is not None:
+        print(f"search: {found.runs} runs ({found.failed} failed), {found.distinct_minima} "
+              f"distinct minima: J = {', '.join(f'{j:.6g}' for j in found.minima)}")
     return status

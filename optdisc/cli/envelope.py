@@ -19,7 +19,7 @@ from ..envelope import (
 from ..errors import ConfigError
 from ..formulas import get_formula
 from . import emit_json, parse_sets
-from .options import environment_from_args, parse_float_list, steps_from_args
+from .options import environment_from_args, family_from_args, parse_float_list
 
 __all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args",
            "run_design", "run_evaluate", "run_schedule"]
@@ -69,7 +69,7 @@ def envelope_from_args(args):
     weights = getattr(args, "weights", None)
     if weights is not None:
         weights = parse_float_list(weights, "--weights")
-    return make_envelope(args.model, axes, args.fs, steps_from_args(args),
+    return make_envelope(args.model, axes, args.fs, family_from_args(args),
                          environment_from_args(args), weights=weights, overrides=sets)
 
 
@@ -155,7 +155,7 @@ def run_schedule(args, exit_unconverged: int) -> int:
         opts["max_iter"] = int(args.max_iter)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ScheduleWarning)
-        sched = design_schedule(args.model, name, knots, args.fs, steps_from_args(args),
+        sched = design_schedule(args.model, name, knots, args.fs, family_from_args(args),
                                 environment_from_args(args), solver=args.solver,
                                 overrides=sets, **opts)
     for w in caught:
