@@ -256,8 +256,8 @@ def test_extrapolating_hold_needs_two_steps(rotor):
 
 
 def test_bad_steps(rotor):
-    with pytest.raises(ConfigError, match="steps must be 1 or 2, got 3"):
-        make_problem(rotor, 35.0, 3)
+    with pytest.raises(ConfigError, match="steps must be 1 or 2 or 3 or 4, got 5"):
+        make_problem(rotor, 35.0, 5)
 
 
 # -- CLI -----------------------------------------------------------------------------------
