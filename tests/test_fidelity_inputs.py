@@ -340,7 +340,7 @@ def test_cli_environment_options_reach_the_problem(capsys):
      "prefilter_cutoff_hz must be positive and finite"),
     (["--fs", "35", "--formula", "euler", "--hold", "extrapolate"], "needs x_hat_{k-1}"),
     (["--fs", "35", "--formula", "ab2", "--steps", "1"], "--steps 1 contradicts it"),
-    (["--fs", "35", "--formula", "rk4"], "unknown formula 'rk4'; known formulas: euler, ab2"),
+    (["--fs", "35", "--formula", "rk4"], "unknown formula 'rk4'; known formulas: euler, ab1, ab2"),
 ])
 def test_cli_bad_input_exit_2(args, match, capsys):
     """In-process (a subprocess per case would cost ~2 s of imports each): main() returns 2
