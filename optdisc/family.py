@@ -42,6 +42,8 @@ __all__ = [
     "FamilyMatrices",
     "Layout",
     "check_beta",
+    "frame_inputs",
+    "frame_function",
 ]
 
 
@@ -69,6 +71,20 @@ def check_beta(beta, n: int, names=None) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ParameterValueError(f"beta is not finite: {arr.tolist()}")
     return arr
+
+
+def frame_inputs(n: int, n_prev: int, n_params: int) -> tuple:
+    """The CasADi inputs of a frame function: ``x`` (n), ``xdot`` (n), ``xdot_prev``
+    (``n_prev``), ``beta`` (``n_params``) and ``dt``."""
+    return (ca.SX.sym("x", n), ca.SX.sym("xdot", n), ca.SX.sym("xdot_prev", n_prev),
+            ca.SX.sym("beta", n_params), ca.SX.sym("dt"))
+
+
+def frame_function(name: str, inputs, x_next) -> ca.Function:
+    """The ``Function`` of :meth:`FormulaFamily.frame_function` from :func:`frame_inputs` and
+    the update expression."""
+    return ca.Function(name, list(inputs), [x_next], ["x", "xdot", "xdot_prev", "beta", "dt"],
+                       ["x_next"])
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,15 @@ import casadi as ca
 import numpy as np
 
 from .errors import ConfigError, DimensionError, ParameterValueError
-from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext, check_beta
+from .family import (
+    FamilyMatrices,
+    Formula,
+    FormulaFamily,
+    FrameContext,
+    check_beta,
+    frame_function,
+    frame_inputs,
+)
 from .family_one_step import ONE_STEP
 from .family_two_step import TWO_STEP
 
@@ -262,11 +270,8 @@ class MultistepFamily(FormulaFamily):
     # -- nonlinear frame and generated code -----------------------------------------------
     def frame_function(self, n: int) -> ca.Function:
         s, free = self.steps, self.steps - self.order
-        x = ca.SX.sym("x", n)
-        xd = ca.SX.sym("xdot", n)
-        xdp = ca.SX.sym("xdot_prev", n * self.derivative_memory)
-        beta = ca.SX.sym("beta", free * self._per_step(n))
-        dt = ca.SX.sym("dt")
+        inputs = x, xd, xdp, beta, dt = frame_inputs(n, n * self.derivative_memory,
+                                                     free * self._per_step(n))
         lagged = [xd] + [xdp[(j - 1) * n: j * n] for j in range(1, s)]
         acc = ca.SX.zeros(n)
         for j in range(s):
@@ -283,10 +288,7 @@ class MultistepFamily(FormulaFamily):
                         Bj = Bj + self.Z[j, mm] * ca.reshape(
                             beta[mm * n * n:(mm + 1) * n * n], n, n).T
                 acc += ca.mtimes(Bj, lagged[j])
-        return ca.Function(
-            "multistep_frame", [x, xd, xdp, beta, dt], [x + dt * acc],
-            ["x", "xdot", "xdot_prev", "beta", "dt"], ["x_next"],
-        )
+        return frame_function("multistep_frame", inputs, x + dt * acc)
 
     def _c_weight(self, j: int, param) -> str:
         """C expression of ``B_j`` from the parameters (``param(mm)`` their C lvalue)."""

@@ -5,7 +5,15 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext, check_beta
+from .family import (
+    FamilyMatrices,
+    Formula,
+    FormulaFamily,
+    FrameContext,
+    check_beta,
+    frame_function,
+    frame_inputs,
+)
 
 __all__ = ["OneStepFamily", "ONE_STEP"]
 
@@ -43,15 +51,8 @@ class OneStepFamily(FormulaFamily):
         return FamilyMatrices(Phi, self.coefficient_matrix(lay, n), N, None)
 
     def frame_function(self, n: int) -> ca.Function:
-        x = ca.SX.sym("x", n)
-        xd = ca.SX.sym("xdot", n)
-        xdp = ca.SX.sym("xdot_prev", n)
-        beta = ca.SX.sym("beta", n)
-        dt = ca.SX.sym("dt")
-        return ca.Function(
-            "one_step_frame", [x, xd, xdp, beta, dt], [x + dt * beta * xd],
-            ["x", "xdot", "xdot_prev", "beta", "dt"], ["x_next"],
-        )
+        inputs = x, xd, _, beta, dt = frame_inputs(n, n, n)
+        return frame_function("one_step_frame", inputs, x + dt * beta * xd)
 
     def c_update(self, nx: str) -> str:
         return "        s->x[i] += dt * (beta[i] * s->xdot[i]);"

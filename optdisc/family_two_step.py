@@ -6,7 +6,15 @@ import casadi as ca
 import numpy as np
 
 from .errors import ParameterValueError
-from .family import FamilyMatrices, Formula, FormulaFamily, FrameContext, check_beta
+from .family import (
+    FamilyMatrices,
+    Formula,
+    FormulaFamily,
+    FrameContext,
+    check_beta,
+    frame_function,
+    frame_inputs,
+)
 
 __all__ = ["TwoStepFamily", "TWO_STEP"]
 
@@ -72,15 +80,9 @@ class TwoStepFamily(FormulaFamily):
         return FamilyMatrices(Phi, self.coefficient_matrix(lay, n), N, S_prev)
 
     def frame_function(self, n: int) -> ca.Function:
-        x = ca.SX.sym("x", n)
-        xd = ca.SX.sym("xdot", n)
-        xdp = ca.SX.sym("xdot_prev", n)
-        beta = ca.SX.sym("beta", n)
-        dt = ca.SX.sym("dt")
-        return ca.Function(
-            "two_step_frame", [x, xd, xdp, beta, dt], [x + dt * (beta * xd + (1 - beta) * xdp)],
-            ["x", "xdot", "xdot_prev", "beta", "dt"], ["x_next"],
-        )
+        inputs = x, xd, xdp, beta, dt = frame_inputs(n, n, n)
+        return frame_function("two_step_frame", inputs,
+                              x + dt * (beta * xd + (1 - beta) * xdp))
 
     def c_update(self, nx: str) -> str:
         return ("        s->x[i] += dt * (beta[i] * s->xdot[i]"
