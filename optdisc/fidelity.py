@@ -41,6 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from .errors import NumericalAccuracyError, UnstableDesignError
 from .lyapunov import STABILITY_MARGIN, is_stable, solve_dlyap, spectral_radius
@@ -58,6 +59,7 @@ __all__ = [
     "STABILITY_MARGIN",
     "is_stable",
     "simulator_spectral_radius",
+    "simulator_radius_derivatives",
     "check_accuracy",
     "RESIDUAL_RTOL",
     "ACCURACY_RTOL",
@@ -78,6 +80,68 @@ def simulator_spectral_radius(problem: DesignProblem, F: np.ndarray) -> float:
     """Spectral radius of the simulator block of ``Phi_bar`` (``x_hat`` and its history)."""
     idx = problem.layout.simulator
     return spectral_radius(F[np.ix_(idx, idx)])
+
+
+def simulator_radius_derivatives(problem: DesignProblem,
+                                 beta) -> tuple[float, np.ndarray, np.ndarray]:
+    """The simulator spectral radius at ``beta``, its gradient and its Hessian over the
+    coefficients.
+
+    Perturbation of the dominant eigenvalue ``lam`` of the simulator block ``S`` (right and
+    left eigenvectors ``v``, ``u`` with ``u^H v = 1``): ``dS/dbeta_i = e_r nu_i^T`` (row ``r``
+    of coefficient ``i``, ``nu_i^T`` its row of N on the simulator columns), so with
+    ``x_i = conj(u_r)`` and ``y_i = nu_i^T v``, ``dlam/dbeta_i = x_i y_i`` and
+    ``d2lam/dbeta_i dbeta_j = x_i y_j T_ij + x_j y_i T_ji`` with ``T_ij = nu_i^T Q e_rj`` and
+    ``Q`` the reduced resolvent of ``lam`` (``(lam I - S) Q = I - v u^H``, ``u^H Q = 0``: the
+    second-order perturbation of a simple eigenvalue). ``Q`` comes from the bordered system
+    ``[[lam I - S, v], [u^H, 0]]``, which stays well conditioned when other eigenvalues are
+    multiple (the spurious roots at 0 of the classical members). With ``rho = |lam|``:
+    ``drho = Re(conj(lam) dlam) / rho``, ``d2rho = [Re(conj(dlam_i) dlam_j + conj(lam)
+    d2lam_ij) - drho_i drho_j] / rho``. Where the dominant eigenvalue is multiple, or two of
+    different modulus tie, the radius is not differentiable: the derivatives are then those
+    of one of them (the Hessian 0 where the bordered system is singular).
+    """
+    b = check_problem(problem).check_beta(beta)
+    idx = problem.layout.simulator
+    F = problem.phibar(b)
+    S = F[np.ix_(idx, idx)]
+    if not S.size:
+        return 0.0, np.zeros(b.size), np.zeros((b.size, b.size))
+    w, vl, vr = scipy.linalg.eig(S, left=True, right=True)
+    k = int(np.argmax(np.abs(w)))
+    lam, u, v = w[k], vl[:, k], vr[:, k]
+    rho = float(abs(lam))
+    d = np.vdot(u, v)
+    if rho == 0.0 or d == 0.0:
+        return rho, np.zeros(b.size), np.zeros((b.size, b.size))
+    u = u / np.conj(d)  # u^H v = 1
+    where = np.full(problem.size, -1)
+    where[idx] = np.arange(idx.size)
+    r = where[problem.coefficient_rows]
+    Nsim = problem.N[:, idx]
+    x, y = np.conj(u[r]), Nsim @ v
+    dlam = x * y
+    grad = np.real(np.conj(lam) * dlam) / rho
+    ns = idx.size
+    border = np.zeros((ns + 1, ns + 1), dtype=complex)
+    border[:ns, :ns] = lam * np.eye(ns) - S
+    border[:ns, ns] = v
+    border[ns, :ns] = np.conj(u)
+    rhs = np.zeros((ns + 1, r.size), dtype=complex)
+    rhs[r, np.arange(r.size)] = 1.0
+    rhs[:ns] -= np.outer(v, np.conj(u[r]))
+    try:
+        Z = np.linalg.solve(border, rhs)[:ns]
+    except np.linalg.LinAlgError:
+        return rho, grad, np.zeros((b.size, b.size))
+    T = Nsim @ Z  # T[i, j] = nu_i^T Q e_rj
+    half = x[:, None] * y[None, :] * T
+    d2lam = half + half.T
+    hess = (np.real(np.conj(dlam)[:, None] * dlam[None, :] + np.conj(lam) * d2lam)
+            - grad[:, None] * grad[None, :]) / rho
+    if not np.all(np.isfinite(hess)):
+        hess = np.zeros((b.size, b.size))
+    return rho, grad, 0.5 * (hess + hess.T)
 
 
 def _worst_mode(F: np.ndarray) -> str:

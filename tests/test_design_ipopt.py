@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from optdisc.design import SOLVERS, design
+from optdisc.design.checks import SIMULATOR_MARGIN
 from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, exact_hessian
 from optdisc.errors import SolverError, UnstableDesignError
-from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient
+from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient, evaluate
+from optdisc.formulas import family_for
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
 
@@ -82,18 +84,35 @@ def test_reduced_limited_memory_agrees(rotor):
     assert b.stable and b.converged
 
 
-def test_reduced_cuts_back_unstable_trial_points():
-    """25 Hz two-step from the default start, frozen-inflow reading of the rotor: IPOPT's
-    first steps land on unstable beta; the callback reports inf, IPOPT backtracks, and the
-    answer is stable and optimal. (With the default coupled inflow the path from this start
-    happens to stay stable; the frozen reading is the case found to exercise the cut-back.)"""
-    problem = make_problem(load_plant("rotor", {"inflow": "frozen"}), 25.0, 2)
-    r = design(problem, "ipopt-reduced")
+def test_reduced_cuts_back_unstable_trial_points_and_keeps_the_margin(rotor):
+    """Free two-step family, 25 Hz, from the one-step optimum embedded: J falls towards a
+    formula with an undamped mode (B0 + B1 of the flap rate -> 0), so the margin constraint
+    ends active. On the way IPOPT's trial points land on unstable beta (the callback reports
+    inf and IPOPT backtracks). The answer is stable, converged, on the margin (its simulator
+    radius in [1 - 1.5 margin, 1 - margin]), and evaluates to the reported J."""
+    one = design(make_problem(rotor, 25.0, 1), "ipopt-reduced")
+    problem = make_problem(rotor, 25.0, family_for(steps=2, order=0))
+    r = design(problem, "ipopt-reduced", beta0=np.concatenate([one.beta, np.zeros(4)]))
     n_unstable = int(re.search(r"(\d+) trial point\(s\) unstable", r.message).group(1))
     assert n_unstable > 0
     assert r.stable and r.converged
-    paper = design(problem, "paper", beta0=r.beta0)
-    assert abs(paper.J - r.J) / r.J <= J_RTOL
+    assert "on the simulator margin" in r.message
+    assert 1.0 - 1.5 * SIMULATOR_MARGIN <= r.simulator_spectral_radius <= 1.0 - SIMULATOR_MARGIN
+    assert r.J < one.J  # the larger family is better, and J stays within the guard
+    fid = evaluate(problem, r.beta)
+    assert fid.J == r.J and fid.J_error_bound <= 1e-9 * fid.J
+    B = np.asarray(problem.family.coefficients(r.beta, 4))
+    assert abs(B[0, 1] + B[1, 1]) < 1e-4  # flap rate (state 1): the undamped direction
+
+
+def test_paper_algorithm_stops_at_the_margin(rotor):
+    """The paper's algorithm rejects steps beyond the margin like unstable ones and reports
+    that it has no constraint step (not converged) when the margin stops it."""
+    one = design(make_problem(rotor, 25.0, 1), "ipopt-reduced")
+    problem = make_problem(rotor, 25.0, family_for(steps=2, order=0))
+    r = design(problem, "paper", beta0=np.concatenate([one.beta, np.zeros(4)]), max_iter=300)
+    assert r.stable and r.simulator_spectral_radius <= 1.0 - SIMULATOR_MARGIN
+    assert r.J < one.J
 
 
 @pytest.mark.parametrize("solver", ["ipopt-reduced", "ipopt"])

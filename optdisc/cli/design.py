@@ -6,7 +6,7 @@ import sys
 import warnings
 
 from ..design import SOLVERS, design
-from ..design.checks import LEMMA_SOLVERS, LemmaWarning
+from ..design.checks import LEMMA_SOLVERS, LemmaWarning, check_margin
 from ..design.search import search
 from ..errors import ConfigError
 from ..formulas import check_steps
@@ -36,6 +36,9 @@ def add_solver_arguments(p) -> None:
                    "stable start)")
     p.add_argument("--auto-start", action="store_true",
                    help="if --beta0 is unstable, search for a stable start instead of failing")
+    p.add_argument("--margin", type=float, default=None, metavar="DELTA",
+                   help="design margin: keep the simulator spectral radius at or below "
+                   "1 - DELTA (default 1e-6; paper and ipopt-reduced solvers)")
     p.add_argument("--max-iter", type=int, default=None,
                    help="iteration limit (default: each solver's own)")
     p.add_argument("--allow-unconverged", action="store_true",
@@ -50,6 +53,8 @@ def solver_options(args) -> dict:
         if args.max_iter < 1:
             raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
         opts["max_iter"] = int(args.max_iter)
+    if getattr(args, "margin", None) is not None:
+        opts["margin"] = check_margin(args.margin)
     return opts
 
 

@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 
+from ..errors import ParameterValueError
 from ..fidelity import STABILITY_MARGIN, cost_and_gradient, evaluate
 from ..problem import DesignProblem
 from .result import DesignResult, IterationRecord
@@ -17,6 +18,9 @@ __all__ = [
     "is_observable",
     "lemma_conditions",
     "finish",
+    "check_margin",
+    "margin_note",
+    "SIMULATOR_MARGIN",
     "PBH_RTOL",
     "LEMMA_SOLVERS",
 ]
@@ -29,6 +33,48 @@ __all__ = [
 #: uncontrollable/unobservable modes give ratios of 1e-22, every other mode 1e-12 or more (the
 #: single input-model noise source reaches the plant through a long, weak chain).
 PBH_RTOL = 10.0 * np.finfo(float).eps
+
+
+#: Default design margin: a design keeps its simulator spectral radius at or below
+#: ``1 - SIMULATOR_MARGIN``. On some families J's infimum lies on the stability boundary: the
+#: free two-step family on the rotor at 25 Hz drives B0 + B1 of the flap rate to 0, which
+#: leaves that state an undamped mode (``z = 1``) the input does not excite, so J keeps
+#: falling towards it. Such a formula would hold any offset a nonlinearity or a restart put
+#: into that state for ever, and J's error grows like ``eps / (1 - rho)`` (at ``1 - 1e-9`` the
+#: dual-trace estimate is 1.6e-7 J, failing the 1e-9 guard). With the margin the design is the
+#: best formula whose every simulator mode decays by at least ``1e-6`` per frame, and J stays
+#: accurate to the guard's 1e-9.
+SIMULATOR_MARGIN = 1e-6
+
+#: A margin constraint counts as active when the answer's simulator radius exceeds
+#: ``1 - _ACTIVE_FACTOR * margin`` (IPOPT's barrier leaves an active constraint a few per
+#: cent of the margin inside).
+_ACTIVE_FACTOR = 1.5
+
+
+def check_margin(margin) -> float:
+    """The design margin option: ``None`` (the default :data:`SIMULATOR_MARGIN`) or a number
+    in ``[STABILITY_MARGIN, 0.5]``."""
+    if margin is None:
+        return SIMULATOR_MARGIN
+    try:
+        v = float(margin)
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"margin must be a number, got {margin!r}") from None
+    if not (STABILITY_MARGIN <= v <= 0.5):
+        raise ParameterValueError(
+            f"margin must lie in [{STABILITY_MARGIN:g}, 0.5] (the simulator spectral radius "
+            f"is kept at or below 1 - margin), got {margin!r}")
+    return v
+
+
+def margin_note(rho_sim: float, margin: float) -> str:
+    """Message fragment for an answer on the margin constraint (empty when it is inactive)."""
+    if rho_sim < 1.0 - _ACTIVE_FACTOR * margin:
+        return ""
+    return (f"; on the simulator margin (spectral radius {rho_sim:.12g}, limit 1 - {margin:g}):"
+            " J falls towards the stability boundary, the answer is the best formula whose "
+            "modes all decay by the margin per frame")
 
 
 #: Solvers whose search direction is built on the Eq. (65) matrix, so that the Lemma's
@@ -124,6 +170,7 @@ def finish(
     converged: bool,
     message: str,
     history=(),
+    margin: float | None = None,
 ) -> DesignResult:
     """Assemble the :class:`DesignResult` of any solver at its answer ``beta``.
 
@@ -132,8 +179,12 @@ def finish(
     PBH rank tests; a :class:`LemmaWarning` is issued when one fails and ``solver`` is one of
     :data:`LEMMA_SOLVERS` (for the others the result's fields carry them). An unstable ``beta`` is
     returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
-    before that happens, this is only a last line of defence.
+    before that happens, this is only a last line of defence. An answer whose simulator
+    spectral radius exceeds ``1 - margin / 2`` (``margin`` default :data:`SIMULATOR_MARGIN`)
+    is not converged: it lies beyond the design margin (a solver that does not impose it ran
+    into the boundary).
     """
+    margin = check_margin(margin)
     b = problem.check_beta(beta)
     b0 = problem.check_beta(beta0)
     fid = evaluate(problem, b)
@@ -148,6 +199,14 @@ def finish(
         converged = False
         message = (f"{message}; the answer is UNSTABLE (spectral radius "
                    f"{fid.spectral_radius:.6g} >= 1 - {STABILITY_MARGIN:g})")
+    if fid.stable:
+        if fid.simulator_spectral_radius > 1.0 - 0.5 * margin:
+            converged = False
+            message = (f"{message}; the answer lies beyond the design margin (simulator "
+                       f"spectral radius {fid.simulator_spectral_radius:.12g} > 1 - "
+                       f"{margin:g}): J falls towards the stability boundary")
+        else:
+            message += margin_note(fid.simulator_spectral_radius, margin)
     if fid.stable and not (ctrb and obsv) and solver in LEMMA_SOLVERS:
         failed = []
         if not ctrb:

@@ -51,11 +51,11 @@ from ..errors import (
     SolverError,
     UnstableDesignError,
 )
-from ..fidelity import cost_and_gradient
+from ..fidelity import cost_and_gradient, simulator_radius_derivatives
 from ..lyapunov import DiscreteLyapunov
 from ..problem import DesignProblem
 from .callbacks import VectorCallback
-from .checks import finish
+from .checks import check_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -71,7 +71,9 @@ EXACT_HESSIAN_MAX_N = 50
 #: (no early "acceptable" exit with the exact Hessian). Near the optimum J - J* ~ |g|^2 /
 #: lambda_min(H), far below the required 1e-6 relative agreement in J.
 #: ``nlp_scaling_method = none``: J is O(1e-2..1) here and gradient-based scaling would
-#: change what ``tol`` means between problems.
+#: change what ``tol`` means between problems. The constraint tolerances keep the margin
+#: constraint (the simulator spectral radius, see :func:`solve`) to 1e-10, far inside the
+#: margin, also at an "acceptable" exit.
 IPOPT_DEFAULTS = {
     "print_level": 0,
     "sb": "yes",
@@ -80,6 +82,8 @@ IPOPT_DEFAULTS = {
     "max_iter": 3000,
     "hessian_approximation": "exact",
     "nlp_scaling_method": "none",
+    "constr_viol_tol": 1e-10,
+    "acceptable_constr_viol_tol": 1e-10,
 }
 
 #: Added to :data:`IPOPT_DEFAULTS` with ``hessian="limited-memory"`` (see the module docstring).
@@ -91,7 +95,7 @@ LBFGS_DEFAULTS = {
     "acceptable_iter": 10,
 }
 
-_OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian", "bounds")
+_OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian", "bounds", "margin")
 
 
 def check_bounds(bounds, beta0) -> tuple[np.ndarray, np.ndarray]:
@@ -219,6 +223,34 @@ class _Oracle:
         return self.hvalue
 
 
+class _RadiusValues:
+    """The simulator spectral radius and its gradient, the margin constraint's values for
+    :class:`~optdisc.design.callbacks.VectorCallback`, with its exact Hessian (see
+    :func:`~optdisc.fidelity.simulator_radius_derivatives`)."""
+
+    m = 1
+
+    def __init__(self, problem, n):
+        self.problem, self.n = problem, n
+        self.key = None
+        self.value = None
+
+    def _at(self, b):
+        key = b.tobytes()
+        if key != self.key:
+            self.key, self.value = key, simulator_radius_derivatives(self.problem, b)
+        return self.value
+
+    def f(self, b):
+        return np.array([self._at(b)[0]])
+
+    def jac(self, b):
+        return np.asarray(self._at(b)[1])[None, :]
+
+    def hess(self, b):
+        return np.asarray(self._at(b)[2])[None, :, :]
+
+
 class _ScalarValues:
     """The oracle's J, gradient and exact Hessian as the 1-vector values of
     :class:`~optdisc.design.callbacks.VectorCallback`."""
@@ -251,7 +283,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         :data:`IPOPT_DEFAULTS`), ``auto_start`` (False: an unstable ``beta0`` raises),
         ``progress`` (callable receiving an :class:`IterationRecord` per IPOPT iteration),
         ``hessian`` (``"auto"``, ``"exact"``, ``"limited-memory"``), ``bounds`` (``None``,
-        the default, or ``(lo, hi)``: a box on every coefficient, see :func:`check_bounds`).
+        the default, or ``(lo, hi)``: a box on every coefficient, see :func:`check_bounds`),
+        ``margin`` (the design margin: the simulator spectral radius is constrained to at most
+        ``1 - margin``, default :data:`~optdisc.design.checks.SIMULATOR_MARGIN`).
 
     Raises
     ------
@@ -288,8 +322,10 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
         # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
+    margin = check_margin(options.get("margin"))
     oracle = _Oracle(problem)
     fcb = VectorCallback("J", _ScalarValues(oracle, n))
+    gcb = VectorCallback("rho_sim", _RadiusValues(problem, n))
     x = ca.MX.sym("beta", n)
     history: list[IterationRecord] = []
 
@@ -332,11 +368,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             return [0]
 
     itcb = _Iter()
-    nlp = {"x": x, "f": fcb(x)}
+    nlp = {"x": x, "f": fcb(x), "g": gcb(x)}
     solver = ca.nlpsol("ipopt_reduced", "ipopt", nlp,
                        {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
                         "error_on_fail": False, "show_eval_warnings": False})
-    sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
+    sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
+                 ubg=1.0 - margin)
     stats = solver.stats()
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
@@ -353,7 +390,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                          message=f"IPOPT status {status}: iteration limit "
                          f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
                          f"{_at_bounds(beta, lo, hi)}",
-                         history=tuple(history))
+                         history=tuple(history), margin=margin)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
                                   f"{beta.tolist()} (status {status})")
@@ -367,7 +404,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                  converged=True,
                  message=f"IPOPT status {status}; {oracle.failures} trial point(s) unstable "
                  f"(cut back); start: {start.source}{_at_bounds(beta, lo, hi)}",
-                 history=tuple(history))
+                 history=tuple(history), margin=margin)
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
                           f"(spectral radius {res.spectral_radius:.6g}, status {status})")

@@ -5,7 +5,9 @@
 3. Form the gradient g (Eq. 63, adjoint) and the matrix H of Eq. (65) (with the factor 2, see
    :mod:`optdisc.fidelity`: H is the Hessian of the Lagrangian with P and L frozen).
 4. Step ``beta_{k+1} = beta_k - eps H^{-1} g`` (Eq. 66) with ``eps = 1, 1/2, 1/4, ...``
-   until J decreases and ``Phi_bar(beta_{k+1})`` is stable (Eq. 67).
+   until J decreases and ``Phi_bar(beta_{k+1})`` is stable (Eq. 67), with its simulator
+   spectral radius at most ``1 - margin`` (the design margin of
+   :data:`optdisc.design.checks.SIMULATOR_MARGIN`; the paper asks for stability only).
 5. Stop when the relative decrease of J is below ``rtol`` or ``||g||_inf <= gtol``
    (converged), at ``max_iter`` (not converged) or when eps underflows ``eps_min``.
 
@@ -23,9 +25,9 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import ParameterValueError
-from ..fidelity import cost, cost_and_gradient
+from ..fidelity import cost, cost_and_gradient, simulator_spectral_radius
 from ..problem import DesignProblem
-from .checks import finish
+from .checks import check_margin, finish, margin_note
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -44,7 +46,7 @@ __all__ = ["solve", "DEFAULTS"]
 #: ``1 + |J|``) on the gradient: far tighter than the 1e-6 agreement in J the solvers are
 #: required to reach, so that the answer is limited by the optimum, not by the stopping rule.
 DEFAULTS = {"max_iter": 10000, "rtol": 1e-13, "gtol": 1e-10, "eps_min": 2.0 ** -40,
-            "noise": 1e-9, "auto_start": False, "progress": None}
+            "noise": 1e-9, "auto_start": False, "progress": None, "margin": None}
 
 
 def _direction(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -69,7 +71,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     **options
         ``max_iter`` (10000), ``rtol`` (1e-13), ``gtol`` (1e-10, scaled by ``1 + |J|``),
         ``eps_min`` (2**-40), ``auto_start`` (False: an unstable ``beta0`` raises),
-        ``progress`` (callable receiving each :class:`IterationRecord`).
+        ``progress`` (callable receiving each :class:`IterationRecord`), ``margin``
+        (the design margin, default :data:`~optdisc.design.checks.SIMULATOR_MARGIN`).
 
     Raises
     ------
@@ -89,6 +92,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         raise ParameterValueError(f"max_iter must be >= 0, got {opt['max_iter']!r}")
     rtol, gtol, eps_min = float(opt["rtol"]), float(opt["gtol"]), float(opt["eps_min"])
     progress = opt["progress"]
+    margin = check_margin(opt["margin"])
 
     t0 = time.perf_counter()
     start = resolve_start(problem, beta0, auto_start=bool(opt["auto_start"]))
@@ -121,9 +125,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         eps = 1.0
         while True:
             trial = beta - eps * d
-            Jt = cost(problem, trial)  # inf when Phi_bar(trial) is unstable (Eq. 67)
+            if simulator_spectral_radius(problem, problem.phibar(trial)) > 1.0 - margin:
+                Jt = float("inf")  # beyond the design margin: rejected like instability
+            else:
+                Jt = cost(problem, trial)  # inf when Phi_bar(trial) is unstable (Eq. 67)
+                lyap += np.isfinite(Jt)
             evals += 1
-            lyap += np.isfinite(Jt)
             if Jt < J:
                 break
             eps *= 0.5
@@ -142,6 +149,10 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             converged = False
             message = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "
                        f"decreased along the Eq. (66) direction; gradient norm {gnorm:.3g}")
+            rho_sim = simulator_spectral_radius(problem, problem.phibar(beta))
+            if margin_note(rho_sim, margin):
+                message += (" (the step leaves the design margin: this algorithm has no "
+                            "constraint step; the ipopt-reduced solver imposes the margin)")
             break
         it += 1
         beta = trial
@@ -162,4 +173,4 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     wall = time.perf_counter() - t0
     return finish(problem, beta, solver="paper", beta0=start.beta, iterations=it,
                   evaluations=evals, lyapunov_solves=lyap, wall_s=wall, converged=converged,
-                  message=message, history=tuple(history))
+                  message=message, history=tuple(history), margin=margin)
