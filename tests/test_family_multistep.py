@@ -414,3 +414,34 @@ def test_cli_design_search_json():
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert d["distinct_minima"] >= 1 and d["search_runs"] >= 3 and d["order"] == 1
+
+
+@pytest.mark.parametrize("fs", [12.0, 20.0])
+def test_full_one_step_designs_below_30_hz_from_the_zoh_equivalent(fs):
+    """No classical member of the free full one-step family is stable at these rates; the
+    ZOH equivalent is (its simulator block is exactly e^{A dt}, to rounding), and the design
+    started from it converges to a stable formula no worse than it."""
+    import scipy.linalg as sla
+
+    from optdisc.design.start import exact_candidates
+
+    pr = make_problem(ROTOR, fs, family_for(1, 0, "full"))
+    for _, b in pr.family.start_candidates(pr.n):
+        assert not evaluate(pr, b).stable
+    (label, b), = exact_candidates(pr)
+    idx = pr.layout.simulator
+    S = pr.phibar(b)[np.ix_(idx, idx)]
+    assert np.max(np.abs(S - sla.expm(pr.plant.A / fs))) < 1e-13
+    r = design(pr)
+    assert r.converged and r.stable and "ZOH" in r.message
+    assert r.J <= evaluate(pr, b).J
+
+
+def test_beta_by_state_names_every_coefficient():
+    pr = make_problem(ROTOR, 40.0, family_for(3, 1))
+    r = design(pr, beta0=pr.family.start_candidates(pr.n)[0][1])
+    d = r.as_dict()["beta_by_state"]
+    assert list(d) == list(pr.parameter_names) and len(d) == pr.n_params
+    assert list(d.values()) == [float(v) for v in r.beta]
+    two = design(make_problem(ROTOR, 40.0, 2))
+    assert list(two.beta_by_state) == list(ROTOR.linearize().state_names)

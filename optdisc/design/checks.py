@@ -223,4 +223,5 @@ def finish(
         lyapunov_solves=int(lyapunov_solves), wall_s=float(wall_s), converged=bool(converged),
         message=str(message), gradient_norm=gnorm, controllable=ctrb, observable=obsv,
         fs=float(problem.fs), steps=int(problem.steps), beta0=b0, history=hist,
+        parameter_names=tuple(problem.parameter_names),
     )

@@ -57,6 +57,8 @@ class DesignResult:
     beta0 : numpy.ndarray
         The starting point.
     history : tuple of IterationRecord
+    parameter_names : tuple of str
+        A name per coefficient (:attr:`optdisc.problem.DesignProblem.parameter_names`).
     """
 
     beta: np.ndarray
@@ -81,10 +83,15 @@ class DesignResult:
     steps: int
     beta0: np.ndarray
     history: tuple[IterationRecord, ...] = field(default=())
+    parameter_names: tuple[str, ...] = ()
 
     @property
     def beta_by_state(self) -> dict[str, float]:
-        return {k: float(v) for k, v in zip(self.state_names, self.beta)}
+        """The coefficients by name: the state names for the paper's families (one
+        coefficient per state), the family's parameter names (e.g. ``B1[zeta]``) for the
+        others."""
+        names = self.parameter_names or self.state_names
+        return {k: float(v) for k, v in zip(names, self.beta)}
 
     def as_dict(self, *, history: bool = False) -> dict:
         out = {

@@ -6,7 +6,8 @@ Families with several coefficients per state have several local minima, far apar
 search runs the solver from, in this order:
 
 1. every stable classical member of the family
-   (:meth:`~optdisc.family.FormulaFamily.start_candidates`);
+   (:meth:`~optdisc.family.FormulaFamily.start_candidates`) and, for a free full-structure
+   family, the ZOH equivalent (:func:`~optdisc.design.start.exact_candidates`);
 2. the optimum of the nested family with one step fewer at the same order and structure
    (:meth:`~optdisc.family.FormulaFamily.nested_family`, found by this search recursively),
    embedded with ``B_{s-1} = 0``, so a larger nested family never returns a worse J;
@@ -31,6 +32,7 @@ from ..errors import OptdiscError
 from ..fidelity import is_stable, spectral_radius
 from ..problem import DesignProblem, make_problem
 from .result import DesignResult
+from .start import exact_candidates
 
 __all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL"]
 
@@ -117,6 +119,8 @@ def search(problem: DesignProblem, solver: str = "ipopt-reduced", *, starts: int
 
     for name, b in fam.start_candidates(n):
         add(f"classical member {name}", b)
+    for name, b in exact_candidates(problem):
+        add(name, b)
     if nested:
         for label, other in (("nested", fam.nested_family()),
                              ("diagonal", fam.diagonal_family())):

@@ -4,8 +4,9 @@ Search, in this order (the first stable point wins):
 
 1. The classical members of the problem's formula family
    (:meth:`~optdisc.family.FormulaFamily.start_candidates`: AB2, Euler, the AB2/Euler
-   midpoint for two steps; Euler for one step); among the stable ones the one with the
-   lowest J.
+   midpoint for two steps; Euler for one step) and, for a free full-structure family, the
+   exact (ZOH) discretization of the linearized plant (:func:`exact_candidates`); among the
+   stable ones the one with the lowest J.
 2. The family's scalar members (:meth:`~optdisc.family.FormulaFamily.scalar_candidates`:
    ``beta = c`` on every state) over ``c`` in ``SCALAR_GRID``; the stable one with the lowest
    J.
@@ -23,13 +24,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, UnstableDesignError
 from ..fidelity import cost, is_stable, spectral_radius
 from ..problem import DesignProblem
 
-__all__ = ["StartPoint", "stable_start", "resolve_start", "SCALAR_GRID"]
+__all__ = ["StartPoint", "stable_start", "resolve_start", "exact_candidates", "SCALAR_GRID"]
 
 #: Scalar members tried in step 2 of the search.
 SCALAR_GRID = tuple(np.round(np.arange(0.05, 2.501, 0.05), 10))
@@ -51,6 +53,30 @@ class _Found(Exception):
         self.beta = beta
 
 
+def exact_candidates(problem: DesignProblem) -> list[tuple[str, np.ndarray]]:
+    """The ZOH equivalent as a member of a free full-structure family.
+
+    With ``B_0 = phi_1(A dt) = (e^{A dt} - I) (A dt)^-1`` (from the block exponential of
+    ``[[A, I], [0, 0]] dt``) and ``B_j = 0`` for ``j >= 1`` the formula
+    ``x_hat_{k+1} = x_hat_k + dt B_0 (A x_hat_k + B u_k)`` is ``e^{A dt} x_hat_k + Gamma u_k``,
+    the exact discretization of the linearized plant for the sampled input: stable at every
+    frame rate, so a start where no classical member is (the free full family contains it;
+    no other family does).
+    """
+    fam = problem.family
+    if fam.structure != "full" or fam.order != 0:
+        return []
+    A = problem.plant.A
+    n, dt = A.shape[0], problem.dt
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n] = A * dt
+    block[:n, n:] = np.eye(n)
+    B = np.zeros((fam.steps, n, n))
+    B[0] = sla.expm(block)[:n, n:]  # int_0^1 e^{A dt s} ds = phi_1(A dt)
+    return [("ZOH equivalent (B0 = phi1(A dt), B_j = 0 for j >= 1)",
+             fam.parameters_from_coefficients(B, n))]
+
+
 def _rho(problem, b) -> float:
     return spectral_radius(problem.phibar(b))
 
@@ -67,13 +93,14 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
     n = problem.n  # the candidates are built for n states
     solves = 0
     best_rho = np.inf
-    classical = family.start_candidates(n)
+    classical = [(f"classical member {name}", b) for name, b in family.start_candidates(n)]
+    classical += exact_candidates(problem)
     candidates = []
     for name, b in classical:
         r = _rho(problem, b)
         best_rho = min(best_rho, r)
         if is_stable(r):
-            candidates.append((cost(problem, b), b, r, f"classical member {name}"))
+            candidates.append((cost(problem, b), b, r, name))
             solves += 1
     if not candidates:
         for label, b in family.scalar_candidates(n, SCALAR_GRID):
