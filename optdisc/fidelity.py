@@ -44,12 +44,20 @@ import numpy as np
 import scipy.linalg
 
 from .errors import NumericalAccuracyError, UnstableDesignError
-from .lyapunov import STABILITY_MARGIN, is_stable, solve_dlyap, spectral_radius
+from .lyapunov import (
+    STABILITY_MARGIN,
+    DiscreteLyapunov,
+    is_stable,
+    solve_dlyap,
+    spectral_radius,
+)
 from .problem import DesignProblem, check_problem
 
 __all__ = [
     "Fidelity",
     "Sensitivity",
+    "AdjointState",
+    "adjoint_state",
     "evaluate",
     "cost",
     "cost_and_gradient",
@@ -324,13 +332,30 @@ class Sensitivity:
     spectral_radius: float
 
 
-def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True) -> Sensitivity:
-    """J, dJ/dbeta (adjoint, two Lyapunov solves) and the Eq. (65) matrix.
+@dataclass(frozen=True, eq=False)
+class AdjointState:
+    """P (Eq. 46) and L (Eq. 62) in error coordinates at one beta, each past the accuracy
+    guard, with ``Phi_bar`` there and its Lyapunov solver (whose powers ``Phi_bar^(2^j)``
+    further right-hand sides reuse: the exact Hessian's)."""
+
+    beta: np.ndarray
+    F: np.ndarray
+    P: np.ndarray
+    L: np.ndarray
+    spectral_radius: float
+    lyapunov: DiscreteLyapunov
+
+
+def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
+    """P and L at ``beta`` from one :class:`~optdisc.lyapunov.DiscreteLyapunov` of
+    ``Phi_bar`` (error coordinates).
 
     Raises
     ------
     UnstableDesignError
         When ``Phi_bar(beta)`` is not stable.
+    NumericalAccuracyError
+        When P or L fails the guard.
     """
     b = check_problem(problem).check_beta(beta)
     ec = problem.error_coordinates
@@ -340,10 +365,28 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
         raise UnstableDesignError(
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )
-    P = solve_dlyap(F, ec.Z)
+    lyap = DiscreteLyapunov(F)
+    P = lyap.solve(ec.Z)
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
-    L = solve_dlyap(F.T, ec.M)
+    L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
+    return AdjointState(b, F, P, L, rho, lyap)
+
+
+def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True,
+                      state: AdjointState | None = None) -> Sensitivity:
+    """J, dJ/dbeta (adjoint, two Lyapunov solves) and the Eq. (65) matrix.
+
+    ``state`` (from :func:`adjoint_state` at the same ``beta``) saves the two solves.
+
+    Raises
+    ------
+    UnstableDesignError
+        When ``Phi_bar(beta)`` is not stable.
+    """
+    st = state if state is not None else adjoint_state(problem, beta)
+    b, F, P, L = st.beta, st.F, st.P, st.L
+    ec = problem.error_coordinates
     rows = problem.coefficient_rows
     N = ec.N
     # the same formulas hold in error coordinates (T^-1 Pi = Pi);
@@ -359,7 +402,8 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     J = _nonnegative(tr, mag, "tr(P M)", F) + problem.const
     if not (np.all(np.isfinite(grad)) and np.all(np.isfinite(H))):
         raise NumericalAccuracyError(f"the gradient of J at beta = {b.tolist()} is not finite")
-    return Sensitivity(J, grad, H, ec.to_paper_covariance(P), ec.to_paper_adjoint(L), rho)
+    return Sensitivity(J, grad, H, ec.to_paper_covariance(P), ec.to_paper_adjoint(L),
+                       st.spectral_radius)
 
 
 def newton_matrix(problem: DesignProblem, beta) -> np.ndarray:

@@ -59,20 +59,13 @@ class DiscreteLyapunov:
     def __init__(self, F: np.ndarray):
         self.F = np.array(F, dtype=float)
         self._powers = [self.F]
-        self._powers_t = None
 
     def _power(self, j: int, transpose: bool) -> np.ndarray:
         while len(self._powers) <= j:
             A = self._powers[-1]
             self._powers.append(A @ A)
-        if not transpose:
-            return self._powers[j]
-        if self._powers_t is None:
-            self._powers_t = [self.F.T.copy()]
-        while len(self._powers_t) <= j:
-            A = self._powers_t[-1]
-            self._powers_t.append(A @ A)
-        return self._powers_t[j]
+        # (F^T)^(2^j) = (F^(2^j))^T: one set of powers serves both equations
+        return self._powers[j].T if transpose else self._powers[j]
 
     def solve(self, Q: np.ndarray, transpose: bool = False) -> np.ndarray:
         """The symmetrized solution ``X`` for right-hand side ``Q``.

@@ -94,12 +94,14 @@ ENVIRONMENT_KEYS = (
 #: allowed strings. The solvers' ``progress`` callback has no TOML form.
 SOLVER_OPTIONS = {
     "paper": {"max_iter": "count", "rtol": "positive", "gtol": "positive",
-              "eps_min": "positive", "noise": "positive", "auto_start": "bool"},
+              "eps_min": "positive", "noise": "positive", "auto_start": "bool",
+              "margin": "positive"},
     "ipopt": {"certificate": ("block", "full", "off"), "certificate_scale": "positive",
               "scale_p": "bool", "trust_radius": "positive", "max_outer": "count",
               "max_iter": "count", "ipopt": "table", "auto_start": "bool"},
     "ipopt-reduced": {"max_iter": "count", "ipopt": "table", "auto_start": "bool",
-                      "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair"},
+                      "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair",
+                      "margin": "positive"},
 }
 
 _TOP_KEYS = ("name", "description", "confirm_large", "model", "design", "environment",

@@ -51,8 +51,12 @@ from ..errors import (
     SolverError,
     UnstableDesignError,
 )
-from ..fidelity import cost_and_gradient, simulator_radius_derivatives
-from ..lyapunov import DiscreteLyapunov
+from ..fidelity import (
+    AdjointState,
+    adjoint_state,
+    cost_and_gradient,
+    simulator_radius_derivatives,
+)
 from ..problem import DesignProblem
 from .callbacks import VectorCallback
 from .checks import check_margin, finish
@@ -66,10 +70,14 @@ __all__ = ["solve", "exact_hessian", "check_bounds", "IPOPT_DEFAULTS", "LBFGS_DE
 EXACT_HESSIAN_MAX_N = 50
 
 #: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-10 on
-#: the NLP error (unconstrained, unscaled: the gradient's infinity norm; the adjoint gradient
-#: is accurate to ~1e-13, J's rounding noise would defeat 1e-12) and ``acceptable_iter = 0``
-#: (no early "acceptable" exit with the exact Hessian). Near the optimum J - J* ~ |g|^2 /
-#: lambda_min(H), far below the required 1e-6 relative agreement in J.
+#: the NLP error (unscaled: the gradient's infinity norm when no constraint is active; the
+#: adjoint gradient is accurate to ~1e-13, J's rounding noise would defeat 1e-12). Near the
+#: optimum J - J* ~ |g|^2 / lambda_min(H), far below the required 1e-6 relative agreement in J.
+#: The "acceptable" exit (NLP error below 1e-5 while the relative change in J stays below
+#: 1e-12 for 15 consecutive iterations: J at its rounding level) ends the flat valleys where
+#: the line search can no longer see a decrease: the free two-step rotor family at 25 Hz,
+#: whose answer sits on the margin constraint, stalls at a dual infeasibility of 2e-7 with
+#: 4e-12 steps and J constant to ten digits.
 #: ``nlp_scaling_method = none``: J is O(1e-2..1) here and gradient-based scaling would
 #: change what ``tol`` means between problems. The constraint tolerances keep the margin
 #: constraint (the simulator spectral radius, see :func:`solve`) to 1e-10, far inside the
@@ -78,7 +86,9 @@ IPOPT_DEFAULTS = {
     "print_level": 0,
     "sb": "yes",
     "tol": 1e-10,
-    "acceptable_iter": 0,
+    "acceptable_iter": 15,
+    "acceptable_tol": 1e-5,
+    "acceptable_obj_change_tol": 1e-12,
     "max_iter": 3000,
     "hessian_approximation": "exact",
     "nlp_scaling_method": "none",
@@ -145,8 +155,10 @@ def _at_bounds(beta, lo, hi) -> str:
             f"optimum, the gradient there is not zero")
 
 
-def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
-    """The exact Hessian d2J/dbeta2 (2 n + 2 Lyapunov solves) and the
+def exact_hessian(problem: DesignProblem, beta, *,
+                  state: AdjointState | None = None) -> tuple[np.ndarray, object]:
+    """The exact Hessian d2J/dbeta2 (2 n + 2 Lyapunov solves; 2 n with ``state``, the
+    :func:`~optdisc.fidelity.adjoint_state` at ``beta``) and the
     :class:`~optdisc.fidelity.Sensitivity` at ``beta``.
 
     With ``E_j = dPhi_bar/dbeta_j = pi_j nu_j^T`` (``pi_j`` column j of Pi, ``nu_j^T`` row j of
@@ -156,18 +168,20 @@ def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
 
     where H65 is the Eq. (65) matrix (P and L frozen), ``P_j = F P_j F^T + E_j P F^T + F P
     E_j^T`` and ``L_j = F^T L_j F + E_j^T L F + F^T L E_j`` (the derivatives of Eqs. 46 and
-    62). Checked against central differences of the adjoint gradient in the tests.
+    62). Computed in error coordinates (the formulas are the same there, see
+    :class:`optdisc.problem.ErrorCoordinates`), with the powers of ``Phi_bar`` of ``state``'s
+    Lyapunov solver. Checked against central differences of the adjoint gradient in the
+    tests.
     """
-    s = cost_and_gradient(problem, beta)
-    b = problem.check_beta(beta)
-    F = problem.phibar(b)
-    P, L, Pi, N = s.P, s.L, problem.Pi, problem.N
-    n = b.size
+    st = state if state is not None else adjoint_state(problem, beta)
+    s = cost_and_gradient(problem, beta, state=st)
+    F, P, L, Pi, N = st.F, st.P, st.L, problem.Pi, problem.error_coordinates.N
+    n = st.beta.size
     W = F @ P @ N.T  # column j: F P nu_j
     V = F.T @ L @ Pi  # column j: F^T L pi_j
     NPFt = N @ P @ F.T
     LPi = L @ Pi
-    lyap = DiscreteLyapunov(F)
+    lyap = st.lyapunov
     Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j (F P nu_j)^T
     Ql = np.einsum("ji,kj->jik", N, V)  # Ql[j] = nu_j (F^T L pi_j)^T
     Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
@@ -181,12 +195,14 @@ def exact_hessian(problem: DesignProblem, beta) -> tuple[np.ndarray, object]:
 
 
 class _Oracle:
-    """Memoized J and gradient at the last beta (IPOPT asks for f and grad f separately)."""
+    """Memoized J and gradient at the last beta (IPOPT asks for f and grad f separately);
+    the exact Hessian at the same beta reuses its P, L and Lyapunov powers."""
 
     def __init__(self, problem):
         self.problem = problem
         self.key = None
         self.value = None
+        self.state = None
         self.evaluations = 0
         self.lyapunov_solves = 0
         self.failures = 0
@@ -198,27 +214,31 @@ class _Oracle:
         if key != self.key:
             self.evaluations += 1
             try:
-                s = cost_and_gradient(self.problem, beta, with_hessian=False)
+                st = adjoint_state(self.problem, beta)
+                s = cost_and_gradient(self.problem, beta, with_hessian=False, state=st)
             except (UnstableDesignError, NumericalAccuracyError):
                 # Non-finite values make IPOPT treat the trial point as an evaluation error
                 # and cut its step back (no exception: CasADi would print a traceback).
                 self.failures += 1
-                self.key = key
+                self.key, self.state = key, None
                 self.value = (float("inf"), np.full(beta.size, np.nan))
                 return self.value
             self.lyapunov_solves += 2
-            self.key, self.value = key, (s.J, s.gradient)
+            self.key, self.value, self.state = key, (s.J, s.gradient), st
         return self.value
 
     def hessian(self, beta: np.ndarray) -> np.ndarray:
         key = beta.tobytes()
         if key != self.hkey:
+            self(beta)
             try:
-                H, _ = exact_hessian(self.problem, beta)
+                if self.state is None:
+                    raise UnstableDesignError("no P and L at this beta")
+                H, _ = exact_hessian(self.problem, beta, state=self.state)
             except (UnstableDesignError, NumericalAccuracyError):
                 H = np.full((beta.size, beta.size), np.nan)
             else:
-                self.lyapunov_solves += 2 * beta.size + 2
+                self.lyapunov_solves += 2 * beta.size
             self.hkey, self.hvalue = key, H
         return self.hvalue
 
