@@ -76,7 +76,8 @@ def find_design(ref: str) -> tuple[dict, dict]:
 
 def _check_design_entry(entry: dict, data: dict, ref: str) -> None:
     """The fields a design entry must have to be used (``settings.fs``, ``settings.steps``,
-    ``result.beta``, ``kind``, the study's model); the error names the first one missing."""
+    ``result.beta`` or, for a schedule, ``result.schedule``, ``kind``, the study's model); the
+    error names the first one missing."""
 
     def bad(field, why="is missing"):
         raise ConfigError(f"{ref}: malformed design entry: field {field!r} {why}")
@@ -95,7 +96,12 @@ def _check_design_entry(entry: dict, data: dict, ref: str) -> None:
             bad(f"settings.{key}")
         if not number(settings[key]):
             bad(f"settings.{key}", f"is not a number (got {settings[key]!r})")
-    beta = result.get("beta")
+    if "schedule" in result and "beta" not in result:  # a coefficient schedule
+        if not isinstance(result["schedule"], dict):
+            bad("result.schedule", "is not a table")
+        beta = [0.0]
+    else:
+        beta = result.get("beta")
     if beta is None:
         bad("result.beta")
     if not isinstance(beta, list) or not beta or not all(number(b) for b in beta):

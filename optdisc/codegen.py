@@ -428,7 +428,8 @@ def generate_scheduled_c(
                 f"{bad[0].spectral_radius:.6f}); add a knot there")
     own = plant.parameters.get(schedule.variable)
     sigma0 = float(own.value) if own is not None and own.choices is None else float(knots[0])
-    gen = generate_c(plant, schedule.fs, schedule.beta_at(sigma0), schedule.steps, out_dir,
+    gen = generate_c(plant, schedule.fs, schedule.beta_at(sigma0),
+                     getattr(schedule, "family", "") or schedule.steps, out_dir,
                      formula=f"schedule in {schedule.variable} ({knots.size} knots)",
                      prefix=prefix, operating_point=operating_point, check_stable=False,
                      units=units)

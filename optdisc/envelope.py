@@ -770,6 +770,14 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "
         wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=b0)
 
 
+def _family_name(problem) -> str:
+    """The registered name of ``problem``'s family (``""`` for an unregistered one)."""
+    from .formulas import FAMILIES
+
+    fam = problem.family
+    return next((k for k, f in FAMILIES.items() if f is fam), "")
+
+
 class ScheduleWarning(UserWarning):
     """The interpolated coefficients of a schedule are unstable between two knots."""
 
@@ -811,6 +819,8 @@ class Schedule:
     parameter_names : tuple of str
     fs : float
     steps : int
+    family : str
+        The formula family's registered name (``""``: the family registered for ``steps``).
     """
 
     variable: str
@@ -821,6 +831,7 @@ class Schedule:
     parameter_names: tuple
     fs: float
     steps: int
+    family: str = ""
 
     def beta_at(self, value: float) -> np.ndarray:
         """The interpolated coefficients at ``value`` (clamped to the end knots)."""
@@ -846,7 +857,75 @@ class Schedule:
                 "betas": self.betas.tolist(), "knot_J": self.knot_J.tolist(),
                 "midpoints": [c.as_dict() for c in self.midpoints],
                 "parameter_names": list(self.parameter_names), "fs": self.fs,
-                "steps": self.steps, "stable": self.stable}
+                "steps": self.steps, "family": self.family, "stable": self.stable}
+
+    @classmethod
+    def from_dict(cls, data: Mapping, source: str = "schedule") -> Schedule:
+        """The schedule of :meth:`as_dict` (after :func:`optdisc.serialize.dumps` and
+        ``json.loads``: an unstable midpoint's J is ``None``).
+
+        Raises
+        ------
+        ConfigError
+            A field is missing or malformed, the knots are fewer than two or not increasing,
+            or the table does not have one row of ``len(parameter_names)`` finite numbers per
+            knot; the message names ``source`` and the field.
+        """
+        def bad(field, why):
+            raise ConfigError(f"{source}: not a schedule: field {field!r} {why}")
+
+        if not isinstance(data, Mapping):
+            bad("(top level)", f"is not a table (got {type(data).__name__})")
+        for key in ("variable", "knots", "betas", "parameter_names", "fs", "steps"):
+            if key not in data:
+                bad(key, "is missing")
+        if not isinstance(data["variable"], str) or not data["variable"]:
+            bad("variable", f"is not a parameter name (got {data['variable']!r})")
+
+        def numbers(value, field):
+            if not isinstance(value, list) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                bad(field, f"is not a list of numbers (got {value!r:.80})")
+            arr = np.array(value, dtype=float)
+            if not np.all(np.isfinite(arr)):
+                bad(field, "holds a value that is not finite")
+            return arr
+
+        knots = numbers(data["knots"], "knots")
+        if knots.size < 2 or np.any(np.diff(knots) <= 0):
+            bad("knots", f"must be at least two increasing values, got {knots.tolist()}")
+        names = data["parameter_names"]
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            bad("parameter_names", f"is not a list of names (got {names!r:.80})")
+        rows = data["betas"]
+        if not isinstance(rows, list) or len(rows) != knots.size:
+            bad("betas", f"must have one row per knot ({knots.size})")
+        betas = np.array([numbers(r, f"betas[{i}]") for i, r in enumerate(rows)])
+        if betas.shape != (knots.size, len(names)):
+            bad("betas", f"must have {len(names)} coefficients per knot "
+                         f"({', '.join(names)}), got shape {list(betas.shape)}")
+        fs, steps = data["fs"], data["steps"]
+        if isinstance(fs, bool) or not isinstance(fs, (int, float)) or not fs > 0:
+            bad("fs", f"is not a positive frame rate (got {fs!r})")
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            bad("steps", f"is not a number of steps (got {steps!r})")
+        knot_J = data.get("knot_J")
+        knot_J = (np.full(knots.size, np.nan) if knot_J is None else
+                  np.array([np.nan if v is None else float(v) for v in knot_J]))
+        mids = []
+        for i, c in enumerate(data.get("midpoints") or ()):
+            try:
+                mids.append(ScheduleCheck(float(c["value"]), np.array(c["beta"], dtype=float),
+                                          None if c["J"] is None else float(c["J"]),
+                                          bool(c["stable"]), float(c["spectral_radius"]),
+                                          float(c["simulator_spectral_radius"])))
+            except (KeyError, TypeError, ValueError):
+                bad(f"midpoints[{i}]", "is malformed")
+        family = data.get("family") or ""
+        if not isinstance(family, str):
+            bad("family", f"is not a family name (got {family!r})")
+        return cls(data["variable"], knots, betas, knot_J, tuple(mids), tuple(names),
+                   float(fs), int(steps), family)
 
 
 def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment | None = None,
@@ -898,4 +977,4 @@ def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment |
                 f"the interpolated schedule is unstable at {variable} = {v:g} (spectral "
                 f"radius {f.spectral_radius:.6g}); add a knot there"), stacklevel=2)
     return Schedule(variable, np.array(vals), betas, np.array(knot_J), tuple(checks),
-                    ep.parameter_names, ep.fs, ep.steps)
+                    ep.parameter_names, ep.fs, ep.steps, _family_name(ep.problems[0]))

@@ -1,5 +1,5 @@
-"""JSON output of results: plain values (numpy arrays as lists, inf/nan as null) and the
-software versions a result was computed with."""
+"""JSON of results: plain values (numpy arrays as lists, inf/nan as null) written and read
+back, and the software versions a result was computed with."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["jsonable", "dumps", "emit_json", "software_versions"]
+__all__ = ["jsonable", "dumps", "emit_json", "read_json", "software_versions"]
 
 
 def jsonable(obj):
@@ -43,6 +43,27 @@ def emit_json(obj, stream=None) -> None:
     stream = stream or sys.stdout
     json.dump(jsonable(obj), stream, indent=2, allow_nan=False)
     stream.write("\n")
+
+
+def read_json(path, what: str = "JSON file"):
+    """The JSON document in ``path`` (as :func:`dumps` and :func:`emit_json` write it).
+
+    Raises
+    ------
+    ConfigError
+        ``path`` is missing, unreadable or not JSON (the message names ``what`` and the path).
+    """
+    from pathlib import Path
+
+    from .errors import ConfigError
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{what} {str(p)!r} does not exist (or is not a file)")
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{what} {str(p)!r} is not readable JSON: {exc}") from None
 
 
 def software_versions() -> dict:

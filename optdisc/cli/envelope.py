@@ -22,7 +22,7 @@ from . import emit_json, parse_sets
 from .options import environment_from_args, family_from_args, parse_float_list
 
 __all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args",
-           "run_design", "run_evaluate", "run_schedule"]
+           "parse_schedule", "run_design", "run_evaluate", "run_schedule"]
 
 
 def add_envelope_arguments(p) -> None:
@@ -57,6 +57,24 @@ def _parse_axes(items) -> dict:
             raise ConfigError(f"--envelope {name}: no values (give NAME=V1,V2,...)")
         axes[name] = parse_float_list(values, f"--envelope {name}")
     return axes
+
+
+def parse_schedule(text, what: str = "--schedule") -> tuple[str, list[float]]:
+    """``"W=12000,17000,22000"`` -> ``("W", [12000.0, 17000.0, 22000.0])``: at least two
+    finite knots, strictly increasing (the order of the C table)."""
+    name, eq, values = str(text).partition("=")
+    name = name.strip()
+    if not eq or not name or not values.strip():
+        raise ConfigError(f"{what} expects NAME=K1,K2,... (at least two knots), got {text!r}")
+    knots = parse_float_list(values, f"{what} {name}")
+    if len(knots) < 2:
+        raise ConfigError(f"{what} {name}: a schedule needs at least two knots, got "
+                          f"{values.strip()!r}")
+    drop = next((i for i in range(1, len(knots)) if not knots[i] > knots[i - 1]), None)
+    if drop is not None:
+        raise ConfigError(f"{what} {name}: knots must be strictly increasing, but "
+                          f"{knots[drop]:g} follows {knots[drop - 1]:g} in {values.strip()!r}")
+    return name, knots
 
 
 def envelope_from_args(args):
@@ -144,7 +162,7 @@ def run_schedule(args, exit_unconverged: int) -> int:
     if args.beta0 is not None:
         raise ConfigError("--beta0 with --schedule: not supported (each knot starts from the "
                           "previous knot's design)")
-    (name, knots), = _parse_axes([args.schedule]).items()
+    name, knots = parse_schedule(args.schedule)
     sets = parse_sets(args.sets)
     if name in sets:
         raise ConfigError(f"parameter {name!r} is given both by --set and by --schedule")
@@ -162,7 +180,8 @@ def run_schedule(args, exit_unconverged: int) -> int:
         if isinstance(w.message, ScheduleWarning):
             print(f"optdisc: warning: {w.message}", file=sys.stderr)
     if args.json:
-        emit_json({"model": args.model, **sched.as_dict(), "solver": args.solver})
+        emit_json({"model": args.model, "parameters": sets, **sched.as_dict(),
+                   "solver": args.solver})
         return 0
     print(f"model {args.model}, fs = {sched.fs:g} Hz, {sched.steps}-step formula, schedule in "
           f"{sched.variable} ({sched.knots.size} knots), solver {args.solver}")

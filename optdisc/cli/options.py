@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bundle import find_design
+from ..envelope import Schedule
 from ..environment import Environment
 from ..errors import ConfigError
 from ..family_multistep import STRUCTURES
@@ -16,6 +17,7 @@ from ..formulas import FORMULAS, check_steps, family_for, get_family, get_formul
 from ..holds import HOLDS
 from ..loading import load_plant
 from ..problem import DesignProblem, check_fs, make_problem
+from ..serialize import read_json
 from . import parse_sets
 
 __all__ = [
@@ -30,6 +32,8 @@ __all__ = [
     "frame_formula_from_args",
     "DesignEntry",
     "design_entry_from_args",
+    "ScheduleEntry",
+    "schedule_entry_from_args",
     "add_family_arguments",
     "family_from_args",
     "parse_coefficients",
@@ -187,9 +191,10 @@ def beta_from_args(args, problem: DesignProblem) -> np.ndarray:
     return problem.check_beta(parse_float_list(args.beta, "--beta"))
 
 
-def add_frame_formula_arguments(p: argparse.ArgumentParser) -> None:
+def add_frame_formula_arguments(p: argparse.ArgumentParser, *, schedule: bool = False) -> None:
     """``--fs``, ``--formula | --beta | --coefficients | --design RESULTS.json#ID`` and the
-    family options: the formula of a real-time frame (``optdisc codegen``, ``optdisc fmu``)."""
+    family options: the formula of a real-time frame (``optdisc codegen``, ``optdisc fmu``);
+    with ``schedule``, also ``--schedule NAME=K1,K2,...`` (a schedule designed here)."""
     p.add_argument("--fs", type=float, default=None,
                    help="frame rate in Hz (required unless --design gives it)")
     g = p.add_mutually_exclusive_group(required=True)
@@ -201,7 +206,13 @@ def add_frame_formula_arguments(p: argparse.ArgumentParser) -> None:
                    "semicolons between steps")
     g.add_argument("--design", metavar="RESULTS.json#ID",
                    help="a design of a study bundle, e.g. results/rotor/results.json#"
-                   "fs30-two-step-paper")
+                   "fs30-two-step-paper" + ("; or a schedule: a schedule task of an envelope "
+                   "study, or a file saved by optdisc design --schedule ... --json"
+                   if schedule else ""))
+    if schedule:
+        g.add_argument("--schedule", metavar="NAME=K1,K2,...",
+                       help="design at the knots of one parameter (increasing) and emit the "
+                       "interpolated schedule (the parameter is an input of the frame)")
     add_family_arguments(p)
 
 
@@ -240,6 +251,12 @@ class DesignEntry:
     parameters: dict
 
 
+def _check_model(args, ref) -> None:
+    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+        raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
+                          f"{args.model!r}")
+
+
 def design_entry_from_args(args) -> DesignEntry:
     """Read ``args.design``; a design for another model, or ``--fs``/``--steps`` other than
     the design's, is refused naming both."""
@@ -247,9 +264,11 @@ def design_entry_from_args(args) -> DesignEntry:
     s = entry["settings"]
     study_model = data["study"]["settings"]["model"]
     ref = s.get("model", study_model.get("ref"))
-    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
-        raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
-                          f"{args.model!r}")
+    _check_model(args, ref)
+    if "schedule" in entry["result"]:
+        raise ConfigError(f"the design {args.design} is a coefficient schedule in "
+                          f"{entry['result']['schedule'].get('variable')!r}; only `optdisc "
+                          "codegen` takes schedules (give a design of fixed coefficients)")
     _check_same("--fs", args.fs, s["fs"], args.design)
     _check_same("--steps", args.steps, s["steps"], args.design)
     result = entry["result"]
@@ -292,3 +311,50 @@ def frame_formula_from_args(args) -> FrameFormula:
     else:
         beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
     return FrameFormula(plant, fs, family, np.asarray(beta, dtype=float), label, None, None)
+
+
+@dataclass(frozen=True)
+class ScheduleEntry:
+    """A ``--design`` that is a coefficient schedule: the schedule and the model parameters it
+    was designed with (besides its variable)."""
+
+    schedule: Schedule
+    parameters: dict
+    label: str
+
+
+def schedule_entry_from_args(args) -> ScheduleEntry | None:
+    """The schedule of ``args.design``, or ``None`` when it names a design of fixed
+    coefficients.
+
+    ``args.design`` is ``RESULTS.json#ID`` of a schedule task of an envelope study bundle, or
+    a file written by ``optdisc design MODEL --schedule ... --json`` (no ``#ID``). The
+    schedule must be for ``MODEL``; ``--fs`` and ``--steps``, when given, must be its own.
+    """
+    ref = args.design
+    if "#" in str(ref):
+        entry, data = find_design(ref)
+        result = entry["result"]
+        if "schedule" not in result:
+            return None
+        s = entry["settings"]
+        _check_model(args, s.get("model", data["study"]["settings"]["model"].get("ref")))
+        sched = Schedule.from_dict(result["schedule"], f"{ref}: result.schedule")
+        params = dict(s.get("parameters", {}))
+        label = f"{ref.rpartition('/')[2]} (schedule in {sched.variable})"
+    else:
+        data = read_json(ref, "--design file")
+        if not isinstance(data, dict) or "knots" not in data:
+            raise ConfigError(
+                f"--design {ref!r} is neither RESULTS.json#ID (a design of a study bundle) nor "
+                "a schedule saved by `optdisc design MODEL --schedule NAME=K1,... --json`")
+        if "model" in data:
+            _check_model(args, data["model"])
+        sched = Schedule.from_dict(data, f"--design {ref}")
+        params = data.get("parameters") or {}
+        if not isinstance(params, dict):
+            raise ConfigError(f"--design {ref}: field 'parameters' is not a table")
+        label = f"{Path(ref).name} (schedule in {sched.variable})"
+    _check_same("--fs", args.fs, sched.fs, ref)
+    _check_same("--steps", args.steps, sched.steps, ref)
+    return ScheduleEntry(sched, params, label)
