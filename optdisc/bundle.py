@@ -246,6 +246,10 @@ def _write_files(out: Path, study, records, responses, plots, wall_s) -> list:
     p = out / "results.json"
     p.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
     files.append(p)
+    if getattr(study, "envelope", None) is not None:
+        from .envelope_study import write_envelope_files
+
+        return files + write_envelope_files(out, study, records, plots)
     files.append(_write_csv(out / "summary.csv", records))
     files.append(_write_md(out / "summary.md", study, records, data["software"], responses))
     if plots:

@@ -69,7 +69,8 @@ class TaskRecord:
     key : str
         Hash of the settings (reuse across runs is keyed by it).
     kind : str
-        ``"design"`` (an optimized formula) or ``"evaluate"`` (a classical formula).
+        ``"design"`` (an optimized formula), ``"evaluate"`` (a classical formula), or in an
+        envelope study one of :data:`optdisc.envelope_study.ENVELOPE_KINDS`.
     settings : dict
         The plain-data task spec.
     status : str
@@ -210,6 +211,13 @@ def study_tasks(study: Study) -> list[dict]:
         "parameters": dict(study.model.parameters),
         "environment": dict(study.environment),
     }
+    if study.envelope is not None:
+        from .envelope_study import envelope_tasks
+
+        tasks = envelope_tasks(study, base)
+        for t in tasks:
+            t["key"] = task_key(t)
+        return tasks
     tasks = []
     for fs in study.design.rates:
         for family in study.design.formulas:
@@ -253,8 +261,12 @@ def run_task(spec: dict) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            problem = _problem(spec)
-            if spec["kind"] == "design":
+            if spec["kind"].startswith("envelope-"):
+                from .envelope_study import run_envelope_task
+
+                result = run_envelope_task(spec)
+            elif spec["kind"] == "design":
+                problem = _problem(spec)
                 from .design import design
 
                 res = design(problem, spec["solver"], **spec["options"])
@@ -263,6 +275,7 @@ def run_task(spec: dict) -> dict:
                 from .fidelity import evaluate
                 from .formulas import get_formula
 
+                problem = _problem(spec)
                 fid = evaluate(problem, get_formula(spec["formula"]).beta_vector(problem.n))
                 result = fid.as_dict()
             out = {"status": "ok", "result": _plain_json(result)}
@@ -967,6 +980,10 @@ def _check_model(study: Study):
 
     plant = load_plant(study.model.ref, dict(study.model.parameters))
     step_amplitudes(study, plant.input_names)
+    if study.envelope is not None:
+        from .envelope_study import check_envelope_model
+
+        check_envelope_model(study, plant)
     return plant
 
 

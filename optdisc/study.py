@@ -31,6 +31,20 @@ known key when a key is misspelt). The format, section by section::
     step_time = 0.05                     # s
     duration = 2.0                       # s
 
+An *envelope study* (:mod:`optdisc.envelope_study`) has an ``[envelope]`` table instead of a
+scenario: at every rate, the classical formulas, the single-point design, the envelope designs
+and a schedule are compared over the operating points of a grid::
+
+    [envelope]
+    grid = { Va = [20, 27.5, 35], h = [0, 3000] }   # required: the product, first slowest
+    objectives = ["sum", "max"]          # envelope designs (default both; [] for none)
+    single_point = true                  # the design at the model's parameters (default)
+    schedule = { Va = [20, 27.5, 35] }   # optional: knots of one parameter, increasing
+
+    [envelope.map]                       # optional: heatmaps over a finer grid
+    grid = { Va = [20, 35, 16], h = [0, 3000, 7] }  # LO, HI, N per axis (one or two axes)
+    rates = [5]                          # of design.rates (default: every rate)
+
 Relative model paths are resolved against the study file's folder.
 """
 
@@ -59,6 +73,7 @@ __all__ = [
     "ModelSpec",
     "DesignSpec",
     "ScenarioSpec",
+    "EnvelopeSpec",
     "Study",
     "load_study",
     "parse_study",
@@ -103,10 +118,14 @@ SOLVER_OPTIONS = {
 }
 
 _TOP_KEYS = ("name", "description", "confirm_large", "model", "design", "environment",
-             "scenario")
+             "scenario", "envelope")
 _MODEL_KEYS = ("ref", "parameters")
 _DESIGN_KEYS = ("rates", "formulas", "solvers", "compare", "options")
 _SCENARIO_KEYS = ("rates", "step", "step_time", "duration")
+_ENVELOPE_KEYS = ("grid", "objectives", "single_point", "schedule", "map")
+_MAP_KEYS = ("grid", "rates")
+#: Objectives of an envelope study's multi-point designs (:data:`optdisc.envelope.OBJECTIVES`).
+ENVELOPE_OBJECTIVES = ("sum", "max")
 
 
 def _where(source: str, key: str) -> str:
@@ -364,6 +383,163 @@ class ScenarioSpec:
             )
 
 
+def _values(value, key: str, source: str, *, increasing: bool = False) -> tuple[float, ...]:
+    """A non-empty list of finite numbers without repeats (strictly increasing if asked)."""
+    items = _list(value, key, source)
+    if not items:
+        raise ConfigError(f"{_where(source, key)} is empty: give at least one value")
+    vals = tuple(_number(v, f"{key}[{i}]", source) for i, v in enumerate(items))
+    if len(set(vals)) != len(vals):
+        raise ConfigError(f"{_where(source, key)} lists a value more than once: {list(vals)}")
+    if increasing:
+        if len(vals) < 2:
+            raise ConfigError(f"{_where(source, key)}: a schedule needs at least two knots, "
+                              f"got {list(vals)}")
+        if any(b <= a for a, b in zip(vals, vals[1:])):
+            raise ConfigError(f"{_where(source, key)}: knots must be increasing, got "
+                              f"{list(vals)}")
+    return vals
+
+
+def _map_axis(value, key: str, source: str) -> tuple[float, float, int]:
+    """``[LO, HI, N]`` of a map axis, checked as :class:`optdisc.fidelity_map.GridSpec`."""
+    from .fidelity_map import GridSpec
+
+    items = _list(value, key, source)
+    if len(items) != 3:
+        raise ConfigError(f"{_where(source, key)} must be [LO, HI, N] (N values from LO to HI), "
+                          f"got {value!r}")
+    lo, hi = (_number(v, f"{key}[{i}]", source) for i, v in enumerate(items[:2]))
+    n = items[2]
+    if isinstance(n, bool) or not isinstance(n, int):
+        raise ConfigError(f"{_where(source, f'{key}[2]')} (N) must be a whole number, got "
+                          f"{n!r} ({_typename(n)})")
+    try:
+        GridSpec(key.rpartition(".")[2], lo, hi, n)
+    except ConfigError as exc:
+        raise ConfigError(f"{_where(source, key)}: {exc}") from None
+    return (lo, hi, n)
+
+
+@dataclass(frozen=True)
+class EnvelopeSpec:
+    """The operating points of an envelope study and what is compared over them.
+
+    Attributes
+    ----------
+    grid : mapping of str to tuple of float
+        Parameter values; the points are the product, first name slowest.
+    objectives : tuple of str
+        Envelope designs (``"sum"``, ``"max"``; :func:`optdisc.envelope.design_envelope`).
+    single_point : bool
+        Compare the design at the model's own parameters.
+    schedule : mapping of str to tuple of float
+        ``{variable: knots}`` of a schedule (empty: none).
+    map_grid : mapping of str to (LO, HI, N)
+        Axes of the heatmaps (:func:`optdisc.fidelity_map.fidelity_map`; empty: none).
+    map_rates : tuple of float
+        Rates whose heatmaps are drawn.
+    """
+
+    grid: Mapping[str, tuple]
+    objectives: tuple[str, ...] = ENVELOPE_OBJECTIVES
+    single_point: bool = True
+    schedule: Mapping[str, tuple] = field(default_factory=dict)
+    map_grid: Mapping[str, tuple] = field(default_factory=dict)
+    map_rates: tuple[float, ...] = ()
+
+    @property
+    def points(self) -> int:
+        return math.prod(len(v) for v in self.grid.values())
+
+    def settings(self) -> dict:
+        return {"grid": {k: list(v) for k, v in self.grid.items()},
+                "objectives": list(self.objectives), "single_point": self.single_point,
+                "schedule": {k: list(v) for k, v in self.schedule.items()},
+                "map": {"grid": {k: list(v) for k, v in self.map_grid.items()},
+                        "rates": list(self.map_rates)}}
+
+
+def _parse_envelope(e, design: DesignSpec, params: Mapping, source: str) -> EnvelopeSpec:
+    from .envelope import ENVELOPE_SOLVERS
+
+    e = _table(e, "envelope", source)
+    _check_keys(e, _ENVELOPE_KEYS, "envelope", source)
+    if "grid" not in e:
+        raise ConfigError(f"{_where(source, 'envelope.grid')}: missing: give the operating "
+                          "points, e.g. grid = { W = [12000, 17000, 22000] }")
+    grid_t = _table(e["grid"], "envelope.grid", source)
+    if not grid_t:
+        raise ConfigError(f"{_where(source, 'envelope.grid')} is empty: give at least one "
+                          "parameter and its values")
+    grid = {k: _values(v, f"envelope.grid.{k}", source) for k, v in grid_t.items()}
+    both = sorted(set(grid) & set(params))
+    if both:
+        raise ConfigError(f"{_where(source, 'envelope.grid')}: parameter {both[0]!r} is also "
+                          "set in model.parameters; drop one")
+    objectives = _names(e.get("objectives", list(ENVELOPE_OBJECTIVES)), "envelope.objectives",
+                        source, ENVELOPE_OBJECTIVES, allow_empty=True)
+    single = e.get("single_point", True)
+    if not isinstance(single, bool):
+        raise ConfigError(f"{_where(source, 'envelope.single_point')} must be true or false, "
+                          f"got {single!r} ({_typename(single)})")
+    sched_t = _table(e.get("schedule", {}), "envelope.schedule", source)
+    if len(sched_t) > 1:
+        raise ConfigError(f"{_where(source, 'envelope.schedule')} schedules one parameter, got "
+                          f"{', '.join(sched_t)}")
+    schedule = {k: _values(v, f"envelope.schedule.{k}", source, increasing=True)
+                for k, v in sched_t.items()}
+    if set(schedule) & set(params):
+        raise ConfigError(f"{_where(source, 'envelope.schedule')}: parameter "
+                          f"{next(iter(schedule))!r} is also set in model.parameters; drop one")
+    map_t = _table(e.get("map", {}), "envelope.map", source)
+    _check_keys(map_t, _MAP_KEYS, "envelope.map", source)
+    map_grid_t = _table(map_t.get("grid", {}), "envelope.map.grid", source)
+    if map_t and not map_grid_t:
+        raise ConfigError(f"{_where(source, 'envelope.map.grid')}: missing or empty: give one "
+                          "or two axes, e.g. grid = { W = [12000, 22000, 11] }")
+    if len(map_grid_t) > 2:
+        raise ConfigError(f"{_where(source, 'envelope.map.grid')} has {len(map_grid_t)} axes; "
+                          "a heatmap has one or two")
+    map_grid = {k: _map_axis(v, f"envelope.map.grid.{k}", source) for k, v in map_grid_t.items()}
+    if set(map_grid) & set(params):
+        raise ConfigError(f"{_where(source, 'envelope.map.grid')}: parameter "
+                          f"{sorted(set(map_grid) & set(params))[0]!r} is also set in "
+                          "model.parameters; drop one")
+    map_rates = _rates(map_t.get("rates", list(design.rates) if map_grid else []),
+                       "envelope.map.rates", source, allow_empty=True)
+    extra = [r for r in map_rates if r not in design.rates]
+    if extra:
+        raise ConfigError(f"{_where(source, 'envelope.map.rates')}: {extra[0]:g} Hz is not one "
+                          f"of design.rates ({', '.join(f'{r:g}' for r in design.rates)})")
+    if map_rates and not map_grid:
+        raise ConfigError(f"{_where(source, 'envelope.map.rates')} without envelope.map.grid")
+    for solver in design.solvers:
+        for objective in objectives:
+            if solver not in ENVELOPE_SOLVERS[objective]:
+                raise ConfigError(
+                    f"{_where(source, 'envelope.objectives')}: the {objective!r} envelope "
+                    f"design needs solver {' or '.join(map(repr, ENVELOPE_SOLVERS[objective]))}"
+                    f"; design.solvers lists {solver!r} (drop it or the objective)")
+    if map_grid:
+        from .formulas import get_family, get_formula
+
+        for fam in design.formulas:
+            if get_family(FAMILIES[fam].steps) is not FAMILIES[fam]:
+                raise ConfigError(
+                    f"{_where(source, 'envelope.map')}: the maps evaluate the family registered "
+                    f"for {FAMILIES[fam].steps} steps, not {fam!r}; drop the map or the family")
+        for name in design.compare:
+            f = get_formula(name)
+            if get_family(f.steps).name != f.family:
+                raise ConfigError(f"{_where(source, 'envelope.map')}: formula {name!r} is not "
+                                  f"of the family registered for {f.steps} steps")
+    if not (design.compare or single or objectives or schedule):
+        raise ConfigError(f"{_where(source, '[envelope]')}: nothing to compare: no "
+                          "design.compare, single_point false, no objectives and no schedule")
+    return EnvelopeSpec(grid, objectives, single, schedule, map_grid, map_rates)
+
+
 @dataclass(frozen=True)
 class Study:
     """A validated design study.
@@ -381,6 +557,8 @@ class Study:
     scenario : ScenarioSpec
     source : str
         The file the study was read from ("" when built in code).
+    envelope : EnvelopeSpec or None
+        An envelope study's operating points and comparisons (:mod:`optdisc.envelope_study`).
     """
 
     name: str
@@ -391,6 +569,7 @@ class Study:
     description: str = ""
     source: str = ""
     confirm_large: bool = False
+    envelope: EnvelopeSpec | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
@@ -404,6 +583,9 @@ class Study:
                     f"known keys: {', '.join(ENVIRONMENT_KEYS)}"
                 )
         self.make_environment()
+        if self.envelope is not None and self.scenario.rates:
+            raise ConfigError("an envelope study has no [scenario] (its step responses are of "
+                              "single designs); drop scenario.rates")
 
     def make_environment(self) -> Environment:
         """The :class:`optdisc.Environment` of the study (errors name the ``[environment]``
@@ -433,6 +615,7 @@ class Study:
             "environment": dict(self.environment),
             "scenario": {**asdict(self.scenario), "rates": list(self.scenario.rates),
                          "step": dict(self.scenario.step)},
+            **({"envelope": self.envelope.settings()} if self.envelope is not None else {}),
         }
 
     @property
@@ -543,6 +726,16 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     for k in ("step_time", "duration"):
         if k in sc:
             scenario_kw[k] = _number(sc[k], f"scenario.{k}", source)
+    envelope = None
+    if "envelope" in data:
+        if sc:
+            raise ConfigError(f"{_where(source, '[scenario]')}: an envelope study has no "
+                              "scenario (its step responses are of single designs); drop it")
+        try:
+            design_spec = DesignSpec(rates, formulas, solvers, compare, options)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}" if source else str(exc)) from None
+        envelope = _parse_envelope(data["envelope"], design_spec, params, source)
     try:
         return Study(
             name=name,
@@ -553,6 +746,7 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
             scenario=ScenarioSpec(**scenario_kw),
             source=source,
             confirm_large=confirm_large,
+            envelope=envelope,
         )
     except ConfigError as exc:
         msg = str(exc)

@@ -7,12 +7,17 @@ import sys
 from pathlib import Path
 
 from ..bundled import known_studies, study_path
+from ..envelope_study import ENVELOPE_KINDS
 from ..errors import ConfigError, OptdiscError
 from ..runner import StudyInterrupted, check_dask, check_out_dir, run_study
 from ..study import load_study
 from . import emit_json
 
 __all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED"]
+
+#: Result fields of each task in ``--json`` (design and evaluate tasks, envelope tasks).
+_SHOWN_KEYS = (("J", "spectral_radius", "beta"),
+               ("label", "stable_points", "n_points", "sum", "max", "beta"))
 
 #: Exit status when at least one task of the study failed (the bundle is written anyway).
 EXIT_TASK_FAILED = 1
@@ -94,14 +99,20 @@ def run(args) -> int:
             "failed": [{"id": r.id, "error": r.error} for r in failed],
             "files": [str(f) for f in result.files],
             "results": [{"id": r.id, "status": r.status, **(
-                {k: r.result.get(k) for k in ("J", "spectral_radius", "beta")}
-                if r.ok else {"error": r.error})} for r in result.records],
+                {k: r.result.get(k) for k in _SHOWN_KEYS[r.kind in ENVELOPE_KINDS]
+                 if k in r.result} if r.ok else {"error": r.error})} for r in result.records],
         })
     else:
         print(f"study {study.name!r}: {len(result.records)} tasks ({result.reused} reused) in "
               f"{result.wall_s:.1f} s; bundle in {out}/")
         ok = [r for r in result.records if r.ok]
         for r in ok:
+            if r.kind in ENVELOPE_KINDS:
+                f = r.result
+                print(f"  {r.id:<44} stable at {f['stable_points']}/{f['n_points']} points"
+                      + (f", sum J = {f['sum']:.6e}, max J = {f['max']:.6e}"
+                         if f["sum"] is not None else ""))
+                continue
             J = r.result.get("J")
             print(f"  {r.id:<32} J = {J:.6e}" if J is not None
                   else f"  {r.id:<32} unstable (rho {r.result['spectral_radius']:.4f})")
