@@ -310,7 +310,12 @@ def plot_fidelity_map(fmap, path, *, title=None):
             norm = LogNorm(lo, hi if hi > lo else lo * 10.0)
             mj = pj.pcolormesh(X, Y, np.ma.masked_invalid(J), norm=norm, cmap="viridis",
                                shading="nearest")
-            fig.colorbar(mj, ax=pj, label=f"J {j_unit} (log scale)")
+            cb = fig.colorbar(mj, ax=pj, label=f"J {j_unit} (log scale)")
+            if norm.vmax / norm.vmin < 10.0:  # under a decade: label every minor tick
+                from matplotlib.ticker import LogFormatterSciNotation
+
+                cb.ax.yaxis.set_minor_formatter(
+                    LogFormatterSciNotation(labelOnlyBase=False, minor_thresholds=(2, 2)))
         else:
             pj.text(0.5, 0.5, "no stable point: J infinite everywhere", ha="center",
                     va="center", transform=pj.transAxes, fontsize=10,
