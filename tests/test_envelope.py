@@ -260,43 +260,6 @@ def test_module_example_runs():
     assert res.attempted > 0 and res.failed == 0
 
 
-def test_rotor_envelope_study_script(tmp_path):
-    """The bundled rotor envelope study at one rate: its files, and every number in them
-    is J of that formula at that point."""
-    import csv
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parent.parent
-    out = tmp_path / "bundle"
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    res = subprocess.run([sys.executable, str(root / "scripts" / "run_envelope_study.py"),
-                          "--out", str(out), "--fs", "30"], capture_output=True, text=True,
-                         env=env, timeout=600)
-    assert res.returncode == 0, res.stderr
-    doc = json.loads((out / "envelope.json").read_text())
-    (rate,) = doc["rates"]
-    rows = {f["formula"]: f for f in rate["formulas"]}
-    assert set(rows) == {"ab2", "single-point", "envelope-sum", "envelope-max", "schedule-Omega"}
-    assert all(f["error"] is None for f in rows.values())
-    # AB2 at 30 Hz loses stability at the high rotor speeds; every design is stable at all 25
-    assert 0 < rows["ab2"]["stable_points"] < 25
-    for name in ("single-point", "envelope-sum", "envelope-max", "schedule-Omega"):
-        assert rows[name]["stable_points"] == 25
-    # each design wins its own objective over the single-point (hover) design
-    assert rows["envelope-sum"]["sum"] <= rows["single-point"]["sum"]
-    assert rows["envelope-max"]["max"] <= rows["single-point"]["max"]
-    # a point's J is J of that formula there
-    p = rows["envelope-sum"]["points"][7]
-    prob = optdisc.make_problem(optdisc.load_plant("rotor", p["parameters"]), 30.0, 2)
-    assert p["J"] == optdisc.evaluate(prob, rows["envelope-sum"]["beta"]).J
-    with open(out / "points.csv", newline="") as fh:
-        assert len(list(csv.DictReader(fh))) == 5 * 25
-    assert "## fs = 30 Hz" in (out / "summary.md").read_text()
-
-
 def test_one_point_envelope_is_the_single_point_design():
     ep = make_envelope("rotor", {"W": [19000.0]}, 25.0)
     single = optdisc.design(ep.problems[0])

@@ -416,3 +416,92 @@ def test_full_disk_while_journaling_stops_the_run_journal_whole(tmp_path, capsys
         assert f"14 tasks ({done} reused)" in capsys.readouterr().out
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True, timeout=30)
+
+
+SLOW_ENVELOPE_PLANT = """
+import time
+
+import casadi as ca
+
+from optdisc import Parameter, Plant, resolve_parameters
+
+PARAMETERS = (Parameter("k", 16.0, "N/m", "stiffness"),
+              Parameter("delay", 0.0, "s", "sleep while the plant is built"))
+
+
+def make_plant(**overrides):
+    p = resolve_parameters(PARAMETERS, overrides)
+    time.sleep(p["delay"].value)
+    k = p["k"].value
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    rhs = ca.vertcat(x[1], -k * x[0] - 1.6 * x[1] + k * u)
+    return Plant(states=x, inputs=u, rhs=rhs, outputs=x[0], name="slow_spring_envelope",
+                 parameters=p)
+"""
+
+ENVELOPE_STUDY = """
+name = "slow-envelope"
+[model]
+ref = "slow_envelope_plant.py"
+parameters = {{ delay = {delay} }}
+[design]
+rates = [6, 10, 15]
+formulas = ["two-step"]
+solvers = ["ipopt-reduced"]
+compare = ["ab2"]
+[envelope]
+grid = {{ k = [12, 20] }}
+objectives = ["sum"]
+single_point = false
+schedule = {{ k = [12, 20] }}
+"""
+N_ENVELOPE_TASKS = 9
+
+
+@needs_proc
+def test_envelope_study_kill9_lock_and_resume(tmp_path, monkeypatch, capsys):
+    """An envelope study under the runner's faults, with real processes: a second run into
+    its folder is refused while it runs, kill -9 leaves no worker behind, the same command
+    resumes from the journal, and the bundle's numbers equal those of an uninterrupted run
+    (made in this process without the sleep, which changes no number)."""
+    (tmp_path / "slow_envelope_plant.py").write_text(SLOW_ENVELOPE_PLANT)
+    (tmp_path / "e.toml").write_text(ENVELOPE_STUDY.format(delay=0.15))
+    (tmp_path / "fast.toml").write_text(ENVELOPE_STUDY.format(delay=0.0))
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "fast.toml", "--out", "ref", "--no-plots", "--quiet"]) == 0
+    reference = _results(tmp_path / "ref")
+    assert len(reference) == N_ENVELOPE_TASKS
+    assert all(s == "ok" for s, _ in reference.values())
+    assert reference["fs6-two-step-ipopt-reduced-schedule-k"][1]["stable_points"] == 2
+
+    out = tmp_path / "k"
+    args = ["run", "e.toml", "--out", "k", "--jobs", "2", "--no-plots"]
+    proc = _start(args, tmp_path)
+    try:
+        _wait_for(lambda: _task_lines(out) >= 2, proc, "two finished tasks")
+        capsys.readouterr()
+        assert main(args) == 2  # the second run: refused at once, naming the first
+        assert proc.poll() is None
+        msg = capsys.readouterr().err
+        assert f"is in use by another run: PID {proc.pid}" in msg and "Traceback" not in msg
+        workers = _children(proc.pid)
+        assert len(workers) >= 2
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+    killed, kept = proc.pid, _task_lines(out)
+    assert 2 <= kept < N_ENVELOPE_TASKS, "killed too late to show a resume"
+    assert not _outlived(workers), "worker processes outlived the killed run"
+    assert not (out / "results.json").exists()
+
+    again = _run(args, tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert f"taking over the lock of PID {killed}" in again.stderr
+    assert f"{N_ENVELOPE_TASKS} tasks ({kept} reused)" in again.stdout
+    assert _results(out) == reference  # every number, to the last bit
+    third = _run(args, tmp_path)  # nothing left to compute
+    assert third.returncode == 0 and f"({N_ENVELOPE_TASKS} reused)" in third.stdout
