@@ -22,7 +22,7 @@ from pathlib import Path
 from .errors import BundleError, ConfigError
 from .formulas import get_formula
 from .journal import fsync_folder
-from .serialize import software_versions
+from .serialize import read_json, software_versions
 
 __all__ = [
     "FORMAT",
@@ -48,10 +48,7 @@ def read_results(path) -> dict:
         p = p / "results.json"
     if not p.is_file():
         raise ConfigError(f"no results file {str(p)!r}")
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{str(p)!r} is not a readable JSON results file: {exc}") from None
+    data = read_json(p, "results file")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ConfigError(f"{str(p)!r} is not an optdisc study results file (format "
                           f"{data.get('format') if isinstance(data, dict) else None!r})")

@@ -448,6 +448,31 @@ class EnvelopeSpec:
     map_grid: Mapping[str, tuple] = field(default_factory=dict)
     map_rates: tuple[float, ...] = ()
 
+    def __post_init__(self):
+        if not isinstance(self.grid, Mapping) or not self.grid:
+            raise ConfigError(f"envelope.grid must be a non-empty table of parameter values, "
+                              f"got {self.grid!r}")
+        for k, v in self.grid.items():
+            _values(list(v), f"envelope.grid.{k}", "")
+        _names(list(self.objectives), "envelope.objectives", "", ENVELOPE_OBJECTIVES,
+               allow_empty=True)
+        if not isinstance(self.single_point, bool):
+            raise ConfigError(f"envelope.single_point must be true or false, got "
+                              f"{self.single_point!r}")
+        if len(self.schedule) > 1:
+            raise ConfigError(f"envelope.schedule schedules one parameter, got "
+                              f"{', '.join(self.schedule)}")
+        for k, v in self.schedule.items():
+            _values(list(v), f"envelope.schedule.{k}", "", increasing=True)
+        if len(self.map_grid) > 2:
+            raise ConfigError(f"envelope.map.grid has {len(self.map_grid)} axes; a heatmap "
+                              "has one or two")
+        for k, v in self.map_grid.items():
+            _map_axis(list(v), f"envelope.map.grid.{k}", "")
+        _rates(list(self.map_rates), "envelope.map.rates", "", allow_empty=True)
+        if self.map_rates and not self.map_grid:
+            raise ConfigError("envelope.map.rates without envelope.map.grid")
+
     @property
     def points(self) -> int:
         return math.prod(len(v) for v in self.grid.values())

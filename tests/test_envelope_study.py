@@ -213,3 +213,17 @@ def test_rotor_envelope_study_at_one_rate(tmp_path):
     assert {p["Omega"] for p in rows["ab2"]["unstable_at"]} == {27.0, 27.675, 28.35}
     assert rows["envelope-sum"]["sum"] <= rows["single-point"]["sum"]
     assert Path(res.out_dir / "summary.md").read_text().count("## fs = 30 Hz") == 1
+
+
+def test_envelope_spec_checked_in_code_too():
+    from optdisc.study import EnvelopeSpec
+
+    assert EnvelopeSpec({"W": (12000, 22000)}).points == 2
+    for kw, pattern in [({"grid": {}}, "non-empty table"),
+                        ({"grid": {"W": ()}}, "envelope.grid.W is empty"),
+                        ({"grid": {"W": (1,)}, "schedule": {"W": (2, 1)}}, "increasing"),
+                        ({"grid": {"W": (1,)}, "objectives": ("mean",)}, "unknown name"),
+                        ({"grid": {"W": (1,)}, "map_grid": {"W": (1, 2, 0)}}, "N = 0"),
+                        ({"grid": {"W": (1,)}, "map_rates": (30.0,)}, "without")]:
+        with pytest.raises(ConfigError, match=pattern):
+            EnvelopeSpec(**kw)

@@ -103,7 +103,8 @@ def test_study_by_name_or_path(tmp_path, monkeypatch):
     (tmp_path / "rotor").write_text(
         'name = "mine"\n[model]\nref = "spring_mass"\n[design]\nrates = [10]\n')
     assert load_study("rotor").name == "mine"
-    with pytest.raises(ConfigError, match=r"'rotr' does not exist.*bundled study \(aerosonde_envelope, pendulum"):
+    with pytest.raises(ConfigError,
+                       match=r"'rotr' does not exist.*bundled study \(aerosonde_envelope, pend"):
         load_study("rotr")
 
 
