@@ -22,7 +22,7 @@ from pathlib import Path
 from .errors import BundleError, ConfigError
 from .formulas import get_formula
 from .journal import fsync_folder
-from .serialize import software_versions
+from .serialize import read_json, software_versions
 
 __all__ = [
     "FORMAT",
@@ -48,10 +48,7 @@ def read_results(path) -> dict:
         p = p / "results.json"
     if not p.is_file():
         raise ConfigError(f"no results file {str(p)!r}")
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{str(p)!r} is not a readable JSON results file: {exc}") from None
+    data = read_json(p, "results file")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ConfigError(f"{str(p)!r} is not an optdisc study results file (format "
                           f"{data.get('format') if isinstance(data, dict) else None!r})")
@@ -76,7 +73,8 @@ def find_design(ref: str) -> tuple[dict, dict]:
 
 def _check_design_entry(entry: dict, data: dict, ref: str) -> None:
     """The fields a design entry must have to be used (``settings.fs``, ``settings.steps``,
-    ``result.beta``, ``kind``, the study's model); the error names the first one missing."""
+    ``result.beta`` or, for a schedule, ``result.schedule``, ``kind``, the study's model); the
+    error names the first one missing."""
 
     def bad(field, why="is missing"):
         raise ConfigError(f"{ref}: malformed design entry: field {field!r} {why}")
@@ -95,7 +93,12 @@ def _check_design_entry(entry: dict, data: dict, ref: str) -> None:
             bad(f"settings.{key}")
         if not number(settings[key]):
             bad(f"settings.{key}", f"is not a number (got {settings[key]!r})")
-    beta = result.get("beta")
+    if "schedule" in result and "beta" not in result:  # a coefficient schedule
+        if not isinstance(result["schedule"], dict):
+            bad("result.schedule", "is not a table")
+        beta = [0.0]
+    else:
+        beta = result.get("beta")
     if beta is None:
         bad("result.beta")
     if not isinstance(beta, list) or not beta or not all(number(b) for b in beta):
@@ -240,6 +243,10 @@ def _write_files(out: Path, study, records, responses, plots, wall_s) -> list:
     p = out / "results.json"
     p.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
     files.append(p)
+    if getattr(study, "envelope", None) is not None:
+        from .envelope_study import write_envelope_files
+
+        return files + write_envelope_files(out, study, records, plots)
     files.append(_write_csv(out / "summary.csv", records))
     files.append(_write_md(out / "summary.md", study, records, data["software"], responses))
     if plots:
