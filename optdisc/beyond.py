@@ -13,6 +13,7 @@ import scipy.linalg as sla
 
 from .design import design
 from .design.search import MINIMA_RTOL, embed
+from .design.start import exact_candidates
 from .errors import OptdiscError
 from .family import FamilyMatrices, FormulaFamily
 from .fidelity import evaluate, is_stable, spectral_radius
@@ -27,12 +28,14 @@ __all__ = ["ExactZOH", "BeyondThePaper", "compute_beyond", "BEYOND_GRID", "BEYON
 BEYOND_GRID = tuple(float(f) for f in np.arange(15.0, 60.01, 5.0))
 #: (steps, order, structure) of the designed families, smallest first (each one's nested
 #: and diagonal families come before it, so their optima are its starts). The free
-#: families of two or more steps are left out of the default sweep: their optima on the
-#: rotor lie where J fails the accuracy guard (see docs/multistep.md).
+#: families of two or more steps reach the design margin on the rotor (see
+#: docs/multistep.md); the free full families of three and four steps (48 and 64
+#: coefficients) are left out of the default sweep for its run time.
 BEYOND_FAMILIES = (
-    (1, 0, "diagonal"), (2, 1, "diagonal"), (3, 1, "diagonal"), (3, 2, "diagonal"),
-    (4, 1, "diagonal"), (4, 2, "diagonal"), (4, 3, "diagonal"),
-    (1, 0, "full"), (2, 1, "full"),
+    (1, 0, "diagonal"), (2, 1, "diagonal"), (2, 0, "diagonal"), (3, 1, "diagonal"),
+    (3, 2, "diagonal"), (3, 0, "diagonal"), (4, 1, "diagonal"), (4, 2, "diagonal"),
+    (4, 3, "diagonal"), (4, 0, "diagonal"),
+    (1, 0, "full"), (2, 1, "full"), (2, 0, "full"),
 )
 #: The classical members evaluated.
 CLASSICAL = ("ab1", "ab2", "ab3", "ab4")
@@ -141,7 +144,8 @@ def compute_beyond(fs_grid=BEYOND_GRID, families=BEYOND_FAMILIES, progress=None,
                    random_starts: int = 1, seed: int = 0) -> BeyondThePaper:
     """Sweep every family of ``families`` over ``fs_grid`` (see the module docstring).
 
-    Starts of each design (in this order): the family's stable classical members, the
+    Starts of each design (in this order): the family's stable classical members (and the
+    ZOH equivalent for a free full family, :func:`optdisc.design.start.exact_candidates`), the
     optimum of its nested family (one step fewer) and of its diagonal counterpart at the same
     rate, embedded, the optimum at the previous rate (continuation) and ``random_starts``
     seeded perturbations of the best of these (5 % of ``1 + |beta|``). Budget: at most
@@ -174,7 +178,7 @@ def compute_beyond(fs_grid=BEYOND_GRID, families=BEYOND_FAMILIES, progress=None,
         prev = None
         for r in fs:
             pr = make_problem(lin, r, fam)
-            starts = [(lbl, b) for lbl, b in fam.start_candidates(n)
+            starts = [(lbl, b) for lbl, b in fam.start_candidates(n) + exact_candidates(pr)
                       if is_stable(spectral_radius(pr.phibar(b)))]
             for other in (fam.nested_family(), fam.diagonal_family()):
                 if other is not None and other is not fam and (other.name, r) in found:

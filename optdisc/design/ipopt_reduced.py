@@ -56,6 +56,7 @@ from ..fidelity import (
     adjoint_state,
     cost_and_gradient,
     simulator_radius_derivatives,
+    simulator_spectral_radius,
 )
 from ..problem import DesignProblem
 from .callbacks import VectorCallback
@@ -244,9 +245,10 @@ class _Oracle:
 
 
 class _RadiusValues:
-    """The simulator spectral radius and its gradient, the margin constraint's values for
-    :class:`~optdisc.design.callbacks.VectorCallback`, with its exact Hessian (see
-    :func:`~optdisc.fidelity.simulator_radius_derivatives`)."""
+    """The simulator spectral radius and its derivatives, the margin constraint's values for
+    :class:`~optdisc.design.callbacks.VectorCallback`: the radius alone at trial points, the
+    gradient and exact Hessian (:func:`~optdisc.fidelity.simulator_radius_derivatives`) where
+    IPOPT asks for them."""
 
     m = 1
 
@@ -262,7 +264,9 @@ class _RadiusValues:
         return self.value
 
     def f(self, b):
-        return np.array([self._at(b)[0]])
+        if b.tobytes() == self.key:
+            return np.array([self.value[0]])
+        return np.array([simulator_spectral_radius(self.problem, self.problem.phibar(b))])
 
     def jac(self, b):
         return np.asarray(self._at(b)[1])[None, :]
@@ -288,6 +292,97 @@ class _ScalarValues:
 
     def hess(self, b):
         return self.oracle.hessian(b)[None, :, :]
+
+
+class _Run:
+    """What one design hands the NLP built for its shape: the values of J and of the margin
+    constraint, the oracle, the iteration history and the progress callback."""
+
+    def __init__(self, objective, radius, oracle, history, progress):
+        self.objective, self.radius = objective, radius
+        self.oracle, self.history, self.progress = oracle, history, progress
+
+
+class _Slot:
+    """Values for :class:`~optdisc.design.callbacks.VectorCallback` that forward to the
+    current run's (the NLP is built once per shape, its runs change)."""
+
+    def __init__(self, m, n, which):
+        self.m, self.n, self.which = m, n, which
+        self.run = None
+
+    def _target(self):
+        return getattr(self.run, self.which)
+
+    def f(self, b):
+        return self._target().f(b)
+
+    def jac(self, b):
+        return self._target().jac(b)
+
+    def hess(self, b):
+        return self._target().hess(b)
+
+
+class _Iter(ca.Callback):
+    """IPOPT iteration callback: records J and beta per iteration of the current run."""
+
+    def __init__(self, n):
+        ca.Callback.__init__(self)
+        self.n = n
+        self.run = None
+        self.construct("iter", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name in ("f",):
+            return ca.Sparsity.dense(1, 1)
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.n, 1)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        run = self.run
+        b = np.asarray(arg[0], dtype=float).ravel()
+        J = float(arg[1])
+        _, g = run.oracle(b)
+        gn = float(np.max(np.abs(g)))
+        rec = IterationRecord(len(run.history), J, gn, float("nan"),
+                              tuple(float(v) for v in b))
+        run.history.append(rec)
+        if run.progress is not None:
+            run.progress(rec)
+        return [0]
+
+
+def _nlp(n: int, ipopt_opts: dict, run: _Run):
+    """The reduced-space NLP for ``n`` coefficients and these IPOPT options, bound to
+    ``run``. Built anew for every design: with solvers cached per shape and reused, a
+    study's resumed bundle once differed in the last bits from an uninterrupted run's (the
+    study fault test, in the full suite only), and a study must resume bit for bit."""
+    fslot, gslot = _Slot(1, n, "objective"), _Slot(1, n, "radius")
+    fcb, gcb = VectorCallback("J", fslot), VectorCallback("rho_sim", gslot)
+    itcb = _Iter(n)
+    for slot in (fslot, gslot, itcb):
+        slot.run = run
+    x = ca.MX.sym("beta", n)
+    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
+                       {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
+                        "error_on_fail": False, "show_eval_warnings": False})
+    run.keep = (fcb, gcb, itcb)  # the callbacks must outlive the solver's calls
+    return solver
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -344,54 +439,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     margin = check_margin(options.get("margin"))
     oracle = _Oracle(problem)
-    fcb = VectorCallback("J", _ScalarValues(oracle, n))
-    gcb = VectorCallback("rho_sim", _RadiusValues(problem, n))
-    x = ca.MX.sym("beta", n)
     history: list[IterationRecord] = []
-
-    class _Iter(ca.Callback):
-        """IPOPT iteration callback: records J and beta per iteration."""
-
-        def __init__(self):
-            ca.Callback.__init__(self)
-            self.construct("iter", {})
-
-        def get_n_in(self):
-            return ca.nlpsol_n_out()
-
-        def get_n_out(self):
-            return 1
-
-        def get_name_in(self, i):
-            return ca.nlpsol_out(i)
-
-        def get_name_out(self, i):
-            return "ret"
-
-        def get_sparsity_in(self, i):
-            name = ca.nlpsol_out(i)
-            if name in ("f",):
-                return ca.Sparsity.dense(1, 1)
-            if name in ("x", "lam_x"):
-                return ca.Sparsity.dense(n, 1)
-            return ca.Sparsity(0, 0)
-
-        def eval(self, arg):
-            b = np.asarray(arg[0], dtype=float).ravel()
-            J = float(arg[1])
-            _, g = oracle(b)
-            gn = float(np.max(np.abs(g)))
-            rec = IterationRecord(len(history), J, gn, float("nan"), tuple(float(v) for v in b))
-            history.append(rec)
-            if progress is not None:
-                progress(rec)
-            return [0]
-
-    itcb = _Iter()
-    nlp = {"x": x, "f": fcb(x), "g": gcb(x)}
-    solver = ca.nlpsol("ipopt_reduced", "ipopt", nlp,
-                       {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
-                        "error_on_fail": False, "show_eval_warnings": False})
+    run = _Run(_ScalarValues(oracle, n), _RadiusValues(problem, n), oracle, history, progress)
+    solver = _nlp(n, ipopt_opts, run)
     sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
                  ubg=1.0 - margin)
     stats = solver.stats()
