@@ -134,3 +134,41 @@ def test_gradient_of_scalar_closed_form():
     f = [cost(problem, beta + k * h) for k in (-2, -1, 1, 2)]
     fd4 = (f[0] - 8 * f[1] + 8 * f[2] - f[3]) / (12 * h)
     assert g == pytest.approx(fd4, rel=1e-8)
+
+
+@pytest.mark.parametrize("family,fs,seed", [("two-step", 25.0, 0), ("2-step-order0", 25.0, 1),
+                                            ("3-step-order0-full", 40.0, 2),
+                                            ("4-step-order1", 60.0, 3)])
+def test_simulator_radius_derivatives_match_differences(family, fs, seed):
+    """The margin constraint's gradient and Hessian (eigenvalue perturbation through the
+    reduced resolvent) against central differences of the radius itself: first differences
+    for the gradient (h = 1e-6: truncation ~ h^2 |rho'''| ~ 1e-11, rounding eps / h ~ 2e-10),
+    second differences for the Hessian at h = 1e-3 and h / 2, Richardson-extrapolated
+    (truncation O(h^4), rounding eps / h^2 ~ 1e-9), at a classical member (whose spurious roots at 0 are
+    multiple: the case an eigenvector-basis formula gets wrong) and at a perturbed point."""
+    from optdisc.design.start import resolve_start
+    from optdisc.fidelity import simulator_radius_derivatives, simulator_spectral_radius
+    from optdisc.formulas import get_family
+
+    pr = make_problem(load_plant("rotor"), fs, get_family(family))
+    rng = np.random.default_rng(seed)
+    b_start = resolve_start(pr, None).beta
+    for b in (b_start, b_start + 0.02 * rng.normal(size=b_start.size)):
+        rho, g, H = simulator_radius_derivatives(pr, b)
+
+        def f(x):
+            return simulator_spectral_radius(pr, pr.phibar(x))
+
+        assert rho == pytest.approx(f(b), rel=1e-14)
+        E = np.eye(b.size)
+        h = 1e-6
+        fd = np.array([(f(b + h * e) - f(b - h * e)) / (2 * h) for e in E])
+        assert np.max(np.abs(g - fd)) <= 1e-8 * (1 + np.max(np.abs(g)))
+
+        def second(h):
+            return np.array([[(f(b + h * ei + h * ej) - f(b + h * ei - h * ej)
+                               - f(b - h * ei + h * ej) + f(b - h * ei - h * ej)) / (4 * h * h)
+                              for ej in E] for ei in E])
+
+        H2 = (4.0 * second(5e-4) - second(1e-3)) / 3.0
+        assert np.max(np.abs(H - H2)) <= 1e-6 * (1 + np.max(np.abs(H)))
