@@ -64,6 +64,7 @@ import scipy.optimize as sopt
 
 from .design import design
 from .design.callbacks import VectorCallback
+from .design.checks import SIMULATOR_MARGIN
 from .design.ipopt_reduced import IPOPT_DEFAULTS, exact_hessian
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
@@ -80,7 +81,15 @@ from .errors import (
     UnstableDesignError,
     UnstablePlantError,
 )
-from .fidelity import cost, cost_and_gradient, evaluate, is_stable, spectral_radius
+from .fidelity import (
+    adjoint_state,
+    cost,
+    cost_and_gradient,
+    evaluate,
+    is_stable,
+    simulator_radius_derivatives,
+    spectral_radius,
+)
 from .loading import load_plant
 from .problem import check_fs, make_problem
 
@@ -423,7 +432,7 @@ class _Oracle:
 
     def __init__(self, ep: EnvelopeProblem):
         self.ep = ep
-        self.key = self.value = self.hkey = self.hvalue = None
+        self.key = self.value = self.hkey = self.hvalue = self.states = None
         self.evaluations = 0
         self.failures = 0
 
@@ -433,10 +442,12 @@ class _Oracle:
             self.evaluations += 1
             self.key = key
             try:
-                s = [cost_and_gradient(p, beta, with_hessian=False) for p in self.ep.problems]
+                self.states = [adjoint_state(p, beta) for p in self.ep.problems]
+                s = [cost_and_gradient(p, beta, with_hessian=False, state=st)
+                     for p, st in zip(self.ep.problems, self.states)]
             except (UnstableDesignError, NumericalAccuracyError):
                 self.failures += 1
-                self.value = None
+                self.value = self.states = None
             else:
                 self.value = (self.ep.weights * np.array([x.J for x in s]),
                               self.ep.weights[:, None] * np.array([x.gradient for x in s]))
@@ -446,9 +457,12 @@ class _Oracle:
         key = np.asarray(beta, dtype=float).tobytes()
         if key != self.hkey:
             self.hkey = key
+            if self(beta) is None:
+                self.hvalue = None
+                return None
             try:
-                self.hvalue = np.array([w * exact_hessian(p, beta)[0] for w, p in
-                                        zip(self.ep.weights, self.ep.problems)])
+                self.hvalue = np.array([w * exact_hessian(p, beta, state=st)[0] for w, p, st in
+                                        zip(self.ep.weights, self.ep.problems, self.states)])
             except (UnstableDesignError, NumericalAccuracyError):
                 self.hvalue = None
         return self.hvalue
@@ -479,6 +493,33 @@ class _Values:
         if H is None:
             return np.full((self.m, self.n, self.n), np.nan)
         return H.sum(axis=0, keepdims=True) if self.sum else H
+
+
+class _Radii:
+    """The simulator spectral radius at every point with its gradient and Hessian: the
+    design margin's constraints (:data:`optdisc.design.checks.SIMULATOR_MARGIN`)."""
+
+    def __init__(self, ep: EnvelopeProblem, n: int):
+        self.ep, self.n, self.m = ep, n, len(ep.problems)
+        self.key = self.value = None
+
+    def _at(self, b):
+        key = np.asarray(b, dtype=float).tobytes()
+        if key != self.key:
+            d = [simulator_radius_derivatives(p, b) for p in self.ep.problems]
+            self.key = key
+            self.value = (np.array([x[0] for x in d]), np.array([x[1] for x in d]),
+                          np.array([x[2] for x in d]))
+        return self.value
+
+    def f(self, b):
+        return self._at(b)[0]
+
+    def jac(self, b):
+        return self._at(b)[1]
+
+    def hess(self, b):
+        return self._at(b)[2]
 
 
 def _worst_rho(ep: EnvelopeProblem, b) -> float:
@@ -641,19 +682,22 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     oracle = _Oracle(ep)
     values = _Values(oracle, objective, n)
     fun = VectorCallback(f"envelope_{objective}", values)
+    radii = VectorCallback("envelope_rho_sim", _Radii(ep, n))
+    k = len(ep.problems)
     beta = ca.MX.sym("beta", n)
     opts = dict(IPOPT_DEFAULTS)
     if max_iter is not None:
         opts["max_iter"] = int(max_iter)
+    top = 1.0 - SIMULATOR_MARGIN  # every point's simulator radius (the design margin)
     if objective == "sum":
-        nlp = {"x": beta, "f": fun(beta)}
-        x0, bounds = b0, {}
+        nlp = {"x": beta, "f": fun(beta), "g": radii(beta)}
+        x0, bounds = b0, {"lbg": np.full(k, -np.inf), "ubg": np.full(k, top)}
     else:
         # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
         # start carries the multipliers of every constraint and of its slack's bound
-        k = len(ep.problems)
         t, slack = ca.MX.sym("t"), ca.MX.sym("s", k)
-        nlp = {"x": ca.vertcat(beta, t, slack), "f": t, "g": fun(beta) - t + slack}
+        nlp = {"x": ca.vertcat(beta, t, slack), "f": t,
+               "g": ca.vertcat(fun(beta) - t + slack, radii(beta))}
         v0 = values.f(b0)
         lam = _epigraph_multipliers(values, b0, float(np.max(v0)))
         t0 = float(np.max(v0)) * (1.0 + _EPI_MU)
@@ -661,7 +705,9 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
         x0 = np.concatenate([b0, [t0], s0])
         lbx = np.concatenate([np.full(n + 1, -np.inf), np.zeros(k)])
         # CasADi's sign convention: lam_x < 0 on an active lower bound; lam_g = -d f/d g
-        bounds = {"lbg": 0.0, "ubg": 0.0, "lbx": lbx, "lam_g0": lam,
+        bounds = {"lbg": np.concatenate([np.zeros(k), np.full(k, -np.inf)]),
+                  "ubg": np.concatenate([np.zeros(k), np.full(k, top)]), "lbx": lbx,
+                  "lam_g0": np.concatenate([lam, np.zeros(k)]),
                   "lam_x0": np.concatenate([np.zeros(n + 1), -lam])}
         opts.update({"warm_start_init_point": "yes", "mu_init": _EPI_MU * t0,
                      "warm_start_bound_push": _EPI_PUSH, "warm_start_mult_bound_push": _EPI_PUSH,

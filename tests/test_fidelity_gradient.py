@@ -142,10 +142,11 @@ def test_gradient_of_scalar_closed_form():
 def test_simulator_radius_derivatives_match_differences(family, fs, seed):
     """The margin constraint's gradient and Hessian (eigenvalue perturbation through the
     reduced resolvent) against central differences of the radius itself: first differences
-    for the gradient (h = 1e-6: truncation ~ h^2 |rho'''| ~ 1e-11, rounding eps / h ~ 2e-10),
-    second differences for the Hessian at h = 1e-3 and h / 2, Richardson-extrapolated
-    (truncation O(h^4), rounding eps / h^2 ~ 1e-9), at a classical member (whose spurious roots at 0 are
-    multiple: the case an eigenvector-basis formula gets wrong) and at a perturbed point."""
+    for the gradient (h = 1e-6: truncation ~ h^2 times the third derivative, ~1e-11;
+    rounding eps / h ~ 2e-10), second differences for the Hessian at h = 1e-3 and h / 2,
+    Richardson-extrapolated (truncation O(h^4), rounding eps / h^2 ~ 1e-9), at a classical
+    member (whose spurious roots at 0 are multiple: the case an eigenvector-basis formula
+    gets wrong) and at a perturbed point."""
     from optdisc.design.start import resolve_start
     from optdisc.fidelity import simulator_radius_derivatives, simulator_spectral_radius
     from optdisc.formulas import get_family
@@ -165,10 +166,11 @@ def test_simulator_radius_derivatives_match_differences(family, fs, seed):
         fd = np.array([(f(b + h * e) - f(b - h * e)) / (2 * h) for e in E])
         assert np.max(np.abs(g - fd)) <= 1e-8 * (1 + np.max(np.abs(g)))
 
-        def second(h):
-            return np.array([[(f(b + h * ei + h * ej) - f(b + h * ei - h * ej)
-                               - f(b - h * ei + h * ej) + f(b - h * ei - h * ej)) / (4 * h * h)
-                              for ej in E] for ei in E])
+        def second(x, h):
+            units = np.eye(x.size)
+            return np.array([[(f(x + h * ei + h * ej) - f(x + h * ei - h * ej)
+                               - f(x - h * ei + h * ej) + f(x - h * ei - h * ej)) / (4 * h * h)
+                              for ej in units] for ei in units])
 
-        H2 = (4.0 * second(5e-4) - second(1e-3)) / 3.0
+        H2 = (4.0 * second(b, 5e-4) - second(b, 1e-3)) / 3.0
         assert np.max(np.abs(H - H2)) <= 1e-6 * (1 + np.max(np.abs(H)))
