@@ -64,7 +64,7 @@ import scipy.optimize as sopt
 
 from .design import design
 from .design.callbacks import VectorCallback
-from .design.checks import SIMULATOR_MARGIN
+from .design.checks import design_margin
 from .design.ipopt_reduced import IPOPT_DEFAULTS, exact_hessian
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
@@ -497,7 +497,8 @@ class _Values:
 
 class _Radii:
     """The simulator spectral radius at every point with its gradient and Hessian: the
-    design margin's constraints (:data:`optdisc.design.checks.SIMULATOR_MARGIN`)."""
+    design margin's constraints (:func:`optdisc.design.checks.design_margin`, each point's
+    own)."""
 
     def __init__(self, ep: EnvelopeProblem, n: int):
         self.ep, self.n, self.m = ep, n, len(ep.problems)
@@ -688,10 +689,11 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     opts = dict(IPOPT_DEFAULTS)
     if max_iter is not None:
         opts["max_iter"] = int(max_iter)
-    top = 1.0 - SIMULATOR_MARGIN  # every point's simulator radius (the design margin)
+    # every point's simulator radius within its design margin
+    top = np.array([1.0 - design_margin(p) for p in ep.problems])
     if objective == "sum":
         nlp = {"x": beta, "f": fun(beta), "g": radii(beta)}
-        x0, bounds = b0, {"lbg": np.full(k, -np.inf), "ubg": np.full(k, top)}
+        x0, bounds = b0, {"lbg": np.full(k, -np.inf), "ubg": top}
     else:
         # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
         # start carries the multipliers of every constraint and of its slack's bound
@@ -706,7 +708,7 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
         lbx = np.concatenate([np.full(n + 1, -np.inf), np.zeros(k)])
         # CasADi's sign convention: lam_x < 0 on an active lower bound; lam_g = -d f/d g
         bounds = {"lbg": np.concatenate([np.zeros(k), np.full(k, -np.inf)]),
-                  "ubg": np.concatenate([np.zeros(k), np.full(k, top)]), "lbx": lbx,
+                  "ubg": np.concatenate([np.zeros(k), top]), "lbx": lbx,
                   "lam_g0": np.concatenate([lam, np.zeros(k)]),
                   "lam_x0": np.concatenate([np.zeros(n + 1), -lam])}
         opts.update({"warm_start_init_point": "yes", "mu_init": _EPI_MU * t0,

@@ -28,6 +28,17 @@ computations in the tests.
 A failure raises :class:`~optdisc.errors.NumericalAccuracyError` naming the residual and the
 mode of ``Phi_bar`` closest to the unit circle.
 
+Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
+all of ``Phi_bar`` at once (:class:`~optdisc.lyapunov.DiscreteLyapunov`). The design
+iterations (:func:`cost`, :func:`adjoint_state`, :func:`cost_and_gradient` and the exact
+Hessian) solve them block by block (:class:`~optdisc.lyapunov.TriangularLyapunov`): the
+beta-independent exact block once per problem, then a Sylvester and a simulator-sized
+equation, 5-20 times faster on large plants. The block solve forms the simulator block from
+large terms that cancel when an exact mode is nearly marginal (an input pole of -1e-5 rad/s
+at 35 Hz: 1 - rho = 2.9e-7): there its J differs from the whole-matrix sum by 3e-10
+relative, against 4e-11 between that sum's primal and dual values. That is far inside what
+an optimizer needs, and every design's reported J comes from :func:`evaluate`.
+
 Spectral radii. ``Phi_bar`` is block upper triangular: the simulator block (the rows and
 columns of ``x_hat`` and its history) above the exactly discretized prefilter, plant, input
 model and input history. Its eigenvalues are those of the two diagonal blocks, so
@@ -47,6 +58,7 @@ from .errors import NumericalAccuracyError, UnstableDesignError
 from .lyapunov import (
     STABILITY_MARGIN,
     DiscreteLyapunov,
+    TriangularLyapunov,
     is_stable,
     solve_dlyap,
     spectral_radius,
@@ -268,7 +280,8 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
         return Fidelity(None, None, None, False, rho, rho_sim, None, b, problem.steps,
                         problem.fs, problem.state_names)
     alpha, dt, M = problem.env.alpha, problem.dt, ec.M
-    L = solve_dlyap(F.T, M)
+    lyap = DiscreteLyapunov(F)  # the whole of Phi_bar at once: see "Two solvers" above
+    L = lyap.solve(M, transpose=True)
     check_accuracy(F.T, L, M, "L (Eq. 62)")
     e_ss2 = e_t2 = 0.0
     bound = 0.0
@@ -276,7 +289,7 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
                             (alpha, ec.X0, "P_t (Eq. 42)")):
         if not (np.any(Q) or (what.startswith("P_ss") and problem.trace_Mprime)):
             continue
-        P = solve_dlyap(F, Q)
+        P = lyap.solve(Q)
         check_accuracy(F, P, Q, what)
         tr, mag = _trace_product(P, M)
         # error of tr(P M): the gap to its dual value tr(L Q) (equal in exact arithmetic, from
@@ -310,7 +323,7 @@ def cost(problem: DesignProblem, beta) -> float:
     F = problem.phibar_error(beta)
     if not is_stable(spectral_radius(F)):
         return float("inf")
-    P = solve_dlyap(F, ec.Z)
+    P = _solver(problem, F).solve(ec.Z, bottom=problem.exact_part.P_bottom)
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     tr, mag = _trace_product(P, ec.M)
     return _nonnegative(tr, mag, "tr(P M)", F) + problem.const
@@ -343,12 +356,13 @@ class AdjointState:
     P: np.ndarray
     L: np.ndarray
     spectral_radius: float
-    lyapunov: DiscreteLyapunov
+    lyapunov: TriangularLyapunov
 
 
 def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
-    """P and L at ``beta`` from one :class:`~optdisc.lyapunov.DiscreteLyapunov` of
-    ``Phi_bar`` (error coordinates).
+    """P and L at ``beta`` from one :class:`~optdisc.lyapunov.TriangularLyapunov` of
+    ``Phi_bar`` (error coordinates; the bottom block of P, which does not depend on beta,
+    comes from the problem).
 
     Raises
     ------
@@ -365,12 +379,19 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
         raise UnstableDesignError(
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )
-    lyap = DiscreteLyapunov(F)
-    P = lyap.solve(ec.Z)
+    lyap = _solver(problem, F)
+    P = lyap.solve(ec.Z, bottom=problem.exact_part.P_bottom)
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
     return AdjointState(b, F, P, L, rho, lyap)
+
+
+def _solver(problem: DesignProblem, F: np.ndarray) -> TriangularLyapunov:
+    """The Lyapunov solver of ``Phi_bar`` (error coordinates): block by block, the
+    beta-independent block's powers shared through the problem."""
+    ex = problem.exact_part
+    return TriangularLyapunov(F, ex.top, ex.bottom, ex.lyapunov)
 
 
 def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True,

@@ -14,10 +14,11 @@ from .family import FormulaFamily, FrameContext, Layout
 from .formulas import get_family
 from .holds import HoldContext, get_hold
 from .integrals import interval_integrals
-from .lyapunov import STABILITY_MARGIN
+from .lyapunov import STABILITY_MARGIN, DiscreteLyapunov
 from .plant import Linearization, Plant
 
-__all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "make_problem", "check_fs",
+__all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "ExactPart", "make_problem",
+           "check_fs",
            "check_problem", "MAX_MODE_DT"]  # Layout: from .family
 
 
@@ -127,6 +128,18 @@ class DesignProblem:
             np.add.at(out, self.coefficient_rows, b[:, None] * self.N)
         return out
 
+    @cached_property
+    def exact_part(self) -> ExactPart:
+        """The beta-independent block of ``Phi_bar`` (error coordinates) and its Lyapunov
+        solver, with the bottom block of P for ``Z`` (see
+        :class:`optdisc.lyapunov.TriangularLyapunov`)."""
+        top = self.layout.simulator
+        bottom = np.setdiff1d(np.arange(self.size), top)
+        E = self.error_coordinates.Phi[np.ix_(bottom, bottom)]
+        lower = DiscreteLyapunov(E)
+        Zbb = self.error_coordinates.Z[np.ix_(bottom, bottom)]
+        return ExactPart(top, bottom, lower, lower.solve(Zbb))
+
     def phibar_error(self, beta) -> np.ndarray:
         """``Phi_bar`` in error coordinates: ``T^-1 Phi_bar T = Phi_e + Pi diag(beta) N_e``."""
         b = self.check_beta(beta)
@@ -137,6 +150,18 @@ class DesignProblem:
         else:
             np.add.at(out, self.coefficient_rows, b[:, None] * ec.N)
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class ExactPart:
+    """The exactly discretized, beta-independent diagonal block of ``Phi_bar`` (rows and
+    columns ``bottom``; the simulator's are ``top``), its Lyapunov solver and the bottom block
+    ``P_bb`` of the covariance for ``Z``."""
+
+    top: np.ndarray
+    bottom: np.ndarray
+    lyapunov: DiscreteLyapunov
+    P_bottom: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from optdisc.design import SOLVERS, design
-from optdisc.design.checks import SIMULATOR_MARGIN
+from optdisc.design.checks import design_margin
 from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, exact_hessian
 from optdisc.errors import SolverError, UnstableDesignError
 from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient, evaluate
@@ -97,12 +97,16 @@ def test_reduced_cuts_back_unstable_trial_points_and_keeps_the_margin(rotor):
     assert n_unstable > 0
     assert r.stable and r.converged
     assert "on the simulator margin" in r.message
-    assert 1.0 - 1.5 * SIMULATOR_MARGIN <= r.simulator_spectral_radius <= 1.0 - SIMULATOR_MARGIN
+    margin = design_margin(problem)  # (1 - exp(-0.694 / 25)) / 100 = 2.7e-4
+    assert 2.6e-4 < margin < 2.8e-4
+    assert 1.0 - 1.5 * margin <= r.simulator_spectral_radius <= 1.0 - margin + 1e-10
     assert r.J < one.J  # the larger family is better, and J stays within the guard
     fid = evaluate(problem, r.beta)
     assert fid.J == r.J and fid.J_error_bound <= 1e-9 * fid.J
     B = np.asarray(problem.family.coefficients(r.beta, 4))
-    assert abs(B[0, 1] + B[1, 1]) < 1e-4  # flap rate (state 1): the undamped direction
+    # flap rate (state 1): B0 and B1 (about 0.44 each) cancel to within 1e-3, the direction
+    # that leaves the mode undamped (its distance from z = 1 is proportional to the sum)
+    assert abs(B[0, 1]) > 0.1 and abs(B[0, 1] + B[1, 1]) < 1e-3
 
 
 def test_paper_algorithm_stops_at_the_margin(rotor):
@@ -111,7 +115,7 @@ def test_paper_algorithm_stops_at_the_margin(rotor):
     one = design(make_problem(rotor, 25.0, 1), "ipopt-reduced")
     problem = make_problem(rotor, 25.0, family_for(steps=2, order=0))
     r = design(problem, "paper", beta0=np.concatenate([one.beta, np.zeros(4)]), max_iter=300)
-    assert r.stable and r.simulator_spectral_radius <= 1.0 - SIMULATOR_MARGIN
+    assert r.stable and r.simulator_spectral_radius <= 1.0 - design_margin(problem) + 1e-10
     assert r.J < one.J
 
 

@@ -38,7 +38,8 @@ def add_solver_arguments(p) -> None:
                    help="if --beta0 is unstable, search for a stable start instead of failing")
     p.add_argument("--margin", type=float, default=None, metavar="DELTA",
                    help="design margin: keep the simulator spectral radius at or below "
-                   "1 - DELTA (default 1e-6; paper and ipopt-reduced solvers)")
+                   "1 - DELTA (default: no simulator mode decays 100 times slower than the "
+                   "plant's slowest; paper and ipopt-reduced solvers)")
     p.add_argument("--max-iter", type=int, default=None,
                    help="iteration limit (default: each solver's own)")
     p.add_argument("--allow-unconverged", action="store_true",

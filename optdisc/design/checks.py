@@ -19,8 +19,10 @@ __all__ = [
     "lemma_conditions",
     "finish",
     "check_margin",
+    "design_margin",
     "margin_note",
-    "SIMULATOR_MARGIN",
+    "SLOWDOWN",
+    "MARGIN_FLOOR",
     "PBH_RTOL",
     "LEMMA_SOLVERS",
 ]
@@ -35,16 +37,23 @@ __all__ = [
 PBH_RTOL = 10.0 * np.finfo(float).eps
 
 
-#: Default design margin: a design keeps its simulator spectral radius at or below
-#: ``1 - SIMULATOR_MARGIN``. On some families J's infimum lies on the stability boundary: the
-#: free two-step family on the rotor at 25 Hz drives B0 + B1 of the flap rate to 0, which
-#: leaves that state an undamped mode (``z = 1``) the input does not excite, so J keeps
-#: falling towards it. Such a formula would hold any offset a nonlinearity or a restart put
-#: into that state for ever, and J's error grows like ``eps / (1 - rho)`` (at ``1 - 1e-9`` the
-#: dual-trace estimate is 1.6e-7 J, failing the 1e-9 guard). With the margin the design is the
-#: best formula whose every simulator mode decays by at least ``1e-6`` per frame, and J stays
-#: accurate to the guard's 1e-9.
-SIMULATOR_MARGIN = 1e-6
+#: The default design margin lets no simulator mode decay more than this many times slower
+#: than the plant's slowest mode: a design keeps its simulator spectral radius at or below
+#: ``1 - margin`` with ``margin = (1 - exp(-sigma dt)) / SLOWDOWN`` (``sigma`` the slowest
+#: decay rate of the linearized plant, ``-max Re lambda``), and never below
+#: ``MARGIN_FLOOR``. On some families J's infimum lies on the stability boundary: the free
+#: two-step family on the rotor at 25 Hz drives B0 + B1 of the flap rate to 0, which leaves
+#: that state an undamped mode (``z = 1``) the input does not excite, so J keeps falling
+#: towards it. Such a formula holds for ever any offset a nonlinearity or a restart puts into
+#: that state; near it J's error grows like ``eps / (1 - rho)`` (at ``1 - 1e-9`` the
+#: dual-trace estimate is 1.6e-7 J, failing the 1e-9 guard) and its derivatives like powers
+#: of ``1 / (1 - rho)``, so IPOPT's steps fail (``Error_In_Step_Computation`` at a margin of
+#: 1e-6 on that case; it converges at 1e-4 and above). On the rotor (sigma = 0.69 rad/s) the
+#: default is 2.7e-4 at 25 Hz: a mode time constant of at most 144 s.
+SLOWDOWN = 100.0
+
+#: The smallest design margin (ten times the stability margin of :func:`optdisc.is_stable`).
+MARGIN_FLOOR = 10.0 * STABILITY_MARGIN
 
 #: A margin constraint counts as active when the answer's simulator radius exceeds
 #: ``1 - _ACTIVE_FACTOR * margin`` (IPOPT's barrier leaves an active constraint a few per
@@ -52,20 +61,31 @@ SIMULATOR_MARGIN = 1e-6
 _ACTIVE_FACTOR = 1.5
 
 
-def check_margin(margin) -> float:
-    """The design margin option: ``None`` (the default :data:`SIMULATOR_MARGIN`) or a number
-    in ``[STABILITY_MARGIN, 0.5]``."""
+def check_margin(margin) -> float | None:
+    """A design margin given by the caller: ``None`` (the default of :func:`design_margin`)
+    or a number in ``[MARGIN_FLOOR, 0.5]``."""
     if margin is None:
-        return SIMULATOR_MARGIN
+        return None
     try:
         v = float(margin)
     except (TypeError, ValueError):
         raise ParameterValueError(f"margin must be a number, got {margin!r}") from None
-    if not (STABILITY_MARGIN <= v <= 0.5):
+    if not (MARGIN_FLOOR <= v <= 0.5):
         raise ParameterValueError(
-            f"margin must lie in [{STABILITY_MARGIN:g}, 0.5] (the simulator spectral radius "
+            f"margin must lie in [{MARGIN_FLOOR:g}, 0.5] (the simulator spectral radius "
             f"is kept at or below 1 - margin), got {margin!r}")
     return v
+
+
+def design_margin(problem: DesignProblem, margin=None) -> float:
+    """The design margin of ``problem``: ``margin`` when given (checked), else
+    ``max((1 - exp(-sigma dt)) / SLOWDOWN, MARGIN_FLOOR)`` (see :data:`SLOWDOWN`)."""
+    given = check_margin(margin)
+    if given is not None:
+        return given
+    A = problem.plant.A
+    sigma = -float(np.max(np.linalg.eigvals(A).real)) if A.size else 1.0 / problem.dt
+    return max(-float(np.expm1(-sigma * problem.dt)) / SLOWDOWN, MARGIN_FLOOR)
 
 
 def margin_note(rho_sim: float, margin: float) -> str:
@@ -180,11 +200,11 @@ def finish(
     :data:`LEMMA_SOLVERS` (for the others the result's fields carry them). An unstable ``beta`` is
     returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
     before that happens, this is only a last line of defence. An answer whose simulator
-    spectral radius exceeds ``1 - margin / 2`` (``margin`` default :data:`SIMULATOR_MARGIN`)
+    spectral radius exceeds ``1 - margin / 2`` (``margin`` default :func:`design_margin`)
     is not converged: it lies beyond the design margin (a solver that does not impose it ran
     into the boundary).
     """
-    margin = check_margin(margin)
+    margin = design_margin(problem, margin)
     b = problem.check_beta(beta)
     b0 = problem.check_beta(beta0)
     fid = evaluate(problem, b)

@@ -60,7 +60,7 @@ from ..fidelity import (
 )
 from ..problem import DesignProblem
 from .callbacks import VectorCallback
-from .checks import check_margin, finish
+from .checks import design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -400,7 +400,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ``hessian`` (``"auto"``, ``"exact"``, ``"limited-memory"``), ``bounds`` (``None``,
         the default, or ``(lo, hi)``: a box on every coefficient, see :func:`check_bounds`),
         ``margin`` (the design margin: the simulator spectral radius is constrained to at most
-        ``1 - margin``, default :data:`~optdisc.design.checks.SIMULATOR_MARGIN`).
+        ``1 - margin``, default :func:`~optdisc.design.checks.design_margin`).
 
     Raises
     ------
@@ -437,7 +437,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
         # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
-    margin = check_margin(options.get("margin"))
+    margin = design_margin(problem, options.get("margin"))
     oracle = _Oracle(problem)
     history: list[IterationRecord] = []
     run = _Run(_ScalarValues(oracle, n), _RadiusValues(problem, n), oracle, history, progress)

@@ -7,7 +7,7 @@
 4. Step ``beta_{k+1} = beta_k - eps H^{-1} g`` (Eq. 66) with ``eps = 1, 1/2, 1/4, ...``
    until J decreases and ``Phi_bar(beta_{k+1})`` is stable (Eq. 67), with its simulator
    spectral radius at most ``1 - margin`` (the design margin of
-   :data:`optdisc.design.checks.SIMULATOR_MARGIN`; the paper asks for stability only).
+   :func:`optdisc.design.checks.design_margin`; the paper asks for stability only).
 5. Stop when the relative decrease of J is below ``rtol`` or ``||g||_inf <= gtol``
    (converged), at ``max_iter`` (not converged) or when eps underflows ``eps_min``.
 
@@ -27,7 +27,7 @@ import scipy.linalg as sla
 from ..errors import ParameterValueError
 from ..fidelity import cost, cost_and_gradient, simulator_spectral_radius
 from ..problem import DesignProblem
-from .checks import check_margin, finish, margin_note
+from .checks import design_margin, finish, margin_note
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -72,7 +72,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ``max_iter`` (10000), ``rtol`` (1e-13), ``gtol`` (1e-10, scaled by ``1 + |J|``),
         ``eps_min`` (2**-40), ``auto_start`` (False: an unstable ``beta0`` raises),
         ``progress`` (callable receiving each :class:`IterationRecord`), ``margin``
-        (the design margin, default :data:`~optdisc.design.checks.SIMULATOR_MARGIN`).
+        (the design margin, default :func:`~optdisc.design.checks.design_margin`).
 
     Raises
     ------
@@ -92,7 +92,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         raise ParameterValueError(f"max_iter must be >= 0, got {opt['max_iter']!r}")
     rtol, gtol, eps_min = float(opt["rtol"]), float(opt["gtol"]), float(opt["eps_min"])
     progress = opt["progress"]
-    margin = check_margin(opt["margin"])
+    margin = design_margin(problem, opt["margin"])
 
     t0 = time.perf_counter()
     start = resolve_start(problem, beta0, auto_start=bool(opt["auto_start"]))
