@@ -81,7 +81,9 @@ class IntervalIntegrals:
 
 
 def _series_converged(term: np.ndarray, acc: np.ndarray) -> bool:
-    return bool(np.max(np.abs(term), initial=0.0) <= 1e-20 * np.max(np.abs(acc), initial=0.0))
+    if not term.size:
+        return True
+    return bool(np.abs(term).max() <= 1e-20 * np.abs(acc).max())
 
 
 def _piece(A, h, Q, R, degree):
@@ -140,11 +142,13 @@ def _piece_psi(A, h, R, degree):
            for j in range(degree + 1)]
     Gp = None
     if R is not None:
-        Gp = np.zeros((n, n))
-        RT = [R @ tl for tl in terms]
-        for k, tk in enumerate(terms, start=1):
-            for l, rtl in enumerate(RT, start=1):
-                Gp = Gp + tk.T @ rtl * (h / (k + l + 1))
+        # sum_{k,l} t_k^T (R t_l) h/(k+l+1) as two contractions over the stacked terms
+        T = np.stack(terms)  # (K, n, n)
+        K = T.shape[0]
+        k = np.arange(1, K + 1)
+        weights = h / (k[:, None] + k[None, :] + 1.0)  # (K, K)
+        S = np.tensordot(weights, R @ T, axes=(1, 0))  # S_k = sum_l w_kl R t_l
+        Gp = T.reshape(K * n, n).T @ S.reshape(K * n, n)
     return Psi, mom, Gp
 
 

@@ -11,7 +11,8 @@ import numpy as np
 from .errors import DimensionError, ModelError, ParameterValueError, TrimError
 from .parameters import Parameter
 
-__all__ = ["Plant", "TrimSpec", "OperatingPoint", "Linearization", "SignalInfo"]
+__all__ = ["Plant", "TrimSpec", "OperatingPoint", "Linearization", "SignalInfo", "TrimSolver",
+           "make_linearization"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ class Linearization:
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     output_names: tuple[str, ...]
+    model: str = "plant"
 
     @property
     def eigenvalues(self) -> np.ndarray:
@@ -346,85 +348,8 @@ class Plant:
         spec = spec or self.trim_spec
         self._check_trim_spec(spec)
         x, u, f, h = self.symbols
-        names = self.state_names + self.input_names
-        allvars = ca.vertcat(x, u)
-        fixed = {k: float(v) for k, v in spec.fixed.items()}
-        free_idx = [i for i, nm in enumerate(names) if nm not in fixed]
-        free = tuple(names[i] for i in free_idx)
-        eq_names = [f"d{nm}/dt" for nm in self.state_names] + list(spec.equations)
-        eqs = [f] + [_column(e, f"trim equation {k}") for k, e in spec.equations.items()]
-        g = ca.vertcat(*eqs)
-        if g.size1() != len(free):
-            raise TrimError(
-                f"model {self.name!r}: trim has {g.size1()} equations ({', '.join(eq_names)}) "
-                f"but {len(free)} free variables ({', '.join(free)})"
-            )
-        z = type(x).sym("z", len(free))
-        values = []
-        k = 0
-        for nm in names:
-            if nm in fixed:
-                values.append(fixed[nm])
-            else:
-                values.append(z[k])
-                k += 1
-        subs = ca.vertcat(*values)
-        g_z = ca.substitute([g], [allvars], [subs])[0]
-        resid_fn = ca.Function("trim_residual", [z], [g_z])
-        guess = np.array([float(spec.guess.get(names[i], 0.0)) for i in free_idx])
-        sol = guess
-        iterations = None
-        if free:
-            try:
-                rf = ca.rootfinder(
-                    "trim", "newton", resid_fn,
-                    # abstolStep: Newton stops on the residual, not on a small step (CasADi's
-                    # default step tolerance 1e-12 left 2.5 % of the rotor's envelope points at
-                    # residual 1.1e-10 > tol)
-                    {"abstol": tol * 1e-2, "abstolStep": 1e-16, "max_iter": max_iter,
-                     "error_on_fail": False, "show_eval_warnings": False},
-                )
-            except RuntimeError as exc:  # raised at set-up for a structurally singular Jacobian
-                if "singular" not in str(exc):
-                    raise
-                raise TrimError(
-                    f"model {self.name!r}: the trim equations are structurally singular in the "
-                    f"free variables {', '.join(free)} (a state that no equation determines, e.g. "
-                    "an integrator or a marginally stable mode): fix it with TrimSpec(fixed=...)"
-                ) from None
-            try:
-                sol = np.asarray(rf(guess)).reshape(-1)
-                iterations = int(rf.stats().get("iter_count", -1))
-            except RuntimeError as exc:
-                raise TrimError(
-                    f"model {self.name!r}: trim failed for free variables {', '.join(free)}: "
-                    f"{_first_line(exc)}"
-                ) from None
-        r = np.asarray(resid_fn(sol)).reshape(-1)
-        if not np.all(np.isfinite(sol)) or not np.all(np.isfinite(r)):
-            raise TrimError(
-                f"model {self.name!r}: trim did not converge (Newton produced non-finite values "
-                f"for {', '.join(free)}; is there an equilibrium near the guess?)"
-            )
-        worst = int(np.argmax(np.abs(r))) if r.size else 0
-        rmax = float(np.max(np.abs(r))) if r.size else 0.0
-        if rmax > tol:
-            raise TrimError(
-                f"model {self.name!r}: trim did not converge: residual {eq_names[worst]} = "
-                f"{r[worst]:.3e} (tolerance {tol:g}); free variables: "
-                + ", ".join(f"{nm}={v:.6g}" for nm, v in zip(free, sol))
-            )
-        full = np.asarray(ca.Function("s", [z], [subs])(sol)).reshape(-1)
-        x0, u0 = full[: self.n], full[self.n :]
-        return OperatingPoint(
-            x0=x0,
-            u0=u0,
-            y0=self.output(x0, u0),
-            residual=rmax,
-            residuals={nm: float(v) for nm, v in zip(eq_names, r)},
-            free=free,
-            iterations=iterations,
-        )
+        return TrimSolver(self.name, x, u, f, h, spec, self.state_names, self.input_names,
+                          tol=tol, max_iter=max_iter).solve()
 
     def linearize(self, point: OperatingPoint | tuple | None = None) -> Linearization:
         """Exact Jacobians ``A, B, C, D`` at ``point`` (default: the default trim).
@@ -440,31 +365,162 @@ class Plant:
         x0 = self._vec(x0, self.n, "x0")
         u0 = self._vec(u0, self.m, "u0")
         A, B, C, D = (np.asarray(M.full(), dtype=float) for M in self.jacobian_function(x0, u0))
-        self._check_jacobians_finite({"A": A, "B": B, "C": C, "D": D})
-        return Linearization(
-            A=A, B=B, C=C, D=D, x0=x0, u0=u0,
-            state_names=self.state_names,
-            input_names=self.input_names,
-            output_names=self.output_names,
+        return make_linearization(self.name, A, B, C, D, x0, u0, self.state_names,
+                                  self.input_names, self.output_names)
+
+
+def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
+                       output_names) -> Linearization:
+    """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)``, or a
+    :class:`ModelError` naming the first non-finite Jacobian entries."""
+    rows = {"A": state_names, "B": state_names, "C": output_names, "D": output_names}
+    cols = {"A": state_names, "B": input_names, "C": state_names, "D": input_names}
+    bad = []
+    for key, M in (("A", A), ("B", B), ("C", C), ("D", D)):
+        for i, j in zip(*np.nonzero(~np.isfinite(M))):
+            bad.append(f"{key}[{rows[key][i]}, {cols[key][j]}] = {M[i, j]}")
+    if bad:
+        shown = ", ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
+        raise ModelError(
+            f"model {model!r}: the linearization is not finite at the operating point "
+            f"({shown}): the model's derivatives are undefined there (e.g. 0/0, sqrt or "
+            "abs at 0); no stability or fidelity can be computed"
+        )
+    return Linearization(A=A, B=B, C=C, D=D, x0=x0, u0=u0, state_names=tuple(state_names),
+                         input_names=tuple(input_names), output_names=tuple(output_names),
+                         model=str(model))
+
+
+class TrimSolver:
+    """One trim specification as a CasADi Newton rootfinder, built once and solved for any
+    values of the model's parameter symbols.
+
+    The free variables ``z`` (the states and inputs not in ``spec.fixed``) solve
+    ``g(z, p) = 0``, ``g = [f; spec.equations]`` with the fixed values substituted, by
+    CasADi's Newton rootfinder with the exact Jacobian. ``p`` is a column of parameter
+    symbols: empty for a :class:`Plant` (its parameters are numbers in the expressions),
+    the symbolic parameters of an :class:`optdisc.parametric.ParametricPlant`; there the
+    fixed values and the guesses may be expressions of ``p``.
+
+    Raises
+    ------
+    TrimError
+        At construction: the system is not square, or its Jacobian is structurally singular.
+    """
+
+    def __init__(self, model, x, u, f, h, spec: TrimSpec, state_names, input_names,
+                 params=None, *, tol: float = 1e-10, max_iter: int = 100):
+        self.model, self.tol = str(model), float(tol)
+        self.n = x.size1()
+        names = tuple(state_names) + tuple(input_names)
+        allvars = ca.vertcat(x, u)
+        p = params if params is not None else type(x).sym("p", 0)
+        fixed = dict(spec.fixed)
+        free_idx = [i for i, nm in enumerate(names) if nm not in fixed]
+        self.free = free = tuple(names[i] for i in free_idx)
+        self.eq_names = [f"d{nm}/dt" for nm in state_names] + list(spec.equations)
+        eqs = [f] + [_column(e, f"trim equation {k}") for k, e in spec.equations.items()]
+        g = ca.vertcat(*eqs)
+        if g.size1() != len(free):
+            raise TrimError(
+                f"model {self.model!r}: trim has {g.size1()} equations "
+                f"({', '.join(self.eq_names)}) but {len(free)} free variables ({', '.join(free)})"
+            )
+        z = type(x).sym("z", len(free))
+        values = []
+        k = 0
+        for nm in names:
+            if nm in fixed:
+                values.append(_constant_or_expr(fixed[nm], type(x)))
+            else:
+                values.append(z[k])
+                k += 1
+        subs = ca.vertcat(*values)
+        g_z = ca.substitute([g], [allvars], [subs])[0]
+        self._resid = ca.Function("trim_residual", [z, p], [g_z])
+        self._point = ca.Function("trim_point", [z, p], [subs])
+        self._output = ca.Function("trim_output", [x, u, p], [h])
+        guess = [spec.guess.get(names[i], 0.0) for i in free_idx]
+        guess = [_constant_or_expr(v, type(x)) for v in guess]
+        self._guess = ca.Function("trim_guess", [p],
+                                  [ca.vertcat(*guess) if guess else type(x)(0, 1)])
+        self._rf = None
+        if free:
+            try:
+                self._rf = ca.rootfinder(
+                    "trim", "newton", self._resid,
+                    # abstolStep: Newton stops on the residual, not on a small step (CasADi's
+                    # default step tolerance 1e-12 left 2.5 % of the rotor's envelope points at
+                    # residual 1.1e-10 > tol)
+                    {"abstol": self.tol * 1e-2, "abstolStep": 1e-16, "max_iter": max_iter,
+                     "error_on_fail": False, "show_eval_warnings": False},
+                )
+            except RuntimeError as exc:  # raised at set-up for a structurally singular Jacobian
+                if "singular" not in str(exc):
+                    raise
+                raise TrimError(
+                    f"model {self.model!r}: the trim equations are structurally singular in the "
+                    f"free variables {', '.join(free)} (a state that no equation determines, "
+                    "e.g. an integrator or a marginally stable mode): fix it with "
+                    "TrimSpec(fixed=...)"
+                ) from None
+
+    def solve(self, p=()) -> OperatingPoint:
+        """The operating point at parameter values ``p`` (in the order of the symbols), from
+        the specification's guess.
+
+        Raises
+        ------
+        TrimError
+            The residual stays above ``tol`` or Newton produced non-finite values; the message
+            names the largest residual and the free variables.
+        """
+        p = np.asarray(p, dtype=float).reshape(-1)
+        free = self.free
+        sol = np.asarray(self._guess(p), dtype=float).reshape(-1)
+        iterations = None
+        if self._rf is not None:
+            try:
+                sol = np.asarray(self._rf(sol, p)).reshape(-1)
+                iterations = int(self._rf.stats().get("iter_count", -1))
+            except RuntimeError as exc:
+                raise TrimError(
+                    f"model {self.model!r}: trim failed for free variables {', '.join(free)}: "
+                    f"{_first_line(exc)}"
+                ) from None
+        r = np.asarray(self._resid(sol, p)).reshape(-1)
+        if not np.all(np.isfinite(sol)) or not np.all(np.isfinite(r)):
+            raise TrimError(
+                f"model {self.model!r}: trim did not converge (Newton produced non-finite "
+                f"values for {', '.join(free)}; is there an equilibrium near the guess?)"
+            )
+        worst = int(np.argmax(np.abs(r))) if r.size else 0
+        rmax = float(np.max(np.abs(r))) if r.size else 0.0
+        if rmax > self.tol:
+            raise TrimError(
+                f"model {self.model!r}: trim did not converge: residual {self.eq_names[worst]} "
+                f"= {r[worst]:.3e} (tolerance {self.tol:g}); free variables: "
+                + ", ".join(f"{nm}={v:.6g}" for nm, v in zip(free, sol))
+            )
+        full = np.asarray(self._point(sol, p)).reshape(-1)
+        x0, u0 = full[: self.n], full[self.n:]
+        return OperatingPoint(
+            x0=x0,
+            u0=u0,
+            y0=np.asarray(self._output(x0, u0, p), dtype=float).reshape(-1),
+            residual=rmax,
+            residuals={nm: float(v) for nm, v in zip(self.eq_names, r)},
+            free=free,
+            iterations=iterations,
         )
 
-    def _check_jacobians_finite(self, mats) -> None:
-        """Raise :class:`ModelError` naming the first non-finite Jacobian entries."""
-        rows = {"A": self.state_names, "B": self.state_names, "C": self.output_names,
-                "D": self.output_names}
-        cols = {"A": self.state_names, "B": self.input_names, "C": self.state_names,
-                "D": self.input_names}
-        bad = []
-        for key, M in mats.items():
-            for i, j in zip(*np.nonzero(~np.isfinite(M))):
-                bad.append(f"{key}[{rows[key][i]}, {cols[key][j]}] = {M[i, j]}")
-        if bad:
-            shown = ", ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
-            raise ModelError(
-                f"model {self.name!r}: the linearization is not finite at the operating point "
-                f"({shown}): the model's derivatives are undefined there (e.g. 0/0, sqrt or "
-                "abs at 0); no stability or fidelity can be computed"
-            )
+
+def _constant_or_expr(value, kind):
+    """A trim value as a CasADi expression of ``kind`` (SX or MX): a number, or an expression
+    of the parameter symbols."""
+    if isinstance(value, (ca.SX, ca.MX)):
+        return value
+    return kind(float(value))
 
 
 def _check_signals(signals, names, model) -> dict[str, SignalInfo]:

@@ -222,7 +222,7 @@ def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
                 lin.output_names, source.name)
     if isinstance(source, Linearization):
         return (as_lti((source.A, source.B, source.C, source.D), "plant"),
-                source.state_names, source.output_names, "plant")
+                source.state_names, source.output_names, source.model)
     lti = as_lti(source, "plant")
     states = getattr(source, "state_labels", None)
     outputs = getattr(source, "output_labels", None)
