@@ -64,9 +64,18 @@ import math
 
 import casadi as ca
 
-from optdisc import Parameter, ParameterValueError, Plant, SignalInfo, TrimSpec, resolve_parameters
+from optdisc import (
+    Parameter,
+    ParameterValueError,
+    ParametricPlant,
+    Plant,
+    SignalInfo,
+    TrimSpec,
+    resolve_parameters,
+)
 
-__all__ = ["PARAMETERS", "SIGNALS", "make_plant", "closed_form_trim", "equations", "inflow_ratio"]
+__all__ = ["PARAMETERS", "SIGNALS", "make_plant", "make_parametric_plant", "closed_form_trim",
+           "equations", "inflow_ratio"]
 
 PARAMETERS = (
     Parameter("W", 16400.0, "lb", "vehicle weight (thrust at trim)"),
@@ -100,7 +109,8 @@ SIGNALS = {
 
 
 def _values(params) -> dict:
-    return {k: q.value for k, q in params.items()}
+    """Parameter values by name from Parameters, numbers or CasADi symbols."""
+    return {k: q.value if isinstance(q, Parameter) else q for k, q in params.items()}
 
 
 def _resolve(overrides) -> dict:
@@ -142,6 +152,9 @@ def inflow_ratio(theta, params):
     """Induced inflow ratio lam as used in the rhs: lam0 (frozen) or lam(theta) (coupled)."""
     p = _values(params)
     if p["inflow"] == "frozen":
+        if any(isinstance(v, ca.SX) for v in p.values()):  # symbolic parameters
+            C_T0 = p["W"] / (p["rho"] * math.pi * p["R"] ** 4 * p["Omega"] ** 2)
+            return -ca.sqrt(C_T0 / 2.0)
         return closed_form_trim(**{k: v for k, v in p.items()})["lam0"]
     s = p["a"] * p["sigma"]  # -
     return s / 16.0 - ca.sqrt((s / 16.0) ** 2 + s * theta / 12.0)
@@ -150,7 +163,8 @@ def inflow_ratio(theta, params):
 def equations(x, u, params):
     """``(rhs, thrust)``: Eqs. (69)-(70) as a first-order system and the trim residual
     C_T(theta, lam) - C_T0, for symbols ``x = (beta, beta_dot, zeta, zeta_dot)`` and
-    ``u = (theta,)`` of any CasADi type (SX or MX)."""
+    ``u = (theta,)`` of any CasADi type (SX or MX); ``params`` maps each name to a
+    Parameter, a number or (numeric parameters) a CasADi SX symbol."""
     p = _values(params)
     beta, beta_dot, zeta, zeta_dot = x[0], x[1], x[2], x[3]  # rad, rad/s, rad, rad/s
     theta = u[0]  # rad
@@ -207,3 +221,35 @@ def make_plant(**overrides) -> Plant:
             "Trim: thrust = weight."
         ),
     )
+
+
+def make_parametric_plant(names, **overrides) -> ParametricPlant:
+    """The rotor with the numeric parameters ``names`` as CasADi symbols (one trim and one
+    linearization for every value of them) and ``overrides`` fixed; its trim and
+    linearization at any values are those of ``make_plant(**overrides, **values)``."""
+    params = _resolve(overrides)
+    p = _values(params)
+    symbols = {}
+    for name in names:
+        if name not in params or params[name].choices is not None:
+            raise ParameterValueError(f"rotor parameter {name!r} is not a numeric parameter")
+        symbols[name] = p[name] = ca.SX.sym(name)
+    x = ca.SX.sym("x", 4)  # beta [rad], beta_dot [rad/s], zeta [rad], zeta_dot [rad/s]
+    u = ca.SX.sym("theta")  # blade pitch [rad]
+    rhs, thrust = equations(x, u, p)
+    fixed = dict(overrides)
+    return ParametricPlant(
+        x, u, rhs, ca.vertcat(x[0], x[2]), symbols,
+        check=lambda values: _resolve({**fixed, **values}),
+        name="rotor",
+        state_names=("beta", "beta_dot", "zeta", "zeta_dot"),
+        input_names=("theta",),
+        output_names=("beta", "zeta"),
+        trim=TrimSpec(
+            guess={"theta": 0.15, "beta": 0.05, "zeta": -0.1},
+            equations={"thrust": thrust},
+        ),
+    )
+
+
+make_plant.parametric = make_parametric_plant

@@ -48,6 +48,7 @@ from .errors import (
     ConfigError,
     DimensionError,
     ModelError,
+    ModelMismatchError,
     ModelNotFoundError,
     NoStableStartError,
     NothingToOptimiseError,
@@ -75,6 +76,7 @@ from .holds import HOLDS, Hold, get_hold
 from .loading import known_models, load_plant
 from .lyapunov import is_stable, solve_dlyap, spectral_radius
 from .parameters import Parameter, resolve_parameters
+from .parametric import ParametricPlant, PointLinearizer
 from .plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
 from .problem import DesignProblem, make_problem
 from .reproduce import reproduce
@@ -87,6 +89,8 @@ __all__ = [
     "__version__",
     # model
     "Plant",
+    "ParametricPlant",
+    "PointLinearizer",
     "SignalInfo",
     "TrimSpec",
     "OperatingPoint",
@@ -163,6 +167,7 @@ __all__ = [
     "OptdiscError",
     "DimensionError",
     "ModelError",
+    "ModelMismatchError",
     "ModelNotFoundError",
     "UnknownParameterError",
     "ParameterValueError",

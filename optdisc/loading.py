@@ -23,7 +23,8 @@ from .errors import (
 from .parameters import parse_value
 from .plant import Plant
 
-__all__ = ["load_plant", "load_factory", "known_models", "MODELS_DIR", "DEFAULT_FACTORY"]
+__all__ = ["load_plant", "load_factory", "check_overrides", "known_models", "MODELS_DIR",
+           "DEFAULT_FACTORY"]
 
 #: The package the bundled models install as.
 MODELS_PACKAGE = "optdisc.models"
@@ -174,6 +175,31 @@ def load_plant(ref: str, overrides: Mapping[str, object] | None = None) -> Plant
     ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
     """
     factory, label = load_factory(ref)
+    overrides = check_overrides(factory, label, overrides)
+    try:
+        plant = factory(**overrides)
+    except OptdiscError:
+        raise
+    except (Exception, SystemExit) as exc:  # anything a user's factory raises, CasADi's too
+        raise ModelError(
+            f"model {ref!r} ({_source_of(factory)}): building the plant failed: "
+            f"{_describe(exc)}"
+        ) from exc
+    if not isinstance(plant, Plant):
+        raise ModelError(
+            f"factory of model {ref!r} returned {type(plant).__name__}, not an optdisc.Plant"
+        )
+    return plant
+
+
+def check_overrides(factory, label: str, overrides: Mapping[str, object] | None) -> dict:
+    """``overrides`` as a dict the factory accepts: each name one of its keyword parameters
+    (unless it takes ``**kwargs``), a string parsed as a number where the default is one.
+
+    Raises
+    ------
+    ConfigError, UnknownParameterError, ParameterValueError
+    """
     if overrides is not None and not isinstance(overrides, Mapping):
         raise ConfigError(
             f"load_plant: overrides must be a mapping of parameter name to value, e.g. "
@@ -193,17 +219,4 @@ def load_plant(ref: str, overrides: Mapping[str, object] | None = None) -> Plant
                 default = sig.parameters[key].default
                 if isinstance(overrides[key], str) and isinstance(default, (int, float)):
                     overrides[key] = parse_value(key, overrides[key])  # "--set k=2" -> 2.0
-    try:
-        plant = factory(**overrides)
-    except OptdiscError:
-        raise
-    except (Exception, SystemExit) as exc:  # anything a user's factory raises, CasADi's too
-        raise ModelError(
-            f"model {ref!r} ({_source_of(factory)}): building the plant failed: "
-            f"{_describe(exc)}"
-        ) from exc
-    if not isinstance(plant, Plant):
-        raise ModelError(
-            f"factory of model {ref!r} returned {type(plant).__name__}, not an optdisc.Plant"
-        )
-    return plant
+    return overrides

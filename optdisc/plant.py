@@ -400,7 +400,8 @@ class TrimSolver:
     CasADi's Newton rootfinder with the exact Jacobian. ``p`` is a column of parameter
     symbols: empty for a :class:`Plant` (its parameters are numbers in the expressions),
     the symbolic parameters of an :class:`optdisc.parametric.ParametricPlant`; there the
-    fixed values and the guesses may be expressions of ``p``.
+    fixed values and the guesses may be expressions of ``p``. With ``jacobians=True`` the
+    exact Jacobians at the operating point come from the same call (:meth:`solve_linear`).
 
     Raises
     ------
@@ -409,7 +410,8 @@ class TrimSolver:
     """
 
     def __init__(self, model, x, u, f, h, spec: TrimSpec, state_names, input_names,
-                 params=None, *, tol: float = 1e-10, max_iter: int = 100):
+                 params=None, *, tol: float = 1e-10, max_iter: int = 100,
+                 jacobians: bool = False):
         self.model, self.tol = str(model), float(tol)
         self.n = x.size1()
         names = tuple(state_names) + tuple(input_names)
@@ -438,12 +440,20 @@ class TrimSolver:
         subs = ca.vertcat(*values)
         g_z = ca.substitute([g], [allvars], [subs])[0]
         self._resid = ca.Function("trim_residual", [z, p], [g_z])
-        self._point = ca.Function("trim_point", [z, p], [subs])
-        self._output = ca.Function("trim_output", [x, u, p], [h])
-        guess = [spec.guess.get(names[i], 0.0) for i in free_idx]
-        guess = [_constant_or_expr(v, type(x)) for v in guess]
-        self._guess = ca.Function("trim_guess", [p],
-                                  [ca.vertcat(*guess) if guess else type(x)(0, 1)])
+        # everything after the Newton solve in one call (a CasADi call costs more than the
+        # arithmetic here): residuals, [x0; u0], y0 and, with jacobians, A, B, C, D
+        outs = [g_z, subs, ca.substitute([h], [allvars], [subs])[0]]
+        if jacobians:
+            outs += ca.substitute([ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x),
+                                   ca.jacobian(h, u)], [allvars], [subs])
+        self._result = ca.Function("trim_result", [z, p], outs)
+        self.jacobians = bool(jacobians)
+        guess = [_constant_or_expr(spec.guess.get(names[i], 0.0), type(x)) for i in free_idx]
+        guess = ca.vertcat(*guess) if guess else type(x)(0, 1)
+        self._guess_fn = ca.Function("trim_guess", [p], [guess])
+        # a guess that does not depend on the parameters is computed once
+        self._guess = (None if ca.depends_on(guess, p) else
+                       self._guess_fn(ca.DM.zeros(p.size1(), 1)))
         self._rf = None
         if free:
             try:
@@ -475,20 +485,27 @@ class TrimSolver:
             The residual stays above ``tol`` or Newton produced non-finite values; the message
             names the largest residual and the free variables.
         """
-        p = np.asarray(p, dtype=float).reshape(-1)
+        return self.solve_linear(p)[0]
+
+    def solve_linear(self, p=()) -> tuple[OperatingPoint, tuple[np.ndarray, ...]]:
+        """:meth:`solve` and, when built with ``jacobians=True``, the Jacobians
+        ``(A, B, C, D)`` at the operating point (else an empty tuple)."""
+        p = ca.DM(np.asarray(p, dtype=float).reshape(-1, 1))
         free = self.free
-        sol = np.asarray(self._guess(p), dtype=float).reshape(-1)
+        sol = self._guess if self._guess is not None else self._guess_fn(p)
         iterations = None
         if self._rf is not None:
             try:
-                sol = np.asarray(self._rf(sol, p)).reshape(-1)
+                sol = self._rf(sol, p)
                 iterations = int(self._rf.stats().get("iter_count", -1))
             except RuntimeError as exc:
                 raise TrimError(
                     f"model {self.model!r}: trim failed for free variables {', '.join(free)}: "
                     f"{_first_line(exc)}"
                 ) from None
-        r = np.asarray(self._resid(sol, p)).reshape(-1)
+        out = self._result(sol, p)
+        sol = sol.full().reshape(-1)
+        r, full, y0 = (v.full().reshape(-1) for v in out[:3])
         if not np.all(np.isfinite(sol)) or not np.all(np.isfinite(r)):
             raise TrimError(
                 f"model {self.model!r}: trim did not converge (Newton produced non-finite "
@@ -502,17 +519,16 @@ class TrimSolver:
                 f"= {r[worst]:.3e} (tolerance {self.tol:g}); free variables: "
                 + ", ".join(f"{nm}={v:.6g}" for nm, v in zip(free, sol))
             )
-        full = np.asarray(self._point(sol, p)).reshape(-1)
-        x0, u0 = full[: self.n], full[self.n:]
-        return OperatingPoint(
-            x0=x0,
-            u0=u0,
-            y0=np.asarray(self._output(x0, u0, p), dtype=float).reshape(-1),
+        op = OperatingPoint(
+            x0=full[: self.n],
+            u0=full[self.n:],
+            y0=y0,
             residual=rmax,
             residuals={nm: float(v) for nm, v in zip(self.eq_names, r)},
             free=free,
             iterations=iterations,
         )
+        return op, tuple(np.asarray(M.full(), dtype=float) for M in out[3:])
 
 
 def _constant_or_expr(value, kind):

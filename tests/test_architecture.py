@@ -18,7 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "optdisc"
 STAGES = (
     ("numerics", ("errors", "_version", "serialize", "integrals", "lyapunov", "outputs",
                   "bundled")),
-    ("model", ("parameters", "plant", "loading", "models")),
+    ("model", ("parameters", "plant", "loading", "parametric", "models")),
     ("problem", ("environment", "holds", "family", "family_one_step", "family_two_step",
                  "family_multistep", "formulas", "problem")),
     ("fidelity", ("fidelity",)),
