@@ -82,6 +82,7 @@ from .errors import (
 )
 from .fidelity import cost, cost_and_gradient, evaluate, is_stable, spectral_radius
 from .loading import load_plant
+from .parametric import PointLinearizer
 from .problem import check_fs, make_problem
 
 __all__ = [
@@ -223,6 +224,9 @@ def make_envelope(model, envelope, fs, steps=2, env: Environment | None = None, 
                   weights=None, overrides: Mapping | None = None) -> EnvelopeProblem:
     """Trim, linearize and build the design problem at every point of an envelope.
 
+    The points are trimmed and linearized by :class:`optdisc.parametric.PointLinearizer`: one
+    parametric plant for all of them when the model has one, else the plant point by point.
+
     Parameters
     ----------
     model : str
@@ -261,10 +265,11 @@ def make_envelope(model, envelope, fs, steps=2, env: Environment | None = None, 
     common = dict(overrides or {})
     env = env if env is not None else Environment()
     problems = []
+    linearizer = PointLinearizer(model, list(dict.fromkeys(k for p in points for k in p)),
+                                 common)
     for p in points:
         try:
-            plant = load_plant(model, {**common, **p})
-            problems.append(make_problem(plant, fs, steps, env))
+            problems.append(make_problem(linearizer.linearize(p), fs, steps, env))
         except (TrimError, UnstablePlantError, ParameterValueError) as exc:
             raise type(exc)(f"operating point {point_label(p)}: {exc}") from exc
     for p, prob in zip(points, problems):

@@ -1,9 +1,11 @@
 """Fidelity maps: J and the spectral radii of one formula over a grid of model parameters.
 
-Each grid point is the model built with that point's parameter values, trimmed with its own
-default trim, linearized and assembled into a design problem at the frame rate and
-environment of the map; :func:`optdisc.fidelity.evaluate` then gives J (or none, when the
-simulation is unstable) and both spectral radii. A point that cannot be evaluated does not
+Each grid point is the model at that point's parameter values, trimmed with its own default
+trim, linearized and assembled into a design problem at the frame rate and environment of the
+map; :func:`optdisc.fidelity.evaluate` then gives J (or none, when the simulation is unstable)
+and both spectral radii. A model with a parametric plant (:mod:`optdisc.parametric`) is
+trimmed and linearized by one rootfinder and one Jacobian Function built for the whole grid;
+any other is built point by point. A point that cannot be evaluated does not
 stop the map: its ``status`` says why and ``reasons`` holds the message.
 
 Statuses
@@ -40,6 +42,7 @@ import numpy as np
 from .environment import Environment
 from .errors import (
     ConfigError,
+    ModelMismatchError,
     NumericalAccuracyError,
     OptdiscError,
     ParameterValueError,
@@ -50,6 +53,7 @@ from .errors import (
 from .fidelity import STABILITY_MARGIN, evaluate, simulator_spectral_radius, spectral_radius
 from .formulas import check_steps, get_formula
 from .loading import load_plant
+from .parametric import PointLinearizer
 from .problem import check_fs, make_problem
 
 __all__ = ["GridSpec", "GridAxis", "FidelityMap", "fidelity_map", "parse_grid", "MAX_POINTS",
@@ -378,11 +382,13 @@ def fidelity_map(
     reasons = np.full(shape, "", dtype=object)
     indices = list(np.ndindex(*shape))
     it = progress(indices, len(indices)) if progress is not None else indices
+    points = PointLinearizer(model, [ax.name for ax in axes], fixed)
     for idx in it:
         point = {ax.name: float(ax.values[i]) for ax, i in zip(axes, idx)}
         try:
-            plant = load_plant(model, {**fixed, **point})
-            problem = make_problem(plant, fs, steps, env)
+            problem = make_problem(points.linearize(point), fs, steps, env)
+        except ModelMismatchError:
+            raise
         except TrimError as exc:
             status[idx], reasons[idx] = "trim_failed", _first_line(exc)
             continue

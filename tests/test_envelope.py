@@ -288,10 +288,13 @@ def test_rotor_envelope_study_script(tmp_path):
     # each design wins its own objective over the single-point (hover) design
     assert rows["envelope-sum"]["sum"] <= rows["single-point"]["sum"]
     assert rows["envelope-max"]["max"] <= rows["single-point"]["max"]
-    # a point's J is J of that formula there
+    # a point's J is J of that formula there (the study's points come from the parametric
+    # rotor, this one from make_plant: the same expressions with constants folded
+    # differently, equal to rounding, 1e-12)
     p = rows["envelope-sum"]["points"][7]
     prob = optdisc.make_problem(optdisc.load_plant("rotor", p["parameters"]), 30.0, 2)
-    assert p["J"] == optdisc.evaluate(prob, rows["envelope-sum"]["beta"]).J
+    assert p["J"] == pytest.approx(optdisc.evaluate(prob, rows["envelope-sum"]["beta"]).J,
+                                   rel=1e-12)
     with open(out / "points.csv", newline="") as fh:
         assert len(list(csv.DictReader(fh))) == 5 * 25
     assert "## fs = 30 Hz" in (out / "summary.md").read_text()

@@ -14,6 +14,7 @@ from optdisc.errors import NumericalAccuracyError
 from optdisc.fidelity import evaluate
 from optdisc.fidelity_map import MAX_POINTS, GridSpec, fidelity_map, parse_grid
 from optdisc.formulas import get_formula
+from optdisc.parametric import PointLinearizer
 from optdisc.problem import make_problem
 
 
@@ -87,7 +88,12 @@ def test_option_and_doubly_given_parameters_are_refused():
 
 # -- values ---------------------------------------------------------------------------------
 def test_map_equals_single_evaluations():
+    # The map linearizes the parametric rotor, the reference builds make_plant at each point:
+    # the same expressions with constants folded differently. Their Jacobians agree to 1e-17
+    # relative and J to 4e-14 over the 1000 points of the benchmark grid; 1e-12 (J, relative)
+    # and 1e-13 (spectral radii) leave a margin for the points near the stability boundary.
     grids = [GridSpec("W", 12000.0, 22000.0, 3), GridSpec("Omega", 25.65, 28.35, 3)]
+    assert PointLinearizer("rotor", ("W", "Omega")).parametric
     fmap = fidelity_map("rotor", 30.0, grids, formula="ab2")
     assert fmap.shape == (3, 3)
     beta = get_formula("ab2").beta_vector(4)
@@ -100,10 +106,11 @@ def test_map_equals_single_evaluations():
                 continue
             fid = evaluate(make_problem(load_plant("rotor", {"W": W, "Omega": Om}), 30.0, 2),
                            beta)
-            assert fmap.spectral_radius[i, j] == fid.spectral_radius
-            assert fmap.simulator_spectral_radius[i, j] == fid.simulator_spectral_radius
+            assert fmap.spectral_radius[i, j] == pytest.approx(fid.spectral_radius, abs=1e-13)
+            assert fmap.simulator_spectral_radius[i, j] == pytest.approx(
+                fid.simulator_spectral_radius, abs=1e-13)
             if fid.stable:
-                assert st == "ok" and fmap.J[i, j] == fid.J
+                assert st == "ok" and fmap.J[i, j] == pytest.approx(fid.J, rel=1e-12)
             else:
                 assert st == "unstable" and np.isnan(fmap.J[i, j])
     # AB2 at 30 Hz loses stability as the rotor speeds up: both kinds occur on this grid
