@@ -101,13 +101,15 @@ import casadi as ca
 from optdisc import (
     Parameter,
     ParameterValueError,
+    ParametricPlant,
     Plant,
     SignalInfo,
     TrimSpec,
     resolve_parameters,
 )
 
-__all__ = ["PARAMETERS", "SIGNALS", "ENVELOPE", "make_plant", "air_density", "forces"]
+__all__ = ["PARAMETERS", "SIGNALS", "ENVELOPE", "make_plant", "make_parametric_plant",
+           "air_density", "forces"]
 
 PARAMETERS = (
     Parameter("Va", 25.0, "m/s", "trim airspeed"),
@@ -170,6 +172,13 @@ def air_density(h: float, g: float = 9.80665) -> float:
     return _RHO0 * (T / _T0) ** (g / (_LAPSE * _R_AIR) - 1.0)
 
 
+def _density_expr(h, g):
+    """:func:`air_density` for a CasADi symbol ``h`` or ``g`` (the range is checked on the
+    numbers, by the parametric plant's check)."""
+    T = _T0 - _LAPSE * h  # K
+    return _RHO0 * (T / _T0) ** (g / (_LAPSE * _R_AIR) - 1.0)
+
+
 def _resolve(overrides) -> dict:
     params = resolve_parameters(PARAMETERS, overrides)
     for name, q in params.items():
@@ -211,11 +220,9 @@ def forces(x, u, p: dict):
     return f_x, f_z, moment, Va, alpha
 
 
-def make_plant(**overrides) -> Plant:
-    """The Aerosonde's longitudinal plant, trimmed level at airspeed ``Va`` and altitude ``h``."""
-    params = _resolve(overrides)
-    p = {k: q.value for k, q in params.items()}
-    p["rho"] = air_density(p["h"], p["g"])
+def _parts(p: dict):
+    """States, inputs, rhs, outputs and trim for parameter values ``p`` (numbers, or CasADi
+    symbols for the parametric plant) with ``p["rho"]``."""
     x = ca.SX.sym("x", 4)  # u [m/s], w [m/s], q [rad/s], theta [rad]
     u = ca.SX.sym("u", 2)  # delta_e [rad], delta_t [-]
     f_x, f_z, moment, Va, alpha = forces(x, u, p)
@@ -227,26 +234,48 @@ def make_plant(**overrides) -> Plant:
     )
     # level-flight guess: lift = weight with the linear lift, elevator from C_m = 0
     qS = 0.5 * p["rho"] * p["Va"] ** 2 * p["S"]
-    a_guess = (p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"] if p["C_L_alpha"] else 0.0
-    a_guess = min(max(a_guess, -0.2), 0.3)
-    de_guess = (-(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"]
-                if p["C_m_delta_e"] else 0.0)
+    if any(isinstance(v, ca.SX) for v in p.values()):  # the same guess as CasADi expressions
+        a_guess = ca.if_else(p["C_L_alpha"] != 0,
+                             (p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"], 0.0)
+        a_guess = ca.fmin(ca.fmax(a_guess, -0.2), 0.3)
+        de_guess = ca.if_else(p["C_m_delta_e"] != 0,
+                              -(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"], 0.0)
+        cos, sin = ca.cos, ca.sin
+    else:
+        a_guess = ((p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"]
+                   if p["C_L_alpha"] else 0.0)
+        a_guess = min(max(a_guess, -0.2), 0.3)
+        de_guess = (-(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"]
+                    if p["C_m_delta_e"] else 0.0)
+        cos, sin = math.cos, math.sin
+    trim = TrimSpec(
+        guess={"u": p["Va"] * cos(a_guess), "w": p["Va"] * sin(a_guess),
+               "theta": a_guess, "delta_e": de_guess, "delta_t": 0.4},
+        equations={"airspeed": Va - p["Va"], "flight_path": x[3] - alpha},
+    )
+    return x, u, rhs, ca.vertcat(x[3], x[3] - alpha), trim
+
+
+_NAMES = {"state_names": ("u", "w", "q", "theta"), "input_names": ("delta_e", "delta_t"),
+          "output_names": ("theta", "gamma")}
+
+
+def make_plant(**overrides) -> Plant:
+    """The Aerosonde's longitudinal plant, trimmed level at airspeed ``Va`` and altitude ``h``."""
+    params = _resolve(overrides)
+    p = {k: q.value for k, q in params.items()}
+    p["rho"] = air_density(p["h"], p["g"])
+    x, u, rhs, y, trim = _parts(p)
     return Plant(
         states=x,
         inputs=u,
         rhs=rhs,
-        outputs=ca.vertcat(x[3], x[3] - alpha),
+        outputs=y,
         name="aerosonde",
-        state_names=("u", "w", "q", "theta"),
-        input_names=("delta_e", "delta_t"),
-        output_names=("theta", "gamma"),
+        **_NAMES,
         parameters=params,
         signals=SIGNALS,
-        trim=TrimSpec(
-            guess={"u": p["Va"] * math.cos(a_guess), "w": p["Va"] * math.sin(a_guess),
-                   "theta": a_guess, "delta_e": de_guess, "delta_t": 0.4},
-            equations={"airspeed": Va - p["Va"], "flight_path": x[3] - alpha},
-        ),
+        trim=trim,
         description=(
             "Aerosonde UAV longitudinal dynamics (Beard & McLain, Small Unmanned Aircraft, 2012, "
             "Ch. 3-5, App. E; blended lift, parabolic drag, ISA air density), SI units. States "
@@ -255,3 +284,26 @@ def make_plant(**overrides) -> Plant:
             f"{p['Va']:g} m/s, h = {p['h']:g} m (rho = {p['rho']:.5g} kg/m^3)."
         ),
     )
+
+
+def make_parametric_plant(names, **overrides) -> ParametricPlant:
+    """The Aerosonde with the parameters ``names`` as CasADi symbols (one trim and one
+    linearization for every value of them) and ``overrides`` fixed; its trim and
+    linearization at any values are those of ``make_plant(**overrides, **values)``."""
+    params = _resolve(overrides)
+    p = {k: q.value for k, q in params.items()}
+    symbols = {}
+    for name in names:
+        if name not in params:
+            raise ParameterValueError(f"aerosonde has no parameter {name!r}")
+        symbols[name] = p[name] = ca.SX.sym(name)
+    p["rho"] = (_density_expr(p["h"], p["g"]) if "h" in symbols or "g" in symbols
+                else air_density(p["h"], p["g"]))
+    x, u, rhs, y, trim = _parts(p)
+    fixed = dict(overrides)
+    return ParametricPlant(x, u, rhs, y, symbols,
+                           check=lambda values: _resolve({**fixed, **values}),
+                           name="aerosonde", **_NAMES, trim=trim)
+
+
+make_plant.parametric = make_parametric_plant

@@ -67,12 +67,25 @@ def as_lti(sys, what: str) -> LTI:
 
 def butterworth(order: int, cutoff_hz: float, channels: int) -> LTI:
     """Analog Butterworth low-pass of ``order`` with cutoff ``2 pi cutoff_hz`` rad/s, one per
-    channel (unit DC gain, no feedthrough). ``order == 0`` gives the identity (no states)."""
+    channel (unit DC gain, no feedthrough). ``order == 0`` gives the identity (no states).
+    The arrays are read-only (cached: a map or an envelope asks for the same filter at every
+    point)."""
+    return _butterworth(int(order), float(cutoff_hz), int(channels))
+
+
+@functools.lru_cache(maxsize=256)
+def _butterworth(order: int, cutoff_hz: float, channels: int) -> LTI:
     if order == 0:
-        return LTI(np.zeros((0, 0)), np.zeros((0, channels)), np.zeros((channels, 0)),
-                   np.eye(channels))
-    blocks = _butterworth_block(int(order), float(cutoff_hz))
-    return LTI(*(np.kron(np.eye(channels), blk) for blk in blocks))
+        mats = (np.zeros((0, 0)), np.zeros((0, channels)), np.zeros((channels, 0)),
+                np.eye(channels))
+    else:
+        blocks = _butterworth_block(order, cutoff_hz)
+        mats = tuple(np.kron(np.eye(channels), blk) for blk in blocks)
+    for M in mats:
+        M.setflags(write=False)
+    out = LTI(*mats)
+    _check_stable(out.A, "prefilter")
+    return out
 
 
 @functools.lru_cache(maxsize=256)
@@ -94,9 +107,20 @@ def _butterworth_block(order: int, cutoff_hz: float) -> tuple[np.ndarray, ...]:
 
 
 def first_order_input_model(pole: float, channels: int) -> LTI:
-    """``dx_u = p x_u dt + dw``, ``u = x_u`` per channel (``B_u = C_u = I``)."""
+    """``dx_u = p x_u dt + dw``, ``u = x_u`` per channel (``B_u = C_u = I``). The arrays are
+    read-only (cached, like :func:`butterworth`)."""
+    return _first_order_input_model(float(pole), int(channels))
+
+
+@functools.lru_cache(maxsize=256)
+def _first_order_input_model(pole: float, channels: int) -> LTI:
     I = np.eye(channels)
-    return LTI(pole * I, I.copy(), I.copy(), np.zeros((channels, channels)))
+    mats = (pole * I, I.copy(), I.copy(), np.zeros((channels, channels)))
+    for M in mats:
+        M.setflags(write=False)
+    out = LTI(*mats)
+    _check_stable(out.A, "input model")
+    return out
 
 
 def _nonneg(name, value):
@@ -227,10 +251,10 @@ class Environment:
                     f"prefilter has {f.inputs} inputs and {f.outputs} outputs; the plant has "
                     f"{channels} inputs"
                 )
-        else:
+            _check_stable(f.A, "prefilter")
+        else:  # checked stable where it is made
             fc = fs if self.prefilter_cutoff_hz is None else self.prefilter_cutoff_hz
             f = butterworth(self.prefilter_order, fc, channels)
-        _check_stable(f.A, "prefilter")
         return f
 
     def input_lti(self, channels: int) -> LTI:
@@ -246,9 +270,9 @@ class Environment:
                     "input model: D must be zero (Eq. 7 reads u = C_u x_u; a feedthrough of "
                     "the white noise w would give the input infinite variance)"
                 )
-        else:
+            _check_stable(u.A, "input model")
+        else:  # checked stable where it is made
             u = first_order_input_model(self.input_pole, channels)
-        _check_stable(u.A, "input model")
         return u
 
 

@@ -153,6 +153,16 @@ def test_rotor_parametric_trim_and_jacobians_equal_make_plant_on_a_grid(inflow):
             assert fast.model == "rotor" and fast.state_names == ref.state_names
 
 
+def test_aerosonde_map_below_and_in_its_envelope_equals_pointwise():
+    # 12 m/s: deep stall with an unstable linearization; 14 m/s: no level trim; then stable
+    grids = [GridSpec("Va", 12.0, 32.0, 6), GridSpec("h", 0.0, 3000.0, 3)]
+    assert PointLinearizer("aerosonde", ("Va", "h")).parametric
+    fmap = fidelity_map("aerosonde", 5.0, grids, formula="ab2")
+    counts = _check_map_pointwise(fmap, "aerosonde", 5.0)
+    assert counts["plant_unstable"] and counts["trim_failed"] and counts["ok"]
+    assert counts["unstable"]
+
+
 def test_rotor_map_on_the_benchmark_axes_equals_pointwise():
     # a coarse version of the benchmark's 40 x 25 grid: both statuses occur
     grids = [GridSpec("W", 12000.0, 22000.0, 4), GridSpec("Omega", 25.65, 28.35, 5)]
