@@ -5,7 +5,9 @@ Targets: the rotor two-step design at 30 Hz by the default solver in at most 50 
 equivalents; an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
 grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
 (``--large``; it takes about a minute). Prints measured against target, and ``met`` or
-``NOT met``, with the machine load.
+``NOT met``, with the machine load. The map is also computed with every point's plant built,
+trimmed and assembled by itself (the path before parametric plants, :mod:`optdisc.parametric`),
+timed in the same run, and its J compared.
 
 Run: ``python benchmarks/bench_envelope.py [--large]``.
 """
@@ -26,6 +28,7 @@ import numpy as np  # noqa: E402
 import optdisc  # noqa: E402
 from optdisc.envelope import design_envelope, make_envelope  # noqa: E402
 from optdisc.fidelity_map import fidelity_map, parse_grid  # noqa: E402
+from optdisc.formulas import get_formula  # noqa: E402
 
 __all__ = ["main"]
 
@@ -46,6 +49,23 @@ def _median_s(fn, repeats) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def _map_point_by_point(model, fs, grids, formula) -> np.ndarray:
+    """J over the grid with each point's plant built, trimmed and assembled by itself (NaN
+    where there is none): the path every point took before the parametric plant."""
+    beta = get_formula(formula).beta_vector(optdisc.load_plant(model).n)
+    J = np.full(tuple(g.n for g in grids), np.nan)
+    for idx in np.ndindex(*J.shape):
+        params = {g.name: float(g.values[i]) for g, i in zip(grids, idx)}
+        try:
+            fid = optdisc.evaluate(optdisc.make_problem(optdisc.load_plant(model, params), fs,
+                                                        get_formula(formula).steps), beta)
+        except optdisc.OptdiscError:
+            continue
+        if fid.stable:
+            J[idx] = fid.J
+    return J
 
 
 def _line(what, measured, target, unit):
@@ -73,12 +93,21 @@ def main(argv=None) -> int:
     t_env = _median_s(lambda: design_envelope(ep, "sum"), max(1, args.repeats // 2))
     _line("envelope design, 25 rotor points (sum, ipopt-reduced; problems built once)",
           t_env, 1.0, "s")
+    grids = [parse_grid("W=12000:22000:40"), parse_grid("Omega=25.65:28.35:25")]
     t0 = time.perf_counter()
-    fidelity_map("rotor", 30.0, [parse_grid("W=12000:22000:40"),
-                                 parse_grid("Omega=25.65:28.35:25")], formula="ab2")
+    fmap = fidelity_map("rotor", 30.0, grids, formula="ab2")
     t_map = time.perf_counter() - t0
-    _line("J map of 1,000 rotor points (trim, linearize, assemble, evaluate each)", t_map,
-          2.0, "s")
+    _line("J map of 1,000 rotor points (one parametric trim and Jacobian; assemble, evaluate "
+          "each)", t_map, 2.0, "s")
+    t0 = time.perf_counter()
+    J_each = _map_point_by_point("rotor", 30.0, grids, "ab2")
+    t_each = time.perf_counter() - t0
+    ok = fmap.status == "ok"
+    same = (np.array_equal(ok, np.isfinite(J_each))
+            and np.allclose(fmap.J[ok], J_each[ok], rtol=1e-12, atol=0.0))
+    print(f"| the same map, each point built by itself (make_problem(load_plant(...)), "
+          f"evaluate) | {t_each:.3g} s | {t_each / t_map:.3g} x the map | "
+          f"{'same J (1e-12)' if same else 'J DIFFERS'} |")
     if args.large:
         from bench_design import random_stable_plant  # the benchmark plant of bench_design
 

@@ -94,8 +94,10 @@ def _piece(A, h, Q, R, degree):
     Phi = np.eye(n)
     mom = [np.eye(n) * h ** (j + 1) / (j + 1) for j in range(degree + 1)]
     term = np.eye(n)  # (A h)^k / k!
+    terms = []  # kept for the series of Psi (_piece_psi), which are sums of the same terms
     for k in range(1, _MAX_TERMS):
         term = term @ Ah / k
+        terms.append(term)
         Phi = Phi + term
         for j in range(degree + 1):
             mom[j] = mom[j] + term * (h ** (j + 1) / (k + j + 1))
@@ -122,30 +124,37 @@ def _piece(A, h, Q, R, degree):
             G = G + Lk
             if _series_converged(Lk, G):
                 break
-    return Phi, W, V, G, mom
+    return Phi, W, V, G, mom, terms
 
 
-def _piece_psi(A, h, R, degree):
+def _piece_psi(A, h, R, degree, terms):
     """Taylor series of ``Psi(h)``, its moments ``int_0^h s^j Psi(s) ds`` and
-    ``G^Psi(h) = int_0^h Psi^T R Psi ds = sum_{k,l>=1} (A^T)^k R A^l h^(k+l+1)/(k! l! (k+l+1))``."""
+    ``G^Psi(h) = int_0^h Psi^T R Psi ds = sum_{k,l>=1} (A^T)^k R A^l h^(k+l+1)/(k! l! (k+l+1))``,
+    from the terms ``(A h)^k / k!`` (k >= 1) that :func:`_piece` computed, continued (or cut)
+    until a term is below ``1e-20`` of the first."""
     n = A.shape[0]
-    Ah = A * h
-    terms = []  # (A h)^k / k!, k >= 1
-    term = np.eye(n)
-    for k in range(1, _MAX_TERMS):
-        term = term @ Ah / k
-        terms.append(term)
-        if _series_converged(term, terms[0]):
+    first = np.abs(terms[0]).max() if terms and terms[0].size else 0.0
+    kept = []
+    for term in terms:
+        kept.append(term)
+        if not term.size or np.abs(term).max() <= 1e-20 * first:
             break
-    Psi = sum(terms)
-    mom = [sum(tk * (h ** (j + 1) / (k + j + 1)) for k, tk in enumerate(terms, start=1))
-           for j in range(degree + 1)]
+    else:
+        Ah = A * h
+        term = kept[-1] if kept else np.eye(n)
+        for k in range(len(kept) + 1, _MAX_TERMS):
+            term = term @ Ah / k
+            kept.append(term)
+            if _series_converged(term, kept[0]):
+                break
+    T = np.stack(kept)  # (K, n, n)
+    K = T.shape[0]
+    k = np.arange(1, K + 1)
+    Psi = T.sum(axis=0)
+    mom = [np.tensordot(h ** (j + 1) / (k + j + 1.0), T, axes=(0, 0)) for j in range(degree + 1)]
     Gp = None
     if R is not None:
         # sum_{k,l} t_k^T (R t_l) h/(k+l+1) as two contractions over the stacked terms
-        T = np.stack(terms)  # (K, n, n)
-        K = T.shape[0]
-        k = np.arange(1, K + 1)
         weights = h / (k[:, None] + k[None, :] + 1.0)  # (K, K)
         S = np.tensordot(weights, R @ T, axes=(1, 0))  # S_k = sum_l w_kl R t_l
         Gp = T.reshape(K * n, n).T @ S.reshape(K * n, n)
@@ -182,9 +191,9 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     norm = float(np.abs(A).sum(axis=0).max()) if n else 0.0
     s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
     h = t / 2.0**s
-    Phi, W, V, G, mom = _piece(A, h, Q, R, degree)
+    Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree)
     if psi:
-        Psi, pmom, Gp = _piece_psi(A, h, R, degree)
+        Psi, pmom, Gp = _piece_psi(A, h, R, degree, terms)
     for _ in range(s):
         if psi:
             # Psi(h + u) = Psi(u) Phi(h) + Psi(h) for u in [0, h]
