@@ -446,7 +446,10 @@ class TrimSolver:
         if jacobians:
             outs += ca.substitute([ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x),
                                    ca.jacobian(h, u)], [allvars], [subs])
-        self._result = ca.Function("trim_result", [z, p], outs)
+        # one column (each output's entries column by column): one conversion to numpy
+        self._shapes = [o.shape for o in outs]
+        self._result = ca.Function("trim_result", [z, p], [ca.vertcat(*[ca.vec(o)
+                                                                         for o in outs])])
         self.jacobians = bool(jacobians)
         guess = [_constant_or_expr(spec.guess.get(names[i], 0.0), type(x)) for i in free_idx]
         guess = ca.vertcat(*guess) if guess else type(x)(0, 1)
@@ -503,9 +506,13 @@ class TrimSolver:
                     f"model {self.model!r}: trim failed for free variables {', '.join(free)}: "
                     f"{_first_line(exc)}"
                 ) from None
-        out = self._result(sol, p)
+        flat = self._result(sol, p).full().reshape(-1)
+        out, start = [], 0
+        for rows, cols in self._shapes:
+            out.append(flat[start:start + rows * cols].reshape((rows, cols), order="F"))
+            start += rows * cols
         sol = sol.full().reshape(-1)
-        r, full, y0 = (v.full().reshape(-1) for v in out[:3])
+        r, full, y0 = (v.reshape(-1) for v in out[:3])
         if not np.all(np.isfinite(sol)) or not np.all(np.isfinite(r)):
             raise TrimError(
                 f"model {self.model!r}: trim did not converge (Newton produced non-finite "
@@ -528,7 +535,7 @@ class TrimSolver:
             free=free,
             iterations=iterations,
         )
-        return op, tuple(np.asarray(M.full(), dtype=float) for M in out[3:])
+        return op, tuple(out[3:])
 
 
 def _constant_or_expr(value, kind):
