@@ -87,24 +87,32 @@ def _series_converged(term: np.ndarray, acc: np.ndarray) -> bool:
 
 
 def _piece(A, h, Q, R, degree):
-    """Taylor series of every integral over one short piece ``[0, h]``."""
+    """Taylor series of every integral over one short piece ``[0, h]``.
+
+    The terms ``T_k = (A h)^k / k!`` of ``Phi(h)`` are computed once; the moments
+    ``m_j = int_0^h s^j exp(A s) ds = sum_k T_k h^(j+1) / (k+j+1)`` and
+    ``G = int_0^h exp(A^T s) R exp(A s) ds = h sum_{k,l} T_k^T R T_l / (k+l+1)`` are
+    contractions over them (every weight positive)."""
     n = A.shape[0]
     Ah = A * h
-    # Phi and the moments m_j = int_0^h s^j exp(A s) ds = sum_k A^k h^(k+j+1) / (k! (k+j+1))
     Phi = np.eye(n)
-    mom = [np.eye(n) * h ** (j + 1) / (j + 1) for j in range(degree + 1)]
-    term = np.eye(n)  # (A h)^k / k!
-    terms = []  # kept for the series of Psi (_piece_psi), which are sums of the same terms
+    term = np.eye(n)
+    terms = []  # T_k, k >= 1; the series of Psi (_piece_psi) are sums of the same terms
     for k in range(1, _MAX_TERMS):
         term = term @ Ah / k
         terms.append(term)
         Phi = Phi + term
-        for j in range(degree + 1):
-            mom[j] = mom[j] + term * (h ** (j + 1) / (k + j + 1))
         if _series_converged(term, Phi):
             break
+    T = np.stack([np.eye(n)] + terms)  # (K, n, n), T_0 = I
+    K = T.shape[0]
+    order = np.arange(K)
+    mom = [np.tensordot(h ** (j + 1) / (order + j + 1.0), T, axes=(0, 0))
+           for j in range(degree + 1)]
     W = V = None
-    if Q is not None:
+    if Q is not None and not np.any(Q):
+        W, V = np.zeros((n, n)), np.zeros((n, n))
+    elif Q is not None:
         # W = sum_k L^k(Q) h^(k+1) / (k+1)!,  V = sum_k L^k(Q) h^(k+2) / (k+2)!
         Lk = Q * h  # L^k(Q) h^(k+1) / (k+1)!  for k = 0
         W = Lk.copy()
@@ -117,13 +125,9 @@ def _piece(A, h, Q, R, degree):
                 break
     G = None
     if R is not None:
-        Lk = R * h
-        G = Lk.copy()
-        for k in range(1, _MAX_TERMS):
-            Lk = (A.T @ Lk + Lk @ A) * (h / (k + 1))
-            G = G + Lk
-            if _series_converged(Lk, G):
-                break
+        weights = h / (order[:, None] + order[None, :] + 1.0)  # (K, K)
+        S = np.tensordot(weights, R @ T, axes=(1, 0))  # S_k = sum_l w_kl R T_l
+        G = T.reshape(K * n, n).T @ S.reshape(K * n, n)
     return Phi, W, V, G, mom, terms
 
 
@@ -192,6 +196,7 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
     h = t / 2.0**s
     Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree)
+    zero_Q = Q is not None and not np.any(Q)  # W = V = 0 exactly, over any interval
     if psi:
         Psi, pmom, Gp = _piece_psi(A, h, R, degree, terms)
     for _ in range(s):
@@ -205,9 +210,9 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
                                   for k in range(j + 1))
                     for j in range(degree + 1)]
             Psi = Psi @ (2.0 * np.eye(n) + Psi)
-        if V is not None:
+        if V is not None and not zero_Q:
             V = V + h * W + Phi @ V @ Phi.T
-        if W is not None:
+        if W is not None and not zero_Q:
             W = W + Phi @ W @ Phi.T
         if G is not None:
             G = G + Phi.T @ G @ Phi
