@@ -98,11 +98,13 @@ def _piece(A, h, Q, R, degree):
     Phi = np.eye(n)
     term = np.eye(n)
     terms = []  # T_k, k >= 1; the series of Psi (_piece_psi) are sums of the same terms
+    sizes = []  # max |T_k|
     for k in range(1, _MAX_TERMS):
         term = term @ Ah / k
         terms.append(term)
         Phi = Phi + term
-        if _series_converged(term, Phi):
+        sizes.append(float(np.abs(term).max()) if n else 0.0)
+        if not n or sizes[-1] <= 1e-20 * np.abs(Phi).max():
             break
     T = np.stack([np.eye(n)] + terms)  # (K, n, n), T_0 = I
     K = T.shape[0]
@@ -128,30 +130,30 @@ def _piece(A, h, Q, R, degree):
         weights = h / (order[:, None] + order[None, :] + 1.0)  # (K, K)
         S = np.tensordot(weights, R @ T, axes=(1, 0))  # S_k = sum_l w_kl R T_l
         G = T.reshape(K * n, n).T @ S.reshape(K * n, n)
-    return Phi, W, V, G, mom, terms
+    return Phi, W, V, G, mom, (T, sizes)
 
 
 def _piece_psi(A, h, R, degree, terms):
     """Taylor series of ``Psi(h)``, its moments ``int_0^h s^j Psi(s) ds`` and
     ``G^Psi(h) = int_0^h Psi^T R Psi ds = sum_{k,l>=1} (A^T)^k R A^l h^(k+l+1)/(k! l! (k+l+1))``,
-    from the terms ``(A h)^k / k!`` (k >= 1) that :func:`_piece` computed, continued (or cut)
-    until a term is below ``1e-20`` of the first."""
+    from the terms ``T_k = (A h)^k / k!`` and their sizes that :func:`_piece` computed
+    (``terms = (T, sizes)``, ``T_0 = I`` first), continued or cut until a term is below
+    ``1e-20`` of the first."""
     n = A.shape[0]
-    first = np.abs(terms[0]).max() if terms and terms[0].size else 0.0
-    kept = []
-    for term in terms:
-        kept.append(term)
-        if not term.size or np.abs(term).max() <= 1e-20 * first:
-            break
+    T_all, sizes = terms
+    cut = next((i for i, v in enumerate(sizes) if v <= 1e-20 * sizes[0]), None)
+    if cut is not None or not n:
+        T = T_all[1:(cut if cut is not None else 0) + 2]
     else:
+        kept = list(T_all[1:])
         Ah = A * h
-        term = kept[-1] if kept else np.eye(n)
+        term = kept[-1]
         for k in range(len(kept) + 1, _MAX_TERMS):
             term = term @ Ah / k
             kept.append(term)
             if _series_converged(term, kept[0]):
                 break
-    T = np.stack(kept)  # (K, n, n)
+        T = np.stack(kept)  # (K, n, n)
     K = T.shape[0]
     k = np.arange(1, K + 1)
     Psi = T.sum(axis=0)
@@ -203,8 +205,9 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
         if psi:
             # Psi(h + u) = Psi(u) Phi(h) + Psi(h) for u in [0, h]
             if Gp is not None:
-                cross = Phi.T @ pmom[0].T @ R @ Psi
-                Gp = Gp + Phi.T @ Gp @ Phi + cross + cross.T + h * (Psi.T @ R @ Psi)
+                RPsi = R @ Psi
+                cross = Phi.T @ pmom[0].T @ RPsi
+                Gp = Gp + Phi.T @ Gp @ Phi + cross + cross.T + h * (Psi.T @ RPsi)
             pmom = [pmom[j] + sum(comb(j, k) * h ** (j - k) * (pmom[k] @ Phi
                                                                + h ** (k + 1) / (k + 1) * Psi)
                                   for k in range(j + 1))
