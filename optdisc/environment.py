@@ -124,6 +124,13 @@ def _first_order_input_model(pole: float, channels: int) -> LTI:
 
 
 def _nonneg(name, value):
+    if _is_real(value):  # the common case: one number
+        v = float(value)
+        if not np.isfinite(v):
+            raise ParameterValueError(f"{name} is not finite: {value!r}")
+        if v < 0:
+            raise ParameterValueError(f"{name} must be non-negative, got {value!r}")
+        return np.asarray(v)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

@@ -150,7 +150,7 @@ class ParametricPlant:
 
     def linearize(self, values: Mapping[str, float]) -> Linearization:
         """The exact linearization at the default trim for parameter ``values``."""
-        op, (A, B, C, D) = self._trim.solve_linear(self.values(values))
+        op, (A, B, C, D) = self._trim.solve_linear(self.values(values), iterations=False)
         return make_linearization(self.name, A, B, C, D, op.x0, op.u0, self.state_names,
                                   self.input_names, self.output_names)
 

@@ -490,9 +490,13 @@ class TrimSolver:
         """
         return self.solve_linear(p)[0]
 
-    def solve_linear(self, p=()) -> tuple[OperatingPoint, tuple[np.ndarray, ...]]:
+    def solve_linear(self, p=(), *, iterations: bool = True
+                     ) -> tuple[OperatingPoint, tuple[np.ndarray, ...]]:
         """:meth:`solve` and, when built with ``jacobians=True``, the Jacobians
-        ``(A, B, C, D)`` at the operating point (else an empty tuple)."""
+        ``(A, B, C, D)`` at the operating point (else an empty tuple); ``iterations=False``
+        leaves the operating point's Newton iteration count ``None`` (reading it costs a
+        CasADi call)."""
+        count = iterations
         p = ca.DM(np.asarray(p, dtype=float).reshape(-1, 1))
         free = self.free
         sol = self._guess if self._guess is not None else self._guess_fn(p)
@@ -500,7 +504,8 @@ class TrimSolver:
         if self._rf is not None:
             try:
                 sol = self._rf(sol, p)
-                iterations = int(self._rf.stats().get("iter_count", -1))
+                if count:
+                    iterations = int(self._rf.stats().get("iter_count", -1))
             except RuntimeError as exc:
                 raise TrimError(
                     f"model {self.model!r}: trim failed for free variables {', '.join(free)}: "
