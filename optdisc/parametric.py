@@ -191,7 +191,8 @@ class PointLinearizer:
     Either way ``linearize(point)`` is the default trim and linearization of
     ``load_plant(model, {**fixed, **point})`` and raises its errors. The parametric plant is
     checked against that at the first point it linearizes: the operating point and the
-    Jacobians must agree to :data:`MATCH_RTOL`, else :class:`ModelMismatchError`.
+    Jacobians must agree to :data:`MATCH_RTOL`, else :class:`ModelMismatchError`; a point
+    where it fails before that must fail with the factory too.
 
     Parameters
     ----------
@@ -223,10 +224,25 @@ class PointLinearizer:
         factory as overrides, point by point)."""
         if self._plant is None or set(point) != set(self.names):
             return load_plant(self.model, {**self.fixed, **point}).linearize()
-        lin = self._plant.linearize(point)
+        try:
+            lin = self._plant.linearize(point)
+        except OptdiscError as exc:
+            if not self._checked:  # until one point has matched, a failure must match too
+                self._compare_failure(point, exc)
+            raise
         if not self._checked:
             self._compare(point, lin)
         return lin
+
+    def _compare_failure(self, point, exc) -> None:
+        try:
+            load_plant(self.model, {**self.fixed, **point}).linearize()
+        except OptdiscError:
+            return
+        where = ", ".join(f"{k}={v:g}" for k, v in point.items())
+        raise ModelMismatchError(
+            f"model {self.model!r}: its parametric plant fails at {where} ({_last_line(exc)}), "
+            "where its factory linearizes") from exc
 
     def _compare(self, point, lin: Linearization) -> None:
         where = ", ".join(f"{k}={v:g}" for k, v in point.items())

@@ -2,6 +2,7 @@
 building the plant at each point (the rotor, a model file with failing points, envelopes)."""
 
 import doctest
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -212,6 +213,13 @@ def test_parametric_plant_that_is_another_model_is_refused(tmp_path):
                      formula="ab2")
     with pytest.raises(ModelMismatchError):
         make_envelope(model, {"tau0": [0.5, 1.0]}, 20.0)
+    # a parametric plant whose trim fails where the factory's does not is refused as well
+    model = _model_file(tmp_path, "pendulum_fails", damping='p["c"]')
+    text = Path(model).read_text().replace(
+        'p["c"] = p["c"]', 'p["c"] = p["c"]\n    p["tau0"] = 20.0 * p["tau0"]')
+    Path(model).write_text(text)
+    with pytest.raises(ModelMismatchError, match="fails at tau0=1.*where its factory"):
+        fidelity_map(model, 20.0, [GridSpec("tau0", 1.0, 2.0, 2)], formula="ab2")
 
 
 def test_envelope_problems_equal_pointwise(tmp_path):
