@@ -86,27 +86,38 @@ def _series_converged(term: np.ndarray, acc: np.ndarray) -> bool:
     return bool(np.abs(term).max() <= 1e-20 * np.abs(acc).max())
 
 
-def _piece(A, h, Q, R, degree):
-    """Taylor series of every integral over one short piece ``[0, h]``.
+def _terms_needed(nu: float) -> int:
+    """The number of terms ``T_k = (A h)^k / k!``, ``k >= 1``, of ``exp(A h)`` for
+    ``||A h||_1 = nu <= 1/2``: up to the first ``k`` with ``nu^k / k! <= 0.35e-20``. As
+    ``max|T_k| <= ||T_k||_1 <= nu^k / k!`` and every diagonal entry of ``exp(A h)`` is at least
+    ``1 - (e^nu - 1) > 0.35``, that term is below ``1e-20`` of the largest entry of the sum."""
+    bound, k = 1.0, 0
+    while k < _MAX_TERMS - 1:
+        k += 1
+        bound *= nu / k
+        if bound <= 0.35e-20:
+            break
+    return k
 
-    The terms ``T_k = (A h)^k / k!`` of ``Phi(h)`` are computed once; the moments
+
+def _piece(A, h, Q, R, degree, nu):
+    """Taylor series of every integral over one short piece ``[0, h]``, ``||A h||_1 = nu``.
+
+    The terms ``T_k = (A h)^k / k!`` of ``Phi(h)`` are computed once (as many as
+    :func:`_terms_needed`); the moments
     ``m_j = int_0^h s^j exp(A s) ds = sum_k T_k h^(j+1) / (k+j+1)`` and
     ``G = int_0^h exp(A^T s) R exp(A s) ds = h sum_{k,l} T_k^T R T_l / (k+l+1)`` are
     contractions over them (every weight positive)."""
     n = A.shape[0]
     Ah = A * h
-    Phi = np.eye(n)
     term = np.eye(n)
     terms = []  # T_k, k >= 1; the series of Psi (_piece_psi) are sums of the same terms
-    sizes = []  # max |T_k|
-    for k in range(1, _MAX_TERMS):
+    for k in range(1, _terms_needed(nu) + 1):
         term = term @ Ah / k
         terms.append(term)
-        Phi = Phi + term
-        sizes.append(float(np.abs(term).max()) if n else 0.0)
-        if not n or sizes[-1] <= 1e-20 * np.abs(Phi).max():
-            break
     T = np.stack([np.eye(n)] + terms)  # (K, n, n), T_0 = I
+    Phi = T.sum(axis=0)
+    sizes = list(np.abs(T[1:]).max(axis=(1, 2))) if n else [0.0] * len(terms)
     K = T.shape[0]
     order = np.arange(K)
     mom = [np.tensordot(h ** (j + 1) / (order + j + 1.0), T, axes=(0, 0))
@@ -197,7 +208,7 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     norm = float(np.abs(A).sum(axis=0).max()) if n else 0.0
     s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
     h = t / 2.0**s
-    Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree)
+    Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree, norm * h)
     zero_Q = Q is not None and not np.any(Q)  # W = V = 0 exactly, over any interval
     if psi:
         Psi, pmom, Gp = _piece_psi(A, h, R, degree, terms)
