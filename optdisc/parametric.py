@@ -106,15 +106,13 @@ class ParametricPlant:
         self.input_names = _names(input_names, "u", self.m, "input")
         self.output_names = _names(output_names, "y", self.p, "output")
         try:
-            self._jacobians = ca.Function(
-                "jacobians", [x, u, p],
-                [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x), ca.jacobian(h, u)])
+            equations = ca.Function("equations", [x, u, p], [f, h])
         except RuntimeError as exc:
             raise ModelError(f"parametric model {self.name!r}: rhs/outputs use symbols that are "
                              f"neither states, inputs nor parameters ({_last_line(exc)})") from None
-        if self._jacobians.has_free():
+        if equations.has_free():
             raise ModelError(f"parametric model {self.name!r}: free symbols "
-                             f"{self._jacobians.get_free()} are neither states, inputs nor "
+                             f"{equations.get_free()} are neither states, inputs nor "
                              "parameters")
         self._check = check
         spec = trim if trim is not None else TrimSpec(fixed={k: 0.0 for k in self.input_names})

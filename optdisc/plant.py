@@ -450,7 +450,6 @@ class TrimSolver:
         self._shapes = [o.shape for o in outs]
         self._result = ca.Function("trim_result", [z, p], [ca.vertcat(*[ca.vec(o)
                                                                          for o in outs])])
-        self.jacobians = bool(jacobians)
         guess = [_constant_or_expr(spec.guess.get(names[i], 0.0), type(x)) for i in free_idx]
         guess = ca.vertcat(*guess) if guess else type(x)(0, 1)
         self._guess_fn = ca.Function("trim_guess", [p], [guess])
