@@ -210,6 +210,7 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     h = t / 2.0**s
     Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree, norm * h)
     zero_Q = Q is not None and not np.any(Q)  # W = V = 0 exactly, over any interval
+    two = 2.0 * np.eye(n)
     if psi:
         Psi, pmom, Gp = _piece_psi(A, h, R, degree, terms)
     for _ in range(s):
@@ -219,11 +220,11 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
                 RPsi = R @ Psi
                 cross = Phi.T @ pmom[0].T @ RPsi
                 Gp = Gp + Phi.T @ Gp @ Phi + cross + cross.T + h * (Psi.T @ RPsi)
-            pmom = [pmom[j] + sum(comb(j, k) * h ** (j - k) * (pmom[k] @ Phi
-                                                               + h ** (k + 1) / (k + 1) * Psi)
-                                  for k in range(j + 1))
+            # int_0^h (h + u)^j Psi(h + u) du from the pieces u^k (Psi(u) Phi + Psi), k <= j
+            shifted = [pmom[k] @ Phi + h ** (k + 1) / (k + 1) * Psi for k in range(degree + 1)]
+            pmom = [pmom[j] + sum(comb(j, k) * h ** (j - k) * shifted[k] for k in range(j + 1))
                     for j in range(degree + 1)]
-            Psi = Psi @ (2.0 * np.eye(n) + Psi)
+            Psi = Psi @ (two + Psi)
         if V is not None and not zero_Q:
             V = V + h * W + Phi @ V @ Phi.T
         if W is not None and not zero_Q:
