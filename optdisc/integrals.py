@@ -81,26 +81,51 @@ class IntervalIntegrals:
 
 
 def _series_converged(term: np.ndarray, acc: np.ndarray) -> bool:
-    return bool(np.max(np.abs(term), initial=0.0) <= 1e-20 * np.max(np.abs(acc), initial=0.0))
+    if not term.size:
+        return True
+    return bool(np.abs(term).max() <= 1e-20 * np.abs(acc).max())
 
 
-def _piece(A, h, Q, R, degree):
-    """Taylor series of every integral over one short piece ``[0, h]``."""
+def _terms_needed(nu: float) -> int:
+    """The number of terms ``T_k = (A h)^k / k!``, ``k >= 1``, of ``exp(A h)`` for
+    ``||A h||_1 = nu <= 1/2``: up to the first ``k`` with ``nu^k / k! <= 0.35e-20``. As
+    ``max|T_k| <= ||T_k||_1 <= nu^k / k!`` and every diagonal entry of ``exp(A h)`` is at least
+    ``1 - (e^nu - 1) > 0.35``, that term is below ``1e-20`` of the largest entry of the sum."""
+    bound, k = 1.0, 0
+    while k < _MAX_TERMS - 1:
+        k += 1
+        bound *= nu / k
+        if bound <= 0.35e-20:
+            break
+    return k
+
+
+def _piece(A, h, Q, R, degree, nu):
+    """Taylor series of every integral over one short piece ``[0, h]``, ``||A h||_1 = nu``.
+
+    The terms ``T_k = (A h)^k / k!`` of ``Phi(h)`` are computed once (as many as
+    :func:`_terms_needed`); the moments
+    ``m_j = int_0^h s^j exp(A s) ds = sum_k T_k h^(j+1) / (k+j+1)`` and
+    ``G = int_0^h exp(A^T s) R exp(A s) ds = h sum_{k,l} T_k^T R T_l / (k+l+1)`` are
+    contractions over them (every weight positive)."""
     n = A.shape[0]
     Ah = A * h
-    # Phi and the moments m_j = int_0^h s^j exp(A s) ds = sum_k A^k h^(k+j+1) / (k! (k+j+1))
-    Phi = np.eye(n)
-    mom = [np.eye(n) * h ** (j + 1) / (j + 1) for j in range(degree + 1)]
-    term = np.eye(n)  # (A h)^k / k!
-    for k in range(1, _MAX_TERMS):
+    term = np.eye(n)
+    terms = []  # T_k, k >= 1; the series of Psi (_piece_psi) are sums of the same terms
+    for k in range(1, _terms_needed(nu) + 1):
         term = term @ Ah / k
-        Phi = Phi + term
-        for j in range(degree + 1):
-            mom[j] = mom[j] + term * (h ** (j + 1) / (k + j + 1))
-        if _series_converged(term, Phi):
-            break
+        terms.append(term)
+    T = np.stack([np.eye(n)] + terms)  # (K, n, n), T_0 = I
+    Phi = T.sum(axis=0)
+    sizes = list(np.abs(T[1:]).max(axis=(1, 2))) if n else [0.0] * len(terms)
+    K = T.shape[0]
+    order = np.arange(K)
+    mom = [np.tensordot(h ** (j + 1) / (order + j + 1.0), T, axes=(0, 0))
+           for j in range(degree + 1)]
     W = V = None
-    if Q is not None:
+    if Q is not None and not np.any(Q):
+        W, V = np.zeros((n, n)), np.zeros((n, n))
+    elif Q is not None:
         # W = sum_k L^k(Q) h^(k+1) / (k+1)!,  V = sum_k L^k(Q) h^(k+2) / (k+2)!
         Lk = Q * h  # L^k(Q) h^(k+1) / (k+1)!  for k = 0
         W = Lk.copy()
@@ -113,38 +138,43 @@ def _piece(A, h, Q, R, degree):
                 break
     G = None
     if R is not None:
-        Lk = R * h
-        G = Lk.copy()
-        for k in range(1, _MAX_TERMS):
-            Lk = (A.T @ Lk + Lk @ A) * (h / (k + 1))
-            G = G + Lk
-            if _series_converged(Lk, G):
-                break
-    return Phi, W, V, G, mom
+        weights = h / (order[:, None] + order[None, :] + 1.0)  # (K, K)
+        S = np.tensordot(weights, R @ T, axes=(1, 0))  # S_k = sum_l w_kl R T_l
+        G = T.reshape(K * n, n).T @ S.reshape(K * n, n)
+    return Phi, W, V, G, mom, (T, sizes)
 
 
-def _piece_psi(A, h, R, degree):
+def _piece_psi(A, h, R, degree, terms):
     """Taylor series of ``Psi(h)``, its moments ``int_0^h s^j Psi(s) ds`` and
-    ``G^Psi(h) = int_0^h Psi^T R Psi ds = sum_{k,l>=1} (A^T)^k R A^l h^(k+l+1)/(k! l! (k+l+1))``."""
+    ``G^Psi(h) = int_0^h Psi^T R Psi ds = sum_{k,l>=1} (A^T)^k R A^l h^(k+l+1)/(k! l! (k+l+1))``,
+    from the terms ``T_k = (A h)^k / k!`` and their sizes that :func:`_piece` computed
+    (``terms = (T, sizes)``, ``T_0 = I`` first), continued or cut until a term is below
+    ``1e-20`` of the first."""
     n = A.shape[0]
-    Ah = A * h
-    terms = []  # (A h)^k / k!, k >= 1
-    term = np.eye(n)
-    for k in range(1, _MAX_TERMS):
-        term = term @ Ah / k
-        terms.append(term)
-        if _series_converged(term, terms[0]):
-            break
-    Psi = sum(terms)
-    mom = [sum(tk * (h ** (j + 1) / (k + j + 1)) for k, tk in enumerate(terms, start=1))
-           for j in range(degree + 1)]
+    T_all, sizes = terms
+    cut = next((i for i, v in enumerate(sizes) if v <= 1e-20 * sizes[0]), None)
+    if cut is not None or not n:
+        T = T_all[1:(cut if cut is not None else 0) + 2]
+    else:
+        kept = list(T_all[1:])
+        Ah = A * h
+        term = kept[-1]
+        for k in range(len(kept) + 1, _MAX_TERMS):
+            term = term @ Ah / k
+            kept.append(term)
+            if _series_converged(term, kept[0]):
+                break
+        T = np.stack(kept)  # (K, n, n)
+    K = T.shape[0]
+    k = np.arange(1, K + 1)
+    Psi = T.sum(axis=0)
+    mom = [np.tensordot(h ** (j + 1) / (k + j + 1.0), T, axes=(0, 0)) for j in range(degree + 1)]
     Gp = None
     if R is not None:
-        Gp = np.zeros((n, n))
-        RT = [R @ tl for tl in terms]
-        for k, tk in enumerate(terms, start=1):
-            for l, rtl in enumerate(RT, start=1):
-                Gp = Gp + tk.T @ rtl * (h / (k + l + 1))
+        # sum_{k,l} t_k^T (R t_l) h/(k+l+1) as two contractions over the stacked terms
+        weights = h / (k[:, None] + k[None, :] + 1.0)  # (K, K)
+        S = np.tensordot(weights, R @ T, axes=(1, 0))  # S_k = sum_l w_kl R t_l
+        Gp = T.reshape(K * n, n).T @ S.reshape(K * n, n)
     return Psi, mom, Gp
 
 
@@ -178,23 +208,26 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     norm = float(np.abs(A).sum(axis=0).max()) if n else 0.0
     s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
     h = t / 2.0**s
-    Phi, W, V, G, mom = _piece(A, h, Q, R, degree)
+    Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree, norm * h)
+    zero_Q = Q is not None and not np.any(Q)  # W = V = 0 exactly, over any interval
+    two = 2.0 * np.eye(n)
     if psi:
-        Psi, pmom, Gp = _piece_psi(A, h, R, degree)
+        Psi, pmom, Gp = _piece_psi(A, h, R, degree, terms)
     for _ in range(s):
         if psi:
             # Psi(h + u) = Psi(u) Phi(h) + Psi(h) for u in [0, h]
             if Gp is not None:
-                cross = Phi.T @ pmom[0].T @ R @ Psi
-                Gp = Gp + Phi.T @ Gp @ Phi + cross + cross.T + h * (Psi.T @ R @ Psi)
-            pmom = [pmom[j] + sum(comb(j, k) * h ** (j - k) * (pmom[k] @ Phi
-                                                               + h ** (k + 1) / (k + 1) * Psi)
-                                  for k in range(j + 1))
+                RPsi = R @ Psi
+                cross = Phi.T @ pmom[0].T @ RPsi
+                Gp = Gp + Phi.T @ Gp @ Phi + cross + cross.T + h * (Psi.T @ RPsi)
+            # int_0^h (h + u)^j Psi(h + u) du from the pieces u^k (Psi(u) Phi + Psi), k <= j
+            shifted = [pmom[k] @ Phi + h ** (k + 1) / (k + 1) * Psi for k in range(degree + 1)]
+            pmom = [pmom[j] + sum(comb(j, k) * h ** (j - k) * shifted[k] for k in range(j + 1))
                     for j in range(degree + 1)]
-            Psi = Psi @ (2.0 * np.eye(n) + Psi)
-        if V is not None:
+            Psi = Psi @ (two + Psi)
+        if V is not None and not zero_Q:
             V = V + h * W + Phi @ V @ Phi.T
-        if W is not None:
+        if W is not None and not zero_Q:
             W = W + Phi @ W @ Phi.T
         if G is not None:
             G = G + Phi.T @ G @ Phi
