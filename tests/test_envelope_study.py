@@ -136,8 +136,13 @@ def test_small_study_numbers_are_pointwise_J(small):
             beta = (sched.beta_at(p["parameters"]["Omega"]) if label == "schedule-Omega"
                     else r.result["beta"])
             f = optdisc.evaluate(prob, beta)
-            assert p["stable"] == f.stable and p["J"] == (f.J if f.stable else None), label
-            assert p["simulator_spectral_radius"] == f.simulator_spectral_radius
+            # the study's points come from the parametric rotor (optdisc.parametric), this
+            # one from make_plant: the same expressions with constants folded differently,
+            # equal to rounding
+            assert p["stable"] == f.stable, label
+            assert (p["J"] is None) if not f.stable else p["J"] == pytest.approx(f.J, rel=1e-12)
+            assert p["simulator_spectral_radius"] == pytest.approx(
+                f.simulator_spectral_radius, rel=1e-13)
     # AB2 at 30 Hz is unstable at the high rotor speed; every design is stable at all points
     assert recs["ab2"].result["stable_points"] == 2 and recs["ab2"].result["sum"] is None
     assert all(recs[k].result["stable_points"] == 4 for k in recs if k != "ab2")
@@ -154,7 +159,7 @@ def test_small_study_numbers_are_pointwise_J(small):
     for p in ms["points"]:
         prob = optdisc.make_problem(optdisc.load_plant("rotor", p["parameters"]), 30.0, 2)
         f = optdisc.evaluate(prob, sched.beta_at(p["parameters"]["Omega"]))
-        assert p["J"] == f.J and p["status"] == "ok"
+        assert p["J"] == pytest.approx(f.J, rel=1e-12) and p["status"] == "ok"
     assert [m["Omega"] for m in ms["design_points"]] == [25.65, 28.35]
     assert recs["ab2"].result["map"]["counts"]["unstable"] > 0
 
