@@ -4,8 +4,9 @@ discrete Lyapunov solve of the problem's augmented size measured in the same run
 Targets: the rotor two-step design at 30 Hz by the default solver in at most 50 Lyapunov-solve
 equivalents; an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
 grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
-(``--large``; it takes about a minute). Prints measured against target, and ``met`` or
-``NOT met``, with the machine load. The map is also computed with every point's plant built,
+(``--large``; it takes about a minute). Also J and gradient by the block-by-block Lyapunov
+solve against the whole-matrix sum it replaced, timed and compared in the same run. Prints
+measured against target, and ``met`` or ``NOT met``, with the machine load. The map is also computed with every point's plant built,
 trimmed and assembled by itself (the path before parametric plants, :mod:`optdisc.parametric`),
 timed in the same run, and its J compared.
 
@@ -26,9 +27,11 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optdisc  # noqa: E402
+from optdisc.design.start import stable_start  # noqa: E402
 from optdisc.envelope import design_envelope, make_envelope  # noqa: E402
 from optdisc.fidelity_map import fidelity_map, parse_grid  # noqa: E402
 from optdisc.formulas import get_formula  # noqa: E402
+from optdisc.lyapunov import DiscreteLyapunov  # noqa: E402
 
 __all__ = ["main"]
 
@@ -66,6 +69,33 @@ def _map_point_by_point(model, fs, grids, formula) -> np.ndarray:
         if fid.stable:
             J[idx] = fid.J
     return J
+
+
+def _whole_matrix_sensitivity(problem, beta):
+    """J and its gradient with both Lyapunov equations summed over the whole of Phi_bar
+    (:class:`optdisc.lyapunov.DiscreteLyapunov`): the design path before the block-by-block
+    solve (:class:`optdisc.lyapunov.TriangularLyapunov`)."""
+    ec = problem.error_coordinates
+    F = problem.phibar_error(beta)
+    lyap = DiscreteLyapunov(F)
+    P, L = lyap.solve(ec.Z), lyap.solve(ec.M, transpose=True)
+    rows = problem.coefficient_rows
+    grad = 2.0 * np.einsum("ij,ij->i", L[rows, :] @ (F @ P), ec.N)
+    return float(np.sum(P * ec.M)) + problem.const, grad
+
+
+def _compare_paths(problem, beta, repeats):
+    """Median times of J and gradient by the block solve and by the whole-matrix sum, and
+    their agreement."""
+    from optdisc.fidelity import cost_and_gradient
+
+    new = cost_and_gradient(problem, beta, with_hessian=False)
+    J_old, g_old = _whole_matrix_sensitivity(problem, beta)
+    t_new = _median_s(lambda: cost_and_gradient(problem, beta, with_hessian=False), repeats)
+    t_old = _median_s(lambda: _whole_matrix_sensitivity(problem, beta), repeats)
+    dJ = abs(new.J - J_old) / J_old
+    dg = float(np.max(np.abs(new.gradient - g_old)) / np.max(np.abs(g_old)))
+    return t_new, t_old, dJ, dg
 
 
 def _line(what, measured, target, unit):
@@ -108,13 +138,23 @@ def main(argv=None) -> int:
     print(f"| the same map, each point built by itself (make_problem(load_plant(...)), "
           f"evaluate) | {t_each:.3g} s | {t_each / t_map:.3g} x the map | "
           f"{'same J (1e-12)' if same else 'J DIFFERS'} |")
+    t_new, t_old, dJ, dg = _compare_paths(rotor, np.full(4, 1.25), 20)
+    print(f"| J and gradient, rotor: block solve against the whole-matrix sum | "
+          f"{1e3 * t_new:.3g} ms | {1e3 * t_old:.3g} ms ({t_old / t_new:.3g} x) | "
+          f"J differs {dJ:.1e}, gradient {dg:.1e} |")
     if args.large:
         from bench_design import random_stable_plant  # the benchmark plant of bench_design
 
         big = optdisc.make_problem(random_stable_plant(50, 1, seed=50), 50.0, 2)
+        t_new, t_old, dJ, dg = _compare_paths(big, stable_start(big).beta, 3)
+        print(f"| J and gradient, 50-state plant (size {big.size}): block solve against the "
+              f"whole-matrix sum | {1e3 * t_new:.3g} ms | {1e3 * t_old:.3g} ms "
+              f"({t_old / t_new:.3g} x) | J differs {dJ:.1e}, gradient {dg:.1e} |")
         t0 = time.perf_counter()
-        optdisc.design(big, "ipopt-reduced", bounds=(0.0, 3.0))
-        _line("50-state plant, box (0, 3), ipopt-reduced", time.perf_counter() - t0, 2.0, "s")
+        res = optdisc.design(big, "ipopt-reduced", bounds=(0.0, 3.0))
+        _line(f"50-state plant, box (0, 3), ipopt-reduced ({res.iterations} iterations, "
+              f"{'converged' if res.converged else 'NOT converged'})",
+              time.perf_counter() - t0, 2.0, "s")
     return 0
 
 
