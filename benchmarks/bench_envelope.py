@@ -6,9 +6,9 @@ equivalents; an envelope design over 25 rotor operating points in at most 1 s; a
 grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
 (``--large``; it takes about a minute). Also J and gradient by the block-by-block Lyapunov
 solve against the whole-matrix sum it replaced, timed and compared in the same run. Prints
-measured against target, and ``met`` or ``NOT met``, with the machine load. The map is also computed with every point's plant built,
-trimmed and assembled by itself (the path before parametric plants, :mod:`optdisc.parametric`),
-timed in the same run, and its J compared.
+measured against target, and ``met`` or ``NOT met``, with the machine load. The map is also
+computed with every point's plant built, trimmed and assembled by itself (the path before
+parametric plants, :mod:`optdisc.parametric`), timed in the same run, and its J compared.
 
 Run: ``python benchmarks/bench_envelope.py [--large]``.
 """

@@ -5,7 +5,6 @@ and AB4, the adjoint gradient, the solvers, simulation and generated C, and the 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -383,8 +382,6 @@ def test_nested_monotonicity_on_the_rotor(fs):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("OPTDISC_LONG_TESTS"),
-                    reason="about 10 minutes on a loaded machine: set OPTDISC_LONG_TESTS=1")
 @pytest.mark.parametrize("seed", range(20))
 def test_nested_monotonicity_on_random_plants(seed):
     rng = np.random.default_rng(500 + seed)
