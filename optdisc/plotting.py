@@ -126,7 +126,7 @@ def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, not
     return path
 
 
-def draw_cost_vs_rate(ax, fs, J, *, label, color=None, slot=0, **style):
+def draw_cost_vs_rate(ax, fs, J, *, label, color=None, slot=0, gap="unstable", **style):
     """Draw one formula's J against fs on ``ax`` (log axis); ``None`` or infinite entries
     (unstable) leave a gap and are marked by an ``x`` on the top edge of the axes.
 
@@ -136,11 +136,14 @@ def draw_cost_vs_rate(ax, fs, J, *, label, color=None, slot=0, **style):
     fs : sequence of float
     J : sequence of float or None
     label : str
-        Legend label; the unstable markers get ``"<label>: unstable"``.
+        Legend label; the unstable markers get ``"<label>: unstable"`` (``"<label>: <gap>"``).
     color : str, optional
     slot : int
         Index of the series on these axes: its unstable markers sit ``slot`` steps below
         the top edge, so those of several series do not cover each other.
+    gap : str
+        What a gap means (``"unstable"``; ``"no design"`` for a designed family whose starts
+        gave no converged design there).
     **style
         Passed to ``Axes.semilogy`` (default ``"o-"``, marker size 3.5).
 
@@ -159,7 +162,7 @@ def draw_cost_vs_rate(ax, fs, J, *, label, color=None, slot=0, **style):
     if np.any(bad):
         ax.plot(fs[bad], np.full(int(bad.sum()), _UNSTABLE_Y - _UNSTABLE_DY * slot), ls="none",
                 marker="x", ms=8, mew=2, color=line.get_color(), clip_on=False,
-                transform=ax.get_xaxis_transform(), label=f"{label}: unstable")
+                transform=ax.get_xaxis_transform(), label=f"{label}: {gap}")
     return line
 
 
@@ -176,7 +179,7 @@ def draw_beta_vs_rate(ax, fs, beta, *, label, color=None, **style):
     return line
 
 
-def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
+def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=()):
     """J against fs on a log axis, one line per formula; unstable rates are gaps marked with
     an x on the top edge (:func:`draw_cost_vs_rate`).
 
@@ -187,20 +190,27 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None):
     path : str or Path
     marks : sequence of (fs, text), optional
         Vertical reference lines.
+    no_design : collection of str
+        Labels of designed families: their gaps are rates without a converged design
+        (marked "no design"), not instability.
     """
     path = check_writable(path)
     fig, ax = plt.subplots(figsize=(10.5, 4.8))
+    many = len(series) > 10  # beyond ten lines the default cycle repeats its colours
     for i, (label, vals) in enumerate(series.items()):
-        draw_cost_vs_rate(ax, fs, vals, label=label, color=f"C{i}", slot=i)
+        color = plt.get_cmap("tab20")(i % 20) if many else f"C{i}"
+        draw_cost_vs_rate(ax, fs, vals, label=label, color=color, slot=i,
+                          gap="no design" if label in no_design else "unstable")
     for x, text in marks or ():
         ax.axvline(x, color="0.5", lw=0.8, ls=":")
         ax.text(x, 0.9, text, rotation=90, va="top", ha="right", fontsize=8,
                 transform=ax.get_xaxis_transform())
     ax.set_xlabel("frame rate fs [Hz]")
     ax.set_ylabel("fidelity J [rad$^2$ s] (log)")
-    ax.set_title(f"{title or 'J against the frame rate'}; {UNSTABLE_NOTE}", fontsize=10)
+    note = UNSTABLE_NOTE + (" or no design" if no_design else "")
+    ax.set_title(f"{title or 'J against the frame rate'}; {note}", fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.legend(fontsize=7 if many else 8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -662,15 +662,16 @@ def _beyond(out, plant, figures, ylims, say) -> dict:
 
     b = compute_beyond(progress=say)
     marks = [(35.0, "35 Hz")]
-    # at most ten lines a figure (one colour each): the diagonal families with AB2 and the
-    # exact discretization; the full ones with the one-step family, AB1-AB4 and the exact one
+    # the diagonal families with AB2 and the exact discretization; the full ones with the
+    # one-step family, AB1-AB4 and the exact one
     keep = {"diagonal": ("AB2", "exact ZOH (linear)"),
             "full": ("one-step", "AB1", "AB2", "AB3", "AB4", "exact ZOH (linear)")}
     for kind, fname in (("diagonal", "beyond_J_vs_fs_diagonal"), ("full", "beyond_J_vs_fs_full")):
         series = {**{c.label: c.J for c in b.curves if c.kind == kind},
                   **{c.label: c.J for c in b.curves if c.label in keep[kind]}}
+        designed = {c.label for c in b.curves if c.kind in ("diagonal", "full")}
         figures[fname] = str(plot_cost_vs_rate(
-            b.fs, series, out / f"{fname}.png", marks=marks,
+            b.fs, series, out / f"{fname}.png", marks=marks, no_design=designed,
             title=f"rotor: open s-step families ({kind} B_j), AB1-AB4, exact ZOH").name)
     sims = {}
     i35 = b.fs.index(35.0) if 35.0 in b.fs else None
