@@ -151,10 +151,16 @@ def main(argv=None) -> int:
               f"whole-matrix sum | {1e3 * t_new:.3g} ms | {1e3 * t_old:.3g} ms "
               f"({t_old / t_new:.3g} x) | J differs {dJ:.1e}, gradient {dg:.1e} |")
         t0 = time.perf_counter()
-        res = optdisc.design(big, "ipopt-reduced", bounds=(0.0, 3.0))
-        _line(f"50-state plant, box (0, 3), ipopt-reduced ({res.iterations} iterations, "
-              f"{'converged' if res.converged else 'NOT converged'})",
-              time.perf_counter() - t0, 2.0, "s")
+        try:
+            res = optdisc.design(big, "ipopt-reduced", bounds=(0.0, 3.0))
+        except optdisc.OptdiscError as exc:  # e.g. the answer's J fails the accuracy guard
+            print(f"| 50-state plant, box (0, 3), ipopt-reduced: FAILED after "
+                  f"{time.perf_counter() - t0:.3g} s ({type(exc).__name__}: {exc}) | | <= 2 s "
+                  "| NOT met |")
+        else:
+            _line(f"50-state plant, box (0, 3), ipopt-reduced ({res.iterations} iterations, "
+                  f"{'converged' if res.converged else 'NOT converged'})",
+                  time.perf_counter() - t0, 2.0, "s")
     return 0
 
 

@@ -29,11 +29,12 @@ A failure raises :class:`~optdisc.errors.NumericalAccuracyError` naming the resi
 mode of ``Phi_bar`` closest to the unit circle.
 
 Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
-all of ``Phi_bar`` at once (:class:`~optdisc.lyapunov.DiscreteLyapunov`). The design
-iterations (:func:`cost`, :func:`adjoint_state`, :func:`cost_and_gradient` and the exact
-Hessian) solve them block by block (:class:`~optdisc.lyapunov.TriangularLyapunov`): the
-beta-independent exact block once per problem, then a Sylvester and a simulator-sized
-equation, 5-20 times faster on large plants. The block solve forms the simulator block from
+all of ``Phi_bar`` at once (:class:`~optdisc.lyapunov.DiscreteLyapunov`). On large problems
+(augmented size from :data:`BLOCK_SOLVE_MIN_SIZE`) the design iterations (:func:`cost`,
+:func:`adjoint_state`, :func:`cost_and_gradient` and the exact Hessian) solve them block by
+block (:class:`~optdisc.lyapunov.TriangularLyapunov`): the beta-independent exact block once
+per problem, then a Sylvester and a simulator-sized equation (1.8 times faster for J and
+gradient on the 50-state benchmark plant). The block solve forms the simulator block from
 large terms that cancel when an exact mode is nearly marginal (an input pole of -1e-5 rad/s
 at 35 Hz: 1 - rho = 2.9e-7): there its J differs from the whole-matrix sum by 3e-10
 relative, against 4e-11 between that sum's primal and dual values. That is far inside what
@@ -83,6 +84,7 @@ __all__ = [
     "check_accuracy",
     "RESIDUAL_RTOL",
     "ACCURACY_RTOL",
+    "BLOCK_SOLVE_MIN_SIZE",
 ]
 
 #: Largest residual ``|F X F^T - X + Q|_max`` of a Lyapunov solution, relative to its data
@@ -323,7 +325,7 @@ def cost(problem: DesignProblem, beta) -> float:
     F = problem.phibar_error(beta)
     if not is_stable(spectral_radius(F)):
         return float("inf")
-    P = _solver(problem, F).solve(ec.Z, bottom=problem.exact_part.P_bottom)
+    P = _solve_P(problem, _solver(problem, F), F)
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     tr, mag = _trace_product(P, ec.M)
     return _nonnegative(tr, mag, "tr(P M)", F) + problem.const
@@ -356,13 +358,13 @@ class AdjointState:
     P: np.ndarray
     L: np.ndarray
     spectral_radius: float
-    lyapunov: TriangularLyapunov
+    lyapunov: DiscreteLyapunov | TriangularLyapunov
 
 
 def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
-    """P and L at ``beta`` from one :class:`~optdisc.lyapunov.TriangularLyapunov` of
-    ``Phi_bar`` (error coordinates; the bottom block of P, which does not depend on beta,
-    comes from the problem).
+    """P and L at ``beta`` from one Lyapunov solver of ``Phi_bar`` (error coordinates; block by
+    block from :data:`BLOCK_SOLVE_MIN_SIZE` on, the bottom block of P, which does not depend
+    on beta, then from the problem).
 
     Raises
     ------
@@ -380,18 +382,37 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )
     lyap = _solver(problem, F)
-    P = lyap.solve(ec.Z, bottom=problem.exact_part.P_bottom)
+    P = _solve_P(problem, lyap, F)
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
     return AdjointState(b, F, P, L, rho, lyap)
 
 
-def _solver(problem: DesignProblem, F: np.ndarray) -> TriangularLyapunov:
-    """The Lyapunov solver of ``Phi_bar`` (error coordinates): block by block, the
-    beta-independent block's powers shared through the problem."""
+#: Smallest augmented size at which the design path solves block by block. Measured with
+#: ``python benchmarks/bench_envelope.py --large`` and random plants (J and gradient, one BLAS
+#: thread): the block solve takes 2.1x the whole-matrix sum's time at size 17 (the rotor),
+#: 1.6x at 53, 1.2x at 101 and 0.56x at 155 (the 50-state plant): below about 120 its five
+#: smaller sums cost more in numpy calls than they save in flops.
+BLOCK_SOLVE_MIN_SIZE = 128
+
+
+def _solver(problem: DesignProblem, F: np.ndarray):
+    """The Lyapunov solver of ``Phi_bar`` (error coordinates) for the design path: block by
+    block (the beta-independent block's powers shared through the problem) from
+    :data:`BLOCK_SOLVE_MIN_SIZE` on, else the whole-matrix sum."""
+    if F.shape[0] < BLOCK_SOLVE_MIN_SIZE:
+        return DiscreteLyapunov(F)
     ex = problem.exact_part
     return TriangularLyapunov(F, ex.top, ex.bottom, ex.lyapunov)
+
+
+def _solve_P(problem: DesignProblem, lyap, F: np.ndarray) -> np.ndarray:
+    """P of Eq. (46) for ``Z``, with the problem's beta-independent bottom block when the
+    solver splits."""
+    if isinstance(lyap, TriangularLyapunov):
+        return lyap.solve(problem.error_coordinates.Z, bottom=problem.exact_part.P_bottom)
+    return lyap.solve(problem.error_coordinates.Z)
 
 
 def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True,

@@ -73,3 +73,86 @@ def test_batched_solves_are_the_single_solves(near_one, transpose):
     lyap = DiscreteLyapunov(F)
     many = lyap.solve_many(Qs, transpose=transpose)
     assert np.array_equal(many, np.array([lyap.solve(Q, transpose=transpose) for Q in Qs]))
+
+
+@pytest.mark.parametrize("rho_exact", [0.9, 0.9997])
+def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact):
+    """TriangularLyapunov (simulator block, then Sylvester, then the exact block) against
+    DiscreteLyapunov on a random block upper triangular F whose exact block has a slow mode
+    (rho_exact), rows of the two blocks interleaved as in Phi_bar: both equations, one and
+    many right-hand sides (bottom blocks zero, as the exact Hessian's), and the bottom block
+    passed in. Tolerance 1e-12 relative: both are doubling sums of the same series (condition
+    about 1 / (1 - rho^2) <= 2e3 here, times eps)."""
+    from optdisc.lyapunov import TriangularLyapunov
+
+    rng = np.random.default_rng(7)
+    N, top = 13, np.array([0, 2, 3, 7, 8, 11])
+    bottom = np.setdiff1d(np.arange(N), top)
+    F = np.zeros((N, N))
+    S = rng.normal(size=(top.size, top.size))
+    F[np.ix_(top, top)] = 0.8 * S / spectral_radius(S)
+    E = rng.normal(size=(bottom.size, bottom.size))
+    E = 0.6 * E / spectral_radius(E)
+    E[0, :], E[:, 0] = 0.0, 0.0
+    E[0, 0] = rho_exact
+    F[np.ix_(bottom, bottom)] = E
+    F[np.ix_(top, bottom)] = rng.normal(size=(top.size, bottom.size))
+    lower = DiscreteLyapunov(E)
+    tri = TriangularLyapunov(F, top, bottom, lower)
+    whole = DiscreteLyapunov(F)
+    Q = rng.normal(size=(N, N))
+    Q = Q @ Q.T
+    for transpose in (False, True):
+        X0, X1 = whole.solve(Q, transpose=transpose), tri.solve(Q, transpose=transpose)
+        assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
+        Ft = F.T if transpose else F
+        assert _rel_residual(Ft, X1, Q) < 1e-13
+    Xb = lower.solve(Q[np.ix_(bottom, bottom)])
+    assert np.array_equal(tri.solve(Q, bottom=Xb), tri.solve(Q))
+    Qs = rng.normal(size=(3, N, N))
+    Qs = Qs + np.swapaxes(Qs, 1, 2)
+    Qs[:, bottom[:, None], bottom[None, :]] = 0.0
+    for transpose in (False, True):
+        X0 = whole.solve_many(Qs, transpose=transpose)
+        X1 = tri.solve_many(Qs, transpose=transpose)
+        if transpose:  # the transposed stack's bottom blocks are not computed
+            X0[:, bottom[:, None], bottom[None, :]] = 0.0
+        assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
+
+
+def test_design_path_block_solve_on_a_large_plant():
+    """At an augmented size above BLOCK_SOLVE_MIN_SIZE the design path (J, gradient, exact
+    Hessian) splits; it matches the whole-matrix sum and evaluate's J to 1e-11 relative."""
+    import control
+
+    from optdisc.design.ipopt_reduced import exact_hessian
+    from optdisc.design.start import stable_start
+    from optdisc.fidelity import BLOCK_SOLVE_MIN_SIZE, adjoint_state, cost_and_gradient, evaluate
+    from optdisc.lyapunov import TriangularLyapunov
+
+    rng = np.random.default_rng(3)
+    n = 42
+    A = rng.normal(size=(n, n)) / np.sqrt(n)
+    A -= (np.max(np.linalg.eigvals(A).real) + 0.5) * np.eye(n)
+    pr = make_problem(control.ss(A, rng.normal(size=(n, 1)), rng.normal(size=(1, n)),
+                                 np.zeros((1, 1))), 20.0, 2)
+    assert pr.size >= BLOCK_SOLVE_MIN_SIZE
+    b = stable_start(pr).beta
+    st = adjoint_state(pr, b)
+    assert isinstance(st.lyapunov, TriangularLyapunov)
+    s = cost_and_gradient(pr, b, state=st)
+    ec = pr.error_coordinates
+    whole = DiscreteLyapunov(st.F)
+    P, L = whole.solve(ec.Z), whole.solve(ec.M, transpose=True)
+    assert np.max(np.abs(st.P - P)) <= 1e-11 * np.max(np.abs(P))
+    assert np.max(np.abs(st.L - L)) <= 1e-11 * np.max(np.abs(L))
+    assert s.J == pytest.approx(evaluate(pr, b).J, rel=1e-11)
+    H, _ = exact_hessian(pr, b, state=st)
+    # one direction of the Hessian against central differences of the adjoint gradient
+    # (h = 1e-5: truncation ~ h^2, rounding ~ eps |g| / h, both below 1e-6 of |H d|)
+    d = rng.normal(size=b.size)
+    d /= np.linalg.norm(d)
+    h = 1e-5
+    fd = (cost_and_gradient(pr, b + h * d).gradient
+          - cost_and_gradient(pr, b - h * d).gradient) / (2 * h)
+    assert np.max(np.abs(H @ d - fd)) <= 1e-6 * np.max(np.abs(H @ d))
