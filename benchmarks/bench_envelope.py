@@ -139,7 +139,8 @@ def main(argv=None) -> int:
           f"evaluate) | {t_each:.3g} s | {t_each / t_map:.3g} x the map | "
           f"{'same J (1e-12)' if same else 'J DIFFERS'} |")
     t_new, t_old, dJ, dg = _compare_paths(rotor, np.full(4, 1.25), 20)
-    print(f"| J and gradient, rotor: block solve against the whole-matrix sum | "
+    print(f"| J and gradient, rotor: design path (block solve from size 128) against the "
+          f"whole-matrix sum | "
           f"{1e3 * t_new:.3g} ms | {1e3 * t_old:.3g} ms ({t_old / t_new:.3g} x) | "
           f"J differs {dJ:.1e}, gradient {dg:.1e} |")
     if args.large:
