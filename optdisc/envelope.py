@@ -63,7 +63,7 @@ import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from .design import design
-from .design.callbacks import VectorCallback
+from .design.callbacks import RadiusValues, VectorCallback
 from .design.checks import design_margin
 from .design.ipopt_reduced import IPOPT_DEFAULTS, exact_hessian
 from .design.start import SCALAR_GRID, stable_start
@@ -87,7 +87,6 @@ from .fidelity import (
     cost_and_gradient,
     evaluate,
     is_stable,
-    simulator_radius_derivatives,
     spectral_radius,
 )
 from .loading import load_plant
@@ -500,34 +499,6 @@ class _Values:
         return H.sum(axis=0, keepdims=True) if self.sum else H
 
 
-class _Radii:
-    """The simulator spectral radius at every point with its gradient and Hessian: the
-    design margin's constraints (:func:`optdisc.design.checks.design_margin`, each point's
-    own)."""
-
-    def __init__(self, ep: EnvelopeProblem, n: int):
-        self.ep, self.n, self.m = ep, n, len(ep.problems)
-        self.key = self.value = None
-
-    def _at(self, b):
-        key = np.asarray(b, dtype=float).tobytes()
-        if key != self.key:
-            d = [simulator_radius_derivatives(p, b) for p in self.ep.problems]
-            self.key = key
-            self.value = (np.array([x[0] for x in d]), np.array([x[1] for x in d]),
-                          np.array([x[2] for x in d]))
-        return self.value
-
-    def f(self, b):
-        return self._at(b)[0]
-
-    def jac(self, b):
-        return self._at(b)[1]
-
-    def hess(self, b):
-        return self._at(b)[2]
-
-
 def _worst_rho(ep: EnvelopeProblem, b) -> float:
     return max(spectral_radius(p.phibar(b)) for p in ep.problems)
 
@@ -688,7 +659,7 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     oracle = _Oracle(ep)
     values = _Values(oracle, objective, n)
     fun = VectorCallback(f"envelope_{objective}", values)
-    radii = VectorCallback("envelope_rho_sim", _Radii(ep, n))
+    radii = VectorCallback("envelope_rho_sim", RadiusValues(ep.problems, n))
     k = len(ep.problems)
     beta = ca.MX.sym("beta", n)
     opts = dict(IPOPT_DEFAULTS)

@@ -325,7 +325,7 @@ def cost(problem: DesignProblem, beta) -> float:
     F = problem.phibar_error(beta)
     if not is_stable(spectral_radius(F)):
         return float("inf")
-    P = _solve_P(problem, _solver(problem, F), F)
+    P = _solve_P(problem, _solver(problem, F))
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     tr, mag = _trace_product(P, ec.M)
     return _nonnegative(tr, mag, "tr(P M)", F) + problem.const
@@ -382,7 +382,7 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )
     lyap = _solver(problem, F)
-    P = _solve_P(problem, lyap, F)
+    P = _solve_P(problem, lyap)
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
@@ -407,7 +407,7 @@ def _solver(problem: DesignProblem, F: np.ndarray):
     return TriangularLyapunov(F, ex.top, ex.bottom, ex.lyapunov)
 
 
-def _solve_P(problem: DesignProblem, lyap, F: np.ndarray) -> np.ndarray:
+def _solve_P(problem: DesignProblem, lyap) -> np.ndarray:
     """P of Eq. (46) for ``Z``, with the problem's beta-independent bottom block when the
     solver splits."""
     if isinstance(lyap, TriangularLyapunov):

@@ -6,6 +6,9 @@ Jacobian and Hessians (the reduced-space designs: one J, or one J per operating 
 that is ``values.hess(beta)`` (``m x n x n``), so IPOPT's exact Hessian of the Lagrangian uses
 the numpy Hessians. Non-finite values make IPOPT treat a trial point as an evaluation error and
 cut its step back.
+
+``RadiusValues(problems, n)`` are such values: the simulator spectral radius of each problem
+(the design margin's constraints), with its gradient and exact Hessian.
 """
 
 from __future__ import annotations
@@ -13,7 +16,39 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["VectorCallback"]
+from ..fidelity import simulator_radius_derivatives, simulator_spectral_radius
+
+__all__ = ["VectorCallback", "RadiusValues"]
+
+
+class RadiusValues:
+    """The simulator spectral radius of every problem of ``problems`` (one coefficient vector
+    of ``n`` entries for all) for :class:`VectorCallback`: the radii alone at trial points,
+    with the gradients and exact Hessians
+    (:func:`~optdisc.fidelity.simulator_radius_derivatives`) where IPOPT asks for them."""
+
+    def __init__(self, problems, n: int):
+        self.problems, self.n, self.m = tuple(problems), n, len(problems)
+        self.key = self.value = None
+
+    def _at(self, b):
+        key = b.tobytes()
+        if key != self.key:
+            d = [simulator_radius_derivatives(p, b) for p in self.problems]
+            self.key = key
+            self.value = tuple(np.array([x[i] for x in d]) for i in range(3))
+        return self.value
+
+    def f(self, b):
+        if b.tobytes() == self.key:
+            return self.value[0]
+        return np.array([simulator_spectral_radius(p, p.phibar(b)) for p in self.problems])
+
+    def jac(self, b):
+        return self._at(b)[1]
+
+    def hess(self, b):
+        return self._at(b)[2]
 
 
 def _vec(arg) -> np.ndarray:

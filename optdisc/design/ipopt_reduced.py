@@ -55,11 +55,9 @@ from ..fidelity import (
     AdjointState,
     adjoint_state,
     cost_and_gradient,
-    simulator_radius_derivatives,
-    simulator_spectral_radius,
 )
 from ..problem import DesignProblem
-from .callbacks import VectorCallback
+from .callbacks import RadiusValues, VectorCallback
 from .checks import design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
@@ -231,48 +229,17 @@ class _Oracle:
     def hessian(self, beta: np.ndarray) -> np.ndarray:
         key = beta.tobytes()
         if key != self.hkey:
-            self(beta)
-            try:
-                if self.state is None:
-                    raise UnstableDesignError("no P and L at this beta")
-                H, _ = exact_hessian(self.problem, beta, state=self.state)
-            except (UnstableDesignError, NumericalAccuracyError):
-                H = np.full((beta.size, beta.size), np.nan)
-            else:
-                self.lyapunov_solves += 2 * beta.size
+            self(beta)  # P and L at beta (None where unstable or inaccurate)
+            H = np.full((beta.size, beta.size), np.nan)
+            if self.state is not None:
+                try:
+                    H, _ = exact_hessian(self.problem, beta, state=self.state)
+                except (UnstableDesignError, NumericalAccuracyError):
+                    pass
+                else:
+                    self.lyapunov_solves += 2 * beta.size
             self.hkey, self.hvalue = key, H
         return self.hvalue
-
-
-class _RadiusValues:
-    """The simulator spectral radius and its derivatives, the margin constraint's values for
-    :class:`~optdisc.design.callbacks.VectorCallback`: the radius alone at trial points, the
-    gradient and exact Hessian (:func:`~optdisc.fidelity.simulator_radius_derivatives`) where
-    IPOPT asks for them."""
-
-    m = 1
-
-    def __init__(self, problem, n):
-        self.problem, self.n = problem, n
-        self.key = None
-        self.value = None
-
-    def _at(self, b):
-        key = b.tobytes()
-        if key != self.key:
-            self.key, self.value = key, simulator_radius_derivatives(self.problem, b)
-        return self.value
-
-    def f(self, b):
-        if b.tobytes() == self.key:
-            return np.array([self.value[0]])
-        return np.array([simulator_spectral_radius(self.problem, self.problem.phibar(b))])
-
-    def jac(self, b):
-        return np.asarray(self._at(b)[1])[None, :]
-
-    def hess(self, b):
-        return np.asarray(self._at(b)[2])[None, :, :]
 
 
 class _ScalarValues:
@@ -294,43 +261,13 @@ class _ScalarValues:
         return self.oracle.hessian(b)[None, :, :]
 
 
-class _Run:
-    """What one design hands the NLP built for its shape: the values of J and of the margin
-    constraint, the oracle, the iteration history and the progress callback."""
-
-    def __init__(self, objective, radius, oracle, history, progress):
-        self.objective, self.radius = objective, radius
-        self.oracle, self.history, self.progress = oracle, history, progress
-
-
-class _Slot:
-    """Values for :class:`~optdisc.design.callbacks.VectorCallback` that forward to the
-    current run's (the NLP is built once per shape, its runs change)."""
-
-    def __init__(self, m, n, which):
-        self.m, self.n, self.which = m, n, which
-        self.run = None
-
-    def _target(self):
-        return getattr(self.run, self.which)
-
-    def f(self, b):
-        return self._target().f(b)
-
-    def jac(self, b):
-        return self._target().jac(b)
-
-    def hess(self, b):
-        return self._target().hess(b)
-
-
 class _Iter(ca.Callback):
-    """IPOPT iteration callback: records J and beta per iteration of the current run."""
+    """IPOPT iteration callback: records J and beta per iteration in ``history`` (and hands
+    each record to ``progress``)."""
 
-    def __init__(self, n):
+    def __init__(self, n, oracle, history, progress):
         ca.Callback.__init__(self)
-        self.n = n
-        self.run = None
+        self.n, self.oracle, self.history, self.progress = n, oracle, history, progress
         self.construct("iter", {})
 
     def get_n_in(self):
@@ -354,35 +291,16 @@ class _Iter(ca.Callback):
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
-        run = self.run
         b = np.asarray(arg[0], dtype=float).ravel()
         J = float(arg[1])
-        _, g = run.oracle(b)
+        _, g = self.oracle(b)
         gn = float(np.max(np.abs(g)))
-        rec = IterationRecord(len(run.history), J, gn, float("nan"),
+        rec = IterationRecord(len(self.history), J, gn, float("nan"),
                               tuple(float(v) for v in b))
-        run.history.append(rec)
-        if run.progress is not None:
-            run.progress(rec)
+        self.history.append(rec)
+        if self.progress is not None:
+            self.progress(rec)
         return [0]
-
-
-def _nlp(n: int, ipopt_opts: dict, run: _Run):
-    """The reduced-space NLP for ``n`` coefficients and these IPOPT options, bound to
-    ``run``. Built anew for every design: with solvers cached per shape and reused, a
-    study's resumed bundle once differed in the last bits from an uninterrupted run's (the
-    study fault test, in the full suite only), and a study must resume bit for bit."""
-    fslot, gslot = _Slot(1, n, "objective"), _Slot(1, n, "radius")
-    fcb, gcb = VectorCallback("J", fslot), VectorCallback("rho_sim", gslot)
-    itcb = _Iter(n)
-    for slot in (fslot, gslot, itcb):
-        slot.run = run
-    x = ca.MX.sym("beta", n)
-    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
-                       {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
-                        "error_on_fail": False, "show_eval_warnings": False})
-    run.keep = (fcb, gcb, itcb)  # the callbacks must outlive the solver's calls
-    return solver
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -440,8 +358,13 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     margin = design_margin(problem, options.get("margin"))
     oracle = _Oracle(problem)
     history: list[IterationRecord] = []
-    run = _Run(_ScalarValues(oracle, n), _RadiusValues(problem, n), oracle, history, progress)
-    solver = _nlp(n, ipopt_opts, run)
+    fcb = VectorCallback("J", _ScalarValues(oracle, n))
+    gcb = VectorCallback("rho_sim", RadiusValues([problem], n))  # the margin constraint
+    itcb = _Iter(n, oracle, history, progress)
+    x = ca.MX.sym("beta", n)
+    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
+                       {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
+                        "error_on_fail": False, "show_eval_warnings": False})
     sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
                  ubg=1.0 - margin)
     stats = solver.stats()
