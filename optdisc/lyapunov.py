@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from .errors import SolverError
 
@@ -13,12 +14,22 @@ __all__ = [
     "solve_dlyap",
     "DiscreteLyapunov",
     "TriangularLyapunov",
+    "KRONECKER_MAX_UNKNOWNS",
 ]
 
 #: A discretization counts as stable when its spectral radius is below ``1 - STABILITY_MARGIN``.
 STABILITY_MARGIN = 1e-9
 
 _DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
+
+#: Largest number of unknowns of a block equation of :class:`TriangularLyapunov` solved
+#: directly (one LU factorization of its Kronecker matrix, then a triangular solve per
+#: right-hand side) instead of by doubling. Measured with ``python
+#: benchmarks/bench_envelope.py``: on the rotor (blocks of 8 and 9 states: 64, 72 and 81
+#: unknowns) the direct solves make the two-step design's Lyapunov work several times
+#: cheaper than the doubling sums, whose numpy calls per iteration dominate at these sizes;
+#: an LU of 128 unknowns still costs about one small doubling sum.
+KRONECKER_MAX_UNKNOWNS = 128
 
 
 def is_stable(rho: float) -> bool:
@@ -104,6 +115,13 @@ class DiscreteLyapunov:
     def __init__(self, F: np.ndarray):
         self.F = np.array(F, dtype=float)
         self._powers = [self.F]
+        self._stein = None
+
+    def stein(self) -> _Stein:
+        """``X = F X F^T + R`` as a :class:`_Stein` (direct when small), built once."""
+        if self._stein is None:
+            self._stein = _Stein(self, self, self.radius)
+        return self._stein
 
     def _power(self, j: int, transpose: bool) -> np.ndarray:
         while len(self._powers) <= j:
@@ -146,10 +164,62 @@ class DiscreteLyapunov:
         return 0.5 * (X + np.swapaxes(X, 1, 2)) if X.size else X
 
 
+class _Stein:
+    """``Y = A Y B^T + R`` (``transpose``: ``Y = A^T Y B + R``) for one pair of square blocks,
+    ``A`` and ``B`` the matrices of the :class:`DiscreteLyapunov` objects ``a`` and ``b``.
+
+    With at most :data:`KRONECKER_MAX_UNKNOWNS` unknowns it is solved directly: row-major
+    ``vec(A Y B^T) = (A kron B) vec(Y)``, so ``(I - A kron B) vec(Y) = vec(R)`` with one LU
+    factorization (the transposed equation is the transposed system, the same factors);
+    otherwise by the doubling sum with ``a``'s and ``b``'s powers. The direct solve needs
+    ``rho(A) rho(B) < 1`` (the caller's stability check); it does not test it.
+    """
+
+    def __init__(self, a: DiscreteLyapunov, b: DiscreteLyapunov, radius):
+        self.a, self.b, self.radius = a, b, radius
+        self.shape = (a.F.shape[0], b.F.shape[0])
+        k = self.shape[0] * self.shape[1]
+        self.lu = None
+        if 0 < k <= KRONECKER_MAX_UNKNOWNS:
+            self.lu = scipy.linalg.lu_factor(np.eye(k) - np.kron(a.F, b.F), check_finite=False)
+
+    def solve(self, R: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """``Y`` for ``R`` (one right-hand side, 2-D, or a stack, 3-D).
+
+        Raises
+        ------
+        SolverError
+            The solution is not finite (or, by doubling, the sum does not converge).
+        """
+        if self.lu is None:
+            return _doubling_sum(self.a.power(transpose), self.b.power(transpose), R,
+                                 self.radius)
+        p, q = self.shape
+        R = np.asarray(R, dtype=float)
+        stack = R.ndim == 3
+        rhs = R.reshape(-1, p * q).T
+        Y = scipy.linalg.lu_solve(self.lu, rhs, trans=1 if transpose else 0,
+                                  check_finite=False)
+        if not np.all(np.isfinite(Y)):
+            raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
+                              f"radius {self.radius():.12g})")
+        Y = Y.T.reshape(-1, p, q)
+        return Y if stack else Y[0]
+
+
+def _index(idx: np.ndarray):
+    """``idx`` as a basic slice when it is a contiguous ascending range (a view, no copy),
+    else itself."""
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
 class TriangularLyapunov:
     """The Lyapunov equations of a block upper triangular ``F = [[S, C], [0, E]]`` (rows and
     columns ``top``, then ``bottom``; ``F[bottom, top] = 0``) solved block by block, with
-    ``E``'s powers from a :class:`DiscreteLyapunov` shared by every ``F`` with that block.
+    ``E``'s solver (a :class:`DiscreteLyapunov`: its powers, or its direct factorization)
+    shared by every ``F`` with that block.
 
     ``Phi_bar`` has this form: the simulator block ``S`` depends on the coefficients, the
     exactly discretized rest ``E`` does not. ``F X F^T - X + Q = 0`` splits into
@@ -157,39 +227,42 @@ class TriangularLyapunov:
     ``bottom``), the Sylvester equation ``S X_tb E^T - X_tb + (Q_tb + C X_bb E^T) = 0`` and
     ``S X_tt S^T - X_tt + (Q_tt + S X_tb C^T + C X_bt S^T + C X_bb C^T) = 0``; the transposed
     equation ``F^T L F - L + M = 0`` into ``L_tt`` (with ``S`` only), then ``L_tb``, then
-    ``L_bb`` (with ``E``). Each part is a doubling sum (:class:`DiscreteLyapunov`), the
-    Sylvester one converging at the rate ``rho(S) rho(E)``, so the slow exact modes (rho(E)
-    near 1) cost their iterations only in the once-per-problem ``E`` solves and in ``L_bb``.
+    ``L_bb`` (with ``E``). A block equation of at most :data:`KRONECKER_MAX_UNKNOWNS`
+    unknowns is solved directly (the LU of its Kronecker matrix, once per ``F``, serves every
+    right-hand side and both equations); a larger one is a doubling sum, the Sylvester one
+    converging at the rate ``rho(S) rho(E)``, so the slow exact modes (rho(E) near 1) cost
+    their iterations only in the once-per-problem ``E`` solves and in ``L_bb``.
     """
 
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
                  lower: DiscreteLyapunov):
         self.F = np.asarray(F, dtype=float)
         self.top, self.bottom = np.asarray(top), np.asarray(bottom)
-        self.S = self.F[np.ix_(self.top, self.top)]
-        self.C = self.F[np.ix_(self.top, self.bottom)]
+        t, b = _index(self.top), _index(self.bottom)
+        # (..., rows, columns) of each block: basic slices where the indices are contiguous
+        self._ix = {name: (Ellipsis,) + (r, c) if isinstance(r, slice) and isinstance(c, slice)
+                    else (Ellipsis,) + np.ix_(self.top if r is t else self.bottom,
+                                              self.top if c is t else self.bottom)
+                    for name, r, c in (("tt", t, t), ("tb", t, b), ("bt", b, t), ("bb", b, b))}
+        self.S = self.F[self._ix["tt"]]
+        self.C = self.F[self._ix["tb"]]
         self.upper = DiscreteLyapunov(self.S)
         self.lower = lower
+        self._tt = _Stein(self.upper, self.upper, self.radius)
+        self._tb = _Stein(self.upper, lower, self.radius)
 
     def radius(self) -> float:
         return spectral_radius(self.F)
 
     def _assemble(self, Xtt, Xtb, Xbb, k=None) -> np.ndarray:
         N = self.F.shape[0]
-        t, b = self.top, self.bottom
-        shape = (N, N) if k is None else (k, N, N)
-        X = np.zeros(shape)
-        if k is None:
-            X[np.ix_(t, t)] = Xtt
-            X[np.ix_(t, b)] = Xtb
-            X[np.ix_(b, t)] = Xtb.T
-            X[np.ix_(b, b)] = Xbb
-        else:
-            X[:, t[:, None], t[None, :]] = Xtt
-            X[:, t[:, None], b[None, :]] = Xtb
-            X[:, b[:, None], t[None, :]] = np.swapaxes(Xtb, 1, 2)
-            if Xbb is not None:
-                X[:, b[:, None], b[None, :]] = Xbb
+        X = np.zeros((N, N) if k is None else (k, N, N))
+        ix = self._ix
+        X[ix["tt"]] = Xtt
+        X[ix["tb"]] = Xtb
+        X[ix["bt"]] = np.swapaxes(Xtb, -1, -2)
+        if Xbb is not None:
+            X[ix["bb"]] = Xbb
         return X
 
     def solve(self, Q: np.ndarray, transpose: bool = False,
@@ -204,23 +277,19 @@ class TriangularLyapunov:
             A sum does not converge (``F`` not stable) or is not finite.
         """
         Q = np.asarray(Q, dtype=float)
-        t, b = self.top, self.bottom
-        Qtt, Qtb, Qbb = Q[np.ix_(t, t)], Q[np.ix_(t, b)], Q[np.ix_(b, b)]
+        Qtt, Qtb, Qbb = Q[self._ix["tt"]], Q[self._ix["tb"]], Q[self._ix["bb"]]
         S, C, E = self.S, self.C, self.lower.F
-        up, lo = self.upper, self.lower
         if not transpose:
-            Xbb = lo.solve(Qbb) if bottom is None else bottom
-            Xtb = _doubling_sum(up.power(), lo.power(), Qtb + C @ Xbb @ E.T, self.radius)
+            Xbb = self.lower.solve(Qbb) if bottom is None else bottom
+            Xtb = self._tb.solve(Qtb + C @ Xbb @ E.T)
             cross = S @ Xtb @ C.T
-            Xtt = _doubling_sum(up.power(), up.power(),
-                                Qtt + cross + cross.T + C @ Xbb @ C.T, self.radius)
+            Xtt = self._tt.solve(Qtt + cross + cross.T + C @ Xbb @ C.T)
         else:
-            Xtt = _doubling_sum(up.power(True), up.power(True), Qtt, self.radius)
-            Xtb = _doubling_sum(up.power(True), lo.power(True), Qtb + S.T @ Xtt @ C,
-                                self.radius)
+            Xtt = self._tt.solve(Qtt, transpose=True)
+            Xtb = self._tb.solve(Qtb + S.T @ Xtt @ C, transpose=True)
             cross = C.T @ Xtb @ E
-            Xbb = _doubling_sum(lo.power(True), lo.power(True),
-                                Qbb + C.T @ Xtt @ C + cross + cross.T, self.radius)
+            Xbb = self.lower.stein().solve(Qbb + C.T @ Xtt @ C + cross + cross.T,
+                                           transpose=True)
         Xtt = 0.5 * (Xtt + Xtt.T)
         Xbb = 0.5 * (Xbb + Xbb.T)
         return self._assemble(Xtt, Xtb, Xbb)
@@ -229,7 +298,7 @@ class TriangularLyapunov:
         """:meth:`solve` for a stack of right-hand sides whose bottom blocks are zero (the
         exact Hessian's: ``dPhi_bar/dbeta`` has simulator rows only). Non-transposed, the
         bottom blocks of the solutions are then zero; transposed, they are not computed (left
-        zero: the Hessian reads the top rows only).
+        zero).
 
         Raises
         ------
@@ -239,20 +308,15 @@ class TriangularLyapunov:
         Qs = np.asarray(Qs, dtype=float)
         if Qs.size == 0:
             return Qs
-        t, b = self.top, self.bottom
-        Qtt = Qs[:, t[:, None], t[None, :]]
-        Qtb = Qs[:, t[:, None], b[None, :]]
+        Qtt, Qtb = Qs[self._ix["tt"]], Qs[self._ix["tb"]]
         S, C = self.S, self.C
-        up, lo = self.upper, self.lower
         if not transpose:
-            Xtb = _doubling_sum(up.power(), lo.power(), Qtb, self.radius)
+            Xtb = self._tb.solve(Qtb)
             cross = S @ Xtb @ C.T
-            Xtt = _doubling_sum(up.power(), up.power(), Qtt + cross + np.swapaxes(cross, 1, 2),
-                                self.radius)
+            Xtt = self._tt.solve(Qtt + cross + np.swapaxes(cross, 1, 2))
         else:
-            Xtt = _doubling_sum(up.power(True), up.power(True), Qtt, self.radius)
-            Xtb = _doubling_sum(up.power(True), lo.power(True), Qtb + S.T @ Xtt @ C,
-                                self.radius)
+            Xtt = self._tt.solve(Qtt, transpose=True)
+            Xtb = self._tb.solve(Qtb + S.T @ Xtt @ C, transpose=True)
         Xtt = 0.5 * (Xtt + np.swapaxes(Xtt, 1, 2))
         return self._assemble(Xtt, Xtb, None, k=Qs.shape[0])
 
