@@ -20,7 +20,8 @@ solution has a residual below ``RESIDUAL_RTOL`` relative to its data, is finite 
 positive semidefinite to rounding, and ``J``, ``e_ss^2`` and ``e_t^2`` are finite and
 non-negative to rounding. :func:`evaluate` also estimates the error of J: ``J = tr(P M)``
 equals its dual ``tr(L Q)`` in exact arithmetic (``L`` the adjoint of Eq. 62, from an
-independent solve), so their gap plus the rounding of the trace is the estimate, and it must
+independent solve), so their gap plus the rounding of both traces (each summed with one
+rounding, ``math.fsum``) and of P's entries is the estimate, and it must
 stay below ``ACCURACY_RTOL * J``. (The first-order effect ``tr(R L)`` of the residual ``R`` is
 not used: evaluated in floating point, ``R`` is dominated by its own rounding and overstates
 the error a hundredfold on stiff plants.) The estimate is checked against 50-digit
@@ -50,6 +51,7 @@ margin) and the radius of the exact block (``exp(lambda dt)`` of the slowest con
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +59,7 @@ import scipy.linalg
 
 from .errors import NumericalAccuracyError, UnstableDesignError
 from .lyapunov import (
+    KRONECKER_MAX_UNKNOWNS,
     STABILITY_MARGIN,
     DiscreteLyapunov,
     TriangularLyapunov,
@@ -225,6 +228,16 @@ def _trace_product(P: np.ndarray, M: np.ndarray) -> tuple[float, float]:
     return float(np.sum(prod)), float(np.sum(np.abs(prod)))
 
 
+def _exact_trace(P: np.ndarray, M: np.ndarray) -> tuple[float, float]:
+    """``tr(P M)`` for symmetric P, M summed with one rounding (``math.fsum`` of the
+    products), and the sum of the magnitudes of its terms. Its error, given P and M, is at
+    most ``eps/2`` of that magnitude (the products) plus ``eps/2`` of the value (the sum),
+    where a floating-point sum of ``N^2`` terms may lose ``N^2 eps`` of the magnitude: J is a
+    small difference of large terms on large plants (31 times smaller than their magnitude
+    on the 50-state benchmark plant)."""
+    prod = (P * M).ravel()
+    return math.fsum(prod), float(np.sum(np.abs(prod)))
+
 
 @dataclass(frozen=True)
 class Fidelity:
@@ -293,10 +306,11 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
             continue
         P = lyap.solve(Q)
         check_accuracy(F, P, Q, what)
-        tr, mag = _trace_product(P, M)
+        tr, mag = _exact_trace(P, M)
+        dual, dual_mag = _exact_trace(L, Q)
         # error of tr(P M): the gap to its dual value tr(L Q) (equal in exact arithmetic, from
-        # an independent solve) plus the trace's rounding
-        err = abs(tr - float(np.sum(L * Q))) + P.shape[0] * _EPS * mag
+        # an independent solve), plus the rounding of both traces and of P's entries
+        err = abs(tr - dual) + 2.0 * _EPS * (mag + dual_mag)
         if what.startswith("P_ss"):
             e_ss2 = _nonnegative((tr + problem.trace_Mprime) / dt, mag / dt, "e_ss^2", F)
             bound += weight * err
@@ -399,11 +413,14 @@ BLOCK_SOLVE_MIN_SIZE = 128
 
 def _solver(problem: DesignProblem, F: np.ndarray):
     """The Lyapunov solver of ``Phi_bar`` (error coordinates) for the design path: block by
-    block (the beta-independent block's powers shared through the problem) from
-    :data:`BLOCK_SOLVE_MIN_SIZE` on, else the whole-matrix sum."""
-    if F.shape[0] < BLOCK_SOLVE_MIN_SIZE:
-        return DiscreteLyapunov(F)
+    block (the beta-independent block's solver shared through the problem) from
+    :data:`BLOCK_SOLVE_MIN_SIZE` on, or when every block equation is small enough to be
+    solved directly (:data:`~optdisc.lyapunov.KRONECKER_MAX_UNKNOWNS`); else the
+    whole-matrix sum."""
     ex = problem.exact_part
+    m, e = ex.top.size, ex.bottom.size
+    if F.shape[0] < BLOCK_SOLVE_MIN_SIZE and max(m, e) ** 2 > KRONECKER_MAX_UNKNOWNS:
+        return DiscreteLyapunov(F)
     return TriangularLyapunov(F, ex.top, ex.bottom, ex.lyapunov)
 
 
