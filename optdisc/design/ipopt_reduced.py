@@ -1,10 +1,10 @@
 """Reduced-space IPOPT design: beta the only decision variables, J and its adjoint gradient
 from Lyapunov solves inside a CasADi callback.
 
-Hessian (option ``hessian``): ``"exact"`` computes d2J/dbeta2 from 2 n + 2 extra Lyapunov
+Hessian (option ``hessian``): ``"exact"`` computes d2J/dbeta2 from n extra Lyapunov
 solves per evaluation (:func:`exact_hessian`); ``"limited-memory"`` is IPOPT's L-BFGS on the
 exact gradient. The default ``"auto"`` takes the exact Hessian for n <= ``EXACT_HESSIAN_MAX_N``
-states and L-BFGS above (each exact Hessian costs 2 n + 2 Lyapunov solves of size about 3 n).
+states and L-BFGS above (each exact Hessian costs n Lyapunov solves of size about 3 n).
 Why: for the rotor (n = 4) the exact Newton iteration converges in
 5-23 iterations everywhere, while L-BFGS reaches the same J (to 1e-12) but then cannot meet
 ``tol`` at some rates (3000 iterations at 18, 20 and 45 Hz two-step: J's rounding noise, about
@@ -55,6 +55,7 @@ from ..fidelity import (
     AdjointState,
     adjoint_state,
     cost_and_gradient,
+    simulator_spectral_radius,
 )
 from ..problem import DesignProblem
 from .callbacks import RadiusValues, VectorCallback
@@ -156,49 +157,50 @@ def _at_bounds(beta, lo, hi) -> str:
 
 def exact_hessian(problem: DesignProblem, beta, *,
                   state: AdjointState | None = None) -> tuple[np.ndarray, object]:
-    """The exact Hessian d2J/dbeta2 (2 n + 2 Lyapunov solves; 2 n with ``state``, the
+    """The exact Hessian d2J/dbeta2 (n + 2 Lyapunov solves; n with ``state``, the
     :func:`~optdisc.fidelity.adjoint_state` at ``beta``) and the
     :class:`~optdisc.fidelity.Sensitivity` at ``beta``.
 
     With ``E_j = dPhi_bar/dbeta_j = pi_j nu_j^T`` (``pi_j`` column j of Pi, ``nu_j^T`` row j of
     N) and ``g_i = 2 nu_i^T P F^T L pi_i``::
 
-        d g_i / d beta_j = H65_ij + 2 nu_i^T P F^T L_j pi_i + 2 nu_i^T P_j F^T L pi_i
+        d g_i / d beta_j = H65_ij + 2 nu_i^T P_j z_i + 2 w_i^T L_j pi_i
 
-    where H65 is the Eq. (65) matrix (P and L frozen), ``P_j = F P_j F^T + E_j P F^T + F P
-    E_j^T`` and ``L_j = F^T L_j F + E_j^T L F + F^T L E_j`` (the derivatives of Eqs. 46 and
-    62). Computed in error coordinates (the formulas are the same there, see
-    :class:`optdisc.problem.ErrorCoordinates`), with the powers of ``Phi_bar`` of ``state``'s
-    Lyapunov solver. Checked against central differences of the adjoint gradient in the
-    tests.
+    where H65 is the Eq. (65) matrix (P and L frozen), ``w_i = F P nu_i``, ``z_i = F^T L pi_i``,
+    ``P_j = F P_j F^T + E_j P F^T + F P E_j^T`` and ``L_j = F^T L_j F + E_j^T L F + F^T L E_j``
+    (the derivatives of Eqs. 46 and 62). The last term is the transpose of the middle one:
+    with ``R_i = pi_i w_i^T + w_i pi_i^T`` and ``S_j = nu_j z_j^T + z_j nu_j^T`` the right-hand
+    sides of ``P_i`` and ``L_j``, ``2 w_i^T L_j pi_i = <L_j, R_i> = <S_j, P_i> = 2 nu_j^T P_i
+    z_j``, the Lyapunov operator and its transpose being adjoint. So ``H = H65 + A + A^T`` with
+    ``A_ij = 2 nu_i^T P_j z_i`` takes the n solves ``P_j`` only (one batch). Computed in error
+    coordinates (the formulas are the same there, see
+    :class:`optdisc.problem.ErrorCoordinates`) with ``state``'s Lyapunov solver. Checked against
+    central differences of the adjoint gradient in the tests.
     """
     st = state if state is not None else adjoint_state(problem, beta)
     s = cost_and_gradient(problem, beta, state=st)
     F, P, L, Pi, N = st.F, st.P, st.L, problem.Pi, problem.error_coordinates.N
-    n = st.beta.size
-    W = F @ P @ N.T  # column j: F P nu_j
-    V = F.T @ L @ Pi  # column j: F^T L pi_j
-    NPFt = N @ P @ F.T
-    LPi = L @ Pi
-    lyap = st.lyapunov
-    Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j (F P nu_j)^T
-    Ql = np.einsum("ji,kj->jik", N, V)  # Ql[j] = nu_j (F^T L pi_j)^T
-    Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
-    Ls = lyap.solve_many(Ql + np.swapaxes(Ql, 1, 2), transpose=True)
-    extra = np.zeros((n, n))
-    for j in range(n):
-        extra[:, j] = 2.0 * (np.einsum("ik,ki->i", NPFt, Ls[j] @ Pi)
-                             + np.einsum("ik,ki->i", N @ Ps[j] @ F.T, LPi))
-    H = s.hessian + extra
+    W = F @ P @ N.T  # column j: w_j = F P nu_j
+    Z = F.T @ L @ Pi  # column i: z_i = F^T L pi_i
+    Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j w_j^T
+    Ps = st.lyapunov.solve_many(Qp + np.swapaxes(Qp, 1, 2))
+    A = 2.0 * np.einsum("jik,ki->ij", N @ Ps, Z)  # A[i, j] = 2 nu_i^T P_j z_i
+    H = s.hessian + A + A.T
     return 0.5 * (H + H.T), s
 
 
 class _Oracle:
     """Memoized J and gradient at the last beta (IPOPT asks for f and grad f separately);
-    the exact Hessian at the same beta reuses its P, L and Lyapunov powers."""
+    the exact Hessian at the same beta reuses its P, L and Lyapunov powers.
+
+    With ``limit`` set (the first phase of :func:`solve`), a beta whose simulator spectral
+    radius exceeds it is refused like an unstable one, and ``beyond`` counts the refused
+    betas that were stable (inside the stability boundary but beyond the margin)."""
 
     def __init__(self, problem):
         self.problem = problem
+        self.limit = None
+        self.beyond = 0
         self.key = None
         self.value = None
         self.state = None
@@ -212,6 +214,14 @@ class _Oracle:
         key = beta.tobytes()
         if key != self.key:
             self.evaluations += 1
+            if self.limit is not None:
+                rho_sim = simulator_spectral_radius(self.problem, self.problem.phibar_error(beta))
+                if rho_sim > self.limit:
+                    self.beyond += int(rho_sim < 1.0)
+                    self.failures += int(rho_sim >= 1.0)
+                    self.key, self.state = key, None
+                    self.value = (float("inf"), np.full(beta.size, np.nan))
+                    return self.value
             try:
                 st = adjoint_state(self.problem, beta)
                 s = cost_and_gradient(self.problem, beta, with_hessian=False, state=st)
@@ -237,7 +247,7 @@ class _Oracle:
                 except (UnstableDesignError, NumericalAccuracyError):
                     pass
                 else:
-                    self.lyapunov_solves += 2 * beta.size
+                    self.lyapunov_solves += beta.size
             self.hkey, self.hvalue = key, H
         return self.hvalue
 
@@ -300,7 +310,8 @@ class _Iter(ca.Callback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
-        return [0]
+        # the first phase of solve() stops at the first trial point beyond the margin
+        return [int(self.oracle.limit is not None and self.oracle.beyond > 0)]
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -359,15 +370,31 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     oracle = _Oracle(problem)
     history: list[IterationRecord] = []
     fcb = VectorCallback("J", _ScalarValues(oracle, n))
-    gcb = VectorCallback("rho_sim", RadiusValues([problem], n))  # the margin constraint
     itcb = _Iter(n, oracle, history, progress)
     x = ca.MX.sym("beta", n)
-    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
-                       {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
-                        "error_on_fail": False, "show_eval_warnings": False})
-    sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
-                 ubg=1.0 - margin)
+    nlp_opts = {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
+                "error_on_fail": False, "show_eval_warnings": False}
+    # First phase: no margin constraint (its barrier costs iterations where it is inactive,
+    # the usual case); a beta beyond the margin is refused, and the first one refused stops it.
+    oracle.limit = 1.0 - margin
+    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x)}, nlp_opts)
+    sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
     stats = solver.stats()
+    phase_note = ""
+    if oracle.beyond:
+        # Second phase, from where the first stopped: the margin as a constraint on the
+        # simulator radius, with its exact gradient and Hessian.
+        first = int(stats.get("iter_count", 0))
+        oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
+        gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
+        nlp_opts["ipopt"] = {**ipopt_opts, "max_iter": max(1, ipopt_opts["max_iter"] - first)}
+        solver = ca.nlpsol("ipopt_reduced_margin", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
+                           nlp_opts)
+        sol = solver(x0=sol["x"], lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf, ubg=1.0 - margin)
+        stats = dict(solver.stats())
+        stats["iter_count"] = first + int(stats.get("iter_count", 0))
+        phase_note = (f"; the margin constraint from iteration {first} (a trial point beyond "
+                      "it stopped the unconstrained phase)")
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0
@@ -382,7 +409,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                          wall_s=wall, converged=False,
                          message=f"IPOPT status {status}: iteration limit "
                          f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
-                         f"{_at_bounds(beta, lo, hi)}",
+                         f"{phase_note}{_at_bounds(beta, lo, hi)}",
                          history=tuple(history), margin=margin)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
@@ -396,7 +423,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
                  converged=True,
                  message=f"IPOPT status {status}; {oracle.failures} trial point(s) unstable "
-                 f"(cut back); start: {start.source}{_at_bounds(beta, lo, hi)}",
+                 f"(cut back); start: {start.source}{phase_note}{_at_bounds(beta, lo, hi)}",
                  history=tuple(history), margin=margin)
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
