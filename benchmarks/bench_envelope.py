@@ -2,7 +2,10 @@
 discrete Lyapunov solve of the problem's augmented size measured in the same run.
 
 Targets: the rotor two-step design at 30 Hz by the default solver in at most 50 Lyapunov-solve
-equivalents; an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
+equivalents (the solve: ``optdisc.solve_dlyap``, the whole-matrix doubling sum that
+:func:`optdisc.evaluate` uses, timed in rounds alternating with the designs so that a drift
+in the machine's speed cancels; ``scipy.linalg.solve_discrete_lyapunov``'s time is printed
+beside it); an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
 grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
 (``--large``; it takes about a minute). Also J and gradient by the block-by-block Lyapunov
 solve against the whole-matrix sum it replaced, timed and compared in the same run. Prints
@@ -25,6 +28,7 @@ import statistics  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+import scipy.linalg  # noqa: E402
 
 import optdisc  # noqa: E402
 from optdisc.design.start import stable_start  # noqa: E402
@@ -43,6 +47,22 @@ def _lyap_ms(problem, beta, repeats=200) -> float:
     for _ in range(repeats):
         optdisc.solve_dlyap(F, problem.Z)
     return 1e3 * (time.perf_counter() - t0) / repeats
+
+
+def _solve_equivalents(problem, beta, repeats) -> tuple[float, float, float]:
+    """Median over ``repeats`` rounds of (design time / one Lyapunov solve's time), each round
+    timing one default design and, right after it, 50 solves of the full augmented size, so
+    that a drift in the machine's speed cancels; with the median design time (ms) and the
+    median time of one solve (ms)."""
+    ratios, designs, solves = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        optdisc.design(problem)
+        designs.append(time.perf_counter() - t0)
+        solves.append(1e-3 * _lyap_ms(problem, beta, 50))
+        ratios.append(designs[-1] / solves[-1])
+    return (statistics.median(ratios), 1e3 * statistics.median(designs),
+            1e3 * statistics.median(solves))
 
 
 def _median_s(fn, repeats) -> float:
@@ -111,12 +131,18 @@ def main(argv=None) -> int:
     print(f"machine load (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     rotor = optdisc.make_problem(optdisc.load_plant("rotor"), 30.0, 2)
     t_lyap = _lyap_ms(rotor, np.full(4, 1.25))
-    print(f"one Lyapunov solve, rotor two-step at 30 Hz (size {rotor.size}): {t_lyap:.3f} ms\n")
+    F = rotor.phibar(np.full(4, 1.25))
+    t_scipy = _median_s(lambda: scipy.linalg.solve_discrete_lyapunov(F, rotor.Z), 200)
+    print(f"one Lyapunov solve, rotor two-step at 30 Hz (size {rotor.size}): {t_lyap:.3f} ms "
+          f"(optdisc.solve_dlyap, the baseline; scipy.linalg.solve_discrete_lyapunov: "
+          f"{1e3 * t_scipy:.3f} ms)\n")
     print("| case | measured | target | |")
     print("|---|---|---|---|")
-    t_design = _median_s(lambda: optdisc.design(rotor), args.repeats)
-    _line("rotor two-step 30 Hz design, default solver", 1e3 * t_design / t_lyap, 50,
-          "solve-equivalents")
+    optdisc.design(rotor)  # warm up
+    ratio, t_design, t_solve = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats)
+    _line(f"rotor two-step 30 Hz design, default solver ({t_design:.3g} ms, one solve "
+          f"{t_solve:.3g} ms in the same rounds; {t_design / (1e3 * t_scipy):.3g} scipy "
+          "solves)", ratio, 50, "solve-equivalents")
     axes = {"W": [12000, 14500, 17000, 19500, 22000],
             "Omega": [25.65, 26.325, 27.0, 27.675, 28.35]}
     ep = make_envelope("rotor", axes, 30.0, 2)
