@@ -169,6 +169,13 @@ def simulator_radius_derivatives(problem: DesignProblem,
     return rho, grad, 0.5 * (hess + hess.T)
 
 
+def _block_radii(problem: DesignProblem, F: np.ndarray) -> tuple[float, float]:
+    """The spectral radius of ``Phi_bar`` and of its simulator block, from the blocks (the
+    exact block's radius is the problem's, computed once): the design path's."""
+    rho_sim = simulator_spectral_radius(problem, F)
+    return max(rho_sim, problem.exact_part.radius), rho_sim
+
+
 def _worst_mode(F: np.ndarray) -> str:
     ev = np.linalg.eigvals(F) if F.size else np.zeros(0)
     if not ev.size or not np.all(np.isfinite(ev)):
@@ -337,7 +344,7 @@ def cost(problem: DesignProblem, beta) -> float:
     """
     ec = check_problem(problem).error_coordinates
     F = problem.phibar_error(beta)
-    if not is_stable(spectral_radius(F)):
+    if not is_stable(_block_radii(problem, F)[0]):
         return float("inf")
     P = _solve_P(problem, _solver(problem, F))
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
@@ -372,6 +379,7 @@ class AdjointState:
     P: np.ndarray
     L: np.ndarray
     spectral_radius: float
+    simulator_spectral_radius: float
     lyapunov: DiscreteLyapunov | TriangularLyapunov
 
 
@@ -390,7 +398,7 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     b = check_problem(problem).check_beta(beta)
     ec = problem.error_coordinates
     F = problem.phibar_error(b)
-    rho = spectral_radius(F)
+    rho, rho_sim = _block_radii(problem, F)
     if not is_stable(rho):
         raise UnstableDesignError(
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
@@ -400,7 +408,7 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
-    return AdjointState(b, F, P, L, rho, lyap)
+    return AdjointState(b, F, P, L, rho, rho_sim, lyap)
 
 
 #: Smallest augmented size at which the design path solves block by block. Measured with

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .errors import SolverError
 
@@ -178,10 +179,15 @@ class _Stein:
     def __init__(self, a: DiscreteLyapunov, b: DiscreteLyapunov, radius):
         self.a, self.b, self.radius = a, b, radius
         self.shape = (a.F.shape[0], b.F.shape[0])
-        k = self.shape[0] * self.shape[1]
+        p, q = self.shape
         self.lu = None
-        if 0 < k <= KRONECKER_MAX_UNKNOWNS:
-            self.lu = scipy.linalg.lu_factor(np.eye(k) - np.kron(a.F, b.F), check_finite=False)
+        if 0 < p * q <= KRONECKER_MAX_UNKNOWNS:
+            kron = (a.F[:, None, :, None] * b.F[None, :, None, :]).reshape(p * q, p * q)
+            lu, piv, info = scipy.linalg.lapack.dgetrf(np.eye(p * q) - kron)
+            if info != 0:  # a singular system: 1 - lam mu = 0, not stable
+                raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? spectral "
+                                  f"radius {radius():.12g})")
+            self.lu = (lu, piv)
 
     def solve(self, R: np.ndarray, transpose: bool = False) -> np.ndarray:
         """``Y`` for ``R`` (one right-hand side, 2-D, or a stack, 3-D).
@@ -198,8 +204,7 @@ class _Stein:
         R = np.asarray(R, dtype=float)
         stack = R.ndim == 3
         rhs = R.reshape(-1, p * q).T
-        Y = scipy.linalg.lu_solve(self.lu, rhs, trans=1 if transpose else 0,
-                                  check_finite=False)
+        Y, _ = scipy.linalg.lapack.dgetrs(*self.lu, rhs, trans=1 if transpose else 0)
         if not np.all(np.isfinite(Y)):
             raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
                               f"radius {self.radius():.12g})")

@@ -14,7 +14,7 @@ from .family import FormulaFamily, FrameContext, Layout
 from .formulas import get_family
 from .holds import HoldContext, get_hold
 from .integrals import interval_integrals
-from .lyapunov import STABILITY_MARGIN, DiscreteLyapunov
+from .lyapunov import STABILITY_MARGIN, DiscreteLyapunov, spectral_radius
 from .plant import Linearization, Plant
 
 __all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "ExactPart", "make_problem",
@@ -138,7 +138,7 @@ class DesignProblem:
         E = self.error_coordinates.Phi[np.ix_(bottom, bottom)]
         lower = DiscreteLyapunov(E)
         Zbb = self.error_coordinates.Z[np.ix_(bottom, bottom)]
-        return ExactPart(top, bottom, lower, lower.solve(Zbb))
+        return ExactPart(top, bottom, lower, lower.solve(Zbb), spectral_radius(E))
 
     def phibar_error(self, beta) -> np.ndarray:
         """``Phi_bar`` in error coordinates: ``T^-1 Phi_bar T = Phi_e + Pi diag(beta) N_e``."""
@@ -155,13 +155,14 @@ class DesignProblem:
 @dataclass(frozen=True, eq=False)
 class ExactPart:
     """The exactly discretized, beta-independent diagonal block of ``Phi_bar`` (rows and
-    columns ``bottom``; the simulator's are ``top``), its Lyapunov solver and the bottom block
-    ``P_bb`` of the covariance for ``Z``."""
+    columns ``bottom``; the simulator's are ``top``), its Lyapunov solver, the bottom block
+    ``P_bb`` of the covariance for ``Z`` and the block's spectral radius."""
 
     top: np.ndarray
     bottom: np.ndarray
     lyapunov: DiscreteLyapunov
     P_bottom: np.ndarray
+    radius: float
 
 
 @dataclass(frozen=True, eq=False)

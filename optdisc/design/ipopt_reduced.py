@@ -55,7 +55,6 @@ from ..fidelity import (
     AdjointState,
     adjoint_state,
     cost_and_gradient,
-    simulator_spectral_radius,
 )
 from ..problem import DesignProblem
 from .callbacks import RadiusValues, VectorCallback
@@ -214,21 +213,19 @@ class _Oracle:
         key = beta.tobytes()
         if key != self.key:
             self.evaluations += 1
-            if self.limit is not None:
-                rho_sim = simulator_spectral_radius(self.problem, self.problem.phibar_error(beta))
-                if rho_sim > self.limit:
-                    self.beyond += int(rho_sim < 1.0)
-                    self.failures += int(rho_sim >= 1.0)
-                    self.key, self.state = key, None
-                    self.value = (float("inf"), np.full(beta.size, np.nan))
-                    return self.value
             try:
                 st = adjoint_state(self.problem, beta)
-                s = cost_and_gradient(self.problem, beta, with_hessian=False, state=st)
+                if self.limit is not None and st.simulator_spectral_radius > self.limit:
+                    self.beyond += 1
+                    st = None
+                else:
+                    s = cost_and_gradient(self.problem, beta, with_hessian=False, state=st)
             except (UnstableDesignError, NumericalAccuracyError):
                 # Non-finite values make IPOPT treat the trial point as an evaluation error
                 # and cut its step back (no exception: CasADi would print a traceback).
                 self.failures += 1
+                st = None
+            if st is None:
                 self.key, self.state = key, None
                 self.value = (float("inf"), np.full(beta.size, np.nan))
                 return self.value
