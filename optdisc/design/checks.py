@@ -152,10 +152,15 @@ def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     R = _sqrt_psd(Q)
     n = F.shape[0]
     lam = np.linalg.eigvals(F)
-    out = np.empty(lam.size)
-    for i, lm in enumerate(lam):
-        s = np.linalg.svd(np.hstack([F - lm * np.eye(n), R]), compute_uv=False)
-        out[i] = s[-1] / s[0] if s[0] > 0 else 0.0
+    if not lam.size:
+        return np.empty(0), lam
+    # one batched SVD of the stack [F - lam_i I, R] (one matrix per eigenvalue)
+    stack = np.empty((lam.size, n, n + R.shape[1]), dtype=complex)
+    stack[:, :, :n] = F[None, :, :] - lam[:, None, None] * np.eye(n)
+    stack[:, :, n:] = R[None, :, :]
+    s = np.linalg.svd(stack, compute_uv=False)
+    top = s[:, 0]
+    out = np.where(top > 0, s[:, -1] / np.where(top > 0, top, 1.0), 0.0)
     return out, lam
 
 
