@@ -65,6 +65,44 @@ def _solve_equivalents(problem, beta, repeats) -> tuple[float, float, float]:
             1e3 * statistics.median(solves))
 
 
+class _Quartic:
+    """A 4-variable objective (0.5 b^T D b + sum b^4) with its exact derivatives, handed to
+    IPOPT through the same callbacks as a design: the cost of IPOPT and CasADi alone."""
+
+    m, n = 1, 4
+
+    def __init__(self):
+        self.D = np.diag(np.arange(1.0, 5.0))
+
+    def f(self, b):
+        return np.array([0.5 * b @ self.D @ b + np.sum(b ** 4)])
+
+    def jac(self, b):
+        return (self.D @ b + 4.0 * b ** 3)[None, :]
+
+    def hess(self, b):
+        return (self.D + np.diag(12.0 * b ** 2))[None]
+
+
+def _ipopt_floor() -> tuple[float, int]:
+    """Median time (s) of building and solving the :class:`_Quartic` NLP with the design's
+    IPOPT options, and its iteration count."""
+    import casadi as ca
+
+    from optdisc.design.callbacks import VectorCallback
+    from optdisc.design.ipopt_reduced import IPOPT_DEFAULTS
+
+    def run():
+        x = ca.MX.sym("x", 4)
+        solver = ca.nlpsol("floor", "ipopt", {"x": x, "f": VectorCallback("f", _Quartic())(x)},
+                           {"ipopt": IPOPT_DEFAULTS, "print_time": False})
+        solver(x0=np.full(4, 3.0))
+        return int(solver.stats()["iter_count"])
+
+    iters = run()
+    return _median_s(run, 20), iters
+
+
 def _median_s(fn, repeats) -> float:
     times = []
     for _ in range(repeats):
@@ -143,6 +181,10 @@ def main(argv=None) -> int:
     _line(f"rotor two-step 30 Hz design, default solver ({t_design:.3g} ms, one solve "
           f"{t_solve:.3g} ms in the same rounds; {t_design / (1e3 * t_scipy):.3g} scipy "
           "solves)", ratio, 50, "solve-equivalents")
+    t_floor, it_floor = _ipopt_floor()
+    print(f"| IPOPT and CasADi alone: a 4-variable quartic through the same callbacks, "
+          f"{it_floor} iterations (the design: {optdisc.design(rotor).iterations}) | "
+          f"{1e3 * t_floor:.3g} ms = {1e3 * t_floor / t_solve:.3g} solve-equivalents | | |")
     axes = {"W": [12000, 14500, 17000, 19500, 22000],
             "Omega": [25.65, 26.325, 27.0, 27.675, 28.35]}
     ep = make_envelope("rotor", axes, 30.0, 2)
