@@ -31,10 +31,12 @@ mode of ``Phi_bar`` closest to the unit circle.
 
 Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
 all of ``Phi_bar`` at once (:class:`~optdisc.lyapunov.DiscreteLyapunov`). On large problems
-(augmented size from :data:`BLOCK_SOLVE_MIN_SIZE`) the design iterations (:func:`cost`,
-:func:`adjoint_state`, :func:`cost_and_gradient` and the exact Hessian) solve them block by
-block (:class:`~optdisc.lyapunov.TriangularLyapunov`): the beta-independent exact block once
-per problem, then a Sylvester and a simulator-sized equation (1.8 times faster for J and
+(augmented size from :data:`BLOCK_SOLVE_MIN_SIZE`), and on small ones whose block equations
+are all solved directly (at most :data:`~optdisc.lyapunov.KRONECKER_MAX_UNKNOWNS` unknowns
+each), the design iterations (:func:`cost`, :func:`adjoint_state`, :func:`cost_and_gradient`
+and the exact Hessian) solve them block by block
+(:class:`~optdisc.lyapunov.TriangularLyapunov`): the beta-independent exact block once per
+problem, then a Sylvester and a simulator-sized equation (1.8 times faster for J and
 gradient on the 50-state benchmark plant). The block solve forms the simulator block from
 large terms that cancel when an exact mode is nearly marginal (an input pole of -1e-5 rad/s
 at 35 Hz: 1 - rho = 2.9e-7): there its J differs from the whole-matrix sum by 3e-10

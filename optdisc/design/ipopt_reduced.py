@@ -28,6 +28,15 @@ rotor one-step design at 18 Hz has a coefficient outside it (J 1.027 in the box 
 without). The message counts the coefficients that end on a bound (there the gradient is not
 zero: the answer is the box-constrained optimum, not comparable with the other solvers').
 
+Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator spectral
+radius must not exceed ``1 - margin``. The design runs in two phases. The first has no
+constraint; a beta beyond the margin is refused like an unstable one, and the first such trial
+point stops the phase (IPOPT's iteration callback). Only then does a second phase, from the
+last iterate, impose the radius as a constraint with its exact gradient and Hessian
+(:func:`~optdisc.fidelity.simulator_radius_derivatives`). Where the margin is inactive, the
+usual case, the constraint's barrier would only cost iterations (33 against 23 on the rotor
+four-step free family at 60 Hz).
+
 Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
 back (verified in the tests: from the default start at 25 Hz two-step two trial points are
@@ -325,8 +334,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ``progress`` (callable receiving an :class:`IterationRecord` per IPOPT iteration),
         ``hessian`` (``"auto"``, ``"exact"``, ``"limited-memory"``), ``bounds`` (``None``,
         the default, or ``(lo, hi)``: a box on every coefficient, see :func:`check_bounds`),
-        ``margin`` (the design margin: the simulator spectral radius is constrained to at most
-        ``1 - margin``, default :func:`~optdisc.design.checks.design_margin`).
+        ``margin`` (the design margin: the simulator spectral radius is kept at or below
+        ``1 - margin``, default :func:`~optdisc.design.checks.design_margin`; see the module
+        docstring for the two phases).
 
     Raises
     ------
