@@ -40,6 +40,8 @@ def test_rotor_sweep_all_solvers_agree(rotor):
             for s, r in res.items():
                 assert r.stable and r.spectral_radius < 1 - STABILITY_MARGIN, (s, fs, steps)
                 assert r.converged, (s, fs, steps, r.message)
+            # the margin is inactive on the paper's families: one phase, no constraint
+            assert "margin constraint" not in res["ipopt-reduced"].message, (fs, steps)
             Js = np.array([r.J for r in res.values()])
             spread = (Js.max() - Js.min()) / Js.min()
             worst = max(worst, spread)
@@ -97,6 +99,8 @@ def test_reduced_cuts_back_unstable_trial_points_and_keeps_the_margin(rotor):
     assert n_unstable > 0
     assert r.stable and r.converged
     assert "on the simulator margin" in r.message
+    # the constraint came in a second phase, after a trial point beyond the margin
+    assert "with the margin constraint from the start after" in r.message
     margin = design_margin(problem)  # (1 - exp(-0.694 / 25)) / 100 = 2.7e-4
     assert 2.6e-4 < margin < 2.8e-4
     assert 1.0 - 1.5 * margin <= r.simulator_spectral_radius <= 1.0 - margin + 1e-10

@@ -9,6 +9,11 @@ cut its step back.
 
 ``RadiusValues(problems, n)`` are such values: the simulator spectral radius of each problem
 (the design margin's constraints), with its gradient and exact Hessian.
+
+For an NLP without constraints, ``ObjectiveGradient(values)`` and ``ObjectiveHessian(values)``
+(one value, ``m = 1``) are nlpsol's ``grad_f`` and ``hess_lag`` functions themselves, so that
+IPOPT's gradient and Hessian calls reach numpy without CasADi's derivative chain of
+:class:`VectorCallback` (the same numbers; 1.6 ms less per 9-iteration solve).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 
 from ..fidelity import simulator_radius_derivatives, simulator_spectral_radius
 
-__all__ = ["VectorCallback", "RadiusValues"]
+__all__ = ["VectorCallback", "RadiusValues", "ObjectiveGradient", "ObjectiveHessian"]
 
 
 class RadiusValues:
@@ -144,3 +149,58 @@ class VectorCallback(ca.Callback):
     def get_jacobian(self, name, inames, onames, opts):
         self._jac = _Jac(name, self.values, opts)
         return self._jac
+
+
+class ObjectiveGradient(ca.Callback):
+    """nlpsol's ``grad_f`` for a single ``values.f``: inputs ``x`` and the (empty) parameters,
+    outputs ``f`` and its gradient."""
+
+    def __init__(self, values, opts=None):
+        ca.Callback.__init__(self)
+        self.values = values
+        self.construct("grad_f", opts or {})
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 2
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.values.n, 1) if i == 0 else ca.Sparsity(0, 0)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, 1) if i == 0 else ca.Sparsity.dense(self.values.n, 1)
+
+    def eval(self, arg):
+        b = _vec(arg[0])
+        return [ca.DM(self.values.f(b)), ca.DM(np.asarray(self.values.jac(b)).ravel())]
+
+
+class ObjectiveHessian(ca.Callback):
+    """nlpsol's ``hess_lag`` for a single ``values.f`` and no constraints: inputs ``x``, the
+    (empty) parameters, ``lam_f`` and the (empty) ``lam_g``; output the upper triangle of
+    ``lam_f`` times the Hessian."""
+
+    def __init__(self, values, opts=None):
+        ca.Callback.__init__(self)
+        self.values = values
+        self.construct("hess_lag", opts or {})
+
+    def get_n_in(self):
+        return 4
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        n = self.values.n
+        return [ca.Sparsity.dense(n, 1), ca.Sparsity(0, 0), ca.Sparsity.dense(1, 1),
+                ca.Sparsity(0, 0)][i]
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.upper(self.values.n)
+
+    def eval(self, arg):
+        H = float(arg[2]) * np.asarray(self.values.hess(_vec(arg[0])))[0]
+        return [ca.triu(ca.DM(H))]

@@ -30,12 +30,16 @@ zero: the answer is the box-constrained optimum, not comparable with the other s
 
 Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator spectral
 radius must not exceed ``1 - margin``. The design runs in two phases. The first has no
-constraint; a beta beyond the margin is refused like an unstable one, and the first such trial
-point stops the phase (IPOPT's iteration callback). Only then does a second phase, from the
-last iterate, impose the radius as a constraint with its exact gradient and Hessian
-(:func:`~optdisc.fidelity.simulator_radius_derivatives`). Where the margin is inactive, the
-usual case, the constraint's barrier would only cost iterations (33 against 23 on the rotor
-four-step free family at 60 Hz).
+constraint; a beta beyond the margin is refused like an unstable one. Its answer stands when
+it converges cleanly: no trial point refused (unstable, inaccurate or beyond the margin), no
+iterate within the margin of the margin (``1 - 2 margin``), within
+:data:`FIRST_PHASE_MAX_ITER` iterations; the first of these events stops it (IPOPT's
+iteration callback). Otherwise a second phase, from the same start, imposes the radius as a
+constraint with its exact gradient and Hessian
+(:func:`~optdisc.fidelity.simulator_radius_derivatives`); each phase has the iteration limit,
+and the result counts the iterations of both. Where the margin is inactive, the usual case,
+the constraint's barrier would only cost iterations (33 against 23 on the rotor four-step
+free family at 60 Hz); where it is active, the first phase's iterations are the price.
 
 Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
@@ -66,13 +70,17 @@ from ..fidelity import (
     cost_and_gradient,
 )
 from ..problem import DesignProblem
-from .callbacks import RadiusValues, VectorCallback
+from .callbacks import ObjectiveGradient, ObjectiveHessian, RadiusValues, VectorCallback
 from .checks import design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
 __all__ = ["solve", "exact_hessian", "check_bounds", "IPOPT_DEFAULTS", "LBFGS_DEFAULTS",
            "EXACT_HESSIAN_MAX_N"]
+
+#: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
+#: the rotor converge in 5-23 iterations).
+FIRST_PHASE_MAX_ITER = 100
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 50
@@ -203,12 +211,15 @@ class _Oracle:
 
     With ``limit`` set (the first phase of :func:`solve`), a beta whose simulator spectral
     radius exceeds it is refused like an unstable one, and ``beyond`` counts the refused
-    betas that were stable (inside the stability boundary but beyond the margin)."""
+    betas that were stable (inside the stability boundary but beyond the margin); ``near``
+    is the radius from which an iterate counts as approaching the margin."""
 
     def __init__(self, problem):
         self.problem = problem
         self.limit = None
+        self.near = None
         self.beyond = 0
+        self.approached = False
         self.key = None
         self.value = None
         self.state = None
@@ -241,6 +252,14 @@ class _Oracle:
             self.lyapunov_solves += 2
             self.key, self.value, self.state = key, (s.J, s.gradient), st
         return self.value
+
+    def unclean(self) -> bool:
+        """A trial point was refused (unstable, inaccurate or beyond the margin), or the last
+        evaluated beta lies within the margin of it (``near``): the first phase of
+        :func:`solve` stops."""
+        if self.state is not None and self.state.simulator_spectral_radius > self.near:
+            self.approached = True
+        return self.beyond > 0 or self.failures > 0 or self.approached
 
     def hessian(self, beta: np.ndarray) -> np.ndarray:
         key = beta.tobytes()
@@ -316,8 +335,9 @@ class _Iter(ca.Callback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
-        # the first phase of solve() stops at the first trial point beyond the margin
-        return [int(self.oracle.limit is not None and self.oracle.beyond > 0)]
+        # the first phase of solve() stops at its first refused trial point, or at an
+        # iterate within the margin of the margin
+        return [int(self.oracle.limit is not None and self.oracle.unclean())]
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -382,26 +402,38 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     nlp_opts = {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
                 "error_on_fail": False, "show_eval_warnings": False}
     # First phase: no margin constraint (its barrier costs iterations where it is inactive,
-    # the usual case); a beta beyond the margin is refused, and the first one refused stops it.
-    oracle.limit = 1.0 - margin
-    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x)}, nlp_opts)
+    # the usual case); a beta beyond the margin is refused, and the phase stops at its first
+    # refused trial point, near the margin, or after FIRST_PHASE_MAX_ITER iterations.
+    oracle.limit, oracle.near = 1.0 - margin, 1.0 - 2.0 * margin
+    values = _ScalarValues(oracle, n)
+    cap = min(int(ipopt_opts["max_iter"]), FIRST_PHASE_MAX_ITER)
+    first_opts = {**nlp_opts, "ipopt": {**ipopt_opts, "max_iter": cap},
+                  "grad_f": ObjectiveGradient(values)}
+    if hessian == "exact":
+        first_opts["hess_lag"] = ObjectiveHessian(values)
+    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x)}, first_opts)
     sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
     stats = solver.stats()
     phase_note = ""
-    if oracle.beyond:
-        # Second phase, from where the first stopped: the margin as a constraint on the
-        # simulator radius, with its exact gradient and Hessian.
+    clean = stats.get("success", False) and not oracle.unclean()
+    at_limit = (stats.get("return_status") == "Maximum_Iterations_Exceeded"
+                and cap == int(ipopt_opts["max_iter"]) and not oracle.unclean())
+    if not (clean or at_limit):
+        # Second phase, from the same start: the margin as a constraint on the simulator
+        # radius, with its exact gradient and Hessian. (Started where the first phase
+        # stopped instead, next to the margin with a fresh barrier, it lost the free two-step
+        # family's designs at 25 and 30 Hz within the sweep's 300 iterations.)
         first = int(stats.get("iter_count", 0))
         oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
         gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
-        nlp_opts["ipopt"] = {**ipopt_opts, "max_iter": max(1, ipopt_opts["max_iter"] - first)}
         solver = ca.nlpsol("ipopt_reduced_margin", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
                            nlp_opts)
-        sol = solver(x0=sol["x"], lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf, ubg=1.0 - margin)
+        sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
+                     ubg=1.0 - margin)
         stats = dict(solver.stats())
         stats["iter_count"] = first + int(stats.get("iter_count", 0))
-        phase_note = (f"; the margin constraint from iteration {first} (a trial point beyond "
-                      "it stopped the unconstrained phase)")
+        phase_note = (f"; with the margin constraint from the start after {first} "
+                      "unconstrained iterations")
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0
