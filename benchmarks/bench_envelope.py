@@ -7,7 +7,8 @@ equivalents (the solve: ``optdisc.solve_dlyap``, the whole-matrix doubling sum t
 in the machine's speed cancels; ``scipy.linalg.solve_discrete_lyapunov``'s time is printed
 beside it); an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
 grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
-(``--large``; it takes about a minute). Also J and gradient by the block-by-block Lyapunov
+(``--large``, with the 50-state plant's unbounded design: where its infimum lies; it takes
+about two minutes). Also J and gradient by the block-by-block Lyapunov
 solve against the whole-matrix sum it replaced, timed and compared in the same run. Prints
 measured against target, and ``met`` or ``NOT met``, with the machine load. The map is also
 computed with every point's plant built, trimmed and assembled by itself (the path before
@@ -230,6 +231,20 @@ def main(argv=None) -> int:
             _line(f"50-state plant, box (0, 3), ipopt-reduced ({res.iterations} iterations, "
                   f"{'converged' if res.converged else 'NOT converged'})",
                   time.perf_counter() - t0, 2.0, "s")
+        # the unbounded case: where does J's infimum lie?
+        t0 = time.perf_counter()
+        try:
+            res = optdisc.design(big, "ipopt-reduced")
+        except optdisc.OptdiscError as exc:
+            print(f"| 50-state plant, unbounded: FAILED after {time.perf_counter() - t0:.3g} s "
+                  f"({type(exc).__name__}: {exc}) | | | |")
+        else:
+            print(f"| 50-state plant, unbounded, ipopt-reduced: "
+                  f"{'converged' if res.converged else 'NOT converged'} after "
+                  f"{res.iterations} iterations, J {res.J:.6g}, beta in [{res.beta.min():.3g}, "
+                  f"{res.beta.max():.3g}], simulator radius {res.simulator_spectral_radius:.9g}"
+                  f" ({'on' if 'on the simulator margin' in res.message else 'off'} the "
+                  f"margin) | {time.perf_counter() - t0:.3g} s | | |")
     return 0
 
 
