@@ -31,10 +31,11 @@ zero: the answer is the box-constrained optimum, not comparable with the other s
 Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator spectral
 radius must not exceed ``1 - margin``. The design runs in two phases. The first has no
 constraint; a beta beyond the margin is refused like an unstable one. Its answer stands when
-it converges cleanly: no trial point refused (unstable, inaccurate or beyond the margin), no
-iterate within the margin of the margin (``1 - 2 margin``), within
-:data:`FIRST_PHASE_MAX_ITER` iterations; the first of these events stops it (IPOPT's
-iteration callback). Otherwise a second phase, from the same start, imposes the radius as a
+it converges cleanly: no trial point refused for lying beyond the margin (unstable ones are
+cut back, as always), no iterate within the margin of the margin (``1 - 2 margin``), within
+:data:`FIRST_PHASE_MAX_ITER` iterations (a first phase wandering among unstable trial
+points, as the free two-step family's does at 25 Hz, ends there); the first of these events
+stops it (IPOPT's iteration callback). Otherwise a second phase, from the same start, imposes the radius as a
 constraint with its exact gradient and Hessian
 (:func:`~optdisc.fidelity.simulator_radius_derivatives`); each phase has the iteration limit,
 and the result counts the iterations of both. Where the margin is inactive, the usual case,
@@ -254,12 +255,12 @@ class _Oracle:
         return self.value
 
     def unclean(self) -> bool:
-        """A trial point was refused (unstable, inaccurate or beyond the margin), or the last
+        """A trial point was refused beyond the margin (stable, but beyond it), or the last
         evaluated beta lies within the margin of it (``near``): the first phase of
-        :func:`solve` stops."""
+        :func:`solve` stops. (Unstable trial points are cut back as in the second phase.)"""
         if self.state is not None and self.state.simulator_spectral_radius > self.near:
             self.approached = True
-        return self.beyond > 0 or self.failures > 0 or self.approached
+        return self.beyond > 0 or self.approached
 
     def hessian(self, beta: np.ndarray) -> np.ndarray:
         key = beta.tobytes()
@@ -335,8 +336,8 @@ class _Iter(ca.Callback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
-        # the first phase of solve() stops at its first refused trial point, or at an
-        # iterate within the margin of the margin
+        # the first phase of solve() stops at its first trial point refused beyond the
+        # margin, or at an iterate within the margin of the margin
         return [int(self.oracle.limit is not None and self.oracle.unclean())]
 
 
@@ -403,7 +404,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 "error_on_fail": False, "show_eval_warnings": False}
     # First phase: no margin constraint (its barrier costs iterations where it is inactive,
     # the usual case); a beta beyond the margin is refused, and the phase stops at its first
-    # refused trial point, near the margin, or after FIRST_PHASE_MAX_ITER iterations.
+    # trial point refused beyond the margin, near it, or after FIRST_PHASE_MAX_ITER iterations.
     oracle.limit, oracle.near = 1.0 - margin, 1.0 - 2.0 * margin
     values = _ScalarValues(oracle, n)
     cap = min(int(ipopt_opts["max_iter"]), FIRST_PHASE_MAX_ITER)
