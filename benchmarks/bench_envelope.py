@@ -95,7 +95,8 @@ def _ipopt_floor() -> tuple[float, int]:
 
     def run():
         x = ca.MX.sym("x", 4)
-        solver = ca.nlpsol("floor", "ipopt", {"x": x, "f": VectorCallback("f", _Quartic())(x)},
+        cb = VectorCallback("f", _Quartic())  # kept alive while IPOPT calls it
+        solver = ca.nlpsol("floor", "ipopt", {"x": x, "f": cb(x)},
                            {"ipopt": IPOPT_DEFAULTS, "print_time": False})
         solver(x0=np.full(4, 3.0))
         return int(solver.stats()["iter_count"])
@@ -208,7 +209,7 @@ def main(argv=None) -> int:
           f"evaluate) | {t_each:.3g} s | {t_each / t_map:.3g} x the map | "
           f"{'same J (1e-12)' if same else 'J DIFFERS'} |")
     t_new, t_old, dJ, dg = _compare_paths(rotor, np.full(4, 1.25), 20)
-    print(f"| J and gradient, rotor: design path (block solve from size 128) against the "
+    print(f"| J and gradient, rotor: design path (block by block, each block directly) against the "
           f"whole-matrix sum | "
           f"{1e3 * t_new:.3g} ms | {1e3 * t_old:.3g} ms ({t_old / t_new:.3g} x) | "
           f"J differs {dJ:.1e}, gradient {dg:.1e} |")
