@@ -141,6 +141,12 @@ def _sqrt_psd(Q: np.ndarray) -> np.ndarray:
     return V[:, keep] * np.sqrt(w[keep])
 
 
+#: Largest size of ``F`` whose PBH tests take one batched SVD call (the rotor's 17: 0.44 ms
+#: against 0.65 ms one call per eigenvalue); above it one call per eigenvalue (size 155: the
+#: 155 complex matrices of the batch took 1.5 times as long).
+_PBH_BATCH_MAX_N = 64
+
+
 def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """PBH margins of the pair ``{F, Q^(1/2)}``: for every eigenvalue ``lam`` of ``F`` the ratio
     of the smallest to the largest singular value of ``[F - lam I, Q^(1/2)]``.
@@ -154,13 +160,19 @@ def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lam = np.linalg.eigvals(F)
     if not lam.size:
         return np.empty(0), lam
-    # one batched SVD of the stack [F - lam_i I, R] (one matrix per eigenvalue)
-    stack = np.empty((lam.size, n, n + R.shape[1]), dtype=complex)
-    stack[:, :, :n] = F[None, :, :] - lam[:, None, None] * np.eye(n)
-    stack[:, :, n:] = R[None, :, :]
-    s = np.linalg.svd(stack, compute_uv=False)
-    top = s[:, 0]
-    out = np.where(top > 0, s[:, -1] / np.where(top > 0, top, 1.0), 0.0)
+    if n <= _PBH_BATCH_MAX_N:
+        # one batched SVD of the stack [F - lam_i I, R] (one matrix per eigenvalue)
+        stack = np.empty((lam.size, n, n + R.shape[1]), dtype=complex)
+        stack[:, :, :n] = F[None, :, :] - lam[:, None, None] * np.eye(n)
+        stack[:, :, n:] = R[None, :, :]
+        s = np.linalg.svd(stack, compute_uv=False)
+        top, low = s[:, 0], s[:, -1]
+    else:
+        top, low = np.empty(lam.size), np.empty(lam.size)
+        for i, lm in enumerate(lam):
+            s = np.linalg.svd(np.hstack([F - lm * np.eye(n), R]), compute_uv=False)
+            top[i], low[i] = s[0], s[-1]
+    out = np.where(top > 0, low / np.where(top > 0, top, 1.0), 0.0)
     return out, lam
 
 
