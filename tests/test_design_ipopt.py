@@ -117,6 +117,25 @@ def test_reduced_cuts_back_unstable_trial_points_and_keeps_the_margin(rotor):
     assert abs(B[0, 1]) > 0.1 and abs(B[0, 1] + B[1, 1]) < 1e-3
 
 
+def test_an_active_margin_takes_the_constrained_phase(rotor):
+    """Two-step at 30 Hz with a margin of 0.03: the unconstrained optimum (simulator radius
+    above 0.97) lies beyond it, so the first phase gives way to the constrained NLP, whose
+    answer sits on the margin, with a J above the unconstrained one; a step from it towards
+    the unconstrained optimum lowers J but leaves the margin."""
+    problem = make_problem(rotor, 30.0, 2)
+    free = design(problem, "ipopt-reduced")
+    assert free.simulator_spectral_radius > 0.97
+    r = design(problem, "ipopt-reduced", margin=0.03)
+    assert r.converged and "with the margin constraint from the start" in r.message
+    assert "on the simulator margin" in r.message
+    assert 0.97 - 1e-4 <= r.simulator_spectral_radius <= 0.97 + 1e-9
+    assert r.J > free.J
+    # towards the unconstrained optimum J falls but the radius leaves the margin
+    towards = r.beta + 0.1 * (free.beta - r.beta)
+    fid = evaluate(problem, towards)
+    assert fid.J < r.J and fid.simulator_spectral_radius > 0.97
+
+
 def test_paper_algorithm_stops_at_the_margin(rotor):
     """The paper's algorithm rejects steps beyond the margin like unstable ones and reports
     that it has no constraint step (not converged) when the margin stops it."""
