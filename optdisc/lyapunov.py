@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 import scipy.linalg.lapack
 
 from .errors import SolverError
@@ -212,12 +211,20 @@ class _Stein:
         return Y if stack else Y[0]
 
 
-def _index(idx: np.ndarray):
-    """``idx`` as a basic slice when it is a contiguous ascending range (a view, no copy),
-    else itself."""
+def _as_slice(idx: np.ndarray) -> slice | None:
+    """``idx`` as a basic slice when it is a contiguous ascending range, else ``None``."""
     if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
         return slice(int(idx[0]), int(idx[0]) + idx.size)
-    return idx
+    return None
+
+
+def _block_index(rows: np.ndarray, cols: np.ndarray) -> tuple:
+    """``(..., rows, cols)`` for indexing one block of a matrix or a stack of them: basic
+    slices (a view, no copy) where both index sets are contiguous, else ``np.ix_``."""
+    r, c = _as_slice(rows), _as_slice(cols)
+    if r is not None and c is not None:
+        return (Ellipsis, r, c)
+    return (Ellipsis,) + np.ix_(rows, cols)
 
 
 class TriangularLyapunov:
@@ -242,13 +249,9 @@ class TriangularLyapunov:
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
                  lower: DiscreteLyapunov):
         self.F = np.asarray(F, dtype=float)
-        self.top, self.bottom = np.asarray(top), np.asarray(bottom)
-        t, b = _index(self.top), _index(self.bottom)
-        # (..., rows, columns) of each block: basic slices where the indices are contiguous
-        self._ix = {name: (Ellipsis,) + (r, c) if isinstance(r, slice) and isinstance(c, slice)
-                    else (Ellipsis,) + np.ix_(self.top if r is t else self.bottom,
-                                              self.top if c is t else self.bottom)
-                    for name, r, c in (("tt", t, t), ("tb", t, b), ("bt", b, t), ("bb", b, b))}
+        self.top, self.bottom = t, b = np.asarray(top), np.asarray(bottom)
+        self._ix = {"tt": _block_index(t, t), "tb": _block_index(t, b),
+                    "bt": _block_index(b, t), "bb": _block_index(b, b)}
         self.S = self.F[self._ix["tt"]]
         self.C = self.F[self._ix["tb"]]
         self.upper = DiscreteLyapunov(self.S)
@@ -299,11 +302,10 @@ class TriangularLyapunov:
         Xbb = 0.5 * (Xbb + Xbb.T)
         return self._assemble(Xtt, Xtb, Xbb)
 
-    def solve_many(self, Qs, transpose: bool = False) -> np.ndarray:
-        """:meth:`solve` for a stack of right-hand sides whose bottom blocks are zero (the
-        exact Hessian's: ``dPhi_bar/dbeta`` has simulator rows only). Non-transposed, the
-        bottom blocks of the solutions are then zero; transposed, they are not computed (left
-        zero).
+    def solve_many(self, Qs) -> np.ndarray:
+        """:meth:`solve` (not transposed) for a stack of right-hand sides whose bottom blocks
+        are zero (the exact Hessian's: ``dPhi_bar/dbeta`` has simulator rows only); the bottom
+        blocks of the solutions are then zero.
 
         Raises
         ------
@@ -313,15 +315,9 @@ class TriangularLyapunov:
         Qs = np.asarray(Qs, dtype=float)
         if Qs.size == 0:
             return Qs
-        Qtt, Qtb = Qs[self._ix["tt"]], Qs[self._ix["tb"]]
-        S, C = self.S, self.C
-        if not transpose:
-            Xtb = self._tb.solve(Qtb)
-            cross = S @ Xtb @ C.T
-            Xtt = self._tt.solve(Qtt + cross + np.swapaxes(cross, 1, 2))
-        else:
-            Xtt = self._tt.solve(Qtt, transpose=True)
-            Xtb = self._tb.solve(Qtb + S.T @ Xtt @ C, transpose=True)
+        Xtb = self._tb.solve(Qs[self._ix["tb"]])
+        cross = self.S @ Xtb @ self.C.T
+        Xtt = self._tt.solve(Qs[self._ix["tt"]] + cross + np.swapaxes(cross, 1, 2))
         Xtt = 0.5 * (Xtt + np.swapaxes(Xtt, 1, 2))
         return self._assemble(Xtt, Xtb, None, k=Qs.shape[0])
 

@@ -63,7 +63,7 @@ def test_unstable_F_raises():
 
 @pytest.mark.parametrize("transpose", [False, True])
 def test_batched_solves_are_the_single_solves(near_one, transpose):
-    """solve_many (the exact Hessian's 2n right-hand sides at once) does each right-hand
+    """solve_many (the exact Hessian's n right-hand sides at once) does each right-hand
     side's own iteration: the same bits as one solve at a time."""
     _, F = near_one
     rng = np.random.default_rng(3)
@@ -75,15 +75,21 @@ def test_batched_solves_are_the_single_solves(near_one, transpose):
     assert np.array_equal(many, np.array([lyap.solve(Q, transpose=transpose) for Q in Qs]))
 
 
+@pytest.mark.parametrize("direct", [True, False])
 @pytest.mark.parametrize("rho_exact", [0.9, 0.9997])
-def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact):
+def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, direct, monkeypatch):
     """TriangularLyapunov (simulator block, then Sylvester, then the exact block) against
     DiscreteLyapunov on a random block upper triangular F whose exact block has a slow mode
     (rho_exact), rows of the two blocks interleaved as in Phi_bar: both equations, one and
     many right-hand sides (bottom blocks zero, as the exact Hessian's), and the bottom block
-    passed in. Tolerance 1e-12 relative: both are doubling sums of the same series (condition
-    about 1 / (1 - rho^2) <= 2e3 here, times eps)."""
+    passed in. The block equations (36, 42 and 49 unknowns) are solved directly, or, with
+    KRONECKER_MAX_UNKNOWNS at 0, by doubling. Tolerance 1e-12 relative: the condition of
+    these equations is about 1 / (1 - rho^2) <= 2e3 here, times eps."""
+    import optdisc.lyapunov
     from optdisc.lyapunov import TriangularLyapunov
+
+    if not direct:
+        monkeypatch.setattr(optdisc.lyapunov, "KRONECKER_MAX_UNKNOWNS", 0)
 
     rng = np.random.default_rng(7)
     N, top = 13, np.array([0, 2, 3, 7, 8, 11])
@@ -112,12 +118,9 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact):
     Qs = rng.normal(size=(3, N, N))
     Qs = Qs + np.swapaxes(Qs, 1, 2)
     Qs[:, bottom[:, None], bottom[None, :]] = 0.0
-    for transpose in (False, True):
-        X0 = whole.solve_many(Qs, transpose=transpose)
-        X1 = tri.solve_many(Qs, transpose=transpose)
-        if transpose:  # the transposed stack's bottom blocks are not computed
-            X0[:, bottom[:, None], bottom[None, :]] = 0.0
-        assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
+    X0, X1 = whole.solve_many(Qs), tri.solve_many(Qs)
+    assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
+    assert (tri._tt.lu is not None) == direct
 
 
 def test_design_path_block_solve_on_a_large_plant():
