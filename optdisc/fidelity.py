@@ -242,8 +242,8 @@ def _exact_trace(P: np.ndarray, M: np.ndarray) -> tuple[float, float]:
     products), and the sum of the magnitudes of its terms. Its error, given P and M, is at
     most ``eps/2`` of that magnitude (the products) plus ``eps/2`` of the value (the sum),
     where a floating-point sum of ``N^2`` terms may lose ``N^2 eps`` of the magnitude: J is a
-    small difference of large terms on large plants (31 times smaller than their magnitude
-    on the 50-state benchmark plant)."""
+    small difference of large terms on large plants (3e4 times smaller than their magnitude
+    at the 50-state benchmark plant's box design)."""
     prod = (P * M).ravel()
     return math.fsum(prod), float(np.sum(np.abs(prod)))
 
@@ -387,8 +387,8 @@ class AdjointState:
 
 def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     """P and L at ``beta`` from one Lyapunov solver of ``Phi_bar`` (error coordinates; block by
-    block from :data:`BLOCK_SOLVE_MIN_SIZE` on, the bottom block of P, which does not depend
-    on beta, then from the problem).
+    block where :func:`_solver` splits, the bottom block of P, which does not depend on beta,
+    then from the problem).
 
     Raises
     ------
@@ -413,11 +413,13 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     return AdjointState(b, F, P, L, rho, rho_sim, lyap)
 
 
-#: Smallest augmented size at which the design path solves block by block. Measured with
-#: ``python benchmarks/bench_envelope.py --large`` and random plants (J and gradient, one BLAS
-#: thread): the block solve takes 2.1x the whole-matrix sum's time at size 17 (the rotor),
-#: 1.6x at 53, 1.2x at 101 and 0.56x at 155 (the 50-state plant): below about 120 its five
-#: smaller sums cost more in numpy calls than they save in flops.
+#: Smallest augmented size at which the design path solves block by block even where the
+#: blocks are too large to be solved directly. Measured with ``python
+#: benchmarks/bench_envelope.py --large`` and random plants (J and gradient, one BLAS thread):
+#: the block solve by doubling takes 2.1x the whole-matrix sum's time at size 17, 1.6x at 53,
+#: 1.2x at 101 and 0.56x at 155 (the 50-state plant): below about 120 its five smaller sums
+#: cost more in numpy calls than they save in flops. (With direct blocks, the rotor's, it is
+#: 1.4x faster than the whole-matrix sum at size 17.)
 BLOCK_SOLVE_MIN_SIZE = 128
 
 
