@@ -397,8 +397,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     margin = design_margin(problem, options.get("margin"))
     oracle = _Oracle(problem)
+    values = _ScalarValues(oracle, n)
     history: list[IterationRecord] = []
-    fcb = VectorCallback("J", _ScalarValues(oracle, n))
+    fcb = VectorCallback("J", values)
     itcb = _Iter(n, oracle, history, progress)
     x = ca.MX.sym("beta", n)
     nlp_opts = {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
@@ -407,7 +408,6 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     # the usual case); a beta beyond the margin is refused, and the phase stops at its first
     # trial point refused beyond the margin, near it, or after FIRST_PHASE_MAX_ITER iterations.
     oracle.limit, oracle.near = 1.0 - margin, 1.0 - 2.0 * margin
-    values = _ScalarValues(oracle, n)
     cap = min(int(ipopt_opts["max_iter"]), FIRST_PHASE_MAX_ITER)
     first_opts = {**nlp_opts, "ipopt": {**ipopt_opts, "max_iter": cap},
                   "grad_f": ObjectiveGradient(values)}
