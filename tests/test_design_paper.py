@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from optdisc.design import design
-from optdisc.design.checks import LemmaWarning, finish, is_controllable, is_observable
+from optdisc.design.checks import (
+    PBH_RTOL,
+    LemmaWarning,
+    _sqrt_psd,
+    finish,
+    is_controllable,
+    is_observable,
+    pbh_margins,
+)
 from optdisc.design.paper_algorithm import _direction
 from optdisc.design.start import resolve_start, stable_start
 from optdisc.errors import NoStableStartError, ParameterValueError, UnstableDesignError
@@ -122,6 +130,44 @@ def test_pbh_checks_on_known_pairs():
     assert is_observable(np.diag([1.0, 0.0]), Fc)  # x2 seen through x1
     assert not is_observable(np.diag([1.0, 0.0]), Fc.T)
     assert not is_observable(np.diag([0.0, 1.0]), F)
+
+
+def _pbh_reference(F, Q):
+    """One complex SVD of ``[F - lam I, Q^(1/2)]`` per eigenvalue, no shortcut."""
+    R = _sqrt_psd(Q)
+    lam = np.linalg.eigvals(F)
+    out = []
+    for lm in lam:
+        s = np.linalg.svd(np.hstack([F - lm * np.eye(F.shape[0]), R]), compute_uv=False)
+        out.append(s[-1] / s[0])
+    return np.array(out), lam
+
+
+@pytest.mark.parametrize("n", [12, 70])  # the batched path and the per-eigenvalue one
+def test_pbh_margins_of_conjugate_pairs_and_real_modes_match_one_svd_each(n):
+    """The shortcut (real SVDs for real modes, one SVD per conjugate pair) gives the margins
+    of one complex SVD per eigenvalue, to the SVD's rounding (ratios are <= 1; a few N eps)."""
+    rng = np.random.default_rng(7)
+    F = rng.standard_normal((n, n)) / np.sqrt(n)
+    G = rng.standard_normal((n, 2))
+    Q = G @ G.T
+    margins, lam = pbh_margins(F, Q)
+    ref, lam_ref = _pbh_reference(F, Q)
+    assert np.sum(lam.imag != 0) >= 4 and np.sum(lam.imag == 0) >= 1
+    np.testing.assert_array_equal(lam, lam_ref)
+    np.testing.assert_allclose(margins, ref, rtol=0, atol=50 * n * np.finfo(float).eps)
+
+
+def test_pbh_finds_an_unexcited_oscillatory_pair():
+    """A lightly damped rotation the noise does not reach: both members of the pair fail."""
+    c, s = 0.95 * np.cos(0.3), 0.95 * np.sin(0.3)
+    F = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 0.5]])
+    margins, lam = pbh_margins(F, np.diag([0.0, 0.0, 1.0]))
+    pair = lam.imag != 0
+    assert np.sum(pair) == 2
+    assert np.all(margins[pair] < PBH_RTOL) and np.all(margins[~pair] > 0.1)
+    assert not is_controllable(F, np.diag([0.0, 0.0, 1.0]))
+    assert is_controllable(F, np.diag([1.0, 0.0, 1.0]))
 
 
 def test_finish_warns_when_lemma_fails_and_recomputes(rotor):

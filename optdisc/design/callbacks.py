@@ -13,7 +13,11 @@ cut its step back.
 For an NLP without constraints, ``ObjectiveGradient(values)`` and ``ObjectiveHessian(values)``
 (one value, ``m = 1``) are nlpsol's ``grad_f`` and ``hess_lag`` functions themselves, so that
 IPOPT's gradient and Hessian calls reach numpy without CasADi's derivative chain of
-:class:`VectorCallback` (the same numbers; 1.6 ms less per 9-iteration solve).
+:class:`VectorCallback` (the same numbers, fewer calls).
+
+Every callback here is a :class:`BufferCallback`: CasADi hands it its inputs and outputs as
+raw buffers of nonzeros (``eval_buffer``), so a call builds no ``DM`` objects; the inputs are
+copied before use (CasADi reuses their memory).
 """
 
 from __future__ import annotations
@@ -23,7 +27,13 @@ import numpy as np
 
 from ..fidelity import simulator_radius_derivatives, simulator_spectral_radius
 
-__all__ = ["VectorCallback", "RadiusValues", "ObjectiveGradient", "ObjectiveHessian"]
+__all__ = [
+    "VectorCallback",
+    "RadiusValues",
+    "ObjectiveGradient",
+    "ObjectiveHessian",
+    "BufferCallback",
+]
 
 
 class RadiusValues:
@@ -56,11 +66,26 @@ class RadiusValues:
         return self._at(b)[2]
 
 
-def _vec(arg) -> np.ndarray:
-    return np.asarray(arg, dtype=float).ravel()
+def _vec(buf) -> np.ndarray:
+    """A copy of an input buffer (CasADi reuses the memory after the call)."""
+    return np.frombuffer(buf, dtype=np.float64).copy()
 
 
-class _Hess(ca.Callback):
+def _put(buf, values) -> None:
+    """Write ``values`` (already in CasADi's column-major nonzero order) into an output buffer
+    that the caller asked for (``None`` when it did not)."""
+    if buf is not None:
+        np.frombuffer(buf, dtype=np.float64)[:] = values
+
+
+class BufferCallback(ca.Callback):
+    """A CasADi callback evaluated on raw buffers (``eval_buffer``: no DM per call)."""
+
+    def has_eval_buffer(self):
+        return True
+
+
+class _Hess(BufferCallback):
     """Jacobian of :class:`_Jac`: rows ``j m + i`` (column-major of the m-by-n Jacobian)."""
 
     def __init__(self, name, values, opts=None):
@@ -82,13 +107,16 @@ class _Hess(ca.Callback):
         m, n = self.values.m, self.values.n
         return ca.Sparsity.dense(m * n, n) if i == 0 else ca.Sparsity.dense(m * n, m)
 
-    def eval(self, arg):
-        m, n = self.values.m, self.values.n
-        H = self.values.hess(_vec(arg[0]))  # H[i, j, l] = d2 v_i / dbeta_j dbeta_l
-        return [ca.DM(H.transpose(1, 0, 2).reshape(m * n, n)), ca.DM.zeros(m * n, m)]
+    def eval_buffer(self, arg, res):
+        if res[0] is not None:
+            H = np.asarray(self.values.hess(_vec(arg[0])))  # H[i, j, l] = d2 v_i/db_j db_l
+            # output (j m + i, l), column-major: index l (m n) + j m + i
+            _put(res[0], H.transpose(2, 1, 0).ravel())
+        _put(res[1], 0.0)
+        return 0
 
 
-class _Jac(ca.Callback):
+class _Jac(BufferCallback):
     def __init__(self, name, values, opts=None):
         ca.Callback.__init__(self)
         self.values = values
@@ -108,8 +136,9 @@ class _Jac(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(self.values.m, self.values.n)
 
-    def eval(self, arg):
-        return [ca.DM(self.values.jac(_vec(arg[0])))]
+    def eval_buffer(self, arg, res):
+        _put(res[0], np.asarray(self.values.jac(_vec(arg[0]))).T.ravel())
+        return 0
 
     def has_jacobian(self, *args):
         return True
@@ -119,7 +148,7 @@ class _Jac(ca.Callback):
         return self._jac
 
 
-class VectorCallback(ca.Callback):
+class VectorCallback(BufferCallback):
     """``values.f`` as a CasADi function of ``beta`` (see the module docstring)."""
 
     def __init__(self, name, values, opts=None):
@@ -140,8 +169,9 @@ class VectorCallback(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(self.values.m, 1)
 
-    def eval(self, arg):
-        return [ca.DM(self.values.f(_vec(arg[0])))]
+    def eval_buffer(self, arg, res):
+        _put(res[0], np.asarray(self.values.f(_vec(arg[0]))).ravel())
+        return 0
 
     def has_jacobian(self, *args):
         return True
@@ -151,7 +181,7 @@ class VectorCallback(ca.Callback):
         return self._jac
 
 
-class ObjectiveGradient(ca.Callback):
+class ObjectiveGradient(BufferCallback):
     """nlpsol's ``grad_f`` for a single ``values.f``: inputs ``x`` and the (empty) parameters,
     outputs ``f`` and its gradient."""
 
@@ -172,12 +202,14 @@ class ObjectiveGradient(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(1, 1) if i == 0 else ca.Sparsity.dense(self.values.n, 1)
 
-    def eval(self, arg):
+    def eval_buffer(self, arg, res):
         b = _vec(arg[0])
-        return [ca.DM(self.values.f(b)), ca.DM(np.asarray(self.values.jac(b)).ravel())]
+        _put(res[0], np.asarray(self.values.f(b)).ravel())
+        _put(res[1], np.asarray(self.values.jac(b)).ravel())
+        return 0
 
 
-class ObjectiveHessian(ca.Callback):
+class ObjectiveHessian(BufferCallback):
     """nlpsol's ``hess_lag`` for a single ``values.f`` and no constraints: inputs ``x``, the
     (empty) parameters, ``lam_f`` and the (empty) ``lam_g``; output the upper triangle of
     ``lam_f`` times the Hessian."""
@@ -185,6 +217,9 @@ class ObjectiveHessian(ca.Callback):
     def __init__(self, values, opts=None):
         ca.Callback.__init__(self)
         self.values = values
+        # the upper triangle's nonzeros in CasADi's column-major order: column j, rows 0..j
+        self._cols = np.concatenate([np.full(j + 1, j) for j in range(values.n)])
+        self._rows = np.concatenate([np.arange(j + 1) for j in range(values.n)])
         self.construct("hess_lag", opts or {})
 
     def get_n_in(self):
@@ -201,6 +236,9 @@ class ObjectiveHessian(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.upper(self.values.n)
 
-    def eval(self, arg):
-        H = float(arg[2]) * np.asarray(self.values.hess(_vec(arg[0])))[0]
-        return [ca.triu(ca.DM(H))]
+    def eval_buffer(self, arg, res):
+        if res[0] is not None:
+            lam_f = float(np.frombuffer(arg[2], dtype=np.float64)[0])
+            H = np.asarray(self.values.hess(_vec(arg[0])))[0]
+            _put(res[0], lam_f * H[self._rows, self._cols])
+        return 0

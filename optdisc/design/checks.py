@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 
 from ..errors import ParameterValueError
-from ..fidelity import STABILITY_MARGIN, cost_and_gradient, evaluate
+from ..fidelity import STABILITY_MARGIN, AdjointState, cost_and_gradient, evaluate
 from ..problem import DesignProblem
 from .result import DesignResult, IterationRecord
 
@@ -147,31 +147,61 @@ def _sqrt_psd(Q: np.ndarray) -> np.ndarray:
 _PBH_BATCH_MAX_N = 64
 
 
+def _smallest_largest(F: np.ndarray, R: np.ndarray, lam: np.ndarray):
+    """Largest and smallest singular values of ``[F - lam_i I, R]`` for every ``lam_i``: one
+    batched SVD up to size :data:`_PBH_BATCH_MAX_N`, else one call per eigenvalue; in real
+    arithmetic when ``F``, ``R`` and ``lam`` are real."""
+    n = F.shape[0]
+    dtype = float if np.isrealobj(lam) else complex
+    if n <= _PBH_BATCH_MAX_N:
+        stack = np.empty((lam.size, n, n + R.shape[1]), dtype=dtype)
+        stack[:, :, :n] = F[None, :, :] - lam[:, None, None] * np.eye(n)
+        stack[:, :, n:] = R[None, :, :]
+        s = np.linalg.svd(stack, compute_uv=False)
+        return s[:, 0], s[:, -1]
+    top, low = np.empty(lam.size), np.empty(lam.size)
+    for i, lm in enumerate(lam):
+        s = np.linalg.svd(np.hstack([F - lm * np.eye(n), R]), compute_uv=False)
+        top[i], low[i] = s[0], s[-1]
+    return top, low
+
+
 def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """PBH margins of the pair ``{F, Q^(1/2)}``: for every eigenvalue ``lam`` of ``F`` the ratio
     of the smallest to the largest singular value of ``[F - lam I, Q^(1/2)]``.
+
+    For real ``F`` the real eigenvalues take real SVDs, and of a complex conjugate pair only
+    the member with positive imaginary part takes one: ``[F - conj(lam) I, R]`` is the
+    conjugate of ``[F - lam I, R]``, with the same singular values.
 
     Returns
     -------
     margins, eigenvalues : numpy.ndarray
     """
     R = _sqrt_psd(Q)
-    n = F.shape[0]
     lam = np.linalg.eigvals(F)
     if not lam.size:
         return np.empty(0), lam
-    if n <= _PBH_BATCH_MAX_N:
-        # one batched SVD of the stack [F - lam_i I, R] (one matrix per eigenvalue)
-        stack = np.empty((lam.size, n, n + R.shape[1]), dtype=complex)
-        stack[:, :, :n] = F[None, :, :] - lam[:, None, None] * np.eye(n)
-        stack[:, :, n:] = R[None, :, :]
-        s = np.linalg.svd(stack, compute_uv=False)
-        top, low = s[:, 0], s[:, -1]
+    top, low = np.empty(lam.size), np.empty(lam.size)
+    if np.isrealobj(F):
+        real = lam.imag == 0
+        upper = lam.imag > 0
+        for sel, values in ((real, lam.real), (upper, lam)):
+            if np.any(sel):
+                top[sel], low[sel] = _smallest_largest(F, R, values[sel])
+        lower = np.flatnonzero(lam.imag < 0)
+        partner = {complex(v): i for i, v in zip(np.flatnonzero(upper), lam[upper])}
+        alone = []
+        for i in lower:
+            j = partner.get(complex(np.conj(lam[i])))
+            if j is None:
+                alone.append(i)  # no exact conjugate (not from a real eigensolver)
+            else:
+                top[i], low[i] = top[j], low[j]
+        if alone:
+            top[alone], low[alone] = _smallest_largest(F, R, lam[alone])
     else:
-        top, low = np.empty(lam.size), np.empty(lam.size)
-        for i, lm in enumerate(lam):
-            s = np.linalg.svd(np.hstack([F - lm * np.eye(n), R]), compute_uv=False)
-            top[i], low[i] = s[0], s[-1]
+        top, low = _smallest_largest(F, R, lam)
     out = np.where(top > 0, low / np.where(top > 0, top, 1.0), 0.0)
     return out, lam
 
@@ -208,6 +238,7 @@ def finish(
     message: str,
     history=(),
     margin: float | None = None,
+    state: AdjointState | None = None,
 ) -> DesignResult:
     """Assemble the :class:`DesignResult` of any solver at its answer ``beta``.
 
@@ -219,14 +250,17 @@ def finish(
     before that happens, this is only a last line of defence. An answer whose simulator
     spectral radius exceeds ``1 - margin / 2`` (``margin`` default :func:`design_margin`)
     is not converged: it lies beyond the design margin (a solver that does not impose it ran
-    into the boundary).
+    into the boundary). ``state``, the solver's :class:`~optdisc.fidelity.AdjointState` at
+    ``beta`` when it has one, saves the gradient's two Lyapunov solves (it is ignored at any
+    other beta).
     """
     margin = design_margin(problem, margin)
     b = problem.check_beta(beta)
     b0 = problem.check_beta(beta0)
     fid = evaluate(problem, b)
     if fid.stable:
-        sens = cost_and_gradient(problem, b, with_hessian=False)
+        at = state if state is not None and np.array_equal(state.beta, b) else None
+        sens = cost_and_gradient(problem, b, with_hessian=False, state=at)
         gnorm = float(np.max(np.abs(sens.gradient))) if sens.gradient.size else 0.0
         ctrb, obsv = lemma_conditions(problem, b)
         J, e_ss2, e_t2 = float(fid.J), float(fid.e_ss2), float(fid.e_t2)

@@ -72,7 +72,13 @@ from ..fidelity import (
     cost_and_gradient,
 )
 from ..problem import DesignProblem
-from .callbacks import ObjectiveGradient, ObjectiveHessian, RadiusValues, VectorCallback
+from .callbacks import (
+    BufferCallback,
+    ObjectiveGradient,
+    ObjectiveHessian,
+    RadiusValues,
+    VectorCallback,
+)
 from .checks import design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
@@ -298,7 +304,7 @@ class _ScalarValues:
         return self.oracle.hessian(b)[None, :, :]
 
 
-class _Iter(ca.Callback):
+class _Iter(BufferCallback):
     """IPOPT iteration callback: records J and beta per iteration in ``history`` (and hands
     each record to ``progress``)."""
 
@@ -327,9 +333,9 @@ class _Iter(ca.Callback):
             return ca.Sparsity.dense(self.n, 1)
         return ca.Sparsity(0, 0)
 
-    def eval(self, arg):
-        b = np.asarray(arg[0], dtype=float).ravel()
-        J = float(arg[1])
+    def eval_buffer(self, arg, res):
+        b = np.frombuffer(arg[0], dtype=np.float64).copy()
+        J = float(np.frombuffer(arg[1], dtype=np.float64)[0])
         _, g = self.oracle(b)
         gn = float(np.max(np.abs(g)))
         rec = IterationRecord(len(self.history), J, gn, float("nan"),
@@ -339,7 +345,10 @@ class _Iter(ca.Callback):
             self.progress(rec)
         # the first phase of solve() stops at its first trial point refused beyond the
         # margin, or at an iterate within the margin of the margin
-        return [int(self.oracle.limit is not None and self.oracle.unclean())]
+        stop = self.oracle.limit is not None and self.oracle.unclean()
+        if res[0] is not None:
+            np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
+        return 0
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -451,7 +460,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                          message=f"IPOPT status {status}: iteration limit "
                          f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
                          f"{phase_note}{_at_bounds(beta, lo, hi)}",
-                         history=tuple(history), margin=margin)
+                         history=tuple(history), margin=margin, state=oracle.state)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
                                   f"{beta.tolist()} (status {status})")
@@ -465,7 +474,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                  converged=True,
                  message=f"IPOPT status {status}; {oracle.failures} trial point(s) unstable "
                  f"(cut back); start: {start.source}{phase_note}{_at_bounds(beta, lo, hi)}",
-                 history=tuple(history), margin=margin)
+                 history=tuple(history), margin=margin, state=oracle.state)
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
                           f"(spectral radius {res.spectral_radius:.6g}, status {status})")
