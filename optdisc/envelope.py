@@ -10,7 +10,7 @@ environment and frame rate (:func:`make_envelope`). A multi-point design
   of a sum are the sums of the points' (:func:`optdisc.fidelity.cost_and_gradient`), so the
   paper's algorithm (``solver="paper"``) runs unchanged on them; IPOPT in the reduced space
   (``solver="ipopt-reduced"``, the default) sums J, the adjoint gradients and the exact
-  Hessians (:func:`optdisc.design.ipopt_reduced.exact_hessian`).
+  Hessians (:func:`optdisc.design.ipopt_reduced.hessian_at`).
 * ``objective="max"``: minimize ``max_i w_i J_i(beta)`` as the epigraph NLP
   ``min t  s.t.  w_i J_i(beta) <= t`` (one constraint per point; smooth, unlike the max),
   solved by IPOPT with the J_i, their gradients and exact Hessians from CasADi callbacks.
@@ -65,7 +65,7 @@ import scipy.optimize as sopt
 from .design import design
 from .design.callbacks import RadiusValues, VectorCallback
 from .design.checks import design_margin
-from .design.ipopt_reduced import IPOPT_DEFAULTS, exact_hessian
+from .design.ipopt_reduced import IPOPT_DEFAULTS, hessian_at
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
 from .errors import (
@@ -465,7 +465,7 @@ class _Oracle:
                 self.hvalue = None
                 return None
             try:
-                self.hvalue = np.array([w * exact_hessian(p, beta, state=st)[0] for w, p, st in
+                self.hvalue = np.array([w * hessian_at(p, st) for w, p, st in
                                         zip(self.ep.weights, self.ep.problems, self.states)])
             except (UnstableDesignError, NumericalAccuracyError):
                 self.hvalue = None

@@ -80,6 +80,7 @@ __all__ = [
     "cost",
     "cost_and_gradient",
     "newton_matrix",
+    "eq65_matrix",
     "spectral_radius",
     "solve_dlyap",
     "STABILITY_MARGIN",
@@ -210,13 +211,35 @@ def check_accuracy(F: np.ndarray, X: np.ndarray, Q: np.ndarray, what: str) -> No
     top = float(np.max(np.abs(X)))
     if top > 0:
         asym = float(np.max(np.abs(X - X.T))) / top
-        low = float(np.min(np.linalg.eigvalsh(0.5 * (X + X.T)))) / top
-        if asym > 1e-12 or low < -1e3 * X.shape[0] * _EPS:
+        if asym > 1e-12 or not _psd(0.5 * (X + X.T), top):
+            low = float(np.min(np.linalg.eigvalsh(0.5 * (X + X.T)))) / top
             raise NumericalAccuracyError(
                 f"the covariance {what} is not symmetric positive semidefinite (asymmetry "
                 f"{asym:.3g}, smallest eigenvalue {low:.3g} relative to its largest entry); "
                 f"{_worst_mode(F)}"
             )
+
+
+def _psd(X: np.ndarray, top: float) -> bool:
+    """Smallest eigenvalue of symmetric ``X`` at least ``-1e3 N eps top`` (``top`` its largest
+    entry's magnitude): the PSD test of :func:`check_accuracy`.
+
+    A Cholesky factorization of ``X + (tau / 2) I``, ``tau = 1e3 N eps top``, answers most
+    cases in a fraction of an eigenvalue decomposition's time: when it succeeds, the smallest
+    eigenvalue exceeds ``-tau / 2`` minus the factorization's backward error (at most about
+    ``N eps |X|_2 <= N^2 eps top``, below ``tau / 2`` for ``N <= 500``). Otherwise, and above
+    that size, the eigenvalues decide.
+    """
+    n = X.shape[0]
+    tau = 1e3 * n * _EPS * top
+    if n <= 500:
+        try:
+            np.linalg.cholesky(X + 0.5 * tau * np.eye(n))
+        except np.linalg.LinAlgError:
+            pass
+        else:
+            return True
+    return bool(np.min(np.linalg.eigvalsh(X)) >= -tau)
 
 
 def _nonnegative(value: float, scale: float, what: str, F: np.ndarray) -> float:
@@ -465,16 +488,21 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     # on (several coefficients may share a row), Pi^T L Pi = L[rows, rows]
     LFP = L[rows, :] @ (F @ P)
     grad = 2.0 * np.einsum("ij,ij->i", LFP, N)
-    if with_hessian:
-        H = 2.0 * L[np.ix_(rows, rows)] * (N @ P @ N.T)
-    else:
-        H = np.zeros((b.size, b.size))
+    H = eq65_matrix(problem, st) if with_hessian else np.zeros((b.size, b.size))
     tr, mag = _trace_product(P, ec.M)
     J = _nonnegative(tr, mag, "tr(P M)", F) + problem.const
     if not (np.all(np.isfinite(grad)) and np.all(np.isfinite(H))):
         raise NumericalAccuracyError(f"the gradient of J at beta = {b.tolist()} is not finite")
     return Sensitivity(J, grad, H, ec.to_paper_covariance(P), ec.to_paper_adjoint(L),
                        st.spectral_radius)
+
+
+def eq65_matrix(problem: DesignProblem, state: AdjointState) -> np.ndarray:
+    """The matrix of Eq. (65) from ``state``'s P and L (error coordinates, with the factor 2):
+    ``2 [Pi^T L Pi]_ij [N P N^T]_ij``."""
+    rows = problem.coefficient_rows
+    N = problem.error_coordinates.N
+    return 2.0 * state.L[np.ix_(rows, rows)] * (N @ state.P @ N.T)
 
 
 def newton_matrix(problem: DesignProblem, beta) -> np.ndarray:

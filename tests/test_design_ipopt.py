@@ -203,3 +203,43 @@ def test_reduced_bounds_bad_input(rotor):
             design(problem, "ipopt-reduced", bounds=bad)
     with pytest.raises(ParameterValueError, match=r"outside the bounds \(0, 1\)"):
         design(problem, "ipopt-reduced", beta0=[1.5] * 4, bounds=(0.0, 1.0))
+
+
+def _same(a, b):
+    assert np.array_equal(a.beta, b.beta) and a.J == b.J and a.iterations == b.iterations
+    assert [h.J for h in a.history] == [h.J for h in b.history]
+
+
+def test_cached_first_phase_serves_later_designs_of_the_shape(rotor):
+    """The first phase's nlpsol is built once per problem shape: a design on the cached solver
+    (the same problem again, or another problem of the shape) gives bit for bit the answer
+    of a design on a freshly built one."""
+    from optdisc.design import ipopt_reduced
+
+    p30, p40 = make_problem(rotor, 30.0, 2), make_problem(rotor, 40.0, 2)
+    ipopt_reduced._FIRST_PHASES.clear()
+    cold30 = design(p30)
+    assert len(ipopt_reduced._FIRST_PHASES) == 1
+    ipopt_reduced._FIRST_PHASES.clear()
+    cold40 = design(p40)
+    warm30, warm40 = design(p30), design(p40)  # both on the solver built for p40
+    assert len(ipopt_reduced._FIRST_PHASES) == 1
+    _same(cold30, warm30)
+    _same(cold40, warm40)
+    assert cold30.J != cold40.J
+    # the cached solver holds no reference to the last problem after the design
+    (phase,) = ipopt_reduced._FIRST_PHASES.values()
+    assert phase.values.oracle is None and phase.itcb.history is None
+
+
+def test_designs_in_threads_do_not_share_a_first_phase(rotor):
+    """Designs running at once in several threads each get a first phase of their own (the
+    cached one is locked while in use) and the answers of designs run one at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    problems = [make_problem(rotor, fs, 2) for fs in (25.0, 30.0, 35.0, 40.0)]
+    alone = [design(p) for p in problems]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(design, problems * 2))
+    for a, b in zip(alone * 2, together):
+        _same(a, b)

@@ -166,9 +166,11 @@ def _smallest_largest(F: np.ndarray, R: np.ndarray, lam: np.ndarray):
     return top, low
 
 
-def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pbh_margins(F: np.ndarray, Q: np.ndarray,
+                eigenvalues: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """PBH margins of the pair ``{F, Q^(1/2)}``: for every eigenvalue ``lam`` of ``F`` the ratio
-    of the smallest to the largest singular value of ``[F - lam I, Q^(1/2)]``.
+    of the smallest to the largest singular value of ``[F - lam I, Q^(1/2)]``
+    (``eigenvalues``: F's, when the caller has them, e.g. those of ``F^T`` for the dual test).
 
     For real ``F`` the real eigenvalues take real SVDs, and of a complex conjugate pair only
     the member with positive imaginary part takes one: ``[F - conj(lam) I, R]`` is the
@@ -179,7 +181,7 @@ def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     margins, eigenvalues : numpy.ndarray
     """
     R = _sqrt_psd(Q)
-    lam = np.linalg.eigvals(F)
+    lam = np.linalg.eigvals(F) if eigenvalues is None else np.asarray(eigenvalues)
     if not lam.size:
         return np.empty(0), lam
     top, low = np.empty(lam.size), np.empty(lam.size)
@@ -206,10 +208,14 @@ def pbh_margins(F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, lam
 
 
+def _controllable(margins: np.ndarray, n: int) -> bool:
+    return bool(np.all(margins > PBH_RTOL * n))
+
+
 def is_controllable(F: np.ndarray, Q: np.ndarray) -> bool:
     """``{F, Q}`` controllable (PBH rank test, relative tolerance ``PBH_RTOL * N``)."""
     margins, _ = pbh_margins(F, Q)
-    return bool(np.all(margins > PBH_RTOL * F.shape[0]))
+    return _controllable(margins, F.shape[0])
 
 
 def is_observable(Q: np.ndarray, F: np.ndarray) -> bool:
@@ -219,9 +225,12 @@ def is_observable(Q: np.ndarray, F: np.ndarray) -> bool:
 
 def lemma_conditions(problem: DesignProblem, beta) -> tuple[bool, bool]:
     """The Lemma's conditions at ``beta``: ``({Phi_bar, Z} controllable, {M, Phi_bar}
-    observable)``."""
+    observable)`` (one eigenvalue decomposition serves both tests: ``Phi_bar^T`` has the
+    eigenvalues of ``Phi_bar``)."""
     F = problem.phibar(beta)
-    return is_controllable(F, problem.Z), is_observable(problem.M, F)
+    ctrb, lam = pbh_margins(F, problem.Z)
+    obsv, _ = pbh_margins(F.T, problem.M, eigenvalues=lam)
+    return _controllable(ctrb, F.shape[0]), _controllable(obsv, F.shape[0])
 
 
 def finish(

@@ -55,6 +55,8 @@ IPOPT's return status must be a success (``stats()["success"]``); otherwise
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
 
 import casadi as ca
@@ -70,6 +72,7 @@ from ..fidelity import (
     AdjointState,
     adjoint_state,
     cost_and_gradient,
+    eq65_matrix,
 )
 from ..problem import DesignProblem
 from .callbacks import (
@@ -83,8 +86,8 @@ from .checks import design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
-__all__ = ["solve", "exact_hessian", "check_bounds", "IPOPT_DEFAULTS", "LBFGS_DEFAULTS",
-           "EXACT_HESSIAN_MAX_N"]
+__all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "IPOPT_DEFAULTS",
+           "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N"]
 
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
 #: the rotor converge in 5-23 iterations).
@@ -202,15 +205,23 @@ def exact_hessian(problem: DesignProblem, beta, *,
     central differences of the adjoint gradient in the tests.
     """
     st = state if state is not None else adjoint_state(problem, beta)
-    s = cost_and_gradient(problem, beta, state=st)
-    F, P, L, Pi, N = st.F, st.P, st.L, problem.Pi, problem.error_coordinates.N
+    return hessian_at(problem, st), cost_and_gradient(problem, beta, state=st)
+
+
+def hessian_at(problem: DesignProblem, state: AdjointState) -> np.ndarray:
+    """The exact Hessian of :func:`exact_hessian` from the adjoint state at its beta alone
+    (n Lyapunov solves; no J or gradient)."""
+    F, P, L, Pi, N = state.F, state.P, state.L, problem.Pi, problem.error_coordinates.N
     W = F @ P @ N.T  # column j: w_j = F P nu_j
     Z = F.T @ L @ Pi  # column i: z_i = F^T L pi_i
     Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j w_j^T
-    Ps = st.lyapunov.solve_many(Qp + np.swapaxes(Qp, 1, 2))
+    Ps = state.lyapunov.solve_many(Qp + np.swapaxes(Qp, 1, 2))
     A = 2.0 * np.einsum("jik,ki->ij", N @ Ps, Z)  # A[i, j] = 2 nu_i^T P_j z_i
-    H = s.hessian + A + A.T
-    return 0.5 * (H + H.T), s
+    H = eq65_matrix(problem, state) + A + A.T
+    if not np.all(np.isfinite(H)):
+        raise NumericalAccuracyError(
+            f"the Hessian of J at beta = {state.beta.tolist()} is not finite")
+    return 0.5 * (H + H.T)
 
 
 class _Oracle:
@@ -276,7 +287,7 @@ class _Oracle:
             H = np.full((beta.size, beta.size), np.nan)
             if self.state is not None:
                 try:
-                    H, _ = exact_hessian(self.problem, beta, state=self.state)
+                    H = hessian_at(self.problem, self.state)
                 except (UnstableDesignError, NumericalAccuracyError):
                     pass
                 else:
@@ -287,7 +298,8 @@ class _Oracle:
 
 class _ScalarValues:
     """The oracle's J, gradient and exact Hessian as the 1-vector values of
-    :class:`~optdisc.design.callbacks.VectorCallback`."""
+    :class:`~optdisc.design.callbacks.VectorCallback` (``oracle`` is set for each solve when
+    the callbacks belong to a cached :class:`_FirstPhase`)."""
 
     m = 1
 
@@ -335,8 +347,8 @@ class _Iter(BufferCallback):
 
     def eval_buffer(self, arg, res):
         b = np.frombuffer(arg[0], dtype=np.float64).copy()
-        J = float(np.frombuffer(arg[1], dtype=np.float64)[0])
-        _, g = self.oracle(b)
+        f, g = self.oracle(b)
+        J = float(f if arg[1] is None else np.frombuffer(arg[1], dtype=np.float64)[0])
         gn = float(np.max(np.abs(g)))
         rec = IterationRecord(len(self.history), J, gn, float("nan"),
                               tuple(float(v) for v in b))
@@ -349,6 +361,68 @@ class _Iter(BufferCallback):
         if res[0] is not None:
             np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
         return 0
+
+
+class _FirstPhase:
+    """The first phase's nlpsol with its callbacks, built once per problem shape (number of
+    coefficients, Hessian, IPOPT options) and bound to one design's oracle at a time
+    (:meth:`bind`); a design that finds it in use (another thread, or a design started
+    from a callback) builds its own."""
+
+    def __init__(self, n: int, hessian: str, ipopt_opts: dict):
+        self.values = _ScalarValues(None, n)
+        self.fcb = VectorCallback("J", self.values)
+        self.itcb = _Iter(n, None, None, None)
+        self.x = ca.MX.sym("beta", n)
+        self.nlp_opts = {"ipopt": ipopt_opts, "print_time": False,
+                         "iteration_callback": self.itcb, "error_on_fail": False,
+                         "show_eval_warnings": False}
+        cap = min(int(ipopt_opts["max_iter"]), FIRST_PHASE_MAX_ITER)
+        # the callbacks are kept alive with the solver (CasADi holds no Python reference)
+        self.grad = ObjectiveGradient(self.values)
+        self.hess = ObjectiveHessian(self.values) if hessian == "exact" else None
+        opts = {**self.nlp_opts, "ipopt": {**ipopt_opts, "max_iter": cap}, "grad_f": self.grad}
+        if self.hess is not None:
+            opts["hess_lag"] = self.hess
+        self.cap = cap
+        self.solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": self.x, "f": self.fcb(self.x)},
+                                opts)
+        self.lock = threading.Lock()
+
+    def bind(self, oracle, history, progress) -> None:
+        """Route the callbacks to one design (``None`` releases it)."""
+        self.values.oracle = self.itcb.oracle = oracle
+        self.itcb.history, self.itcb.progress = history, progress
+
+
+#: Built first phases by problem shape (at most :data:`_CACHE_SIZE`, the oldest dropped).
+_FIRST_PHASES: dict[tuple, _FirstPhase] = {}
+_CACHE_SIZE = 8
+_CACHE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _first_phase(n: int, hessian: str, ipopt_opts: dict, oracle, history, progress):
+    """A :class:`_FirstPhase` for this shape bound to ``oracle``: the cached one when free,
+    else a new one (cached when the shape has none)."""
+    key = (n, hessian, FIRST_PHASE_MAX_ITER,
+           tuple(sorted((k, repr(v)) for k, v in ipopt_opts.items())))
+    with _CACHE_LOCK:
+        phase = _FIRST_PHASES.get(key)
+    if phase is None or not phase.lock.acquire(blocking=False):
+        phase = _FirstPhase(n, hessian, ipopt_opts)
+        phase.lock.acquire()
+        with _CACHE_LOCK:
+            if key not in _FIRST_PHASES:
+                while len(_FIRST_PHASES) >= _CACHE_SIZE:
+                    _FIRST_PHASES.pop(next(iter(_FIRST_PHASES)))
+                _FIRST_PHASES[key] = phase
+    try:
+        phase.bind(oracle, history, progress)
+        yield phase
+    finally:
+        phase.bind(None, None, None)
+        phase.lock.release()
 
 
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
@@ -406,45 +480,35 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     margin = design_margin(problem, options.get("margin"))
     oracle = _Oracle(problem)
-    values = _ScalarValues(oracle, n)
     history: list[IterationRecord] = []
-    fcb = VectorCallback("J", values)
-    itcb = _Iter(n, oracle, history, progress)
-    x = ca.MX.sym("beta", n)
-    nlp_opts = {"ipopt": ipopt_opts, "print_time": False, "iteration_callback": itcb,
-                "error_on_fail": False, "show_eval_warnings": False}
     # First phase: no margin constraint (its barrier costs iterations where it is inactive,
     # the usual case); a beta beyond the margin is refused, and the phase stops at its first
     # trial point refused beyond the margin, near it, or after FIRST_PHASE_MAX_ITER iterations.
     oracle.limit, oracle.near = 1.0 - margin, 1.0 - 2.0 * margin
-    cap = min(int(ipopt_opts["max_iter"]), FIRST_PHASE_MAX_ITER)
-    first_opts = {**nlp_opts, "ipopt": {**ipopt_opts, "max_iter": cap},
-                  "grad_f": ObjectiveGradient(values)}
-    if hessian == "exact":
-        first_opts["hess_lag"] = ObjectiveHessian(values)
-    solver = ca.nlpsol("ipopt_reduced", "ipopt", {"x": x, "f": fcb(x)}, first_opts)
-    sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
-    stats = solver.stats()
-    phase_note = ""
-    clean = stats.get("success", False) and not oracle.unclean()
-    at_limit = (stats.get("return_status") == "Maximum_Iterations_Exceeded"
-                and cap == int(ipopt_opts["max_iter"]) and not oracle.unclean())
-    if not (clean or at_limit):
-        # Second phase, from the same start: the margin as a constraint on the simulator
-        # radius, with its exact gradient and Hessian. (Started where the first phase
-        # stopped instead, next to the margin with a fresh barrier, it lost the free two-step
-        # family's designs at 25 and 30 Hz within the sweep's 300 iterations.)
-        first = int(stats.get("iter_count", 0))
-        oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
-        gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
-        solver = ca.nlpsol("ipopt_reduced_margin", "ipopt", {"x": x, "f": fcb(x), "g": gcb(x)},
-                           nlp_opts)
-        sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
-                     ubg=1.0 - margin)
-        stats = dict(solver.stats())
-        stats["iter_count"] = first + int(stats.get("iter_count", 0))
-        phase_note = (f"; with the margin constraint from the start after {first} "
-                      "unconstrained iterations")
+    with _first_phase(n, hessian, ipopt_opts, oracle, history, progress) as phase:
+        sol = phase.solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
+        stats = phase.solver.stats()
+        phase_note = ""
+        clean = stats.get("success", False) and not oracle.unclean()
+        at_limit = (stats.get("return_status") == "Maximum_Iterations_Exceeded"
+                    and phase.cap == int(ipopt_opts["max_iter"]) and not oracle.unclean())
+        if not (clean or at_limit):
+            # Second phase, from the same start: the margin as a constraint on the simulator
+            # radius, with its exact gradient and Hessian. (Started where the first phase
+            # stopped instead, next to the margin with a fresh barrier, it lost the free
+            # two-step family's designs at 25 and 30 Hz within the sweep's 300 iterations.)
+            first = int(stats.get("iter_count", 0))
+            oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
+            gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
+            x = phase.x
+            solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
+                               {"x": x, "f": phase.fcb(x), "g": gcb(x)}, phase.nlp_opts)
+            sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
+                         ubg=1.0 - margin)
+            stats = dict(solver.stats())
+            stats["iter_count"] = first + int(stats.get("iter_count", 0))
+            phase_note = (f"; with the margin constraint from the start after {first} "
+                          "unconstrained iterations")
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0

@@ -28,7 +28,7 @@ import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, UnstableDesignError
-from ..fidelity import cost, is_stable, spectral_radius
+from ..fidelity import cost, is_stable, simulator_spectral_radius
 from ..problem import DesignProblem
 
 __all__ = ["StartPoint", "stable_start", "resolve_start", "exact_candidates", "SCALAR_GRID"]
@@ -78,7 +78,10 @@ def exact_candidates(problem: DesignProblem) -> list[tuple[str, np.ndarray]]:
 
 
 def _rho(problem, b) -> float:
-    return spectral_radius(problem.phibar(b))
+    """The spectral radius of ``Phi_bar(b)`` from its blocks (the exact block's radius is the
+    problem's)."""
+    rho_sim = simulator_spectral_radius(problem, problem.phibar_error(b))
+    return max(rho_sim, problem.exact_part.radius)
 
 
 def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPoint:
