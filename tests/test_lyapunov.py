@@ -159,3 +159,31 @@ def test_design_path_block_solve_on_a_large_plant():
     fd = (cost_and_gradient(pr, b + h * d).gradient
           - cost_and_gradient(pr, b - h * d).gradient) / (2 * h)
     assert np.max(np.abs(H @ d - fd)) <= 1e-6 * np.max(np.abs(H @ d))
+
+
+@pytest.mark.parametrize("n", [3, 17, 155])
+def test_psd_guard_decides_as_the_eigenvalues_do(n):
+    """The covariance guard's PSD test (a shifted Cholesky, eigenvalues when it fails) passes
+    a matrix whose smallest eigenvalue is -0.9 of the tolerance -1e3 N eps top and refuses
+    one at -1.1 (top: the largest entry's magnitude); PSD and singular matrices pass."""
+    from optdisc.errors import NumericalAccuracyError
+    from optdisc.fidelity import _psd, check_accuracy
+
+    rng = np.random.default_rng(n)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    w = rng.uniform(0.1, 1.0, n)
+    w[0] = 0.0
+    X = (Q * w) @ Q.T
+    top = float(np.max(np.abs(X)))
+    tau = 1e3 * n * np.finfo(float).eps * top
+    assert _psd(X, top)  # singular PSD
+    for factor, ok in ((0.9, True), (1.1, False)):
+        Xs = X - factor * tau * np.outer(Q[:, 0], Q[:, 0])
+        Xs = 0.5 * (Xs + Xs.T)
+        assert _psd(Xs, float(np.max(np.abs(Xs)))) is ok
+    F = np.zeros((n, n))  # X = Q solves X = F X F^T + Q
+    bad = X - 1.1 * tau * np.outer(Q[:, 0], Q[:, 0])
+    bad = 0.5 * (bad + bad.T)
+    with pytest.raises(NumericalAccuracyError, match="not symmetric positive semidefinite"):
+        check_accuracy(F, bad, bad, "X")
+    check_accuracy(F, X, X, "X")
