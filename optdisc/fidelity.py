@@ -190,25 +190,32 @@ def _worst_mode(F: np.ndarray) -> str:
 
 def lyapunov_residual(F: np.ndarray, X: np.ndarray, Q: np.ndarray) -> float:
     """``|F X F^T - X + Q|_max / (|F|_max^2 |X|_max + |Q|_max)`` (0 for an all-zero problem)."""
-    R = F @ X @ F.T - X + Q
-    scale = np.max(np.abs(F)) ** 2 * np.max(np.abs(X)) + np.max(np.abs(Q))
-    return float(np.max(np.abs(R)) / scale) if scale > 0 else 0.0
+    return _residual(F, X, Q, float(np.max(np.abs(X))))
+
+
+def _residual(F: np.ndarray, X: np.ndarray, Q: np.ndarray, xtop: float) -> float:
+    """:func:`lyapunov_residual` with ``|X|_max`` given."""
+    R = F @ X @ F.T
+    R -= X
+    R += Q
+    scale = float(np.max(np.abs(F))) ** 2 * xtop + float(np.max(np.abs(Q)))
+    return float(np.max(np.abs(R))) / scale if scale > 0 else 0.0
 
 
 def check_accuracy(F: np.ndarray, X: np.ndarray, Q: np.ndarray, what: str) -> None:
     """Raise :class:`NumericalAccuracyError` unless ``X`` solves ``F X F^T - X + Q = 0`` to
     ``RESIDUAL_RTOL`` and is finite, symmetric and positive semidefinite to rounding."""
-    if not np.all(np.isfinite(X)):
+    top = float(np.max(np.abs(X))) if X.size else 0.0  # NaN or inf if any entry is
+    if not math.isfinite(top):
         raise NumericalAccuracyError(
             f"the Lyapunov solution {what} is not finite; {_worst_mode(F)}"
         )
-    res = lyapunov_residual(F, X, Q)
+    res = _residual(F, X, Q, top)
     if not res <= RESIDUAL_RTOL:
         raise NumericalAccuracyError(
             f"the Lyapunov solution {what} has a residual {res:.3g} relative to its data (limit "
             f"{RESIDUAL_RTOL:g}); {_worst_mode(F)}"
         )
-    top = float(np.max(np.abs(X)))
     if top > 0:
         asym = float(np.max(np.abs(X - X.T))) / top
         if asym > 1e-12 or not _psd(0.5 * (X + X.T), top):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg.lapack
 
@@ -227,6 +229,16 @@ def _block_index(rows: np.ndarray, cols: np.ndarray) -> tuple:
     return (Ellipsis,) + np.ix_(rows, cols)
 
 
+@functools.lru_cache(maxsize=64)
+def _split_index(top: bytes, bottom: bytes) -> dict:
+    """The four block indices of :class:`TriangularLyapunov` for the index sets ``top`` and
+    ``bottom`` (their int64 bytes), built once per split: every ``Phi_bar`` of a problem has
+    the same."""
+    t, b = np.frombuffer(top, dtype=np.int64), np.frombuffer(bottom, dtype=np.int64)
+    return {"tt": _block_index(t, t), "tb": _block_index(t, b),
+            "bt": _block_index(b, t), "bb": _block_index(b, b)}
+
+
 class TriangularLyapunov:
     """The Lyapunov equations of a block upper triangular ``F = [[S, C], [0, E]]`` (rows and
     columns ``top``, then ``bottom``; ``F[bottom, top] = 0``) solved block by block, with
@@ -249,9 +261,9 @@ class TriangularLyapunov:
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
                  lower: DiscreteLyapunov):
         self.F = np.asarray(F, dtype=float)
-        self.top, self.bottom = t, b = np.asarray(top), np.asarray(bottom)
-        self._ix = {"tt": _block_index(t, t), "tb": _block_index(t, b),
-                    "bt": _block_index(b, t), "bb": _block_index(b, b)}
+        self.top = np.asarray(top, dtype=np.int64)
+        self.bottom = np.asarray(bottom, dtype=np.int64)
+        self._ix = _split_index(self.top.tobytes(), self.bottom.tobytes())
         self.S = self.F[self._ix["tt"]]
         self.C = self.F[self._ix["tb"]]
         self.upper = DiscreteLyapunov(self.S)
