@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
 import optdisc  # noqa: E402
+from optdisc.design.ipopt_reduced import clear_cache  # noqa: E402
 from optdisc.design.start import stable_start  # noqa: E402
 from optdisc.envelope import design_envelope, make_envelope  # noqa: E402
 from optdisc.fidelity_map import fidelity_map, parse_grid  # noqa: E402
@@ -50,13 +51,17 @@ def _lyap_ms(problem, beta, repeats=200) -> float:
     return 1e3 * (time.perf_counter() - t0) / repeats
 
 
-def _solve_equivalents(problem, beta, repeats) -> tuple[float, float, float]:
+def _solve_equivalents(problem, beta, repeats, cold=False) -> tuple[float, float, float]:
     """Median over ``repeats`` rounds of (design time / one Lyapunov solve's time), each round
     timing one default design and, right after it, 50 solves of the full augmented size, so
     that a drift in the machine's speed cancels; with the median design time (ms) and the
-    median time of one solve (ms)."""
+    median time of one solve (ms). ``cold``: each design builds its IPOPT solver (the cache
+    of built solvers is cleared before it), as the first design of a shape in a process
+    does."""
     ratios, designs, solves = [], [], []
     for _ in range(repeats):
+        if cold:
+            clear_cache()
         t0 = time.perf_counter()
         optdisc.design(problem)
         designs.append(time.perf_counter() - t0)
@@ -182,7 +187,12 @@ def main(argv=None) -> int:
     ratio, t_design, t_solve = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats)
     _line(f"rotor two-step 30 Hz design, default solver ({t_design:.3g} ms, one solve "
           f"{t_solve:.3g} ms in the same rounds; {t_design / (1e3 * t_scipy):.3g} scipy "
-          "solves)", ratio, 50, "solve-equivalents")
+          "solves; its IPOPT solver built by an earlier design of the shape)", ratio, 50,
+          "solve-equivalents")
+    ratio_c, t_cold, _ = _solve_equivalents(rotor, np.full(4, 1.25), 2 * args.repeats,
+                                            cold=True)
+    print(f"| the same design building its IPOPT solver (the first of its shape in a process) "
+          f"| {ratio_c:.3g} solve-equivalents ({t_cold:.3g} ms) | | |")
     t_floor, it_floor = _ipopt_floor()
     print(f"| IPOPT and CasADi alone: a 4-variable quartic through the same callbacks, "
           f"{it_floor} iterations (the design: {optdisc.design(rotor).iterations}) | "

@@ -217,10 +217,10 @@ def test_cached_first_phase_serves_later_designs_of_the_shape(rotor):
     from optdisc.design import ipopt_reduced
 
     p30, p40 = make_problem(rotor, 30.0, 2), make_problem(rotor, 40.0, 2)
-    ipopt_reduced._FIRST_PHASES.clear()
+    ipopt_reduced.clear_cache()
     cold30 = design(p30)
     assert len(ipopt_reduced._FIRST_PHASES) == 1
-    ipopt_reduced._FIRST_PHASES.clear()
+    ipopt_reduced.clear_cache()
     cold40 = design(p40)
     warm30, warm40 = design(p30), design(p40)  # both on the solver built for p40
     assert len(ipopt_reduced._FIRST_PHASES) == 1

@@ -86,7 +86,7 @@ from .checks import design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
-__all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "IPOPT_DEFAULTS",
+__all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N"]
 
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
@@ -399,6 +399,13 @@ class _FirstPhase:
 _FIRST_PHASES: dict[tuple, _FirstPhase] = {}
 _CACHE_SIZE = 8
 _CACHE_LOCK = threading.Lock()
+
+
+def clear_cache() -> None:
+    """Drop the built first-phase solvers: the next design of every shape builds its own (as
+    the first design of a shape in a process does)."""
+    with _CACHE_LOCK:
+        _FIRST_PHASES.clear()
 
 
 @contextlib.contextmanager
