@@ -43,6 +43,13 @@ second phase's starting again from the start). Where the margin is inactive, the
 the constraint's barrier would only cost iterations (33 against 23 on the rotor four-step
 free family at 60 Hz); where it is active, the first phase's iterations are the price.
 
+Built once per shape: the first phase's nlpsol and its callbacks depend only on the number
+of coefficients, the Hessian and the IPOPT options, so they are kept (:class:`_FirstPhase`,
+a few per process) and bound to one design at a time; later designs of that shape (a sweep
+over rates, the points of an envelope) skip building them. A design that finds them in use by
+another thread builds its own (one nlpsol must not run in two threads at once).
+:func:`clear_cache` drops them.
+
 Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf (and a NaN
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
 back (verified in the tests: from the default start at 25 Hz two-step two trial points are
