@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 import scipy.linalg.lapack
 
 from .errors import SolverError
@@ -15,6 +16,7 @@ __all__ = [
     "DiscreteLyapunov",
     "TriangularLyapunov",
     "KRONECKER_MAX_UNKNOWNS",
+    "SCHUR_MIN_RHS",
 ]
 
 #: A discretization counts as stable when its spectral radius is below ``1 - STABILITY_MARGIN``.
@@ -30,6 +32,24 @@ _DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
 #: cheaper than the doubling sums, whose numpy calls per iteration dominate at these sizes;
 #: an LU of 128 unknowns still costs about one small doubling sum.
 KRONECKER_MAX_UNKNOWNS = 128
+
+#: Size of the index groups of the blocked Schur solve of :class:`_Stein`: each leaf equation
+#: couples one group of ``A``'s Schur form with one of ``B``'s (about this many indices each,
+#: one more where a group would split a 2x2 block), so it has about ``_SCHUR_GROUP**2``
+#: unknowns and is solved by the LU of its Kronecker matrix.
+_SCHUR_GROUP = 10
+
+#: Smallest number of right-hand sides (a stack, or 1) that :class:`_Stein` solves by its
+#: Schur forms when its equation has more than :data:`KRONECKER_MAX_UNKNOWNS` unknowns;
+#: fewer are doubling sums. The Schur solve pays a fixed price per ``Phi_bar`` (the simulator
+#: block's Schur form and one LU per pair of index groups) for a lower price per right-hand
+#: side; measured with ``python benchmarks/bench_schur.py`` (one BLAS thread) on the block
+#: equations of the 50-state benchmark plant and of 42- and 64-state ones: the simulator
+#: block's own (symmetric) equation breaks even at 10 to 15 right-hand sides, the Sylvester
+#: equation with the exact block at 20 to 40, the two together (the exact Hessian's stack,
+#: one right-hand side per coefficient) at 15 to 20; a single right-hand side by Schur costs 5
+#: to 8 doublings.
+SCHUR_MIN_RHS = 20
 
 
 def is_stable(rho: float) -> bool:
@@ -87,6 +107,110 @@ def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
     return X if stack else X[0]
 
 
+def _index_groups(T: np.ndarray, size: int) -> list[slice]:
+    """Contiguous groups of about ``size`` indices of the quasi-triangular ``T``, none
+    splitting a 2x2 diagonal block (a group that would end inside one takes its second row)."""
+    n, cuts = T.shape[0], [0]
+    while cuts[-1] < n:
+        end = min(cuts[-1] + size, n)
+        if end < n and T[end, end - 1] != 0.0:
+            end += 1
+        cuts.append(end)
+    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+class _SchurForm:
+    """The real Schur form ``F = U T U^T`` of a square matrix (``T`` quasi upper triangular,
+    ``U`` orthogonal), the groups of its indices for the blocked solve of :class:`_Stein` and
+    its spectral radius (from ``T``'s diagonal blocks)."""
+
+    def __init__(self, T: np.ndarray, U: np.ndarray, groups: list[slice] | None = None):
+        self.T, self.U = T, U
+        self.groups = _index_groups(T, _SCHUR_GROUP) if groups is None else groups
+        self._transposed = None
+
+    @classmethod
+    def of(cls, F: np.ndarray) -> _SchurForm:
+        T, U = scipy.linalg.schur(F, output="real")
+        return cls(T, U)
+
+    @property
+    def radius(self) -> float:
+        """Largest eigenvalue modulus: ``|T_ii|`` of a 1x1 block, ``sqrt(det)`` of a 2x2 one
+        (a complex pair)."""
+        T = self.T
+        if not T.size:
+            return 0.0
+        moduli = np.abs(np.diag(T))
+        pair = np.flatnonzero(np.diag(T, -1))
+        if pair.size:
+            det = T[pair, pair] * T[pair + 1, pair + 1] - T[pair, pair + 1] * T[pair + 1, pair]
+            moduli[pair] = moduli[pair + 1] = np.sqrt(np.abs(det))
+        return float(np.max(moduli))
+
+    def transposed(self) -> _SchurForm:
+        """The Schur form of ``F^T`` from this one, with the indices reversed:
+        ``F^T = (U P) (P T^T P) (U P)^T`` (``P`` the reversal; ``P T^T P`` is quasi upper
+        triangular again). Built once."""
+        if self._transposed is None:
+            n = self.T.shape[0]
+            groups = [slice(n - g.stop, n - g.start) for g in reversed(self.groups)]
+            self._transposed = _SchurForm(self.T.T[::-1, ::-1].copy(),
+                                          self.U[:, ::-1].copy(), groups)
+            self._transposed._transposed = self
+        return self._transposed
+
+
+def _schur_triangular(sa: _SchurForm, sb: _SchurForm, leaf, R: np.ndarray,
+                      symmetric: bool) -> np.ndarray:
+    """``Z = T_a Z T_b^T + R`` for quasi upper triangular ``T_a`` (``p x p``) and ``T_b``
+    (``q x q``), for a stack of right-hand sides held as ``R[j, r, i]`` (column ``j``,
+    right-hand side ``r``, row ``i``; ``Z`` likewise).
+
+    Blocked Bartels-Stewart (Kitagawa's column recursion for the discrete equation): the
+    column groups ``J`` of ``T_b`` from the last, each with ``H_J = R_J + T_a S_J`` where
+    ``S_J = sum_{K > J} Z_K (T_b)_{JK}^T`` (one product over all finished columns), then the
+    row groups ``I`` of ``T_a`` from the last: ``Z_IJ - (T_a)_II Z_IJ (T_b)_JJ^T = H_IJ``, a
+    leaf equation solved by ``leaf(ii, jj, G)`` (``G`` of shape ``(k, |J| |I|)``, the
+    column-major ``vec`` of each right-hand side's block), after which the rows above take
+    ``(T_a)_{<I, I} Z_IJ (T_b)_JJ^T``. Every product acts on the whole stack at once.
+
+    ``symmetric`` (``T_a`` is ``T_b``, same groups, ``R`` symmetric): only the blocks on and
+    above the diagonal are solved; those below are the transposes of finished ones.
+    """
+    q, k, p = R.shape
+    Ta, Tb = sa.T, sb.T
+    Z = np.empty_like(R)
+    Zf = Z.reshape(q, k * p)
+    for jj in range(len(sb.groups) - 1, -1, -1):
+        J = sb.groups[jj]
+        lb, end = J.stop - J.start, J.stop
+        TJ = Tb[J, J]
+        H = R[J, :, :end if symmetric else p].copy()
+        if end < q:
+            S = (Tb[J, end:] @ Zf[end:]).reshape(lb, k, p)
+            if symmetric:
+                # rows from `end` on are finished: Z[i, j] = Z[j, i]; with them known,
+                # (T_a V)_{<end} for V = S + Z_J T_JJ^T splits into the known and the unknown rows
+                Z[J, :, end:] = Z[end:, :, J].transpose(2, 1, 0)
+                V = S[:, :, end:] + (TJ @ Z[J, :, end:].reshape(lb, -1)).reshape(lb, k, p - end)
+                H += S[:, :, :end] @ Ta[:end, :end].T + V @ Ta[:end, end:].T
+            else:
+                H += S @ Ta.T
+        for ii in range(jj if symmetric else len(sa.groups) - 1, -1, -1):
+            I = sa.groups[ii]
+            la = I.stop - I.start
+            G = H[:, :, I].transpose(1, 0, 2).reshape(k, lb * la)
+            X = leaf(ii, jj, G).reshape(k, lb, la).transpose(1, 0, 2)
+            if symmetric and ii == jj:
+                X = 0.5 * (X + X.transpose(2, 1, 0))
+            Z[J, :, I] = X
+            if I.start:
+                Y = (TJ @ X.reshape(lb, -1)).reshape(lb, k, la)
+                H[:, :, :I.start] += Y @ Ta[:I.start, I].T
+    return Z
+
+
 class DiscreteLyapunov:
     """Solves ``F X F^T - X + Q = 0`` (and, with ``transpose=True``, ``F^T X F - X + Q = 0``)
     for many right-hand sides with one stable ``F``.
@@ -116,6 +240,13 @@ class DiscreteLyapunov:
         self.F = np.array(F, dtype=float)
         self._powers = [self.F]
         self._stein = None
+        self._schur = None
+
+    def schur(self) -> _SchurForm:
+        """``F``'s real Schur form (for the Schur solves of :class:`_Stein`), computed once."""
+        if self._schur is None:
+            self._schur = _SchurForm.of(self.F)
+        return self._schur
 
     def stein(self) -> _Stein:
         """``X = F X F^T + R`` as a :class:`_Stein` (direct when small), built once."""
@@ -168,11 +299,29 @@ class _Stein:
     """``Y = A Y B^T + R`` (``transpose``: ``Y = A^T Y B + R``) for one pair of square blocks,
     ``A`` and ``B`` the matrices of the :class:`DiscreteLyapunov` objects ``a`` and ``b``.
 
-    With at most :data:`KRONECKER_MAX_UNKNOWNS` unknowns it is solved directly: row-major
-    ``vec(A Y B^T) = (A kron B) vec(Y)``, so ``(I - A kron B) vec(Y) = vec(R)`` with one LU
-    factorization (the transposed equation is the transposed system, the same factors);
-    otherwise by the doubling sum with ``a``'s and ``b``'s powers. The direct solve needs
-    ``rho(A) rho(B) < 1`` (the caller's stability check); it does not test it.
+    Three methods, by size:
+
+    - At most :data:`KRONECKER_MAX_UNKNOWNS` unknowns: directly. Row-major
+      ``vec(A Y B^T) = (A kron B) vec(Y)``, so ``(I - A kron B) vec(Y) = vec(R)`` with one LU
+      factorization (the transposed equation is the transposed system, the same factors).
+    - A stack of right-hand sides of a larger equation (at least :data:`SCHUR_MIN_RHS`):
+      Bartels-Stewart on the real Schur forms ``A = U_a T_a U_a^T``, ``B = U_b T_b U_b^T``
+      (each computed once by its :class:`DiscreteLyapunov`, so ``E``'s once per problem):
+      ``Z = U_a^T Y U_b`` solves ``Z = T_a Z T_b^T + U_a^T R U_b``, which
+      :func:`_schur_triangular` solves group by group, each leaf equation by the LU of its
+      Kronecker matrix (built once per pair of groups); the transposed equation is the same
+      with the Schur forms of ``A^T`` and ``B^T``. Real arithmetic throughout (the 2x2
+      blocks of complex pairs stay inside the leaves), no bilinear transform.
+    - Otherwise the doubling sum with ``a``'s and ``b``'s powers.
+
+    The direct and Schur solves need ``rho(A) rho(B) < 1`` (the caller's stability check);
+    the Schur solve also tests it, from the Schur forms. Accuracy: the computed Schur forms
+    are exact for matrices within a few ``eps`` of ``A`` and ``B``, so a Schur solution
+    carries an error of about ``eps / (1 - rho(A) rho(B))`` relative (1e-12 at
+    ``1 - rho = 1e-4``, against a few 1e-13 for the doubling sum, whose positive terms add
+    up with little rounding: measured in the tests against 40-digit sums); the stacks it
+    serves are the exact Hessian's, whose use (a Newton step) needs far less. Single
+    right-hand sides (P and L, which the accuracy guard checks) stay doubling sums.
     """
 
     def __init__(self, a: DiscreteLyapunov, b: DiscreteLyapunov, radius):
@@ -180,6 +329,7 @@ class _Stein:
         self.shape = (a.F.shape[0], b.F.shape[0])
         p, q = self.shape
         self.lu = None
+        self._leaves = {False: {}, True: {}}
         if 0 < p * q <= KRONECKER_MAX_UNKNOWNS:
             kron = (a.F[:, None, :, None] * b.F[None, :, None, :]).reshape(p * q, p * q)
             lu, piv, info = scipy.linalg.lapack.dgetrf(np.eye(p * q) - kron)
@@ -188,19 +338,31 @@ class _Stein:
                                   f"radius {radius():.12g})")
             self.lu = (lu, piv)
 
-    def solve(self, R: np.ndarray, transpose: bool = False) -> np.ndarray:
+    def solve(self, R: np.ndarray, transpose: bool = False,
+              symmetric: bool = False) -> np.ndarray:
         """``Y`` for ``R`` (one right-hand side, 2-D, or a stack, 3-D).
+
+        ``symmetric`` says that ``R`` is symmetric (so is ``Y`` when ``a`` is ``b``; ignored
+        otherwise): the Schur solve then solves only the blocks on and above the diagonal.
 
         Raises
         ------
         SolverError
-            The solution is not finite (or, by doubling, the sum does not converge).
+            The solution is not finite, a Schur solve's ``rho(A) rho(B)`` is not below 1 or a
+            leaf system is singular (or, by doubling, the sum does not converge).
         """
-        if self.lu is None:
-            return _doubling_sum(self.a.power(transpose), self.b.power(transpose), R,
-                                 self.radius)
-        p, q = self.shape
         R = np.asarray(R, dtype=float)
+        if self.lu is not None:
+            return self._kronecker_solve(R, transpose)
+        if R.size and (R.shape[0] if R.ndim == 3 else 1) >= SCHUR_MIN_RHS:
+            Y = self._schur_solve(R if R.ndim == 3 else R[None], transpose,
+                                  symmetric and self.a is self.b)
+            return Y if R.ndim == 3 else Y[0]
+        return _doubling_sum(self.a.power(transpose), self.b.power(transpose), R,
+                             self.radius)
+
+    def _kronecker_solve(self, R: np.ndarray, transpose: bool) -> np.ndarray:
+        p, q = self.shape
         stack = R.ndim == 3
         rhs = R.reshape(-1, p * q).T
         Y, _ = scipy.linalg.lapack.dgetrs(*self.lu, rhs, trans=1 if transpose else 0)
@@ -209,6 +371,44 @@ class _Stein:
                               f"radius {self.radius():.12g})")
         Y = Y.T.reshape(-1, p, q)
         return Y if stack else Y[0]
+
+    def _schur_solve(self, R: np.ndarray, transpose: bool, symmetric: bool) -> np.ndarray:
+        sa, sb = self.a.schur(), self.b.schur()
+        if transpose:  # Y = A^T Y B + R is the plain equation of A^T and B^T
+            sa, sb = sa.transposed(), sb.transposed()
+        if not is_stable(sa.radius * sb.radius):
+            raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? spectral "
+                              f"radius {self.radius():.12g})")
+        # U_a^T R U_b, held as [column, right-hand side, row] (see _schur_triangular)
+        Rs = np.ascontiguousarray((sa.U.T @ R @ sb.U).transpose(2, 0, 1))
+        Z = _schur_triangular(sa, sb, self._leaf_solver(sa, sb, transpose), Rs, symmetric)
+        Y = sa.U @ np.ascontiguousarray(Z.transpose(1, 2, 0)) @ sb.U.T
+        if not np.isfinite(Y.sum()):
+            raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
+                              f"radius {self.radius():.12g})")
+        return Y
+
+    def _leaf_solver(self, sa: _SchurForm, sb: _SchurForm, transpose: bool):
+        """``(ii, jj, G) -> X`` solving ``(I - (T_b)_JJ kron (T_a)_II) x = g`` for each row of
+        ``G``, with the LU of that Kronecker matrix computed on first use and kept."""
+        cache = self._leaves[transpose]
+
+        def solve(ii: int, jj: int, G: np.ndarray) -> np.ndarray:
+            factors = cache.get((ii, jj))
+            if factors is None:
+                I, J = sa.groups[ii], sb.groups[jj]
+                TA, TB = sa.T[I, I], sb.T[J, J]
+                n = TA.shape[0] * TB.shape[0]
+                kron = (TB[:, None, :, None] * TA[None, :, None, :]).reshape(n, n)
+                lu, piv, info = scipy.linalg.lapack.dgetrf(np.eye(n) - kron)
+                if info != 0:  # 1 - lam mu = 0 for an eigenvalue pair of the two groups
+                    raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? "
+                                      f"spectral radius {self.radius():.12g})")
+                cache[ii, jj] = factors = (lu, piv)
+            X, _ = scipy.linalg.lapack.dgetrs(*factors, G.T)
+            return X.T
+
+        return solve
 
 
 def _as_slice(idx: np.ndarray) -> slice | None:
@@ -241,9 +441,12 @@ class TriangularLyapunov:
     equation ``F^T L F - L + M = 0`` into ``L_tt`` (with ``S`` only), then ``L_tb``, then
     ``L_bb`` (with ``E``). A block equation of at most :data:`KRONECKER_MAX_UNKNOWNS`
     unknowns is solved directly (the LU of its Kronecker matrix, once per ``F``, serves every
-    right-hand side and both equations); a larger one is a doubling sum, the Sylvester one
-    converging at the rate ``rho(S) rho(E)``, so the slow exact modes (rho(E) near 1) cost
-    their iterations only in the once-per-problem ``E`` solves and in ``L_bb``.
+    right-hand side and both equations); a larger one is, for a stack of at least
+    :data:`SCHUR_MIN_RHS` right-hand sides (the exact Hessian's), solved by the Schur forms of
+    ``S`` (once per ``F``) and ``E`` (once per problem, through ``lower``), else a doubling
+    sum, the Sylvester one converging at the rate ``rho(S) rho(E)``, so the slow exact modes
+    (rho(E) near 1) cost their iterations only in the once-per-problem ``E`` solves and in
+    ``L_bb`` (see :class:`_Stein`).
     """
 
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
@@ -291,13 +494,13 @@ class TriangularLyapunov:
             Xbb = self.lower.solve(Qbb) if bottom is None else bottom
             Xtb = self._tb.solve(Qtb + C @ Xbb @ E.T)
             cross = S @ Xtb @ C.T
-            Xtt = self._tt.solve(Qtt + cross + cross.T + C @ Xbb @ C.T)
+            Xtt = self._tt.solve(Qtt + cross + cross.T + C @ Xbb @ C.T, symmetric=True)
         else:
-            Xtt = self._tt.solve(Qtt, transpose=True)
+            Xtt = self._tt.solve(Qtt, transpose=True, symmetric=True)
             Xtb = self._tb.solve(Qtb + S.T @ Xtt @ C, transpose=True)
             cross = C.T @ Xtb @ E
             Xbb = self.lower.stein().solve(Qbb + C.T @ Xtt @ C + cross + cross.T,
-                                           transpose=True)
+                                           transpose=True, symmetric=True)
         Xtt = 0.5 * (Xtt + Xtt.T)
         Xbb = 0.5 * (Xbb + Xbb.T)
         return self._assemble(Xtt, Xtb, Xbb)
@@ -317,7 +520,8 @@ class TriangularLyapunov:
             return Qs
         Xtb = self._tb.solve(Qs[self._ix["tb"]])
         cross = self.S @ Xtb @ self.C.T
-        Xtt = self._tt.solve(Qs[self._ix["tt"]] + cross + np.swapaxes(cross, 1, 2))
+        Xtt = self._tt.solve(Qs[self._ix["tt"]] + cross + np.swapaxes(cross, 1, 2),
+                            symmetric=True)
         Xtt = 0.5 * (Xtt + np.swapaxes(Xtt, 1, 2))
         return self._assemble(Xtt, Xtb, None, k=Qs.shape[0])
 

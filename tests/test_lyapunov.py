@@ -75,21 +75,35 @@ def test_batched_solves_are_the_single_solves(near_one, transpose):
     assert np.array_equal(many, np.array([lyap.solve(Q, transpose=transpose) for Q in Qs]))
 
 
-@pytest.mark.parametrize("direct", [True, False])
+def _force(monkeypatch, method, group=3):
+    """Send the block equations of TriangularLyapunov to ``method``: "direct" (the default for
+    small blocks), "doubling" (KRONECKER_MAX_UNKNOWNS at 0) or "schur" (also SCHUR_MIN_RHS at
+    1, and index groups of ``group``, so that small blocks have several)."""
+    import optdisc.lyapunov
+
+    if method != "direct":
+        monkeypatch.setattr(optdisc.lyapunov, "KRONECKER_MAX_UNKNOWNS", 0)
+    if method == "schur":
+        monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 1)
+        monkeypatch.setattr(optdisc.lyapunov, "_SCHUR_GROUP", group)
+    elif method == "doubling":
+        monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
+
+
+@pytest.mark.parametrize("method", ["direct", "doubling", "schur"])
 @pytest.mark.parametrize("rho_exact", [0.9, 0.9997])
-def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, direct, monkeypatch):
+def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method, monkeypatch):
     """TriangularLyapunov (simulator block, then Sylvester, then the exact block) against
     DiscreteLyapunov on a random block upper triangular F whose exact block has a slow mode
     (rho_exact), rows of the two blocks interleaved as in Phi_bar: both equations, one and
     many right-hand sides (bottom blocks zero, as the exact Hessian's), and the bottom block
-    passed in. The block equations (36, 42 and 49 unknowns) are solved directly, or, with
-    KRONECKER_MAX_UNKNOWNS at 0, by doubling. Tolerance 1e-12 relative: the condition of
-    these equations is about 1 / (1 - rho^2) <= 2e3 here, times eps."""
-    import optdisc.lyapunov
+    passed in. The block equations (36, 42 and 49 unknowns) are solved directly, by doubling
+    or by their Schur forms (groups of 3 indices: several leaves per equation). Tolerance
+    1e-12 relative: the condition of these equations is about 1 / (1 - rho^2) <= 2e3 here,
+    times eps (measured: at most 2e-14, by each method)."""
     from optdisc.lyapunov import TriangularLyapunov
 
-    if not direct:
-        monkeypatch.setattr(optdisc.lyapunov, "KRONECKER_MAX_UNKNOWNS", 0)
+    _force(monkeypatch, method)
 
     rng = np.random.default_rng(7)
     N, top = 13, np.array([0, 2, 3, 7, 8, 11])
@@ -120,18 +134,23 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, direct,
     Qs[:, bottom[:, None], bottom[None, :]] = 0.0
     X0, X1 = whole.solve_many(Qs), tri.solve_many(Qs)
     assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
-    assert (tri._tt.lu is not None) == direct
+    assert (tri._tt.lu is not None) == (method == "direct")
+    schur = bool(tri._tt._leaves[False]) and bool(tri._tb._leaves[True])
+    assert schur == (method == "schur")
+    if schur:
+        assert len(tri.upper.schur().groups) > 1 and len(lower.schur().groups) > 1
 
 
 def test_design_path_block_solve_on_a_large_plant():
     """At an augmented size above BLOCK_SOLVE_MIN_SIZE the design path (J, gradient, exact
-    Hessian) splits; it matches the whole-matrix sum and evaluate's J to 1e-11 relative."""
+    Hessian) splits; it matches the whole-matrix sum and evaluate's J to 1e-11 relative, and
+    the exact Hessian (its stack by the Schur path) matches central differences."""
     import control
 
     from optdisc.design.ipopt_reduced import exact_hessian
     from optdisc.design.start import stable_start
     from optdisc.fidelity import BLOCK_SOLVE_MIN_SIZE, adjoint_state, cost_and_gradient, evaluate
-    from optdisc.lyapunov import TriangularLyapunov
+    from optdisc.lyapunov import SCHUR_MIN_RHS, TriangularLyapunov
 
     rng = np.random.default_rng(3)
     n = 42
@@ -151,6 +170,8 @@ def test_design_path_block_solve_on_a_large_plant():
     assert np.max(np.abs(st.L - L)) <= 1e-11 * np.max(np.abs(L))
     assert s.J == pytest.approx(evaluate(pr, b).J, rel=1e-11)
     H, _ = exact_hessian(pr, b, state=st)
+    # its stack (one right-hand side per coefficient) went by the Schur path
+    assert b.size >= SCHUR_MIN_RHS and st.lyapunov._tt._leaves[False]
     # one direction of the Hessian against central differences of the adjoint gradient
     # (h = 1e-5: truncation ~ h^2, rounding ~ eps |g| / h, both below 1e-6 of |H d|)
     d = rng.normal(size=b.size)
@@ -159,3 +180,196 @@ def test_design_path_block_solve_on_a_large_plant():
     fd = (cost_and_gradient(pr, b + h * d).gradient
           - cost_and_gradient(pr, b - h * d).gradient) / (2 * h)
     assert np.max(np.abs(H @ d - fd)) <= 1e-6 * np.max(np.abs(H @ d))
+
+
+def _benchmark_plant(n, seed):
+    """``random_stable_plant(n, 1, seed)`` of benchmarks/bench_design.py (the 50-state benchmark
+    plant for n = seed = 50): eigenvalues with real parts <= -0.5 rad/s, at most 5.3 rad/s."""
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((n, n))
+    Y = rng.standard_normal((n, n))
+    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T) / np.sqrt(n)
+    p = min(n, 2)
+    return A, rng.standard_normal((n, 1)), rng.standard_normal((p, n)), np.zeros((p, 1))
+
+
+def _hessian_stack(pr, st):
+    """The exact Hessian's right-hand sides at ``st`` (as optdisc.design.ipopt_reduced builds
+    them): ``pi_j w_j^T + w_j pi_j^T`` with ``w_j = F P nu_j``."""
+    W = st.F @ st.P @ pr.error_coordinates.N.T
+    Qp = np.einsum("ij,kj->jik", pr.Pi, W)
+    return Qp + np.swapaxes(Qp, 1, 2)
+
+
+def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch):
+    """The 50-state benchmark plant (two-step, 50 Hz, stable start; size 155 = 100 simulator +
+    55 exact states): the exact Hessian's 50 right-hand sides, which the default thresholds send
+    to the Schur path (both block equations), against the doubling sums, and the residual of
+    every solution against all of Phi_bar. Tolerance 10 eps / (1 - rho(S) rho(F)) = 1.05e-13
+    relative: the computed Schur forms are exact for matrices within a few eps of S and E, and
+    the solutions move by about that over 1 - rho(S) rho(E) (measured: 3e-14; residuals
+    5e-15)."""
+    import optdisc.lyapunov
+    from optdisc.design.start import stable_start
+    from optdisc.fidelity import adjoint_state
+    from optdisc.lyapunov import TriangularLyapunov
+
+    pr = make_problem(_benchmark_plant(50, 50), 50.0, 2)
+    st = adjoint_state(pr, stable_start(pr).beta)
+    ex = pr.exact_part
+    Qs = _hessian_stack(pr, st)
+    assert Qs.shape[0] >= optdisc.lyapunov.SCHUR_MIN_RHS
+    tri = TriangularLyapunov(st.F, ex.top, ex.bottom, ex.lyapunov)
+    X1 = tri.solve_many(Qs)
+    assert tri._tt._leaves[False] and tri._tb._leaves[False]  # both by Schur
+    monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
+    X0 = TriangularLyapunov(st.F, ex.top, ex.bottom, ex.lyapunov).solve_many(Qs)
+    rho_S = spectral_radius(tri.S)
+    tol = 10 * np.finfo(float).eps / (1.0 - rho_S * spectral_radius(st.F))
+    assert 1e-13 < tol < 1.1e-13
+    assert np.max(np.abs(X1 - X0)) <= tol * np.max(np.abs(X0))
+    F = st.F
+    res = np.abs(F @ X1 @ F.T - X1 + Qs).max(axis=(1, 2)) / np.abs(X1).max(axis=(1, 2))
+    assert np.all(res < 1e-13)
+
+
+def _mp_stein(A, B, R, dps=40):
+    """``sum_k A^k R B^kT`` by doubling in ``dps``-digit mpmath (independent of the library)."""
+    import mpmath as mp
+
+    with mp.workdps(dps):
+        A, B, X = (mp.matrix(M.tolist()) for M in (A, B, R))
+        tol = mp.mpf(10) ** (4 - dps)
+        for _ in range(80):
+            X_next = X + A * X * B.T
+            A, B = A * A, B * B
+            if mp.mnorm(X_next - X, 1) <= tol * mp.mnorm(X_next, 1):
+                return np.array(X_next.tolist(), dtype=float)
+            X = X_next
+    raise AssertionError("the mpmath sum did not converge")
+
+
+def _block_with_pairs(rng, n, rho, pairs):
+    """A non-normal ``n x n`` matrix with ``pairs`` complex pairs, the first of modulus ``rho``,
+    the others at most 0.95, the remaining eigenvalues real (|.| <= 0.9)."""
+    D = np.zeros((n, n))
+    for k in range(pairs):
+        r, th = (rho if k == 0 else rng.uniform(0.3, 0.95)), rng.uniform(0.05, 1.0)
+        D[2 * k:2 * k + 2, 2 * k:2 * k + 2] = r * np.array([[np.cos(th), np.sin(th)],
+                                                            [-np.sin(th), np.cos(th)]])
+    for i in range(2 * pairs, n):
+        D[i, i] = rng.uniform(-0.9, 0.9)
+    V = rng.normal(size=(n, n)) + 3.0 * np.eye(n)
+    return V @ D @ np.linalg.inv(V)
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_schur_solves_near_rho_one_against_mpmath(seed, monkeypatch):
+    """Both diagonal blocks with a complex pair at 1 - rho = 1e-4 (a high frame rate) and
+    non-normal: TriangularLyapunov by Schur (index groups of 2: several leaves, 2x2 blocks at
+    group edges), both equations and a stack of indefinite rank-2 right-hand sides as the exact
+    Hessian's, and by doubling, against a 40-digit mpmath doubling sum. Tolerance
+    10 eps / (1 - rho^2) = 1.1e-11 relative: the computed Schur forms are exact for matrices
+    within a few eps of S and E, and the solutions move by about that over 1 - rho^2
+    (measured: Schur at most 2.1e-12, doubling at most 6e-13)."""
+    from optdisc.lyapunov import TriangularLyapunov
+
+    rng = np.random.default_rng(seed)
+    nt, nb = (6, 6) if seed == 11 else (7, 5)
+    N = nt + nb
+    top = np.sort(rng.choice(N, nt, replace=False))
+    bottom = np.setdiff1d(np.arange(N), top)
+    F = np.zeros((N, N))
+    F[np.ix_(top, top)] = _block_with_pairs(rng, nt, 1.0 - 1e-4, nt // 2)
+    F[np.ix_(bottom, bottom)] = E = _block_with_pairs(rng, nb, 1.0 - 1e-4, 2)
+    F[np.ix_(top, bottom)] = rng.normal(size=(nt, nb))
+    rho = spectral_radius(F)
+    assert 0.9999 - 1e-9 < rho < 1.0
+    tol = 10 * np.finfo(float).eps / (1.0 - rho**2)
+    Q = rng.normal(size=(N, N))
+    Q = Q @ Q.T
+    a, b = rng.normal(size=(2, 3, N))
+    a[:, bottom] = 0.0  # the Hessian's right-hand sides have zero bottom blocks
+    Qs = np.einsum("ki,kj->kij", a, b)
+    Qs = Qs + np.swapaxes(Qs, 1, 2)
+    ref = {tr: _mp_stein(F.T if tr else F, F.T if tr else F, Q) for tr in (False, True)}
+    ref_many = np.array([_mp_stein(F, F, R) for R in Qs])
+    for method in ("schur", "doubling"):
+        with monkeypatch.context() as mpatch:
+            _force(mpatch, method, group=2)
+            tri = TriangularLyapunov(F, top, bottom, DiscreteLyapunov(E))
+            for tr in (False, True):
+                X = tri.solve(Q, transpose=tr)
+                assert np.max(np.abs(X - ref[tr])) <= tol * np.max(np.abs(ref[tr])), (method, tr)
+            X = tri.solve_many(Qs)
+            err = np.abs(X - ref_many).max(axis=(1, 2)) / np.abs(ref_many).max(axis=(1, 2))
+            assert np.all(err <= tol), method
+            assert bool(tri._tt._leaves[False]) == (method == "schur")
+
+
+def test_rotor_design_path_by_schur(monkeypatch):
+    """The rotor two-step at 30 Hz (blocks of 8 and 9 states) with the Kronecker limit at 0 and
+    every block solve by Schur (index groups of 3): P, L and the exact Hessian against the
+    default path (each block equation directly, by the LU of its Kronecker matrix) and P
+    against a 40-digit mpmath sum over all of Phi_bar. Tolerance 1e-12 relative (measured:
+    P 2e-14, L and the Hessian 3e-13 against the direct blocks; P 1e-13 against mpmath, as
+    the direct blocks' P)."""
+    import optdisc.fidelity
+    from optdisc.design.ipopt_reduced import exact_hessian
+    from optdisc.fidelity import adjoint_state
+
+    pr = make_problem(load_plant("rotor"), 30.0, 2)
+    b = np.array([0.98, 1.8, 1.42, 1.68])  # near the design's answer
+    st0 = adjoint_state(pr, b)
+    H0, _ = exact_hessian(pr, b, state=st0)
+    _force(monkeypatch, "schur")
+    monkeypatch.setattr(optdisc.fidelity, "BLOCK_SOLVE_MIN_SIZE", 0)  # keep the block path
+    st1 = adjoint_state(pr, b)
+    H1, _ = exact_hessian(pr, b, state=st1)
+    assert st1.lyapunov._tt._leaves[False] and st1.lyapunov._tt._leaves[True]
+    for X1, X0 in ((st1.P, st0.P), (st1.L, st0.L), (H1, H0)):
+        assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
+    P = _mp_stein(st1.F, st1.F, pr.error_coordinates.Z)
+    assert np.max(np.abs(st1.P - P)) <= 1e-12 * np.max(np.abs(P))
+
+
+def test_schur_solve_failures_are_solver_errors(monkeypatch):
+    """A Schur solve of a pair with rho(A) rho(B) >= 1 (no convergent sum: doubling would
+    diverge) and one whose right-hand side is not finite raise SolverError, as the other
+    methods do."""
+    from optdisc.lyapunov import _Stein
+
+    _force(monkeypatch, "schur")
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(6, 6))
+    A *= 1.02 / spectral_radius(A)
+    unstable = DiscreteLyapunov(A)
+    with pytest.raises(SolverError, match="is Phi_bar stable"):
+        _Stein(unstable, unstable, unstable.radius).solve(np.eye(6))
+    A *= 0.5
+    stable = DiscreteLyapunov(A)
+    R = np.eye(6)
+    R[2, 3] = np.nan
+    with pytest.raises(SolverError, match="diverged"):
+        _Stein(stable, stable, stable.radius).solve(R)
+
+
+def test_schur_form_of_the_transpose_and_its_groups():
+    """The Schur form of F^T built from F's (indices reversed) reproduces F^T with a quasi upper
+    triangular factor, and no index group of either splits a 2x2 block."""
+    from optdisc.lyapunov import _SchurForm
+
+    rng = np.random.default_rng(4)
+    F = rng.normal(size=(23, 23))
+    s = _SchurForm.of(F)
+    for form, M in ((s, F), (s.transposed(), F.T)):
+        T, U = form.T, form.U
+        assert np.max(np.abs(U @ T @ U.T - M)) <= 1e-13 * np.max(np.abs(M))
+        assert np.all(np.tril(T, -2) == 0.0)
+        sub = np.flatnonzero(np.diag(T, -1))
+        assert sub.size and np.all(np.diff(sub) > 1)  # 2x2 blocks, none overlapping
+        starts = [g.start for g in form.groups]
+        assert starts[0] == 0 and form.groups[-1].stop == 23
+        assert not set(starts) & set(sub + 1)  # no group starts at a 2x2 block's second row
+    assert s.transposed().transposed() is s
+    assert s.radius == pytest.approx(spectral_radius(F), rel=1e-12)
