@@ -373,7 +373,10 @@ class _Stein:
         return Y if stack else Y[0]
 
     def _schur_solve(self, R: np.ndarray, transpose: bool, symmetric: bool) -> np.ndarray:
-        sa, sb = self.a.schur(), self.b.schur()
+        try:
+            sa, sb = self.a.schur(), self.b.schur()
+        except (ValueError, np.linalg.LinAlgError) as exc:  # not finite, or QR not converged
+            raise SolverError(f"discrete Lyapunov solve failed: no Schur form ({exc})") from exc
         if transpose:  # Y = A^T Y B + R is the plain equation of A^T and B^T
             sa, sb = sa.transposed(), sb.transposed()
         if not is_stable(sa.radius * sb.radius):

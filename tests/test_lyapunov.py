@@ -335,8 +335,8 @@ def test_rotor_design_path_by_schur(monkeypatch):
 
 def test_schur_solve_failures_are_solver_errors(monkeypatch):
     """A Schur solve of a pair with rho(A) rho(B) >= 1 (no convergent sum: doubling would
-    diverge) and one whose right-hand side is not finite raise SolverError, as the other
-    methods do."""
+    diverge), one whose right-hand side is not finite and one of a matrix that is not (no
+    Schur form) raise SolverError, as the other methods do."""
     from optdisc.lyapunov import _Stein
 
     _force(monkeypatch, "schur")
@@ -352,6 +352,10 @@ def test_schur_solve_failures_are_solver_errors(monkeypatch):
     R[2, 3] = np.nan
     with pytest.raises(SolverError, match="diverged"):
         _Stein(stable, stable, stable.radius).solve(R)
+    A[1, 1] = np.inf
+    broken = DiscreteLyapunov(A)
+    with pytest.raises(SolverError, match="no Schur form"):
+        _Stein(broken, stable, lambda: float("inf")).solve(np.eye(6))
 
 
 def test_schur_form_of_the_transpose_and_its_groups():
