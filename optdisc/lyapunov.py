@@ -65,6 +65,33 @@ def spectral_radius(F: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
 
 
+def _doubling_single(power_a, power_b, X: np.ndarray, radius) -> np.ndarray:
+    """:func:`_doubling_sum` for one right-hand side ``X`` (2-D, a copy it may overwrite):
+    the same iteration and stopping rule, without the stack's bookkeeping."""
+    stopped = False
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j in range(_DOUBLING_MAX_ITERATIONS):
+            A, B = power_a(j), power_b(j)
+            X_next = X + A @ X @ B.T
+            if not np.isfinite(X_next.sum()):
+                X = X_next
+                stopped = True  # diverging (not stable): reported below
+                break
+            if (X_next == X).all():
+                stopped = True
+                break
+            X = X_next
+    if not stopped:
+        raise SolverError(
+            "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
+            f"{radius():.12g})"
+        )
+    if not np.all(np.isfinite(X)):
+        raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
+                          f"radius {radius():.12g})")
+    return X
+
+
 def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
     """``Y = sum_k A^k R B^kT`` by doubling, ``Y <- Y + A_j Y B_j^T`` with ``A_j = A^(2^j)``
     from ``power_a(j)`` (likewise B), for one right-hand side (``R`` 2-D) or a stack (3-D, each
@@ -78,9 +105,8 @@ def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
     X = np.array(R, dtype=float)
     if X.size == 0:
         return X
-    stack = X.ndim == 3
-    if not stack:
-        X = X[None]
+    if X.ndim == 2:
+        return _doubling_single(power_a, power_b, X, radius)
     active = np.arange(X.shape[0])
     for j in range(_DOUBLING_MAX_ITERATIONS):
         A, B = power_a(j), power_b(j)
@@ -106,7 +132,7 @@ def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
     if not np.all(np.isfinite(X)):
         raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
                           f"radius {radius():.12g})")
-    return X if stack else X[0]
+    return X
 
 
 def _index_groups(T: np.ndarray, size: int) -> list[slice]:
