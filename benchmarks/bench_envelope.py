@@ -91,23 +91,57 @@ class _Quartic:
 
 
 def _ipopt_floor() -> tuple[float, int]:
-    """Median time (s) of building and solving the :class:`_Quartic` NLP with the design's
-    IPOPT options, and its iteration count."""
+    """Median time (s) of solving the :class:`_Quartic` NLP as a design's first phase is
+    solved: the design's IPOPT options, its objective, gradient and Hessian callbacks and its
+    iteration callback (recording each iterate), the solver built once; and its iteration
+    count."""
     import casadi as ca
 
-    from optdisc.design.callbacks import VectorCallback
+    from optdisc.design.callbacks import ObjectiveGradient, ObjectiveHessian, VectorCallback
     from optdisc.design.ipopt_reduced import IPOPT_DEFAULTS
 
+    quartic = _Quartic()
+    history = []
+
+    class Iter(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("iter", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            name = ca.nlpsol_out(i)
+            if name == "f":
+                return ca.Sparsity.dense(1, 1)
+            return ca.Sparsity.dense(4, 1) if name in ("x", "lam_x") else ca.Sparsity(0, 0)
+
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, arg, res):
+            b = np.frombuffer(arg[0], dtype=np.float64).copy()
+            history.append((quartic.f(b)[0], float(np.max(np.abs(quartic.jac(b))))))
+            np.frombuffer(res[0], dtype=np.float64)[0] = 0.0
+            return 0
+
+    x = ca.MX.sym("x", 4)
+    keep = (VectorCallback("f", quartic), ObjectiveGradient(quartic), ObjectiveHessian(quartic),
+            Iter())  # kept alive while IPOPT calls them
+    solver = ca.nlpsol("floor", "ipopt", {"x": x, "f": keep[0](x)},
+                       {"ipopt": IPOPT_DEFAULTS, "print_time": False, "grad_f": keep[1],
+                        "hess_lag": keep[2], "iteration_callback": keep[3]})
+
     def run():
-        x = ca.MX.sym("x", 4)
-        cb = VectorCallback("f", _Quartic())  # kept alive while IPOPT calls it
-        solver = ca.nlpsol("floor", "ipopt", {"x": x, "f": cb(x)},
-                           {"ipopt": IPOPT_DEFAULTS, "print_time": False})
         solver(x0=np.full(4, 3.0))
         return int(solver.stats()["iter_count"])
 
     iters = run()
-    return _median_s(run, 20), iters
+    return _median_s(run, 50), iters
 
 
 def _median_s(fn, repeats) -> float:
@@ -194,7 +228,7 @@ def main(argv=None) -> int:
     print(f"| the same design building its IPOPT solver (the first of its shape in a process) "
           f"| {ratio_c:.3g} solve-equivalents ({t_cold:.3g} ms) | | |")
     t_floor, it_floor = _ipopt_floor()
-    print(f"| IPOPT and CasADi alone: a 4-variable quartic through the same callbacks, "
+    print(f"| IPOPT and CasADi alone: a 4-variable quartic solved as a design's first phase, "
           f"{it_floor} iterations (the design: {optdisc.design(rotor).iterations}) | "
           f"{1e3 * t_floor:.3g} ms = {1e3 * t_floor / t_solve:.3g} solve-equivalents | | |")
     axes = {"W": [12000, 14500, 17000, 19500, 22000],
