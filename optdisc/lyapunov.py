@@ -374,7 +374,16 @@ class _Stein:
         Y = Y.T.reshape(-1, p, q)
         return Y if stack else Y[0]
 
-    def _schur_solve(self, R: np.ndarray, transpose: bool, symmetric: bool) -> np.ndarray:
+    def schur_forms(self, transpose: bool = False) -> tuple[_SchurForm, _SchurForm]:
+        """The Schur forms of ``A`` and ``B`` (``transpose``: of ``A^T`` and ``B^T``), checked
+        for ``rho(A) rho(B) < 1``.
+
+        Raises
+        ------
+        SolverError
+            A matrix has no Schur form (not finite, or QR not converged) or
+            ``rho(A) rho(B)`` is not below 1.
+        """
         try:
             sa, sb = self.a.schur(), self.b.schur()
         except (ValueError, np.linalg.LinAlgError) as exc:  # not finite, or QR not converged
@@ -384,6 +393,29 @@ class _Stein:
         if not is_stable(sa.radius * sb.radius):
             raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? spectral "
                               f"radius {self.radius():.12g})")
+        return sa, sb
+
+    def solve_triangular(self, R: np.ndarray, transpose: bool = False,
+                         symmetric: bool = False) -> np.ndarray:
+        """``Z = T_a Z T_b^T + R`` (``transpose``: with the Schur forms of ``A^T`` and
+        ``B^T``) for a stack ``R`` given in Schur coordinates and held as ``R[j, r, i]``
+        (column, right-hand side, row: see :func:`_schur_triangular`); ``Z`` likewise.
+
+        Raises
+        ------
+        SolverError
+            As :meth:`schur_forms`, or a leaf system is singular, or ``Z`` is not finite.
+        """
+        sa, sb = self.schur_forms(transpose)
+        Z = _schur_triangular(sa, sb, self._leaf_solver(sa, sb, transpose),
+                              np.ascontiguousarray(R, dtype=float), symmetric)
+        if not np.isfinite(Z.sum()):
+            raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
+                              f"radius {self.radius():.12g})")
+        return Z
+
+    def _schur_solve(self, R: np.ndarray, transpose: bool, symmetric: bool) -> np.ndarray:
+        sa, sb = self.schur_forms(transpose)
         # U_a^T R U_b, held as [column, right-hand side, row] (see _schur_triangular)
         Rs = np.ascontiguousarray((sa.U.T @ R @ sb.U).transpose(2, 0, 1))
         Z = _schur_triangular(sa, sb, self._leaf_solver(sa, sb, transpose), Rs, symmetric)
@@ -476,6 +508,7 @@ class TriangularLyapunov:
         self.lower = lower
         self._tt = _Stein(self.upper, self.upper, self.radius)
         self._tb = _Stein(self.upper, lower, self.radius)
+        self._c_schur = None
 
     def radius(self) -> float:
         return spectral_radius(self.F)
@@ -539,6 +572,66 @@ class TriangularLyapunov:
                             symmetric=True)
         Xtt = 0.5 * (Xtt + np.swapaxes(Xtt, 1, 2))
         return self._assemble(Xtt, Xtb, None, k=Qs.shape[0])
+
+    def stack_by_schur(self, k: int) -> bool:
+        """Whether :meth:`solve_many` solves a stack of ``k`` right-hand sides by the Schur
+        forms of ``S`` and ``E`` (both block equations above
+        :data:`KRONECKER_MAX_UNKNOWNS` unknowns, ``k`` at least :data:`SCHUR_MIN_RHS`):
+        then :meth:`solve_many_schur` solves it in their coordinates."""
+        return (k >= SCHUR_MIN_RHS and self.top.size > 0 and self.bottom.size > 0
+                and self._tt.lu is None and self._tb.lu is None)
+
+    def schur_forms(self) -> tuple[_SchurForm, _SchurForm]:
+        """The real Schur forms ``S = U_a T_a U_a^T`` (once per ``F``) and
+        ``E = U_b T_b U_b^T`` (once per problem), each with its ``T`` and ``U``.
+
+        Raises
+        ------
+        SolverError
+            A block has no Schur form, or ``rho(S) rho(E)`` is not below 1.
+        """
+        return self._tb.schur_forms()
+
+    def solve_many_schur(self, Rtt: np.ndarray,
+                         Rtb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`solve_many` in the coordinates of :meth:`schur_forms`: for the blocks
+        ``Rtt = U_a^T Q_tt U_a`` (symmetric) and ``Rtb = U_a^T Q_tb U_b`` of a stack whose
+        bottom blocks are zero, the blocks ``Z_tt = U_a^T X_tt U_a`` and
+        ``Z_tb = U_a^T X_tb U_b`` of its solutions (``X_bb = 0``).
+
+        In these coordinates the block equations are triangular: ``Z_tb = T_a Z_tb T_b^T +
+        Rtb``, then ``Z_tt = T_a Z_tt T_a^T + Rtt + T_a Z_tb C~^T + C~ Z_tb^T T_a^T`` with
+        ``C~ = U_a^T C U_b`` (computed once per ``F``), each solved by
+        :func:`_schur_triangular`. A caller that holds its data as vectors transforms those
+        (``U^T v``) and forms the stacks by outer products, instead of ``U^T Q U`` and back
+        for every right-hand side; it never needs ``X`` itself.
+
+        Stacks have shape ``(k, p, p)`` and ``(k, p, q)`` (``p``, ``q`` the sizes of ``S``
+        and ``E``). The recursion holds them as ``[column, right-hand side, row]``: a stack
+        passed as the view ``R.transpose(1, 2, 0)`` of such an array is read without a copy,
+        and ``Z_tt``, ``Z_tb`` are returned as such views (``Z_tt`` symmetric to the last
+        bit).
+
+        Raises
+        ------
+        SolverError
+            As :meth:`schur_forms`, or a leaf system is singular, or a solution is not finite.
+        """
+        if not self.stack_by_schur(Rtt.shape[0]):
+            raise SolverError(f"a stack of {Rtt.shape[0]} right-hand sides of blocks "
+                              f"{self.top.size} and {self.bottom.size} is not solved by Schur "
+                              "forms (see stack_by_schur)")
+        Ztb = self._tb.solve_triangular(Rtb.transpose(2, 0, 1))
+        q, k, p = Ztb.shape
+        sa, _ = self.schur_forms()
+        if self._c_schur is None:
+            self._c_schur = sa.U.T @ self.C @ self.lower.schur().U
+        # T_a Z_tb C~^T as [column, right-hand side, row]: C~ Z_tb^T, then T_a on the rows
+        cross = (self._c_schur @ Ztb.reshape(q, k * p)).reshape(p, k, p) @ sa.T.T
+        H = Rtt.transpose(2, 0, 1) + cross
+        H += cross.transpose(2, 1, 0)
+        Ztt = self._tt.solve_triangular(H, symmetric=True)
+        return Ztt.transpose(1, 2, 0), Ztb.transpose(1, 2, 0)
 
 
 def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:

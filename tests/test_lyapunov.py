@@ -141,6 +141,57 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method,
         assert len(tri.upper.schur().groups) > 1 and len(lower.schur().groups) > 1
 
 
+@pytest.mark.parametrize("rho_exact", [0.9, 0.9997])
+def test_stack_solve_in_schur_coordinates(rho_exact, monkeypatch):
+    """TriangularLyapunov.solve_many_schur (the exact Hessian's stack given and returned in the
+    Schur coordinates of S and E) against the whole-matrix doubling sum of the same stack,
+    transformed: on the random block upper triangular F of the test above (rows of the two
+    blocks interleaved, groups of 3 indices), four rank-2 right-hand sides with zero bottom
+    blocks, passed both as plain arrays and as the views the recursion reads without a copy.
+    Tolerance 1e-12 relative as above (measured: at most 5e-15); Z_tt is symmetric to the bit.
+    Where the block equations are solved directly it refuses the stack."""
+    import optdisc.lyapunov
+    from optdisc.lyapunov import TriangularLyapunov
+
+    _force(monkeypatch, "schur")
+    rng = np.random.default_rng(7)
+    N, top = 13, np.array([0, 2, 3, 7, 8, 11])
+    bottom = np.setdiff1d(np.arange(N), top)
+    F = np.zeros((N, N))
+    S = rng.normal(size=(top.size, top.size))
+    F[np.ix_(top, top)] = 0.8 * S / spectral_radius(S)
+    E = rng.normal(size=(bottom.size, bottom.size))
+    E = 0.6 * E / spectral_radius(E)
+    E[0, :], E[:, 0] = 0.0, 0.0
+    E[0, 0] = rho_exact
+    F[np.ix_(bottom, bottom)] = E
+    F[np.ix_(top, bottom)] = rng.normal(size=(top.size, bottom.size))
+    tri = TriangularLyapunov(F, top, bottom, DiscreteLyapunov(E))
+    a, w = rng.normal(size=(2, 4, N))
+    a[:, bottom] = 0.0
+    Qs = np.einsum("ki,kj->kij", a, w)
+    Qs = Qs + np.swapaxes(Qs, 1, 2)
+    X = DiscreteLyapunov(F).solve_many(Qs)
+    assert tri.stack_by_schur(4)
+    sa, sb = tri.schur_forms()
+    Ua, Ub = sa.U, sb.U
+    Rtt = Ua.T @ Qs[:, top[:, None], top] @ Ua
+    Rtb = Ua.T @ Qs[:, top[:, None], bottom] @ Ub
+    views = (np.ascontiguousarray(Rtt.transpose(2, 0, 1)).transpose(1, 2, 0),
+             np.ascontiguousarray(Rtb.transpose(2, 0, 1)).transpose(1, 2, 0))
+    for args in ((Rtt, Rtb), views):
+        Ztt, Ztb = tri.solve_many_schur(*args)
+        assert np.array_equal(Ztt, np.swapaxes(Ztt, 1, 2))
+        for Y, ref in ((Ua @ Ztt @ Ua.T, X[:, top[:, None], top]),
+                       (Ua @ Ztb @ Ub.T, X[:, top[:, None], bottom])):
+            assert np.max(np.abs(Y - ref)) <= 1e-12 * np.max(np.abs(X))
+    monkeypatch.setattr(optdisc.lyapunov, "KRONECKER_MAX_UNKNOWNS", 128)
+    direct = TriangularLyapunov(F, top, bottom, DiscreteLyapunov(E))
+    assert not direct.stack_by_schur(4)
+    with pytest.raises(SolverError, match="not solved by Schur forms"):
+        direct.solve_many_schur(Rtt, Rtb)
+
+
 def test_design_path_block_solve_on_a_large_plant():
     """At an augmented size above BLOCK_SOLVE_MIN_SIZE the design path (J, gradient, exact
     Hessian) splits; it matches the whole-matrix sum and evaluate's J to 1e-11 relative, and
@@ -259,6 +310,36 @@ def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch):
     F = st.F
     res = np.abs(F @ X1 @ F.T - X1 + Qs).max(axis=(1, 2)) / np.abs(X1).max(axis=(1, 2))
     assert np.all(res < 1e-13)
+
+
+def test_hessian_in_schur_coordinates_on_the_50_state_plant(monkeypatch):
+    """The exact Hessian of the 50-state benchmark plant (two-step, 50 Hz, stable start), whose
+    stack goes in the Schur coordinates of S and E (no P_j formed), against the Hessian with
+    every block solve a doubling sum (the stack then by TriangularLyapunov.solve_many and the
+    P_j contracted as they are). Tolerance 10 eps / (1 - rho(S) rho(F)) = 1.05e-13 relative,
+    the stack solve's (measured: 2.3e-14)."""
+    import optdisc.lyapunov
+    from optdisc.design.ipopt_reduced import hessian_at
+    from optdisc.design.start import stable_start
+    from optdisc.fidelity import adjoint_state
+
+    pr = make_problem(_benchmark_plant(50, 50), 50.0, 2)
+    st = adjoint_state(pr, stable_start(pr).beta)
+    tri = st.lyapunov
+    assert tri.stack_by_schur(pr.n_params)
+    calls = []
+    real = type(tri).solve_many_schur
+    monkeypatch.setattr(type(tri), "solve_many_schur",
+                        lambda self, *a: calls.append(1) or real(self, *a))
+    H1 = hessian_at(pr, st)
+    assert calls == [1]
+    monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
+    assert not tri.stack_by_schur(pr.n_params)
+    H0 = hessian_at(pr, st)
+    assert calls == [1] and not np.array_equal(H1, H0)
+    tol = 10 * np.finfo(float).eps / (1.0 - spectral_radius(tri.S) * spectral_radius(st.F))
+    assert np.max(np.abs(H1 - H0)) <= tol * np.max(np.abs(H0))
+    assert np.array_equal(H1, H1.T)
 
 
 def _mp_stein(A, B, R, dps=40):
