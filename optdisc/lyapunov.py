@@ -6,6 +6,7 @@ import functools
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.blas
 import scipy.linalg.lapack
 
 from .errors import SolverError
@@ -35,10 +36,9 @@ _DOUBLING_MAX_ITERATIONS = 64  # rho^(2^64) < eps for any rho < 1 - 1e-15
 #: an LU of 128 unknowns still costs about one small doubling sum.
 KRONECKER_MAX_UNKNOWNS = 128
 
-#: Size of the index groups of the blocked Schur solve of :class:`_Stein`: each leaf equation
-#: couples one group of ``A``'s Schur form with one of ``B``'s (about this many indices each,
-#: one more where a group would split a 2x2 block), so it has about ``_SCHUR_GROUP**2``
-#: unknowns and is solved by the LU of its Kronecker matrix.
+#: Size of the column groups of the Schur solve of :class:`_Stein`: the products with the
+#: finished columns (``Z_K (T_b)_JK^T``) are formed once per group of about this many columns
+#: (one more where a group would split a 2x2 block), the rest column block by column block.
 _SCHUR_GROUP = 10
 
 #: Smallest number of right-hand sides (a stack, or 1) that :class:`_Stein` solves by its
@@ -121,19 +121,50 @@ def _index_groups(T: np.ndarray, size: int) -> list[slice]:
     return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
 
 
+def _block_runs(T: np.ndarray) -> list[tuple[int, int, int]]:
+    """The diagonal blocks of the quasi upper triangular ``T`` as maximal runs
+    ``(start, count, size)`` of consecutive blocks of one size (1, or 2 for a complex pair)."""
+    n = T.shape[0]
+    pair = np.zeros(n, dtype=bool)
+    pair[:-1] = np.diag(T, -1) != 0.0
+    runs: list[tuple[int, int, int]] = []
+    i = 0
+    while i < n:
+        z = 2 if pair[i] else 1
+        if runs and runs[-1][2] == z:
+            runs[-1] = (runs[-1][0], runs[-1][1] + 1, z)
+        else:
+            runs.append((i, 1, z))
+        i += z
+    return runs
+
+
+def _complex_first(re: float, im: float) -> bool:
+    return im != 0.0
+
+
 class _SchurForm:
     """The real Schur form ``F = U T U^T`` of a square matrix (``T`` quasi upper triangular,
-    ``U`` orthogonal), the groups of its indices for the blocked solve of :class:`_Stein` and
-    its spectral radius (from ``T``'s diagonal blocks)."""
+    ``U`` orthogonal), its diagonal blocks (``runs``, see :func:`_block_runs`, and ``blocks``,
+    each ``(start, size)``), the column groups of the Schur solve of :class:`_Stein` and its
+    spectral radius (from ``T``'s diagonal blocks)."""
 
     def __init__(self, T: np.ndarray, U: np.ndarray, groups: list[slice] | None = None):
         self.T, self.U = T, U
+        self.runs = _block_runs(T)
+        self.blocks = [(r0 + z * i, z) for r0, count, z in self.runs for i in range(count)]
         self.groups = _index_groups(T, _SCHUR_GROUP) if groups is None else groups
         self._transposed = None
 
     @classmethod
     def of(cls, F: np.ndarray) -> _SchurForm:
-        T, U = scipy.linalg.schur(F, output="real")
+        """The Schur form with the complex pairs first (two runs of blocks: the column solves
+        of :func:`_schur_triangular` scale each run with one batched product); where that
+        reordering fails (eigenvalues too close to swap), the form as it comes."""
+        try:
+            T, U, _ = scipy.linalg.schur(F, output="real", sort=_complex_first)
+        except np.linalg.LinAlgError:
+            T, U = scipy.linalg.schur(F, output="real")
         return cls(T, U)
 
     @property
@@ -163,53 +194,159 @@ class _SchurForm:
         return self._transposed
 
 
-def _schur_triangular(sa: _SchurForm, sb: _SchurForm, leaf, R: np.ndarray,
+class _ColumnFactors:
+    """The triangular factors of the column-block equations of one group of
+    :func:`_schur_triangular`: for each diagonal block ``b`` of ``T_b`` in the group (``s``
+    = 1 or 2 columns), ``M_b = I - T_a[:n, :n] kron (T_b)_bb`` (unknowns ordered row by row,
+    the ``s`` columns of a row together, so ``M_b`` is block upper triangular with blocks of
+    ``T_a``'s diagonal-block size times ``s``) as ``M_b = D_b U_b``: ``D_b`` its block
+    diagonal, ``U_b = D_b^-1 M_b`` unit upper triangular. A solve scales by ``D_b^-1`` (one
+    batched product per run of ``T_a``'s blocks) and back-substitutes with ``U_b`` (one BLAS
+    ``trsm`` for every right-hand side): the Bartels-Stewart recursion over ``T_a``'s rows
+    runs inside BLAS. The blocks of the group with one ``s`` are built together, for ``n``
+    rows (all, or those of :func:`_solved_rows` for the symmetric equation).
+
+    Raises
+    ------
+    SolverError
+        A diagonal block of some ``M_b`` is singular (``1 - lam mu = 0`` for an eigenvalue
+        pair).
+    """
+
+    def __init__(self, sa: _SchurForm, Tb: np.ndarray, blocks: list[tuple[int, int]], n: int,
+                 radius, work: dict):
+        Ta = sa.T
+        self.where, self.U, self.D = {}, {}, {}
+        for s in (1, 2):
+            starts = [c0 for c0, size in blocks if size == s]
+            if not starts:
+                continue
+            idx = np.add.outer(starts, np.arange(s))
+            Tbb = Tb[idx[:, :, None], idx[:, None, :]]  # (blocks, s, s)
+            nb, m = len(starts), n * s
+            # U lives in ``work`` (one buffer per s, reused by the next group: no fresh pages
+            # per group); only its upper triangle is read (unit diagonal), the rest stays unset
+            buf = work.get(s)
+            if buf is None or buf.size < nb * m * m:
+                buf = work[s] = np.empty(nb * m * m)
+            U = buf[:nb * m * m].reshape(nb, m, m)
+            D = []
+            for r0, count, z in sa.runs:
+                if r0 >= n:
+                    break
+                count = min(count, (n - r0) // z)
+                c = z * s
+                rows = r0 + z * np.arange(count)
+                ia = np.add.outer(rows, np.arange(z))
+                Taa = Ta[ia[:, :, None], ia[:, None, :]]  # (count, z, z)
+                K = (Taa[None, :, :, None, :, None]
+                     * Tbb[:, None, None, :, None, :]).reshape(nb, count, c, c)
+                try:
+                    Dinv = np.linalg.inv(np.eye(c) - K)  # per column block and row block
+                except np.linalg.LinAlgError:
+                    raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? "
+                                      f"spectral radius {radius():.12g})") from None
+                IK = np.zeros((nb, 1, z, s, z, s))
+                for i in range(z):
+                    IK[:, 0, i, :, i, :] = -Tbb
+                G = Dinv @ IK.reshape(nb, 1, c, c)  # -D^-1 (I_z kron Tbb)
+                # U's block rows: G (T_a[rows, :n] kron I_s), the identity on the diagonal
+                block = U[:, r0 * s:(r0 + count * z) * s].reshape(nb, count, c, n, s)
+                np.matmul(Ta[r0:r0 + count * z, :n].reshape(count, z, n).transpose(0, 2, 1)[
+                    None, :, None], G.reshape(nb, count, c, z, s), out=block)
+                d = np.add.outer(s * rows, np.arange(c))
+                U[:, d[:, :, None], d[:, None, :]] = np.eye(c)
+                D.append((r0 * s, count, c, Dinv))
+            for i, c0 in enumerate(starts):
+                self.where[c0] = (s, i)
+            self.U[s], self.D[s] = U, D
+
+    def solve(self, c0: int, Y: np.ndarray) -> np.ndarray:
+        """``M_b^-1 Y`` for the block at column ``c0`` (``Y`` Fortran ordered, ``(n s, k)``,
+        overwritten)."""
+        s, i = self.where[c0]
+        k = Y.shape[1]
+        for a, count, c, Dinv in self.D[s]:
+            b = a + count * c
+            Y[a:b] = (Dinv[i] @ Y[a:b].reshape(count, c, k)).reshape(b - a, k)
+        # U^T is Fortran ordered and lower triangular: trsm with its transpose solves U X = Y
+        return scipy.linalg.blas.dtrsm(1.0, self.U[s][i].T, Y, lower=1, trans_a=1, diag=1,
+                                       overwrite_b=1)
+
+
+def _solved_rows(groups: list[slice], jj: int) -> int:
+    """The rows that column group ``jj`` of the symmetric equation solves: up to the end of
+    the next group (see :func:`_schur_triangular`)."""
+    return groups[min(jj + 1, len(groups) - 1)].stop
+
+
+def _schur_triangular(sa: _SchurForm, sb: _SchurForm, factors, R: np.ndarray,
                       symmetric: bool) -> np.ndarray:
     """``Z = T_a Z T_b^T + R`` for quasi upper triangular ``T_a`` (``p x p``) and ``T_b``
     (``q x q``), for a stack of right-hand sides held as ``R[j, r, i]`` (column ``j``,
     right-hand side ``r``, row ``i``; ``Z`` likewise).
 
-    Blocked Bartels-Stewart (Kitagawa's column recursion for the discrete equation): the
-    column groups ``J`` of ``T_b`` from the last, each with ``H_J = R_J + T_a S_J`` where
-    ``S_J = sum_{K > J} Z_K (T_b)_{JK}^T`` (one product over all finished columns), then the
-    row groups ``I`` of ``T_a`` from the last: ``Z_IJ - (T_a)_II Z_IJ (T_b)_JJ^T = H_IJ``, a
-    leaf equation solved by ``leaf(ii, jj, G)`` (``G`` of shape ``(k, |J| |I|)``, the
-    column-major ``vec`` of each right-hand side's block), after which the rows above take
-    ``(T_a)_{<I, I} Z_IJ (T_b)_JJ^T``. Every product acts on the whole stack at once.
+    Bartels-Stewart by column blocks (Kitagawa's column recursion for the discrete
+    equation): the diagonal blocks ``b`` of ``T_b`` from the last (one column, or two for a
+    complex pair), each with ``Z_b - T_a Z_b (T_b)_bb^T = R_b + T_a U_b``, ``U_b = sum_{c > b}
+    Z_c (T_b)_bc^T``, whose Kronecker matrix is block upper triangular: solved for all rows
+    and right-hand sides at once by its factors (``factors(jj)``, a :class:`_ColumnFactors`
+    of column group ``jj``). The part of ``U_b`` from the finished column groups is one
+    product per group; every product acts on the whole stack.
 
-    ``symmetric`` (``T_a`` is ``T_b``, same groups, ``R`` symmetric): only the blocks on and
-    above the diagonal are solved; those below are the transposes of finished ones.
+    ``symmetric`` (``T_a`` is ``T_b``, ``R`` symmetric): a column group solves only its rows
+    up to the end of the next group (the blocks on and above the diagonal and one group
+    below); the rows further down are the transposes of finished entries and enter the
+    right-hand side, and the solved entries below the diagonal are averaged with their
+    transposes. (Taking the transposes for every row below the group's own, the fewest
+    unknowns, made the rotor's two-step Hessian with forced groups of 3 five times less
+    accurate, 1.4e-12 against 2.9e-13: the errors of transposed entries enter the column
+    equations through the couplings of a strongly non-normal ``T_a``, entries of 40 against
+    eigenvalues below 1, which the solved rows of the next group avoid.)
     """
     q, k, p = R.shape
     Ta, Tb = sa.T, sb.T
+    TaT = Ta.T
     Z = np.empty_like(R)
     Zf = Z.reshape(q, k * p)
+    blocks = sb.blocks
+    bi = len(blocks) - 1
     for jj in range(len(sb.groups) - 1, -1, -1):
         J = sb.groups[jj]
-        lb, end = J.stop - J.start, J.stop
-        TJ = Tb[J, J]
-        H = R[J, :, :end if symmetric else p].copy()
-        if end < q:
-            S = (Tb[J, end:] @ Zf[end:]).reshape(lb, k, p)
-            if symmetric:
-                # rows from `end` on are finished: Z[i, j] = Z[j, i]; with them known,
-                # (T_a V)_{<end} for V = S + Z_J T_JJ^T splits into the known and the unknown rows
-                Z[J, :, end:] = Z[end:, :, J].transpose(2, 1, 0)
-                V = S[:, :, end:] + (TJ @ Z[J, :, end:].reshape(lb, -1)).reshape(lb, k, p - end)
-                H += S[:, :, :end] @ Ta[:end, :end].T + V @ Ta[:end, end:].T
+        end = J.stop
+        top = _solved_rows(sb.groups, jj) if symmetric else q
+        if symmetric and top < q:
+            Z[J, :, top:] = Z[top:, :, J].transpose(2, 1, 0)
+        S = Tb[J, end:] @ Zf[end:] if end < q else None  # sum over the finished groups
+        group = factors(jj)
+        while bi >= 0 and blocks[bi][0] >= J.start:
+            c0, s = blocks[bi]
+            c1 = c0 + s
+            if c1 < end:
+                U = Tb[c0:c1, c1:end] @ Zf[c1:end]
+                if S is not None:
+                    U += S[c0 - J.start:c1 - J.start]
+            elif S is not None:
+                U = S[c0 - J.start:c1 - J.start].copy()
             else:
-                H += S @ Ta.T
-        for ii in range(jj if symmetric else len(sa.groups) - 1, -1, -1):
-            I = sa.groups[ii]
-            la = I.stop - I.start
-            G = H[:, :, I].transpose(1, 0, 2).reshape(k, lb * la)
-            X = leaf(ii, jj, G).reshape(k, lb, la).transpose(1, 0, 2)
-            if symmetric and ii == jj:
-                X = 0.5 * (X + X.transpose(2, 1, 0))
-            Z[J, :, I] = X
-            if I.start:
-                Y = (TJ @ X.reshape(lb, -1)).reshape(lb, k, la)
-                H[:, :, :I.start] += Y @ Ta[:I.start, I].T
+                U = np.zeros((s, k * p))
+            n = top if symmetric else p
+            if symmetric:
+                if n < p:  # the known rows of Z_b enter with T_a's rows above them
+                    V = U.reshape(s, k, p)
+                    V[:, :, n:] += (Tb[c0:c1, c0:c1] @ Z[c0:c1, :, n:].reshape(s, -1)).reshape(
+                        s, k, p - n)
+                H = R[c0:c1, :, :n] + (U.reshape(s * k, p) @ TaT[:, :n]).reshape(s, k, n)
+            else:
+                H = R[c0:c1] + (U.reshape(s * k, p) @ TaT).reshape(s, k, p)
+            # the column-block equation's unknowns row by row, the s columns of a row together
+            Y = np.ascontiguousarray(H.transpose(1, 2, 0)).reshape(k, n * s).T
+            Z[c0:c1, :, :n] = group.solve(c0, Y).T.reshape(k, n, s).transpose(2, 0, 1)
+            bi -= 1
+        if symmetric:
+            d = 0.5 * (Z[J, :, J.start:top] + Z[J.start:top, :, J].transpose(2, 1, 0))
+            Z[J, :, J.start:top] = d
+            Z[J.start:top, :, J] = d.transpose(2, 1, 0)
     return Z
 
 
@@ -310,10 +447,12 @@ class _Stein:
       Bartels-Stewart on the real Schur forms ``A = U_a T_a U_a^T``, ``B = U_b T_b U_b^T``
       (each computed once by its :class:`DiscreteLyapunov`, so ``E``'s once per problem):
       ``Z = U_a^T Y U_b`` solves ``Z = T_a Z T_b^T + U_a^T R U_b``, which
-      :func:`_schur_triangular` solves group by group, each leaf equation by the LU of its
-      Kronecker matrix (built once per pair of groups); the transposed equation is the same
-      with the Schur forms of ``A^T`` and ``B^T``. Real arithmetic throughout (the 2x2
-      blocks of complex pairs stay inside the leaves), no bilinear transform.
+      :func:`_schur_triangular` solves column block by column block, each by a triangular
+      factorization of its Kronecker matrix (:class:`_ColumnFactors`, built per column group
+      when the recursion reaches it); the transposed equation is the same with the Schur
+      forms of ``A^T`` and ``B^T``. :meth:`solve_triangular` takes a stack already in Schur
+      coordinates. Real arithmetic throughout (the 2x2 blocks of complex pairs stay inside
+      the small diagonal blocks of those factorizations), no bilinear transform.
     - Otherwise the doubling sum with ``a``'s and ``b``'s powers.
 
     The direct and Schur solves need ``rho(A) rho(B) < 1`` (the caller's stability check);
@@ -331,7 +470,7 @@ class _Stein:
         self.shape = (a.F.shape[0], b.F.shape[0])
         p, q = self.shape
         self.lu = None
-        self._leaves = {False: {}, True: {}}
+        self._work = {False: {}, True: {}}
         if 0 < p * q <= KRONECKER_MAX_UNKNOWNS:
             kron = (a.F[:, None, :, None] * b.F[None, :, None, :]).reshape(p * q, p * q)
             lu, piv, info = scipy.linalg.lapack.dgetrf(np.eye(p * q) - kron)
@@ -407,7 +546,7 @@ class _Stein:
             As :meth:`schur_forms`, or a leaf system is singular, or ``Z`` is not finite.
         """
         sa, sb = self.schur_forms(transpose)
-        Z = _schur_triangular(sa, sb, self._leaf_solver(sa, sb, transpose),
+        Z = _schur_triangular(sa, sb, self._column_factors(sa, sb, transpose, symmetric),
                               np.ascontiguousarray(R, dtype=float), symmetric)
         if not np.isfinite(Z.sum()):
             raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
@@ -418,34 +557,29 @@ class _Stein:
         sa, sb = self.schur_forms(transpose)
         # U_a^T R U_b, held as [column, right-hand side, row] (see _schur_triangular)
         Rs = np.ascontiguousarray((sa.U.T @ R @ sb.U).transpose(2, 0, 1))
-        Z = _schur_triangular(sa, sb, self._leaf_solver(sa, sb, transpose), Rs, symmetric)
+        Z = _schur_triangular(sa, sb, self._column_factors(sa, sb, transpose, symmetric), Rs,
+                              symmetric)
         Y = sa.U @ np.ascontiguousarray(Z.transpose(1, 2, 0)) @ sb.U.T
         if not np.isfinite(Y.sum()):
             raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
                               f"radius {self.radius():.12g})")
         return Y
 
-    def _leaf_solver(self, sa: _SchurForm, sb: _SchurForm, transpose: bool):
-        """``(ii, jj, G) -> X`` solving ``(I - (T_b)_JJ kron (T_a)_II) x = g`` for each row of
-        ``G``, with the LU of that Kronecker matrix computed on first use and kept."""
-        cache = self._leaves[transpose]
+    def _column_factors(self, sa: _SchurForm, sb: _SchurForm, transpose: bool,
+                        symmetric: bool):
+        """``jj -> `` the :class:`_ColumnFactors` of column group ``jj`` of ``sb`` (rows up to
+        the group's end when ``symmetric``), built when the recursion reaches the group, in
+        workspace kept for the next group and the next solve."""
+        work = self._work[transpose]
 
-        def solve(ii: int, jj: int, G: np.ndarray) -> np.ndarray:
-            factors = cache.get((ii, jj))
-            if factors is None:
-                I, J = sa.groups[ii], sb.groups[jj]
-                TA, TB = sa.T[I, I], sb.T[J, J]
-                n = TA.shape[0] * TB.shape[0]
-                kron = (TB[:, None, :, None] * TA[None, :, None, :]).reshape(n, n)
-                lu, piv, info = scipy.linalg.lapack.dgetrf(np.eye(n) - kron)
-                if info != 0:  # 1 - lam mu = 0 for an eigenvalue pair of the two groups
-                    raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? "
-                                      f"spectral radius {self.radius():.12g})")
-                cache[ii, jj] = factors = (lu, piv)
-            X, _ = scipy.linalg.lapack.dgetrs(*factors, G.T)
-            return X.T
+        def factors(jj: int) -> _ColumnFactors:
+            J = sb.groups[jj]
+            blocks = [(c0, z) for c0, z in sb.blocks if J.start <= c0 < J.stop]
+            return _ColumnFactors(sa, sb.T, blocks,
+                                  _solved_rows(sb.groups, jj) if symmetric else sa.T.shape[0],
+                                  self.radius, work)
 
-        return solve
+        return factors
 
 
 def _as_slice(idx: np.ndarray) -> slice | None:

@@ -98,9 +98,9 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method,
     (rho_exact), rows of the two blocks interleaved as in Phi_bar: both equations, one and
     many right-hand sides (bottom blocks zero, as the exact Hessian's), and the bottom block
     passed in. The block equations (36, 42 and 49 unknowns) are solved directly, by doubling
-    or by their Schur forms (groups of 3 indices: several leaves per equation). Tolerance
-    1e-12 relative: the condition of these equations is about 1 / (1 - rho^2) <= 2e3 here,
-    times eps (measured: at most 2e-14, by each method)."""
+    or by their Schur forms (groups of 3 indices: several column groups per equation).
+    Tolerance 1e-12 relative: the condition of these equations is about 1 / (1 - rho^2) <= 2e3
+    here, times eps (measured: at most 2.1e-14, by each method)."""
     from optdisc.lyapunov import TriangularLyapunov
 
     _force(monkeypatch, method)
@@ -135,7 +135,7 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method,
     X0, X1 = whole.solve_many(Qs), tri.solve_many(Qs)
     assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
     assert (tri._tt.lu is not None) == (method == "direct")
-    schur = bool(tri._tt._leaves[False]) and bool(tri._tb._leaves[True])
+    schur = bool(tri._tt._work[False]) and bool(tri._tb._work[True])
     assert schur == (method == "schur")
     if schur:
         assert len(tri.upper.schur().groups) > 1 and len(lower.schur().groups) > 1
@@ -222,7 +222,7 @@ def test_design_path_block_solve_on_a_large_plant():
     assert s.J == pytest.approx(evaluate(pr, b).J, rel=1e-11)
     H, _ = exact_hessian(pr, b, state=st)
     # its stack (one right-hand side per coefficient) went by the Schur path
-    assert b.size >= SCHUR_MIN_RHS and st.lyapunov._tt._leaves[False]
+    assert b.size >= SCHUR_MIN_RHS and st.lyapunov._tt._work[False]
     # one direction of the Hessian against central differences of the adjoint gradient
     # (h = 1e-5: truncation ~ h^2, rounding ~ eps |g| / h, both below 1e-6 of |H d|)
     d = rng.normal(size=b.size)
@@ -300,7 +300,7 @@ def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch):
     assert Qs.shape[0] >= optdisc.lyapunov.SCHUR_MIN_RHS
     tri = TriangularLyapunov(st.F, ex.top, ex.bottom, ex.lyapunov)
     X1 = tri.solve_many(Qs)
-    assert tri._tt._leaves[False] and tri._tb._leaves[False]  # both by Schur
+    assert tri._tt._work[False] and tri._tb._work[False]  # both by Schur
     monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
     X0 = TriangularLyapunov(st.F, ex.top, ex.bottom, ex.lyapunov).solve_many(Qs)
     rho_S = spectral_radius(tri.S)
@@ -375,12 +375,12 @@ def _block_with_pairs(rng, n, rho, pairs):
 @pytest.mark.parametrize("seed", [11, 12])
 def test_schur_solves_near_rho_one_against_mpmath(seed, monkeypatch):
     """Both diagonal blocks with a complex pair at 1 - rho = 1e-4 (a high frame rate) and
-    non-normal: TriangularLyapunov by Schur (index groups of 2: several leaves, 2x2 blocks at
+    non-normal: TriangularLyapunov by Schur (column groups of 2: several groups, 2x2 blocks at
     group edges), both equations and a stack of indefinite rank-2 right-hand sides as the exact
     Hessian's, and by doubling, against a 40-digit mpmath doubling sum. Tolerance
     10 eps / (1 - rho^2) = 1.1e-11 relative: the computed Schur forms are exact for matrices
     within a few eps of S and E, and the solutions move by about that over 1 - rho^2
-    (measured: Schur at most 2.1e-12, doubling at most 6e-13)."""
+    (measured: Schur at most 5.3e-12, doubling at most 6e-13)."""
     from optdisc.lyapunov import TriangularLyapunov
 
     rng = np.random.default_rng(seed)
@@ -413,16 +413,16 @@ def test_schur_solves_near_rho_one_against_mpmath(seed, monkeypatch):
             X = tri.solve_many(Qs)
             err = np.abs(X - ref_many).max(axis=(1, 2)) / np.abs(ref_many).max(axis=(1, 2))
             assert np.all(err <= tol), method
-            assert bool(tri._tt._leaves[False]) == (method == "schur")
+            assert bool(tri._tt._work[False]) == (method == "schur")
 
 
 def test_rotor_design_path_by_schur(monkeypatch):
     """The rotor two-step at 30 Hz (blocks of 8 and 9 states) with the Kronecker limit at 0 and
-    every block solve by Schur (index groups of 3): P, L and the exact Hessian against the
+    every block solve by Schur (column groups of 3): P, L and the exact Hessian against the
     default path (each block equation directly, by the LU of its Kronecker matrix) and P
     against a 40-digit mpmath sum over all of Phi_bar. Tolerance 1e-12 relative (measured:
-    P 2e-14, L and the Hessian 3e-13 against the direct blocks; P 1e-13 against mpmath, as
-    the direct blocks' P)."""
+    P 1.2e-13, L 4.2e-13, the Hessian 2.9e-13 against the direct blocks; P 1.9e-13 against
+    mpmath, the direct blocks' P 1.1e-13)."""
     import optdisc.fidelity
     from optdisc.design.ipopt_reduced import exact_hessian
     from optdisc.fidelity import adjoint_state
@@ -435,7 +435,7 @@ def test_rotor_design_path_by_schur(monkeypatch):
     monkeypatch.setattr(optdisc.fidelity, "BLOCK_SOLVE_MIN_SIZE", 0)  # keep the block path
     st1 = adjoint_state(pr, b)
     H1, _ = exact_hessian(pr, b, state=st1)
-    assert st1.lyapunov._tt._leaves[False] and st1.lyapunov._tt._leaves[True]
+    assert st1.lyapunov._tt._work[False] and st1.lyapunov._tt._work[True]
     for X1, X0 in ((st1.P, st0.P), (st1.L, st0.L), (H1, H0)):
         assert np.max(np.abs(X1 - X0)) <= 1e-12 * np.max(np.abs(X0))
     P = _mp_stein(st1.F, st1.F, pr.error_coordinates.Z)
@@ -486,3 +486,80 @@ def test_schur_form_of_the_transpose_and_its_groups():
         assert not set(starts) & set(sub + 1)  # no group starts at a 2x2 block's second row
     assert s.transposed().transposed() is s
     assert s.radius == pytest.approx(spectral_radius(F), rel=1e-12)
+
+
+def _interleaved(rng, n):
+    """A random ``n x n`` matrix of radius 0.9 whose unsorted real Schur form interleaves 1x1
+    and 2x2 diagonal blocks."""
+    for _ in range(100):
+        F = rng.normal(size=(n, n))
+        F *= 0.9 / spectral_radius(F)
+        T, _ = sla.schur(F, output="real")
+        from optdisc.lyapunov import _block_runs
+
+        if len(_block_runs(T)) >= 4:
+            return F
+    raise AssertionError("no matrix with interleaved blocks")
+
+
+@pytest.mark.parametrize("s", [1, 2])
+def test_column_factors_are_the_kronecker_matrices(s):
+    """_ColumnFactors of one column group (a column block of s columns) against the Kronecker
+    matrix I - T_a[:n, :n] kron T_bb it factors, on an unsorted Schur form whose 1x1 and 2x2
+    blocks interleave (several runs) and for fewer rows than T_a has: D^-1 M is unit upper
+    triangular where the solve reads it, and the solve is M^-1 Y (np.linalg.solve). Tolerance
+    1e-13 relative (these matrices have condition numbers below 1e2)."""
+    from optdisc.lyapunov import _ColumnFactors, _SchurForm
+
+    rng = np.random.default_rng(5)
+    Ta, _ = sla.schur(_interleaved(rng, 9), output="real")
+    sa = _SchurForm(Ta, np.eye(9))
+    blocks = [b for b in sa.blocks if b[1] == s]
+    c0 = blocks[0][0]
+    n = next(st for st, _ in sa.blocks if st > c0 + 2) if c0 + 2 < 9 else 9
+    f = _ColumnFactors(sa, Ta, [blocks[0]], n, lambda: 0.0, {})
+    Tbb = Ta[c0:c0 + s, c0:c0 + s]
+    M = np.eye(n * s) - np.kron(Ta[:n, :n], Tbb)
+    Y = rng.normal(size=(n * s, 7))
+    X = f.solve(c0, np.asfortranarray(Y.copy()))
+    assert np.max(np.abs(X - np.linalg.solve(M, Y))) <= 1e-13 * np.max(np.abs(X))
+    U = np.triu(f.U[s][0], 1) + np.eye(n * s)
+    D = M @ np.linalg.inv(U)  # block diagonal, over T_a's blocks times s
+    runs = [(st * s, z * s) for st, z in sa.blocks if st < n]
+    mask = np.zeros_like(D, dtype=bool)
+    for st, c in runs:
+        mask[st:st + c, st:st + c] = True
+    assert np.max(np.abs(D[~mask])) <= 1e-13 * np.max(np.abs(M))
+
+
+@pytest.mark.parametrize("sort", [True, False])
+def test_schur_forms_and_their_runs(sort, monkeypatch):
+    """The Schur forms of the solver put the complex pairs first (two runs of diagonal blocks;
+    the unsorted form, taken where reordering fails, interleaves them) and reproduce F; a
+    Stein solve by either form, symmetric or not, with column groups of 2 matches the
+    Kronecker solve to 1e-12 relative (condition about 1 / (1 - 0.81): measured at most
+    4.4e-15)."""
+    import optdisc.lyapunov
+    from optdisc.lyapunov import _SchurForm, _Stein
+
+    rng = np.random.default_rng(6)
+    F, G = _interleaved(rng, 9), _interleaved(rng, 7)
+    if not sort:
+        monkeypatch.setattr(sla, "schur", lambda A, output, sort=None, _s=sla.schur:
+                            (_ for _ in ()).throw(np.linalg.LinAlgError("no swap"))
+                            if sort is not None else _s(A, output=output))
+    form = _SchurForm.of(F)
+    assert np.max(np.abs(form.U @ form.T @ form.U.T - F)) <= 1e-14 * np.max(np.abs(F)) * 9
+    pairs = [z for _, _, z in form.runs]
+    assert (pairs == [2, 1]) if sort else (len(pairs) >= 4)
+    monkeypatch.setattr(optdisc.lyapunov, "_SCHUR_GROUP", 2)
+    a, b = DiscreteLyapunov(F), DiscreteLyapunov(G)
+    R = rng.normal(size=(9, 9))
+    for other, Q, symmetric in ((b, R[:, :7], False), (a, R + R.T, True)):
+        stein = _Stein(a, other, lambda: 0.0)
+        for transpose in (False, True):
+            A_, B_ = (F.T, other.F.T) if transpose else (F, other.F)
+            ref = np.linalg.solve(np.eye(Q.size) - np.kron(A_, B_), Q.ravel()).reshape(Q.shape)
+            Y = stein._schur_solve(Q[None], transpose, symmetric)[0]
+            assert np.max(np.abs(Y - ref)) <= 1e-12 * np.max(np.abs(ref))
+
