@@ -12,7 +12,11 @@ drift in the machine's speed cancels).
    forced to split): the exact Hessian's stack (``TriangularLyapunov.solve_many``) and one
    design iteration (``adjoint_state`` and ``exact_hessian``), by Schur and by doubling, and one
    iteration with the whole-matrix sum (``DiscreteLyapunov``).
-3. ``--design``: the 50-state box design, ``design(big, "ipopt-reduced", bounds=(0, 3))``, with
+3. The exact Hessian (``hessian_at``, the adjoint state given) of the same plants at their stable
+   starts: in the Schur coordinates of the blocks (the default where the stack goes by Schur),
+   by the ``P_j`` of the Schur stack solve (``TriangularLyapunov.solve_many``: each right-hand
+   side transformed in and out) and with every solve a doubling sum.
+4. ``--design``: the 50-state box design, ``design(big, "ipopt-reduced", bounds=(0, 3))``, with
    the Schur path and with doubling: wall time, J, iterations.
 
 Run: ``python benchmarks/bench_schur.py [--design]``.
@@ -26,6 +30,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
@@ -34,7 +39,7 @@ import numpy as np  # noqa: E402
 import optdisc  # noqa: E402
 import optdisc.fidelity  # noqa: E402
 import optdisc.lyapunov as lyapunov  # noqa: E402
-from optdisc.design.ipopt_reduced import exact_hessian  # noqa: E402
+from optdisc.design.ipopt_reduced import exact_hessian, hessian_at  # noqa: E402
 from optdisc.design.start import stable_start  # noqa: E402
 from optdisc.fidelity import adjoint_state  # noqa: E402
 
@@ -158,6 +163,45 @@ def _iterations(sizes, rounds: int) -> None:
         optdisc.fidelity.BLOCK_SOLVE_MIN_SIZE = saved
 
 
+class _StackFormula:
+    """Context: the exact Hessian contracts the ``P_j`` of ``solve_many`` (no Schur
+    coordinates)."""
+
+    def __enter__(self):
+        self.saved = lyapunov.TriangularLyapunov.stack_by_schur
+        lyapunov.TriangularLyapunov.stack_by_schur = lambda tri, k: False
+
+    def __exit__(self, *exc):
+        lyapunov.TriangularLyapunov.stack_by_schur = self.saved
+
+
+def _hessians(sizes, rounds: int) -> None:
+    from bench_design import random_stable_plant
+
+    print("\n| states | exact Hessian: Schur coordinates ms | P_j of the Schur stack ms | "
+          "all doubling ms | coordinates / P_j | coordinates / doubling | agreement |")
+    print("|---|---|---|---|---|---|---|")
+    for n in sizes:
+        pr = optdisc.make_problem(random_stable_plant(n, 1, seed=n), 50.0, 2)
+        b = stable_start(pr).beta
+        pr.exact_part.lyapunov.schur()  # once per problem
+        methods = {"c": contextlib.nullcontext, "p": _StackFormula,
+                   "d": lambda: _Schur(_DOUBLING)}
+        times = {name: [] for name in methods}
+        values = {}
+        for _ in range(rounds):
+            for name, context in methods.items():
+                st = adjoint_state(pr, b)  # a fresh solver: S's Schur form again
+                with context():
+                    t0 = time.perf_counter()
+                    values[name] = hessian_at(pr, st)
+                    times[name].append(time.perf_counter() - t0)
+        t = {name: statistics.median(v) for name, v in times.items()}
+        agree = max(_rel(values["c"], values["p"]), _rel(values["c"], values["d"]))
+        print(f"| {n} | {1e3 * t['c']:.3g} | {1e3 * t['p']:.3g} | {1e3 * t['d']:.3g} | "
+              f"{t['c'] / t['p']:.2f} | {t['c'] / t['d']:.2f} | {agree:.1e} |", flush=True)
+
+
 def _design(rounds: int) -> None:
     from bench_design import random_stable_plant
 
@@ -189,6 +233,7 @@ def main(argv=None) -> int:
           f"SCHUR_MIN_RHS = {lyapunov.SCHUR_MIN_RHS}, _SCHUR_GROUP = {lyapunov._SCHUR_GROUP}\n")
     _block_equations((42, 50, 64), args.rounds)
     _iterations((12, 20, 30, 40, 50), args.rounds)
+    _hessians((42, 50, 64), args.rounds)
     if args.design:
         _design(max(1, args.rounds // 2))
     return 0

@@ -44,13 +44,14 @@ _SCHUR_GROUP = 10
 #: Smallest number of right-hand sides (a stack, or 1) that :class:`_Stein` solves by its
 #: Schur forms when its equation has more than :data:`KRONECKER_MAX_UNKNOWNS` unknowns;
 #: fewer are doubling sums. The Schur solve pays a fixed price per ``Phi_bar`` (the simulator
-#: block's Schur form and one LU per pair of index groups) for a lower price per right-hand
-#: side; measured with ``python benchmarks/bench_schur.py`` (one BLAS thread) on the block
-#: equations of the 50-state benchmark plant and of 42- and 64-state ones: the simulator
-#: block's own (symmetric) equation breaks even at 10 to 15 right-hand sides, the Sylvester
-#: equation with the exact block at 20 to 40, the two together (the exact Hessian's stack,
-#: one right-hand side per coefficient) at 15 to 20; a single right-hand side by Schur costs 5
-#: to 8 doublings.
+#: block's Schur form, the column factors and a Python step per column block) for a lower
+#: price per right-hand side; measured with ``python benchmarks/bench_schur.py`` (one BLAS
+#: thread) on the block equations of the 50-state benchmark plant and of 42- and 64-state
+#: ones: the simulator block's own (symmetric) equation breaks even at about 10 right-hand
+#: sides, the Sylvester equation with the exact block at 15 to 20, the two together (the
+#: exact Hessian's stack, one right-hand side per coefficient) at about 20 (1.08 times the
+#: doubling sums' time at 20 states, 0.61 at 30); a single right-hand side by Schur costs 4 to
+#: 6 doublings.
 SCHUR_MIN_RHS = 20
 
 
@@ -760,8 +761,10 @@ class TriangularLyapunov:
         sa, _ = self.schur_forms()
         if self._c_schur is None:
             self._c_schur = sa.U.T @ self.C @ self.lower.schur().U
-        # T_a Z_tb C~^T as [column, right-hand side, row]: C~ Z_tb^T, then T_a on the rows
-        cross = (self._c_schur @ Ztb.reshape(q, k * p)).reshape(p, k, p) @ sa.T.T
+        # T_a Z_tb C~^T as [column, right-hand side, row]: T_a on the rows, then C~ on the
+        # columns (q p^2 + q p^2 products per right-hand side; C~ first would take q p^2 + p^3)
+        TZ = Ztb.reshape(q * k, p) @ sa.T.T
+        cross = (self._c_schur @ TZ.reshape(q, k * p)).reshape(p, k, p)
         H = Rtt.transpose(2, 0, 1) + cross
         H += cross.transpose(2, 1, 0)
         Ztt = self._tt.solve_triangular(H, symmetric=True)

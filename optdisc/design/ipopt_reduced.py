@@ -268,9 +268,9 @@ def _schur_term(lyap: TriangularLyapunov, Pi: np.ndarray, W: np.ndarray, Nu: np.
     # sum over rows first (one product each), then over columns
     Ytt = (Ztt.reshape(p * n, p) @ nt).reshape(p, n, n)  # [l, j, i] = (nu~_t,i^T Z_tt,j)_l
     Ytb = (Ztb.reshape(q * n, p) @ np.hstack([nt, zt])).reshape(q, n, 2 * n)
-    A = (np.einsum("lji,li->ij", Ytt, zt) + np.einsum("bji,bi->ij", Ytb[:, :, :n], zb)
-         + np.einsum("bji,bi->ij", Ytb[:, :, n:], nb))
-    return 2.0 * A
+    At = np.einsum("lji,li->ji", Ytt, zt)  # A^T: [j, i]
+    Bt = np.einsum("bjc,bc->jc", Ytb, np.hstack([zb, nb]))
+    return 2.0 * (At + Bt[:, :n] + Bt[:, n:]).T
 
 
 class _Oracle:
