@@ -544,7 +544,8 @@ class _Stein:
         Raises
         ------
         SolverError
-            As :meth:`schur_forms`, or a leaf system is singular, or ``Z`` is not finite.
+            As :meth:`schur_forms`, or a diagonal block of a column-block equation is
+            singular, or ``Z`` is not finite.
         """
         sa, sb = self.schur_forms(transpose)
         Z = _schur_triangular(sa, sb, self._column_factors(sa, sb, transpose, symmetric),
@@ -568,9 +569,9 @@ class _Stein:
 
     def _column_factors(self, sa: _SchurForm, sb: _SchurForm, transpose: bool,
                         symmetric: bool):
-        """``jj -> `` the :class:`_ColumnFactors` of column group ``jj`` of ``sb`` (rows up to
-        the group's end when ``symmetric``), built when the recursion reaches the group, in
-        workspace kept for the next group and the next solve."""
+        """``jj -> `` the :class:`_ColumnFactors` of column group ``jj`` of ``sb`` (the rows of
+        :func:`_solved_rows` when ``symmetric``), built when the recursion reaches the group,
+        in workspace kept for the next group and the next solve."""
         work = self._work[transpose]
 
         def factors(jj: int) -> _ColumnFactors:
@@ -628,7 +629,9 @@ class TriangularLyapunov:
     ``S`` (once per ``F``) and ``E`` (once per problem, through ``lower``), else a doubling
     sum, the Sylvester one converging at the rate ``rho(S) rho(E)``, so the slow exact modes
     (rho(E) near 1) cost their iterations only in the once-per-problem ``E`` solves and in
-    ``L_bb`` (see :class:`_Stein`).
+    ``L_bb`` (see :class:`_Stein`). Where a stack goes by the Schur forms
+    (:meth:`stack_by_schur`), :meth:`solve_many_schur` takes and returns it in their
+    coordinates, for a caller that keeps its data there (the exact Hessian).
     """
 
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
