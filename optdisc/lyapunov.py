@@ -44,13 +44,14 @@ _SCHUR_GROUP = 10
 #: Smallest number of right-hand sides (a stack, or 1) that :class:`_Stein` solves by its
 #: Schur forms when its equation has more than :data:`KRONECKER_MAX_UNKNOWNS` unknowns;
 #: fewer are doubling sums. The Schur solve pays a fixed price per ``Phi_bar`` (the simulator
-#: block's Schur form and one LU per pair of index groups) for a lower price per right-hand
-#: side; measured with ``python benchmarks/bench_schur.py`` (one BLAS thread) on the block
-#: equations of the 50-state benchmark plant and of 42- and 64-state ones: the simulator
-#: block's own (symmetric) equation breaks even at 10 to 15 right-hand sides, the Sylvester
-#: equation with the exact block at 20 to 40, the two together (the exact Hessian's stack,
-#: one right-hand side per coefficient) at 15 to 20; a single right-hand side by Schur costs 5
-#: to 8 doublings.
+#: block's Schur form, the column factors and a Python step per column block) for a lower
+#: price per right-hand side; measured with ``python benchmarks/bench_schur.py`` (one BLAS
+#: thread) on the block equations of the 50-state benchmark plant and of 42- and 64-state
+#: ones: the simulator block's own (symmetric) equation breaks even at about 10 right-hand
+#: sides, the Sylvester equation with the exact block at 15 to 20, the two together (the
+#: exact Hessian's stack, one right-hand side per coefficient) at about 20 (1.08 times the
+#: doubling sums' time at 20 states, 0.61 at 30); a single right-hand side by Schur costs 4 to
+#: 6 doublings.
 SCHUR_MIN_RHS = 20
 
 
@@ -569,7 +570,8 @@ class _Stein:
         Raises
         ------
         SolverError
-            As :meth:`schur_forms`, or a leaf system is singular, or ``Z`` is not finite.
+            As :meth:`schur_forms`, or a diagonal block of a column-block equation is
+            singular, or ``Z`` is not finite.
         """
         sa, sb = self.schur_forms(transpose)
         Z = _schur_triangular(sa, sb, self._column_factors(sa, sb, transpose, symmetric),
@@ -593,9 +595,9 @@ class _Stein:
 
     def _column_factors(self, sa: _SchurForm, sb: _SchurForm, transpose: bool,
                         symmetric: bool):
-        """``jj -> `` the :class:`_ColumnFactors` of column group ``jj`` of ``sb`` (rows up to
-        the group's end when ``symmetric``), built when the recursion reaches the group, in
-        workspace kept for the next group and the next solve."""
+        """``jj -> `` the :class:`_ColumnFactors` of column group ``jj`` of ``sb`` (the rows of
+        :func:`_solved_rows` when ``symmetric``), built when the recursion reaches the group,
+        in workspace kept for the next group and the next solve."""
         work = self._work[transpose]
 
         def factors(jj: int) -> _ColumnFactors:
@@ -653,7 +655,9 @@ class TriangularLyapunov:
     ``S`` (once per ``F``) and ``E`` (once per problem, through ``lower``), else a doubling
     sum, the Sylvester one converging at the rate ``rho(S) rho(E)``, so the slow exact modes
     (rho(E) near 1) cost their iterations only in the once-per-problem ``E`` solves and in
-    ``L_bb`` (see :class:`_Stein`).
+    ``L_bb`` (see :class:`_Stein`). Where a stack goes by the Schur forms
+    (:meth:`stack_by_schur`), :meth:`solve_many_schur` takes and returns it in their
+    coordinates, for a caller that keeps its data there (the exact Hessian).
     """
 
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
@@ -786,8 +790,10 @@ class TriangularLyapunov:
         sa, _ = self.schur_forms()
         if self._c_schur is None:
             self._c_schur = sa.U.T @ self.C @ self.lower.schur().U
-        # T_a Z_tb C~^T as [column, right-hand side, row]: C~ Z_tb^T, then T_a on the rows
-        cross = (self._c_schur @ Ztb.reshape(q, k * p)).reshape(p, k, p) @ sa.T.T
+        # T_a Z_tb C~^T as [column, right-hand side, row]: T_a on the rows, then C~ on the
+        # columns (q p^2 + q p^2 products per right-hand side; C~ first would take q p^2 + p^3)
+        TZ = Ztb.reshape(q * k, p) @ sa.T.T
+        cross = (self._c_schur @ TZ.reshape(q, k * p)).reshape(p, k, p)
         H = Rtt.transpose(2, 0, 1) + cross
         H += cross.transpose(2, 1, 0)
         Ztt = self._tt.solve_triangular(H, symmetric=True)
