@@ -448,8 +448,11 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
 #: benchmarks/bench_envelope.py --large`` and random plants (J and gradient, one BLAS thread):
 #: the block solve by doubling takes 2.1x the whole-matrix sum's time at size 17, 1.6x at 53,
 #: 1.2x at 101 and 0.56x at 155 (the 50-state plant): below about 120 its five smaller sums
-#: cost more in numpy calls than they save in flops. (With direct blocks, the rotor's, it is
-#: 1.4x faster than the whole-matrix sum at size 17.)
+#: cost more in numpy calls than they save in flops. (With direct blocks, the rotor's, J and
+#: gradient take about 1.3x the whole-matrix sum's time at size 17 since a single right-hand
+#: side's doubling sum runs without the stack's bookkeeping, and a whole design about as long
+#: either way: the direct blocks' exact Hessians are cheaper, the sums' J and gradient. These
+#: measurements predate the single right-hand side's lean sum where they concern doubling.)
 BLOCK_SOLVE_MIN_SIZE = 128
 
 
