@@ -82,6 +82,18 @@ def _doubling_single(power_a, power_b, X: np.ndarray, radius) -> np.ndarray:
                 stopped = True
                 break
             X = X_next
+    return _finished(X, stopped, radius)
+
+
+def _finished(X: np.ndarray, stopped: bool, radius) -> np.ndarray:
+    """``X``, a doubling sum that ``stopped`` (its entries no longer changed, or it turned
+    non-finite), if it is finite.
+
+    Raises
+    ------
+    SolverError
+        The sum did not stop within the iteration limit, or it is not finite.
+    """
     if not stopped:
         raise SolverError(
             "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
@@ -109,6 +121,7 @@ def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
     if X.ndim == 2:
         return _doubling_single(power_a, power_b, X, radius)
     active = np.arange(X.shape[0])
+    stopped = False
     for j in range(_DOUBLING_MAX_ITERATIONS):
         A, B = power_a(j), power_b(j)
         Xa = X[active]
@@ -116,7 +129,8 @@ def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
             X_next = Xa + A @ Xa @ B.T
         if not np.isfinite(X_next.sum()):  # one reduction: inf or nan anywhere shows
             X[active] = X_next
-            break  # diverging (not stable): reported below
+            stopped = True  # diverging (not stable): reported below
+            break
         # stop when the sum no longer changes in any entry (not only relative to the
         # largest: a small, slowly decaying block must converge too); A^(2^k) falls doubly
         # exponentially, so this costs a few iterations beyond the largest entries'
@@ -124,16 +138,9 @@ def _doubling_sum(power_a, power_b, R, radius) -> np.ndarray:
         X[active[~same]] = X_next[~same]
         active = active[~same]
         if not active.size:
+            stopped = True
             break
-    else:
-        raise SolverError(
-            "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
-            f"{radius():.12g})"
-        )
-    if not np.all(np.isfinite(X)):
-        raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
-                          f"radius {radius():.12g})")
-    return X
+    return _finished(X, stopped, radius)
 
 
 def _index_groups(T: np.ndarray, size: int) -> list[slice]:

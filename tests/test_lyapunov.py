@@ -90,6 +90,25 @@ def _force(monkeypatch, method, group=3):
         monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
 
 
+def _block_triangular(rho_exact):
+    """A seeded 13 x 13 block upper triangular ``F`` (simulator rows ``top``, radius 0.8; the
+    exact block ``E`` with one mode at ``rho_exact`` and the rest at 0.6), with its generator
+    for further draws: ``(rng, N, top, bottom, F, E)``."""
+    rng = np.random.default_rng(7)
+    N, top = 13, np.array([0, 2, 3, 7, 8, 11])
+    bottom = np.setdiff1d(np.arange(N), top)
+    F = np.zeros((N, N))
+    S = rng.normal(size=(top.size, top.size))
+    F[np.ix_(top, top)] = 0.8 * S / spectral_radius(S)
+    E = rng.normal(size=(bottom.size, bottom.size))
+    E = 0.6 * E / spectral_radius(E)
+    E[0, :], E[:, 0] = 0.0, 0.0
+    E[0, 0] = rho_exact
+    F[np.ix_(bottom, bottom)] = E
+    F[np.ix_(top, bottom)] = rng.normal(size=(top.size, bottom.size))
+    return rng, N, top, bottom, F, E
+
+
 @pytest.mark.parametrize("method", ["direct", "doubling", "schur"])
 @pytest.mark.parametrize("rho_exact", [0.9, 0.9997])
 def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method, monkeypatch):
@@ -105,18 +124,7 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method,
 
     _force(monkeypatch, method)
 
-    rng = np.random.default_rng(7)
-    N, top = 13, np.array([0, 2, 3, 7, 8, 11])
-    bottom = np.setdiff1d(np.arange(N), top)
-    F = np.zeros((N, N))
-    S = rng.normal(size=(top.size, top.size))
-    F[np.ix_(top, top)] = 0.8 * S / spectral_radius(S)
-    E = rng.normal(size=(bottom.size, bottom.size))
-    E = 0.6 * E / spectral_radius(E)
-    E[0, :], E[:, 0] = 0.0, 0.0
-    E[0, 0] = rho_exact
-    F[np.ix_(bottom, bottom)] = E
-    F[np.ix_(top, bottom)] = rng.normal(size=(top.size, bottom.size))
+    rng, N, top, bottom, F, E = _block_triangular(rho_exact)
     lower = DiscreteLyapunov(E)
     tri = TriangularLyapunov(F, top, bottom, lower)
     whole = DiscreteLyapunov(F)
@@ -154,18 +162,7 @@ def test_stack_solve_in_schur_coordinates(rho_exact, monkeypatch):
     from optdisc.lyapunov import TriangularLyapunov
 
     _force(monkeypatch, "schur")
-    rng = np.random.default_rng(7)
-    N, top = 13, np.array([0, 2, 3, 7, 8, 11])
-    bottom = np.setdiff1d(np.arange(N), top)
-    F = np.zeros((N, N))
-    S = rng.normal(size=(top.size, top.size))
-    F[np.ix_(top, top)] = 0.8 * S / spectral_radius(S)
-    E = rng.normal(size=(bottom.size, bottom.size))
-    E = 0.6 * E / spectral_radius(E)
-    E[0, :], E[:, 0] = 0.0, 0.0
-    E[0, 0] = rho_exact
-    F[np.ix_(bottom, bottom)] = E
-    F[np.ix_(top, bottom)] = rng.normal(size=(top.size, bottom.size))
+    rng, N, top, bottom, F, E = _block_triangular(rho_exact)
     tri = TriangularLyapunov(F, top, bottom, DiscreteLyapunov(E))
     a, w = rng.normal(size=(2, 4, N))
     a[:, bottom] = 0.0
