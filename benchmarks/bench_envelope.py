@@ -197,6 +197,42 @@ def _compare_paths(problem, beta, repeats):
     return t_new, t_old, dJ, dg
 
 
+def _iteration_by_size() -> None:
+    """One design iteration's numerics (adjoint state, J and gradient, exact Hessian) on the
+    random plants of bench_design by size, with the design path solving block by block
+    against the whole-matrix sum (``optdisc.fidelity.BLOCK_SOLVE_MIN_SIZE`` set to 0 and
+    out of reach in turn), at the plants' stable starts: where the block solve starts to pay."""
+    from bench_design import random_stable_plant
+
+    import optdisc.fidelity as fidelity
+    from optdisc.design.ipopt_reduced import hessian_at
+
+    kept = fidelity.BLOCK_SOLVE_MIN_SIZE
+    print("\n| n | augmented size | iteration, whole-matrix sum | iteration, block by block | "
+          "ratio | J and gradient alone: ratio |")
+    print("|---|---|---|---|---|---|")
+    try:
+        for n in (8, 12, 16, 24, 32, 40):  # from n = 8: blocks too large to solve directly
+            p = optdisc.make_problem(random_stable_plant(n, 1, seed=n), 50.0, 2)
+            b = stable_start(p).beta
+            times = {}
+            for name, threshold in (("whole", 10 ** 9), ("block", 0)):
+                fidelity.BLOCK_SOLVE_MIN_SIZE = threshold
+
+                def grad(p=p, b=b):
+                    st = fidelity.adjoint_state(p, b)
+                    fidelity.cost_and_gradient(p, b, with_hessian=False, state=st)
+                    return st
+
+                times[name] = _median_s(lambda p=p, grad=grad: hessian_at(p, grad()), 7)
+                times[name + " J"] = _median_s(grad, 7)
+            print(f"| {n} | {p.size} | {1e3 * times['whole']:.3g} ms | "
+                  f"{1e3 * times['block']:.3g} ms | {times['block'] / times['whole']:.2f} | "
+                  f"{times['block J'] / times['whole J']:.2f} |")
+    finally:
+        fidelity.BLOCK_SOLVE_MIN_SIZE = kept
+
+
 def _line(what, measured, target, unit):
     verdict = "met" if measured <= target else "NOT met"
     print(f"| {what} | {measured:.3g} {unit} | <= {target:g} {unit} | {verdict} |")
@@ -205,6 +241,9 @@ def _line(what, measured, target, unit):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--large", action="store_true", help="also the 50-state box design")
+    ap.add_argument("--sizes", action="store_true",
+                    help="also one design iteration block by block against the whole-matrix "
+                         "sum, by plant size")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
     print(f"machine load (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
@@ -257,6 +296,8 @@ def main(argv=None) -> int:
           f"whole-matrix sum | "
           f"{1e3 * t_new:.3g} ms | {1e3 * t_old:.3g} ms ({t_old / t_new:.3g} x) | "
           f"J differs {dJ:.1e}, gradient {dg:.1e} |")
+    if args.sizes:
+        _iteration_by_size()
     if args.large:
         from bench_design import random_stable_plant  # the benchmark plant of bench_design
 

@@ -36,8 +36,9 @@ are all solved directly (at most :data:`~optdisc.lyapunov.KRONECKER_MAX_UNKNOWNS
 each), the design iterations (:func:`cost`, :func:`adjoint_state`, :func:`cost_and_gradient`
 and the exact Hessian) solve them block by block
 (:class:`~optdisc.lyapunov.TriangularLyapunov`): the beta-independent exact block once per
-problem, then a Sylvester and a simulator-sized equation (1.8 times faster for J and
-gradient on the 50-state benchmark plant). The block solve forms the simulator block from
+problem, then a Sylvester and a simulator-sized equation (J and gradient 2.7 times faster on
+the 50-state benchmark plant, a whole design iteration with its exact Hessian 7.6 times
+faster at augmented size 101). The block solve forms the simulator block from
 large terms that cancel when an exact mode is nearly marginal (an input pole of -1e-5 rad/s
 at 35 Hz: 1 - rho = 2.9e-7): there its J differs from the whole-matrix sum by 3e-10
 relative, against 4e-11 between that sum's primal and dual values. That is far inside what
@@ -445,15 +446,13 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
 
 #: Smallest augmented size at which the design path solves block by block even where the
 #: blocks are too large to be solved directly. Measured with ``python
-#: benchmarks/bench_envelope.py --large`` and random plants (J and gradient, one BLAS thread):
-#: the block solve by doubling takes 2.1x the whole-matrix sum's time at size 17, 1.6x at 53,
-#: 1.2x at 101 and 0.56x at 155 (the 50-state plant): below about 120 its five smaller sums
-#: cost more in numpy calls than they save in flops. (With direct blocks, the rotor's, J and
-#: gradient take about 1.3x the whole-matrix sum's time at size 17 since a single right-hand
-#: side's doubling sum runs without the stack's bookkeeping, and a whole design about as long
-#: either way: the direct blocks' exact Hessians are cheaper, the sums' J and gradient. These
-#: measurements predate the single right-hand side's lean sum where they concern doubling.)
-BLOCK_SOLVE_MIN_SIZE = 128
+#: benchmarks/bench_envelope.py --sizes`` (random plants, one BLAS thread): one design
+#: iteration (adjoint state, J and gradient, exact Hessian) block by block takes 0.94x the
+#: whole-matrix sum's time at size 29, 0.68x at 41, 0.54x at 53 and 0.13x at 101 (the
+#: Hessian's stacks by the Schur forms); J and gradient alone 1.19x, 1.02x, 0.79x and 0.53x:
+#: from about 40 the block solve pays for both. (Where every block equation is solved
+#: directly, the rotor's, the design path splits at any size.)
+BLOCK_SOLVE_MIN_SIZE = 40
 
 
 def _solver(problem: DesignProblem, F: np.ndarray):
