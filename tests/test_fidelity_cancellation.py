@@ -23,16 +23,6 @@ pytestmark = pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18,
                                 reason="long double is not extended precision here")
 
 
-def _benchmark_plant(n, seed):
-    """The seeded random stable plant of benchmarks/bench_design.py (``random_stable_plant``)."""
-    rng = np.random.default_rng(seed)
-    X = rng.standard_normal((n, n))
-    Y = rng.standard_normal((n, n))
-    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T) / np.sqrt(n)
-    p = min(n, 2)
-    return A, rng.standard_normal((n, 1)), rng.standard_normal((p, n)), np.zeros((p, 1))
-
-
 def _long_double_J(problem, beta):
     """alpha * tr(P_t M) with P_t = sum_k F^k X0 F^kT (the default environment: alpha = 1, no
     noise), doubling and trace in long double."""
@@ -49,8 +39,8 @@ def _long_double_J(problem, beta):
 
 
 @pytest.fixture(scope="module")
-def problem():
-    pr = make_problem(_benchmark_plant(50, 50), 50.0, 2)
+def problem(benchmark_plant):
+    pr = make_problem(benchmark_plant, 50.0, 2)
     assert pr.env.alpha == 1.0 and not np.any(pr.error_coordinates.Theta)
     return pr
 

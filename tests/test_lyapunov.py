@@ -258,17 +258,6 @@ def test_psd_guard_decides_as_the_eigenvalues_do(n):
     check_accuracy(F, X, X, "X")
 
 
-def _benchmark_plant(n, seed):
-    """``random_stable_plant(n, 1, seed)`` of benchmarks/bench_design.py (the 50-state benchmark
-    plant for n = seed = 50): eigenvalues with real parts <= -0.5 rad/s, at most 5.3 rad/s."""
-    rng = np.random.default_rng(seed)
-    X = rng.standard_normal((n, n))
-    Y = rng.standard_normal((n, n))
-    A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T) / np.sqrt(n)
-    p = min(n, 2)
-    return A, rng.standard_normal((n, 1)), rng.standard_normal((p, n)), np.zeros((p, 1))
-
-
 def _hessian_stack(pr, st):
     """The exact Hessian's right-hand sides at ``st`` (as optdisc.design.ipopt_reduced builds
     them): ``pi_j w_j^T + w_j pi_j^T`` with ``w_j = F P nu_j``."""
@@ -277,7 +266,7 @@ def _hessian_stack(pr, st):
     return Qp + np.swapaxes(Qp, 1, 2)
 
 
-def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch):
+def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch, benchmark_plant):
     """The 50-state benchmark plant (two-step, 50 Hz, stable start; size 155 = 100 simulator +
     55 exact states): the exact Hessian's 50 right-hand sides, which the default thresholds send
     to the Schur path (both block equations), against the doubling sums, and the residual of
@@ -290,7 +279,7 @@ def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch):
     from optdisc.fidelity import adjoint_state
     from optdisc.lyapunov import TriangularLyapunov
 
-    pr = make_problem(_benchmark_plant(50, 50), 50.0, 2)
+    pr = make_problem(benchmark_plant, 50.0, 2)
     st = adjoint_state(pr, stable_start(pr).beta)
     ex = pr.exact_part
     Qs = _hessian_stack(pr, st)
@@ -309,7 +298,7 @@ def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch):
     assert np.all(res < 1e-13)
 
 
-def test_hessian_in_schur_coordinates_on_the_50_state_plant(monkeypatch):
+def test_hessian_in_schur_coordinates_on_the_50_state_plant(monkeypatch, benchmark_plant):
     """The exact Hessian of the 50-state benchmark plant (two-step, 50 Hz, stable start), whose
     stack goes in the Schur coordinates of S and E (no P_j formed), against the Hessian with
     every block solve a doubling sum (the stack then by TriangularLyapunov.solve_many and the
@@ -320,7 +309,7 @@ def test_hessian_in_schur_coordinates_on_the_50_state_plant(monkeypatch):
     from optdisc.design.start import stable_start
     from optdisc.fidelity import adjoint_state
 
-    pr = make_problem(_benchmark_plant(50, 50), 50.0, 2)
+    pr = make_problem(benchmark_plant, 50.0, 2)
     st = adjoint_state(pr, stable_start(pr).beta)
     tri = st.lyapunov
     assert tri.stack_by_schur(pr.n_params)
