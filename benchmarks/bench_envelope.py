@@ -98,40 +98,19 @@ def _ipopt_floor() -> tuple[float, int]:
     import casadi as ca
 
     from optdisc.design.callbacks import ObjectiveGradient, ObjectiveHessian, VectorCallback
-    from optdisc.design.ipopt_reduced import IPOPT_DEFAULTS
+    from optdisc.design.ipopt_reduced import IPOPT_DEFAULTS, _Iter
 
     quartic = _Quartic()
-    history = []
 
-    class Iter(ca.Callback):
-        def __init__(self):
-            ca.Callback.__init__(self)
-            self.construct("iter", {})
+    class Oracle:  # the design oracle's interface for the iteration callback
+        limit = None
 
-        def get_n_in(self):
-            return ca.nlpsol_n_out()
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            name = ca.nlpsol_out(i)
-            if name == "f":
-                return ca.Sparsity.dense(1, 1)
-            return ca.Sparsity.dense(4, 1) if name in ("x", "lam_x") else ca.Sparsity(0, 0)
-
-        def has_eval_buffer(self):
-            return True
-
-        def eval_buffer(self, arg, res):
-            b = np.frombuffer(arg[0], dtype=np.float64).copy()
-            history.append((quartic.f(b)[0], float(np.max(np.abs(quartic.jac(b))))))
-            np.frombuffer(res[0], dtype=np.float64)[0] = 0.0
-            return 0
+        def __call__(self, b):
+            return quartic.f(b)[0], quartic.jac(b)[0]
 
     x = ca.MX.sym("x", 4)
     keep = (VectorCallback("f", quartic), ObjectiveGradient(quartic), ObjectiveHessian(quartic),
-            Iter())  # kept alive while IPOPT calls them
+            _Iter(4, Oracle(), [], None))  # kept alive while IPOPT calls them
     solver = ca.nlpsol("floor", "ipopt", {"x": x, "f": keep[0](x)},
                        {"ipopt": IPOPT_DEFAULTS, "print_time": False, "grad_f": keep[1],
                         "hess_lag": keep[2], "iteration_callback": keep[3]})
