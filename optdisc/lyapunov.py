@@ -66,6 +66,13 @@ def spectral_radius(F: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
 
 
+def _unstable(what: str, radius) -> SolverError:
+    """The error of a Lyapunov solve that ``what`` (did not converge, diverged, failed), with
+    the spectral radius ``radius()`` of the matrix whose stability it needs."""
+    return SolverError(f"discrete Lyapunov solve {what} (is Phi_bar stable? spectral radius "
+                       f"{radius():.12g})")
+
+
 def _doubling_single(power_a, power_b, X: np.ndarray, radius) -> np.ndarray:
     """:func:`_doubling_sum` for one right-hand side ``X`` (2-D, a copy it may overwrite):
     the same iteration and stopping rule, without the stack's bookkeeping."""
@@ -95,13 +102,9 @@ def _finished(X: np.ndarray, stopped: bool, radius) -> np.ndarray:
         The sum did not stop within the iteration limit, or it is not finite.
     """
     if not stopped:
-        raise SolverError(
-            "discrete Lyapunov solve did not converge (is Phi_bar stable? spectral radius "
-            f"{radius():.12g})"
-        )
+        raise _unstable("did not converge", radius)
     if not np.all(np.isfinite(X)):
-        raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
-                          f"radius {radius():.12g})")
+        raise _unstable("diverged", radius)
     return X
 
 
@@ -278,8 +281,7 @@ class _ColumnFactors:
                 try:
                     Dinv = np.linalg.inv(np.eye(c) - K)  # per column block and row block
                 except np.linalg.LinAlgError:
-                    raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? "
-                                      f"spectral radius {radius():.12g})") from None
+                    raise _unstable("failed", radius) from None
                 IK = np.zeros((nb, 1, z, s, z, s))
                 for i in range(z):
                     IK[:, 0, i, :, i, :] = -Tbb
@@ -509,8 +511,7 @@ class _Stein:
             kron = (a.F[:, None, :, None] * b.F[None, :, None, :]).reshape(p * q, p * q)
             lu, piv, info = scipy.linalg.lapack.dgetrf(np.eye(p * q) - kron)
             if info != 0:  # a singular system: 1 - lam mu = 0, not stable
-                raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? spectral "
-                                  f"radius {radius():.12g})")
+                raise _unstable("failed", radius)
             self.lu = (lu, piv)
 
     def solve(self, R: np.ndarray, transpose: bool = False,
@@ -542,8 +543,7 @@ class _Stein:
         rhs = R.reshape(-1, p * q).T
         Y, _ = scipy.linalg.lapack.dgetrs(*self.lu, rhs, trans=1 if transpose else 0)
         if not np.all(np.isfinite(Y)):
-            raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
-                              f"radius {self.radius():.12g})")
+            raise _unstable("diverged", self.radius)
         Y = Y.T.reshape(-1, p, q)
         return Y if stack else Y[0]
 
@@ -564,8 +564,7 @@ class _Stein:
         if transpose:  # Y = A^T Y B + R is the plain equation of A^T and B^T
             sa, sb = sa.transposed(), sb.transposed()
         if not is_stable(sa.radius * sb.radius):
-            raise SolverError("discrete Lyapunov solve failed (is Phi_bar stable? spectral "
-                              f"radius {self.radius():.12g})")
+            raise _unstable("failed", self.radius)
         return sa, sb
 
     def solve_triangular(self, R: np.ndarray, transpose: bool = False,
@@ -584,8 +583,7 @@ class _Stein:
         Z = _schur_triangular(sa, sb, self._column_factors(sa, sb, transpose, symmetric),
                               np.ascontiguousarray(R, dtype=float), symmetric)
         if not np.isfinite(Z.sum()):
-            raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
-                              f"radius {self.radius():.12g})")
+            raise _unstable("diverged", self.radius)
         return Z
 
     def _schur_solve(self, R: np.ndarray, transpose: bool, symmetric: bool) -> np.ndarray:
@@ -596,8 +594,7 @@ class _Stein:
                               symmetric)
         Y = sa.U @ np.ascontiguousarray(Z.transpose(1, 2, 0)) @ sb.U.T
         if not np.isfinite(Y.sum()):
-            raise SolverError("discrete Lyapunov solve diverged (is Phi_bar stable? spectral "
-                              f"radius {self.radius():.12g})")
+            raise _unstable("diverged", self.radius)
         return Y
 
     def _column_factors(self, sa: _SchurForm, sb: _SchurForm, transpose: bool,
