@@ -82,6 +82,7 @@ __all__ = [
     "cost_and_gradient",
     "newton_matrix",
     "eq65_matrix",
+    "block_radii",
     "spectral_radius",
     "solve_dlyap",
     "STABILITY_MARGIN",
@@ -173,9 +174,10 @@ def simulator_radius_derivatives(problem: DesignProblem,
     return rho, grad, 0.5 * (hess + hess.T)
 
 
-def _block_radii(problem: DesignProblem, F: np.ndarray) -> tuple[float, float]:
-    """The spectral radius of ``Phi_bar`` and of its simulator block, from the blocks (the
-    exact block's radius is the problem's, computed once): the design path's."""
+def block_radii(problem: DesignProblem, F: np.ndarray) -> tuple[float, float]:
+    """The spectral radius of ``F = Phi_bar`` (error coordinates) and of its simulator block,
+    from the blocks (the exact block's radius is the problem's, computed once): the design
+    path's stability test."""
     rho_sim = simulator_spectral_radius(problem, F)
     return max(rho_sim, problem.exact_part.radius), rho_sim
 
@@ -377,7 +379,7 @@ def cost(problem: DesignProblem, beta) -> float:
     """
     ec = check_problem(problem).error_coordinates
     F = problem.phibar_error(beta)
-    if not is_stable(_block_radii(problem, F)[0]):
+    if not is_stable(block_radii(problem, F)[0]):
         return float("inf")
     P = _solve_P(problem, _solver(problem, F))
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
@@ -431,7 +433,7 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     b = check_problem(problem).check_beta(beta)
     ec = problem.error_coordinates
     F = problem.phibar_error(b)
-    rho, rho_sim = _block_radii(problem, F)
+    rho, rho_sim = block_radii(problem, F)
     if not is_stable(rho):
         raise UnstableDesignError(
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"

@@ -28,7 +28,7 @@ import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, UnstableDesignError
-from ..fidelity import cost, is_stable, simulator_spectral_radius
+from ..fidelity import block_radii, cost, is_stable
 from ..problem import DesignProblem
 
 __all__ = ["StartPoint", "stable_start", "resolve_start", "exact_candidates", "SCALAR_GRID"]
@@ -78,10 +78,9 @@ def exact_candidates(problem: DesignProblem) -> list[tuple[str, np.ndarray]]:
 
 
 def _rho(problem, b) -> float:
-    """The spectral radius of ``Phi_bar(b)`` from its blocks (the exact block's radius is the
-    problem's)."""
-    rho_sim = simulator_spectral_radius(problem, problem.phibar_error(b))
-    return max(rho_sim, problem.exact_part.radius)
+    """The spectral radius of ``Phi_bar(b)`` from its blocks
+    (:func:`~optdisc.fidelity.block_radii`)."""
+    return block_radii(problem, problem.phibar_error(b))[0]
 
 
 def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPoint:
