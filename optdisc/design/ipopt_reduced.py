@@ -35,7 +35,8 @@ it converges cleanly: no trial point refused for lying beyond the margin (unstab
 cut back, as always), no iterate within the margin of the margin (``1 - 2 margin``), within
 :data:`FIRST_PHASE_MAX_ITER` iterations (a first phase wandering among unstable trial
 points, as the free two-step family's does at 25 Hz, ends there); the first of these events
-stops it (IPOPT's iteration callback). Otherwise a second phase, from the same start,
+stops it (IPOPT's iteration callback). It takes Newton steps below
+:data:`FIRST_PHASE_TINY_STEP` whole (J's rounding would decide their line search). Otherwise a second phase, from the same start,
 imposes the radius as a constraint with its exact gradient and Hessian
 (:func:`~optdisc.fidelity.simulator_radius_derivatives`); each phase has the iteration limit,
 and the result counts the iterations of both (its history holds both phases' iterates, the
@@ -100,6 +101,16 @@ __all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache"
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
 #: the rotor converge in 5-23 iterations).
 FIRST_PHASE_MAX_ITER = 100
+
+#: IPOPT's ``tiny_step_tol`` in the first phase (unless the caller sets it): a Newton step
+#: smaller than this in every component (relative to ``1 + |beta_i|``) is taken whole,
+#: without a line search. Next to the minimum J changes along such a step by less than its
+#: own rounding (about 1e-14 relative), so the line search decides on noise: on the rotor
+#: one-step family at 30 Hz it cut a 6e-8 step back for ten iterations, up to 29 trial
+#: points each, before the watchdog took it whole. The second phase keeps IPOPT's default:
+#: with the margin constraint active, steps of this size are still the barrier's, and taken
+#: whole they ended the free families' designs with "search direction too small".
+FIRST_PHASE_TINY_STEP = 1e-7
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 50
@@ -430,7 +441,8 @@ class _FirstPhase:
         # the callbacks are kept alive with the solver (CasADi holds no Python reference)
         self.grad = ObjectiveGradient(self.values)
         self.hess = ObjectiveHessian(self.values) if hessian == "exact" else None
-        opts = {**self.nlp_opts, "ipopt": {**ipopt_opts, "max_iter": cap}, "grad_f": self.grad}
+        first = {"tiny_step_tol": FIRST_PHASE_TINY_STEP, **ipopt_opts, "max_iter": cap}
+        opts = {**self.nlp_opts, "ipopt": first, "grad_f": self.grad}
         if self.hess is not None:
             opts["hess_lag"] = self.hess
         self.cap = cap
@@ -461,7 +473,7 @@ def clear_cache() -> None:
 def _first_phase(n: int, hessian: str, ipopt_opts: dict, oracle, history, progress):
     """A :class:`_FirstPhase` for this shape bound to ``oracle``: the cached one when free,
     else a new one (cached when the shape has none)."""
-    key = (n, hessian, FIRST_PHASE_MAX_ITER,
+    key = (n, hessian, FIRST_PHASE_MAX_ITER, FIRST_PHASE_TINY_STEP,
            tuple(sorted((k, repr(v)) for k, v in ipopt_opts.items())))
     with _CACHE_LOCK:
         phase = _FIRST_PHASES.get(key)
