@@ -38,8 +38,8 @@ points, as the free two-step family's does at 25 Hz, ends there); the first of t
 stops it (IPOPT's iteration callback). It takes Newton steps below
 :data:`FIRST_PHASE_TINY_STEP` whole (J's rounding would decide their line search).
 Otherwise a second phase, from the same start, imposes the radius as a constraint with its
-exact gradient and Hessian (:func:`~optdisc.fidelity.simulator_radius_derivatives`); each phase has the iteration limit,
-and the result counts the iterations of both (its history holds both phases' iterates, the
+exact gradient and Hessian (:func:`~optdisc.fidelity.simulator_radius_derivatives`); each
+phase has the iteration limit, and the result counts the iterations of both (its history holds both phases' iterates, the
 second phase's starting again from the start). Where the margin is inactive, the usual case,
 the constraint's barrier would only cost iterations (33 against 23 on the rotor four-step
 free family at 60 Hz); where it is active, the first phase's iterations are the price.
