@@ -28,21 +28,22 @@ rotor one-step design at 18 Hz has a coefficient outside it (J 1.027 in the box 
 without). The message counts the coefficients that end on a bound (there the gradient is not
 zero: the answer is the box-constrained optimum, not comparable with the other solvers').
 
-Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator spectral
-radius must not exceed ``1 - margin``. The design runs in two phases. The first has no
-constraint; a beta beyond the margin is refused like an unstable one. Its answer stands when
-it converges cleanly: no trial point refused for lying beyond the margin (unstable ones are
-cut back, as always), no iterate within the margin of the margin (``1 - 2 margin``), within
-:data:`FIRST_PHASE_MAX_ITER` iterations (a first phase wandering among unstable trial
+Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator
+spectral radius must not exceed ``1 - margin``. The design runs in two phases. The first has
+no constraint; a beta beyond the margin is refused like an unstable one. Its answer stands
+when it converges cleanly: no trial point refused for lying beyond the margin (unstable ones
+are cut back, as always), no iterate within the margin of the margin (``1 - 2 margin``),
+within :data:`FIRST_PHASE_MAX_ITER` iterations (a first phase wandering among unstable trial
 points, as the free two-step family's does at 25 Hz, ends there); the first of these events
 stops it (IPOPT's iteration callback). It takes Newton steps below
-:data:`FIRST_PHASE_TINY_STEP` whole (J's rounding would decide their line search).
-Otherwise a second phase, from the same start, imposes the radius as a constraint with its
-exact gradient and Hessian (:func:`~optdisc.fidelity.simulator_radius_derivatives`); each
-phase has the iteration limit, and the result counts the iterations of both (its history holds both phases' iterates, the
-second phase's starting again from the start). Where the margin is inactive, the usual case,
-the constraint's barrier would only cost iterations (33 against 23 on the rotor four-step
-free family at 60 Hz); where it is active, the first phase's iterations are the price.
+:data:`FIRST_PHASE_TINY_STEP` whole (J's rounding would decide their line search). Otherwise
+a second phase, from the same start, imposes the radius as a constraint with its exact
+gradient and Hessian (:func:`~optdisc.fidelity.simulator_radius_derivatives`); each phase
+has the iteration limit, and the result counts the iterations of both (its history holds
+both phases' iterates, the second phase's starting again from the start). Where the margin
+is inactive, the usual case, the constraint's barrier would only cost iterations (33 against
+23 on the rotor four-step free family at 60 Hz); where it is active, the first phase's
+iterations are the price.
 
 Built once per shape: the first phase's nlpsol and its callbacks depend only on the number
 of coefficients, the Hessian and the IPOPT options, so they are kept (:class:`_FirstPhase`,
