@@ -84,11 +84,30 @@ def test_design_no_stable_beta_at_low_rate(capsys):
     (("--fs", "30", "--set", "nosuch=1"), "nosuch"),
     (("--fs", "30", "--max-iter", "0"), "--max-iter must be >= 1"),
     (("--fs", "30", "--prefilter-order", "-1"), "prefilter"),
+    (("--fs", "30", "--bounds", "3,0"), "--bounds needs LO,HI with LO < HI"),
+    (("--fs", "30", "--bounds", "0"), "--bounds needs LO,HI"),
+    (("--fs", "30", "--bounds", "0,inf"), "not finite"),
+    (("--fs", "30", "--bounds", "0,3", "--solver", "paper"), "--bounds needs --solver "
+     "ipopt-reduced"),
+    (("--fs", "30", "--bounds", "0,3", "--envelope", "W=12000,16000"), "single-point"),
 ])
 def test_design_bad_input(capsys, argv, needle):
     code, _, err = run(capsys, "design", "rotor", *argv)
     assert code == 2
     assert needle in err and "Traceback" not in err
+
+
+def test_design_bounds_box(capsys):
+    """--bounds: the free two-step family at 20 Hz diverges unbounded (an error naming the
+    way out) and converges in the box, every coefficient inside it."""
+    argv = ("design", "rotor", "--fs", "20", "--steps", "2", "--order", "0", "--json")
+    code, _, err = run(capsys, *argv, "--starts", "0")
+    assert code == 2 and "coefficients diverge" in err and "Traceback" not in err
+    code, out, err = run(capsys, *argv, "--starts", "0", "--bounds=-3,3")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["converged"] and d["stable"]
+    assert all(-3.0 <= b <= 3.0 for b in d["beta"])
 
 
 def test_design_unknown_model(capsys):

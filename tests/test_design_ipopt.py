@@ -10,7 +10,12 @@ from optdisc.design import SOLVERS, design
 from optdisc.design.checks import design_margin
 from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, exact_hessian
 from optdisc.errors import SolverError, UnstableDesignError
-from optdisc.fidelity import STABILITY_MARGIN, cost_and_gradient, evaluate
+from optdisc.fidelity import (
+    STABILITY_MARGIN,
+    cost_and_gradient,
+    evaluate,
+    simulator_radius_derivatives,
+)
 from optdisc.formulas import family_for
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
@@ -169,6 +174,39 @@ def test_first_phase_takes_tiny_newton_steps_whole(rotor):
     assert abs(old.J - r.J) <= 1e-13 * r.J
     full = design(problem, "ipopt")
     assert abs(r.J - full.J) <= 1e-12 * full.J, (r.J, full.J)
+
+
+@pytest.mark.parametrize("fs,steps", [(18.0, 3), (25.0, 2)])
+def test_free_families_converge_onto_the_margin(rotor, fs, steps):
+    """The free (order 0) families at low rates: the answer lies on the margin, and it is a
+    KKT point of min J s.t. rho_sim <= 1 - margin, checked here from the adjoint gradient
+    and the radius's perturbation gradient (not from IPOPT's own figures): a positive
+    multiplier and a stationarity residual at rounding level. With IPOPT's default barrier
+    start the second phase ended at an unstable beta after 3000 iterations (18 Hz, three
+    steps) and took 1562 iterations (25 Hz, two steps)."""
+    problem = make_problem(rotor, fs, family_for(steps, 0))
+    r = design(problem, "ipopt-reduced")
+    assert r.converged and "margin constraint" in r.message, r.message
+    assert r.iterations <= 400, r.iterations
+    gap = 1.0 - design_margin(problem) - r.simulator_spectral_radius
+    assert 0.0 <= gap <= 1e-8, gap
+    g = cost_and_gradient(problem, r.beta, with_hessian=False).gradient
+    rho, drho, _ = simulator_radius_derivatives(problem, r.beta)
+    lam = -float(drho @ g) / float(drho @ drho)
+    assert lam > 0.0
+    assert np.max(np.abs(g + lam * drho)) <= 1e-8 * max(1.0, np.max(np.abs(g)))
+
+
+def test_diverging_coefficients_are_reported(rotor):
+    """The free two-step family at 20 Hz: J keeps falling along the margin as two
+    coefficients grow without bound (past 2000 with J still falling, when let run); the
+    design stops where they pass DIVERGING_BETA and says so."""
+    problem = make_problem(rotor, 20.0, family_for(2, 0))
+    with pytest.raises(SolverError, match=r"coefficients diverge \(\|beta\| beyond 1000 "
+                       r".*found no minimizer.*bounds=\(-3, 3\)"):
+        design(problem, "ipopt-reduced")
+    r = design(problem, "ipopt-reduced", bounds=(-3.0, 3.0))
+    assert r.converged and r.stable and np.all(np.abs(r.beta) <= 3.0)
 
 
 def test_iteration_limit(rotor):

@@ -93,7 +93,27 @@ def register(sub) -> None:
                    "optima and K seeded random starts (default 4 for families with several "
                    "coefficients per state, else 0: one start); reports the distinct minima")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    p.add_argument("--bounds", default=None, metavar="LO,HI",
+                   help="keep every coefficient in [LO, HI], e.g. 0,3 (ipopt-reduced only; "
+                   "see docs/design.md: a box-constrained optimum where one ends on a bound)")
     p.set_defaults(func=run, formula=None)
+
+
+def _bounds(args) -> tuple[float, float] | None:
+    """``--bounds LO,HI`` as a pair, checked before any design: two finite numbers, LO < HI,
+    with the ipopt-reduced solver and a single-point design."""
+    if args.bounds is None:
+        return None
+    lo_hi = parse_float_list(args.bounds, "--bounds")
+    if len(lo_hi) != 2 or not lo_hi[0] < lo_hi[1]:
+        raise ConfigError(f"--bounds needs LO,HI with LO < HI, got {args.bounds!r}")
+    if args.solver != "ipopt-reduced":
+        raise ConfigError(f"--bounds needs --solver ipopt-reduced; the {args.solver} solver "
+                          "has no box")
+    if args.envelope or args.schedule is not None:
+        raise ConfigError("--bounds applies to single-point designs; the envelope and "
+                          "schedule designs have no box")
+    return float(lo_hi[0]), float(lo_hi[1])
 
 
 def _progress_printer(solver: str):
@@ -112,6 +132,7 @@ def _progress_printer(solver: str):
 
 def run(args) -> int:
     check_steps(args.steps)
+    bounds = _bounds(args)
     if args.schedule is not None:
         return run_schedule(args, EXIT_UNCONVERGED)
     if args.envelope:
@@ -122,6 +143,8 @@ def run(args) -> int:
     beta0 = None if args.beta0 is None else problem.check_beta(
         parse_float_list(args.beta0, "--beta0"))
     opts = solver_options(args)
+    if bounds is not None:
+        opts["bounds"] = bounds
     if not args.json:
         opts["progress"] = _progress_printer(args.solver)
     starts = args.starts

@@ -113,6 +113,29 @@ FIRST_PHASE_MAX_ITER = 100
 #: whole they ended the free families' designs with "search direction too small".
 FIRST_PHASE_TINY_STEP = 1e-7
 
+#: IPOPT's initial barrier parameter in the second phase, relative to J at the start
+#: (``mu_init = SECOND_PHASE_MU * J(beta0)``, unless the caller sets ``mu_init``). IPOPT's
+#: default 0.1 weighs the margin's barrier above J itself (J 0.01-4 on the rotor), and the
+#: phase then spent hundreds to thousands of iterations following the barrier's path among
+#: unstable trial points: on the rotor's free two- and three-step families (18-45 Hz) it
+#: ended in an iteration or wall-time limit, an unstable answer or an
+#: ``Error_In_Step_Computation`` at 5 of 18 cases and took 160-1731 iterations on most of the
+#: rest; with this start every case converged or was stopped by :data:`DIVERGING_BETA`, in
+#: 25-246 iterations (docs/design.md, "Design margin"). Relative to J, like
+#: the envelope's epigraph start, so that the barrier's weight does not depend on J's scale.
+SECOND_PHASE_MU = 1e-4
+
+#: IPOPT's ``diverging_iterates_tol`` for the coefficients: a coefficient beyond this
+#: magnitude weighs a derivative a thousand frames long, which no integration formula does
+#: (the Adams-Bashforth formulas up to four steps stay below 2.5, the largest unbounded
+#: design of docs/design.md below 48). Where J keeps falling as coefficients grow without
+#: bound (the free two-step family on the rotor at 18-22 Hz, along its margin) the run has
+#: no minimizer to reach:
+#: IPOPT stops there and :func:`solve` raises
+#: :class:`~optdisc.errors.SolverError` saying so, instead of running into its iteration or
+#: time limit (its last iterate, a formula of such weights, is not a design).
+DIVERGING_BETA = 1e3
+
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 50
 
@@ -141,6 +164,7 @@ IPOPT_DEFAULTS = {
     "nlp_scaling_method": "none",
     "constr_viol_tol": 1e-10,
     "acceptable_constr_viol_tol": 1e-10,
+    "diverging_iterates_tol": DIVERGING_BETA,
 }
 
 #: Added to :data:`IPOPT_DEFAULTS` with ``hessian="limited-memory"`` (see the module docstring).
@@ -570,8 +594,10 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
             gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
             x = phase.x
+            second = {**phase.nlp_opts,
+                      "ipopt": {"mu_init": SECOND_PHASE_MU * start.J, **ipopt_opts}}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
-                               {"x": x, "f": phase.fcb(x), "g": gcb(x)}, phase.nlp_opts)
+                               {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
             sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
                          ubg=1.0 - margin)
             stats = dict(solver.stats())
@@ -583,6 +609,13 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     wall = time.perf_counter() - t0
     iterations = int(stats.get("iter_count", len(history)))
     if not stats.get("success", False):
+        if status == "Diverging_Iterates":
+            raise SolverError(
+                f"IPOPT (reduced space) at fs = {problem.fs:g} Hz: the coefficients diverge "
+                f"(|beta| beyond {DIVERGING_BETA:g} after {iterations} iterations"
+                f"{phase_note}): J falls as they grow, so this run found no minimizer; bound "
+                f"the coefficients (e.g. bounds=(-3, 3)), impose order conditions (order >= 1) "
+                f"or start elsewhere (beta0)")
         if status == "Maximum_Iterations_Exceeded":
             # Not a failure of the method: the caller's iteration budget ran out. Report the
             # last iterate as not converged, like the paper's algorithm does.
