@@ -88,6 +88,7 @@ from .fidelity import (
     evaluate,
     is_stable,
     spectral_radius,
+    value_and_gradient,
 )
 from .loading import load_plant
 from .parametric import PointLinearizer
@@ -447,14 +448,13 @@ class _Oracle:
             self.key = key
             try:
                 self.states = [adjoint_state(p, beta) for p in self.ep.problems]
-                s = [cost_and_gradient(p, beta, with_hessian=False, state=st)
-                     for p, st in zip(self.ep.problems, self.states)]
+                s = [value_and_gradient(p, st) for p, st in zip(self.ep.problems, self.states)]
             except (UnstableDesignError, NumericalAccuracyError):
                 self.failures += 1
                 self.value = self.states = None
             else:
-                self.value = (self.ep.weights * np.array([x.J for x in s]),
-                              self.ep.weights[:, None] * np.array([x.gradient for x in s]))
+                self.value = (self.ep.weights * np.array([J for J, _ in s]),
+                              self.ep.weights[:, None] * np.array([g for _, g in s]))
         return self.value
 
     def hessians(self, beta):

@@ -80,6 +80,7 @@ __all__ = [
     "evaluate",
     "cost",
     "cost_and_gradient",
+    "value_and_gradient",
     "newton_matrix",
     "eq65_matrix",
     "block_radii",
@@ -220,7 +221,7 @@ def check_accuracy(F: np.ndarray, X: np.ndarray, Q: np.ndarray, what: str) -> No
             f"{RESIDUAL_RTOL:g}); {_worst_mode(F)}"
         )
     if top > 0:
-        asym = float(np.max(np.abs(X - X.T))) / top
+        asym = 0.0 if np.array_equal(X, X.T) else float(np.max(np.abs(X - X.T))) / top
         if asym > 1e-12 or not _psd(0.5 * (X + X.T), top):
             low = float(np.min(np.linalg.eigvalsh(0.5 * (X + X.T)))) / top
             raise NumericalAccuracyError(
@@ -243,11 +244,10 @@ def _psd(X: np.ndarray, top: float) -> bool:
     n = X.shape[0]
     tau = 1e3 * n * _EPS * top
     if n <= 500:
-        try:
-            np.linalg.cholesky(X + 0.5 * tau * np.eye(n))
-        except np.linalg.LinAlgError:
-            pass
-        else:
+        shifted = np.array(X, dtype=float, order="F")
+        shifted.flat[::n + 1] += 0.5 * tau
+        _, info = scipy.linalg.lapack.dpotrf(shifted, lower=1, clean=0, overwrite_a=1)
+        if info == 0:
             return True
     return bool(np.min(np.linalg.eigvalsh(X)) >= -tau)
 
@@ -490,22 +490,38 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
         When ``Phi_bar(beta)`` is not stable.
     """
     st = state if state is not None else adjoint_state(problem, beta)
-    b, F, P, L = st.beta, st.F, st.P, st.L
+    J, grad = value_and_gradient(problem, st)
+    H = eq65_matrix(problem, st) if with_hessian else np.zeros((st.beta.size, st.beta.size))
+    if not np.all(np.isfinite(H)):
+        raise NumericalAccuracyError(
+            f"the Eq. (65) matrix at beta = {st.beta.tolist()} is not finite")
     ec = problem.error_coordinates
-    rows = problem.coefficient_rows
-    N = ec.N
+    return Sensitivity(J, grad, H, ec.to_paper_covariance(st.P), ec.to_paper_adjoint(st.L),
+                       st.spectral_radius)
+
+
+def value_and_gradient(problem: DesignProblem, state: AdjointState) -> tuple[float, np.ndarray]:
+    """J and dJ/dbeta (the adjoint formula of the module docstring) from ``state``, without
+    the paper-coordinate matrices of :func:`cost_and_gradient` (the design iterations' call).
+
+    Raises
+    ------
+    NumericalAccuracyError
+        When J is negative beyond rounding or the gradient is not finite.
+    """
+    F, P, L = state.F, state.P, state.L
+    ec = problem.error_coordinates
     # the same formulas hold in error coordinates (T^-1 Pi = Pi);
     # dJ/dbeta_i = 2 [Pi^T L Phi_bar P N^T]_ii ; Pi^T selects the row each coefficient acts
     # on (several coefficients may share a row), Pi^T L Pi = L[rows, rows]
-    LFP = L[rows, :] @ (F @ P)
-    grad = 2.0 * np.einsum("ij,ij->i", LFP, N)
-    H = eq65_matrix(problem, st) if with_hessian else np.zeros((b.size, b.size))
+    LFP = L[problem.coefficient_rows, :] @ (F @ P)
+    grad = 2.0 * np.einsum("ij,ij->i", LFP, ec.N)
     tr, mag = _trace_product(P, ec.M)
     J = _nonnegative(tr, mag, "tr(P M)", F) + problem.const
-    if not (np.all(np.isfinite(grad)) and np.all(np.isfinite(H))):
-        raise NumericalAccuracyError(f"the gradient of J at beta = {b.tolist()} is not finite")
-    return Sensitivity(J, grad, H, ec.to_paper_covariance(P), ec.to_paper_adjoint(L),
-                       st.spectral_radius)
+    if not np.isfinite(grad.sum()):
+        raise NumericalAccuracyError(
+            f"the gradient of J at beta = {state.beta.tolist()} is not finite")
+    return J, grad
 
 
 def eq65_matrix(problem: DesignProblem, state: AdjointState) -> np.ndarray:

@@ -62,8 +62,16 @@ def is_stable(rho: float) -> bool:
 
 
 def spectral_radius(F: np.ndarray) -> float:
-    """Largest eigenvalue modulus of ``F``."""
-    return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
+    """Largest eigenvalue modulus of ``F`` (LAPACK ``dgeev`` directly for a finite real
+    ``F``, which skips numpy's checks and complex output; ``numpy.linalg.eigvals``
+    otherwise, which raises on non-finite entries)."""
+    if not F.size:
+        return 0.0
+    if F.dtype == np.float64 and F.ndim == 2 and np.isfinite(F.sum()):
+        wr, wi, _, _, info = scipy.linalg.lapack.dgeev(F, compute_vl=0, compute_vr=0)
+        if info == 0:
+            return float(np.max(np.hypot(wr, wi)))
+    return float(np.max(np.abs(np.linalg.eigvals(F))))
 
 
 def _unstable(what: str, radius) -> SolverError:
@@ -542,7 +550,7 @@ class _Stein:
         stack = R.ndim == 3
         rhs = R.reshape(-1, p * q).T
         Y, _ = scipy.linalg.lapack.dgetrs(*self.lu, rhs, trans=1 if transpose else 0)
-        if not np.all(np.isfinite(Y)):
+        if not np.isfinite(Y.sum()):  # a NaN or inf entry (or entries near overflow)
             raise _unstable("diverged", self.radius)
         Y = Y.T.reshape(-1, p, q)
         return Y if stack else Y[0]

@@ -82,6 +82,7 @@ from ..fidelity import (
     adjoint_state,
     cost_and_gradient,
     eq65_matrix,
+    value_and_gradient,
 )
 from ..lyapunov import TriangularLyapunov
 from ..problem import DesignProblem
@@ -343,7 +344,7 @@ class _Oracle:
                     self.beyond += 1
                     st = None
                 else:
-                    s = cost_and_gradient(self.problem, beta, with_hessian=False, state=st)
+                    value = value_and_gradient(self.problem, st)
             except (UnstableDesignError, NumericalAccuracyError):
                 # Non-finite values make IPOPT treat the trial point as an evaluation error
                 # and cut its step back (no exception: CasADi would print a traceback).
@@ -354,7 +355,7 @@ class _Oracle:
                 self.value = (float("inf"), np.full(beta.size, np.nan))
                 return self.value
             self.lyapunov_solves += 2
-            self.key, self.value, self.state = key, (s.J, s.gradient), st
+            self.key, self.value, self.state = key, value, st
         return self.value
 
     def unclean(self) -> bool:
