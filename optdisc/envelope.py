@@ -65,7 +65,7 @@ import scipy.optimize as sopt
 from .design import design
 from .design.callbacks import RadiusValues, VectorCallback
 from .design.checks import design_margin
-from .design.ipopt_reduced import IPOPT_DEFAULTS, hessian_at
+from .design.ipopt_reduced import IPOPT_DEFAULTS, SECOND_PHASE_MU, hessian_at
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
 from .errors import (
@@ -537,7 +537,7 @@ def common_start(ep: EnvelopeProblem, objective: str = "sum", beta0=None) -> np.
                     f"the start beta0 = {b.tolist()} is unstable at operating point "
                     f"{point_label(p)} (spectral radius {r:.6g})")
         return b
-    fam, n = ep.problems[0].family, ep.n_params
+    fam, n = ep.problems[0].family, ep.problems[0].n  # the candidates take the state count
     cands = [b for _, b in fam.start_candidates(n)]
     cands += [b for _, b in fam.scalar_candidates(n, SCALAR_GRID)]
     best = min(cands, key=lambda b: _score(ep, b, objective))
@@ -670,6 +670,10 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     if objective == "sum":
         nlp = {"x": beta, "f": fun(beta), "g": radii(beta)}
         x0, bounds = b0, {"lbg": np.full(k, -np.inf), "ubg": top}
+        # the margins' barrier starts relative to the objective, as in ipopt_reduced's
+        # second phase (IPOPT's 0.1 lost the free two-step family at 25 Hz to an
+        # Error_In_Step_Computation; see docs/envelope.md)
+        opts["mu_init"] = SECOND_PHASE_MU * float(values.f(b0)[0])
     else:
         # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
         # start carries the multipliers of every constraint and of its slack's bound

@@ -28,6 +28,7 @@ from optdisc.errors import (
     UnstablePlantError,
 )
 from optdisc.fidelity import cost_and_gradient
+from optdisc.formulas import family_for
 
 WEIGHTS = (12000.0, 16400.0, 22000.0)
 
@@ -103,6 +104,24 @@ def test_cli_envelope_design_matches_pointwise_evaluate_and_beats_hover(capsys, 
     # the envelope design is optimal for its objective, so no worse than the hover design;
     # strictly better beyond J's relative accuracy (1e-9) since hover is not optimal here
     assert value < hover[objective] * (1 - 1e-7)
+
+
+def test_free_family_envelope_design(capsys):
+    """The free two-step family (8 coefficients for 4 states) over three weights at 25 Hz:
+    the common start takes the family's classical members for the plant's 4 states (it once
+    passed the coefficient count and raised a DimensionError), and the summed design
+    converges onto the margins (with IPOPT's default barrier start it ended in
+    Error_In_Step_Computation); every point's J equals the single-point evaluation of the
+    same coefficients."""
+    code, res = run_json(capsys, ["design", "rotor", "--fs", "25", "--steps", "2", "--order",
+                                  "0", "--envelope", "W=12000,16400,22000"])
+    assert code == 0, res
+    assert res["converged"] and res["stable"] and len(res["beta"]) == 8
+    ep = make_envelope("rotor", {"W": list(WEIGHTS)}, 25.0, family_for(2, 0))
+    again = evaluate_envelope(ep, res["beta"])
+    for p, q in zip(res["points"], again.points):
+        assert p["stable"] and p["J"] == pytest.approx(q.J, rel=1e-12)
+    assert res["value"] == pytest.approx(sum(q.J for q in again.points), rel=1e-12)
 
 
 def test_sum_by_paper_agrees_with_ipopt(rotor_envelope, hover_beta):
@@ -287,15 +306,15 @@ def test_a_guard_failure_is_a_failed_trial_never_a_converged_answer(monkeypatch,
     import optdisc.envelope as envelope
     from optdisc.errors import NumericalAccuracyError
 
-    real = envelope.cost_and_gradient
+    real = envelope.value_and_gradient
     bad_problem = rotor_envelope.problems[1]
 
-    def guarded(problem, beta, **kw):
-        if problem is bad_problem and beta[0] > 1.0:
+    def guarded(problem, state):
+        if problem is bad_problem and state.beta[0] > 1.0:
             raise NumericalAccuracyError("residual too large (test)")
-        return real(problem, beta, **kw)
+        return real(problem, state)
 
-    monkeypatch.setattr(envelope, "cost_and_gradient", guarded)
+    monkeypatch.setattr(envelope, "value_and_gradient", guarded)
     oracle = envelope._Oracle(rotor_envelope)
     assert oracle(np.array([1.2, 1.5, 1.5, 1.5])) is None and oracle.failures == 1
     assert oracle(np.array([0.9, 1.5, 1.5, 1.5])) is not None
@@ -303,7 +322,7 @@ def test_a_guard_failure_is_a_failed_trial_never_a_converged_answer(monkeypatch,
     def failing_evaluate(problem, beta):
         raise NumericalAccuracyError("J is accurate only to 1e-3 (test)")
 
-    monkeypatch.setattr(envelope, "cost_and_gradient", real)
+    monkeypatch.setattr(envelope, "value_and_gradient", real)
     monkeypatch.setattr(envelope, "evaluate", failing_evaluate)
     with pytest.raises(NumericalAccuracyError, match="operating point W=12000"):
         design_envelope(rotor_envelope)

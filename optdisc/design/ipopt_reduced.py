@@ -98,7 +98,8 @@ from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
 __all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
-           "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N"]
+           "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
+           "FIRST_PHASE_TINY_STEP"]
 
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
 #: the rotor converge in 5-23 iterations).
@@ -122,8 +123,9 @@ FIRST_PHASE_TINY_STEP = 1e-7
 #: ended in an iteration or wall-time limit, an unstable answer or an
 #: ``Error_In_Step_Computation`` at 5 of 18 cases and took 160-1731 iterations on most of the
 #: rest; with this start every case converged or was stopped by :data:`DIVERGING_BETA`, in
-#: 25-246 iterations (docs/design.md, "Design margin"). Relative to J, like
-#: the envelope's epigraph start, so that the barrier's weight does not depend on J's scale.
+#: 25-246 iterations (docs/design.md, "Free families"). Relative to J, like the envelope's
+#: epigraph start, so that the barrier's weight does not depend on J's scale; the envelope's
+#: summed designs start their margins' barrier the same way.
 SECOND_PHASE_MU = 1e-4
 
 #: IPOPT's ``diverging_iterates_tol`` for the coefficients: a coefficient beyond this
