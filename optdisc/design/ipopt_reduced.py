@@ -109,23 +109,20 @@ FIRST_PHASE_MAX_ITER = 100
 #: smaller than this in every component (relative to ``1 + |beta_i|``) is taken whole,
 #: without a line search. Next to the minimum J changes along such a step by less than its
 #: own rounding (about 1e-14 relative), so the line search decides on noise: on the rotor
-#: one-step family at 30 Hz it cut a 6e-8 step back for ten iterations, up to 29 trial
-#: points each, before the watchdog took it whole. The second phase keeps IPOPT's default:
-#: with the margin constraint active, steps of this size are still the barrier's, and taken
-#: whole they ended the free families' designs with "search direction too small".
+#: one-step family at 30 Hz it cuts a 6e-8 step back for ten iterations, up to 29 trial
+#: points each, until IPOPT's watchdog takes it whole. The second phase keeps IPOPT's
+#: default: with the margin constraint active, steps of this size are still the barrier's,
+#: and taken whole they end the free families' designs with "search direction too small".
 FIRST_PHASE_TINY_STEP = 1e-7
 
 #: IPOPT's initial barrier parameter in the second phase, relative to J at the start
 #: (``mu_init = SECOND_PHASE_MU * J(beta0)``, unless the caller sets ``mu_init``). IPOPT's
-#: default 0.1 weighs the margin's barrier above J itself (J 0.01-4 on the rotor), and the
-#: phase then spent hundreds to thousands of iterations following the barrier's path among
-#: unstable trial points: on the rotor's free two- and three-step families (18-45 Hz) it
-#: ended in an iteration or wall-time limit, an unstable answer or an
-#: ``Error_In_Step_Computation`` at 5 of 18 cases and took 160-1731 iterations on most of the
-#: rest; with this start every case converged or was stopped by :data:`DIVERGING_BETA`, in
-#: 25-246 iterations (docs/design.md, "Free families"). Relative to J, like the envelope's
-#: epigraph start, so that the barrier's weight does not depend on J's scale; the envelope's
-#: summed designs start their margins' barrier the same way.
+#: default 0.1 weighs the margin's barrier above J itself (J is 0.01-4 on the rotor), and the
+#: phase then follows the barrier's path for hundreds to thousands of iterations among
+#: unstable trial points, or to an iteration or time limit, on the free multistep families
+#: (``python benchmarks/bench_free.py`` measures both starts). Relative to J, like the
+#: envelope's epigraph start, so that the barrier's weight does not depend on J's scale; the
+#: envelope's summed designs start their margins' barrier the same way.
 SECOND_PHASE_MU = 1e-4
 
 #: IPOPT's ``diverging_iterates_tol`` for the coefficients: a coefficient beyond this
@@ -133,8 +130,7 @@ SECOND_PHASE_MU = 1e-4
 #: (the Adams-Bashforth formulas up to four steps stay below 2.5, the largest unbounded
 #: design of docs/design.md below 48). Where J keeps falling as coefficients grow without
 #: bound (the free two-step family on the rotor at 18-22 Hz, along its margin) the run has
-#: no minimizer to reach:
-#: IPOPT stops there and :func:`solve` raises
+#: no minimizer to reach: IPOPT stops there and :func:`solve` raises
 #: :class:`~optdisc.errors.SolverError` saying so, instead of running into its iteration or
 #: time limit (its last iterate, a formula of such weights, is not a design).
 DIVERGING_BETA = 1e3
