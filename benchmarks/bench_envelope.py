@@ -14,7 +14,8 @@ measured against target, and ``met`` or ``NOT met``, with the machine load. The 
 computed with every point's plant built, trimmed and assembled by itself (the path before
 parametric plants, :mod:`optdisc.parametric`), timed in the same run, and its J compared.
 
-Run: ``python benchmarks/bench_envelope.py [--large]``.
+Run: ``python benchmarks/bench_envelope.py [--large] [--breakdown]`` (``--breakdown``: the
+rotor design's time by stage).
 """
 
 from __future__ import annotations
@@ -212,6 +213,75 @@ def _iteration_by_size() -> None:
         fidelity.BLOCK_SOLVE_MIN_SIZE = kept
 
 
+def _breakdown(problem, rounds: int) -> None:
+    """Where the rotor design's time goes: the design module's stages timed by wrapping the
+    names it calls (in this process only), over ``rounds`` designs, as ms per design and as
+    solve-equivalents (each design followed by 20 solves of the full augmented size, timed
+    apart, so that a drift in the machine's speed cancels). The IPOPT line is the nlpsol
+    calls less the callbacks' stages inside them (IPOPT, CasADi and the callbacks' own
+    bookkeeping)."""
+    import importlib
+
+    import casadi as ca
+
+    ir = importlib.import_module("optdisc.design.ipopt_reduced")
+    spent: dict[str, float] = {}
+    calls: dict[str, int] = {}
+
+    def timed(name, fn):
+        def wrapper(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t0
+                calls[name] = calls.get(name, 0) + 1
+        return wrapper
+
+    stages = {"adjoint_state": "J's Lyapunov solves and their checks (adjoint_state)",
+              "value_and_gradient": "J and gradient from them (value_and_gradient)",
+              "hessian_at": "exact Hessians (hessian_at)",
+              "resolve_start": "start (resolve_start)",
+              "finish": "final evaluate, gradient and Lemma tests (finish)"}
+    saved = {name: getattr(ir, name) for name in stages}
+    solver_call = ca.Function.__call__
+
+    def call(self, *a, **k):
+        if not self.name().startswith("ipopt_reduced"):
+            return solver_call(self, *a, **k)
+        return timed("nlpsol", solver_call)(self, *a, **k)
+
+    try:
+        for name in stages:
+            setattr(ir, name, timed(name, saved[name]))
+        ca.Function.__call__ = call
+        total = solves = 0.0
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            optdisc.design(problem)
+            total += time.perf_counter() - t0
+            solves += 20 * _lyap_ms(problem, np.full(4, 1.25), 20)
+        total *= 1e3 / rounds
+        t_solve_ms = solves / (20 * rounds)
+    finally:
+        for name, fn in saved.items():
+            setattr(ir, name, fn)
+        ca.Function.__call__ = solver_call
+    per = {k: 1e3 * v / rounds for k, v in spent.items()}
+    inside = sum(per.get(k, 0.0) for k in ("adjoint_state", "value_and_gradient", "hessian_at"))
+    rows = [(stages[k], per.get(k, 0.0), calls.get(k, 0) / rounds) for k in stages]
+    rows.append(("IPOPT, CasADi and the callbacks' bookkeeping (nlpsol calls less the stages "
+                 "inside them)", per.get("nlpsol", 0.0) - inside, calls.get("nlpsol", 0) / rounds))
+    rows.append(("the rest (problem checks, result)", total - per.get("nlpsol", 0.0)
+                 - per.get("resolve_start", 0.0) - per.get("finish", 0.0), 1.0))
+    print(f"\nRotor two-step 30 Hz design by stage ({rounds} designs with timing wrappers: "
+          f"{total:.3g} ms each; one solve {t_solve_ms:.3g} ms)\n")
+    print("| stage | ms per design | solve-equivalents | calls per design |")
+    print("|---|---|---|---|")
+    for what, ms, n in rows:
+        print(f"| {what} | {ms:.3g} | {ms / t_solve_ms:.3g} | {n:.3g} |")
+
+
 def _line(what, measured, target, unit):
     verdict = "met" if measured <= target else "NOT met"
     print(f"| {what} | {measured:.3g} {unit} | <= {target:g} {unit} | {verdict} |")
@@ -223,6 +293,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", action="store_true",
                     help="also one design iteration block by block against the whole-matrix "
                          "sum, by plant size")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also the rotor design's time by stage")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
     print(f"machine load (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
@@ -310,6 +382,8 @@ def main(argv=None) -> int:
                   f"{res.beta.max():.3g}], simulator radius {res.simulator_spectral_radius:.9g}"
                   f" ({'on' if 'on the simulator margin' in res.message else 'off'} the "
                   f"margin) | {time.perf_counter() - t0:.3g} s | | |")
+    if args.breakdown:
+        _breakdown(rotor, 20 * args.repeats)
     return 0
 
 
