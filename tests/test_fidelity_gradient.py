@@ -8,7 +8,13 @@ import pytest
 
 from optdisc.environment import Environment
 from optdisc.errors import UnstableDesignError
-from optdisc.fidelity import cost, cost_and_gradient, newton_matrix
+from optdisc.fidelity import (
+    adjoint_state,
+    cost,
+    cost_and_gradient,
+    newton_matrix,
+    value_and_gradient,
+)
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
 
@@ -46,6 +52,17 @@ def _casadi_J(problem):
     P = ca.reshape(ca.solve(K, ca.vec(ca.DM(problem.Z)), "lapacklu"), N, N)
     J = ca.trace(ca.mtimes(P, ca.DM(problem.M))) + problem.const
     return b, F, J
+
+
+@pytest.mark.parametrize("cid", [c[0] for c in CASES])
+def test_value_and_gradient_is_cost_and_gradient(cid, problems):
+    """The design iterations' J and gradient (no paper-coordinate matrices) are those of
+    cost_and_gradient, bit for bit, from one adjoint state."""
+    problem, beta = problems[cid]
+    st = adjoint_state(problem, beta)
+    J, g = value_and_gradient(problem, st)
+    s = cost_and_gradient(problem, beta, state=st)
+    assert J == s.J and np.array_equal(g, s.gradient)
 
 
 @pytest.mark.parametrize("cid", [c[0] for c in CASES])

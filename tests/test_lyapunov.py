@@ -54,6 +54,22 @@ def test_indefinite_right_hand_sides_near_rho_one(near_one, transpose):
         assert res <= _rel_residual(FF, Xs, Q)
 
 
+def test_spectral_radius_by_lapack_is_numpys():
+    """spectral_radius calls LAPACK's dgeev directly for finite real matrices: the same radius
+    as numpy's eigenvalues to rounding (seeded random matrices, sizes 1-40, including
+    defective and complex-pair cases), and non-finite input still raises numpy's error."""
+    rng = np.random.default_rng(11)
+    cases = [rng.standard_normal((n, n)) for n in (1, 2, 3, 8, 17, 40)]
+    cases += [np.array([[0.9, 1.0], [0.0, 0.9]]), np.array([[0.0, -1.0], [1.0, 0.0]]),
+              np.zeros((3, 3)), np.asfortranarray(rng.standard_normal((9, 9)))]
+    for F in cases:
+        ref = float(np.max(np.abs(np.linalg.eigvals(F))))
+        assert spectral_radius(F) == pytest.approx(ref, rel=1e-13, abs=1e-15)
+    assert spectral_radius(np.zeros((0, 0))) == 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        spectral_radius(np.array([[np.nan, 0.0], [0.0, 1.0]]))
+
+
 def test_unstable_F_raises():
     """The sum of an unstable F overflows: a named error, not an infinite covariance."""
     with np.errstate(over="ignore", invalid="ignore"), \
