@@ -65,7 +65,7 @@ import scipy.optimize as sopt
 from .design import design
 from .design.callbacks import RadiusValues, VectorCallback
 from .design.checks import design_margin
-from .design.ipopt_reduced import IPOPT_DEFAULTS, SECOND_PHASE_MU, hessian_at
+from .design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start, hessian_at
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
 from .errors import (
@@ -673,7 +673,7 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
         # the margins' barrier starts relative to the objective, as in ipopt_reduced's
         # second phase (IPOPT's 0.1 lost the free two-step family at 25 Hz to an
         # Error_In_Step_Computation; see docs/envelope.md)
-        opts["mu_init"] = SECOND_PHASE_MU * float(values.f(b0)[0])
+        opts["mu_init"] = barrier_start(values.f(b0)[0])
     else:
         # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
         # start carries the multipliers of every constraint and of its slack's bound

@@ -8,7 +8,7 @@ import pytest
 
 from optdisc.design import SOLVERS, design
 from optdisc.design.checks import design_margin
-from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, exact_hessian
+from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, barrier_start, exact_hessian
 from optdisc.errors import SolverError, UnstableDesignError
 from optdisc.fidelity import (
     STABILITY_MARGIN,
@@ -195,6 +195,11 @@ def test_free_families_converge_onto_the_margin(rotor, fs, steps):
     lam = -float(drho @ g) / float(drho @ drho)
     assert lam > 0.0
     assert np.max(np.abs(g + lam * drho)) <= 1e-8 * max(1.0, np.max(np.abs(g)))
+
+
+def test_barrier_start_is_relative_to_J_with_ipopts_floor():
+    assert barrier_start(3.0) == pytest.approx(3e-4, rel=1e-15)
+    assert barrier_start(0.0) == 1e-11 and barrier_start(1e-9) == 1e-11
 
 
 def test_diverging_coefficients_are_reported(rotor):

@@ -99,7 +99,7 @@ from .start import resolve_start
 
 __all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
-           "FIRST_PHASE_TINY_STEP"]
+           "FIRST_PHASE_TINY_STEP", "barrier_start"]
 
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
 #: the rotor converge in 5-23 iterations).
@@ -124,6 +124,13 @@ FIRST_PHASE_TINY_STEP = 1e-7
 #: envelope's epigraph start, so that the barrier's weight does not depend on J's scale; the
 #: envelope's summed designs start their margins' barrier the same way.
 SECOND_PHASE_MU = 1e-4
+
+
+def barrier_start(J: float) -> float:
+    """IPOPT's ``mu_init`` for a constrained design starting where the objective is ``J``:
+    :data:`SECOND_PHASE_MU` ``* J``, at least IPOPT's own floor ``mu_min`` (1e-11), so that a
+    vanishing J still gives IPOPT a positive barrier."""
+    return max(SECOND_PHASE_MU * float(J), 1e-11)
 
 #: IPOPT's ``diverging_iterates_tol`` for the coefficients: a coefficient beyond this
 #: magnitude weighs a derivative a thousand frames long, which no integration formula does
@@ -594,7 +601,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
             x = phase.x
             second = {**phase.nlp_opts,
-                      "ipopt": {"mu_init": SECOND_PHASE_MU * start.J, **ipopt_opts}}
+                      "ipopt": {"mu_init": barrier_start(start.J), **ipopt_opts}}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
             sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
