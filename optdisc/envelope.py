@@ -632,8 +632,9 @@ def _solve_paper(ep: EnvelopeProblem, b0, max_iter, progress):
 
 
 #: The epigraph's start: t0 = (1 + _EPI_MU) max_i w_i J_i, IPOPT's initial barrier parameter
-#: _EPI_MU t0, and warm-start pushes of _EPI_PUSH (the start is a near-optimal point with
-#: its multipliers; IPOPT's default pushes of 1e-3 move it off that).
+#: barrier_start(t0) (the same relative 1e-4), and warm-start pushes of _EPI_PUSH (the start
+#: is a near-optimal point with its multipliers; IPOPT's default pushes of 1e-3 move it off
+#: that).
 _EPI_MU, _EPI_PUSH = 1e-4, 1e-8
 
 
@@ -691,7 +692,7 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
                   "ubg": np.concatenate([np.zeros(k), top]), "lbx": lbx,
                   "lam_g0": np.concatenate([lam, np.zeros(k)]),
                   "lam_x0": np.concatenate([np.zeros(n + 1), -lam])}
-        opts.update({"warm_start_init_point": "yes", "mu_init": _EPI_MU * t0,
+        opts.update({"warm_start_init_point": "yes", "mu_init": barrier_start(t0),
                      "warm_start_bound_push": _EPI_PUSH, "warm_start_mult_bound_push": _EPI_PUSH,
                      "warm_start_slack_bound_push": _EPI_PUSH, "warm_start_bound_frac": _EPI_PUSH,
                      "warm_start_slack_bound_frac": _EPI_PUSH})

@@ -491,10 +491,12 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
     """
     st = state if state is not None else adjoint_state(problem, beta)
     J, grad = value_and_gradient(problem, st)
-    H = eq65_matrix(problem, st) if with_hessian else np.zeros((st.beta.size, st.beta.size))
-    if not np.all(np.isfinite(H)):
-        raise NumericalAccuracyError(
-            f"the Eq. (65) matrix at beta = {st.beta.tolist()} is not finite")
+    H = np.zeros((st.beta.size, st.beta.size))
+    if with_hessian:
+        H = eq65_matrix(problem, st)
+        if not np.all(np.isfinite(H)):
+            raise NumericalAccuracyError(
+                f"the Eq. (65) matrix at beta = {st.beta.tolist()} is not finite")
     ec = problem.error_coordinates
     return Sensitivity(J, grad, H, ec.to_paper_covariance(st.P), ec.to_paper_adjoint(st.L),
                        st.spectral_radius)

@@ -125,13 +125,6 @@ FIRST_PHASE_TINY_STEP = 1e-7
 #: envelope's summed designs start their margins' barrier the same way.
 SECOND_PHASE_MU = 1e-4
 
-
-def barrier_start(J: float) -> float:
-    """IPOPT's ``mu_init`` for a constrained design starting where the objective is ``J``:
-    :data:`SECOND_PHASE_MU` ``* J``, at least IPOPT's own floor ``mu_min`` (1e-11), so that a
-    vanishing J still gives IPOPT a positive barrier."""
-    return max(SECOND_PHASE_MU * float(J), 1e-11)
-
 #: IPOPT's ``diverging_iterates_tol`` for the coefficients: a coefficient beyond this
 #: magnitude weighs a derivative a thousand frames long, which no integration formula does
 #: (the Adams-Bashforth formulas up to four steps stay below 2.5, the largest unbounded
@@ -141,6 +134,14 @@ def barrier_start(J: float) -> float:
 #: :class:`~optdisc.errors.SolverError` saying so, instead of running into its iteration or
 #: time limit (its last iterate, a formula of such weights, is not a design).
 DIVERGING_BETA = 1e3
+
+
+def barrier_start(J: float) -> float:
+    """IPOPT's ``mu_init`` for a constrained design starting where the objective is ``J``:
+    :data:`SECOND_PHASE_MU` ``* J``, at least IPOPT's own floor ``mu_min`` (1e-11), so that a
+    vanishing J still gives IPOPT a positive barrier."""
+    return max(SECOND_PHASE_MU * float(J), 1e-11)
+
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 50
