@@ -223,6 +223,43 @@ def test_iteration_limit(rotor):
     assert not r.converged and "Maximum_Iterations_Exceeded" in r.message and r.stable
 
 
+def _message_eigenvalues(message: str) -> tuple[float, float]:
+    m = re.search(r"eigenvalues (\S+) to ([^)]+)\)", message)
+    return float(m.group(1)), float(m.group(2))
+
+
+def test_iteration_limit_names_the_curvature_there(rotor):
+    """An unconverged design says what J's exact Hessian at its last iterate shows. Two-step
+    30 Hz after 3 iterations: positive definite, and continuing from there converges;
+    one-step 30 Hz after 5: indefinite. The eigenvalues in the message are checked against
+    the Hessian recomputed at the returned beta (3 significant digits, as printed)."""
+    two = make_problem(rotor, 30.0, 2)
+    r = design(two, "ipopt-reduced", max_iter=3)
+    assert not r.converged and "is positive definite" in r.message
+    w = np.linalg.eigvalsh(exact_hessian(two, r.beta)[0])
+    assert np.allclose(_message_eigenvalues(r.message), (w[0], w[-1]), rtol=5e-3)
+    assert w[0] > 0.0
+    assert design(two, "ipopt-reduced", beta0=r.beta).converged
+    one = make_problem(rotor, 30.0, 1)
+    r = design(one, "ipopt-reduced", max_iter=5)
+    assert not r.converged and "is indefinite (1 of 4 eigenvalues negative" in r.message
+    w = np.linalg.eigvalsh(exact_hessian(one, r.beta)[0])
+    assert np.allclose(_message_eigenvalues(r.message), (w[0], w[-1]), rtol=5e-3)
+    assert np.sum(w < 0.0) == 1
+
+
+def test_iteration_limit_names_an_ill_conditioned_hessian(rotor, monkeypatch):
+    """The ill-conditioned branch of the curvature note (no rotor design stops on one within
+    a test's budget): the Hessian is replaced by one whose eigenvalues span 1e-9 to 1."""
+    from optdisc.design import ipopt_reduced
+
+    monkeypatch.setattr(ipopt_reduced, "hessian_at",
+                        lambda problem, state: np.diag([1e-9, 1e-3, 0.1, 1.0]))
+    r = design(make_problem(rotor, 30.0, 2), "ipopt-reduced", max_iter=3)
+    assert "is ill-conditioned (eigenvalues 1e-09 to 1)" in r.message
+    assert "narrow valley" in r.message
+
+
 @pytest.mark.parametrize("solver", ["ipopt-reduced", "ipopt"])
 def test_unstable_beta0(rotor, solver):
     problem = make_problem(rotor, 30.0, 2)

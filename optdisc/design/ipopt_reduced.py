@@ -146,6 +146,11 @@ def barrier_start(J: float) -> float:
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 50
 
+#: Smallest over largest eigenvalue of J's Hessian below which an unconverged design's message
+#: calls the Hessian ill-conditioned rather than positive definite (:func:`_curvature_note`):
+#: there a Newton step's relative error, about cond(H) times the machine epsilon, passes 1e-8.
+ILL_CONDITIONED = 1e-8
+
 #: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-10 on
 #: the NLP error (unscaled: the gradient's infinity norm when no constraint is active; the
 #: adjoint gradient is accurate to ~1e-13, J's rounding noise would defeat 1e-12). Near the
@@ -231,6 +236,37 @@ def _at_bounds(beta, lo, hi) -> str:
         return ""
     return (f"; {k} coefficient(s) on the bounds ({lo[0]:g}, {hi[0]:g}): a box-constrained "
             f"optimum, the gradient there is not zero")
+
+
+def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: float) -> str:
+    """What J's exact Hessian at an unconverged last iterate ``beta`` says about the missing
+    iterations, as a message suffix: positive definite (J locally convex: more iterations
+    should finish), indefinite (not near a minimizer) or ill-conditioned (a narrow curved
+    valley, along which the steps stay short). Empty where it does not apply: more
+    than :data:`EXACT_HESSIAN_MAX_N` coefficients, an iterate within twice the margin of
+    the margin (there the margin's multiplier enters the Lagrangian's curvature), or a
+    Hessian that cannot be computed there. ``state``: the oracle's last adjoint state, used
+    when it is at ``beta``."""
+    if problem.n_params == 0 or problem.n_params > EXACT_HESSIAN_MAX_N:
+        return ""
+    try:
+        st = (state if state is not None and np.array_equal(state.beta, beta)
+              else adjoint_state(problem, beta))
+        if st.simulator_spectral_radius > 1.0 - 2.0 * margin:
+            return ""
+        w = np.linalg.eigvalsh(hessian_at(problem, st))
+    except (UnstableDesignError, NumericalAccuracyError):
+        return ""
+    span = f"eigenvalues {w[0]:.3g} to {w[-1]:.3g}"
+    negative = int(np.sum(w < 0.0))
+    if negative:
+        return (f"; J's Hessian at the last iterate is indefinite ({negative} of {w.size} "
+                f"eigenvalues negative; {span}): it is not near a minimizer")
+    if w[0] <= ILL_CONDITIONED * w[-1]:
+        return (f"; J's Hessian at the last iterate is ill-conditioned ({span}): J lies in a "
+                f"narrow valley, along which the steps stay short")
+    return (f"; J's Hessian at the last iterate is positive definite ({span}): J is locally "
+            f"convex there, so more iterations should finish the design")
 
 
 def exact_hessian(problem: DesignProblem, beta, *,
@@ -632,7 +668,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                          wall_s=wall, converged=False,
                          message=f"IPOPT status {status}: iteration limit "
                          f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
-                         f"{phase_note}{_at_bounds(beta, lo, hi)}",
+                         f"{phase_note}{_at_bounds(beta, lo, hi)}"
+                         f"{_curvature_note(problem, beta, oracle.state, margin)}",
                          history=tuple(history), margin=margin, state=oracle.state)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
