@@ -413,6 +413,22 @@ def test_cli_design_search_json():
     assert d["distinct_minima"] >= 1 and d["search_runs"] >= 3 and d["order"] == 1
 
 
+def test_cli_search_counts_no_minimum_where_no_run_converged():
+    """The consistent full two-step family at 35 Hz converges from no start within 20
+    iterations: the search reports its best answer as not converged (exit 3), counts the
+    runs the limit stopped and no minimum."""
+    args = ("design", "rotor", "--fs", "35", "--steps", "2", "--order", "1", "--structure",
+            "full", "--max-iter", "20")
+    r = _cli(*args, "--json")
+    assert r.returncode == 3, r.stderr
+    d = json.loads(r.stdout)
+    assert not d["converged"] and d["distinct_minima"] == 0 and d["minima"] == []
+    assert d["search_unconverged"] >= 1
+    assert d["search_unconverged"] + d["search_failed"] == d["search_runs"]
+    r = _cli(*args)
+    assert r.returncode == 3 and "stopped by the iteration limit), no run converged" in r.stdout
+
+
 @pytest.mark.parametrize("fs", [12.0, 20.0])
 def test_full_one_step_designs_below_30_hz_from_the_zoh_equivalent(fs):
     """No classical member of the free full one-step family is stable at these rates; the

@@ -169,7 +169,8 @@ def run(args) -> int:
                    **problem.family.describe(res.beta, problem.state_names),
                    **({} if found is None else {
                        "distinct_minima": found.distinct_minima, "minima": found.minima,
-                       "search_runs": found.runs, "search_failed": found.failed}),
+                       "search_runs": found.runs, "search_failed": found.failed,
+                       "search_unconverged": found.unconverged}),
                    "alpha": problem.env.alpha, "hold": problem.env.hold,
                    "augmented_size": problem.size})
         return status
@@ -194,6 +195,9 @@ def run(args) -> int:
               f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")
     print(f"{'converged' if res.converged else 'NOT CONVERGED'}: {res.message}")
     if found is not None:
-        print(f"search: {found.runs} runs ({found.failed} failed), {found.distinct_minima} "
-              f"distinct minima: J = {', '.join(f'{j:.6g}' for j in found.minima)}")
+        minima = (f"{found.distinct_minima} distinct minima: J = "
+                  f"{', '.join(f'{j:.6g}' for j in found.minima)}" if found.minima
+                  else "no run converged")
+        print(f"search: {found.runs} runs ({found.failed} failed, {found.unconverged} stopped "
+              f"by the iteration limit), {minima}")
     return status

@@ -1,6 +1,7 @@
 """A design that searches beyond one start: classical members, the optimum of the next
 smaller nested family, the diagonal optimum inside a full structure, neighbouring rates'
-optima and seeded random starts; it reports how many distinct minima it saw.
+optima and seeded random starts; it reports how many distinct minima it saw (converged runs)
+and how many runs the iteration limit stopped.
 
 Families with several coefficients per state have several local minima, far apart in J. The
 search runs the solver from, in this order:
@@ -45,9 +46,11 @@ MINIMA_RTOL = 1e-6
 class SearchResult:
     """The best design of a search and what the search saw.
 
-    ``minima`` are the distinct J values reached (ascending), ``runs`` the solver runs
-    made at this level, ``failed`` the runs that raised (an accuracy or stability error),
-    ``sources`` the start of each run, in order.
+    ``best`` is the stable answer of lowest J (converged or not: its own ``converged`` says
+    which), ``minima`` the distinct J values of the converged answers (ascending), ``runs``
+    the solver runs made at this level, ``failed`` the runs that raised (an accuracy or
+    stability error), ``unconverged`` the stable answers the iteration limit stopped (their
+    J is no minimum), ``sources`` the start of each run, in order.
     """
 
     best: DesignResult
@@ -55,6 +58,7 @@ class SearchResult:
     runs: int
     failed: int
     sources: tuple[str, ...]
+    unconverged: int = 0
 
     @property
     def distinct_minima(self) -> int:
@@ -168,9 +172,11 @@ def search(problem: DesignProblem, solver: str = "ipopt-reduced", *, starts: int
     good.sort(key=lambda r: r.J)
     minima: list[float] = []
     for r in good:
-        if not minima or abs(r.J - minima[-1]) > MINIMA_RTOL * max(abs(r.J), 1e-300):
+        if r.converged and (not minima
+                            or abs(r.J - minima[-1]) > MINIMA_RTOL * max(abs(r.J), 1e-300)):
             minima.append(float(r.J))
-    return SearchResult(good[0], tuple(minima), len(sources), failed, tuple(sources))
+    return SearchResult(good[0], tuple(minima), len(sources), failed, tuple(sources),
+                        sum(not r.converged for r in good))
 
 
 def _has_free(family, n: int) -> bool:
