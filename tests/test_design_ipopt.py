@@ -248,6 +248,17 @@ def test_iteration_limit_names_the_curvature_there(rotor):
     assert np.sum(w < 0.0) == 1
 
 
+def test_iteration_limit_on_the_box_names_no_curvature(rotor):
+    """With coefficients on the box, J's Hessian alone does not tell a minimizer: an
+    unconverged box design names the coefficients on the bounds, calls it no optimum and
+    says nothing of the curvature (two-step 30 Hz, box (0, 1.3), 6 iterations: two
+    coefficients there; the optimum has three)."""
+    problem = make_problem(rotor, 30.0, 2)
+    r = design(problem, "ipopt-reduced", max_iter=6, bounds=(0.0, 1.3))
+    assert not r.converged and "coefficient(s) on the bounds (0, 1.3)" in r.message
+    assert "optimum" not in r.message and "Hessian" not in r.message
+
+
 def test_iteration_limit_names_an_ill_conditioned_hessian(rotor, monkeypatch):
     """The ill-conditioned branch of the curvature note (no rotor design stops on one within
     a test's budget): the Hessian is replaced by one whose eigenvalues span 1e-9 to 1."""

@@ -426,7 +426,7 @@ def test_cli_search_counts_no_minimum_where_no_run_converged():
     assert d["search_unconverged"] >= 1
     assert d["search_unconverged"] + d["search_failed"] == d["search_runs"]
     r = _cli(*args)
-    assert r.returncode == 3 and "stopped by the iteration limit), no run converged" in r.stdout
+    assert r.returncode == 3 and "not converged), no run converged" in r.stdout
 
 
 @pytest.mark.parametrize("fs", [12.0, 20.0])

@@ -198,6 +198,6 @@ def run(args) -> int:
         minima = (f"{found.distinct_minima} distinct minima: J = "
                   f"{', '.join(f'{j:.6g}' for j in found.minima)}" if found.minima
                   else "no run converged")
-        print(f"search: {found.runs} runs ({found.failed} failed, {found.unconverged} stopped "
-              f"by the iteration limit), {minima}")
+        print(f"search: {found.runs} runs ({found.failed} failed, {found.unconverged} not "
+              f"converged), {minima}")
     return status

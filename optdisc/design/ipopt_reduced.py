@@ -221,8 +221,9 @@ def check_bounds(bounds, beta0) -> tuple[np.ndarray, np.ndarray]:
 ON_BOUND_RTOL = 1e-4
 
 
-def _at_bounds(beta, lo, hi) -> str:
-    """Message fragment naming how many coefficients ended on a bound (empty if none).
+def _at_bounds(beta, lo, hi, converged: bool = True) -> str:
+    """Message fragment naming how many coefficients ended on a bound (empty if none); at a
+    ``converged`` answer, that it is a box-constrained optimum.
 
     On a bound means within :data:`ON_BOUND_RTOL` of the box width: IPOPT's barrier leaves an
     active coefficient about mu / |g_i| inside (measured 1e-6 to 1e-5 on the benchmark plants,
@@ -234,8 +235,10 @@ def _at_bounds(beta, lo, hi) -> str:
     k = int(np.sum((beta - lo <= tol) | (hi - beta <= tol)))
     if not k:
         return ""
-    return (f"; {k} coefficient(s) on the bounds ({lo[0]:g}, {hi[0]:g}): a box-constrained "
-            f"optimum, the gradient there is not zero")
+    where = f"; {k} coefficient(s) on the bounds ({lo[0]:g}, {hi[0]:g})"
+    if not converged:
+        return where
+    return f"{where}: a box-constrained optimum, the gradient there is not zero"
 
 
 def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: float) -> str:
@@ -245,7 +248,8 @@ def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: flo
     valley, along which the steps stay short). Empty where it does not apply: more
     than :data:`EXACT_HESSIAN_MAX_N` coefficients, an iterate within twice the margin of
     the margin (there the margin's multiplier enters the Lagrangian's curvature), or a
-    Hessian that cannot be computed there. ``state``: the oracle's last adjoint state, used
+    Hessian that cannot be computed there. (:func:`solve` also omits it where coefficients
+    lie on the box.) ``state``: the oracle's last adjoint state, used
     when it is at ``beta``."""
     if problem.n_params == 0 or problem.n_params > EXACT_HESSIAN_MAX_N:
         return ""
@@ -661,15 +665,18 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 f"or start elsewhere (beta0)")
         if status == "Maximum_Iterations_Exceeded":
             # Not a failure of the method: the caller's iteration budget ran out. Report the
-            # last iterate as not converged, like the paper's algorithm does.
+            # last iterate as not converged, like the paper's algorithm does (with J's
+            # curvature there, unless the box holds coefficients: then J's Hessian alone
+            # does not tell a minimizer).
+            on_box = _at_bounds(beta, lo, hi, converged=False)
+            curvature = "" if on_box else _curvature_note(problem, beta, oracle.state, margin)
             res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
                          iterations=iterations, evaluations=oracle.evaluations,
                          lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves,
                          wall_s=wall, converged=False,
                          message=f"IPOPT status {status}: iteration limit "
                          f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
-                         f"{phase_note}{_at_bounds(beta, lo, hi)}"
-                         f"{_curvature_note(problem, beta, oracle.state, margin)}",
+                         f"{phase_note}{on_box}{curvature}",
                          history=tuple(history), margin=margin, state=oracle.state)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "

@@ -1,7 +1,7 @@
 """A design that searches beyond one start: classical members, the optimum of the next
 smaller nested family, the diagonal optimum inside a full structure, neighbouring rates'
 optima and seeded random starts; it reports how many distinct minima it saw (converged runs)
-and how many runs the iteration limit stopped.
+and how many runs did not converge.
 
 Families with several coefficients per state have several local minima, far apart in J. The
 search runs the solver from, in this order:
@@ -49,8 +49,9 @@ class SearchResult:
     ``best`` is the stable answer of lowest J (converged or not: its own ``converged`` says
     which), ``minima`` the distinct J values of the converged answers (ascending), ``runs``
     the solver runs made at this level, ``failed`` the runs that raised (an accuracy or
-    stability error), ``unconverged`` the stable answers the iteration limit stopped (their
-    J is no minimum), ``sources`` the start of each run, in order.
+    stability error), ``unconverged`` the stable answers not converged (stopped by the
+    iteration limit, or beyond the design margin: their J is no minimum), ``sources`` the
+    start of each run, in order.
     """
 
     best: DesignResult
