@@ -325,14 +325,15 @@ def main(argv=None) -> int:
             "Omega": [25.65, 26.325, 27.0, 27.675, 28.35]}
     ep = make_envelope("rotor", axes, 30.0, 2)
     t_env = _median_s(lambda: design_envelope(ep, "sum"), max(1, args.repeats // 2))
-    _line("envelope design, 25 rotor points (sum, ipopt-reduced; problems built once)",
-          t_env, 1.0, "s")
+    # the seconds targets also in rotor solves, a figure that a slower machine scales less
+    _line(f"envelope design, 25 rotor points (sum, ipopt-reduced; problems built once; "
+          f"{1e3 * t_env / t_lyap:.4g} rotor solves)", t_env, 1.0, "s")
     grids = [parse_grid("W=12000:22000:40"), parse_grid("Omega=25.65:28.35:25")]
     t0 = time.perf_counter()
     fmap = fidelity_map("rotor", 30.0, grids, formula="ab2")
     t_map = time.perf_counter() - t0
-    _line("J map of 1,000 rotor points (one parametric trim and Jacobian; assemble, evaluate "
-          "each)", t_map, 2.0, "s")
+    _line(f"J map of 1,000 rotor points (one parametric trim and Jacobian; assemble, evaluate "
+          f"each; {1e3 * t_map / t_lyap:.4g} rotor solves)", t_map, 2.0, "s")
     t0 = time.perf_counter()
     J_each = _map_point_by_point("rotor", 30.0, grids, "ab2")
     t_each = time.perf_counter() - t0
