@@ -2,17 +2,18 @@
 discrete Lyapunov solve of the problem's augmented size measured in the same run.
 
 Targets: the rotor two-step design at 30 Hz by the default solver in at most 50 Lyapunov-solve
-equivalents (the solve: ``optdisc.solve_dlyap``, the whole-matrix doubling sum that
-:func:`optdisc.evaluate` uses, timed in rounds alternating with the designs so that a drift
-in the machine's speed cancels; ``scipy.linalg.solve_discrete_lyapunov``'s time is printed
-beside it); an envelope design over 25 rotor operating points in at most 1 s; a J map of 1,000
-grid points in at most 2 s; the 50-state benchmark plant with the box (0, 3) in at most 2 s
-(``--large``, with the 50-state plant's unbounded design: where its infimum lies; it takes
-about two minutes). Also J and gradient by the block-by-block Lyapunov
-solve against the whole-matrix sum it replaced, timed and compared in the same run. Prints
-measured against target, and ``met`` or ``NOT met``, with the machine load. The map is also
-computed with every point's plant built, trimmed and assembled by itself (the path before
-parametric plants, :mod:`optdisc.parametric`), timed in the same run, and its J compared.
+equivalents, also printed for the ``newton`` solver (the solve: ``optdisc.solve_dlyap``, the
+whole-matrix doubling sum that :func:`optdisc.evaluate` uses, timed in rounds alternating
+with the designs so that a drift in the machine's speed cancels;
+``scipy.linalg.solve_discrete_lyapunov``'s time is printed beside it); an envelope design over
+25 rotor operating points in at most 1 s; a J map of 1,000 grid points in at most 2 s; the
+50-state benchmark plant with the box (0, 3) in at most 2 s (``--large``, with the 50-state
+plant's unbounded design: where its infimum lies; it takes about two minutes). Also J and
+gradient by the block-by-block Lyapunov solve against the whole-matrix sum it replaced, timed
+and compared in the same run. Prints measured against target, and ``met`` or ``NOT met``,
+with the machine load. The map is also computed with every point's plant built, trimmed and
+assembled by itself (the path before parametric plants, :mod:`optdisc.parametric`), timed in
+the same run, and its J compared.
 
 Run: ``python benchmarks/bench_envelope.py [--large] [--breakdown]`` (``--breakdown``: the
 rotor design's time by stage).
@@ -52,19 +53,20 @@ def _lyap_ms(problem, beta, repeats=200) -> float:
     return 1e3 * (time.perf_counter() - t0) / repeats
 
 
-def _solve_equivalents(problem, beta, repeats, cold=False) -> tuple[float, float, float]:
+def _solve_equivalents(problem, beta, repeats, cold=False,
+                       solver="ipopt-reduced") -> tuple[float, float, float]:
     """Median over ``repeats`` rounds of (design time / one Lyapunov solve's time), each round
-    timing one default design and, right after it, 50 solves of the full augmented size, so
-    that a drift in the machine's speed cancels; with the median design time (ms) and the
-    median time of one solve (ms). ``cold``: each design builds its IPOPT solver (the cache
-    of built solvers is cleared before it), as the first design of a shape in a process
-    does."""
+    timing one design by ``solver`` (default: the default solver) and, right after it, 50
+    solves of the full augmented size, so that a drift in the machine's speed cancels; with
+    the median design time (ms) and the median time of one solve (ms). ``cold``: each design
+    builds its IPOPT solver (the cache of built solvers is cleared before it), as the first
+    design of a shape in a process does."""
     ratios, designs, solves = [], [], []
     for _ in range(repeats):
         if cold:
             clear_cache()
         t0 = time.perf_counter()
-        optdisc.design(problem)
+        optdisc.design(problem, solver)
         designs.append(time.perf_counter() - t0)
         solves.append(1e-3 * _lyap_ms(problem, beta, 50))
         ratios.append(designs[-1] / solves[-1])
@@ -313,6 +315,14 @@ def main(argv=None) -> int:
           f"{t_solve:.3g} ms in the same rounds; {t_design / (1e3 * t_scipy):.3g} scipy "
           "solves; its IPOPT solver built by an earlier design of the shape)", ratio, 50,
           "solve-equivalents")
+    newton = optdisc.design(rotor, "newton")
+    ratio_n, t_newton, t_solve_n = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats,
+                                                      solver="newton")
+    path = "Newton alone" if newton.message.startswith("Newton") else "handed over to IPOPT"
+    _line(f"the same design by the newton solver (not the default: exact-Hessian Newton steps, "
+          f"ipopt-reduced where they cannot go; here {path}, {newton.iterations} iterations, "
+          f"J {newton.J:.13g} against {optdisc.design(rotor).J:.13g}; {t_newton:.3g} ms, one "
+          f"solve {t_solve_n:.3g} ms)", ratio_n, 50, "solve-equivalents")
     ratio_c, t_cold, _ = _solve_equivalents(rotor, np.full(4, 1.25), 2 * args.repeats,
                                             cold=True)
     print(f"| the same design building its IPOPT solver (the first of its shape in a process) "

@@ -117,6 +117,8 @@ SOLVER_OPTIONS = {
     "ipopt-reduced": {"max_iter": "count", "ipopt": "table", "auto_start": "bool",
                       "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair",
                       "margin": "positive"},
+    "newton": {"max_iter": "count", "auto_start": "bool", "margin": "positive",
+               "fallback": "bool"},
 }
 
 _TOP_KEYS = ("name", "description", "confirm_large", "model", "design", "environment",

@@ -147,8 +147,8 @@ def test_compare_reports_failing_solver_and_unknown_solver(capsys):
     d = json.loads(out)
     assert code == 3  # nobody failed outright, but not converged
     assert {r["status"] for r in d["rows"]} == {"not converged"}
-    code, _, err = run(capsys, "compare", "rotor", "--fs", "35", "--solvers", "newton")
-    assert code == 2 and "unknown solver 'newton'" in err
+    code, _, err = run(capsys, "compare", "rotor", "--fs", "35", "--solvers", "newtn")
+    assert code == 2 and "unknown solver 'newtn'" in err
 
 
 def _warnings(err):
@@ -180,7 +180,7 @@ def test_compare_prints_each_distinct_lemma_warning_once(capsys):
                         "condition fails ({Phi_bar, Z} is not controllable; {M, Phi_bar} is "
                         "not observable)")
     rows = json.loads(out)["rows"]
-    assert len(rows) == 9
+    assert len(rows) == 12  # 3 rates, 4 solvers
     assert all(r["controllable"] is False and r["observable"] is False for r in rows)
     # without the paper's algorithm: no warning at all
     code, out, err = run(capsys, "compare", "rotor", "--fs", "30,35", "--solvers",

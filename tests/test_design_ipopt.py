@@ -25,7 +25,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarn
 #: Required agreement in J between solvers (issue 4).
 J_RTOL = 1e-6
 RATES = (18, 20, 22, 25, 28, 30, 32, 35, 40, 45, 50, 60)
-ALL = tuple(SOLVERS)  # paper, ipopt (full space), ipopt-reduced
+ALL = tuple(SOLVERS)  # paper, ipopt (full space), ipopt-reduced, newton
 
 
 @pytest.fixture(scope="module")

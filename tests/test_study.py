@@ -199,10 +199,10 @@ def test_valid_solver_options_kept_as_written():
 
 def test_solver_options_table_matches_the_solvers():
     """SOLVER_OPTIONS lists exactly the options each solver accepts (but the callback)."""
-    from optdisc.design import ipopt_full, ipopt_reduced, paper_algorithm
+    from optdisc.design import ipopt_full, ipopt_reduced, newton, paper_algorithm
 
     own = {"paper": set(paper_algorithm.DEFAULTS), "ipopt": set(ipopt_full._OWN),
-           "ipopt-reduced": set(ipopt_reduced._OWN)}
+           "ipopt-reduced": set(ipopt_reduced._OWN), "newton": set(newton._OWN)}
     assert {k: set(v) for k, v in SOLVER_OPTIONS.items()} == \
         {k: v - {"progress"} for k, v in own.items()}
 

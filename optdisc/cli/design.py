@@ -39,7 +39,7 @@ def add_solver_arguments(p) -> None:
     p.add_argument("--margin", type=float, default=None, metavar="DELTA",
                    help="design margin: keep the simulator spectral radius at or below "
                    "1 - DELTA (default: no simulator mode decays 100 times slower than the "
-                   "plant's slowest; paper and ipopt-reduced solvers)")
+                   "plant's slowest; paper, ipopt-reduced and newton solvers)")
     p.add_argument("--max-iter", type=int, default=None,
                    help="iteration limit (default: each solver's own)")
     p.add_argument("--allow-unconverged", action="store_true",
@@ -78,9 +78,10 @@ def register(sub) -> None:
     add_model_arguments(p)
     p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
     p.add_argument("--solver", choices=tuple(SOLVERS), default="ipopt-reduced",
-                   help="ipopt-reduced (beta only, Lyapunov solves inside; default: the "
-                   "fastest, see docs/design.md), paper (Section III algorithm) or ipopt "
-                   "(full-space NLP)")
+                   help="ipopt-reduced (beta only, Lyapunov solves inside; default), newton "
+                   "(exact-Hessian Newton steps, handing over to ipopt-reduced where they "
+                   "cannot go: faster where they can, see docs/design.md), paper (Section III "
+                   "algorithm) or ipopt (full-space NLP)")
     add_solver_arguments(p)
     add_environment_arguments(p)
     add_envelope_arguments(p)

@@ -19,6 +19,7 @@ SOLVERS = {
     "paper": "optdisc.design.paper_algorithm:solve",
     "ipopt": "optdisc.design.ipopt_full:solve",
     "ipopt-reduced": "optdisc.design.ipopt_reduced:solve",
+    "newton": "optdisc.design.newton:solve",
 }
 
 

@@ -1,0 +1,229 @@
+"""Reduced-space Newton design: J's exact Hessian and a halving line search, where the Newton
+path stays in J's convex region and inside the design margin; reduced-space IPOPT
+(:mod:`~optdisc.design.ipopt_reduced`) takes over where it does not.
+
+Method. From the automatic stable start (or ``beta0``), each iteration solves ``H d = -g``
+by the Cholesky factor of the exact Hessian ``H`` (:func:`~optdisc.design.ipopt_reduced.
+hessian_at`, n Lyapunov solves) and tries ``beta + a d`` for ``a = 1, 1/2, 1/4, ...``
+(at most :data:`MAX_HALVINGS` halvings). A trial is accepted when it is stable, its J passes
+the accuracy guard and J does not exceed ``J + ARMIJO a g^T d + J_NOISE J`` (the Armijo
+condition, with J's relative rounding noise as slack). A step whose predicted decrease
+``-g^T d`` lies below that noise is taken whole: J cannot tell its effect, the gradient can
+(as ipopt-reduced's first phase takes tiny steps whole). The design has converged when
+``|g|_inf <= tol``, the ``tol`` of ipopt-reduced (:data:`~optdisc.design.ipopt_reduced.
+IPOPT_DEFAULTS`): in a convex basin both solvers stop at the same point. The answer is
+judged by :func:`~optdisc.design.checks.finish`, as every solver's is.
+
+Hand-over. Newton's method alone is safe where ``H`` is positive definite and the margin
+inactive. The design goes to ipopt-reduced, from the same start and with the same
+``max_iter``, ``margin``, ``auto_start`` and ``progress``, at the first of: a Hessian with no
+Cholesky factor (not positive definite: IPOPT's inertia correction handles that); no
+acceptable step after :data:`MAX_HALVINGS` halvings; a trial point beyond the design margin
+or an iterate within twice the margin of it (ipopt-reduced's constrained phase belongs
+there); :data:`MAX_NEWTON_ITER` iterations without convergence (when the caller set no
+``max_iter``); more than :data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N`
+coefficients (each exact Hessian would cost as many solves). Its result is returned under
+this solver's name, with the reason in the message and the iterations, evaluations and
+Lyapunov solves of both; ``fallback=False`` raises :class:`~optdisc.errors.SolverError`
+naming the reason instead.
+
+Why: where it applies, these are the Newton steps IPOPT's first phase takes (it takes full
+steps there), without IPOPT's KKT solve per iteration and the callback crossings of CasADi;
+the rotor two-step design at 30 Hz takes the same 9 iterations to the same J. The speed is
+measured by ``benchmarks/bench_envelope.py`` (docs/envelope.md).
+
+Options: ``max_iter``, ``auto_start``, ``progress`` (a callable receiving an
+:class:`IterationRecord` per iteration; after a hand-over, ipopt-reduced's, numbered from 0
+again, while the result's history numbers them on), ``margin`` (see
+:func:`~optdisc.design.checks.design_margin`), ``fallback`` (default True).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import scipy.linalg.lapack
+
+from ..errors import NumericalAccuracyError, ParameterValueError, SolverError, UnstableDesignError
+from ..fidelity import adjoint_state, value_and_gradient
+from ..problem import DesignProblem
+from . import ipopt_reduced
+from .checks import design_margin, finish
+from .result import DesignResult, IterationRecord
+from .start import resolve_start
+
+__all__ = ["solve", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER"]
+
+#: Sufficient decrease of the Armijo condition (the fraction of the predicted decrease).
+ARMIJO = 1e-4
+#: J's relative rounding noise (about 1e-13, see :mod:`~optdisc.design.ipopt_reduced`): a trial
+#: whose J exceeds the Armijo bound by less than this fraction of J is accepted.
+J_NOISE = 1e-13
+#: Step halvings before the line search gives up (a step of 2^-30 is no Newton step).
+MAX_HALVINGS = 30
+#: Newton iterations before the design is handed over when the caller set no ``max_iter``
+#: (quadratic convergence needs a handful; the rotor's take 4 to 15 with IPOPT).
+MAX_NEWTON_ITER = 50
+
+_OWN = ("auto_start", "progress", "max_iter", "margin", "fallback")
+
+
+_potrf, _potrs = scipy.linalg.lapack.dpotrf, scipy.linalg.lapack.dpotrs
+
+
+class _HandOver(Exception):
+    """Newton's method cannot go on from here (the reason is the message)."""
+
+
+def _gradient_norm(g: np.ndarray) -> float:
+    return float(np.max(np.abs(g))) if g.size else 0.0
+
+
+def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+    """Minimize J over beta by Newton's method with the exact Hessian, handing over to
+    reduced-space IPOPT where that method does not apply (see the module docstring).
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    beta0 : array_like, optional
+        Stable starting point; default: the automatic stable start.
+    **options
+        ``max_iter`` (Newton iterations, and ipopt-reduced's limit after a hand-over),
+        ``auto_start`` (False: an unstable ``beta0`` raises), ``progress``, ``margin``,
+        ``fallback`` (False: raise instead of handing over).
+
+    Raises
+    ------
+    SolverError
+        With ``fallback=False``, where Newton's method cannot go on (the message says why);
+        after a hand-over, as :func:`optdisc.design.ipopt_reduced.solve`.
+    UnstableDesignError, NoStableStartError
+        No stable start.
+    """
+    unknown = set(options) - set(_OWN)
+    if unknown:
+        raise ParameterValueError(
+            f"unknown option(s) for newton: {', '.join(sorted(unknown))}; known: "
+            f"{', '.join(_OWN)} (a box, bounds=(lo, hi), needs the ipopt-reduced solver)")
+    max_iter = options.get("max_iter")
+    fallback = options.get("fallback", True)
+    if not isinstance(fallback, bool):
+        raise ParameterValueError(f"fallback must be True or False, got {fallback!r}")
+    progress = options.get("progress")
+    auto_start = bool(options.get("auto_start", False))
+    t0 = time.perf_counter()
+    start = resolve_start(problem, beta0, auto_start=auto_start)
+    margin = design_margin(problem, options.get("margin"))
+    tol = float(ipopt_reduced.IPOPT_DEFAULTS["tol"])
+    limit = MAX_NEWTON_ITER if max_iter is None else int(max_iter)
+    n = problem.n_params
+    history: list[IterationRecord] = []
+    counts = {"evaluations": 0, "solves": 0}
+
+    def evaluate_at(beta):
+        st = adjoint_state(problem, beta)
+        counts["evaluations"] += 1
+        counts["solves"] += 2
+        return st, *value_and_gradient(problem, st)
+
+    def record(k, J, gn, beta):
+        rec = IterationRecord(k, float(J), gn, float("nan"), tuple(beta.tolist()))
+        history.append(rec)
+        if progress is not None:
+            progress(rec)
+
+    beta = np.array(start.beta, dtype=float)
+    k = 0
+    halvings = 0
+    try:
+        if n > ipopt_reduced.EXACT_HESSIAN_MAX_N:
+            raise _HandOver(f"{n} coefficients, more than the exact Hessian's "
+                            f"{ipopt_reduced.EXACT_HESSIAN_MAX_N}")
+        st, J, g = evaluate_at(beta)
+        gn = _gradient_norm(g)
+        record(0, J, gn, beta)
+        if st.simulator_spectral_radius > 1.0 - 2.0 * margin:
+            raise _HandOver(f"the start lies within twice the design margin of it (simulator "
+                            f"spectral radius {st.simulator_spectral_radius:.9g})")
+        while gn > tol:
+            if k >= limit:
+                if max_iter is None:
+                    raise _HandOver(f"no convergence in {limit} Newton iterations")
+                break
+            try:
+                H = ipopt_reduced.hessian_at(problem, st)
+            except (UnstableDesignError, NumericalAccuracyError) as exc:
+                raise _HandOver(f"the exact Hessian failed at iteration {k} ({exc})") from None
+            counts["solves"] += n
+            factor, info = _potrf(H, lower=False)
+            if info != 0:  # a non-positive pivot: H is not positive definite
+                raise _HandOver(f"J's Hessian is not positive definite at iteration {k} "
+                                f"(smallest eigenvalue {np.linalg.eigvalsh(H)[0]:.3g})")
+            d = -_potrs(factor, g, lower=False)[0]
+            slope = float(g @ d)
+            a = 1.0
+            for _ in range(MAX_HALVINGS + 1):
+                trial = beta + a * d
+                try:
+                    st1, J1, g1 = evaluate_at(trial)
+                except (UnstableDesignError, NumericalAccuracyError):
+                    st1 = None
+                if st1 is not None:
+                    if st1.simulator_spectral_radius > 1.0 - margin:
+                        raise _HandOver(f"a trial point at iteration {k} lies beyond the "
+                                        f"design margin (simulator spectral radius "
+                                        f"{st1.simulator_spectral_radius:.9g})")
+                    if J1 <= J + ARMIJO * a * slope + J_NOISE * J or -slope <= J_NOISE * J:
+                        break
+                a *= 0.5
+                halvings += 1
+            else:
+                raise _HandOver(f"no acceptable step at iteration {k} after {MAX_HALVINGS} "
+                                f"halvings")
+            beta, st, J, g = trial, st1, J1, g1
+            gn = _gradient_norm(g)
+            k += 1
+            record(k, J, gn, beta)
+            if st.simulator_spectral_radius > 1.0 - 2.0 * margin:
+                raise _HandOver(f"iterate {k} lies within twice the design margin of it "
+                                f"(simulator spectral radius "
+                                f"{st.simulator_spectral_radius:.9g})")
+    except _HandOver as why:
+        if not fallback:
+            raise SolverError(f"Newton's method at fs = {problem.fs:g} Hz cannot go on: {why}; "
+                              "ipopt-reduced (or fallback=True) handles this case") from None
+        return _hand_over(problem, start, options, why, k, counts, history, t0)
+    converged = gn <= tol
+    if converged:
+        message = (f"Newton (exact Hessian) converged: |grad J| {gn:.1e} <= "
+                   f"{tol:g} after {k} iterations ({halvings} step halvings); start: "
+                   f"{start.source}")
+    else:
+        message = (f"Newton (exact Hessian): iteration limit ({limit}) reached, |grad J| "
+                   f"{_gradient_norm(g):.1e} > {tol:g}; start: {start.source}")
+    return finish(problem, beta, solver="newton", beta0=start.beta, iterations=k,
+                  evaluations=counts["evaluations"],
+                  lyapunov_solves=counts["solves"] + start.lyapunov_solves,
+                  wall_s=time.perf_counter() - t0, converged=converged, message=message,
+                  history=tuple(history), margin=margin, state=st)
+
+
+def _hand_over(problem, start, options, why, k, counts, history, t0) -> DesignResult:
+    """ipopt-reduced from the same start, its result under this solver's name with both
+    solvers' counts and iterations (Newton's first, IPOPT's renumbered after them)."""
+    passed = {key: options[key] for key in ("max_iter", "auto_start", "progress", "margin")
+              if options.get(key) is not None}
+    res = ipopt_reduced.solve(problem, beta0=start.beta, **passed)
+    offset = len(history)
+    later = tuple(dataclasses.replace(rec, iteration=offset + rec.iteration)
+                  for rec in res.history)
+    return dataclasses.replace(
+        res, solver="newton", iterations=k + res.iterations,
+        evaluations=counts["evaluations"] + res.evaluations,
+        lyapunov_solves=counts["solves"] + start.lyapunov_solves + res.lyapunov_solves,
+        wall_s=time.perf_counter() - t0, history=tuple(history) + later,
+        message=f"handed over to ipopt-reduced after {k} Newton iteration(s) from the start "
+                f"({start.source}): {why}; {res.message}")

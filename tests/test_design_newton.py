@@ -1,0 +1,111 @@
+"""The newton solver: exact-Hessian Newton steps where they apply, ipopt-reduced where not.
+
+Agreement with ipopt-reduced over the whole rotor sweep (both families, every rate) is in
+``tests/test_design_ipopt.py`` (every registered solver); here: which path a design takes, that
+a hand-over gives ipopt-reduced's answer, that the answer is a minimum by J alone (central
+differences and perturbations, independent of the adjoint gradient and the Hessian), the
+iteration limit and the options.
+"""
+
+import numpy as np
+import pytest
+
+from optdisc.design import design
+from optdisc.errors import ParameterValueError, SolverError
+from optdisc.fidelity import cost
+from optdisc.formulas import family_for
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
+
+pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
+
+
+@pytest.fixture(scope="module")
+def rotor():
+    return load_plant("rotor", {})
+
+
+def test_newton_path_reaches_ipopt_reduceds_minimum(rotor):
+    """Two-step 30 Hz: every Hessian on the path is positive definite, so Newton's method
+    runs alone, in IPOPT's 9 iterations, to its J (1e-12 relative: both stop at |g| <= 1e-10,
+    where J - J* is about |g|^2 / lambda_min(H), 1e-18; J's own rounding is about 1e-13) and
+    beta (1e-7: |g| / lambda_min(H) with lambda_min 0.04)."""
+    problem = make_problem(rotor, 30.0, 2)
+    ref = design(problem, "ipopt-reduced")
+    r = design(problem, "newton")
+    assert r.converged and r.solver == "newton"
+    assert r.message.startswith("Newton (exact Hessian) converged"), r.message
+    assert r.iterations == ref.iterations == 9
+    assert r.J == pytest.approx(ref.J, rel=1e-12)
+    assert np.max(np.abs(r.beta - ref.beta)) < 1e-7
+    assert [h.iteration for h in r.history] == list(range(10))
+
+
+def test_newton_answer_is_a_minimum_of_J_itself(rotor):
+    """Independent of the adjoint gradient and the exact Hessian: central differences of J
+    (step 1e-5, truncation error about 1e-10 times the third derivative) vanish to 1e-7,
+    against J's slope of about 1 at the start, and 40 seeded perturbations of size 1e-3
+    all raise J."""
+    problem = make_problem(rotor, 30.0, 2)
+    r = design(problem, "newton")
+    h = 1e-5
+    fd = np.array([(cost(problem, r.beta + h * e) - cost(problem, r.beta - h * e)) / (2 * h)
+                   for e in np.eye(r.beta.size)])
+    assert np.max(np.abs(fd)) < 1e-7, fd
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        d = rng.normal(size=r.beta.size)
+        assert cost(problem, r.beta + 1e-3 * d / np.linalg.norm(d)) > r.J
+
+
+def test_indefinite_hessian_hands_over_to_ipopt_reduced(rotor):
+    """One-step 30 Hz: J's Hessian turns indefinite on the Newton path, so the design goes to
+    ipopt-reduced from the same start: its answer bit for bit, under this solver's name, with
+    the reason and both solvers' iterations."""
+    problem = make_problem(rotor, 30.0, 1)
+    ref = design(problem, "ipopt-reduced")
+    r = design(problem, "newton")
+    assert r.converged and r.solver == "newton"
+    assert r.message.startswith("handed over to ipopt-reduced after ")
+    assert "J's Hessian is not positive definite" in r.message
+    assert r.J == ref.J and np.array_equal(r.beta, ref.beta)
+    newton_its = int(r.message.split("after ")[1].split(" ")[0])
+    assert r.iterations == newton_its + ref.iterations
+    assert r.lyapunov_solves > ref.lyapunov_solves
+    assert [h.iteration for h in r.history] == list(range(len(r.history)))
+    with pytest.raises(SolverError, match=r"Newton's method at fs = 30 Hz cannot go on: J's "
+                       r"Hessian is not positive definite .*ipopt-reduced"):
+        design(problem, "newton", fallback=False)
+
+
+def test_margin_cases_end_as_ipopt_reduceds(rotor):
+    """The free two-step family at 25 Hz converges onto the design margin (ipopt-reduced's
+    constrained phase): newton hands it over and returns ipopt-reduced's answer."""
+    problem = make_problem(rotor, 25.0, family_for(2, 0))
+    ref = design(problem, "ipopt-reduced")
+    r = design(problem, "newton")
+    assert r.converged and "handed over to ipopt-reduced" in r.message
+    assert "on the simulator margin" in r.message
+    assert r.J == ref.J and np.array_equal(r.beta, ref.beta)
+
+
+def test_newton_iteration_limit(rotor):
+    problem = make_problem(rotor, 30.0, 2)
+    r = design(problem, "newton", max_iter=3)
+    assert not r.converged and r.stable and r.iterations == 3
+    assert "iteration limit (3) reached" in r.message
+    assert len(r.history) == 4
+    r0 = design(problem, "newton", max_iter=0)
+    assert not r0.converged and r0.iterations == 0 and np.array_equal(r0.beta, r0.beta0)
+
+
+def test_newton_options(rotor):
+    problem = make_problem(rotor, 30.0, 2)
+    with pytest.raises(ParameterValueError, match=r"unknown option\(s\) for newton: bounds.*"
+                       r"needs the ipopt-reduced solver"):
+        design(problem, "newton", bounds=(0.0, 3.0))
+    with pytest.raises(ParameterValueError, match=r"fallback must be True or False, got 'no'"):
+        design(problem, "newton", fallback="no")
+    seen = []
+    r = design(problem, "newton", progress=seen.append)
+    assert [rec.iteration for rec in seen] == [h.iteration for h in r.history]
