@@ -12,6 +12,7 @@ from ..problem import DesignProblem
 from .result import DesignResult, IterationRecord
 
 __all__ = [
+    "check_options",
     "LemmaWarning",
     "pbh_margins",
     "is_controllable",
@@ -59,6 +60,23 @@ MARGIN_FLOOR = 10.0 * STABILITY_MARGIN
 #: ``1 - _ACTIVE_FACTOR * margin`` (IPOPT's barrier leaves an active constraint a few per
 #: cent of the margin inside).
 _ACTIVE_FACTOR = 1.5
+
+
+def check_options(options, known, solver: str, hint: str = "") -> None:
+    """Refuse keyword options that ``solver`` (its name in messages) does not know, naming
+    them and the ``known`` ones (``hint``: a last remark in parentheses, e.g. where other
+    options go).
+
+    Raises
+    ------
+    ParameterValueError
+        An option outside ``known``.
+    """
+    unknown = set(options) - set(known)
+    if unknown:
+        raise ParameterValueError(
+            f"unknown option(s) for {solver}: {', '.join(sorted(unknown))}; known: "
+            f"{', '.join(known)}{f' ({hint})' if hint else ''}")
 
 
 def check_margin(margin) -> float | None:

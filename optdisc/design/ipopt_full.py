@@ -102,7 +102,7 @@ import scipy.sparse as sp
 from ..errors import ConfigError, ParameterValueError, SolverError, UnstableDesignError
 from ..fidelity import is_stable, solve_dlyap, spectral_radius
 from ..problem import DesignProblem
-from .checks import finish
+from .checks import check_options, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -446,11 +446,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     ParameterValueError
         An unknown or invalid option.
     """
-    unknown = set(options) - set(_OWN)
-    if unknown:
-        raise ParameterValueError(
-            f"unknown option(s) for ipopt (full space): {', '.join(sorted(unknown))}; known: "
-            f"{', '.join(_OWN)} (IPOPT's own options go in ipopt={{...}})")
+    check_options(options, _OWN, "ipopt (full space)", "IPOPT's own options go in ipopt={...}")
     certificate = _check_certificate(options.get("certificate", "block"))
     certificate_scale = _positive("certificate_scale", options.get("certificate_scale"),
                                   allow_none=True)

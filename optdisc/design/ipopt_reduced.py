@@ -93,7 +93,7 @@ from .callbacks import (
     RadiusValues,
     VectorCallback,
 )
-from .checks import design_margin, finish
+from .checks import check_options, design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -591,11 +591,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     UnstableDesignError, NoStableStartError
         No stable start.
     """
-    unknown = set(options) - set(_OWN)
-    if unknown:
-        raise ParameterValueError(
-            f"unknown option(s) for ipopt-reduced: {', '.join(sorted(unknown))}; known: "
-            f"{', '.join(_OWN)} (IPOPT's own options go in ipopt={{...}})")
+    check_options(options, _OWN, "ipopt-reduced", "IPOPT's own options go in ipopt={...}")
     user = dict(options.get("ipopt") or {})
     if "max_iter" in options and options["max_iter"] is not None:
         user["max_iter"] = int(options["max_iter"])

@@ -50,7 +50,7 @@ from ..errors import NumericalAccuracyError, ParameterValueError, SolverError, U
 from ..fidelity import adjoint_state, value_and_gradient
 from ..problem import DesignProblem
 from . import ipopt_reduced
-from .checks import design_margin, finish
+from .checks import check_options, design_margin, finish
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -103,11 +103,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     UnstableDesignError, NoStableStartError
         No stable start.
     """
-    unknown = set(options) - set(_OWN)
-    if unknown:
-        raise ParameterValueError(
-            f"unknown option(s) for newton: {', '.join(sorted(unknown))}; known: "
-            f"{', '.join(_OWN)} (a box, bounds=(lo, hi), needs the ipopt-reduced solver)")
+    check_options(options, _OWN, "newton", "a box, bounds=(lo, hi), needs the ipopt-reduced "
+                  "solver")
     max_iter = options.get("max_iter")
     fallback = options.get("fallback", True)
     if not isinstance(fallback, bool):

@@ -27,7 +27,7 @@ import scipy.linalg as sla
 from ..errors import ParameterValueError
 from ..fidelity import cost, cost_and_gradient, simulator_spectral_radius
 from ..problem import DesignProblem
-from .checks import design_margin, finish, margin_note
+from .checks import check_options, design_margin, finish, margin_note
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
@@ -81,11 +81,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     ParameterValueError
         Unknown or invalid option.
     """
-    unknown = set(options) - set(DEFAULTS)
-    if unknown:
-        raise ParameterValueError(
-            f"unknown option(s) for the paper's algorithm: {', '.join(sorted(unknown))}; "
-            f"known: {', '.join(DEFAULTS)}")
+    check_options(options, tuple(DEFAULTS), "the paper's algorithm")
     opt = {**DEFAULTS, **options}
     max_iter = int(opt["max_iter"])
     if max_iter < 0:
