@@ -1,8 +1,8 @@
 """Speed of envelope work against the targets of the envelope issue, each as a ratio to one
 discrete Lyapunov solve of the problem's augmented size measured in the same run.
 
-Targets: the rotor two-step design at 30 Hz by the default solver in at most 50 Lyapunov-solve
-equivalents, also printed for the ``newton`` solver (the solve: ``optdisc.solve_dlyap``, the
+Targets: the rotor two-step design at 30 Hz by the default solver (``newton``) in at most 50
+Lyapunov-solve equivalents, beside ipopt-reduced's (the solve: ``optdisc.solve_dlyap``, the
 whole-matrix doubling sum that :func:`optdisc.evaluate` uses, timed in rounds alternating
 with the designs so that a drift in the machine's speed cancels;
 ``scipy.linalg.solve_discrete_lyapunov``'s time is printed beside it); an envelope design over
@@ -16,7 +16,7 @@ assembled by itself (the path before parametric plants, :mod:`optdisc.parametric
 the same run, and its J compared.
 
 Run: ``python benchmarks/bench_envelope.py [--large] [--breakdown]`` (``--breakdown``: the
-rotor design's time by stage).
+rotor design's time by stage, by ipopt-reduced).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
 import optdisc  # noqa: E402
+from optdisc.design import DEFAULT_SOLVER  # noqa: E402
 from optdisc.design.ipopt_reduced import clear_cache  # noqa: E402
 from optdisc.design.start import stable_start  # noqa: E402
 from optdisc.envelope import design_envelope, make_envelope  # noqa: E402
@@ -54,7 +55,7 @@ def _lyap_ms(problem, beta, repeats=200) -> float:
 
 
 def _solve_equivalents(problem, beta, repeats, cold=False,
-                       solver="ipopt-reduced") -> tuple[float, float, float]:
+                       solver=DEFAULT_SOLVER) -> tuple[float, float, float]:
     """Median over ``repeats`` rounds of (design time / one Lyapunov solve's time), each round
     timing one design by ``solver`` (default: the default solver) and, right after it, 50
     solves of the full augmented size, so that a drift in the machine's speed cancels; with
@@ -216,7 +217,7 @@ def _iteration_by_size() -> None:
 
 
 def _breakdown(problem, rounds: int) -> None:
-    """Where the rotor design's time goes: the design module's stages timed by wrapping the
+    """Where the rotor design's time goes in ipopt-reduced: its stages timed by wrapping the
     names it calls (in this process only), over ``rounds`` designs, as ms per design and as
     solve-equivalents (each design followed by 20 solves of the full augmented size, timed
     apart, so that a drift in the machine's speed cancels). The IPOPT line is the nlpsol
@@ -260,7 +261,7 @@ def _breakdown(problem, rounds: int) -> None:
         total = solves = 0.0
         for _ in range(rounds):
             t0 = time.perf_counter()
-            optdisc.design(problem)
+            optdisc.design(problem, "ipopt-reduced")
             total += time.perf_counter() - t0
             solves += 20 * _lyap_ms(problem, np.full(4, 1.25), 20)
         total *= 1e3 / rounds
@@ -276,7 +277,8 @@ def _breakdown(problem, rounds: int) -> None:
                  "inside them)", per.get("nlpsol", 0.0) - inside, calls.get("nlpsol", 0) / rounds))
     rows.append(("the rest (problem checks, result)", total - per.get("nlpsol", 0.0)
                  - per.get("resolve_start", 0.0) - per.get("finish", 0.0), 1.0))
-    print(f"\nRotor two-step 30 Hz design by stage ({rounds} designs with timing wrappers: "
+    print(f"\nRotor two-step 30 Hz ipopt-reduced design by stage ({rounds} designs with timing "
+          f"wrappers: "
           f"{total:.3g} ms each; one solve {t_solve_ms:.3g} ms)\n")
     print("| stage | ms per design | solve-equivalents | calls per design |")
     print("|---|---|---|---|")
@@ -309,27 +311,29 @@ def main(argv=None) -> int:
           f"{1e3 * t_scipy:.3f} ms)\n")
     print("| case | measured | target | |")
     print("|---|---|---|---|")
-    optdisc.design(rotor)  # warm up
-    ratio, t_design, t_solve = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats)
-    _line(f"rotor two-step 30 Hz design, default solver ({t_design:.3g} ms, one solve "
-          f"{t_solve:.3g} ms in the same rounds; {t_design / (1e3 * t_scipy):.3g} scipy "
-          "solves; its IPOPT solver built by an earlier design of the shape)", ratio, 50,
+    default = optdisc.design(rotor)  # warm up: the default solver (newton)
+    ratio, t_design, t_solve = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats,
+                                                  solver=DEFAULT_SOLVER)
+    path = "Newton alone" if default.message.startswith("Newton") else "handed over to IPOPT"
+    _line(f"rotor two-step 30 Hz design, default solver ({DEFAULT_SOLVER}: exact-Hessian Newton "
+          f"steps, ipopt-reduced where they cannot go; here {path}, {default.iterations} "
+          f"iterations, J {default.J:.16g}; {t_design:.3g} ms, one solve {t_solve:.3g} ms in "
+          f"the same rounds; {t_design / (1e3 * t_scipy):.3g} scipy solves)", ratio, 50,
           "solve-equivalents")
-    newton = optdisc.design(rotor, "newton")
-    ratio_n, t_newton, t_solve_n = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats,
-                                                      solver="newton")
-    path = "Newton alone" if newton.message.startswith("Newton") else "handed over to IPOPT"
-    _line(f"the same design by the newton solver (not the default: exact-Hessian Newton steps, "
-          f"ipopt-reduced where they cannot go; here {path}, {newton.iterations} iterations, "
-          f"J {newton.J:.13g} against {optdisc.design(rotor).J:.13g}; {t_newton:.3g} ms, one "
-          f"solve {t_solve_n:.3g} ms)", ratio_n, 50, "solve-equivalents")
+    ipopt = optdisc.design(rotor, "ipopt-reduced")
+    ratio_i, t_ipopt, t_solve_i = _solve_equivalents(rotor, np.full(4, 1.25), 4 * args.repeats,
+                                                     solver="ipopt-reduced")
+    print(f"| the same design by ipopt-reduced (IPOPT's iterations, the previous default; "
+          f"{ipopt.iterations} iterations, J {ipopt.J:.16g}; {t_ipopt:.3g} ms, one solve "
+          f"{t_solve_i:.3g} ms; its IPOPT solver built by an earlier design of the shape) | "
+          f"{ratio_i:.3g} solve-equivalents | | |")
     ratio_c, t_cold, _ = _solve_equivalents(rotor, np.full(4, 1.25), 2 * args.repeats,
-                                            cold=True)
-    print(f"| the same design building its IPOPT solver (the first of its shape in a process) "
-          f"| {ratio_c:.3g} solve-equivalents ({t_cold:.3g} ms) | | |")
+                                            cold=True, solver="ipopt-reduced")
+    print(f"| the same ipopt-reduced design building its IPOPT solver (the first of its shape in "
+          f"a process) | {ratio_c:.3g} solve-equivalents ({t_cold:.3g} ms) | | |")
     t_floor, it_floor = _ipopt_floor()
     print(f"| IPOPT and CasADi alone: a 4-variable quartic solved as a design's first phase, "
-          f"{it_floor} iterations (the design: {optdisc.design(rotor).iterations}) | "
+          f"{it_floor} iterations (the ipopt-reduced design: {ipopt.iterations}) | "
           f"{1e3 * t_floor:.3g} ms = {1e3 * t_floor / t_solve:.3g} solve-equivalents | | |")
     axes = {"W": [12000, 14500, 17000, 19500, 22000],
             "Omega": [25.65, 26.325, 27.0, 27.675, 28.35]}

@@ -118,7 +118,8 @@ SOLVER_OPTIONS = {
                       "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair",
                       "margin": "positive"},
     "newton": {"max_iter": "count", "auto_start": "bool", "margin": "positive",
-               "fallback": "bool"},
+               "fallback": "bool", "ipopt": "table",
+               "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair"},
 }
 
 _TOP_KEYS = ("name", "description", "confirm_large", "model", "design", "environment",

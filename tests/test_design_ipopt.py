@@ -327,11 +327,12 @@ def test_cached_first_phase_serves_later_designs_of_the_shape(rotor):
 
     p30, p40 = make_problem(rotor, 30.0, 2), make_problem(rotor, 40.0, 2)
     ipopt_reduced.clear_cache()
-    cold30 = design(p30)
+    cold30 = design(p30, "ipopt-reduced")
     assert len(ipopt_reduced._FIRST_PHASES) == 1
     ipopt_reduced.clear_cache()
-    cold40 = design(p40)
-    warm30, warm40 = design(p30), design(p40)  # both on the solver built for p40
+    cold40 = design(p40, "ipopt-reduced")
+    # both on the solver built for p40
+    warm30, warm40 = design(p30, "ipopt-reduced"), design(p40, "ipopt-reduced")
     assert len(ipopt_reduced._FIRST_PHASES) == 1
     _same(cold30, warm30)
     _same(cold40, warm40)
@@ -347,8 +348,8 @@ def test_designs_in_threads_do_not_share_a_first_phase(rotor):
     from concurrent.futures import ThreadPoolExecutor
 
     problems = [make_problem(rotor, fs, 2) for fs in (25.0, 30.0, 35.0, 40.0)]
-    alone = [design(p) for p in problems]
+    alone = [design(p, "ipopt-reduced") for p in problems]
     with ThreadPoolExecutor(4) as pool:
-        together = list(pool.map(design, problems * 2))
+        together = list(pool.map(lambda p: design(p, "ipopt-reduced"), problems * 2))
     for a, b in zip(alone * 2, together):
         _same(a, b)

@@ -101,9 +101,17 @@ def test_newton_iteration_limit(rotor):
 
 def test_newton_options(rotor):
     problem = make_problem(rotor, 30.0, 2)
-    with pytest.raises(ParameterValueError, match=r"unknown option\(s\) for newton: bounds.*"
-                       r"needs the ipopt-reduced solver"):
-        design(problem, "newton", bounds=(0.0, 3.0))
+    with pytest.raises(ParameterValueError, match=r"unknown option\(s\) for newton: tol"):
+        design(problem, "newton", tol=1e-8)
+    # ipopt-reduced's own options hand over at once: the same answer as ipopt-reduced's
+    for opts in ({"bounds": (0.0, 1.3)}, {"hessian": "limited-memory"},
+                 {"ipopt": {"tol": 1e-9}}):
+        r = design(problem, "newton", **opts)
+        ref = design(problem, "ipopt-reduced", **opts)
+        assert r.message.startswith("handed over to ipopt-reduced after 0 Newton")
+        assert r.J == ref.J and np.array_equal(r.beta, ref.beta), opts
+    with pytest.raises(SolverError, match=r"option\(s\) bounds are ipopt-reduced's"):
+        design(problem, "newton", bounds=(0.0, 1.3), fallback=False)
     with pytest.raises(ParameterValueError, match=r"fallback must be True or False, got 'no'"):
         design(problem, "newton", fallback="no")
     seen = []

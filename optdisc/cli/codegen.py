@@ -6,7 +6,7 @@ import sys
 import warnings
 
 from ..codegen import generate_c, generate_scheduled_c
-from ..design import SOLVERS
+from ..design import DEFAULT_SOLVER, SOLVERS
 from ..envelope import ScheduleWarning, design_schedule, envelope_grid
 from ..errors import ConfigError
 from ..loading import load_plant
@@ -36,9 +36,9 @@ def register(sub) -> None:
     )
     add_model_arguments(p)
     add_frame_formula_arguments(p, schedule=True)
-    p.add_argument("--solver", choices=tuple(SOLVERS), default="ipopt-reduced",
-                   help="with --schedule: the solver of the knots' designs (default "
-                   "ipopt-reduced)")
+    p.add_argument("--solver", choices=tuple(SOLVERS), default=None,
+                   help=f"with --schedule: the solver of the knots' designs (default "
+                   f"{DEFAULT_SOLVER}, as for optdisc design)")
     p.add_argument("--prefix", default=None,
                    help="C symbol prefix (default: the model name)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the two files")
@@ -96,8 +96,9 @@ def _schedule_from_args(args):
 
 def run(args) -> int:
     check_output_dir(args.out, "--out")
-    if args.solver != "ipopt-reduced" and not args.schedule:
+    if args.solver is not None and not args.schedule:
         raise ConfigError("--solver is for --schedule (the knots' designs) only")
+    args.solver = args.solver or DEFAULT_SOLVER
     scheduled = _schedule_from_args(args)
     if scheduled is not None:
         plant, sched, label = scheduled

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import warnings
 
-from ..design import SOLVERS, design
+from ..design import DEFAULT_SOLVER, SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning, check_margin
 from ..design.search import search
 from ..errors import ConfigError
@@ -77,11 +77,12 @@ def register(sub) -> None:
     p = sub.add_parser("design", help="optimal coefficients beta at a frame rate")
     add_model_arguments(p)
     p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
-    p.add_argument("--solver", choices=tuple(SOLVERS), default="ipopt-reduced",
-                   help="ipopt-reduced (beta only, Lyapunov solves inside; default), newton "
-                   "(exact-Hessian Newton steps, handing over to ipopt-reduced where they "
-                   "cannot go: faster where they can, see docs/design.md), paper (Section III "
-                   "algorithm) or ipopt (full-space NLP)")
+    p.add_argument("--solver", choices=tuple(SOLVERS), default=None,
+                   help="newton (exact-Hessian Newton steps on beta, handing the design to "
+                   "ipopt-reduced where they cannot go; the default for single-point and "
+                   "scheduled designs), ipopt-reduced (IPOPT on beta only, Lyapunov solves "
+                   "inside; the default with --envelope), paper (Section III algorithm) or "
+                   "ipopt (full-space NLP); see docs/design.md")
     add_solver_arguments(p)
     add_environment_arguments(p)
     add_envelope_arguments(p)
@@ -95,22 +96,23 @@ def register(sub) -> None:
                    "coefficients per state, else 0: one start); reports the distinct minima")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
     p.add_argument("--bounds", default=None, metavar="LO,HI",
-                   help="keep every coefficient in [LO, HI], e.g. 0,3 (ipopt-reduced only; "
-                   "see docs/design.md: a box-constrained optimum where one ends on a bound)")
+                   help="keep every coefficient in [LO, HI], e.g. 0,3 (solved by "
+                   "ipopt-reduced, to which newton hands it; see docs/design.md: a "
+                   "box-constrained optimum where one ends on a bound)")
     p.set_defaults(func=run, formula=None)
 
 
 def _bounds(args) -> tuple[float, float] | None:
     """``--bounds LO,HI`` as a pair, checked before any design: two finite numbers, LO < HI,
-    with the ipopt-reduced solver and a single-point design."""
+    with the ipopt-reduced or newton solver and a single-point design."""
     if args.bounds is None:
         return None
     lo_hi = parse_float_list(args.bounds, "--bounds")
     if len(lo_hi) != 2 or not lo_hi[0] < lo_hi[1]:
         raise ConfigError(f"--bounds needs LO,HI with LO < HI, got {args.bounds!r}")
-    if args.solver != "ipopt-reduced":
-        raise ConfigError(f"--bounds needs --solver ipopt-reduced; the {args.solver} solver "
-                          "has no box")
+    if args.solver not in ("ipopt-reduced", "newton"):
+        raise ConfigError(f"--bounds needs --solver ipopt-reduced (or newton, which hands a "
+                          f"box to it); the {args.solver} solver has no box")
     if args.envelope or args.schedule is not None:
         raise ConfigError("--bounds applies to single-point designs; the envelope and "
                           "schedule designs have no box")
@@ -133,6 +135,8 @@ def _progress_printer(solver: str):
 
 def run(args) -> int:
     check_steps(args.steps)
+    if args.solver is None:  # the envelope's summed and worst-case designs are IPOPT's
+        args.solver = "ipopt-reduced" if args.envelope else DEFAULT_SOLVER
     bounds = _bounds(args)
     if args.schedule is not None:
         return run_schedule(args, EXIT_UNCONVERGED)

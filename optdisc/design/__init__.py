@@ -11,7 +11,8 @@ from ..errors import ConfigError, NothingToOptimiseError, ParameterValueError
 from ..problem import check_problem
 from .result import DesignResult, IterationRecord
 
-__all__ = ["SOLVERS", "design", "get_solver", "DesignResult", "IterationRecord"]
+__all__ = ["SOLVERS", "DEFAULT_SOLVER", "design", "get_solver", "DesignResult",
+           "IterationRecord"]
 
 #: Explicit registry: solver name -> "module:function". Each function has the signature
 #: ``solve(problem, beta0=None, **options) -> DesignResult``.
@@ -23,6 +24,13 @@ SOLVERS = {
 }
 
 
+#: The solver of :func:`design` and ``optdisc design`` when none is named: Newton's method with
+#: the exact Hessian, handing over to reduced-space IPOPT where it cannot go on (the same
+#: answers, without IPOPT's per-iteration cost where Newton's method suffices; see
+#: :mod:`optdisc.design.newton`).
+DEFAULT_SOLVER = "newton"
+
+
 def get_solver(name: str):
     """The ``solve`` function of a registered solver."""
     if name not in SOLVERS:
@@ -31,11 +39,12 @@ def get_solver(name: str):
     return getattr(importlib.import_module(module), func)
 
 
-def design(problem, solver: str = "ipopt-reduced", beta0=None, **options) -> DesignResult:
+def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> DesignResult:
     """Minimize J over beta for ``problem`` with ``solver`` (see :data:`SOLVERS`).
 
-    The default ``"ipopt-reduced"`` is the CLI's default too (``optdisc design``); pass
-    ``solver="paper"`` for the paper's algorithm.
+    The default, :data:`DEFAULT_SOLVER` (``"newton"``), is the CLI's default too (``optdisc
+    design``); pass ``solver="ipopt-reduced"`` for IPOPT throughout, ``solver="paper"`` for
+    the paper's algorithm.
 
     Raises
     ------

@@ -15,27 +15,30 @@ IPOPT_DEFAULTS`): in a convex basin both solvers stop at the same point. The ans
 judged by :func:`~optdisc.design.checks.finish`, as every solver's is.
 
 Hand-over. Newton's method alone is safe where ``H`` is positive definite and the margin
-inactive. The design goes to ipopt-reduced, from the same start and with the same
-``max_iter``, ``margin``, ``auto_start`` and ``progress``, at the first of: a Hessian with no
-Cholesky factor (not positive definite: IPOPT's inertia correction handles that); no
-acceptable step after :data:`MAX_HALVINGS` halvings; a trial point beyond the design margin
-or an iterate within twice the margin of it (ipopt-reduced's constrained phase belongs
-there); :data:`MAX_NEWTON_ITER` iterations without convergence (when the caller set no
-``max_iter``); more than :data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N`
-coefficients (each exact Hessian would cost as many solves). Its result is returned under
-this solver's name, with the reason in the message and the iterations, evaluations and
-Lyapunov solves of both; ``fallback=False`` raises :class:`~optdisc.errors.SolverError`
-naming the reason instead.
+inactive. The design goes to ipopt-reduced, from the same start and with the same options, at
+the first of: a Hessian with no Cholesky factor (not positive definite: IPOPT's inertia
+correction handles that); no acceptable step after :data:`MAX_HALVINGS` halvings; a trial
+point beyond the design margin or an iterate within twice the margin of it (ipopt-reduced's
+constrained phase belongs there); :data:`MAX_NEWTON_ITER` iterations without convergence
+(when the caller set no ``max_iter``); more than
+:data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N` coefficients with
+``hessian="auto"`` (each exact Hessian would cost as many solves); and at once where the
+caller gives an option only ipopt-reduced acts on (``bounds``, ``ipopt``,
+``hessian="limited-memory"``), so that every call of ipopt-reduced works with this solver.
+Its result is returned under this solver's name, with the reason in the message and the
+iterations, evaluations and Lyapunov solves of both; ``fallback=False`` raises
+:class:`~optdisc.errors.SolverError` naming the reason instead.
 
 Why: where it applies, these are the Newton steps IPOPT's first phase takes (it takes full
 steps there), without IPOPT's KKT solve per iteration and the callback crossings of CasADi;
 the rotor two-step design at 30 Hz takes the same 9 iterations to the same J. The speed is
 measured by ``benchmarks/bench_envelope.py`` (docs/envelope.md).
 
-Options: ``max_iter``, ``auto_start``, ``progress`` (a callable receiving an
-:class:`IterationRecord` per iteration; after a hand-over, ipopt-reduced's, numbered from 0
-again, while the result's history numbers them on), ``margin`` (see
-:func:`~optdisc.design.checks.design_margin`), ``fallback`` (default True).
+Options: those of ipopt-reduced (:func:`~optdisc.design.ipopt_reduced.solve`) and
+``fallback`` (default True). Newton's method itself uses ``max_iter``, ``auto_start``,
+``margin`` (see :func:`~optdisc.design.checks.design_margin`) and ``progress`` (a callable
+receiving an :class:`IterationRecord` per iteration; after a hand-over, ipopt-reduced's,
+numbered from 0 again, while the result's history numbers them on).
 """
 
 from __future__ import annotations
@@ -67,7 +70,9 @@ MAX_HALVINGS = 30
 #: (quadratic convergence needs a handful; the rotor's take 4 to 15 with IPOPT).
 MAX_NEWTON_ITER = 50
 
-_OWN = ("auto_start", "progress", "max_iter", "margin", "fallback")
+#: Options that only ipopt-reduced acts on: given, they hand the design over at once.
+_IPOPT_ONLY = ("ipopt", "hessian", "bounds")
+_OWN = ("auto_start", "progress", "max_iter", "margin", "fallback") + _IPOPT_ONLY
 
 
 _potrf, _potrs = scipy.linalg.lapack.dpotrf, scipy.linalg.lapack.dpotrs
@@ -93,7 +98,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     **options
         ``max_iter`` (Newton iterations, and ipopt-reduced's limit after a hand-over),
         ``auto_start`` (False: an unstable ``beta0`` raises), ``progress``, ``margin``,
-        ``fallback`` (False: raise instead of handing over).
+        ``fallback`` (False: raise instead of handing over); ``ipopt``, ``hessian`` and
+        ``bounds`` as for ipopt-reduced (given, they hand the design over at once).
 
     Raises
     ------
@@ -103,8 +109,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     UnstableDesignError, NoStableStartError
         No stable start.
     """
-    check_options(options, _OWN, "newton", "a box, bounds=(lo, hi), needs the ipopt-reduced "
-                  "solver")
+    check_options(options, _OWN, "newton")
     max_iter = options.get("max_iter")
     fallback = options.get("fallback", True)
     if not isinstance(fallback, bool):
@@ -135,10 +140,16 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta = np.array(start.beta, dtype=float)
     k = 0
     halvings = 0
+    hessian = options.get("hessian") or "auto"
     try:
-        if n > ipopt_reduced.EXACT_HESSIAN_MAX_N:
+        ipopt_only = [key for key in _IPOPT_ONLY if options.get(key) not in (None, {})
+                      and not (key == "hessian" and hessian in ("auto", "exact"))]
+        if ipopt_only:
+            raise _HandOver(f"option(s) {', '.join(ipopt_only)} are ipopt-reduced's")
+        if n > ipopt_reduced.EXACT_HESSIAN_MAX_N and hessian == "auto":
             raise _HandOver(f"{n} coefficients, more than the exact Hessian's "
-                            f"{ipopt_reduced.EXACT_HESSIAN_MAX_N}")
+                            f"{ipopt_reduced.EXACT_HESSIAN_MAX_N} (hessian='exact' keeps "
+                            f"Newton's method)")
         st, J, g = evaluate_at(beta)
         gn = _gradient_norm(g)
         record(0, J, gn, beta)
@@ -212,7 +223,7 @@ def _hand_over(problem, start, options, why, k, counts, history, t0) -> DesignRe
     """ipopt-reduced from the same start, its result under this solver's name with both
     solvers' counts and iterations (Newton's first, IPOPT's renumbered after them)."""
     passed = {key: options[key] for key in ("max_iter", "auto_start", "progress", "margin")
-              if options.get(key) is not None}
+              + _IPOPT_ONLY if options.get(key) is not None}
     res = ipopt_reduced.solve(problem, beta0=start.beta, **passed)
     offset = len(history)
     later = tuple(dataclasses.replace(rec, iteration=offset + rec.iteration)

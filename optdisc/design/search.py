@@ -84,7 +84,7 @@ def _problem_for(problem: DesignProblem, family) -> DesignProblem:
     return make_problem((pl.A, pl.B, pl.C, pl.D), problem.fs, family, problem.env)
 
 
-def search(problem: DesignProblem, solver: str = "ipopt-reduced", *, starts: int = 4,
+def search(problem: DesignProblem, solver: str = "newton", *, starts: int = 4,
            seed: int = 0, previous=(), spread: float = 0.05, nested: bool = True,
            **options) -> SearchResult:
     """Design ``problem`` from several starts (module docstring) and return the best.
