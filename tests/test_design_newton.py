@@ -112,6 +112,9 @@ def test_newton_options(rotor):
         assert r.J == ref.J and np.array_equal(r.beta, ref.beta), opts
     with pytest.raises(SolverError, match=r"option\(s\) bounds are ipopt-reduced's"):
         design(problem, "newton", bounds=(0.0, 1.3), fallback=False)
+    with pytest.raises(ParameterValueError, match=r"hessian must be 'auto', 'exact' or "
+                       r"'limited-memory', got 'bfgs'"):
+        design(problem, "newton", hessian="bfgs")
     with pytest.raises(ParameterValueError, match=r"fallback must be True or False, got 'no'"):
         design(problem, "newton", fallback="no")
     seen = []

@@ -114,6 +114,10 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     fallback = options.get("fallback", True)
     if not isinstance(fallback, bool):
         raise ParameterValueError(f"fallback must be True or False, got {fallback!r}")
+    hessian = options.get("hessian") or "auto"
+    if hessian not in ("auto", "exact", "limited-memory"):
+        raise ParameterValueError(
+            f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
     progress = options.get("progress")
     auto_start = bool(options.get("auto_start", False))
     t0 = time.perf_counter()
@@ -140,7 +144,6 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta = np.array(start.beta, dtype=float)
     k = 0
     halvings = 0
-    hessian = options.get("hessian") or "auto"
     try:
         ipopt_only = [key for key in _IPOPT_ONLY if options.get(key) not in (None, {})
                       and not (key == "hessian" and hessian in ("auto", "exact"))]
