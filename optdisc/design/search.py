@@ -84,7 +84,7 @@ def _problem_for(problem: DesignProblem, family) -> DesignProblem:
     return make_problem((pl.A, pl.B, pl.C, pl.D), problem.fs, family, problem.env)
 
 
-def search(problem: DesignProblem, solver: str = "newton", *, starts: int = 4,
+def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4,
            seed: int = 0, previous=(), spread: float = 0.05, nested: bool = True,
            **options) -> SearchResult:
     """Design ``problem`` from several starts (module docstring) and return the best.
@@ -92,8 +92,9 @@ def search(problem: DesignProblem, solver: str = "newton", *, starts: int = 4,
     Parameters
     ----------
     problem : DesignProblem
-    solver : str
-        A registered solver (:data:`optdisc.design.SOLVERS`).
+    solver : str, optional
+        A registered solver (:data:`optdisc.design.SOLVERS`); default
+        :data:`optdisc.design.DEFAULT_SOLVER`.
     starts : int
         Seeded random starts after the deterministic ones.
     seed : int
@@ -112,8 +113,9 @@ def search(problem: DesignProblem, solver: str = "newton", *, starts: int = 4,
     OptdiscError
         When no start gives a design (the last error is raised).
     """
-    from . import design
+    from . import DEFAULT_SOLVER, design
 
+    solver = DEFAULT_SOLVER if solver is None else solver
     fam, n = problem.family, problem.n
     cands: list[tuple[str, np.ndarray]] = []
 
