@@ -99,7 +99,7 @@ from .start import resolve_start
 
 __all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
-           "FIRST_PHASE_TINY_STEP", "barrier_start"]
+           "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian"]
 
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
 #: the rotor converge in 5-23 iterations).
@@ -136,6 +136,14 @@ SECOND_PHASE_MU = 1e-4
 DIVERGING_BETA = 1e3
 
 
+def near_margin(margin: float) -> float:
+    """The simulator spectral radius beyond which an iterate counts as near the margin
+    ``1 - margin``: within the margin of it, ``1 - 2 margin``. There the margin may be
+    active, so the unconstrained Newton iterations (this module's first phase, the newton
+    solver) stop and the constrained phase takes over."""
+    return 1.0 - 2.0 * margin
+
+
 def barrier_start(J: float) -> float:
     """IPOPT's ``mu_init`` for a constrained design starting where the objective is ``J``:
     :data:`SECOND_PHASE_MU` ``* J``, at least IPOPT's own floor ``mu_min`` (1e-11), so that a
@@ -145,6 +153,25 @@ def barrier_start(J: float) -> float:
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
 EXACT_HESSIAN_MAX_N = 50
+
+
+def resolve_hessian(hessian, n: int) -> str:
+    """The Hessian a design of ``n`` coefficients uses for the ``hessian`` option (``None`` or
+    ``"auto"``: ``"exact"`` up to :data:`EXACT_HESSIAN_MAX_N`, else ``"limited-memory"``).
+
+    Raises
+    ------
+    ParameterValueError
+        ``hessian`` is not ``None``, ``"auto"``, ``"exact"`` or ``"limited-memory"``.
+    """
+    hessian = hessian or "auto"
+    if hessian not in ("auto", "exact", "limited-memory"):
+        raise ParameterValueError(
+            f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
+    if hessian == "auto":
+        return "exact" if n <= EXACT_HESSIAN_MAX_N else "limited-memory"
+    return hessian
+
 
 #: Smallest over largest eigenvalue of J's Hessian below which an unconverged design's message
 #: calls the Hessian ill-conditioned rather than positive definite (:func:`_curvature_note`):
@@ -256,7 +283,7 @@ def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: flo
     try:
         st = (state if state is not None and np.array_equal(state.beta, beta)
               else adjoint_state(problem, beta))
-        if st.simulator_spectral_radius > 1.0 - 2.0 * margin:
+        if st.simulator_spectral_radius > near_margin(margin):
             return ""
         w = np.linalg.eigvalsh(hessian_at(problem, st))
     except (UnstableDesignError, NumericalAccuracyError):
@@ -595,12 +622,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     user = dict(options.get("ipopt") or {})
     if "max_iter" in options and options["max_iter"] is not None:
         user["max_iter"] = int(options["max_iter"])
-    hessian = options.get("hessian") or "auto"
-    if hessian not in ("auto", "exact", "limited-memory"):
-        raise ParameterValueError(
-            f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
-    if hessian == "auto":
-        hessian = "exact" if problem.n_params <= EXACT_HESSIAN_MAX_N else "limited-memory"
+    hessian = resolve_hessian(options.get("hessian"), problem.n_params)
     extra = LBFGS_DEFAULTS if hessian == "limited-memory" else {}
     ipopt_opts = {**IPOPT_DEFAULTS, **extra, **user}
     progress = options.get("progress")
@@ -620,7 +642,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     # First phase: no margin constraint (its barrier costs iterations where it is inactive,
     # the usual case); a beta beyond the margin is refused, and the phase stops at its first
     # trial point refused beyond the margin, near it, or after FIRST_PHASE_MAX_ITER iterations.
-    oracle.limit, oracle.near = 1.0 - margin, 1.0 - 2.0 * margin
+    oracle.limit, oracle.near = 1.0 - margin, near_margin(margin)
     with _first_phase(n, hessian, ipopt_opts, oracle, history, progress) as phase:
         sol = phase.solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
         stats = phase.solver.stats()

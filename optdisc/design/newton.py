@@ -18,15 +18,16 @@ Hand-over. Newton's method alone is safe where ``H`` is positive definite and th
 inactive. The design goes to ipopt-reduced, from the same start and with the same options, at
 the first of: a Hessian with no Cholesky factor (not positive definite: IPOPT's inertia
 correction handles that); no acceptable step after :data:`MAX_HALVINGS` halvings; a trial
-point beyond the design margin or an iterate within twice the margin of it (ipopt-reduced's
-constrained phase belongs there); :data:`MAX_NEWTON_ITER` iterations without convergence
-(when the caller set no ``max_iter``); more than
-:data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N` coefficients with
-``hessian="auto"`` (each exact Hessian would cost as many solves); and at once where the
-caller gives an option only ipopt-reduced acts on (``bounds``, ``ipopt``,
-``hessian="limited-memory"``), so that every call of ipopt-reduced works with this solver.
-Its result is returned under this solver's name, with the reason in the message and the
-iterations, evaluations and Lyapunov solves of both; ``fallback=False`` raises
+point beyond the design margin or an iterate near it
+(:func:`~optdisc.design.ipopt_reduced.near_margin`: ipopt-reduced's constrained phase belongs
+there); :data:`MAX_NEWTON_ITER` iterations without convergence (when the caller set no
+``max_iter``). It goes there at once, before any start is computed (ipopt-reduced finds it
+from ``beta0`` as given), where the options make it ipopt-reduced's: a box (``bounds``),
+IPOPT options (``ipopt``) or IPOPT's L-BFGS (``hessian="limited-memory"``, or ``"auto"``
+above :data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N` coefficients, where each
+exact Hessian would cost as many solves), so that every call of ipopt-reduced works with this
+solver. Its result is returned under this solver's name, with the reason in the message and
+the iterations, evaluations and Lyapunov solves of both; ``fallback=False`` raises
 :class:`~optdisc.errors.SolverError` naming the reason instead.
 
 Why: where it applies, these are the Newton steps IPOPT's first phase takes (it takes full
@@ -114,18 +115,18 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     fallback = options.get("fallback", True)
     if not isinstance(fallback, bool):
         raise ParameterValueError(f"fallback must be True or False, got {fallback!r}")
-    hessian = options.get("hessian") or "auto"
-    if hessian not in ("auto", "exact", "limited-memory"):
-        raise ParameterValueError(
-            f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
-    progress = options.get("progress")
-    auto_start = bool(options.get("auto_start", False))
+    n = problem.n_params
     t0 = time.perf_counter()
-    start = resolve_start(problem, beta0, auto_start=auto_start)
+    why = _ipopt_reduceds(options, n)
+    if why:  # before any start: ipopt-reduced finds its own, from beta0 as given
+        if not fallback:
+            raise _cannot_go_on(problem, why)
+        return _hand_over(problem, beta0, options, why, 0, None, (), t0)
+    progress = options.get("progress")
+    start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
     margin = design_margin(problem, options.get("margin"))
     tol = float(ipopt_reduced.IPOPT_DEFAULTS["tol"])
     limit = MAX_NEWTON_ITER if max_iter is None else int(max_iter)
-    n = problem.n_params
     history: list[IterationRecord] = []
     counts = {"evaluations": 0, "solves": 0}
 
@@ -144,19 +145,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta = np.array(start.beta, dtype=float)
     k = 0
     halvings = 0
+    near = ipopt_reduced.near_margin(margin)
     try:
-        ipopt_only = [key for key in _IPOPT_ONLY if options.get(key) not in (None, {})
-                      and not (key == "hessian" and hessian in ("auto", "exact"))]
-        if ipopt_only:
-            raise _HandOver(f"option(s) {', '.join(ipopt_only)} are ipopt-reduced's")
-        if n > ipopt_reduced.EXACT_HESSIAN_MAX_N and hessian == "auto":
-            raise _HandOver(f"{n} coefficients, more than the exact Hessian's "
-                            f"{ipopt_reduced.EXACT_HESSIAN_MAX_N} (hessian='exact' keeps "
-                            f"Newton's method)")
         st, J, g = evaluate_at(beta)
         gn = _gradient_norm(g)
         record(0, J, gn, beta)
-        if st.simulator_spectral_radius > 1.0 - 2.0 * margin:
+        if st.simulator_spectral_radius > near:
             raise _HandOver(f"the start lies within twice the design margin of it (simulator "
                             f"spectral radius {st.simulator_spectral_radius:.9g})")
         while gn > tol:
@@ -198,15 +192,15 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             gn = _gradient_norm(g)
             k += 1
             record(k, J, gn, beta)
-            if st.simulator_spectral_radius > 1.0 - 2.0 * margin:
+            if st.simulator_spectral_radius > near:
                 raise _HandOver(f"iterate {k} lies within twice the design margin of it "
                                 f"(simulator spectral radius "
                                 f"{st.simulator_spectral_radius:.9g})")
-    except _HandOver as why:
+    except _HandOver as exc:
         if not fallback:
-            raise SolverError(f"Newton's method at fs = {problem.fs:g} Hz cannot go on: {why}; "
-                              "ipopt-reduced (or fallback=True) handles this case") from None
-        return _hand_over(problem, start, options, why, k, counts, history, t0)
+            raise _cannot_go_on(problem, exc) from None
+        return _hand_over(problem, start.beta, options, f"{exc}", k, (start, counts), history,
+                          t0)
     converged = gn <= tol
     if converged:
         message = (f"Newton (exact Hessian) converged: |grad J| {gn:.1e} <= "
@@ -214,7 +208,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                    f"{start.source}")
     else:
         message = (f"Newton (exact Hessian): iteration limit ({limit}) reached, |grad J| "
-                   f"{_gradient_norm(g):.1e} > {tol:g}; start: {start.source}")
+                   f"{gn:.1e} > {tol:g}; start: {start.source}")
     return finish(problem, beta, solver="newton", beta0=start.beta, iterations=k,
                   evaluations=counts["evaluations"],
                   lyapunov_solves=counts["solves"] + start.lyapunov_solves,
@@ -222,19 +216,46 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                   history=tuple(history), margin=margin, state=st)
 
 
-def _hand_over(problem, start, options, why, k, counts, history, t0) -> DesignResult:
-    """ipopt-reduced from the same start, its result under this solver's name with both
-    solvers' counts and iterations (Newton's first, IPOPT's renumbered after them)."""
+def _ipopt_reduceds(options, n: int) -> str:
+    """Why ``options`` make the design ipopt-reduced's from the outset (empty if they do not):
+    a box, IPOPT options, or IPOPT's L-BFGS (asked for, or ``hessian="auto"`` above
+    :data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N` coefficients)."""
+    given = [key for key in ("ipopt", "bounds") if options.get(key) not in (None, {})]
+    if ipopt_reduced.resolve_hessian(options.get("hessian"), n) == "limited-memory":
+        if options.get("hessian") == "limited-memory":
+            given.append("hessian")
+        else:
+            return (f"{n} coefficients, more than the exact Hessian's "
+                    f"{ipopt_reduced.EXACT_HESSIAN_MAX_N} (hessian='exact' keeps Newton's "
+                    f"method)")
+    return f"option(s) {', '.join(given)} are ipopt-reduced's" if given else ""
+
+
+def _cannot_go_on(problem, why) -> SolverError:
+    return SolverError(f"Newton's method at fs = {problem.fs:g} Hz cannot go on: {why}; "
+                       "ipopt-reduced (or fallback=True) handles this case")
+
+
+def _hand_over(problem, beta0, options, why: str, k: int, newton, history, t0) -> DesignResult:
+    """ipopt-reduced from ``beta0``, its result under this solver's name with both solvers'
+    counts and iterations (Newton's first, IPOPT's renumbered after them). ``newton``: the
+    start and the counts of the ``k`` Newton iterations before, or ``None`` when none ran
+    (then ipopt-reduced resolves the start itself, ``auto_start`` included)."""
     passed = {key: options[key] for key in ("max_iter", "auto_start", "progress", "margin")
               + _IPOPT_ONLY if options.get(key) is not None}
-    res = ipopt_reduced.solve(problem, beta0=start.beta, **passed)
+    res = ipopt_reduced.solve(problem, beta0=beta0, **passed)
+    evaluations = solves = 0
+    where = ""
+    if newton is not None:
+        start, counts = newton
+        evaluations, solves = counts["evaluations"], counts["solves"] + start.lyapunov_solves
+        where = f" from the start ({start.source})"
     offset = len(history)
     later = tuple(dataclasses.replace(rec, iteration=offset + rec.iteration)
                   for rec in res.history)
     return dataclasses.replace(
         res, solver="newton", iterations=k + res.iterations,
-        evaluations=counts["evaluations"] + res.evaluations,
-        lyapunov_solves=counts["solves"] + start.lyapunov_solves + res.lyapunov_solves,
+        evaluations=evaluations + res.evaluations, lyapunov_solves=solves + res.lyapunov_solves,
         wall_s=time.perf_counter() - t0, history=tuple(history) + later,
-        message=f"handed over to ipopt-reduced after {k} Newton iteration(s) from the start "
-                f"({start.source}): {why}; {res.message}")
+        message=f"handed over to ipopt-reduced after {k} Newton iteration(s){where}: {why}; "
+                f"{res.message}")
