@@ -18,7 +18,13 @@ import scipy.optimize as sopt
 
 from .design import SOLVERS, design, get_solver
 from .environment import Environment
-from .errors import NoStableStartError, OptdiscError, SolverError, UnstableDesignError
+from .errors import (
+    ConfigError,
+    NoStableStartError,
+    OptdiscError,
+    SolverError,
+    UnstableDesignError,
+)
 from .fidelity import cost, is_stable, simulator_spectral_radius, spectral_radius
 from .formulas import get_formula
 from .loading import load_plant
@@ -153,6 +159,14 @@ def bisect_rate(stable_at, lo: float, hi: float, tol: float = RATE_TOL) -> float
     return hi
 
 
+def _check_solver_name(name, what: str) -> None:
+    """Refuse a solver name that is not registered (a registered solver whose optional
+    dependency is missing is only skipped, as a cross-check)."""
+    if not isinstance(name, str) or name not in SOLVERS:
+        raise ConfigError(f"{what}: unknown solver {name!r}; known solvers: "
+                          f"{', '.join(SOLVERS)}")
+
+
 def _solver_available(name) -> bool:
     if name not in SOLVERS:
         return False
@@ -167,6 +181,8 @@ class _RotorCases:
     """Holds the plant(s) and caches; every number of the report is computed here."""
 
     def __init__(self, solver, check_solver, progress, fast_solver="ipopt-reduced"):
+        _check_solver_name(solver, "solver")
+        _check_solver_name(check_solver, "check_solver")
         self.solver = solver
         self.fast_solver = fast_solver if _solver_available(fast_solver) else solver
         self.check_solver = check_solver if _solver_available(check_solver) else None
@@ -577,6 +593,8 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
     from .simulate import simulate
 
     t_start = time.perf_counter()
+    _check_solver_name(solver, "solver")
+    _check_solver_name(check_solver, "check_solver")
     out = Path(out_dir)
     check_writable(out / "report.json")
     say = progress or (lambda msg: None)

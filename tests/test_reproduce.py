@@ -58,6 +58,24 @@ def test_reproduce_unknown_solver(capsys):
     assert rc == 2 and "unknown solver 'nope'" in capsys.readouterr().err
 
 
+def test_reproduce_unknown_check_solver(tmp_path, capsys):
+    out = tmp_path / "rep"
+    rc = main(["reproduce", "--check-solver", "bogus", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--check-solver: unknown solver 'bogus'" in err
+    assert "known solvers: paper" in err and "Traceback" not in err
+    assert not out.exists()  # refused before any work
+
+
+def test_reproduce_api_unknown_check_solver(tmp_path):
+    from optdisc.errors import ConfigError
+    from optdisc.reproduce import reproduce
+
+    with pytest.raises(ConfigError, match="check_solver: unknown solver 'bogus'"):
+        reproduce(tmp_path / "rep", check_solver="bogus")
+    assert not (tmp_path / "rep").exists()
+
+
 def test_ordering_table_covers_all_permutations():
     plant = load_plant("rotor", {})
     pr = make_problem(plant.linearize(), 30.0, 2)

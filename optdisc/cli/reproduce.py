@@ -32,12 +32,16 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..design import get_solver
+    from ..design import SOLVERS
+    from ..errors import ConfigError
     from ..outputs import check_output_dir
     from ..reproduce import reproduce
 
+    for opt, name in (("--solver", args.solver), ("--check-solver", args.check_solver)):
+        if name not in SOLVERS:  # before the work
+            raise ConfigError(f"{opt}: unknown solver {name!r}; known solvers: "
+                              f"{', '.join(SOLVERS)}")
     check_output_dir(args.out, "--out")  # before the work
-    get_solver(args.solver)  # unknown name: error before the work
     progress = None if (args.quiet or args.json) else (
         lambda msg: print(f"reproduce: {msg}", file=sys.stderr, flush=True))
     result = reproduce(args.out, solver=args.solver, check_solver=args.check_solver,
