@@ -97,6 +97,25 @@ def test_design_bad_input(capsys, argv, needle):
     assert needle in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("argv,needle", [
+    (("--seed", "-5", "--starts", "2", "--steps", "3"), "--seed must be a non-negative "
+     "integer, got -5"),
+    (("--starts", "-1"), "--starts must be >= 0, got -1"),
+    (("--max-iter", "-3"), "--max-iter must be >= 1, got -3"),
+    (("--margin", "0.9"), "margin must lie in"),
+    (("--margin", "nan"), "got nan"),
+    (("--schedule", "W=1,2", "--starts", "3"), "--starts: single-point designs only"),
+    (("--envelope", "W=1,2", "--margin", "0.1"), "--margin: single-point designs only"),
+    (("--schedule", "W=1,2", "--seed", "4"), "--seed: single-point designs only"),
+])
+def test_design_numeric_options_checked_before_the_model(capsys, argv, needle):
+    # the model does not exist: an option error first shows the options are checked before
+    # the model is loaded or anything computed
+    code, _, err = run(capsys, "design", "no_such_model_here", "--fs", "30", *argv)
+    assert code == 2, err
+    assert needle in err and "Traceback" not in err and "no_such_model" not in err
+
+
 def test_design_bounds_box(capsys):
     """--bounds: the free two-step family at 20 Hz diverges unbounded (an error naming the
     way out) and converges in the box, every coefficient inside it."""
