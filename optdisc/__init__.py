@@ -45,14 +45,17 @@ from .envelope import (
 )
 from .environment import LTI, Environment
 from .errors import (
+    BundleError,
     ConfigError,
     DimensionError,
+    FolderLockedError,
     ModelError,
     ModelMismatchError,
     ModelNotFoundError,
     NoStableStartError,
     NothingToOptimiseError,
     NumericalAccuracyError,
+    NumericalOverflowError,
     OptdiscError,
     ParameterValueError,
     SolverError,
@@ -178,5 +181,8 @@ __all__ = [
     "NoStableStartError",
     "ConfigError",
     "NumericalAccuracyError",
+    "NumericalOverflowError",
     "NothingToOptimiseError",
+    "BundleError",
+    "FolderLockedError",
 ]

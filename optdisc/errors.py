@@ -15,6 +15,7 @@ __all__ = [
     "NoStableStartError",
     "ConfigError",
     "NumericalAccuracyError",
+    "NumericalOverflowError",
     "NothingToOptimiseError",
     "BundleError",
     "FolderLockedError",
@@ -81,6 +82,12 @@ class ConfigError(OptdiscError, ValueError):
 class NumericalAccuracyError(SolverError):
     """A computed fidelity value failed its accuracy guard (a Lyapunov residual, a negative or
     non-finite integral, an indefinite covariance): it is not J to the stated accuracy."""
+
+
+class NumericalOverflowError(NumericalAccuracyError, ArithmeticError):
+    """A computation left the range of floating point numbers (a matrix of the design problem
+    or a Lyapunov sum overflowed): the message names the overflowed quantity and the largest
+    entries of its data (the model's gains, a coefficient)."""
 
 
 class NothingToOptimiseError(ConfigError):

@@ -54,13 +54,14 @@ margin) and the radius of the exact block (``exp(lambda dt)`` of the slowest con
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
-from .errors import NumericalAccuracyError, UnstableDesignError
+from .errors import NumericalAccuracyError, NumericalOverflowError, UnstableDesignError
 from .lyapunov import (
     KRONECKER_MAX_UNKNOWNS,
     STABILITY_MARGIN,
@@ -181,6 +182,33 @@ def block_radii(problem: DesignProblem, F: np.ndarray) -> tuple[float, float]:
     path's stability test."""
     rho_sim = simulator_spectral_radius(problem, F)
     return max(rho_sim, problem.exact_part.radius), rho_sim
+
+
+def _overflow_culprit(problem: DesignProblem, b: np.ndarray, F: np.ndarray) -> str:
+    """The largest entry of ``Phi_bar`` (error coordinates) and what sets it (a coefficient
+    or the frame's transition), with the largest entries of the data Z and M."""
+    ec = problem.error_coordinates
+    r, c = np.unravel_index(int(np.argmax(np.abs(F))), F.shape)
+    own = np.flatnonzero(problem.coefficient_rows == r)
+    parts = np.abs(b[own] * ec.N[own, c]) if own.size else np.zeros(0)
+    if parts.size and parts.max() > abs(ec.Phi[r, c]):
+        i = int(own[np.argmax(parts)])
+        source = (f"set by the coefficient beta[{i}] ({problem.parameter_names[i]!r}) = "
+                  f"{b[i]:.3g}")
+    else:
+        source = "the frame's transition Phi, from the model"
+    return (f"the largest entry of Phi_bar is Phi_bar[{r}, {c}] = {F[r, c]:.3g}, {source}; "
+            f"|Z|_max = {np.max(np.abs(ec.Z)):.3g}, |M|_max = {np.max(np.abs(ec.M)):.3g}")
+
+
+@contextlib.contextmanager
+def _naming_overflow(problem: DesignProblem, b: np.ndarray, F: np.ndarray):
+    """A :class:`NumericalOverflowError` of the Lyapunov solves inside, re-raised with its
+    culprit (:func:`_overflow_culprit`)."""
+    try:
+        yield
+    except NumericalOverflowError as exc:
+        raise NumericalOverflowError(f"{exc}: {_overflow_culprit(problem, b, F)}") from None
 
 
 def _worst_mode(F: np.ndarray) -> str:
@@ -328,7 +356,6 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
         When a value fails the guard (see the module docstring).
     """
     b = check_problem(problem).check_beta(beta)
-    ec = problem.error_coordinates
     F = problem.phibar_error(b)
     rho = spectral_radius(F)
     rho_sim = simulator_spectral_radius(problem, F)
@@ -336,6 +363,14 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
     if not stable:
         return Fidelity(None, None, None, False, rho, rho_sim, None, b, problem.steps,
                         problem.fs, problem.state_names)
+    with _naming_overflow(problem, b, F):
+        return _evaluate_stable(problem, b, F, rho, rho_sim)
+
+
+def _evaluate_stable(problem: DesignProblem, b: np.ndarray, F: np.ndarray, rho: float,
+                     rho_sim: float) -> Fidelity:
+    """:func:`evaluate` where ``Phi_bar`` (``F``, error coordinates) is stable."""
+    ec = problem.error_coordinates
     alpha, dt, M = problem.env.alpha, problem.dt, ec.M
     lyap = DiscreteLyapunov(F)  # the whole of Phi_bar at once: see "Two solvers" above
     L = lyap.solve(M, transpose=True)
@@ -378,10 +413,12 @@ def cost(problem: DesignProblem, beta) -> float:
         When the Lyapunov solution or J fails the guard.
     """
     ec = check_problem(problem).error_coordinates
-    F = problem.phibar_error(beta)
+    b = problem.check_beta(beta)
+    F = problem.phibar_error(b)
     if not is_stable(block_radii(problem, F)[0]):
         return float("inf")
-    P = _solve_P(problem, _solver(problem, F))
+    with _naming_overflow(problem, b, F):
+        P = _solve_P(problem, _solver(problem, F))
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     tr, mag = _trace_product(P, ec.M)
     return _nonnegative(tr, mag, "tr(P M)", F) + problem.const
@@ -439,9 +476,10 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
             f"beta = {b.tolist()} gives an unstable discretization (spectral radius {rho:.6g})"
         )
     lyap = _solver(problem, F)
-    P = _solve_P(problem, lyap)
-    check_accuracy(F, P, ec.Z, "P (Eq. 46)")
-    L = lyap.solve(ec.M, transpose=True)
+    with _naming_overflow(problem, b, F):
+        P = _solve_P(problem, lyap)
+        check_accuracy(F, P, ec.Z, "P (Eq. 46)")
+        L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
     return AdjointState(b, F, P, L, rho, rho_sim, lyap)
 

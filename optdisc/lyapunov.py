@@ -9,7 +9,7 @@ import scipy.linalg
 import scipy.linalg.blas
 import scipy.linalg.lapack
 
-from .errors import SolverError
+from .errors import NumericalOverflowError, SolverError
 
 __all__ = [
     "STABILITY_MARGIN",
@@ -76,9 +76,17 @@ def spectral_radius(F: np.ndarray) -> float:
 
 def _unstable(what: str, radius) -> SolverError:
     """The error of a Lyapunov solve that ``what`` (did not converge, diverged, failed), with
-    the spectral radius ``radius()`` of the matrix whose stability it needs."""
+    the spectral radius ``radius()`` of the matrix whose stability it needs: a
+    :class:`NumericalOverflowError` when a sum of a stable matrix turned non-finite (it
+    overflowed the float range; it did not diverge)."""
+    rho = radius()
+    if what == "diverged" and is_stable(rho):
+        return NumericalOverflowError(
+            f"the discrete Lyapunov sum is not finite although its matrix is stable (computed "
+            f"spectral radius {rho:.6g}): it overflowed the float range (the entries of the "
+            "matrix or of the right-hand side are too large), or its data are not finite")
     return SolverError(f"discrete Lyapunov solve {what} (is Phi_bar stable? spectral radius "
-                       f"{radius():.12g})")
+                       f"{rho:.12g})")
 
 
 def _doubling_single(power_a, power_b, X: np.ndarray, radius) -> np.ndarray:

@@ -9,7 +9,13 @@ from functools import cached_property
 import numpy as np
 
 from .environment import LTI, Environment, as_lti, intensity_matrix
-from .errors import ConfigError, DimensionError, ParameterValueError, UnstablePlantError
+from .errors import (
+    ConfigError,
+    DimensionError,
+    NumericalOverflowError,
+    ParameterValueError,
+    UnstablePlantError,
+)
 from .family import FormulaFamily, FrameContext, Layout
 from .formulas import get_family
 from .holds import HoldContext, get_hold
@@ -310,6 +316,32 @@ def _check_resolvable(blocks, fs) -> None:
             )
 
 
+def _largest_entries(blocks) -> str:
+    """``"C[0, 0] = 1e+200, B[1, 0] = 1e+200, ..."``: the largest entry of each nonempty block
+    ``(name, matrix)``, largest first."""
+    found = []
+    for name, X in blocks:
+        X = np.asarray(X, dtype=float)
+        if X.size:
+            k = np.unravel_index(int(np.argmax(np.abs(X))), X.shape)
+            found.append((abs(float(X[k])), f"{name}[{', '.join(map(str, k))}] = {X[k]:.3g}"))
+    found.sort(key=lambda t: -t[0])
+    return ", ".join(text for _, text in found[:3])
+
+
+def _check_finite(matrices, blocks, fs) -> None:
+    """Raise :class:`NumericalOverflowError` naming the first of ``matrices`` (``(name,
+    meaning, array)``) with a non-finite entry, with the largest entries of the continuous
+    ``blocks`` it was computed from."""
+    for name, meaning, X in matrices:
+        if not np.all(np.isfinite(X)):
+            raise NumericalOverflowError(
+                f"the design problem overflows the float range at fs = {fs:g} Hz: {name} "
+                f"({meaning}) has non-finite entries, from the model's largest entries "
+                f"{_largest_entries(blocks)}; rescale the model (its states, inputs or "
+                "outputs to other units) so that its matrices have moderate entries")
+
+
 def check_problem(problem, what: str = "problem") -> DesignProblem:
     """``problem`` itself when it is a :class:`DesignProblem`, else a :class:`ConfigError`
     naming ``what`` and saying how to build one."""
@@ -344,7 +376,19 @@ def make_problem(source, fs, steps=2, env: Environment | None = None) -> DesignP
     Returns
     -------
     DesignProblem
+
+    Raises
+    ------
+    NumericalOverflowError
+        A matrix of the problem overflows the float range (a model with huge gains), naming
+        the matrix and the model's largest entries.
     """
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow: checked by _check_finite
+        return _make_problem(source, fs, steps, env)
+
+
+def _make_problem(source, fs, steps, env) -> DesignProblem:
+    """:func:`make_problem` with floating point warnings off."""
     env = env if env is not None else Environment()
     if not isinstance(env, Environment):
         raise ConfigError(
@@ -456,13 +500,24 @@ def make_problem(source, fs, steps=2, env: Environment | None = None) -> DesignP
     else:
         trace_Mprime = 0.0
     const = (1.0 - alpha) / dt * trace_Mprime
+    ec = _error_coordinates(layout, Phi, ints.Psi, Pi, Nmat, Theta, X0, Z, Cc, G, ints, dt)
+    blocks = (("A", A), ("B", B), ("C", C), ("D", D), ("prefilter A", filt.A),
+              ("input model A", inp.A))
+    _check_finite((("Phi", "the augmented transition over a frame, Eq. 51", Phi),
+                   ("N", "the formula's coefficient rows, Eq. 51", Nmat),
+                   ("W_c", "the frame's input covariance, Eq. 22", W_c),
+                   ("Z", "the covariance data of P, Eq. 46", Z),
+                   ("M", "the output error weight over a frame, Eq. 28", M),
+                   ("tr M'", "the intersample output variance, Eq. 37", np.array(const)),
+                   ("Phi_e", "Phi in error coordinates", ec.Phi),
+                   ("N_e", "N in error coordinates", ec.N),
+                   ("Z_e", "Z in error coordinates", ec.Z),
+                   ("M_e", "M in error coordinates", ec.M)), blocks, fs)
     return DesignProblem(
         fs=fs, dt=dt, steps=family.steps, env=env, plant=plant, state_names=tuple(state_names),
         output_names=tuple(output_names), layout=layout, prefilter=filt, input_model=inp,
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
-        trace_Mprime=trace_Mprime, const=const,
-        error_coordinates=_error_coordinates(layout, Phi, ints.Psi, Pi, Nmat, Theta, X0, Z, Cc,
-                                             G, ints, dt),
-        model=model, family=family,
+        trace_Mprime=trace_Mprime, const=const, error_coordinates=ec, model=model,
+        family=family,
     )

@@ -461,7 +461,7 @@ def test_schur_solve_failures_are_solver_errors(monkeypatch):
     stable = DiscreteLyapunov(A)
     R = np.eye(6)
     R[2, 3] = np.nan
-    with pytest.raises(SolverError, match="diverged"):
+    with pytest.raises(SolverError, match="is not finite although its matrix is stable"):
         _Stein(stable, stable, stable.radius).solve(R)
     A[1, 1] = np.inf
     broken = DiscreteLyapunov(A)
