@@ -58,6 +58,7 @@ from .errors import (
     NumericalOverflowError,
     OptdiscError,
     ParameterValueError,
+    SerializationError,
     SolverError,
     TrimError,
     UnknownParameterError,
@@ -185,4 +186,5 @@ __all__ = [
     "NothingToOptimiseError",
     "BundleError",
     "FolderLockedError",
+    "SerializationError",
 ]

@@ -29,6 +29,8 @@ import numpy as np
 
 from .errors import ConfigError, UnstableDesignError
 from .formulas import get_family
+from .lyapunov import format_radius
+from .outputs import check_output_dir
 
 __all__ = ["GeneratedCode", "c_identifier", "generate_c", "generate_scheduled_c",
            "check_design_stable"]
@@ -85,7 +87,8 @@ def check_design_stable(plant, fs: float, steps: int, beta) -> float:
         raise UnstableDesignError(
             f"refusing to generate code: the {problem.steps}-step formula with beta = "
             f"{[float(b) for b in beta]} at fs = {fs:g} Hz is unstable on the linearized "
-            f"{plant.name!r} model (spectral radius {fid.spectral_radius:.6f} >= 1)"
+            f"{plant.name!r} model (spectral radius {format_radius(fid.spectral_radius)}; "
+            "stable needs < 1)"
         )
     return fid.spectral_radius
 
@@ -100,6 +103,14 @@ def _c_array(values) -> str:
 
 def _comment_safe(text: str) -> str:
     return str(text).replace("*/", "* /")
+
+
+def _check_plant(plant) -> None:
+    from .plant import Plant
+
+    if not isinstance(plant, Plant):
+        raise ConfigError(f"plant must be an optdisc Plant (e.g. optdisc.load_plant('rotor')), "
+                          f"got {type(plant).__name__}")
 
 
 def generate_c(
@@ -147,6 +158,8 @@ def generate_c(
     """
     from .problem import check_fs
 
+    _check_plant(plant)
+    check_output_dir(out_dir, "out_dir")
     fs = check_fs(fs)
     fam = get_family(steps)
     steps = fam.steps
@@ -417,6 +430,8 @@ def generate_scheduled_c(
     UnstableDesignError
         A midpoint of the schedule is unstable (named).
     """
+    _check_plant(plant)
+    check_output_dir(out_dir, "out_dir")
     knots = np.asarray(schedule.knots, dtype=float)
     table = np.asarray(schedule.betas, dtype=float)
     if check_stable:

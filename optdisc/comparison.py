@@ -8,8 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design import design
-from .errors import OptdiscError
+from .design import SOLVERS, design
+from .errors import ConfigError, OptdiscError
+from .problem import check_problem
 
 __all__ = ["ComparisonRow", "compare_problem", "comparison_table", "rows_as_dicts"]
 
@@ -47,9 +48,22 @@ class ComparisonRow:
 def compare_problem(problem, solvers, beta0=None, **options) -> list[ComparisonRow]:
     """Run each solver on ``problem``; a failing solver gives a row with status ``error``.
 
+    ``solvers`` is a list of names of :data:`optdisc.design.SOLVERS` (a single name is not a
+    list: it is refused, as are unknown names, before any solver runs).
+
     ``wall_s`` is the wall time of the whole :func:`optdisc.design.design` call (start search
     and final checks included).
     """
+    check_problem(problem)
+    if isinstance(solvers, str) or not all(isinstance(s, str) for s in solvers):
+        raise ConfigError(
+            f"solvers must be a list of solver names (e.g. [{solvers!r}] or "
+            f"{list(SOLVERS)}), got {type(solvers).__name__} {solvers!r}")
+    unknown = [s for s in solvers if s not in SOLVERS]
+    if unknown or not solvers:
+        raise ConfigError(f"solvers: unknown solver(s) {', '.join(map(repr, unknown))}; known "
+                          f"solvers: {', '.join(SOLVERS)}" if unknown else
+                          "solvers: the list is empty; name at least one solver")
     raw = []
     for name in solvers:
         t0 = time.perf_counter()

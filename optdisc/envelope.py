@@ -969,11 +969,21 @@ def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment |
     Raises
     ------
     UnknownParameterError, ParameterValueError
-        Bad variable or knots (fewer than two, not finite, repeated).
+        Bad variable or knots (fewer than two, not finite, not strictly increasing).
     SolverError
         A knot's design did not converge.
     """
-    vals = sorted(float(v) for v in knots)
+    try:
+        vals = [float(v) for v in knots]
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"knots of {variable} must be a sequence of numbers, got "
+                                  f"{knots!r}") from None
+    drop = next((i for i in range(1, len(vals)) if not vals[i] > vals[i - 1]), None)
+    if drop is not None or not all(math.isfinite(v) for v in vals):
+        raise ParameterValueError(
+            f"knots of {variable} must be finite and strictly increasing (the order of the "
+            f"coefficient table), got {vals}"
+            + (f": {vals[drop]:g} follows {vals[drop - 1]:g}" if drop is not None else ""))
     if len(vals) < 2:
         raise ParameterValueError(f"a schedule needs at least two knots of {variable}, got "
                                   f"{list(knots)!r}")

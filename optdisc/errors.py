@@ -19,6 +19,7 @@ __all__ = [
     "NothingToOptimiseError",
     "BundleError",
     "FolderLockedError",
+    "SerializationError",
 ]
 
 
@@ -101,3 +102,7 @@ class BundleError(OptdiscError, OSError):
 
 class FolderLockedError(BundleError):
     """Another run holds the lock on a study's result folder."""
+
+
+class SerializationError(OptdiscError, TypeError):
+    """A value has no JSON form (:func:`optdisc.serialize.jsonable`)."""

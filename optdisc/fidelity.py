@@ -61,7 +61,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import NumericalAccuracyError, NumericalOverflowError, UnstableDesignError
+from .errors import (
+    DimensionError,
+    NumericalAccuracyError,
+    NumericalOverflowError,
+    UnstableDesignError,
+)
 from .lyapunov import (
     KRONECKER_MAX_UNKNOWNS,
     STABILITY_MARGIN,
@@ -109,7 +114,18 @@ ACCURACY_RTOL = 1e-9
 _EPS = np.finfo(float).eps
 
 def simulator_spectral_radius(problem: DesignProblem, F: np.ndarray) -> float:
-    """Spectral radius of the simulator block of ``Phi_bar`` (``x_hat`` and its history)."""
+    """Spectral radius of the simulator block of ``Phi_bar`` (``x_hat`` and its history).
+
+    Raises
+    ------
+    DimensionError
+        ``F`` is not an N x N matrix, N the problem's augmented size.
+    """
+    if getattr(F, "shape", None) != (problem.size, problem.size):
+        check_problem(problem)
+        raise DimensionError(
+            f"F must be Phi_bar of the problem: a {problem.size} x {problem.size} matrix (the "
+            f"augmented state), got {type(F).__name__} of shape {getattr(F, 'shape', None)}")
     idx = problem.layout.simulator
     return spectral_radius(F[np.ix_(idx, idx)])
 

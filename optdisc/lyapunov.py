@@ -9,11 +9,12 @@ import scipy.linalg
 import scipy.linalg.blas
 import scipy.linalg.lapack
 
-from .errors import NumericalOverflowError, SolverError
+from .errors import DimensionError, NumericalOverflowError, ParameterValueError, SolverError
 
 __all__ = [
     "STABILITY_MARGIN",
     "is_stable",
+    "format_radius",
     "spectral_radius",
     "solve_dlyap",
     "DiscreteLyapunov",
@@ -61,16 +62,76 @@ def is_stable(rho: float) -> bool:
     return bool(rho < 1.0 - STABILITY_MARGIN)
 
 
+def format_radius(rho: float) -> str:
+    """A spectral radius for a message: six decimals, and where those cannot tell it from 1
+    (within 1e-4), its distance from 1 as well, and the stability margin when that decides:
+    ``"0.999999 (1 - 5e-10, within the stability margin 1e-09 of 1)"``.
+
+    >>> format_radius(0.5)
+    '0.500000'
+    >>> format_radius(1 - 3e-7)
+    '1.000000 (1 - 3e-07)'
+    """
+    rho = float(rho)
+    if not np.isfinite(rho) or abs(rho - 1.0) >= 1e-4:
+        return f"{rho:.6f}"
+    if rho == 1.0:
+        return "1.000000 (exactly 1)"
+    d = rho - 1.0
+    text = f"{rho:.6f} (1 {'-' if d < 0 else '+'} {abs(d):.2g}"
+    if d < 0 and not is_stable(rho):
+        text += f", within the stability margin {STABILITY_MARGIN:g} of 1"
+    return text + ")"
+
+
+def _check_square(F, what: str) -> np.ndarray:
+    """``F`` as a square 2-D numeric array with finite entries, else a named error."""
+    try:
+        A = np.asarray(F)
+        if A.dtype == object or A.dtype.kind not in "biufc":
+            raise TypeError
+        A = A.astype(complex if A.dtype.kind == "c" else float)
+    except (TypeError, ValueError):
+        raise ParameterValueError(f"{what} must be a square numeric matrix, got "
+                                  f"{type(F).__name__} {_short(F)}") from None
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise DimensionError(f"{what} must be a square matrix, got shape {A.shape}")
+    bad = np.argwhere(~np.isfinite(A))
+    if bad.size:
+        i, j = bad[0]
+        raise ParameterValueError(f"{what} has non-finite entries ({what}[{i}, {j}] = "
+                                  f"{A[i, j]}; {len(bad)} in all)")
+    return A
+
+
+def _short(obj) -> str:
+    text = repr(obj)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def spectral_radius(F: np.ndarray) -> float:
-    """Largest eigenvalue modulus of ``F`` (LAPACK ``dgeev`` directly for a finite real
-    ``F``, which skips numpy's checks and complex output; ``numpy.linalg.eigvals``
-    otherwise, which raises on non-finite entries)."""
+    """Largest eigenvalue modulus of the square matrix ``F`` (LAPACK ``dgeev`` directly for
+    a finite real ``F``, which skips numpy's checks and complex output;
+    ``numpy.linalg.eigvals`` otherwise).
+
+    Raises
+    ------
+    ParameterValueError
+        ``F`` is not numeric or has non-finite entries.
+    DimensionError
+        ``F`` is not a square matrix.
+    """
+    if (isinstance(F, np.ndarray) and F.dtype == np.float64 and F.ndim == 2
+            and F.shape[0] == F.shape[1]):
+        if not F.size:
+            return 0.0
+        if np.isfinite(F.sum()):
+            wr, wi, _, _, info = scipy.linalg.lapack.dgeev(F, compute_vl=0, compute_vr=0)
+            if info == 0:
+                return float(np.max(np.hypot(wr, wi)))
+    F = _check_square(F, "F")
     if not F.size:
         return 0.0
-    if F.dtype == np.float64 and F.ndim == 2 and np.isfinite(F.sum()):
-        wr, wi, _, _, info = scipy.linalg.lapack.dgeev(F, compute_vl=0, compute_vr=0)
-        if info == 0:
-            return float(np.max(np.hypot(wr, wi)))
     return float(np.max(np.abs(np.linalg.eigvals(F))))
 
 
@@ -830,5 +891,16 @@ def solve_dlyap(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     ------
     SolverError
         The sum does not converge (``F`` not stable) or is not finite.
+    DimensionError
+        ``F`` or ``Q`` is not square, or their sizes differ.
+    ParameterValueError
+        ``F`` or ``Q`` is not numeric or has non-finite entries.
     """
+    F = _check_square(F, "F")
+    Q = _check_square(Q, "Q")
+    if F.shape != Q.shape:
+        raise DimensionError(f"F has shape {F.shape} but Q has shape {Q.shape}: both must be "
+                             "N x N")
+    if np.iscomplexobj(F) or np.iscomplexobj(Q):
+        raise ParameterValueError("F and Q must be real matrices")
     return DiscreteLyapunov(F).solve(Q)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -123,10 +125,15 @@ def _names(given, default_prefix, size, what):
 
 def _column(expr, what):
     if not isinstance(expr, (ca.SX, ca.MX)):
-        if isinstance(expr, ca.DM) or np.isscalar(expr):
-            expr = ca.SX(ca.DM(expr))
+        if isinstance(expr, ca.DM) or (isinstance(expr, (numbers.Real, np.number))
+                                       and not isinstance(expr, (bool, np.bool_))):
+            expr = ca.SX(ca.DM(float(expr)) if not isinstance(expr, ca.DM) else expr)
         else:
-            raise ModelError(f"{what} must be a CasADi SX or MX expression, got {type(expr)}")
+            text = repr(expr)
+            raise ModelError(
+                f"{what} must be a CasADi SX or MX expression of the state and input symbols "
+                f"(e.g. ca.vertcat(x[1], -x[0] + u)), got {type(expr).__name__} "
+                f"{text if len(text) <= 40 else text[:37] + '...'}")
     if expr.size2() != 1:
         if expr.size1() == 1:
             expr = expr.T
@@ -188,6 +195,15 @@ class Plant:
         description: str = "",
         signals: Mapping[str, SignalInfo] | None = None,
     ):
+        if not isinstance(name, str) or not name.strip():
+            raise ModelError(f"name must be a non-empty string (the model's name in reports), "
+                             f"got {name!r}")
+        if not isinstance(description, str):
+            raise ModelError(f"model {name!r}: description must be a string, got "
+                             f"{type(description).__name__}")
+        if trim is not None and not isinstance(trim, TrimSpec):
+            raise ModelError(f"model {name!r}: trim must be a TrimSpec, got "
+                             f"{type(trim).__name__}")
         x = _column(states, "states")
         u = _column(inputs, "inputs")
         if type(x) is not type(u):
@@ -311,14 +327,50 @@ class Plant:
         u = self._vec(u, self.m, "u")
         return self.output_function(x, u).full().reshape(-1)
 
+    def _as_trim_spec(self, spec) -> TrimSpec:
+        """``spec`` as a :class:`TrimSpec`: a TrimSpec, or a mapping with its fields
+        (``fixed``, ``guess``, ``equations``)."""
+        if isinstance(spec, TrimSpec):
+            return spec
+        keys = tuple(f.name for f in fields(TrimSpec))
+        if not isinstance(spec, Mapping):
+            raise ModelError(f"model {self.name!r}: the trim spec must be a TrimSpec (or a "
+                             f"dict with keys {', '.join(keys)}), got {type(spec).__name__}")
+        unknown = [k for k in spec if k not in keys]
+        if unknown:
+            hint = ("; to hold variables at values, pass {'fixed': {...}}"
+                    if any(k in self.state_names + self.input_names for k in unknown) else "")
+            raise ModelError(f"model {self.name!r}: the trim spec has unknown key(s) "
+                             f"{', '.join(map(repr, unknown))}; its keys are "
+                             f"{', '.join(keys)}{hint}")
+        return TrimSpec(**spec)
+
     def _check_trim_spec(self, spec: TrimSpec):
         known = set(self.state_names) | set(self.input_names)
-        for key in list(spec.fixed) + list(spec.guess):
-            if key not in known:
-                raise ModelError(
-                    f"model {self.name!r}: trim names {key!r}, which is neither a state nor an "
-                    f"input ({', '.join(self.state_names + self.input_names)})"
-                )
+        for part in ("fixed", "guess", "equations"):
+            table = getattr(spec, part)
+            if not isinstance(table, Mapping):
+                raise ModelError(f"model {self.name!r}: trim {part} must be a mapping name -> "
+                                 f"value, got {type(table).__name__}")
+        for part in ("fixed", "guess"):
+            for key, value in getattr(spec, part).items():
+                if key not in known:
+                    raise ModelError(
+                        f"model {self.name!r}: trim {part} names {key!r}, which is neither a "
+                        f"state nor an input ({', '.join(self.state_names + self.input_names)})"
+                    )
+                if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+                    continue
+                if (isinstance(value, (bool, np.bool_))
+                        or not isinstance(value, (numbers.Real, np.number))
+                        or not math.isfinite(float(value))):
+                    raise ParameterValueError(
+                        f"model {self.name!r}: trim {part}[{key!r}] must be a finite number, "
+                        f"got {value!r}")
+        for key, value in spec.equations.items():
+            if not isinstance(value, (ca.SX, ca.MX)):
+                raise ModelError(f"model {self.name!r}: trim equations[{key!r}] must be a "
+                                 f"CasADi expression, got {type(value).__name__}")
 
     def trim(
         self, spec: TrimSpec | None = None, *, tol: float = 1e-10, max_iter: int = 100
@@ -327,9 +379,9 @@ class Plant:
 
         Parameters
         ----------
-        spec : TrimSpec, optional
-            Which variables are fixed and which extra equations hold; default
-            ``self.trim_spec``.
+        spec : TrimSpec or mapping, optional
+            Which variables are fixed and which extra equations hold (a mapping: the fields
+            of a TrimSpec, e.g. ``{"fixed": {"u": 0.0}}``); default ``self.trim_spec``.
         tol : float
             Largest accepted absolute residual.
         max_iter : int
@@ -345,8 +397,14 @@ class Plant:
             When the system is not square or the residual stays above ``tol``; the message
             names the largest residual and the free variables.
         """
-        spec = spec or self.trim_spec
+        spec = self.trim_spec if spec is None else self._as_trim_spec(spec)
         self._check_trim_spec(spec)
+        if (isinstance(tol, bool) or not isinstance(tol, (numbers.Real, np.number))
+                or not tol > 0 or not math.isfinite(tol)):
+            raise ParameterValueError(f"tol must be a positive finite number, got {tol!r}")
+        if (isinstance(max_iter, bool) or not isinstance(max_iter, (numbers.Integral, np.integer))
+                or max_iter < 1):
+            raise ParameterValueError(f"max_iter must be a positive integer, got {max_iter!r}")
         x, u, f, h = self.symbols
         return TrimSolver(self.name, x, u, f, h, spec, self.state_names, self.input_names,
                           tol=tol, max_iter=max_iter).solve()

@@ -3,6 +3,7 @@ augmented discrete system of Eqs. (17)-(58)."""
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -29,7 +30,9 @@ __all__ = ["Layout", "DesignProblem", "ErrorCoordinates", "ExactPart", "make_pro
 
 
 def check_fs(fs) -> float:
-    """A frame rate in Hz: positive and finite."""
+    """A frame rate in Hz: a real number (not a string or a bool), positive and finite."""
+    if isinstance(fs, (bool, np.bool_)) or not isinstance(fs, (numbers.Real, np.number)):
+        raise ParameterValueError(f"fs must be a number (Hz), got {type(fs).__name__} {fs!r}")
     try:
         v = float(fs)
     except (TypeError, ValueError):

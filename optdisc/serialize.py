@@ -6,15 +6,25 @@ from __future__ import annotations
 import json
 import platform
 import sys
+from collections.abc import Mapping
+from pathlib import PurePath
 
 import numpy as np
+
+from .errors import SerializationError
 
 __all__ = ["jsonable", "dumps", "emit_json", "read_json", "software_versions"]
 
 
 def jsonable(obj):
     """``obj`` with numpy arrays and scalars as plain lists and numbers, non-finite floats as
-    ``None``, complex numbers as ``[re, im]`` and mapping keys as strings."""
+    ``None``, complex numbers as ``[re, im]``, paths as strings and mapping keys as strings.
+
+    Raises
+    ------
+    SerializationError
+        ``obj`` holds a value with no JSON form (an arbitrary object).
+    """
     if isinstance(obj, np.ndarray):
         return jsonable(obj.tolist())
     if isinstance(obj, (np.floating, float)):
@@ -24,13 +34,24 @@ def jsonable(obj):
         return int(obj)
     if isinstance(obj, np.bool_):
         return bool(obj)
-    if isinstance(obj, complex):
-        return [obj.real, obj.imag]
-    if isinstance(obj, dict):
+    if isinstance(obj, (complex, np.complexfloating)):
+        return [float(obj.real), float(obj.imag)]
+    if isinstance(obj, Mapping):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [jsonable(v) for v in obj]
-    return obj
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    if isinstance(obj, PurePath):
+        return str(obj)
+    raise SerializationError(f"jsonable: {type(obj).__name__} {_short(obj)} has no JSON form "
+                             "(numbers, strings, booleans, None, numpy arrays and scalars, "
+                             "paths, and dicts, lists and tuples of them have)")
+
+
+def _short(obj) -> str:
+    text = repr(obj)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def dumps(obj, **kwargs) -> str:

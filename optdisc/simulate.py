@@ -118,6 +118,10 @@ def parse_input(spec: str, channels: int) -> InputSignal:
     """
     if not isinstance(spec, str):
         raise ConfigError(f"input spec must be a string like 'step:0.05@0.1', got {spec!r}")
+    if (isinstance(channels, bool) or not isinstance(channels, (int, np.integer))
+            or channels < 1):
+        raise DimensionError(f"channels must be the plant's number of inputs (a positive "
+                             f"integer), got {channels!r}")
     m = _SPEC.match(spec)
     if not m:
         raise ConfigError(

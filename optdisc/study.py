@@ -673,6 +673,9 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     ConfigError
         Not TOML, unknown keys, wrong types, a missing model or an empty rate list.
     """
+    if not isinstance(text, str):
+        raise ConfigError(f"parse_study: text must be the TOML document as a str (load_study "
+                          f"reads a file), got {type(text).__name__} {text!r:.60}")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -227,7 +227,7 @@ def test_bad_envelope_input(capsys, toy):
 
 
 def test_schedule_interpolates_and_checks_midpoints():
-    sched = design_schedule("rotor", "W", [22000, 12000], 30.0)
+    sched = design_schedule("rotor", "W", [12000, 22000], 30.0)
     np.testing.assert_array_equal(sched.knots, [12000.0, 22000.0])
     for v, b, J in zip(sched.knots, sched.betas, sched.knot_J):
         single = optdisc.design(optdisc.make_problem(optdisc.load_plant("rotor", {"W": v}),

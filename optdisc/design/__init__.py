@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import ConfigError, NothingToOptimiseError, ParameterValueError
 from ..problem import check_problem
+from .checks import check_option_values
 from .result import DesignResult, IterationRecord
 
 __all__ = ["SOLVERS", "DEFAULT_SOLVER", "design", "get_solver", "DesignResult",
@@ -58,6 +59,7 @@ def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> Desi
     """
     check_problem(problem)
     solve = get_solver(solver)
+    check_option_values(options)
     max_iter = options.get("max_iter")
     if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(
             max_iter, numbers.Integral) or max_iter < 0):

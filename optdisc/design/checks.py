@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
+import math
+import numbers
+import os
+import sys
+import tempfile
 import warnings
 
+import casadi as ca
 import numpy as np
 
 from ..errors import ParameterValueError
@@ -13,6 +22,8 @@ from .result import DesignResult, IterationRecord
 
 __all__ = [
     "check_options",
+    "check_option_values",
+    "check_ipopt_options",
     "LemmaWarning",
     "pbh_margins",
     "is_controllable",
@@ -77,6 +88,97 @@ def check_options(options, known, solver: str, hint: str = "") -> None:
         raise ParameterValueError(
             f"unknown option(s) for {solver}: {', '.join(sorted(unknown))}; known: "
             f"{', '.join(known)}{f' ({hint})' if hint else ''}")
+
+
+#: Numeric solver options and the smallest value each may take (``0.0``: non-negative;
+#: ``None``: positive): the tolerances and step parameters of the solvers of
+#: :data:`optdisc.design.SOLVERS`.
+NUMERIC_OPTIONS = {"rtol": 0.0, "gtol": 0.0, "noise": 0.0, "eps_min": None,
+                   "trust_radius": None, "certificate_scale": None}
+
+
+def check_option_values(options) -> None:
+    """Refuse a numeric solver option (:data:`NUMERIC_OPTIONS`) that is not a finite real
+    number in its range, and IPOPT options (``ipopt={...}``) that IPOPT refuses
+    (:func:`check_ipopt_options`), naming the option and the value.
+
+    Raises
+    ------
+    ParameterValueError
+    """
+    for key, low in NUMERIC_OPTIONS.items():
+        if options.get(key) is None:
+            continue
+        v = options[key]
+        ok = (isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_))
+              and math.isfinite(float(v)) and (v > 0 if low is None else v >= low))
+        if not ok:
+            raise ParameterValueError(
+                f"{key} must be a {'positive' if low is None else 'non-negative'} finite "
+                f"number, got {v!r}")
+    if options.get("ipopt") is not None:
+        check_ipopt_options(options["ipopt"])
+
+
+def _flush_c_stdout() -> None:
+    """``fflush(NULL)``: C's buffered output reaches its file descriptors now."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to call: nothing buffered
+        pass
+
+
+def check_ipopt_options(opts) -> None:
+    """Refuse IPOPT options that IPOPT does not know or whose value it refuses, naming the
+    option, the value and IPOPT's reason: each option is tried on a one-variable problem
+    (IPOPT's own check, whose report it prints on the C-level stdout, captured here).
+
+    Raises
+    ------
+    ParameterValueError
+    """
+    if not isinstance(opts, dict):
+        raise ParameterValueError(f"ipopt must be a dict of IPOPT options, got "
+                                  f"{type(opts).__name__} {opts!r}")
+    x = ca.SX.sym("x")
+    for key, value in opts.items():
+        if not isinstance(key, str):
+            raise ParameterValueError(f"ipopt: option names are strings, got {key!r}")
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise ParameterValueError(f"ipopt option {key!r} must be a string or a number, "
+                                      f"got {type(value).__name__} {value!r}")
+        with tempfile.TemporaryFile(mode="w+b") as out:
+            sys.stdout.flush()  # Python's buffered text goes out before fd 1 is redirected
+            saved = os.dup(1)
+            text = io.StringIO()  # CasADi prints IPOPT's report through sys.stdout
+            try:
+                os.dup2(out.fileno(), 1)
+                with contextlib.redirect_stdout(text):
+                    ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x * x},
+                              {"ipopt": {"print_level": 0, "sb": "yes", key: value},
+                               "print_time": False})
+                failure = None
+            except RuntimeError as exc:
+                failure = str(exc).strip().splitlines()[-1]
+            finally:
+                _flush_c_stdout()  # IPOPT's report is in C's stdout buffer (a pipe: full)
+                os.dup2(saved, 1)
+                os.close(saved)
+            if failure is None:
+                continue
+            out.seek(0)
+            printed = text.getvalue() + out.read().decode(errors="replace")
+            report = [line.strip() for line in printed.splitlines()
+                      if line.strip() and not line.startswith("#")]
+        if "No such IPOPT option" in failure:
+            raise ParameterValueError(f"ipopt: unknown IPOPT option {key!r} (value {value!r})")
+        if "type mismatch" in failure:
+            raise ParameterValueError(f"ipopt option {key!r} = {value!r} has the wrong type "
+                                      "for IPOPT (a number where a string is needed, or a "
+                                      "string where a number is)")
+        detail = "; ".join(report[:1] + report[-1:]) if report else failure
+        raise ParameterValueError(f"ipopt option {key!r} = {value!r} is refused by IPOPT: "
+                                  f"{detail}")
 
 
 def check_margin(margin) -> float | None:
