@@ -64,6 +64,7 @@ from .errors import ConfigError, UnstableDesignError
 from .fidelity import evaluate, is_stable
 from .fmi2_glue import GLUE_TEMPLATE
 from .formulas import get_family
+from .lyapunov import format_radius
 from .problem import check_fs, make_problem
 
 __all__ = [
@@ -451,8 +452,9 @@ def build_fmu(
         raise UnstableDesignError(
             f"refusing to build an FMU: the {steps}-step formula with beta = "
             f"{[float(v) for v in b]} at fs = {fs:g} Hz is unstable on the linearized "
-            f"{plant.name!r} model (simulator spectral radius {rho_sim:.6f}, of the whole "
-            f"discretization {fid.spectral_radius:.6f}; stable needs < 1)")
+            f"{plant.name!r} model (simulator spectral radius {format_radius(rho_sim)}, of "
+            f"the whole discretization {format_radius(fid.spectral_radius)}; stable needs "
+            "< 1)")
     J_value = float(fid.J) if J is None else float(J)
     if not math.isfinite(J_value) or J_value < 0:
         raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")

@@ -10,6 +10,7 @@ from ..design import DEFAULT_SOLVER, SOLVERS
 from ..envelope import ScheduleWarning, design_schedule, envelope_grid
 from ..errors import ConfigError
 from ..loading import load_plant
+from ..lyapunov import format_radius
 from ..outputs import check_output_dir
 from ..problem import check_fs
 from . import add_model_arguments, emit_json, parse_sets
@@ -117,7 +118,7 @@ def run(args) -> int:
         for c in sched.midpoints:
             print(f"  midpoint {sched.variable} = {c.value:g}: J "
                   + (f"{c.J:.6g}" if c.stable else "inf (UNSTABLE)")
-                  + f", simulator spectral radius {c.simulator_spectral_radius:.6f}")
+                  + f", simulator spectral radius {format_radius(c.simulator_spectral_radius)}")
         print(f"  {gen.prefix}_frame_step uses the coefficients at the model's {sched.variable} "
               f"= {own:g}" + (" (outside the knots: the end knot's)" if outside else ""))
         print(f"  compile: cc -std=c99 -O2 -c {gen.source}   (link with -lm); API: "
@@ -131,7 +132,7 @@ def run(args) -> int:
         return 0
     print(f"wrote {gen.source} and {gen.header}")
     print(f"  {plant.name}: {gen.steps}-step formula ({label}) at fs = {fs:g} Hz, linearized "
-          f"spectral radius {gen.spectral_radius:.6f}")
+          f"spectral radius {format_radius(gen.spectral_radius)}")
     print(f"  compile: cc -std=c99 -O2 -c {gen.source}   (link with -lm); "
           f"API: {gen.prefix}_frame_init, {gen.prefix}_frame_step")
     return 0

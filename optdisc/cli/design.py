@@ -5,11 +5,14 @@ from __future__ import annotations
 import sys
 import warnings
 
+import numpy as np
+
 from ..design import DEFAULT_SOLVER, SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning, check_margin
 from ..design.search import search
 from ..errors import ConfigError
 from ..formulas import check_steps
+from ..lyapunov import format_radius
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments, add_objective_arguments, run_schedule
 from .envelope import run_design as run_envelope_design
@@ -186,11 +189,14 @@ def run(args) -> int:
     print(f"  {'coefficient':<{w}}  {'beta0':>12}  {'beta':>12}")
     for name, b0, b in zip(names, res.beta0, res.beta):
         print(f"  {name:<{w}}  {b0:12.6f}  {b:12.8f}")
+    for j, Bj in enumerate(problem.family.coefficients(res.beta, problem.n)):
+        print(f"  B{j} = {np.array2string(np.asarray(Bj), precision=8)}")
     print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g})")
     print(f"e_ss2  = {res.e_ss2:.6e}")
     print(f"e_t2   = {res.e_t2:.6e}")
-    print(f"spectral radius {res.spectral_radius:.6f} ({'stable' if res.stable else 'UNSTABLE'})"
-          f", simulator block {res.simulator_spectral_radius:.6f}"
+    print(f"spectral radius {format_radius(res.spectral_radius)} "
+          f"({'stable' if res.stable else 'UNSTABLE'})"
+          f", simulator block {format_radius(res.simulator_spectral_radius)}"
           f", |grad|_inf {res.gradient_norm:.2e}")
     print(f"{res.iterations} iterations, {res.evaluations} evaluations, "
           f"{res.lyapunov_solves} Lyapunov solves, {res.wall_s * 1e3:.1f} ms")

@@ -18,6 +18,7 @@ from ..envelope import (
 )
 from ..errors import ConfigError
 from ..formulas import get_formula
+from ..lyapunov import format_radius
 from . import emit_json, parse_sets
 from .options import environment_from_args, family_from_args, parse_float_list
 
@@ -192,6 +193,6 @@ def run_schedule(args, exit_unconverged: int) -> int:
     print("midpoints (interpolated coefficients):")
     for c in sched.midpoints:
         J = f"{c.J:14.8e}" if c.stable else f"{'inf':>14}"
-        print(f"  {c.value:10g}  J {J}  rho {c.spectral_radius:.6f}  rho_sim "
-              f"{c.simulator_spectral_radius:.6f}{'' if c.stable else '  UNSTABLE'}")
+        print(f"  {c.value:10g}  J {J}  rho {format_radius(c.spectral_radius)}  rho_sim "
+              f"{format_radius(c.simulator_spectral_radius)}{'' if c.stable else '  UNSTABLE'}")
     return 0

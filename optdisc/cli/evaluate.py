@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..fidelity import evaluate
+from ..lyapunov import format_radius
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments
 from .envelope import run_evaluate as run_envelope_evaluate
@@ -50,9 +51,9 @@ def run(args) -> int:
         print(f"  beta[{name:<{w}}] = {b:.6g}")
     for j, Bj in enumerate(problem.family.coefficients(beta, problem.n)):
         print(f"  B{j} = {np.array2string(np.asarray(Bj), precision=6)}")
-    print(f"spectral radius of Phi_bar: {fid.spectral_radius:.6f}"
+    print(f"spectral radius of Phi_bar: {format_radius(fid.spectral_radius)}"
           f" ({'stable' if fid.stable else 'UNSTABLE'}); of the simulator block: "
-          f"{fid.simulator_spectral_radius:.6f} (the formula's own margin)")
+          f"{format_radius(fid.simulator_spectral_radius)} (the formula's own margin)")
     if fid.stable:
         print(f"J     = {fid.J:.6e}   (alpha = {problem.env.alpha:g}; estimated error "
               f"{fid.J_error_bound:.1e})")
