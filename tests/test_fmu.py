@@ -548,3 +548,51 @@ def test_without_fmpy_the_command_says_what_to_install(tmp_path):
     assert res.returncode == 2, res.stderr
     assert "pip install optdisc[fmu]" in res.stderr and "Traceback" not in res.stderr
     assert not list(tmp_path.iterdir())
+
+
+HUGE_STEP_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+from fmpy import read_model_description
+from test_fmu import Slave
+from fmpy.fmi2 import fmi2Error
+md = read_model_description({fmu!r})
+s = Slave({unzipped!r}, md, "huge")
+s.start()
+status = s.status_of(s.fmu.doStep, 0.0, 1e12 / {fs!r})
+print(status == fmi2Error)
+print(s.messages[-1][1])
+for h in (1e300, -1e300, {max_frames} / {fs!r}):
+    print(s.status_of(s.fmu.doStep, 0.0, h), s.messages[-1][1] if s.messages else "")
+"""
+
+
+@needs_cc
+def test_huge_step_refused_at_once(tmp_path):
+    """fmi2DoStep(0, 1e12/fs) returns fmi2Error naming the frame limit instead of running 1e12
+    frames (bounded by a 60 s subprocess timeout, not timed); a step of exactly the limit
+    runs."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from optdisc.fmi2_glue import MAX_FRAMES_PER_STEP
+
+    plant = load_plant("spring_mass")
+    path = tmp_path / "sm.fmu"
+    build_fmu(plant, 50.0, get_formula("ab2").beta_vector(plant.n), 2, path)
+    with zipfile.ZipFile(path) as zf:
+        zf.extractall(tmp_path / "sm")
+    script = HUGE_STEP_SCRIPT.format(tests=str(Path(__file__).parent), fmu=str(path),
+                                     unzipped=str(tmp_path / "sm"), fs=50.0,
+                                     max_frames=MAX_FRAMES_PER_STEP)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60, cwd=Path(__file__).parent.parent)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "True"
+    assert f"is 1e+12 frames of 0.02 s (fs = 50 Hz); one step runs at most " \
+           f"{MAX_FRAMES_PER_STEP} frames" in lines[1]
+    assert lines[2].startswith(f"{fmi2Error} ") and "at most" in lines[2]  # 1e300
+    assert lines[3].startswith(f"{fmi2Error} ") and "not a whole number" in lines[3]  # -1e300
+    assert lines[4].startswith("0")  # exactly the limit: runs (fmi2OK)
