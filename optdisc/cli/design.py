@@ -13,6 +13,7 @@ from ..design.search import search
 from ..errors import ConfigError
 from ..formulas import check_steps
 from ..lyapunov import format_radius
+from ..problem import check_fs
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments, add_objective_arguments, run_schedule
 from .envelope import run_design as run_envelope_design
@@ -136,8 +137,32 @@ def _progress_printer(solver: str):
     return show
 
 
+def _check_numeric_options(args) -> None:
+    """Every numeric option of ``optdisc design`` checked before the model is loaded: the
+    frame rate, the search's counts and seed, the iteration limit and the margin; the options
+    a single-point design alone takes are refused with ``--envelope`` and ``--schedule``."""
+    check_fs(args.fs)
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.starts is not None and args.starts < 0:
+        raise ConfigError(f"--starts must be >= 0, got {args.starts}")
+    if args.max_iter is not None and args.max_iter < 1:
+        raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
+    if args.margin is not None:
+        check_margin(args.margin)
+    if args.envelope or args.schedule is not None:
+        given = [opt for opt, on in (("--starts", args.starts is not None),
+                                     ("--seed", args.seed != 0),
+                                     ("--margin", args.margin is not None)) if on]
+        if given:
+            raise ConfigError(f"{', '.join(given)}: single-point designs only; the "
+                              f"{'--envelope' if args.envelope else '--schedule'} design "
+                              "takes none of them")
+
+
 def run(args) -> int:
     check_steps(args.steps)
+    _check_numeric_options(args)
     if args.solver is None:  # the envelope's summed and worst-case designs are IPOPT's
         args.solver = "ipopt-reduced" if args.envelope else DEFAULT_SOLVER
     bounds = _bounds(args)
@@ -158,8 +183,6 @@ def run(args) -> int:
     starts = args.starts
     if starts is None:
         starts = 4 if problem.n_params > problem.n and beta0 is None else 0
-    if starts < 0:
-        raise ConfigError(f"--starts must be >= 0, got {starts}")
     found = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LemmaWarning)
