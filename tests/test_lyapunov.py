@@ -57,7 +57,8 @@ def test_indefinite_right_hand_sides_near_rho_one(near_one, transpose):
 def test_spectral_radius_by_lapack_is_numpys():
     """spectral_radius calls LAPACK's dgeev directly for finite real matrices: the same radius
     as numpy's eigenvalues to rounding (seeded random matrices, sizes 1-40, including
-    defective and complex-pair cases), and non-finite input still raises numpy's error."""
+    defective and complex-pair cases), and non-finite input is a ParameterValueError naming
+    the entry."""
     rng = np.random.default_rng(11)
     cases = [rng.standard_normal((n, n)) for n in (1, 2, 3, 8, 17, 40)]
     cases += [np.array([[0.9, 1.0], [0.0, 0.9]]), np.array([[0.0, -1.0], [1.0, 0.0]]),
@@ -66,7 +67,9 @@ def test_spectral_radius_by_lapack_is_numpys():
         ref = float(np.max(np.abs(np.linalg.eigvals(F))))
         assert spectral_radius(F) == pytest.approx(ref, rel=1e-13, abs=1e-15)
     assert spectral_radius(np.zeros((0, 0))) == 0.0
-    with pytest.raises(np.linalg.LinAlgError):
+    from optdisc.errors import ParameterValueError
+
+    with pytest.raises(ParameterValueError, match=r"F\[0, 0\] = nan"):
         spectral_radius(np.array([[np.nan, 0.0], [0.0, 1.0]]))
 
 
