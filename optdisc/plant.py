@@ -361,9 +361,12 @@ class Plant:
                     )
                 if isinstance(value, (ca.SX, ca.MX, ca.DM)):
                     continue
-                if (isinstance(value, (bool, np.bool_))
-                        or not isinstance(value, (numbers.Real, np.number))
-                        or not math.isfinite(float(value))):
+                try:
+                    ok = (not isinstance(value, (bool, np.bool_, str, bytes))
+                          and np.ndim(value) == 0 and math.isfinite(float(value)))
+                except (TypeError, ValueError):
+                    ok = False
+                if not ok:
                     raise ParameterValueError(
                         f"model {self.name!r}: trim {part}[{key!r}] must be a finite number, "
                         f"got {value!r}")
