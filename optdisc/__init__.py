@@ -45,16 +45,20 @@ from .envelope import (
 )
 from .environment import LTI, Environment
 from .errors import (
+    BundleError,
     ConfigError,
     DimensionError,
+    FolderLockedError,
     ModelError,
     ModelMismatchError,
     ModelNotFoundError,
     NoStableStartError,
     NothingToOptimiseError,
     NumericalAccuracyError,
+    NumericalOverflowError,
     OptdiscError,
     ParameterValueError,
+    SerializationError,
     SolverError,
     TrimError,
     UnknownParameterError,
@@ -178,5 +182,9 @@ __all__ = [
     "NoStableStartError",
     "ConfigError",
     "NumericalAccuracyError",
+    "NumericalOverflowError",
     "NothingToOptimiseError",
+    "BundleError",
+    "FolderLockedError",
+    "SerializationError",
 ]

@@ -15,9 +15,11 @@ __all__ = [
     "NoStableStartError",
     "ConfigError",
     "NumericalAccuracyError",
+    "NumericalOverflowError",
     "NothingToOptimiseError",
     "BundleError",
     "FolderLockedError",
+    "SerializationError",
 ]
 
 
@@ -83,6 +85,12 @@ class NumericalAccuracyError(SolverError):
     non-finite integral, an indefinite covariance): it is not J to the stated accuracy."""
 
 
+class NumericalOverflowError(NumericalAccuracyError, ArithmeticError):
+    """A computation left the range of floating point numbers (a matrix of the design problem
+    or a Lyapunov sum overflowed): the message names the overflowed quantity and the largest
+    entries of its data (the model's gains, a coefficient)."""
+
+
 class NothingToOptimiseError(ConfigError):
     """The design problem has no excitation (``Z = 0``) or no error weight (``M = 0``), so J is
     identically zero and every coefficient vector is optimal."""
@@ -94,3 +102,7 @@ class BundleError(OptdiscError, OSError):
 
 class FolderLockedError(BundleError):
     """Another run holds the lock on a study's result folder."""
+
+
+class SerializationError(OptdiscError, TypeError):
+    """A value has no JSON form (:func:`optdisc.serialize.jsonable`)."""
