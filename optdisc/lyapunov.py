@@ -125,14 +125,33 @@ def spectral_radius(F: np.ndarray) -> float:
             and F.shape[0] == F.shape[1]):
         if not F.size:
             return 0.0
-        if np.isfinite(F.sum()):
-            wr, wi, _, _, info = scipy.linalg.lapack.dgeev(F, compute_vl=0, compute_vr=0)
+        big = np.max(np.abs(F))
+        if np.isfinite(big):
+            scale = _power_of_two_scale(big)
+            G = F if scale == 1.0 else F * scale
+            wr, wi, _, _, info = scipy.linalg.lapack.dgeev(G, compute_vl=0, compute_vr=0)
             if info == 0:
-                return float(np.max(np.hypot(wr, wi)))
+                return float(np.max(np.hypot(wr, wi))) / scale
     F = _check_square(F, "F")
     if not F.size:
         return 0.0
-    return float(np.max(np.abs(np.linalg.eigvals(F))))
+    scale = _power_of_two_scale(np.max(np.abs(F)))
+    return float(np.max(np.abs(np.linalg.eigvals(F * scale)))) / scale
+
+
+#: Largest entry magnitude handed to the eigenvalue solver unscaled. LAPACK's ``dgeev`` scales
+#: a matrix whose largest entry exceeds about 1e138 internally and, for some matrices
+#: (``[[0.5, 1e200], [0, 0.5]]``), loses the small eigenvalues on the way back; above this
+#: bound the matrix is scaled by a power of two (exact in floating point) to entries of order 1.
+_EIG_SCALE_ABOVE = 2.0**300
+
+
+def _power_of_two_scale(big: float) -> float:
+    """1, or the power of two that brings a largest entry ``big`` above
+    :data:`_EIG_SCALE_ABOVE` to the order of 1 (eigenvalues scale with it exactly)."""
+    if big <= _EIG_SCALE_ABOVE:
+        return 1.0
+    return float(np.ldexp(1.0, -int(np.frexp(big)[1])))
 
 
 def _unstable(what: str, radius) -> SolverError:

@@ -568,3 +568,22 @@ def test_schur_forms_and_their_runs(sort, monkeypatch):
             Y = stein._schur_solve(Q[None], transpose, symmetric)[0]
             assert np.max(np.abs(Y - ref)) <= 1e-12 * np.max(np.abs(ref))
 
+
+
+@pytest.mark.parametrize("big", [1e140, 1e200, 1e300])
+def test_spectral_radius_of_a_matrix_with_huge_entries(big):
+    # A triangular matrix's eigenvalues are its diagonal: LAPACK's internal scaling of
+    # entries above ~1e138 returned 7.4e-63 for [[0.5, 1e200], [0, 0.5]].
+    for F in (np.array([[0.5, big], [0.0, 0.5]]), [[0.5, big], [0.0, 0.5]]):
+        assert spectral_radius(F) == pytest.approx(0.5, rel=1e-15)
+    F = np.array([[0.3, big, 0.0], [0.0, -0.9, 1.0], [0.0, 0.0, 0.2]])
+    assert spectral_radius(F) == pytest.approx(0.9, rel=1e-15)
+
+
+def test_spectral_radius_scales_exactly_with_the_matrix():
+    # Scaling by a power of two is exact, so the radius of 2^k F is 2^k times that of F.
+    rng = np.random.default_rng(7)
+    F = rng.standard_normal((9, 9))
+    rho = spectral_radius(F)
+    for k in (500, 900):
+        assert spectral_radius(np.ldexp(F, k)) == pytest.approx(np.ldexp(rho, k), rel=1e-14)
