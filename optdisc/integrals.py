@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from math import comb
 
 import numpy as np
+import scipy.linalg
 
 __all__ = ["IntervalIntegrals", "interval_integrals", "expm"]
 
@@ -206,6 +207,11 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     Q = None if Q is None else np.asarray(Q, dtype=float)
     R = None if R is None else np.asarray(R, dtype=float)
     norm = float(np.abs(A).sum(axis=0).max()) if n else 0.0
+    d = _balancing(A, t, norm)
+    if d is not None:
+        return _unbalanced(interval_integrals(
+            A * (d[None, :] / d[:, None]), t, Q=None if Q is None else Q / np.outer(d, d),
+            R=None if R is None else R * np.outer(d, d), degree=degree, psi=psi), d)
     s = max(0, int(np.ceil(np.log2(norm * t / _PIECE_NORM)))) if norm * t > _PIECE_NORM else 0
     h = t / 2.0**s
     Phi, W, V, G, mom, terms = _piece(A, h, Q, R, degree, norm * h)
@@ -243,6 +249,46 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
         return IntervalIntegrals(t, Phi, _sym(W), _sym(V), _sym(G), moments, s)
     return IntervalIntegrals(t, Phi, _sym(W), _sym(V), _sym(G), moments, s, Psi,
                              tuple(pmom[j] / t**j for j in range(degree + 1)), _sym(Gp))
+
+
+#: Balance ``A`` first when that saves at least this many doublings.
+_BALANCE_SAVES = 2
+
+
+def _balancing(A: np.ndarray, t: float, norm: float) -> np.ndarray | None:
+    """The diagonal ``d`` (powers of two) of LAPACK's balancing ``D^-1 A D`` when it lowers
+    ``||A||_1`` enough to save :data:`_BALANCE_SAVES` doublings, else ``None``.
+
+    A badly scaled ``A`` (an input in other units puts a gain of 1e10 next to entries of 1)
+    has a norm that says nothing of its dynamics: the pieces would be ``2^s`` times shorter
+    than they need be, and the rounding of ``s`` doublings spoils the integrals (J off by 1e-8
+    relative at a gain of 1e10, by 1 % at 1e20). The integrals of the balanced matrix map back
+    exactly, as ``D`` is a power-of-two diagonal (see :func:`_unbalanced`)."""
+    if A.shape[0] < 2 or norm * t <= _PIECE_NORM * 2.0**_BALANCE_SAVES:
+        return None
+    Ab, (d, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    if not np.all(np.isfinite(d)) or np.any(d == 0.0):
+        return None
+    if float(np.abs(Ab).sum(axis=0).max()) * 2.0**_BALANCE_SAVES > norm:
+        return None
+    return d
+
+
+def _unbalanced(out: IntervalIntegrals, d: np.ndarray) -> IntervalIntegrals:
+    """The integrals of ``A`` from those of ``D^-1 A D``: ``exp(A s) = D exp(A_b s) D^-1``,
+    so ``Phi``, ``Psi`` and the moments go to ``D X D^-1``, ``W`` and ``V`` (weight
+    ``D^-1 Q D^-1``) to ``D X D``, ``G`` and ``G^Psi`` (weight ``D R D``) to ``D^-1 X D^-1``."""
+    sim = np.outer(d, 1.0 / d)
+    con = np.outer(d, d)
+    obs = 1.0 / con
+
+    def tr(X, scale):
+        return None if X is None else X * scale
+
+    return IntervalIntegrals(
+        out.t, out.Phi * sim, tr(out.W, con), tr(out.V, con), tr(out.G, obs),
+        tuple(m * sim for m in out.moments), out.doublings, tr(out.Psi, sim),
+        tuple(m * sim for m in out.psi_moments), tr(out.G_psi, obs))
 
 
 def _sym(X):
