@@ -66,6 +66,7 @@ from .design import design
 from .design.callbacks import RadiusValues, VectorCallback
 from .design.checks import design_margin
 from .design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start, hessian_at
+from .design.scale import reference_J
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
 from .errors import (
@@ -473,30 +474,33 @@ class _Oracle:
 
 
 class _Values:
-    """What the CasADi callbacks evaluate: the vector of J_i (``"max"``) or their sum."""
+    """What the CasADi callbacks evaluate: the vector of weighted J_i (``"max"``) or their sum,
+    times ``scale`` (``1 / J_ref``, so that IPOPT's tolerances are relative to J's scale; see
+    :mod:`optdisc.design.scale`)."""
 
     def __init__(self, oracle: _Oracle, objective: str, n: int):
         self.oracle, self.n = oracle, n
         self.m = 1 if objective == "sum" else len(oracle.ep.problems)
         self.sum = objective == "sum"
+        self.scale = 1.0
 
     def f(self, b):
         v = self.oracle(b)
         if v is None:
             return np.full(self.m, np.inf)
-        return np.array([v[0].sum()]) if self.sum else v[0]
+        return self.scale * (np.array([v[0].sum()]) if self.sum else v[0])
 
     def jac(self, b):
         v = self.oracle(b)
         if v is None:
             return np.full((self.m, self.n), np.nan)
-        return v[1].sum(axis=0, keepdims=True) if self.sum else v[1]
+        return self.scale * (v[1].sum(axis=0, keepdims=True) if self.sum else v[1])
 
     def hess(self, b):
         H = self.oracle.hessians(b)
         if H is None:
             return np.full((self.m, self.n, self.n), np.nan)
-        return H.sum(axis=0, keepdims=True) if self.sum else H
+        return self.scale * (H.sum(axis=0, keepdims=True) if self.sum else H)
 
 
 def _worst_rho(ep: EnvelopeProblem, b) -> float:
@@ -581,7 +585,9 @@ def common_start(ep: EnvelopeProblem, objective: str = "sum", beta0=None) -> np.
 
 def _solve_paper(ep: EnvelopeProblem, b0, max_iter, progress):
     """The paper's iteration (Eqs. 63-67) on the weighted sum: summed gradients and Eq. (65)
-    matrices, step halving until the sum decreases with every point stable."""
+    matrices, step halving until the sum decreases with every point stable. The tolerances
+    are those of :mod:`optdisc.design.paper_algorithm` (the gradient's relative to the sum at
+    the start, :func:`~optdisc.design.scale.reference_J`)."""
     rtol, gtol, eps_min, noise = 1e-13, 1e-10, 2.0 ** -40, 1e-9
     max_iter = 10000 if max_iter is None else int(max_iter)
     w = ep.weights
@@ -594,12 +600,13 @@ def _solve_paper(ep: EnvelopeProblem, b0, max_iter, progress):
 
     J, g, H = sens(beta)
     evals += 1
+    gscale = gtol * reference_J(J)
     while True:
         gnorm = float(np.max(np.abs(g)))
         if progress is not None:
             progress(it, J, gnorm)
-        if gnorm <= gtol * (1.0 + abs(J)):
-            return beta, it, evals, True, f"gradient norm {gnorm:.3g} <= gtol"
+        if gnorm <= gscale:
+            return beta, it, evals, True, f"gradient norm {gnorm:.3g} <= gtol J_ref"
         if it >= max_iter:
             return beta, it, evals, False, f"iteration limit ({max_iter}) reached"
         try:
@@ -662,6 +669,8 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     fun = VectorCallback(f"envelope_{objective}", values)
     radii = VectorCallback("envelope_rho_sim", RadiusValues(ep.problems, n))
     k = len(ep.problems)
+    # IPOPT sees the objective over J_ref, the objective at the start (optdisc.design.scale)
+    values.scale = 1.0 / reference_J(np.max(values.f(b0)))
     beta = ca.MX.sym("beta", n)
     opts = dict(IPOPT_DEFAULTS)
     if max_iter is not None:
@@ -705,7 +714,7 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     x = np.asarray(sol["x"], dtype=float).ravel()[:n]
     iters = int(stats.get("iter_count", 0))
     if progress is not None:
-        progress(iters, float(sol["f"]), float("nan"))
+        progress(iters, float(sol["f"]) / values.scale, float("nan"))
     if not stats.get("success", False):
         if status == "Maximum_Iterations_Exceeded":
             return x, iters, oracle.evaluations, False, f"IPOPT status {status}"

@@ -95,6 +95,7 @@ from .callbacks import (
 )
 from .checks import check_options, design_margin, finish
 from .result import DesignResult, IterationRecord
+from .scale import reference_J
 from .start import resolve_start
 
 __all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
@@ -116,8 +117,9 @@ FIRST_PHASE_MAX_ITER = 100
 FIRST_PHASE_TINY_STEP = 1e-7
 
 #: IPOPT's initial barrier parameter in the second phase, relative to J at the start
-#: (``mu_init = SECOND_PHASE_MU * J(beta0)``, unless the caller sets ``mu_init``). IPOPT's
-#: default 0.1 weighs the margin's barrier above J itself (J is 0.01-4 on the rotor), and the
+#: (``mu_init = SECOND_PHASE_MU * J(beta0) / J_ref``, the objective IPOPT sees being
+#: ``J / J_ref``, see :mod:`optdisc.design.scale`; unless the caller sets ``mu_init``). IPOPT's
+#: default 0.1 weighs the margin's barrier above J itself, and the
 #: phase then follows the barrier's path for hundreds to thousands of iterations among
 #: unstable trial points, or to an iteration or time limit, on the free multistep families
 #: (``python benchmarks/bench_free.py`` measures both starts). Relative to J, like the
@@ -178,17 +180,20 @@ def resolve_hessian(hessian, n: int) -> str:
 #: there a Newton step's relative error, about cond(H) times the machine epsilon, passes 1e-8.
 ILL_CONDITIONED = 1e-8
 
-#: IPOPT options used unless the caller overrides them (``ipopt={...}``). ``tol`` 1e-10 on
-#: the NLP error (unscaled: the gradient's infinity norm when no constraint is active; the
-#: adjoint gradient is accurate to ~1e-13, J's rounding noise would defeat 1e-12). Near the
+#: IPOPT options used unless the caller overrides them (``ipopt={...}``). IPOPT minimizes
+#: ``J / J_ref`` (J_ref: J at the start, rounded to a power of two; see
+#: :mod:`optdisc.design.scale`), so every tolerance below is relative to J's scale. ``tol``
+#: 1e-10 on the NLP error (the gradient's infinity norm over J_ref when no constraint is
+#: active; the adjoint gradient is accurate to ~1e-13 of J, J's rounding noise would defeat
+#: 1e-12). Near the
 #: optimum J - J* ~ |g|^2 / lambda_min(H), far below the required 1e-6 relative agreement in J.
 #: The "acceptable" exit (NLP error below 1e-5 while the relative change in J stays below
 #: 1e-12 for 15 consecutive iterations: J at its rounding level) ends the flat valleys where
 #: the line search can no longer see a decrease: the free two-step rotor family at 25 Hz,
 #: whose answer sits on the margin constraint, stalls at a dual infeasibility of 2e-7 with
 #: 4e-12 steps and J constant to ten digits.
-#: ``nlp_scaling_method = none``: J is O(1e-2..1) here and gradient-based scaling would
-#: change what ``tol`` means between problems. The constraint tolerances keep the margin
+#: ``nlp_scaling_method = none``: ``J / J_ref`` starts in [1, 2), and gradient-based scaling
+#: would change what ``tol`` means between problems. The constraint tolerances keep the margin
 #: constraint (the simulator spectral radius, see :func:`solve`) to 1e-10, far inside the
 #: margin, also at an "acceptable" exit.
 IPOPT_DEFAULTS = {
@@ -406,6 +411,7 @@ class _Oracle:
         self.failures = 0
         self.hkey = None
         self.hvalue = None
+        self.scale = 1.0  # 1 / J_ref: IPOPT sees J / J_ref (see optdisc.design.scale)
 
     def __call__(self, beta: np.ndarray):
         key = beta.tobytes()
@@ -456,9 +462,10 @@ class _Oracle:
 
 
 class _ScalarValues:
-    """The oracle's J, gradient and exact Hessian as the 1-vector values of
-    :class:`~optdisc.design.callbacks.VectorCallback` (``oracle`` is set for each solve when
-    the callbacks belong to a cached :class:`_FirstPhase`)."""
+    """The oracle's J, gradient and exact Hessian, times the oracle's ``scale``
+    (``1 / J_ref``), as the 1-vector values of :class:`~optdisc.design.callbacks.VectorCallback`
+    (``oracle`` is set for each solve when the callbacks belong to a cached
+    :class:`_FirstPhase`)."""
 
     m = 1
 
@@ -466,13 +473,13 @@ class _ScalarValues:
         self.oracle, self.n = oracle, n
 
     def f(self, b):
-        return np.array([self.oracle(b)[0]])
+        return np.array([self.oracle(b)[0] * self.oracle.scale])
 
     def jac(self, b):
-        return np.asarray(self.oracle(b)[1])[None, :]
+        return (np.asarray(self.oracle(b)[1]) * self.oracle.scale)[None, :]
 
     def hess(self, b):
-        return self.oracle.hessian(b)[None, :, :]
+        return (self.oracle.hessian(b) * self.oracle.scale)[None, :, :]
 
 
 class _Iter(BufferCallback):
@@ -506,8 +513,8 @@ class _Iter(BufferCallback):
 
     def eval_buffer(self, arg, res):
         b = np.frombuffer(arg[0], dtype=np.float64).copy()
-        f, g = self.oracle(b)
-        J = float(f if arg[1] is None else np.frombuffer(arg[1], dtype=np.float64)[0])
+        J, g = self.oracle(b)  # J itself (IPOPT's f is J / J_ref)
+        J = float(J)
         gn = float(np.max(np.abs(g)))
         rec = IterationRecord(len(self.history), J, gn, float("nan"),
                               tuple(float(v) for v in b))
@@ -638,6 +645,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     margin = design_margin(problem, options.get("margin"))
     oracle = _Oracle(problem)
+    oracle.scale = 1.0 / reference_J(start.J)
     history: list[IterationRecord] = []
     # First phase: no margin constraint (its barrier costs iterations where it is inactive,
     # the usual case); a beta beyond the margin is refused, and the phase stops at its first
@@ -660,7 +668,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
             x = phase.x
             second = {**phase.nlp_opts,
-                      "ipopt": {"mu_init": barrier_start(start.J), **ipopt_opts}}
+                      "ipopt": {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
             sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,

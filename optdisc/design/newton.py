@@ -10,7 +10,8 @@ the accuracy guard and J does not exceed ``J + ARMIJO a g^T d + J_NOISE J`` (the
 condition, with J's relative rounding noise as slack). A step whose predicted decrease
 ``-g^T d`` lies below that noise is taken whole: J cannot tell its effect, the gradient can
 (as ipopt-reduced's first phase takes tiny steps whole). The design has converged when
-``|g|_inf <= tol``, the ``tol`` of ipopt-reduced (:data:`~optdisc.design.ipopt_reduced.
+``|g|_inf <= tol J_ref`` (J_ref: J at the start, see :mod:`~optdisc.design.scale`), the
+``tol`` of ipopt-reduced (:data:`~optdisc.design.ipopt_reduced.
 IPOPT_DEFAULTS`): in a convex basin both solvers stop at the same point. The answer is
 judged by :func:`~optdisc.design.checks.finish`, as every solver's is.
 
@@ -56,6 +57,7 @@ from ..problem import DesignProblem
 from . import ipopt_reduced
 from .checks import check_options, design_margin, finish
 from .result import DesignResult, IterationRecord
+from .scale import reference_J
 from .start import resolve_start
 
 __all__ = ["solve", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER"]
@@ -125,7 +127,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     progress = options.get("progress")
     start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
     margin = design_margin(problem, options.get("margin"))
-    tol = float(ipopt_reduced.IPOPT_DEFAULTS["tol"])
+    # the gradient test of ipopt-reduced: |dJ/dbeta|_inf <= tol J_ref (optdisc.design.scale)
+    ref = reference_J(start.J)
+    tol = float(ipopt_reduced.IPOPT_DEFAULTS["tol"]) * ref
     limit = MAX_NEWTON_ITER if max_iter is None else int(max_iter)
     history: list[IterationRecord] = []
     counts = {"evaluations": 0, "solves": 0}
@@ -199,16 +203,18 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     except _HandOver as exc:
         if not fallback:
             raise _cannot_go_on(problem, exc) from None
-        return _hand_over(problem, start.beta, options, f"{exc}", k, (start, counts), history,
-                          t0)
+        # ipopt-reduced starts from the same point, under its own name (its solves counted)
+        given = dataclasses.replace(start, lyapunov_solves=0)
+        return _hand_over(problem, given, options, f"{exc}", k, (start, counts), history, t0)
     converged = gn <= tol
     if converged:
         message = (f"Newton (exact Hessian) converged: |grad J| {gn:.1e} <= "
-                   f"{tol:g} after {k} iterations ({halvings} step halvings); start: "
-                   f"{start.source}")
+                   f"{tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start) after {k} "
+                   f"iterations ({halvings} step halvings); start: {start.source}")
     else:
         message = (f"Newton (exact Hessian): iteration limit ({limit}) reached, |grad J| "
-                   f"{gn:.1e} > {tol:g}; start: {start.source}")
+                   f"{gn:.1e} > {tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start); "
+                   f"start: {start.source}")
     return finish(problem, beta, solver="newton", beta0=start.beta, iterations=k,
                   evaluations=counts["evaluations"],
                   lyapunov_solves=counts["solves"] + start.lyapunov_solves,

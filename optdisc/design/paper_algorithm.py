@@ -8,8 +8,9 @@
    until J decreases and ``Phi_bar(beta_{k+1})`` is stable (Eq. 67), with its simulator
    spectral radius at most ``1 - margin`` (the design margin of
    :func:`optdisc.design.checks.design_margin`; the paper asks for stability only).
-5. Stop when the relative decrease of J is below ``rtol`` or ``||g||_inf <= gtol``
-   (converged), at ``max_iter`` (not converged) or when eps underflows ``eps_min``.
+5. Stop when the relative decrease of J is below ``rtol`` or ``||g||_inf <= gtol J_ref``
+   (converged; J_ref is J at the start, see :mod:`optdisc.design.scale`), at ``max_iter``
+   (not converged) or when eps underflows ``eps_min``.
 
 Safeguard (not in the paper): the Lemma makes H positive definite only when {Phi_bar, Z} is
 controllable and {M, Phi_bar} observable. If the Cholesky factorization of H fails, we use
@@ -29,6 +30,7 @@ from ..fidelity import cost, cost_and_gradient, simulator_spectral_radius
 from ..problem import DesignProblem
 from .checks import check_options, design_margin, finish, margin_note
 from .result import DesignResult, IterationRecord
+from .scale import reference_J
 from .start import resolve_start
 
 __all__ = ["solve", "DEFAULTS"]
@@ -43,8 +45,9 @@ __all__ = ["solve", "DEFAULTS"]
 #: ``max_iter`` 10000: the algorithm converges linearly (H of Eq. 65 is not the Hessian of J)
 #: and needs thousands of iterations on the rotor at low frame rates.
 #: ``rtol`` 1e-13 on the relative decrease of J and ``gtol`` 1e-10 (times
-#: ``1 + |J|``) on the gradient: far tighter than the 1e-6 agreement in J the solvers are
-#: required to reach, so that the answer is limited by the optimum, not by the stopping rule.
+#: J_ref, :func:`~optdisc.design.scale.reference_J` of J at the start) on the gradient:
+#: far tighter than the 1e-6 agreement in J the solvers are required to reach, so that the
+#: answer is limited by the optimum, not by the stopping rule.
 DEFAULTS = {"max_iter": 10000, "rtol": 1e-13, "gtol": 1e-10, "eps_min": 2.0 ** -40,
             "noise": 1e-9, "auto_start": False, "progress": None, "margin": None}
 
@@ -69,7 +72,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta0 : array_like, optional
         Stable starting point; default: the automatic stable start.
     **options
-        ``max_iter`` (10000), ``rtol`` (1e-13), ``gtol`` (1e-10, scaled by ``1 + |J|``),
+        ``max_iter`` (10000), ``rtol`` (1e-13), ``gtol`` (1e-10, times J_ref, J at the start),
         ``eps_min`` (2**-40), ``auto_start`` (False: an unstable ``beta0`` raises),
         ``progress`` (callable receiving each :class:`IterationRecord`), ``margin``
         (the design margin, default :func:`~optdisc.design.checks.design_margin`).
@@ -93,6 +96,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     t0 = time.perf_counter()
     start = resolve_start(problem, beta0, auto_start=bool(opt["auto_start"]))
     beta = start.beta.copy()
+    gscale = gtol * reference_J(start.J)  # the gradient test, relative to J's scale
     lyap = start.lyapunov_solves
     evals = 0
     history = []
@@ -111,8 +115,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         history.append(rec)
         if progress is not None:
             progress(rec)
-        if gnorm <= gtol * (1.0 + abs(J)):
-            converged, message = True, f"gradient norm {gnorm:.3g} <= gtol"
+        if gnorm <= gscale:
+            converged, message = True, f"gradient norm {gnorm:.3g} <= gtol J_ref"
             break
         if it >= max_iter:
             break

@@ -33,7 +33,7 @@ from ..errors import OptdiscError
 from ..fidelity import is_stable, spectral_radius
 from ..problem import DesignProblem, make_problem
 from .result import DesignResult
-from .start import exact_candidates
+from .start import exact_candidates, labelled_start
 
 __all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL"]
 
@@ -148,7 +148,8 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
         nonlocal failed, last_error
         sources.append(label)
         try:
-            results.append(design(problem, solver, beta0=b, **options))
+            start = None if b is None else labelled_start(problem, b, label)
+            results.append(design(problem, solver, beta0=start, **options))
         except OptdiscError as exc:
             failed += 1
             last_error = exc

@@ -31,7 +31,8 @@ from ..errors import NoStableStartError, UnstableDesignError
 from ..fidelity import block_radii, cost, is_stable
 from ..problem import DesignProblem
 
-__all__ = ["StartPoint", "stable_start", "resolve_start", "exact_candidates", "SCALAR_GRID"]
+__all__ = ["StartPoint", "stable_start", "resolve_start", "labelled_start", "exact_candidates",
+           "SCALAR_GRID"]
 
 #: Scalar members tried in step 2 of the search.
 SCALAR_GRID = tuple(np.round(np.arange(0.05, 2.501, 0.05), 10))
@@ -140,9 +141,32 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
     )
 
 
+def labelled_start(problem: DesignProblem, beta, source: str) -> StartPoint:
+    """``beta`` as a start described by ``source`` (e.g. a search's "random start 2"), to pass
+    as a solver's ``beta0``.
+
+    Raises
+    ------
+    UnstableDesignError
+        ``beta`` is unstable.
+    """
+    b = problem.check_beta(beta)
+    r = _rho(problem, b)
+    if not is_stable(r):
+        raise UnstableDesignError(
+            f"the start {source} beta = {b.tolist()} is unstable at fs = {problem.fs:g} Hz "
+            f"(spectral radius {r:.6g} >= 1)")
+    return StartPoint(b, cost(problem, b), r, source, 1)
+
+
 def resolve_start(problem: DesignProblem, beta0=None, *, auto_start: bool = False) -> StartPoint:
     """The starting point of a design: ``beta0`` if given and stable, else the automatic
     stable start (when ``beta0`` is None, or when ``auto_start`` is true).
+
+    ``beta0`` may be a :class:`StartPoint` found before (a solver handing a design over to
+    another, a search naming its starts): it is taken as it is, with its own ``source``, so
+    the result says where the start came from rather than "given beta0"; its
+    ``lyapunov_solves`` are the ones still to count.
 
     Raises
     ------
@@ -154,6 +178,9 @@ def resolve_start(problem: DesignProblem, beta0=None, *, auto_start: bool = Fals
     """
     if beta0 is None:
         return stable_start(problem)
+    if isinstance(beta0, StartPoint):
+        return StartPoint(problem.check_beta(beta0.beta), beta0.J, beta0.spectral_radius,
+                          beta0.source, beta0.lyapunov_solves)
     b = problem.check_beta(beta0)
     r = _rho(problem, b)
     if is_stable(r):
