@@ -11,7 +11,13 @@ import scipy.optimize as sopt
 from optdisc.design import ipopt_full
 from optdisc.design.ipopt_full import DEFAULT_IPOPT_OPTIONS, GRAD_RTOL, FullSpaceNLP, solve
 from optdisc.errors import ConfigError, ParameterValueError, SolverError, UnstableDesignError
-from optdisc.fidelity import STABILITY_MARGIN, cost, cost_and_gradient, spectral_radius
+from optdisc.fidelity import (
+    STABILITY_MARGIN,
+    cost,
+    cost_and_gradient,
+    is_stable,
+    spectral_radius,
+)
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
 
@@ -68,9 +74,13 @@ def test_rotor_answer_stable_stationary_and_locally_optimal(rotor, steps, fs):
 
 def test_trap_without_certificate_walks_into_instability(rotor):
     """One-step 30 Hz from the stable beta = 0.5 (rho 0.99967, J 2.94): the NLP without the
-    certificate and without the box ends at an unstable beta with an indefinite P and a
+    certificate and without the box ends outside the stable set with an indefinite P and a
     hugely negative objective, which no stable design can have (P >= 0, M >= 0, const >= 0
-    give J >= 0)."""
+    give J >= 0). Where it ends depends on IPOPT's path (and that on rounding: BLAS threads):
+    at an unstable beta (spectral radius above 1), or at beta = 0 to 1e-18, where the
+    simulator is the identity and its spectral radius is 1.0 exactly (marginal: not stable,
+    P of order 1e15 and indefinite). Either is a point no stable design can be, which is what
+    the test proves; it asserts it by the library's one definition of stable."""
     problem = make_problem(rotor, 30.0, 1)
     nlp = FullSpaceNLP(problem, certificate=False)
     solver = ca.nlpsol("trap", "ipopt", nlp.nlp,
@@ -81,7 +91,7 @@ def test_trap_without_certificate_walks_into_instability(rotor):
     sol = solver(x0=st["x0"], lam_g0=st["lam_g0"], p=st["p"], lbx=lbx, ubx=ubx, lbg=lbg,
                  ubg=ubg)
     beta, P, _ = nlp.split(sol["x"], st["p"])
-    assert spectral_radius(problem.phibar(beta)) > 1.0
+    assert not is_stable(spectral_radius(problem.phibar(beta)))
     w = np.linalg.eigvalsh(P)
     assert w[0] < 0 < w[-1]
     assert float(np.sum(P * problem.M)) + problem.const < -1.0
