@@ -120,3 +120,16 @@ def test_newton_options(rotor):
     seen = []
     r = design(problem, "newton", progress=seen.append)
     assert [rec.iteration for rec in seen] == [h.iteration for h in r.history]
+
+
+def test_hand_over_names_the_start_it_was_given(rotor):
+    """One-step 30 Hz (handed over): the message names the automatic start (a scalar member)
+    in both places, never "given beta0" when no beta0 was given; a beta0 given is named so."""
+    problem = make_problem(rotor, 30.0, 1)
+    r = design(problem, "newton")
+    assert "given beta0" not in r.message, r.message
+    where = r.message.split("from the start (")[1].split("):")[0]
+    assert where.startswith("scalar member") and r.message.endswith(f"start: {where}")
+    given = design(problem, "newton", beta0=r.beta0)
+    assert given.message.endswith("start: given beta0"), given.message
+    assert given.J == r.J
