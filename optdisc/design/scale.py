@@ -8,7 +8,8 @@ state). beta holds dimensionless formula weights, so a tolerance on beta (a step
 bound, a trust box) is absolute; a tolerance on J, its gradient or a barrier weighed against
 J must be relative to a J. Each solver takes the J of its start, rounded to a power of two
 (:func:`reference_J`; the rounding makes the scaled values exact copies of the unscaled
-ones' digits), and works on ``J / J_ref``: the NLP objectives handed to IPOPT, the gradient
+ones' digits; the envelope's IPOPT designs take their objective at the start unrounded), and
+works on ``J / J_ref``: the NLP objectives handed to IPOPT, the gradient
 tests (``|dJ/dbeta|_inf <= tol J_ref``), the barrier starts. Other tests are relative to the
 current J (the line searches' rounding slack, the relative change in J).
 """
