@@ -669,11 +669,8 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
     fun = VectorCallback(f"envelope_{objective}", values)
     radii = VectorCallback("envelope_rho_sim", RadiusValues(ep.problems, n))
     k = len(ep.problems)
-    # IPOPT sees the objective over its value at the start (optdisc.design.scale; not rounded
-    # to a power of two here: with the rounding the free two-step family's summed design at
-    # 25 Hz over three rotor weights, which wanders along its margins, met the iteration limit)
-    f0 = float(np.max(values.f(b0)))
-    values.scale = 1.0 / f0 if np.isfinite(f0) and f0 > 0.0 else 1.0
+    # IPOPT sees the objective over its value at the start (optdisc.design.scale)
+    values.scale = 1.0 / reference_J(np.max(values.f(b0)))
     beta = ca.MX.sym("beta", n)
     opts = dict(IPOPT_DEFAULTS)
     if max_iter is not None:

@@ -27,9 +27,10 @@ def rotor():
 
 def test_newton_path_reaches_ipopt_reduceds_minimum(rotor):
     """Two-step 30 Hz: every Hessian on the path is positive definite, so Newton's method
-    runs alone, in IPOPT's 9 iterations, to its J (1e-12 relative: both stop at |g| <= 1e-10,
-    where J - J* is about |g|^2 / lambda_min(H), 1e-18; J's own rounding is about 1e-13) and
-    beta (1e-7: |g| / lambda_min(H) with lambda_min 0.04)."""
+    runs alone, in IPOPT's 9 iterations, to its J (1e-12 relative: both stop at
+    |g| <= 1e-10 J_ref, J_ref = 0.396 the J of the start, where J - J* is about
+    |g|^2 / lambda_min(H), 1e-18; J's own rounding is about 1e-13) and beta (1e-7:
+    |g| / lambda_min(H) with lambda_min 0.04)."""
     problem = make_problem(rotor, 30.0, 2)
     ref = design(problem, "ipopt-reduced")
     r = design(problem, "newton")

@@ -6,13 +6,13 @@ The rotor's linearization with its output matrix scaled by ``s`` (outputs in oth
 other units (``B, D`` scaled by ``s``, the input model unchanged) scale the whole response, so
 J scales by ``s^2`` too; states in other units (``x = D z``: ``D^-1 A D, D^-1 B, C D``) leave
 J unchanged (the coefficients act per state; tests/test_fidelity_invariance.py checks J
-itself). Each solver works on ``J / J_ref`` (J_ref: J at its start, rounded to a power of two,
+itself). Each solver works on ``J / J_ref`` (J_ref: J at its start,
 :mod:`optdisc.design.scale`), so its iterates do not depend on the scale beyond rounding.
 
 Tolerances. beta to ``BETA_RTOL`` = 1e-7 relative: every gradient test stops at
 ``|dJ/dbeta|_inf <= 1e-10 J_ref`` (the paper's, newton's, ipopt-reduced's) or ``1e-8 J``
 (the full-space solver's), which leaves beta within that over ``lambda_min(H / J_ref)``
-(about 0.16 on this case) of the minimizer; two runs may stop on either side of it, and J's
+(about 0.1 on this case) of the minimizer; two runs may stop on either side of it, and J's
 rounding (1e-13 relative) moves the minimizer far less. J over ``s^2`` to ``J_RTOL`` = 1e-9
 relative: J is stationary there (an error d in beta changes it by about ``lambda d^2``).
 """
@@ -67,11 +67,9 @@ def _same_design(r, ref, factor):
     assert r.J / factor == pytest.approx(ref.J, rel=J_RTOL)
 
 
-def test_reference_J_is_a_power_of_two_below_J():
-    for J in (3.7e-25, 0.0379, 0.25, 1.0, 4.2e8):
-        ref = reference_J(J)
-        assert 1.0 <= J / ref < 2.0
-        assert np.log2(ref) == int(np.log2(ref))
+def test_reference_J_scales_with_J():
+    for J in (3.7e-25, 0.0379, 1.0, 4.2e8):
+        assert reference_J(J) == J
     assert reference_J(0.0) == reference_J(float("inf")) == 1.0
 
 

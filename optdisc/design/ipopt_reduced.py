@@ -109,9 +109,10 @@ FIRST_PHASE_MAX_ITER = 100
 #: IPOPT's ``tiny_step_tol`` in the first phase (unless the caller sets it): a Newton step
 #: smaller than this in every component (relative to ``1 + |beta_i|``) is taken whole,
 #: without a line search. Next to the minimum J changes along such a step by less than its
-#: own rounding (about 1e-14 relative), so the line search decides on noise: on the rotor
-#: one-step family at 30 Hz it cuts a 6e-8 step back for ten iterations, up to 29 trial
-#: points each, until IPOPT's watchdog takes it whole. The second phase keeps IPOPT's
+#: own rounding (about 1e-14 relative), so the line search decides on noise: it can cut such
+#: a step back for many iterations, dozens of trial points each, until IPOPT's watchdog takes
+#: it whole (measured on the rotor one-step family at 30 Hz with IPOPT minimizing J itself
+#: rather than J / J_ref: ten iterations). The second phase keeps IPOPT's
 #: default: with the margin constraint active, steps of this size are still the barrier's,
 #: and taken whole they end the free families' designs with "search direction too small".
 FIRST_PHASE_TINY_STEP = 1e-7
@@ -181,7 +182,7 @@ def resolve_hessian(hessian, n: int) -> str:
 ILL_CONDITIONED = 1e-8
 
 #: IPOPT options used unless the caller overrides them (``ipopt={...}``). IPOPT minimizes
-#: ``J / J_ref`` (J_ref: J at the start, rounded to a power of two; see
+#: ``J / J_ref`` (J_ref: J at the start; see
 #: :mod:`optdisc.design.scale`), so every tolerance below is relative to J's scale. ``tol``
 #: 1e-10 on the NLP error (the gradient's infinity norm over J_ref when no constraint is
 #: active; the adjoint gradient is accurate to ~1e-13 of J, J's rounding noise would defeat
@@ -192,7 +193,7 @@ ILL_CONDITIONED = 1e-8
 #: the line search can no longer see a decrease: the free two-step rotor family at 25 Hz,
 #: whose answer sits on the margin constraint, stalls at a dual infeasibility of 2e-7 with
 #: 4e-12 steps and J constant to ten digits.
-#: ``nlp_scaling_method = none``: ``J / J_ref`` starts in [1, 2), and gradient-based scaling
+#: ``nlp_scaling_method = none``: ``J / J_ref`` starts at 1, and gradient-based scaling
 #: would change what ``tol`` means between problems. The constraint tolerances keep the margin
 #: constraint (the simulator spectral radius, see :func:`solve`) to 1e-10, far inside the
 #: margin, also at an "acceptable" exit.
