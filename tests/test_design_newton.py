@@ -27,9 +27,10 @@ def rotor():
 
 def test_newton_path_reaches_ipopt_reduceds_minimum(rotor):
     """Two-step 30 Hz: every Hessian on the path is positive definite, so Newton's method
-    runs alone, in IPOPT's 9 iterations, to its J (1e-12 relative: both stop at |g| <= 1e-10,
-    where J - J* is about |g|^2 / lambda_min(H), 1e-18; J's own rounding is about 1e-13) and
-    beta (1e-7: |g| / lambda_min(H) with lambda_min 0.04)."""
+    runs alone, in IPOPT's 9 iterations, to its J (1e-12 relative: both stop at
+    |g| <= 1e-10 J_ref, J_ref = 0.396 the J of the start, where J - J* is about
+    |g|^2 / lambda_min(H), 1e-18; J's own rounding is about 1e-13) and beta (1e-7:
+    |g| / lambda_min(H) with lambda_min 0.04)."""
     problem = make_problem(rotor, 30.0, 2)
     ref = design(problem, "ipopt-reduced")
     r = design(problem, "newton")
@@ -120,3 +121,16 @@ def test_newton_options(rotor):
     seen = []
     r = design(problem, "newton", progress=seen.append)
     assert [rec.iteration for rec in seen] == [h.iteration for h in r.history]
+
+
+def test_hand_over_names_the_start_it_was_given(rotor):
+    """One-step 30 Hz (handed over): the message names the automatic start (a scalar member)
+    in both places, never "given beta0" when no beta0 was given; a beta0 given is named so."""
+    problem = make_problem(rotor, 30.0, 1)
+    r = design(problem, "newton")
+    assert "given beta0" not in r.message, r.message
+    where = r.message.split("from the start (")[1].split("):")[0]
+    assert where.startswith("scalar member") and r.message.endswith(f"start: {where}")
+    given = design(problem, "newton", beta0=r.beta0)
+    assert given.message.endswith("start: given beta0"), given.message
+    assert given.J == r.J
