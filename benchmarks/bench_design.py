@@ -7,27 +7,20 @@ solves, the time of one Lyapunov solve of the same size, and time against plant 
 
 from __future__ import annotations
 
+import argparse
 import os
+import statistics
+import time
+import warnings
 
-# One BLAS thread (set before numpy loads; override by exporting the variables): on this 2-core
-# machine, shared with other jobs, multithreaded BLAS made a 155x155 Lyapunov solve 4-10x
-# slower (measured 21-510 ms against 5.7 ms single-threaded).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import numpy as np
 
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-import warnings  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from optdisc.design import design  # noqa: E402
-from optdisc.design.checks import LemmaWarning  # noqa: E402
-from optdisc.design.start import stable_start  # noqa: E402
-from optdisc.loading import load_plant  # noqa: E402
-from optdisc.lyapunov import solve_dlyap  # noqa: E402
-from optdisc.problem import make_problem  # noqa: E402
+from optdisc.design import design
+from optdisc.design.checks import LemmaWarning
+from optdisc.design.start import stable_start
+from optdisc.loading import load_plant
+from optdisc.lyapunov import solve_dlyap
+from optdisc.problem import make_problem
 
 __all__ = ["random_stable_plant", "main"]
 

@@ -21,26 +21,22 @@ rotor design's time by stage, by ipopt-reduced).
 
 from __future__ import annotations
 
+import argparse
 import os
+import statistics
+import time
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import numpy as np
+import scipy.linalg
 
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
-import scipy.linalg  # noqa: E402
-
-import optdisc  # noqa: E402
-from optdisc.design import DEFAULT_SOLVER  # noqa: E402
-from optdisc.design.ipopt_reduced import clear_cache  # noqa: E402
-from optdisc.design.start import stable_start  # noqa: E402
-from optdisc.envelope import design_envelope, make_envelope  # noqa: E402
-from optdisc.fidelity_map import fidelity_map, parse_grid  # noqa: E402
-from optdisc.formulas import get_formula  # noqa: E402
-from optdisc.lyapunov import DiscreteLyapunov  # noqa: E402
+import optdisc
+from optdisc.design import DEFAULT_SOLVER
+from optdisc.design.ipopt_reduced import clear_cache
+from optdisc.design.start import stable_start
+from optdisc.envelope import design_envelope, make_envelope
+from optdisc.fidelity_map import fidelity_map, parse_grid
+from optdisc.formulas import get_formula
+from optdisc.lyapunov import DiscreteLyapunov
 
 __all__ = ["main"]
 

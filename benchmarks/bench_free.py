@@ -12,23 +12,18 @@ distance to the margin, the wall time, or the error.
 
 from __future__ import annotations
 
+import argparse
 import os
+import time
+import warnings
 
-# One BLAS thread (set before numpy loads), as in bench_design.py.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
-import time  # noqa: E402
-import warnings  # noqa: E402
-
-from optdisc.design import design  # noqa: E402
-from optdisc.design.checks import LemmaWarning, design_margin  # noqa: E402
-from optdisc.design.ipopt_reduced import DIVERGING_BETA, SECOND_PHASE_MU  # noqa: E402
-from optdisc.errors import OptdiscError  # noqa: E402
-from optdisc.formulas import family_for  # noqa: E402
-from optdisc.loading import load_plant  # noqa: E402
-from optdisc.problem import make_problem  # noqa: E402
+from optdisc.design import design
+from optdisc.design.checks import LemmaWarning, design_margin
+from optdisc.design.ipopt_reduced import DIVERGING_BETA, SECOND_PHASE_MU
+from optdisc.errors import OptdiscError
+from optdisc.formulas import family_for
+from optdisc.loading import load_plant
+from optdisc.problem import make_problem
 
 __all__ = ["main"]
 

@@ -1,6 +1,7 @@
 """Schur solves of the block Lyapunov equations against the doubling sums they replace, timed
-in the same run (one BLAS thread; each ratio is the median over alternating rounds, so that a
-drift in the machine's speed cancels).
+in the same run (with the library's BLAS threads: one at these sizes, see ``optdisc.threads``;
+each ratio is the median over alternating rounds, so that a drift in the machine's speed
+cancels).
 
 1. The block equations of random stable plants of 42, 50 (the benchmark plant,
    ``random_stable_plant(50, 1, seed=50)``) and 64 states at 50 Hz, two-step, at their stable
@@ -24,24 +25,20 @@ Run: ``python benchmarks/bench_schur.py [--design]``.
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import os
+import statistics
+import time
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import numpy as np
 
-import argparse  # noqa: E402
-import contextlib  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-import optdisc  # noqa: E402
-import optdisc.fidelity  # noqa: E402
-import optdisc.lyapunov as lyapunov  # noqa: E402
-from optdisc.design.ipopt_reduced import exact_hessian, hessian_at  # noqa: E402
-from optdisc.design.start import stable_start  # noqa: E402
-from optdisc.fidelity import adjoint_state  # noqa: E402
+import optdisc
+import optdisc.fidelity
+import optdisc.lyapunov as lyapunov
+from optdisc.design.ipopt_reduced import exact_hessian, hessian_at
+from optdisc.design.start import stable_start
+from optdisc.fidelity import adjoint_state
 
 __all__ = ["main"]
 

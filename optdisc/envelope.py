@@ -93,6 +93,7 @@ from .fidelity import (
 from .loading import load_plant
 from .parametric import PointLinearizer
 from .problem import check_fs, make_problem
+from .threads import blas_threads
 
 __all__ = [
     "OBJECTIVES",
@@ -772,25 +773,26 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "
                                  or max_iter < 0):
         raise ParameterValueError(f"max_iter must be a non-negative integer, got {max_iter!r}")
     t0 = time.perf_counter()
-    b0 = common_start(ep, objective, beta0)
-    if solver == "paper":
-        beta, iters, evals, conv, msg = _solve_paper(ep, b0, max_iter, progress)
-    elif objective == "max" and len(ep.points) > 1:
-        # The epigraph NLP from a poor start wanders (IPOPT trades constraint violation for
-        # t and meets unstable trial points); the sum design is smooth and close to the
-        # worst-case one, so the epigraph starts from it.
-        bs, it_s, ev_s, conv_s, _ = _solve_ipopt(ep, b0, "sum", max_iter, progress)
-        start = bs if conv_s else b0
-        beta, iters, evals, conv, msg = _solve_ipopt(ep, start, "max", max_iter, progress)
-        iters, evals = iters + it_s, evals + ev_s
-        msg += f"; started from the {'sum design' if conv_s else 'common start'}"
-    else:
-        beta, iters, evals, conv, msg = _solve_ipopt(ep, b0, objective, max_iter, progress)
-    pts = _points(ep, beta)
-    unstable = [point_label(p.parameters) for p in pts if not p.stable]
-    if unstable:
-        raise SolverError(f"the envelope design beta = {beta.tolist()} is unstable at "
-                          f"operating point(s) {'; '.join(unstable)}")
+    with blas_threads(max(p.size for p in ep.problems)):  # see optdisc.threads
+        b0 = common_start(ep, objective, beta0)
+        if solver == "paper":
+            beta, iters, evals, conv, msg = _solve_paper(ep, b0, max_iter, progress)
+        elif objective == "max" and len(ep.points) > 1:
+            # The epigraph NLP from a poor start wanders (IPOPT trades constraint violation for
+            # t and meets unstable trial points); the sum design is smooth and close to the
+            # worst-case one, so the epigraph starts from it.
+            bs, it_s, ev_s, conv_s, _ = _solve_ipopt(ep, b0, "sum", max_iter, progress)
+            start = bs if conv_s else b0
+            beta, iters, evals, conv, msg = _solve_ipopt(ep, start, "max", max_iter, progress)
+            iters, evals = iters + it_s, evals + ev_s
+            msg += f"; started from the {'sum design' if conv_s else 'common start'}"
+        else:
+            beta, iters, evals, conv, msg = _solve_ipopt(ep, b0, objective, max_iter, progress)
+        pts = _points(ep, beta)
+        unstable = [point_label(p.parameters) for p in pts if not p.stable]
+        if unstable:
+            raise SolverError(f"the envelope design beta = {beta.tolist()} is unstable at "
+                              f"operating point(s) {'; '.join(unstable)}")
     return EnvelopeDesign(
         beta=ep.check_beta(beta), parameter_names=ep.parameter_names, points=pts,
         weights=ep.weights, objective=objective,

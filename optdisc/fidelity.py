@@ -71,6 +71,7 @@ from .lyapunov import (
     spectral_radius,
 )
 from .problem import DesignProblem, check_problem
+from .threads import sized_by
 
 __all__ = [
     "Fidelity",
@@ -113,6 +114,7 @@ def simulator_spectral_radius(problem: DesignProblem, F: np.ndarray) -> float:
     return spectral_radius(F[np.ix_(idx, idx)])
 
 
+@sized_by
 def simulator_radius_derivatives(problem: DesignProblem,
                                  beta) -> tuple[float, np.ndarray, np.ndarray]:
     """The simulator spectral radius at ``beta``, its gradient and its Hessian over the
@@ -319,6 +321,7 @@ class Fidelity:
         }
 
 
+@sized_by
 def evaluate(problem: DesignProblem, beta) -> Fidelity:
     """J, e_ss^2 and e_t^2 for ``beta``, each checked by the accuracy guard.
 
@@ -369,6 +372,7 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
                     problem.state_names)
 
 
+@sized_by
 def cost(problem: DesignProblem, beta) -> float:
     """``J(beta) = tr(P M) + const`` from one Lyapunov solve; ``inf`` when unstable.
 
@@ -418,6 +422,7 @@ class AdjointState:
     lyapunov: DiscreteLyapunov | TriangularLyapunov
 
 
+@sized_by
 def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     """P and L at ``beta`` from one Lyapunov solver of ``Phi_bar`` (error coordinates; block by
     block where :func:`_solver` splits, the bottom block of P, which does not depend on beta,
@@ -448,7 +453,8 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
 
 #: Smallest augmented size at which the design path solves block by block even where the
 #: blocks are too large to be solved directly. Measured with ``python
-#: benchmarks/bench_envelope.py --sizes`` (random plants, one BLAS thread): one design
+#: benchmarks/bench_envelope.py --sizes`` (random plants, one BLAS thread as at every size
+#: below optdisc.threads.BLAS_THREADS_MIN_SIZE): one design
 #: iteration (adjoint state, J and gradient, exact Hessian) block by block takes 0.94x the
 #: whole-matrix sum's time at size 29, 0.68x at 41, 0.54x at 53 and 0.13x at 101 (the
 #: Hessian's stacks by the Schur forms); J and gradient alone 1.19x, 1.02x, 0.79x and 0.53x:
@@ -478,6 +484,7 @@ def _solve_P(problem: DesignProblem, lyap) -> np.ndarray:
     return lyap.solve(problem.error_coordinates.Z)
 
 
+@sized_by
 def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True,
                       state: AdjointState | None = None) -> Sensitivity:
     """J, dJ/dbeta (adjoint, two Lyapunov solves) and the Eq. (65) matrix.
@@ -502,6 +509,7 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
                        st.spectral_radius)
 
 
+@sized_by
 def value_and_gradient(problem: DesignProblem, state: AdjointState) -> tuple[float, np.ndarray]:
     """J and dJ/dbeta (the adjoint formula of the module docstring) from ``state``, without
     the paper-coordinate matrices of :func:`cost_and_gradient` (the design iterations' call).
@@ -526,6 +534,7 @@ def value_and_gradient(problem: DesignProblem, state: AdjointState) -> tuple[flo
     return J, grad
 
 
+@sized_by
 def eq65_matrix(problem: DesignProblem, state: AdjointState) -> np.ndarray:
     """The matrix of Eq. (65) from ``state``'s P and L (error coordinates, with the factor 2):
     ``2 [Pi^T L Pi]_ij [N P N^T]_ij``."""

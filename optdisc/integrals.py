@@ -56,6 +56,8 @@ from math import comb
 
 import numpy as np
 
+from .threads import blas_threads
+
 __all__ = ["IntervalIntegrals", "interval_integrals", "expm"]
 
 #: Largest ``||A||_1 h`` of a piece; the Taylor series then converge in under 20 terms.
@@ -202,6 +204,11 @@ def interval_integrals(A, t: float, *, Q=None, R=None, degree: int = 0,
     IntervalIntegrals
     """
     A = np.asarray(A, dtype=float)
+    with blas_threads(A.shape[0] if A.ndim else 0):
+        return _integrals(A, t, Q, R, degree, psi)
+
+
+def _integrals(A, t, Q, R, degree, psi) -> IntervalIntegrals:
     n = A.shape[0]
     Q = None if Q is None else np.asarray(Q, dtype=float)
     R = None if R is None else np.asarray(R, dtype=float)

@@ -10,6 +10,7 @@ import scipy.linalg.blas
 import scipy.linalg.lapack
 
 from .errors import SolverError
+from .threads import blas_threads
 
 __all__ = [
     "STABILITY_MARGIN",
@@ -53,6 +54,18 @@ _SCHUR_GROUP = 10
 #: doubling sums' time at 20 states, 0.61 at 30); a single right-hand side by Schur costs 4 to
 #: 6 doublings.
 SCHUR_MIN_RHS = 20
+
+
+def _kernel(method):
+    """Run ``method`` of a solver with the BLAS threads of its order ``self.order`` (of ``F``;
+    of the larger block for :class:`_Stein`): see :func:`optdisc.threads.blas_threads`."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with blas_threads(self.order):
+            return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 def is_stable(rho: float) -> bool:
@@ -421,6 +434,7 @@ class DiscreteLyapunov:
 
     def __init__(self, F: np.ndarray):
         self.F = np.array(F, dtype=float)
+        self.order = self.F.shape[0] if self.F.ndim else 0
         self._powers = [self.F]
         self._stein = None
         self._schur = None
@@ -451,6 +465,7 @@ class DiscreteLyapunov:
     def radius(self) -> float:
         return spectral_radius(self.F)
 
+    @_kernel
     def solve(self, Q: np.ndarray, transpose: bool = False) -> np.ndarray:
         """The symmetrized solution ``X`` for right-hand side ``Q``.
 
@@ -463,6 +478,7 @@ class DiscreteLyapunov:
         X = _doubling_sum(pw, pw, Q, self.radius)
         return 0.5 * (X + X.T) if X.size else X
 
+    @_kernel
     def solve_many(self, Qs, transpose: bool = False) -> np.ndarray:
         """:meth:`solve` for a stack of right-hand sides ``Qs`` (shape ``(k, N, N)``), summed
         together: the same iteration per right-hand side (each stops when its own sum no
@@ -513,6 +529,7 @@ class _Stein:
         self.a, self.b, self.radius = a, b, radius
         self.shape = (a.F.shape[0], b.F.shape[0])
         p, q = self.shape
+        self.order = max(p, q)
         self.lu = None
         self._work = {False: {}, True: {}}
         if 0 < p * q <= KRONECKER_MAX_UNKNOWNS:
@@ -522,6 +539,7 @@ class _Stein:
                 raise _unstable("failed", radius)
             self.lu = (lu, piv)
 
+    @_kernel
     def solve(self, R: np.ndarray, transpose: bool = False,
               symmetric: bool = False) -> np.ndarray:
         """``Y`` for ``R`` (one right-hand side, 2-D, or a stack, 3-D).
@@ -575,6 +593,7 @@ class _Stein:
             raise _unstable("failed", self.radius)
         return sa, sb
 
+    @_kernel
     def solve_triangular(self, R: np.ndarray, transpose: bool = False,
                          symmetric: bool = False) -> np.ndarray:
         """``Z = T_a Z T_b^T + R`` (``transpose``: with the Schur forms of ``A^T`` and
@@ -675,6 +694,7 @@ class TriangularLyapunov:
     def __init__(self, F: np.ndarray, top: np.ndarray, bottom: np.ndarray,
                  lower: DiscreteLyapunov):
         self.F = np.asarray(F, dtype=float)
+        self.order = self.F.shape[0]
         self.top = np.asarray(top, dtype=np.int64)
         self.bottom = np.asarray(bottom, dtype=np.int64)
         self._ix = _split_index(self.top.tobytes(), self.bottom.tobytes())
@@ -700,6 +720,7 @@ class TriangularLyapunov:
             X[ix["bb"]] = Xbb
         return X
 
+    @_kernel
     def solve(self, Q: np.ndarray, transpose: bool = False,
               bottom: np.ndarray | None = None) -> np.ndarray:
         """The symmetrized solution of ``F X F^T - X + Q = 0`` (``transpose``: of
@@ -729,6 +750,7 @@ class TriangularLyapunov:
         Xbb = 0.5 * (Xbb + Xbb.T)
         return self._assemble(Xtt, Xtb, Xbb)
 
+    @_kernel
     def solve_many(self, Qs) -> np.ndarray:
         """:meth:`solve` (not transposed) for a stack of right-hand sides whose bottom blocks
         are zero (the exact Hessian's: ``dPhi_bar/dbeta`` has simulator rows only); the bottom
@@ -757,6 +779,7 @@ class TriangularLyapunov:
         return (k >= SCHUR_MIN_RHS and self.top.size > 0 and self.bottom.size > 0
                 and self._tt.lu is None and self._tb.lu is None)
 
+    @_kernel
     def schur_forms(self) -> tuple[_SchurForm, _SchurForm]:
         """The real Schur forms ``S = U_a T_a U_a^T`` (once per ``F``) and
         ``E = U_b T_b U_b^T`` (once per problem), each with its ``T`` and ``U``.
@@ -768,6 +791,7 @@ class TriangularLyapunov:
         """
         return self._tb.schur_forms()
 
+    @_kernel
     def solve_many_schur(self, Rtt: np.ndarray,
                          Rtb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`solve_many` in the coordinates of :meth:`schur_forms`: for the blocks

@@ -16,8 +16,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "optdisc"
 #: The stages of docs/architecture.md, in data-path order, and their modules (``design`` and
 #: ``cli`` stand for the subpackages and all their modules).
 STAGES = (
-    ("numerics", ("errors", "_version", "serialize", "integrals", "lyapunov", "outputs",
-                  "bundled")),
+    ("numerics", ("errors", "_version", "serialize", "threads", "integrals", "lyapunov",
+                  "outputs", "bundled")),
     ("model", ("parameters", "plant", "loading", "parametric", "models")),
     ("problem", ("environment", "holds", "family", "family_one_step", "family_two_step",
                  "family_multistep", "formulas", "problem")),

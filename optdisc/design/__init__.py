@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import ConfigError, NothingToOptimiseError, ParameterValueError
 from ..problem import check_problem
+from ..threads import blas_threads
 from .result import DesignResult, IterationRecord
 
 __all__ = ["SOLVERS", "DEFAULT_SOLVER", "design", "get_solver", "DesignResult",
@@ -79,4 +80,5 @@ def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> Desi
         raise NothingToOptimiseError(
             "nothing to optimise: the error weight M is zero (the plant has no output)"
         )
-    return solve(problem, beta0=beta0, **options)
+    with blas_threads(problem.size):  # the whole design: see optdisc.threads
+        return solve(problem, beta0=beta0, **options)
