@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal as ss
 
 from .errors import ConfigError, DimensionError, ParameterValueError, UnstablePlantError
 
@@ -88,13 +87,29 @@ def _butterworth(order: int, cutoff_hz: float, channels: int) -> LTI:
     return out
 
 
+def _butterworth_companion(order: int, wc: float) -> tuple[np.ndarray, ...]:
+    """The analog Butterworth low-pass of ``order`` and cutoff ``wc`` rad/s in controller
+    companion form: poles ``-wc exp(i pi m / (2 order))``, ``m = -order+1, -order+3, ...,
+    order-1``, no zeros, gain ``wc^order``. The same arithmetic, to the bit, as
+    ``scipy.signal.zpk2ss(*scipy.signal.butter(order, wc, analog=True, output="zpk"))``
+    (checked in the tests), without importing ``scipy.signal``, which took half of
+    ``import optdisc``'s time."""
+    m = np.arange(-order + 1, order, 2)
+    poles = wc * -np.exp(1j * np.pi * m / (2 * order))
+    den = np.poly(poles).real.copy()  # the poles come in conjugate pairs
+    a = np.vstack([-den[None, 1:], np.eye(order - 1, order)])
+    b = np.eye(order, 1)
+    c = np.zeros((1, order))
+    c[0, -1] = float(wc) ** order
+    return a, b, c, np.zeros((1, 1))
+
+
 @functools.lru_cache(maxsize=256)
 def _butterworth_block(order: int, cutoff_hz: float) -> tuple[np.ndarray, ...]:
     """One channel's balanced realization (read-only arrays; cached: a map or an envelope asks
     for the same filter at every point)."""
     wc = 2.0 * np.pi * cutoff_hz
-    z, p, k = ss.butter(order, wc, btype="low", analog=True, output="zpk")
-    a, b, c, d = ss.zpk2ss(z, p, k)
+    a, b, c, d = _butterworth_companion(order, wc)
     # diagonal similarity so the companion form is not badly scaled at high cutoffs
     _, (scale, _) = sla.matrix_balance(a, permute=False, separate=True)
     a = a * (1.0 / scale)[:, None] * scale[None, :]
