@@ -66,6 +66,7 @@ from .lyapunov import (
     STABILITY_MARGIN,
     DiscreteLyapunov,
     TriangularLyapunov,
+    _block_index,
     is_stable,
     solve_dlyap,
     spectral_radius,
@@ -111,7 +112,7 @@ _EPS = np.finfo(float).eps
 def simulator_spectral_radius(problem: DesignProblem, F: np.ndarray) -> float:
     """Spectral radius of the simulator block of ``Phi_bar`` (``x_hat`` and its history)."""
     idx = problem.layout.simulator
-    return spectral_radius(F[np.ix_(idx, idx)])
+    return spectral_radius(F[_block_index(idx, idx)])  # a view where idx is a range
 
 
 @sized_by
@@ -448,7 +449,45 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     check_accuracy(F, P, ec.Z, "P (Eq. 46)")
     L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
+    _check_duality(problem, F, P, L)
     return AdjointState(b, F, P, L, rho, rho_sim, lyap)
+
+
+def _check_duality(problem: DesignProblem, F: np.ndarray, P: np.ndarray,
+                   L: np.ndarray) -> None:
+    """Raise :class:`NumericalAccuracyError` when J at an iterate cannot be a design's answer:
+    its error estimate exceeds ``ACCURACY_RTOL`` of J (the estimate of :func:`evaluate`: the
+    gap between ``tr(P M)`` and its dual ``tr(L Z)``, from independent solves, plus both
+    traces' rounding), from the design path's solves and, where that fails, from
+    :func:`evaluate`'s whole-matrix sums (the block solves' gap can be ten times larger,
+    1e-8 against 1e-9 on the rotor's free two-step family at 25 Hz).
+
+    The solvers treat the error as an evaluation error and cut their step back, so a design
+    stays where J can be computed, instead of walking on to an answer that :func:`evaluate`
+    refuses at the end. (On strongly non-normal ``Phi_bar``, e.g. a four-step full
+    coefficient matrix with entries of 1e4 and transients ``|Phi_bar^k|`` of 4e8, the
+    residuals stay at rounding level while J loses digits, 1e-6 relative against a
+    long-double sum: no double-precision solve tried, doubling, Kronecker or Schur, keeps
+    them.)"""
+    ec = problem.error_coordinates
+    J, err = _duality_error(problem, P, L)
+    if not err > ACCURACY_RTOL * J:
+        return
+    lyap = DiscreteLyapunov(F)
+    J, err = _duality_error(problem, lyap.solve(ec.Z), lyap.solve(ec.M, transpose=True))
+    if err > ACCURACY_RTOL * J:
+        raise NumericalAccuracyError(
+            f"J = {J:.6g} is accurate only to {err:.3g} (relative "
+            f"{err / J if J else np.inf:.3g}, limit {ACCURACY_RTOL:g}); {_worst_mode(F)}")
+
+
+def _duality_error(problem: DesignProblem, P: np.ndarray,
+                   L: np.ndarray) -> tuple[float, float]:
+    """J and its error estimate from ``P`` and ``L`` (see :func:`_check_duality`)."""
+    ec = problem.error_coordinates
+    tr, mag = _exact_trace(P, ec.M)
+    dual, dual_mag = _exact_trace(L, ec.Z)
+    return tr + problem.const, abs(tr - dual) + 2.0 * _EPS * (mag + dual_mag)
 
 
 #: Smallest augmented size at which the design path solves block by block even where the
