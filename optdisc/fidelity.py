@@ -27,7 +27,10 @@ not used: evaluated in floating point, ``R`` is dominated by its own rounding an
 the error a hundredfold on stiff plants.) The estimate is checked against 50-digit
 computations in the tests.
 A failure raises :class:`~optdisc.errors.NumericalAccuracyError` naming the residual and the
-mode of ``Phi_bar`` closest to the unit circle.
+mode of ``Phi_bar`` closest to the unit circle. The design path (:func:`adjoint_state`, which
+has P and L) applies the same estimate to every iterate, so that the solvers cut their steps
+back where J cannot be computed to ``ACCURACY_RTOL`` instead of ending on an answer that
+:func:`evaluate` refuses (:func:`cost`, J alone, checks the residual only).
 
 Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
 all of ``Phi_bar`` at once (:class:`~optdisc.lyapunov.DiscreteLyapunov`). On large problems
