@@ -27,7 +27,10 @@ not used: evaluated in floating point, ``R`` is dominated by its own rounding an
 the error a hundredfold on stiff plants.) The estimate is checked against 50-digit
 computations in the tests.
 A failure raises :class:`~optdisc.errors.NumericalAccuracyError` naming the residual and the
-mode of ``Phi_bar`` closest to the unit circle.
+mode of ``Phi_bar`` closest to the unit circle. The design path (:func:`adjoint_state`, which
+has P and L) applies the same estimate to every iterate, so that the solvers cut their steps
+back where J cannot be computed to ``ACCURACY_RTOL`` instead of ending on an answer that
+:func:`evaluate` refuses (:func:`cost`, J alone, checks the residual only).
 
 Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
 all of ``Phi_bar`` at once (:class:`~optdisc.lyapunov.DiscreteLyapunov`). On large problems
@@ -72,11 +75,13 @@ from .lyapunov import (
     STABILITY_MARGIN,
     DiscreteLyapunov,
     TriangularLyapunov,
+    _block_index,
     is_stable,
     solve_dlyap,
     spectral_radius,
 )
 from .problem import DesignProblem, check_problem
+from .threads import sized_by
 
 __all__ = [
     "Fidelity",
@@ -127,9 +132,10 @@ def simulator_spectral_radius(problem: DesignProblem, F: np.ndarray) -> float:
             f"F must be Phi_bar of the problem: a {problem.size} x {problem.size} matrix (the "
             f"augmented state), got {type(F).__name__} of shape {getattr(F, 'shape', None)}")
     idx = problem.layout.simulator
-    return spectral_radius(F[np.ix_(idx, idx)])
+    return spectral_radius(F[_block_index(idx, idx)])  # a view where idx is a range
 
 
+@sized_by
 def simulator_radius_derivatives(problem: DesignProblem,
                                  beta) -> tuple[float, np.ndarray, np.ndarray]:
     """The simulator spectral radius at ``beta``, its gradient and its Hessian over the
@@ -363,6 +369,7 @@ class Fidelity:
         }
 
 
+@sized_by
 def evaluate(problem: DesignProblem, beta) -> Fidelity:
     """J, e_ss^2 and e_t^2 for ``beta``, each checked by the accuracy guard.
 
@@ -420,6 +427,7 @@ def _evaluate_stable(problem: DesignProblem, b: np.ndarray, F: np.ndarray, rho: 
                     problem.state_names)
 
 
+@sized_by
 def cost(problem: DesignProblem, beta) -> float:
     """``J(beta) = tr(P M) + const`` from one Lyapunov solve; ``inf`` when unstable.
 
@@ -471,6 +479,7 @@ class AdjointState:
     lyapunov: DiscreteLyapunov | TriangularLyapunov
 
 
+@sized_by
 def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
     """P and L at ``beta`` from one Lyapunov solver of ``Phi_bar`` (error coordinates; block by
     block where :func:`_solver` splits, the bottom block of P, which does not depend on beta,
@@ -497,12 +506,51 @@ def adjoint_state(problem: DesignProblem, beta) -> AdjointState:
         check_accuracy(F, P, ec.Z, "P (Eq. 46)")
         L = lyap.solve(ec.M, transpose=True)
     check_accuracy(F.T, L, ec.M, "L (Eq. 62)")
+    _check_duality(problem, F, P, L)
     return AdjointState(b, F, P, L, rho, rho_sim, lyap)
+
+
+def _check_duality(problem: DesignProblem, F: np.ndarray, P: np.ndarray,
+                   L: np.ndarray) -> None:
+    """Raise :class:`NumericalAccuracyError` when J at an iterate cannot be a design's answer:
+    its error estimate exceeds ``ACCURACY_RTOL`` of J (the estimate of :func:`evaluate`: the
+    gap between ``tr(P M)`` and its dual ``tr(L Z)``, from independent solves, plus both
+    traces' rounding), from the design path's solves and, where that fails, from
+    :func:`evaluate`'s whole-matrix sums (the block solves' gap can be ten times larger,
+    1e-8 against 1e-9 on the rotor's free two-step family at 25 Hz).
+
+    The solvers treat the error as an evaluation error and cut their step back, so a design
+    stays where J can be computed, instead of walking on to an answer that :func:`evaluate`
+    refuses at the end. (On strongly non-normal ``Phi_bar``, e.g. a four-step full
+    coefficient matrix with entries of 1e4 and transients ``|Phi_bar^k|`` of 4e8, the
+    residuals stay at rounding level while J loses digits, 1e-6 relative against a
+    long-double sum: no double-precision solve tried, doubling, Kronecker or Schur, keeps
+    them.)"""
+    ec = problem.error_coordinates
+    J, err = _duality_error(problem, P, L)
+    if not err > ACCURACY_RTOL * J:
+        return
+    lyap = DiscreteLyapunov(F)
+    J, err = _duality_error(problem, lyap.solve(ec.Z), lyap.solve(ec.M, transpose=True))
+    if err > ACCURACY_RTOL * J:
+        raise NumericalAccuracyError(
+            f"J = {J:.6g} is accurate only to {err:.3g} (relative "
+            f"{err / J if J else np.inf:.3g}, limit {ACCURACY_RTOL:g}); {_worst_mode(F)}")
+
+
+def _duality_error(problem: DesignProblem, P: np.ndarray,
+                   L: np.ndarray) -> tuple[float, float]:
+    """J and its error estimate from ``P`` and ``L`` (see :func:`_check_duality`)."""
+    ec = problem.error_coordinates
+    tr, mag = _exact_trace(P, ec.M)
+    dual, dual_mag = _exact_trace(L, ec.Z)
+    return tr + problem.const, abs(tr - dual) + 2.0 * _EPS * (mag + dual_mag)
 
 
 #: Smallest augmented size at which the design path solves block by block even where the
 #: blocks are too large to be solved directly. Measured with ``python
-#: benchmarks/bench_envelope.py --sizes`` (random plants, one BLAS thread): one design
+#: benchmarks/bench_envelope.py --sizes`` (random plants, one BLAS thread as at every size
+#: below optdisc.threads.BLAS_THREADS_MIN_SIZE): one design
 #: iteration (adjoint state, J and gradient, exact Hessian) block by block takes 0.94x the
 #: whole-matrix sum's time at size 29, 0.68x at 41, 0.54x at 53 and 0.13x at 101 (the
 #: Hessian's stacks by the Schur forms); J and gradient alone 1.19x, 1.02x, 0.79x and 0.53x:
@@ -532,6 +580,7 @@ def _solve_P(problem: DesignProblem, lyap) -> np.ndarray:
     return lyap.solve(problem.error_coordinates.Z)
 
 
+@sized_by
 def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True,
                       state: AdjointState | None = None) -> Sensitivity:
     """J, dJ/dbeta (adjoint, two Lyapunov solves) and the Eq. (65) matrix.
@@ -556,6 +605,7 @@ def cost_and_gradient(problem: DesignProblem, beta, *, with_hessian: bool = True
                        st.spectral_radius)
 
 
+@sized_by
 def value_and_gradient(problem: DesignProblem, state: AdjointState) -> tuple[float, np.ndarray]:
     """J and dJ/dbeta (the adjoint formula of the module docstring) from ``state``, without
     the paper-coordinate matrices of :func:`cost_and_gradient` (the design iterations' call).
@@ -580,6 +630,7 @@ def value_and_gradient(problem: DesignProblem, state: AdjointState) -> tuple[flo
     return J, grad
 
 
+@sized_by
 def eq65_matrix(problem: DesignProblem, state: AdjointState) -> np.ndarray:
     """The matrix of Eq. (65) from ``state``'s P and L (error coordinates, with the factor 2):
     ``2 [Pi^T L Pi]_ij [N P N^T]_ij``."""

@@ -35,16 +35,20 @@ def _mp_expm_integrals(A, t, Q, R, dps=40):
     """Phi, W and G of a 2x2 A by mpmath's expm and tanh-sinh quadrature (independent)."""
     with mp.workdps(dps):
         Am, Qm, Rm = mp.matrix(A.tolist()), mp.matrix(Q.tolist()), mp.matrix(R.tolist())
-        E = (lambda s: mp.expm(Am * s))
-        Phi = E(t)
+
+        def E(s):
+            return mp.expm(Am * s)
+
+        def entry(f, i, j):
+            return mp.quad(lambda s: f(s)[i, j], [0, t])
+
         W = mp.matrix(2, 2)
         G = mp.matrix(2, 2)
         for i in range(2):
             for j in range(2):
-                W[i, j] = mp.quad(lambda s: (E(s) * Qm * E(s).T)[i, j], [0, t])
-                G[i, j] = mp.quad(lambda s: (E(s).T * Rm * E(s))[i, j], [0, t])
-        conv = (lambda X: np.array(X.tolist(), dtype=float))
-        return conv(Phi), conv(W), conv(G)
+                W[i, j] = entry(lambda s: E(s) * Qm * E(s).T, i, j)
+                G[i, j] = entry(lambda s: E(s).T * Rm * E(s), i, j)
+        return tuple(np.array(X.tolist(), dtype=float) for X in (E(t), W, G))
 
 
 def test_balanced_integrals_agree_with_mpmath():
