@@ -248,10 +248,10 @@ def _write_files(out: Path, study, records, responses, plots, wall_s) -> list:
 
         return files + write_envelope_files(out, study, records, plots)
     files.append(_write_csv(out / "summary.csv", records))
-    files.append(_write_md(out / "summary.md", study, records, data["software"], responses))
-    if plots:
-        files.extend(_plots(out, study, records, responses))
-    return files
+    pngs = _plots(out, study, records, responses) if plots else []
+    files.append(_write_md(out / "summary.md", study, records, data["software"], responses,
+                           [p.name for p in pngs]))
+    return files + pngs
 
 
 def _state_names(records) -> list[str]:
@@ -284,7 +284,23 @@ def _write_csv(path: Path, records) -> Path:
     return path
 
 
-def _write_md(path: Path, study, records, software, responses) -> Path:
+def _step_plot(fs: float) -> str:
+    """File name of the step-response plot at ``fs``."""
+    return f"step_fs{fs:g}.png"
+
+
+def _response_text(v: dict) -> str:
+    """A step response in summary.md: its error integral, or where it diverged, or why it
+    failed."""
+    if v["status"] != "ok":
+        return "failed: " + v["error"]
+    if v["diverged"]:
+        return (f"diverged at t = {_fmt(v.get('diverged_at'), '.4g')} s (integral "
+                f"{_fmt(v.get('error_integral_until_stop'), '.3e')} until then)")
+    return f"{v['error_integral']:.3e}"
+
+
+def _write_md(path: Path, study, records, software, responses, plot_names) -> Path:
     names = _state_names(records)
     lines = [f"# Study {study.name}", ""]
     if study.description:
@@ -334,19 +350,20 @@ def _write_md(path: Path, study, records, software, responses) -> Path:
                   "Integral of the squared output error of the real-time simulation of the "
                   "nonlinear plant (`optdisc.simulate`), per frame rate:", ""]
         for fs, by in sorted(responses.items()):
-            lines.append(f"- {fs:g} Hz (`step_fs{fs:g}.png`): " + "; ".join(
-                f"{v.get('label', k)} (`{k}`): "
-                + ("failed: " + v["error"] if v["status"] != "ok" else
-                            "diverged" if v["diverged"] else f"{v['error_integral']:.3e}")
-                for k, v in by.items()))
-    lines += ["", "Plots: `J_vs_fs.png`, `beta_vs_fs.png`"
-              + (", `step_fs*.png`" if responses else "") + ".", ""]
+            plotted = _step_plot(fs) in plot_names
+            lines.append(f"- {fs:g} Hz" + (f" (`{_step_plot(fs)}`)" if plotted else "") + ": "
+                         + "; ".join(f"{v.get('label', k)} (`{k}`): {_response_text(v)}"
+                                     for k, v in by.items()))
+    if plot_names:
+        lines += ["", "Plots: " + ", ".join(f"`{name}`" for name in plot_names) + "."]
+    lines.append("")
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
 
 
 def _plots(out: Path, study, records, responses) -> list:
     import matplotlib.pyplot as plt
+    import numpy as np
 
     from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate
 
@@ -415,34 +432,49 @@ def _plots(out: Path, study, records, responses) -> list:
         plt.close(fig)
         files.append(p)
 
+    hold = dict(study.environment).get("hold", "zoh")
     for fs, by in sorted(responses.items()):
         ok = {k: v for k, v in by.items() if v["status"] == "ok"}
         if not ok:
             continue
         first = next(iter(ok.values()))
         outs = first["output_names"]
+        units = next((v["output_units"] for v in ok.values() if v.get("output_units")),
+                     [""] * len(outs))
+        t_acc = np.asarray(first["t"], dtype=float)
+        y_acc = np.asarray(first["y"], dtype=float).reshape(t_acc.size, len(outs))
         fig, axes = plt.subplots(len(outs), 1, figsize=(8, 2.8 * len(outs)), squeeze=False,
                                  sharex=True)
         for k, name in enumerate(outs):
             ax = axes[k][0]
-            ax.plot(first["t"], [row[k] for row in first["y"]], color="k", lw=1.8,
-                    label="accurate (nonlinear)")
-            for task_id, v in ok.items():
-                label = v.get("label", task_id) + (" (diverged)" if v["diverged"] else "")
-                ax.plot(v["t"], [row[k] for row in v["y_hat"]], ls="--", lw=1.0, label=label)
-            ax.set_ylabel(name)
+            ax.plot(t_acc, y_acc[:, k], color="k", lw=1.8, label="accurate (nonlinear)")
+            for slot, (task_id, v) in enumerate(ok.items()):
+                t = np.asarray(v["t"], dtype=float)
+                # JSON null (after a divergence) reads as NaN: the line stops there
+                y_hat = np.asarray(v["y_hat"], dtype=float).reshape(t.size, len(outs))[:, k]
+                label = v.get("label", task_id)
+                if v["diverged"]:
+                    label += f" (diverged at {_fmt(v.get('diverged_at'), '.3g')} s)"
+                color = f"C{slot % 10}"
+                ax.plot(t, y_hat, ls="--", lw=1.0, color=color, label=label)
+                if v["diverged"] and v.get("diverged_at") is not None:  # where it left
+                    ax.axvline(v["diverged_at"], color=color, ls=":", lw=1.2)
+            unit = units[k] if k < len(units) else ""
+            ax.set_ylabel(f"{name} [{unit}]" if unit else name)
             ax.grid(True, alpha=0.3)
             # keep the axes on the accurate response (a diverging run would swamp it)
-            yk = [row[k] for row in first["y"]]
-            lo, hi = min(yk), max(yk)
-            pad = 0.5 * (hi - lo) + 1e-12
+            lo, hi = float(np.nanmin(y_acc[:, k])), float(np.nanmax(y_acc[:, k]))
+            pad = 0.5 * (hi - lo) + 1e-12 * max(1.0, abs(hi), abs(lo))
             ax.set_ylim(lo - pad, hi + pad)
-        axes[0][0].legend(fontsize=7, ncol=2)
         axes[-1][0].set_xlabel("time (s)")
         fig.suptitle(f"{study.name}: step response at {fs:g} Hz (broken: real-time simulation, "
-                     "zero-order hold)", fontsize=10)
-        fig.tight_layout()
-        p = out / f"step_fs{fs:g}.png"
+                     f"{hold} hold; dotted: where a simulation diverged)", fontsize=10)
+        # the legend below the axes, where it covers no data
+        handles, labels = axes[0][0].get_legend_handles_labels()
+        rows = -(-len(labels) // 3)
+        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
+        fig.tight_layout(rect=(0, 0.035 * rows / len(outs) + 0.02, 1, 1))
+        p = out / _step_plot(fs)
         fig.savefig(p, dpi=110)
         plt.close(fig)
         files.append(p)

@@ -1042,10 +1042,15 @@ def run_response_task(spec: dict) -> dict:
         sig = InputSignal("step", np.asarray(spec["step"], dtype=float), spec["step_time"])
         sim = simulate(plant, spec["fs"], spec["beta"], spec.get("family") or spec["steps"],
                        Environment(**spec["environment"]), sig, spec["duration"])
-        return {"status": "ok", "label": spec["label"], "t": sim.t.tolist(), "y": sim.y.tolist(),
-                "y_hat": sim.y_hat.tolist(), "output_names": list(sim.output_names),
-                "diverged": bool(sim.diverged), "diverged_at": sim.diverged_at,
-                "error_integral": None if sim.diverged else float(sim.error_integral)}
+        units = plant.units
+        # after a divergence the simulated values are NaN: JSON null (optdisc.serialize)
+        return _plain_json({
+            "status": "ok", "label": spec["label"], "t": sim.t, "y": sim.y, "y_hat": sim.y_hat,
+            "output_names": list(sim.output_names),
+            "output_units": [units.get(name, "") for name in sim.output_names],
+            "diverged": bool(sim.diverged), "diverged_at": sim.diverged_at,
+            "error_integral": None if sim.diverged else float(sim.error_integral),
+            "error_integral_until_stop": float(sim.error_integral_partial)})
     except Exception as exc:  # noqa: BLE001
         return {"status": "failed", "label": spec["label"], "error": _describe(exc)}
 

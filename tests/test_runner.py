@@ -435,3 +435,46 @@ def test_pool_worker_killed_mid_run_its_tasks_rerun(tmp_path):
     serial = run_study(load_study(study), tmp_path / "c", progress="none", plots=False)
     for a, b in zip(res.records, serial.records):
         assert a.result["J"] == pytest.approx(b.result["J"], rel=1e-10), a.id
+
+
+# Forward Euler at 6 Hz is unstable on the spring-mass (spectral radius 1.085 a frame), so its
+# step response leaves the divergence bound (1e3 times the accurate excursion) within 20 s.
+DIVERGING = """
+name = "diverging"
+[model]
+ref = "spring_mass"
+[design]
+rates = [6]
+formulas = []
+compare = ["euler"]
+[scenario]
+rates = [6]
+step = 0.1
+step_time = 0.2
+duration = 20.0
+"""
+
+
+def test_diverged_step_response_is_recorded_and_plotted(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(DIVERGING)
+    out = tmp_path / "b"
+    assert main(["run", str(study), "--out", str(out), "--quiet"]) == 0
+    resp = json.loads((out / "results.json").read_text())["responses"]["6"]["fs6-euler"]
+    assert resp["status"] == "ok" and resp["diverged"] and resp["error_integral"] is None
+    assert 0.2 < resp["diverged_at"] < 20.0
+    # the journal holds strict JSON: the simulated values after the divergence are null
+    recs = [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines()]
+    (sim,) = [r["result"] for r in recs if r["type"] == "response"]
+    gone = [row for t, row in zip(sim["t"], sim["y_hat"]) if t > resp["diverged_at"]]
+    kept = [row for t, row in zip(sim["t"], sim["y_hat"]) if t < resp["diverged_at"]]
+    assert gone and all(v is None for row in gone for v in row)
+    assert kept and all(isinstance(v, float) for row in kept for v in row)
+    md = (out / "summary.md").read_text()
+    assert f"diverged at t = {resp['diverged_at']:.4g} s" in md and "`step_fs6.png`" in md
+    assert (out / "step_fs6.png").stat().st_size > 0
+    # a re-run reuses the task and the response, and writes the same bundle
+    assert main(["run", str(study), "--out", str(out)]) == 0
+    assert "simulating" not in capsys.readouterr().err
+    again = json.loads((out / "results.json").read_text())["responses"]["6"]["fs6-euler"]
+    assert again == resp
