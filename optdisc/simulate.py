@@ -16,9 +16,12 @@ The real-time simulation of a frame ``k`` (``t_k = k dt``) does what a simulator
 It starts from the trim point with the derivative history at trim (``x_hat'_-1 = f(x0, u0)``,
 zero at a trim) and ``x_hat_-1 = x0``: the same initial condition as the fidelity measure's
 ``X0`` on the input-model state. The accurate trajectory integrates the plant driven by the
-unfiltered input together with the prefilter (scipy ``solve_ivp``, DOP853 by default,
-``rtol = 1e-10``, ``atol = 1e-12``), in pieces split at the input's switching time ``t0`` so the
-step is handled exactly. The squared-error integral ``int e^T e dt`` is summed frame by frame
+unfiltered input together with the prefilter (scipy ``solve_ivp``, ``rtol = 1e-10``,
+``atol = 1e-12``; DOP853, or Radau with the exact Jacobian when the plant or the prefilter is
+stiff over the horizon: :data:`STIFF_PRODUCT`), in pieces split at the input's switching time
+``t0`` so the step is handled exactly. It ends in any case: a state that overflows, or more
+than :data:`MAX_EVALUATIONS` right-hand-side evaluations, raises :class:`SolverError`.
+The squared-error integral ``int e^T e dt`` is summed frame by frame
 with Gauss-Legendre quadrature (pieces split at the frame boundaries, where the held output
 jumps, and at ``t0``), so it does not depend on the plotting grid.
 
@@ -37,7 +40,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .environment import Environment
-from .errors import ConfigError, DimensionError, ParameterValueError
+from .errors import ConfigError, DimensionError, ParameterValueError, SolverError
 from .formulas import get_family
 from .holds import get_hold
 from .plant import OperatingPoint, Plant
@@ -49,6 +52,8 @@ __all__ = [
     "parse_input",
     "simulate",
     "MAX_FRAMES",
+    "MAX_EVALUATIONS",
+    "STIFF_PRODUCT",
     "DEFAULT_RTOL",
     "DEFAULT_ATOL",
 ]
@@ -60,8 +65,25 @@ MAX_FRAMES = 100_000
 #: Tolerances of the accurate integration (relative, absolute).
 DEFAULT_RTOL = 1e-10
 DEFAULT_ATOL = 1e-12
+#: Largest number of right-hand-side evaluations of the accurate integration (each a CasADi
+#: call from Python, about 0.1 ms): the bundled studies' scenarios need at most 16,000; a run
+#: needing more is stopped with an error naming the time it reached, instead of running for
+#: minutes.
+MAX_EVALUATIONS = 50_000
+#: ``method="auto"`` integrates with an implicit method (Radau) when the fastest mode of the
+#: linearization at the start (plant and prefilter), times the horizon, exceeds this: an
+#: explicit method's steps are bounded by that mode for stability, however smooth the answer.
+STIFF_PRODUCT = 1e4
 _GAUSS_NODES = 8  # per quadrature piece: exact for polynomials of degree 15
-_INTEGRATORS = ("DOP853", "Radau", "RK45", "LSODA", "BDF")
+_INTEGRATORS = ("auto", "DOP853", "Radau", "RK45", "LSODA", "BDF")
+
+
+class _Stop(Exception):
+    """Raised inside the right-hand side to end ``solve_ivp`` (non-finite state, budget)."""
+
+    def __init__(self, why: str, t: float):
+        super().__init__(why)
+        self.why, self.t = why, t
 
 
 @dataclass(frozen=True)
@@ -224,13 +246,20 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
     jac_fn = plant.jacobian_function
     Af, Bf = filt.A, filt.B
 
+    calls = [0]
+
     def make(u_of_t):
         def rhs(t, z):
+            calls[0] += 1
+            if calls[0] > MAX_EVALUATIONS:
+                raise _Stop("budget", t)
             u = u_of_t(t)
             out = np.empty(n + nf)
             out[:n] = np.asarray(f(z[:n], u)).reshape(-1)
             if nf:
                 out[n:] = Af @ z[n:] + Bf @ (u - u0)
+            if not (np.all(np.isfinite(out)) and np.all(np.isfinite(z))):
+                raise _Stop("finite", t)
             return out
 
         def jac(t, z):
@@ -260,15 +289,38 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
 
         rhs, jac = make(u_of_t)
         kw = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
-        sol = solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol,
-                        dense_output=True, **kw)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                sol = solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol,
+                                dense_output=True, **kw)
+        except _Stop as stop:
+            if stop.why == "finite":
+                raise SolverError(
+                    f"the accurate integration ({method}) is not finite at t = {stop.t:.6g} s: "
+                    f"the plant's state or derivative overflows under the input "
+                    f"{sig.describe()}; use a smaller input") from None
+            raise SolverError(
+                f"the accurate integration ({method}) needs more than {MAX_EVALUATIONS:,} "
+                f"evaluations of the right-hand side and reached only t = {stop.t:.6g} s of "
+                f"[{a:g}, {b:g}] s: the trajectory under the input {sig.describe()} is too fast "
+                "or stiff for it; try method='Radau' (for a stiff plant), a smaller input or a "
+                "shorter horizon") from None
         if sol.status != 0:
-            from .errors import SolverError
-
             raise SolverError(f"accurate integration failed on [{a:g}, {b:g}] s: {sol.message}")
         pieces.append((a, b, sol.sol))
         z = sol.y[:, -1]
     return pieces
+
+
+def _choose_method(plant, filt, x0, u0, t_end) -> str:
+    """DOP853, or Radau when the fastest mode of the linearization at ``(x0, u0)`` (plant and
+    prefilter) times ``t_end`` exceeds :data:`STIFF_PRODUCT`."""
+    A = np.asarray(plant.jacobian_function(x0, u0)[0], dtype=float)
+    fastest = 0.0
+    for M in (A, np.asarray(filt.A, dtype=float)):
+        if M.size and np.all(np.isfinite(M)):
+            fastest = max(fastest, float(np.max(np.abs(np.linalg.eigvals(M)))))
+    return "Radau" if fastest * t_end > STIFF_PRODUCT else "DOP853"
 
 
 def _eval_pieces(pieces, t: np.ndarray, side: str = "right") -> np.ndarray:
@@ -308,7 +360,7 @@ def simulate(
     operating_point: OperatingPoint | None = None,
     points_per_frame: int = 10,
     divergence_factor: float = 1e3,
-    method: str = "DOP853",
+    method: str = "auto",
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
 ) -> SimulationResult:
@@ -342,7 +394,10 @@ def simulate(
         Stop when the simulator state error exceeds this times the accurate trajectory's
         largest peak-to-peak excursion.
     method : str
-        ``solve_ivp`` method of the accurate integration.
+        ``solve_ivp`` method of the accurate integration; ``"auto"`` (default) is DOP853, or
+        Radau when the start's linearization is stiff over the horizon (its fastest mode,
+        plant or prefilter, times ``t_end`` above :data:`STIFF_PRODUCT`). The result's
+        ``integrator`` names the method used.
     rtol, atol : float
         Its tolerances.
 
@@ -400,6 +455,8 @@ def simulate(
     nf = filt.n
     dt = 1.0 / fs
 
+    if method == "auto":
+        method = _choose_method(plant, filt, x0, u0, t_end)
     # accurate trajectory of [x, x_f]
     pieces = _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol)
     t_frames = np.minimum(np.arange(frames + 1) * dt, t_end)

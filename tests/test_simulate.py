@@ -10,7 +10,7 @@ import pytest
 
 from optdisc.cli import main
 from optdisc.environment import Environment
-from optdisc.errors import ConfigError, DimensionError
+from optdisc.errors import ConfigError, DimensionError, SolverError
 from optdisc.fidelity import evaluate
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
@@ -154,3 +154,59 @@ def test_cli_simulate_bad_input(capsys, args, message):
     assert rc == 2
     assert err.startswith("optdisc: error:") and message in err
     assert "Traceback" not in err
+
+
+def _stiff_plant():
+    """The spring-mass driven through an actuator lag with a -1e6 rad/s mode (linear)."""
+    import casadi as ca
+
+    from optdisc import Plant
+
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u")
+    rhs = ca.vertcat(x[1], -16 * x[0] - 1.6 * x[1] + 16 * x[2], -1e6 * (x[2] - u))
+    return Plant(states=x, inputs=u, rhs=rhs, outputs=x[0], name="stiff")
+
+
+def test_stiff_plant_integrated_implicitly_and_accurately():
+    """An explicit method would need ~1e6 steps a second; "auto" chooses Radau, whose
+    trajectory matches the closed form (matrix exponential of the linear plant) to 1e-8 of
+    the response's size (rtol 1e-10 of the integration, accumulated over ~100 steps)."""
+    import scipy.linalg
+
+    plant = _stiff_plant()
+    res = simulate(plant, 30.0, [1.0, 1.0, 1.0], 2, Environment(prefilter_order=0),
+                   "step:0.1@0.05", 1.0)
+    assert res.integrator == "Radau"
+    A = np.asarray(plant.linearize().A)
+    t = res.t[res.t >= 0.05]
+    exact = np.array([(np.eye(3) - scipy.linalg.expm(A * (tk - 0.05))) @ [0.1, 0, 0.1]
+                      for tk in t])[:, 0]  # the step response from rest: x_ss = (0.1, 0, 0.1)
+    y = res.y[res.t >= 0.05, 0]
+    assert np.max(np.abs(y - exact)) < 1e-8 * np.max(np.abs(exact))
+
+
+def test_non_stiff_plant_keeps_dop853(spring):
+    res = simulate(spring, 20.0, 1.0, 2, None, "step:0.1@0.2", 1.0)
+    assert res.integrator == "DOP853"
+
+
+def test_overflowing_input_is_a_named_error(rotor):
+    with pytest.raises(SolverError, match=r"not finite at t = 0\.05 s.*step:1e\+300@0\.05"):
+        simulate(rotor, 30.0, 1.0, 2, None, "step:1e300@0.05", 1.0)
+
+
+def test_evaluation_budget_ends_the_integration(spring, monkeypatch):
+    import importlib
+
+    sim_mod = importlib.import_module("optdisc.simulate")  # the module, not the function
+    monkeypatch.setattr(sim_mod, "MAX_EVALUATIONS", 200)  # the run needs about 1,300
+    with pytest.raises(SolverError, match=r"more than 200 evaluations .* reached only t = "):
+        simulate(spring, 20.0, 1.0, 2, None, "step:0.1@0.2", 6.0)
+
+
+def test_cli_simulate_overflowing_input(capsys):
+    assert main(["simulate", "rotor", "--fs", "30", "--formula", "ab2", "--input",
+                 "step:1e300@0.05"]) == 2
+    err = capsys.readouterr().err
+    assert "not finite at t = 0.05 s" in err and "Traceback" not in err

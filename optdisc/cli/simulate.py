@@ -24,8 +24,10 @@ def register(sub) -> None:
     p = sub.add_parser(
         "simulate",
         help="time history of the nonlinear plant against the real-time simulation",
-        description="Integrate the nonlinear plant accurately (solve_ivp DOP853, rtol 1e-10, "
-        "atol 1e-12, split at the input step) and run the real-time simulation: prefiltered "
+        description="Integrate the nonlinear plant accurately (solve_ivp DOP853, or Radau "
+        "when the plant or prefilter is stiff over the horizon; rtol 1e-10, atol 1e-12, split "
+        "at the input step; an overflowing state or more than 50,000 right-hand-side "
+        "evaluations is an error) and run the real-time simulation: prefiltered "
         "input sampled at fs, the formula stepped with the nonlinear right-hand side (one "
         "derivative per frame), output through the hold. Prints the squared-error integral "
         "and whether the simulation diverged.",
