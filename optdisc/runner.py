@@ -34,7 +34,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import BundleError, ConfigError
+from .errors import (
+    BundleError,
+    ConfigError,
+    ModelNotFoundError,
+    OptdiscError,
+    UnknownParameterError,
+)
 from .outputs import check_output_dir
 from .serialize import dumps
 from .study import FORMULA_FAMILIES, Study
@@ -140,8 +146,15 @@ class StudyResult:
         return tuple(r for r in self.records if not r.ok)
 
     @property
+    def failed_responses(self) -> tuple[tuple[float, str, str], ...]:
+        """``(fs, task id, error)`` of each step response whose simulation failed."""
+        return tuple((fs, of, v.get("error", "")) for fs, by in self.responses.items()
+                     for of, v in by.items() if v.get("status") != "ok")
+
+    @property
     def ok(self) -> bool:
-        return not self.failed
+        """Every task and every step response finished."""
+        return not self.failed and not self.failed_responses
 
     @property
     def reused(self) -> int:
@@ -978,13 +991,56 @@ def _check_model(study: Study):
     """Load the plant once up front: a missing model or a bad scenario input fails early."""
     from .loading import load_plant
 
-    plant = load_plant(study.model.ref, dict(study.model.parameters))
+    params = dict(study.model.parameters)
+    _check_parameter_shapes(study)
+    try:
+        plant = load_plant(study.model.ref, params)
+    except (ModelNotFoundError, UnknownParameterError):
+        raise
+    except OptdiscError as exc:
+        if not params:
+            raise
+        raise ConfigError(f"{study.source or 'study'}: model.parameters "
+                          f"{_inline(params)}: building model {study.model.ref!r} with them "
+                          f"failed: {exc}") from None
     step_amplitudes(study, plant.input_names)
     if study.envelope is not None:
         from .envelope_study import check_envelope_model
 
         check_envelope_model(study, plant)
     return plant
+
+
+def _inline(params: dict) -> str:
+    return "{ " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in params.items()) + " }"
+
+
+def _check_parameter_shapes(study: Study) -> None:
+    """A parameter the model's factory declares with a list default must be given as a list
+    of the same length (a number for a number): refused naming ``model.parameters.KEY``."""
+    import inspect
+
+    from .loading import load_factory
+
+    params = dict(study.model.parameters)
+    if not params:
+        return
+    factory, _ = load_factory(study.model.ref)
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # pragma: no cover - a builtin or C factory
+        return
+    for key, value in params.items():
+        default = sig.parameters[key].default if key in sig.parameters else inspect.Parameter.empty
+        if not isinstance(default, (list, tuple)) or isinstance(value, str):
+            continue
+        n = len(value) if isinstance(value, list) else None
+        if n != len(default):
+            got = f"{n} values" if n is not None else f"the number {value!r}"
+            raise ConfigError(
+                f"{study.source or 'study'}: model.parameters.{key} = {json.dumps(value)}: "
+                f"model {study.model.ref!r} takes {len(default)} values there (its default is "
+                f"{json.dumps(list(default))}), got {got}")
 
 
 def step_amplitudes(study: Study, input_names) -> list[float]:

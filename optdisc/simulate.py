@@ -20,7 +20,8 @@ unfiltered input together with the prefilter (scipy ``solve_ivp``, ``rtol = 1e-1
 ``atol = 1e-12``; DOP853, or Radau with the exact Jacobian when the plant or the prefilter is
 stiff over the horizon: :data:`STIFF_PRODUCT`), in pieces split at the input's switching time
 ``t0`` so the step is handled exactly. It ends in any case: a state that overflows, or more
-than :data:`MAX_EVALUATIONS` right-hand-side evaluations, raises :class:`SolverError`.
+than :data:`MAX_EVALUATIONS` right-hand-side evaluations, raises :class:`SolverError`
+(:data:`OVERFLOW` is where a state counts as overflowed).
 The squared-error integral ``int e^T e dt`` is summed frame by frame
 with Gauss-Legendre quadrature (pieces split at the frame boundaries, where the held output
 jumps, and at ``t0``), so it does not depend on the plotting grid.
@@ -70,6 +71,10 @@ DEFAULT_ATOL = 1e-12
 #: needing more is stopped with an error naming the time it reached, instead of running for
 #: minutes.
 MAX_EVALUATIONS = 50_000
+#: A state or derivative entry beyond this ends the accurate integration as an overflow: the
+#: integrator's error norm squares them (above about 1e154 the square is infinite and every
+#: step is rejected).
+OVERFLOW = 1e150
 #: ``method="auto"`` integrates with an implicit method (Radau) when the fastest mode of the
 #: linearization at the start (plant and prefilter), times the horizon, exceeds this: an
 #: explicit method's steps are bounded by that mode for stability, however smooth the answer.
@@ -258,7 +263,9 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
             out[:n] = np.asarray(f(z[:n], u)).reshape(-1)
             if nf:
                 out[n:] = Af @ z[n:] + Bf @ (u - u0)
-            if not (np.all(np.isfinite(out)) and np.all(np.isfinite(z))):
+            # NaN fails the test too; beyond OVERFLOW the integrator's error norm overflows
+            if not (np.max(np.abs(out), initial=0.0) <= OVERFLOW
+                    and np.max(np.abs(z), initial=0.0) <= OVERFLOW):
                 raise _Stop("finite", t)
             return out
 
@@ -297,8 +304,9 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
             if stop.why == "finite":
                 raise SolverError(
                     f"the accurate integration ({method}) is not finite at t = {stop.t:.6g} s: "
-                    f"the plant's state or derivative overflows under the input "
-                    f"{sig.describe()}; use a smaller input") from None
+                    f"the plant's state or derivative overflows (is NaN or beyond "
+                    f"{OVERFLOW:g}) under the input {sig.describe()}; use a smaller "
+                    "input") from None
             raise SolverError(
                 f"the accurate integration ({method}) needs more than {MAX_EVALUATIONS:,} "
                 f"evaluations of the right-hand side and reached only t = {stop.t:.6g} s of "

@@ -54,6 +54,7 @@ import difflib
 import hashlib
 import json
 import math
+import re
 import sys
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -131,6 +132,22 @@ _ENVELOPE_KEYS = ("grid", "objectives", "single_point", "schedule", "map")
 _MAP_KEYS = ("grid", "rates")
 #: Objectives of an envelope study's multi-point designs (:data:`optdisc.envelope.OBJECTIVES`).
 ENVELOPE_OBJECTIVES = ("sum", "max")
+
+
+#: A study name: one path component of letters, digits, ``.``, ``_`` and ``-``, starting with a
+#: letter or digit (the default bundle folder is ``results/<name>``).
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+
+def check_study_name(name: str, source: str = "") -> str:
+    """``name`` if it is a single safe path component (see :data:`_NAME`: no ``/``, ``..``,
+    spaces or leading dot), else a :class:`ConfigError` naming it."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ConfigError(
+            f"{_where(source, 'name')}: {name!r} is not a valid study name: use letters, "
+            "digits, '.', '_' and '-' (at most 128, starting with a letter or digit); it "
+            "names the bundle folder results/<name>")
+    return name
 
 
 def _where(source: str, key: str) -> str:
@@ -268,12 +285,39 @@ def _option(value, kind, key: str, source: str):
                 raise ConfigError(f"{_where(source, f'{key}.{k}')} must be a number, string "
                                   f"or boolean, got {v!r} ({_typename(v)})")
             _plain(v, f"{key}.{k}", source)
+            _check_ipopt_option(k, v, f"{key}.{k}", source)
         return dict(table)
     name = _string(value, key, source)  # one of the strings in ``kind``
     if name not in kind:
         raise ConfigError(f"{where} must be one of {', '.join(map(repr, kind))}, got {name!r}"
                           f"{_suggest(name, kind)}")
     return name
+
+
+#: What CasADi's type assertion on an IPOPT option value asks for, in words.
+_IPOPT_TYPES = {"is_double()": "a number", "is_int()": "an integer",
+                "is_string()": "a string"}
+
+
+def _check_ipopt_option(name: str, value, key: str, source: str) -> None:
+    """Refuse an IPOPT option IPOPT does not know, or a value of the wrong type, naming
+    ``key``: the option is handed to a one-variable IPOPT problem, which CasADi checks when it
+    builds the solver (nothing is solved)."""
+    import casadi as ca
+
+    x = ca.SX.sym("x")
+    opts = {"ipopt": {name: value, "print_level": 0, "sb": "yes"}, "print_time": False}
+    try:
+        ca.nlpsol("optdisc_option_check", "ipopt", {"x": x, "f": x * x}, opts)
+    except RuntimeError as exc:
+        text = str(exc)
+        if "No such IPOPT option" in text:
+            why = f"IPOPT has no option {name!r}"
+        else:
+            wanted = next((w for a, w in _IPOPT_TYPES.items() if a in text), None)
+            why = (f"IPOPT's option {name!r} takes {wanted}" if wanted else
+                   f"IPOPT refuses it ({text.strip().splitlines()[-1]})")
+        raise ConfigError(f"{_where(source, key)} = {value!r}: {why}") from None
 
 
 def check_solver_options(solver: str, options: Mapping, source: str = "") -> dict:
@@ -386,6 +430,14 @@ class ScenarioSpec:
                 f"scenario.step_time ({self.step_time!r}) must be before the end of the horizon "
                 f"(scenario.duration = {self.duration!r})"
             )
+        from .simulate import MAX_FRAMES
+
+        if self.rates and self.duration * max(self.rates) > MAX_FRAMES:
+            raise ConfigError(
+                f"scenario.duration = {self.duration:g} s at {max(self.rates):g} Hz needs "
+                f"{math.ceil(self.duration * max(self.rates)):,} frames, more than the "
+                f"simulation's limit of {MAX_FRAMES:,}; shorten the horizon (at most "
+                f"{MAX_FRAMES / max(self.rates):g} s at that rate)")
 
 
 def _values(value, key: str, source: str, *, increasing: bool = False) -> tuple[float, ...]:
@@ -604,6 +656,7 @@ class Study:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
             raise ConfigError(f"study name must be a non-empty string, got {self.name!r}")
+        check_study_name(self.name)
         if not isinstance(self.confirm_large, bool):
             raise ConfigError(f"confirm_large must be true or false, got {self.confirm_large!r}")
         for key in self.environment:
@@ -616,6 +669,14 @@ class Study:
         if self.envelope is not None and self.scenario.rates:
             raise ConfigError("an envelope study has no [scenario] (its step responses are of "
                               "single designs); drop scenario.rates")
+        missing = [r for r in self.scenario.rates if r not in self.design.rates]
+        if missing:
+            raise ConfigError(
+                f"scenario.rates: {', '.join(f'{r:g}' for r in missing)} Hz "
+                f"{'is' if len(missing) == 1 else 'are'} not among design.rates "
+                f"({', '.join(f'{r:g}' for r in self.design.rates)} Hz): a step response "
+                "simulates the formulas designed or evaluated at its rate; add the rate to "
+                "design.rates or drop it from scenario.rates")
 
     def make_environment(self) -> Environment:
         """The :class:`optdisc.Environment` of the study (errors name the ``[environment]``
@@ -680,7 +741,7 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     _check_keys(data, _TOP_KEYS, "", source)
     if "name" not in data:
         raise ConfigError(f"{_where(source, 'name')}: missing: give the study a name")
-    name = _string(data["name"], "name", source)
+    name = check_study_name(_string(data["name"], "name", source), source)
     description = _string(data.get("description", ""), "description", source)
     confirm_large = data.get("confirm_large", False)
     if not isinstance(confirm_large, bool):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import json
+import re
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -478,3 +479,58 @@ def test_diverged_step_response_is_recorded_and_plotted(tmp_path, capsys):
     assert "simulating" not in capsys.readouterr().err
     again = json.loads((out / "results.json").read_text())["responses"]["6"]["fs6-euler"]
     assert again == resp
+
+
+VECTOR_PLANT = '''
+import casadi as ca
+
+from optdisc import Plant
+
+
+def make_plant(c=(16.0, 1.6, 16.0)):
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    rhs = ca.vertcat(x[1], *[-c[0] * x[0] - c[1] * x[1] + c[i] * u for i in range(2, len(c))])
+    return Plant(states=x, inputs=u, rhs=rhs, outputs=x[0], name="vector")
+'''
+
+
+@pytest.mark.parametrize("value, pattern", [
+    ("[1, 2]", r"model\.parameters\.c = \[1, 2\]: model .* takes 3 values there \(its "
+               r"default is \[16\.0, 1\.6, 16\.0\]\), got 2 values"),
+    ("5", r"model\.parameters\.c = 5: .* takes 3 values there .* got the number 5"),
+    ("[1, 2, 3, 4]", r"model\.parameters\.c = \[1, 2, 3, 4\]: .* got 4 values"),
+])
+def test_model_parameter_of_the_wrong_shape_named(tmp_path, capsys, value, pattern):
+    (tmp_path / "vector.py").write_text(VECTOR_PLANT)
+    (tmp_path / "s.toml").write_text(
+        f'name = "v"\n[model]\nref = "vector.py"\nparameters = {{ c = {value} }}\n'
+        '[design]\nrates = [20]\nformulas = []\ncompare = ["ab2"]\n')
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(pattern, err), err
+    assert not (tmp_path / "b").exists()  # refused before anything ran
+
+
+def test_model_build_failure_names_the_parameters(tmp_path, capsys):
+    (tmp_path / "vector.py").write_text(VECTOR_PLANT.replace("c=(16.0, 1.6, 16.0)", "c=None"))
+    (tmp_path / "s.toml").write_text(
+        'name = "v"\n[model]\nref = "vector.py"\nparameters = { c = [1, 2, 3, 4] }\n'
+        '[design]\nrates = [20]\nformulas = []\ncompare = ["ab2"]\n')
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "model.parameters { c = [1, 2, 3, 4] }: building model" in err
+    assert "rhs has 3 rows but there are 2 states" in err
+
+
+def test_overflowing_scenario_step_fails_its_response_quickly(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(DIVERGING.replace("step = 0.1", "step = 1e300")
+                     .replace('compare = ["euler"]', 'compare = ["ab2"]'))
+    assert main(["run", str(study), "--out", str(tmp_path / "b"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "1 of 1 step responses failed: fs6-ab2 at 6 Hz: SolverError: the accurate " \
+           "integration (DOP853) is not finite at t = 0.2 s" in err
+    md = (tmp_path / "b" / "summary.md").read_text()
+    assert "failed: SolverError" in md and "step_fs6.png" not in md
+    assert not (tmp_path / "b" / "step_fs6.png").exists()

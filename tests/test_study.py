@@ -217,3 +217,64 @@ def test_confirm_large():
     assert parse_study("confirm_large = true\n" + MINIMAL).confirm_large is True
     with pytest.raises(ConfigError, match=r"confirm_large must be true or false, got 'yes'"):
         parse_study("confirm_large = 'yes'\n" + MINIMAL, source="s.toml")
+
+
+@pytest.mark.parametrize("name", ["../../etc", "a/b", "..", ".hidden", "with space", "", "x" * 129,
+                                  "tab\tname"])
+def test_study_name_must_be_one_safe_path_component(name):
+    text = MINIMAL.replace('name = "s"', f"name = {name!r}".replace("'", '"')
+                           if "\t" not in name else 'name = "tab\\tname"')
+    with pytest.raises(ConfigError, match=r"study\.toml: name: .* is not a valid study name"):
+        parse_study(text, source="study.toml")
+
+
+@pytest.mark.parametrize("name", ["rotor-paper", "spring_mass", "v1.2", "A"])
+def test_valid_study_names(name):
+    assert parse_study(MINIMAL.replace('"s"', f'"{name}"')).name == name
+
+
+def test_cli_refuses_unsafe_name_before_writing(tmp_path, monkeypatch, capsys):
+    from optdisc.cli import main
+
+    (tmp_path / "work").mkdir()
+    (tmp_path / "work" / "s.toml").write_text(MINIMAL.replace('"s"', '"../../etc"'))
+    monkeypatch.chdir(tmp_path / "work")
+    assert main(["run", "s.toml"]) == 2
+    assert "is not a valid study name" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["s.toml", "work"]
+
+
+def test_scenario_rates_must_be_design_rates():
+    text = MINIMAL + "[scenario]\nrates = [10, 25, 30]\nstep = 0.1\n"
+    with pytest.raises(ConfigError, match=r"study\.toml: scenario\.rates: 25, 30 Hz are not "
+                                          r"among design\.rates \(10, 20 Hz\)"):
+        parse_study(text, source="study.toml")
+
+
+def test_scenario_duration_beyond_the_frame_limit():
+    text = MINIMAL + "[scenario]\nrates = [20]\nstep = 0.1\nduration = 1e9\n"
+    with pytest.raises(ConfigError, match=r"scenario\.duration = 1e\+09 s at 20 Hz needs "
+                                          r"20,000,000,000 frames, more than .* 100,000"):
+        parse_study(text, source="study.toml")
+    assert parse_study(text.replace("1e9", "5000")).scenario.duration == 5000
+
+
+@pytest.mark.parametrize("line, pattern", [
+    ('tol = "abc"', r"ipopt-reduced\.ipopt\.tol = 'abc': IPOPT's option 'tol' takes a number"),
+    ("mu_strategy = 3",
+     r"ipopt-reduced\.ipopt\.mu_strategy = 3: IPOPT's option 'mu_strategy' takes a string"),
+    ("nonexistent_opt = 1",
+     r"ipopt-reduced\.ipopt\.nonexistent_opt = 1: IPOPT has no option"),
+])
+def test_ipopt_option_types_checked_naming_the_key(line, pattern):
+    text = (MINIMAL + 'solvers = ["ipopt-reduced"]\n[design.options.ipopt-reduced.ipopt]\n'
+            + line + "\n")
+    with pytest.raises(ConfigError, match=r"study\.toml: design\.options\." + pattern):
+        parse_study(text, source="study.toml")
+
+
+def test_valid_ipopt_options_pass():
+    text = (MINIMAL + 'solvers = ["ipopt-reduced"]\n[design.options.ipopt-reduced.ipopt]\n'
+            'tol = 1e-8\nmu_strategy = "adaptive"\nmax_cpu_time = 100\n')
+    study = parse_study(text)
+    assert study.design.options["ipopt-reduced"]["ipopt"]["mu_strategy"] == "adaptive"

@@ -19,7 +19,8 @@ __all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED"]
 _SHOWN_KEYS = (("J", "spectral_radius", "beta"),
                ("label", "stable_points", "n_points", "sum", "max", "beta"))
 
-#: Exit status when at least one task of the study failed (the bundle is written anyway).
+#: Exit status when at least one task or step response of the study failed (the bundle is
+#: written anyway).
 EXIT_TASK_FAILED = 1
 #: Exit status after Ctrl-C (128 + SIGINT); the finished tasks are kept in the journal.
 EXIT_INTERRUPTED = 130
@@ -97,6 +98,8 @@ def run(args) -> int:
             "study": study.name, "out": str(out), "wall_s": result.wall_s,
             "tasks": len(result.records), "reused": result.reused,
             "failed": [{"id": r.id, "error": r.error} for r in failed],
+            "failed_responses": [{"fs": fs, "of": of, "error": error}
+                                 for fs, of, error in result.failed_responses],
             "files": [str(f) for f in result.files],
             "results": [{"id": r.id, "status": r.status, **(
                 {k: r.result.get(k) for k in _SHOWN_KEYS[r.kind in ENVELOPE_KINDS]
@@ -118,9 +121,16 @@ def run(args) -> int:
                   else f"  {r.id:<32} unstable (rho {r.result['spectral_radius']:.4f})")
         for r in failed:
             print(f"  {r.id:<32} FAILED: {r.error}")
+        for fs, of, error in result.failed_responses:
+            print(f"  step response of {of} at {fs:g} Hz FAILED: {error}")
     if failed:
         print(f"optdisc: error: {len(failed)} of {len(result.records)} tasks failed: "
               + ", ".join(r.id for r in failed) + f" (listed in {out / 'summary.md'})",
               file=sys.stderr)
-        return EXIT_TASK_FAILED
-    return 0
+    bad = result.failed_responses
+    if bad:
+        total = sum(len(by) for by in result.responses.values())
+        print(f"optdisc: error: {len(bad)} of {total} step responses failed: "
+              + "; ".join(f"{of} at {fs:g} Hz: {error}" for fs, of, error in bad)
+              + f" (listed in {out / 'summary.md'})", file=sys.stderr)
+    return EXIT_TASK_FAILED if failed or bad else 0
