@@ -24,6 +24,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import json
+import math
 import os
 import shlex
 import sys
@@ -56,6 +57,7 @@ __all__ = [
     "check_out_dir",
     "study_tasks",
     "task_key",
+    "check_reused",
     "run_task",
     "run_response_task",
     "response_tasks",
@@ -689,6 +691,71 @@ def _from_entry(entry: dict, task: dict) -> TaskRecord:
                       entry.get("result"), None, entry.get("wall_s", 0.0), True)
 
 
+#: Result fields that are J or one of its parts (finite and >= 0, or None where undefined).
+_COST_FIELDS = ("J", "e_ss2", "e_t2", "J_error_bound", "sum", "max")
+#: Result fields that are spectral radii (finite and >= 0, or None).
+_RADIUS_FIELDS = ("spectral_radius", "simulator_spectral_radius", "max_spectral_radius",
+                  "max_simulator_spectral_radius")
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_values(d: dict, where: str) -> str | None:
+    """The cheap checks of the accuracy guard on one result table and the tables inside it."""
+    from .lyapunov import is_stable
+
+    for key in _COST_FIELDS + _RADIUS_FIELDS:
+        if key not in d or d[key] is None:
+            continue
+        v = d[key]
+        if not _number(v) or not math.isfinite(v):
+            return f"{where}{key} = {v!r} is not a finite number"
+        if v < 0:
+            return f"{where}{key} = {v!r} is negative"
+    if "stable" in d and "spectral_radius" in d:
+        rho, stable = d["spectral_radius"], d["stable"]
+        if not isinstance(stable, bool) or not _number(rho):
+            return f"{where}stable = {stable!r} with spectral_radius = {rho!r}"
+        if stable != is_stable(rho):
+            return (f"{where}stable = {str(stable).lower()} contradicts spectral_radius = "
+                    f"{rho!r}")
+        if "J" in d and stable and d["J"] is None:
+            return f"{where}J is missing for a stable formula"
+        if "J" in d and not stable and d["J"] is not None:
+            return f"{where}J = {d['J']!r} for an unstable formula (its J is infinite)"
+    for key, v in d.items():
+        inner = [v] if isinstance(v, dict) else \
+            [x for x in v if isinstance(x, dict)] if isinstance(v, list) else []
+        for i, x in enumerate(inner):
+            why = _check_values(x, f"{where}{key}{'' if isinstance(v, dict) else f'[{i}]'}.")
+            if why:
+                return why
+    return None
+
+
+def check_reused(kind: str, result) -> str | None:
+    """Why a kept task result (read back from the journal or an earlier ``results.json``)
+    cannot be reused, or ``None``: the accuracy guard's cheap checks, run again on what was
+    read. Every J and part of J (``e_ss2``, ``e_t2``, envelope sums and maxima) is finite
+    and non-negative, every spectral radius finite and non-negative, ``stable`` agrees with
+    the spectral radius (:func:`optdisc.lyapunov.is_stable`), J is given exactly when the
+    formula is stable, and a design's or evaluation's ``beta`` is a list of finite
+    numbers."""
+    if not isinstance(result, dict):
+        return "no result table"
+    if kind in ("design", "evaluate"):
+        for key in ("J", "stable", "spectral_radius", "beta"):
+            if key not in result:
+                return f"{key} is missing"
+        beta = result["beta"]
+        if not isinstance(beta, list) or not beta or \
+                not all(_number(b) and math.isfinite(b) for b in beta):
+            return f"beta = {beta!r} is not a list of finite numbers"
+    return _check_values(result, "")
+
+
 def _response_key(spec: dict) -> str:
     return task_key({"response": spec})
 
@@ -880,9 +947,15 @@ def run_study(
         todo = []
         for t in tasks:
             old = previous.get(t["key"])
-            if old is not None and old.get("status") == "ok":
+            why = check_reused(t["kind"], old.get("result")) \
+                if old is not None and old.get("status") == "ok" else "not finished"
+            if why is None:
                 records[t["id"]] = _from_entry(old, t)
             else:
+                if old is not None and old.get("status") == "ok":
+                    print(f"note: {out}: the kept result of task {t['id']} fails the accuracy "
+                          f"guard's checks ({why}); computing it again", file=stream,
+                          flush=True)
                 todo.append(t)
         try:
             journal.append({"type": "run", "study": study.identity, "name": study.name,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import io
 import json
 import re
 from concurrent.futures.process import BrokenProcessPool
@@ -534,3 +535,63 @@ def test_overflowing_scenario_step_fails_its_response_quickly(tmp_path, capsys):
     md = (tmp_path / "b" / "summary.md").read_text()
     assert "failed: SolverError" in md and "step_fs6.png" not in md
     assert not (tmp_path / "b" / "step_fs6.png").exists()
+
+
+EDITABLE = """
+name = "editable"
+[model]
+ref = "spring_mass"
+[design]
+rates = [6, 20]
+formulas = []
+compare = ["euler", "ab2"]
+"""
+
+
+def _edit_journal(path, task_id, **changes):
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        rec = json.loads(line)
+        if rec.get("type") == "task" and rec["id"] == task_id:
+            rec["result"].update(changes)
+            lines[i] = json.dumps(rec)  # NaN and Infinity as Python's json writes them
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("task_id, changes, why", [
+    ("fs20-ab2", {"J": -1.0}, "J = -1.0 is negative"),
+    ("fs20-ab2", {"J": float("nan")}, "J = nan is not a finite number"),
+    ("fs6-euler", {"stable": True}, "stable = true contradicts spectral_radius = 1.08"),
+    ("fs6-euler", {"J": 0.5}, "J = 0.5 for an unstable formula"),
+    ("fs20-euler", {"beta": [1.0, None]}, "beta = [1.0, None] is not a list of finite numbers"),
+    ("fs20-euler", {"e_t2": float("inf")}, "e_t2 = inf is not a finite number"),
+])
+def test_edited_journal_record_is_recomputed_with_a_note(tmp_path, task_id, changes, why):
+    study = parse_study(EDITABLE, source="study.toml")
+    out = tmp_path / "b"
+    first = run_study(study, out, progress="none", plots=False)
+    _edit_journal(out / "journal.jsonl", task_id, **changes)
+    notes = io.StringIO()
+    again = run_study(study, out, progress="none", plots=False, stream=notes)
+    assert f"the kept result of task {task_id} fails the accuracy guard's checks ({why}" \
+        in notes.getvalue()
+    assert again.reused == 3 and not again.record(task_id).reused
+    assert again.record(task_id).result["J"] == first.record(task_id).result["J"]
+    data = json.loads((out / "results.json").read_text())
+    (entry,) = [t for t in data["tasks"] if t["id"] == task_id]
+    assert entry["result"]["J"] == first.record(task_id).result["J"]
+
+
+def test_edited_results_json_without_journal_is_recomputed(tmp_path):
+    study = parse_study(EDITABLE, source="study.toml")
+    out = tmp_path / "b"
+    first = run_study(study, out, progress="none", plots=False)
+    (out / "journal.jsonl").unlink()
+    data = json.loads((out / "results.json").read_text())
+    next(t for t in data["tasks"] if t["id"] == "fs20-ab2")["result"]["J"] = -1.0
+    (out / "results.json").write_text(json.dumps(data))
+    notes = io.StringIO()
+    again = run_study(study, out, progress="none", plots=False, stream=notes)
+    assert "task fs20-ab2 fails the accuracy guard's checks (J = -1.0 is negative" \
+        in notes.getvalue()
+    assert again.record("fs20-ab2").result["J"] == first.record("fs20-ab2").result["J"]
