@@ -175,18 +175,62 @@ LARGE_STUDY = 10_000
 
 
 class StudyInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped :func:`run_study`; the finished tasks are kept in the journal.
+    """Ctrl-C (SIGINT) or SIGTERM stopped :func:`run_study`; the finished tasks are kept in
+    the journal.
 
     Attributes
     ----------
     done, total : int
         Tasks finished (journaled, or reused) and tasks of the study.
     journal : pathlib.Path
+    signal : int
+        The signal that stopped the run (``signal.SIGINT`` or ``signal.SIGTERM``).
     """
 
-    def __init__(self, done: int, total: int, journal):
+    def __init__(self, done: int, total: int, journal, signal: int = 2):
         super().__init__(f"interrupted: {done} of {total} tasks finished, kept in {journal}")
         self.done, self.total, self.journal = done, total, Path(journal)
+        self.signal = int(signal)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread by the handler :func:`_on_sigterm` installs."""
+
+
+#: ``signal.SIGTERM`` (15 on every platform Python runs on).
+_SIGTERM = 15
+
+
+class _on_sigterm:
+    """While a study runs in the main thread, SIGTERM stops it as Ctrl-C does (the running
+    tasks stopped, the finished ones kept); the previous handler is restored afterwards. A
+    handler someone else installed is left alone. A SIGTERM that reaches the end of the block
+    becomes ``interrupted()`` (a :class:`StudyInterrupted`)."""
+
+    def __init__(self, interrupted):
+        self.interrupted = interrupted
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.previous = None
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            def handler(signum, frame):
+                raise _Terminated()
+
+            self.previous = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if self.previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, self.previous)
+        if isinstance(exc, _Terminated):
+            raise self.interrupted() from None
+        return False
 
 
 class SerialExecutor(cf.Executor):
@@ -359,7 +403,9 @@ def _worker_init(parent_pid: int) -> None:
     import signal
     import threading
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the pool on Ctrl-C
+    # the parent stops the pool on Ctrl-C or SIGTERM (sent to the whole process group too)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         try:
             import ctypes
@@ -393,14 +439,14 @@ class _Engine:
     window: Callable[[], int]
     close: Callable[[], None]
     abort: Callable[[], None]
-    renew: Callable[[], cf.Executor] | None = None
+    renew: Callable[..., cf.Executor] | None = None
 
 
 def _serial_engine() -> _Engine:
     return _Engine(SerialExecutor(), lambda: 1, lambda: None, lambda: None)
 
 
-def _pool_engine(jobs: int) -> _Engine:
+def _pool_engine(jobs: int, stream) -> _Engine:
     import multiprocessing as mp
 
     def make():
@@ -428,9 +474,12 @@ def _pool_engine(jobs: int) -> _Engine:
             except (OSError, ValueError, AttributeError, AssertionError):
                 pass
 
-    def renew():  # a worker died (killed, out of memory): the pool is broken, start another
+    def renew(why: str = ""):  # a worker died (killed, out of memory): start another pool
         abort()
         engine.executor = make()
+        print(f"note: a worker process died{f' ({why})' if why else ''}; the process pool is "
+              f"replaced by a new one of {jobs} workers and the tasks it was running are run "
+              f"again (at most {POOL_RETRIES} times each)", file=stream, flush=True)
         return engine.executor
 
     engine.close, engine.abort, engine.renew = close, abort, renew
@@ -627,7 +676,7 @@ def _execute(engine: _Engine, fn, tasks):
                     break  # the running tasks report the broken pool first
                 if engine.renew is not None and refused is None:
                     refused = exc
-                    engine.renew()
+                    engine.renew(_describe(exc))
                     continue
                 refused = exc
                 break
@@ -938,12 +987,16 @@ def run_study(
         raise ConfigError(f"duplicate task ids in study {study.name!r}")
     _make_folder(out)
     command = command or shlex.join(sys.argv)
-    with FolderLock(out, command=command) as lock, Journal(out / JOURNAL_NAME) as journal:
+    records: dict[str, TaskRecord] = {}
+    # SIGTERM outside the tasks (reading the journal, writing the bundle) stops the run too
+    stopped = _on_sigterm(lambda: StudyInterrupted(len(records), len(tasks), out / JOURNAL_NAME,
+                                                   _SIGTERM))
+    with stopped, FolderLock(out, command=command) as lock, \
+            Journal(out / JOURNAL_NAME) as journal:
         if lock.note:
             print(f"note: {out}: {lock.note}", file=stream, flush=True)
         bundle.remove_leftovers(out)
         previous, old_responses = _journal_state(journal, study, out, force, stream)
-        records: dict[str, TaskRecord] = {}
         todo = []
         for t in tasks:
             old = previous.get(t["key"])
@@ -990,7 +1043,7 @@ def run_study(
                 elif njobs == 1:
                     engines.append(_serial_engine())
                 else:
-                    engines.append(_pool_engine(njobs))
+                    engines.append(_pool_engine(njobs, stream))
             return engines[0]
 
         for rec in records.values():
@@ -1026,12 +1079,16 @@ def run_study(
                 done[(rt["fs"], rt["of"])] = res
             for rt in rtasks:  # in task order (legends, summary)
                 responses.setdefault(rt["fs"], {})[rt["of"]] = done[(rt["fs"], rt["of"])]
-        except KeyboardInterrupt:  # Ctrl-C: stop the running tasks, keep the journal
+        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM: stop the tasks, keep the journal
+            import signal
+
             bar.close()
             for e in engines:
                 e.abort()
             engines.clear()
-            raise StudyInterrupted(len(records), len(tasks), journal.path) from None
+            raise StudyInterrupted(len(records), len(tasks), journal.path,
+                                   _SIGTERM if isinstance(exc, _Terminated)
+                                   else signal.SIGINT) from None
         except BundleError as exc:  # the journal cannot be written: nothing more is kept
             bar.close()
             for e in engines:

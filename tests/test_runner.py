@@ -431,8 +431,13 @@ def test_pool_worker_killed_mid_run_its_tasks_rerun(tmp_path):
     study, calls = _counted_study(tmp_path)
     (tmp_path / "counted.py").write_text(KILLING_PLANT)
     (tmp_path / "calls.txt.kill").write_text("")
-    res = run_study(load_study(study), tmp_path / "b", jobs=2, progress="none", plots=False)
+    notes = io.StringIO()
+    res = run_study(load_study(study), tmp_path / "b", jobs=2, progress="none", plots=False,
+                    stream=notes)
     assert not (tmp_path / "calls.txt.kill").exists()  # a worker was killed
+    assert "note: a worker process died (BrokenProcessPool: " in notes.getvalue()
+    assert "the process pool is replaced by a new one of 2 workers and the tasks it was " \
+        "running are run again (at most 2 times each)" in notes.getvalue()
     assert res.ok and len(res.records) == 4
     serial = run_study(load_study(study), tmp_path / "c", progress="none", plots=False)
     for a, b in zip(res.records, serial.records):

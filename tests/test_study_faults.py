@@ -226,6 +226,38 @@ def test_ctrl_c_then_kill9_then_resume_equals_uninterrupted_run(study_dir, refer
     assert _results(out) == reference
 
 
+@needs_proc
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_sigterm_stops_like_ctrl_c_and_the_run_resumes(study_dir, reference, jobs):
+    """SIGTERM (what a job scheduler, systemd or `kill` send): exit 143, the message of
+    Ctrl-C, the finished tasks kept in the journal, no worker left; the same command then
+    reuses them and ends with the uninterrupted run's numbers."""
+    out = study_dir / f"term{jobs}"
+    args = ["run", "s.toml", "--out", out.name, "--jobs", jobs, "--no-plots"]
+    proc = _start(args, study_dir)
+    try:
+        _wait_for(lambda: _task_lines(out) >= 2, proc, "two finished tasks")
+        workers = _children(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, err
+    kept = _task_lines(out)
+    assert 2 <= kept < N_TASKS, "terminated too late to show a resume"
+    assert f"optdisc: interrupted: {kept} of {N_TASKS} tasks finished and are kept in " in err
+    assert "run the same command again to resume" in err and "Traceback" not in err
+    assert not _outlived(workers)
+    assert not (out / "results.json").exists()
+    again = _run(args, study_dir)
+    assert again.returncode == 0, again.stderr
+    assert f"{N_TASKS} tasks ({kept} reused)" in again.stdout
+    assert "taking over the lock" not in again.stderr  # the lock was released on SIGTERM
+    assert _results(out) == reference
+
+
 def _port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

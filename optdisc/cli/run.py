@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from ..runner import StudyInterrupted, check_dask, check_out_dir, run_study
 from ..study import load_study
 from . import emit_json
 
-__all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED"]
+__all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED", "EXIT_TERMINATED"]
 
 #: Result fields of each task in ``--json`` (design and evaluate tasks, envelope tasks).
 _SHOWN_KEYS = (("J", "spectral_radius", "beta"),
@@ -24,6 +25,8 @@ _SHOWN_KEYS = (("J", "spectral_radius", "beta"),
 EXIT_TASK_FAILED = 1
 #: Exit status after Ctrl-C (128 + SIGINT); the finished tasks are kept in the journal.
 EXIT_INTERRUPTED = 130
+#: Exit status after SIGTERM (128 + SIGTERM); as after Ctrl-C, the finished tasks are kept.
+EXIT_TERMINATED = 143
 
 
 def register(sub) -> None:
@@ -32,8 +35,8 @@ def register(sub) -> None:
         description="Run every design and evaluation of a study file in parallel and write "
         "results.json, summary.md, summary.csv and PNG plots into the output folder. Every "
         "finished task is kept in the folder's journal at once: running the same command "
-        "again after a crash, kill -9, Ctrl-C or a full disk reuses them and computes only "
-        "the rest. The folder is locked while a run uses it.",
+        "again after a crash, kill -9, Ctrl-C, SIGTERM or a full disk reuses them and computes "
+        "only the rest. The folder is locked while a run uses it.",
     )
     p.add_argument("study", metavar="STUDY", nargs="?",
                    help="a study file (see docs/studies.md) or the name of a bundled study")
@@ -91,7 +94,7 @@ def run(args) -> int:
         print(f"optdisc: interrupted: {exc.done} of {exc.total} tasks finished and are kept in "
               f"{exc.journal}; run the same command again to resume (they are reused)",
               file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if exc.signal == signal.SIGTERM else EXIT_INTERRUPTED
     failed = result.failed
     if args.json:
         emit_json({
