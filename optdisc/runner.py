@@ -989,8 +989,9 @@ def run_study(
     command = command or shlex.join(sys.argv)
     records: dict[str, TaskRecord] = {}
     # SIGTERM outside the tasks (reading the journal, writing the bundle) stops the run too
-    stopped = _on_sigterm(lambda: StudyInterrupted(len(records), len(tasks), out / JOURNAL_NAME,
-                                                   _SIGTERM))
+    stopped = _on_sigterm(lambda: StudyInterrupted(
+        _kept(out / JOURNAL_NAME, study, tasks, records), len(tasks), out / JOURNAL_NAME,
+        _SIGTERM))
     with stopped, FolderLock(out, command=command) as lock, \
             Journal(out / JOURNAL_NAME) as journal:
         if lock.note:
@@ -1086,8 +1087,8 @@ def run_study(
             for e in engines:
                 e.abort()
             engines.clear()
-            raise StudyInterrupted(len(records), len(tasks), journal.path,
-                                   _SIGTERM if isinstance(exc, _Terminated)
+            raise StudyInterrupted(_kept(journal.path, study, tasks, records), len(tasks),
+                                   journal.path, _SIGTERM if isinstance(exc, _Terminated)
                                    else signal.SIGINT) from None
         except BundleError as exc:  # the journal cannot be written: nothing more is kept
             bar.close()
@@ -1115,6 +1116,21 @@ def run_study(
                               f"{journal.path}: make room (or make the folder writable) and run "
                               "the same command again to write the bundle") from None
     return StudyResult(study, out, ordered, responses, time.perf_counter() - t0, tuple(files))
+
+
+def _kept(path, study: Study, tasks, records) -> int:
+    """Tasks of ``tasks`` finished and kept: reused, or in the journal at ``path``. Read from
+    the file, since a signal may interrupt the bookkeeping of a task whose line is written."""
+    from .journal import read_journal
+
+    keys = {t["key"]: t["id"] for t in tasks}
+    try:
+        lines = read_journal(path).records
+    except BundleError:
+        lines = ()
+    kept = {keys[r["key"]] for r in lines if r.get("type") == "task" and
+            r.get("study") == study.identity and r.get("key") in keys}
+    return len(kept | set(records))
 
 
 def _check_model(study: Study):
