@@ -57,7 +57,7 @@ import math
 import re
 import sys
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from .bundled import study_path
@@ -708,6 +708,34 @@ class Study:
                          "step": dict(self.scenario.step)},
             **({"envelope": self.envelope.settings()} if self.envelope is not None else {}),
         }
+
+    def with_rates(self, rates) -> Study:
+        """The same study at a subset of its frame rates (``optdisc run --rates``): the
+        designs and evaluations at ``rates`` only, the step responses and heatmaps at those of
+        their rates that remain. The identity is unchanged, so a run of the whole study into
+        the same folder reuses these tasks.
+
+        Raises
+        ------
+        ConfigError
+            A rate that is not one of ``design.rates`` (named), or none given.
+        """
+        chosen = _rates(list(rates), "--rates", "", allow_empty=False)
+        extra = [r for r in chosen if r not in self.design.rates]
+        if extra:
+            raise ConfigError(
+                f"--rates: {', '.join(f'{r:g}' for r in extra)} Hz "
+                f"{'is' if len(extra) == 1 else 'are'} not among the design.rates of study "
+                f"{self.name!r} ({', '.join(f'{r:g}' for r in self.design.rates)} Hz)")
+        keep = tuple(r for r in self.design.rates if r in chosen)  # in the study's order
+        envelope = self.envelope
+        if envelope is not None:
+            envelope = replace(envelope, map_rates=tuple(r for r in envelope.map_rates
+                                                         if r in keep))
+        return replace(self, design=replace(self.design, rates=keep),
+                       scenario=replace(self.scenario, rates=tuple(
+                           r for r in self.scenario.rates if r in keep)),
+                       envelope=envelope)
 
     @property
     def identity(self) -> str:

@@ -600,3 +600,55 @@ def test_edited_results_json_without_journal_is_recomputed(tmp_path):
     assert "task fs20-ab2 fails the accuracy guard's checks (J = -1.0 is negative" \
         in notes.getvalue()
     assert again.record("fs20-ab2").result["J"] == first.record("fs20-ab2").result["J"]
+
+
+SUBSET = """
+name = "subset"
+[model]
+ref = "spring_mass"
+[design]
+rates = [6, 10, 20]
+formulas = []
+compare = ["euler", "ab2"]
+[scenario]
+rates = [6, 20]
+step = 0.1
+step_time = 0.2
+duration = 2.0
+"""
+
+
+def test_run_rates_subset_then_whole_study_reuses_it(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(SUBSET)
+    out = tmp_path / "b"
+    assert main(["run", str(study), "--out", str(out), "--rates", "20", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert [r["id"] for r in got["results"]] == ["fs20-euler", "fs20-ab2"]
+    data = json.loads((out / "results.json").read_text())
+    assert data["study"]["settings"]["design"]["rates"] == [20]
+    assert list(data["responses"]) == ["20"] and (out / "step_fs20.png").exists()
+    assert not (out / "step_fs6.png").exists()
+    assert main(["run", str(study), "--out", str(out), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["tasks"] == 6 and got["reused"] == 2
+    assert sorted(json.loads((out / "results.json").read_text())["responses"]) == ["20", "6"]
+
+
+def test_run_rates_must_be_study_rates(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(SUBSET)
+    assert main(["run", str(study), "--out", str(tmp_path / "b"), "--rates", "20,25,30"]) == 2
+    assert "--rates: 25, 30 Hz are not among the design.rates of study 'subset' (6, 10, 20 Hz)" \
+        in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_with_rates_keeps_the_order_identity_and_map_rates():
+    s = load_study("rotor_envelope")
+    sub = s.with_rates([35, 30])
+    assert sub.design.rates == (30, 35) and sub.identity == s.identity
+    assert sub.envelope.map_rates == (30,)
+    assert s.with_rates([20]).envelope.map_rates == ()
+    r = load_study("rotor").with_rates([25, 60])
+    assert r.scenario.rates == (25,) and r.design.rates == (25, 60)

@@ -13,6 +13,7 @@ from ..errors import ConfigError, OptdiscError
 from ..runner import StudyInterrupted, check_dask, check_out_dir, run_study
 from ..study import load_study
 from . import emit_json
+from .options import parse_float_list
 
 __all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED", "EXIT_TERMINATED"]
 
@@ -53,6 +54,11 @@ def register(sub) -> None:
     p.add_argument("--yes", action="store_true",
                    help="run a study of more than 10,000 tasks (otherwise refused with the "
                    "count and an estimated time)")
+    p.add_argument("--rates", default=None, metavar="HZ[,HZ...]",
+                   help="run the study at these of its design rates only (comma-separated, "
+                   "Hz): their designs and evaluations, and the step responses and heatmaps "
+                   "at those rates; a later run of the whole study into the same folder "
+                   "reuses them")
     p.add_argument("--force", action="store_true",
                    help="recompute every task; overwrite a folder holding another study")
     p.add_argument("--no-plots", action="store_true",
@@ -82,6 +88,8 @@ def run(args) -> int:
         raise ConfigError(f"--jobs must be a positive integer, got {args.jobs}")
     check_dask(args.dask)
     study = load_study(args.study)
+    if args.rates is not None:
+        study = study.with_rates(parse_float_list(args.rates, "--rates"))
     out = Path(args.out) if args.out else Path("results") / study.name
     check_out_dir(out)
     command = shlex.join(["optdisc", "run", str(args.study), "--out", str(out)])
