@@ -361,6 +361,15 @@ def _write_md(path: Path, study, records, software, responses, plot_names) -> Pa
     return path
 
 
+def _at_least_a_decade(ax) -> None:
+    """Widen a log J axis to one decade around its data when the data span less (one rate, or
+    formulas of nearly equal J), so its tick labels are distinct."""
+    lo, hi = ax.get_ylim()
+    if 0 < lo < hi and hi / lo < 10:
+        mid = math.sqrt(lo * hi)
+        ax.set_ylim(mid / math.sqrt(10), mid * math.sqrt(10))
+
+
 def _plots(out: Path, study, records, responses) -> list:
     import matplotlib.pyplot as plt
     import numpy as np
@@ -392,6 +401,7 @@ def _plots(out: Path, study, records, responses) -> list:
             style = dict(marker="o", ls="-") if kind == "design" else dict(marker="s", ls="--")
             draw_cost_vs_rate(ax, [p[0] for p in pts], [p[1] for p in pts], label=label,
                               color=colors[label.split()[-1]], slot=slot, ms=6, **style)
+        _at_least_a_decade(ax)
         ax.set_title(f"{fam} formulas" if fam != "classical" else "classical formulas")
         ax.set_xlabel("frame rate fs (Hz)")
         ax.set_ylabel("fidelity J (lower is better)")
@@ -467,8 +477,10 @@ def _plots(out: Path, study, records, responses) -> list:
             pad = 0.5 * (hi - lo) + 1e-12 * max(1.0, abs(hi), abs(lo))
             ax.set_ylim(lo - pad, hi + pad)
         axes[-1][0].set_xlabel("time (s)")
+        dotted = "; dotted: where a simulation diverged" if any(
+            v["diverged"] for v in ok.values()) else ""
         fig.suptitle(f"{study.name}: step response at {fs:g} Hz (broken: real-time simulation, "
-                     f"{hold} hold; dotted: where a simulation diverged)", fontsize=10)
+                     f"{hold} hold{dotted})", fontsize=10)
         # the legend below the axes, where it covers no data
         handles, labels = axes[0][0].get_legend_handles_labels()
         rows = -(-len(labels) // 3)
