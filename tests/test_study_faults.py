@@ -227,13 +227,13 @@ def test_ctrl_c_then_kill9_then_resume_equals_uninterrupted_run(study_dir, refer
 
 
 @needs_proc
-@pytest.mark.parametrize("jobs", ["1", "2"])
-def test_sigterm_stops_like_ctrl_c_and_the_run_resumes(study_dir, reference, jobs):
-    """SIGTERM (what a job scheduler, systemd or `kill` send): exit 143, the message of
-    Ctrl-C, the finished tasks kept in the journal, no worker left; the same command then
-    reuses them and ends with the uninterrupted run's numbers."""
-    out = study_dir / f"term{jobs}"
-    args = ["run", "s.toml", "--out", out.name, "--jobs", jobs, "--no-plots"]
+def test_sigterm_stops_like_ctrl_c_and_the_run_resumes(study_dir, reference):
+    """SIGTERM (what a job scheduler, systemd or `kill` send) to a run of the default, one
+    process: exit 143, the message of Ctrl-C, the finished tasks kept in the journal; the
+    same command then reuses them and ends with the uninterrupted run's numbers. (The pool's
+    stop on an interruption is the Ctrl-C test's.)"""
+    out = study_dir / "term"
+    args = ["run", "s.toml", "--out", out.name, "--no-plots"]
     proc = _start(args, study_dir)
     try:
         _wait_for(lambda: _task_lines(out) >= 2, proc, "two finished tasks")
