@@ -20,7 +20,8 @@ unfiltered input together with the prefilter (scipy ``solve_ivp``, ``rtol = 1e-1
 ``atol = 1e-12``; DOP853, or Radau with the exact Jacobian when the plant or the prefilter is
 stiff over the horizon: :data:`STIFF_PRODUCT`), in pieces split at the input's switching time
 ``t0`` so the step is handled exactly. It ends in any case: a state that overflows, or more
-than :data:`MAX_EVALUATIONS` right-hand-side evaluations, raises :class:`SolverError`
+right-hand-side evaluations than :data:`MAX_EVALUATIONS` (or :data:`EVALUATIONS_PER_FRAME` per
+frame, when that is more), raises :class:`SolverError`
 (:data:`OVERFLOW` is where a state counts as overflowed).
 The squared-error integral ``int e^T e dt`` is summed frame by frame
 with Gauss-Legendre quadrature (pieces split at the frame boundaries, where the held output
@@ -54,6 +55,7 @@ __all__ = [
     "simulate",
     "MAX_FRAMES",
     "MAX_EVALUATIONS",
+    "EVALUATIONS_PER_FRAME",
     "STIFF_PRODUCT",
     "DEFAULT_RTOL",
     "DEFAULT_ATOL",
@@ -66,11 +68,13 @@ MAX_FRAMES = 100_000
 #: Tolerances of the accurate integration (relative, absolute).
 DEFAULT_RTOL = 1e-10
 DEFAULT_ATOL = 1e-12
-#: Largest number of right-hand-side evaluations of the accurate integration (each a CasADi
-#: call from Python, about 0.1 ms): the bundled studies' scenarios need at most 16,000; a run
-#: needing more is stopped with an error naming the time it reached, instead of running for
-#: minutes.
+#: The accurate integration may evaluate the right-hand side (a CasADi call from Python, about
+#: 0.1 ms) ``max(MAX_EVALUATIONS, EVALUATIONS_PER_FRAME * frames)`` times: the bundled studies'
+#: scenarios need at most 16,000 and 20 to 40 a frame; a run needing more (a trajectory too
+#: fast or stiff for the method) is stopped with an error naming the time it reached, instead
+#: of running for minutes.
 MAX_EVALUATIONS = 50_000
+EVALUATIONS_PER_FRAME = 100
 #: A state or derivative entry beyond this ends the accurate integration as an overflow: the
 #: integrator's error norm squares them (above about 1e154 the square is infinite and every
 #: step is rejected).
@@ -244,8 +248,9 @@ class SimulationResult:
         return out
 
 
-def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
-    """Dense solutions of ``[x, x_f]`` for each piece ``[a, b]`` (split at ``t0``)."""
+def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol, budget):
+    """Dense solutions of ``[x, x_f]`` for each piece ``[a, b]`` (split at ``t0``), with at
+    most ``budget`` right-hand-side evaluations."""
     n, nf = plant.n, filt.n
     f = plant.rhs_function
     jac_fn = plant.jacobian_function
@@ -256,7 +261,7 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
     def make(u_of_t):
         def rhs(t, z):
             calls[0] += 1
-            if calls[0] > MAX_EVALUATIONS:
+            if calls[0] > budget:
                 raise _Stop("budget", t)
             u = u_of_t(t)
             out = np.empty(n + nf)
@@ -308,7 +313,7 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol):
                     f"{OVERFLOW:g}) under the input {sig.describe()}; use a smaller "
                     "input") from None
             raise SolverError(
-                f"the accurate integration ({method}) needs more than {MAX_EVALUATIONS:,} "
+                f"the accurate integration ({method}) needs more than {budget:,} "
                 f"evaluations of the right-hand side and reached only t = {stop.t:.6g} s of "
                 f"[{a:g}, {b:g}] s: the trajectory under the input {sig.describe()} is too fast "
                 "or stiff for it; try method='Radau' (for a stiff plant), a smaller input or a "
@@ -466,7 +471,8 @@ def simulate(
     if method == "auto":
         method = _choose_method(plant, filt, x0, u0, t_end)
     # accurate trajectory of [x, x_f]
-    pieces = _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol)
+    budget = max(MAX_EVALUATIONS, EVALUATIONS_PER_FRAME * frames)
+    pieces = _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol, budget)
     t_frames = np.minimum(np.arange(frames + 1) * dt, t_end)
     t_frames[-1] = frames * dt  # the last frame time may pass t_end by less than a frame
     tf_eval = np.minimum(t_frames, t_end)

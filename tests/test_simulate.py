@@ -200,9 +200,12 @@ def test_evaluation_budget_ends_the_integration(spring, monkeypatch):
     import importlib
 
     sim_mod = importlib.import_module("optdisc.simulate")  # the module, not the function
-    monkeypatch.setattr(sim_mod, "MAX_EVALUATIONS", 200)  # the run needs about 1,300
-    with pytest.raises(SolverError, match=r"more than 200 evaluations .* reached only t = "):
+    monkeypatch.setattr(sim_mod, "MAX_EVALUATIONS", 200)  # the run needs about 3,000
+    monkeypatch.setattr(sim_mod, "EVALUATIONS_PER_FRAME", 2)  # 120 frames: 240
+    with pytest.raises(SolverError, match=r"more than 240 evaluations .* reached only t = "):
         simulate(spring, 20.0, 1.0, 2, None, "step:0.1@0.2", 6.0)
+    monkeypatch.setattr(sim_mod, "EVALUATIONS_PER_FRAME", 100)  # 12,000: enough
+    assert simulate(spring, 20.0, 1.0, 2, None, "step:0.1@0.2", 6.0).frames == 120
 
 
 def test_cli_simulate_overflowing_input(capsys):

@@ -6,7 +6,7 @@ from ..formulas import get_formula
 from ..loading import load_plant
 from ..outputs import check_output_file, plot_formats
 from ..problem import check_fs
-from ..simulate import MAX_EVALUATIONS, MAX_FRAMES, simulate
+from ..simulate import EVALUATIONS_PER_FRAME, MAX_EVALUATIONS, MAX_FRAMES, simulate
 from . import add_model_arguments, emit_json, parse_sets
 from .options import (
     add_environment_arguments,
@@ -26,8 +26,9 @@ def register(sub) -> None:
         help="time history of the nonlinear plant against the real-time simulation",
         description="Integrate the nonlinear plant accurately (solve_ivp DOP853, or Radau "
         "when the plant or prefilter is stiff over the horizon; rtol 1e-10, atol 1e-12, split "
-        f"at the input step; an overflowing state or more than {MAX_EVALUATIONS:,} "
-        "right-hand-side evaluations is an error) and run the real-time simulation: prefiltered "
+        "at the input step; an overflowing state, or more than "
+        f"max({MAX_EVALUATIONS:,}, {EVALUATIONS_PER_FRAME} per frame) right-hand-side "
+        "evaluations, is an error) and run the real-time simulation: prefiltered "
         "input sampled at fs, the formula stepped with the nonlinear right-hand side (one "
         "derivative per frame), output through the hold. Prints the squared-error integral "
         "and whether the simulation diverged.",
