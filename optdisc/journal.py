@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import BundleError
+from .serialize import dumps
 
 __all__ = [
     "JOURNAL_NAME",
@@ -170,7 +171,8 @@ class Journal:
             fsync_folder(self.path.parent)
 
     def append(self, record: dict) -> None:
-        """Append ``record`` as one line and fsync it.
+        """Append ``record`` as one line of strict JSON (:func:`optdisc.serialize.dumps`:
+        NaN and infinities as null) and fsync it.
 
         Raises
         ------
@@ -178,7 +180,9 @@ class Journal:
             The write failed (e.g. ENOSPC); a partly written line is cut off again, so the
             journal holds exactly the records appended before.
         """
-        line = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()
+        # the one serializer: numpy values as plain ones, non-finite floats as null (strict
+        # JSON), so no value of a result can stop a run here
+        line = (dumps(record, separators=(",", ":")) + "\n").encode()
         try:
             view = memoryview(line)
             while view:

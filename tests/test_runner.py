@@ -652,3 +652,18 @@ def test_with_rates_keeps_the_order_identity_and_map_rates():
     assert s.with_rates([20]).envelope.map_rates == ()
     r = load_study("rotor").with_rates([25, 60])
     assert r.scenario.rates == (25,) and r.design.rates == (25, 60)
+
+
+def test_journal_writes_strict_json_whatever_the_values(tmp_path):
+    """A non-finite value (a diverged trajectory, an overflowed number) is written as null,
+    so appending never fails on a value (it raised ValueError before)."""
+    import numpy as np
+
+    from optdisc.journal import Journal, read_journal
+
+    with Journal(tmp_path / "journal.jsonl") as j:
+        j.append({"type": "response", "y_hat": np.array([[0.1, np.nan], [np.inf, -np.inf]])})
+    line = (tmp_path / "journal.jsonl").read_text()
+    assert "NaN" not in line and "Infinity" not in line
+    (rec,) = read_journal(tmp_path / "journal.jsonl").records
+    assert rec["y_hat"] == [[0.1, None], [None, None]]
