@@ -952,7 +952,8 @@ def run_study(
     Raises
     ------
     StudyInterrupted
-        Ctrl-C: the running tasks are stopped, the finished ones stay in the journal.
+        Ctrl-C, or SIGTERM while the study runs in the main thread (``signal`` tells which):
+        the running tasks are stopped, the finished ones stay in the journal.
     FolderLockedError
         Another run holds the folder.
     BundleError
