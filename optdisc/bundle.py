@@ -370,6 +370,17 @@ def _at_least_a_decade(ax) -> None:
         ax.set_ylim(mid / math.sqrt(10), mid * math.sqrt(10))
 
 
+def _readable_span(ax) -> None:
+    """Coefficients that agree to many digits (solvers at one rate) would be drawn on an axis
+    of an offset plus 1e-7 steps: span at least 10 % of their size, without an offset."""
+    lo, hi = ax.get_ylim()
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    need = 0.05 * abs(mid) if mid else 0.05
+    if half < need:
+        ax.set_ylim(mid - need, mid + need)
+    ax.ticklabel_format(axis="y", useOffset=False)
+
+
 def _plots(out: Path, study, records, responses) -> list:
     import matplotlib.pyplot as plt
     import numpy as np
@@ -429,6 +440,7 @@ def _plots(out: Path, study, records, responses) -> list:
                     if pts:
                         draw_beta_vs_rate(ax, [p[0] for p in pts], [p[1] for p in pts],
                                           label=solver, alpha=0.8, color=colors[solver], ms=6)
+                _readable_span(ax)
                 ax.set_title(f"{fam}: beta[{name}]", fontsize=9)
                 ax.grid(True, alpha=0.3)
                 if i == len(families) - 1:
