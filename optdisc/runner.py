@@ -24,6 +24,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import json
+import math
 import os
 import shlex
 import sys
@@ -34,7 +35,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import BundleError, ConfigError
+from .errors import (
+    BundleError,
+    ConfigError,
+    ModelNotFoundError,
+    OptdiscError,
+    UnknownParameterError,
+)
 from .outputs import check_output_dir
 from .serialize import dumps
 from .study import FORMULA_FAMILIES, Study
@@ -50,6 +57,7 @@ __all__ = [
     "check_out_dir",
     "study_tasks",
     "task_key",
+    "check_reused",
     "run_task",
     "run_response_task",
     "response_tasks",
@@ -140,8 +148,15 @@ class StudyResult:
         return tuple(r for r in self.records if not r.ok)
 
     @property
+    def failed_responses(self) -> tuple[tuple[float, str, str], ...]:
+        """``(fs, task id, error)`` of each step response whose simulation failed."""
+        return tuple((fs, of, v.get("error", "")) for fs, by in self.responses.items()
+                     for of, v in by.items() if v.get("status") != "ok")
+
+    @property
     def ok(self) -> bool:
-        return not self.failed
+        """Every task and every step response finished."""
+        return not self.failed and not self.failed_responses
 
     @property
     def reused(self) -> int:
@@ -160,18 +175,62 @@ LARGE_STUDY = 10_000
 
 
 class StudyInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped :func:`run_study`; the finished tasks are kept in the journal.
+    """Ctrl-C (SIGINT) or SIGTERM stopped :func:`run_study`; the finished tasks are kept in
+    the journal.
 
     Attributes
     ----------
     done, total : int
         Tasks finished (journaled, or reused) and tasks of the study.
     journal : pathlib.Path
+    signal : int
+        The signal that stopped the run (``signal.SIGINT`` or ``signal.SIGTERM``).
     """
 
-    def __init__(self, done: int, total: int, journal):
+    def __init__(self, done: int, total: int, journal, signal: int = 2):
         super().__init__(f"interrupted: {done} of {total} tasks finished, kept in {journal}")
         self.done, self.total, self.journal = done, total, Path(journal)
+        self.signal = int(signal)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread by the handler :func:`_on_sigterm` installs."""
+
+
+#: ``signal.SIGTERM`` (15 on every platform Python runs on).
+_SIGTERM = 15
+
+
+class _on_sigterm:
+    """While a study runs in the main thread, SIGTERM stops it as Ctrl-C does (the running
+    tasks stopped, the finished ones kept); the previous handler is restored afterwards. A
+    handler someone else installed is left alone. A SIGTERM that reaches the end of the block
+    becomes ``interrupted()`` (a :class:`StudyInterrupted`)."""
+
+    def __init__(self, interrupted):
+        self.interrupted = interrupted
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.previous = None
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            def handler(signum, frame):
+                raise _Terminated()
+
+            self.previous = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if self.previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, self.previous)
+        if isinstance(exc, _Terminated):
+            raise self.interrupted() from None
+        return False
 
 
 class SerialExecutor(cf.Executor):
@@ -344,7 +403,9 @@ def _worker_init(parent_pid: int) -> None:
     import signal
     import threading
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the pool on Ctrl-C
+    # the parent stops the pool on Ctrl-C or SIGTERM (sent to the whole process group too)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         try:
             import ctypes
@@ -378,14 +439,14 @@ class _Engine:
     window: Callable[[], int]
     close: Callable[[], None]
     abort: Callable[[], None]
-    renew: Callable[[], cf.Executor] | None = None
+    renew: Callable[..., cf.Executor] | None = None
 
 
 def _serial_engine() -> _Engine:
     return _Engine(SerialExecutor(), lambda: 1, lambda: None, lambda: None)
 
 
-def _pool_engine(jobs: int) -> _Engine:
+def _pool_engine(jobs: int, stream) -> _Engine:
     import multiprocessing as mp
 
     def make():
@@ -413,9 +474,12 @@ def _pool_engine(jobs: int) -> _Engine:
             except (OSError, ValueError, AttributeError, AssertionError):
                 pass
 
-    def renew():  # a worker died (killed, out of memory): the pool is broken, start another
+    def renew(why: str = ""):  # a worker died (killed, out of memory): start another pool
         abort()
         engine.executor = make()
+        print(f"note: a worker process died{f' ({why})' if why else ''}; the process pool is "
+              f"replaced by a new one of {jobs} workers and the tasks it was running are run "
+              f"again (at most {POOL_RETRIES} times each)", file=stream, flush=True)
         return engine.executor
 
     engine.close, engine.abort, engine.renew = close, abort, renew
@@ -612,7 +676,7 @@ def _execute(engine: _Engine, fn, tasks):
                     break  # the running tasks report the broken pool first
                 if engine.renew is not None and refused is None:
                     refused = exc
-                    engine.renew()
+                    engine.renew(_describe(exc))
                     continue
                 refused = exc
                 break
@@ -674,6 +738,71 @@ def _task_entry(study: Study, rec: TaskRecord) -> dict:
 def _from_entry(entry: dict, task: dict) -> TaskRecord:
     return TaskRecord(task["id"], task["key"], task["kind"], _settings(task), "ok",
                       entry.get("result"), None, entry.get("wall_s", 0.0), True)
+
+
+#: Result fields that are J or one of its parts (finite and >= 0, or None where undefined).
+_COST_FIELDS = ("J", "e_ss2", "e_t2", "J_error_bound", "sum", "max")
+#: Result fields that are spectral radii (finite and >= 0, or None).
+_RADIUS_FIELDS = ("spectral_radius", "simulator_spectral_radius", "max_spectral_radius",
+                  "max_simulator_spectral_radius")
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_values(d: dict, where: str) -> str | None:
+    """The cheap checks of the accuracy guard on one result table and the tables inside it."""
+    from .lyapunov import is_stable
+
+    for key in _COST_FIELDS + _RADIUS_FIELDS:
+        if key not in d or d[key] is None:
+            continue
+        v = d[key]
+        if not _number(v) or not math.isfinite(v):
+            return f"{where}{key} = {v!r} is not a finite number"
+        if v < 0:
+            return f"{where}{key} = {v!r} is negative"
+    if "stable" in d and "spectral_radius" in d:
+        rho, stable = d["spectral_radius"], d["stable"]
+        if not isinstance(stable, bool) or not _number(rho):
+            return f"{where}stable = {stable!r} with spectral_radius = {rho!r}"
+        if stable != is_stable(rho):
+            return (f"{where}stable = {str(stable).lower()} contradicts spectral_radius = "
+                    f"{rho!r}")
+        if "J" in d and stable and d["J"] is None:
+            return f"{where}J is missing for a stable formula"
+        if "J" in d and not stable and d["J"] is not None:
+            return f"{where}J = {d['J']!r} for an unstable formula (its J is infinite)"
+    for key, v in d.items():
+        inner = [v] if isinstance(v, dict) else \
+            [x for x in v if isinstance(x, dict)] if isinstance(v, list) else []
+        for i, x in enumerate(inner):
+            why = _check_values(x, f"{where}{key}{'' if isinstance(v, dict) else f'[{i}]'}.")
+            if why:
+                return why
+    return None
+
+
+def check_reused(kind: str, result) -> str | None:
+    """Why a kept task result (read back from the journal or an earlier ``results.json``)
+    cannot be reused, or ``None``: the accuracy guard's cheap checks, run again on what was
+    read. Every J and part of J (``e_ss2``, ``e_t2``, envelope sums and maxima) is finite
+    and non-negative, every spectral radius finite and non-negative, ``stable`` agrees with
+    the spectral radius (:func:`optdisc.lyapunov.is_stable`), J is given exactly when the
+    formula is stable, and a design's or evaluation's ``beta`` is a list of finite
+    numbers."""
+    if not isinstance(result, dict):
+        return "no result table"
+    if kind in ("design", "evaluate"):
+        for key in ("J", "stable", "spectral_radius", "beta"):
+            if key not in result:
+                return f"{key} is missing"
+        beta = result["beta"]
+        if not isinstance(beta, list) or not beta or \
+                not all(_number(b) and math.isfinite(b) for b in beta):
+            return f"beta = {beta!r} is not a list of finite numbers"
+    return _check_values(result, "")
 
 
 def _response_key(spec: dict) -> str:
@@ -823,7 +952,8 @@ def run_study(
     Raises
     ------
     StudyInterrupted
-        Ctrl-C: the running tasks are stopped, the finished ones stay in the journal.
+        Ctrl-C, or SIGTERM while the study runs in the main thread (``signal`` tells which):
+        the running tasks are stopped, the finished ones stay in the journal.
     FolderLockedError
         Another run holds the folder.
     BundleError
@@ -858,18 +988,29 @@ def run_study(
         raise ConfigError(f"duplicate task ids in study {study.name!r}")
     _make_folder(out)
     command = command or shlex.join(sys.argv)
-    with FolderLock(out, command=command) as lock, Journal(out / JOURNAL_NAME) as journal:
+    records: dict[str, TaskRecord] = {}
+    # SIGTERM outside the tasks (reading the journal, writing the bundle) stops the run too
+    stopped = _on_sigterm(lambda: StudyInterrupted(
+        _kept(out / JOURNAL_NAME, study, tasks, records), len(tasks), out / JOURNAL_NAME,
+        _SIGTERM))
+    with stopped, FolderLock(out, command=command) as lock, \
+            Journal(out / JOURNAL_NAME) as journal:
         if lock.note:
             print(f"note: {out}: {lock.note}", file=stream, flush=True)
         bundle.remove_leftovers(out)
         previous, old_responses = _journal_state(journal, study, out, force, stream)
-        records: dict[str, TaskRecord] = {}
         todo = []
         for t in tasks:
             old = previous.get(t["key"])
-            if old is not None and old.get("status") == "ok":
+            why = check_reused(t["kind"], old.get("result")) \
+                if old is not None and old.get("status") == "ok" else "not finished"
+            if why is None:
                 records[t["id"]] = _from_entry(old, t)
             else:
+                if old is not None and old.get("status") == "ok":
+                    print(f"note: {out}: the kept result of task {t['id']} fails the accuracy "
+                          f"guard's checks ({why}); computing it again", file=stream,
+                          flush=True)
                 todo.append(t)
         try:
             journal.append({"type": "run", "study": study.identity, "name": study.name,
@@ -904,7 +1045,7 @@ def run_study(
                 elif njobs == 1:
                     engines.append(_serial_engine())
                 else:
-                    engines.append(_pool_engine(njobs))
+                    engines.append(_pool_engine(njobs, stream))
             return engines[0]
 
         for rec in records.values():
@@ -940,12 +1081,16 @@ def run_study(
                 done[(rt["fs"], rt["of"])] = res
             for rt in rtasks:  # in task order (legends, summary)
                 responses.setdefault(rt["fs"], {})[rt["of"]] = done[(rt["fs"], rt["of"])]
-        except KeyboardInterrupt:  # Ctrl-C: stop the running tasks, keep the journal
+        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM: stop the tasks, keep the journal
+            import signal
+
             bar.close()
             for e in engines:
                 e.abort()
             engines.clear()
-            raise StudyInterrupted(len(records), len(tasks), journal.path) from None
+            raise StudyInterrupted(_kept(journal.path, study, tasks, records), len(tasks),
+                                   journal.path, _SIGTERM if isinstance(exc, _Terminated)
+                                   else signal.SIGINT) from None
         except BundleError as exc:  # the journal cannot be written: nothing more is kept
             bar.close()
             for e in engines:
@@ -974,17 +1119,75 @@ def run_study(
     return StudyResult(study, out, ordered, responses, time.perf_counter() - t0, tuple(files))
 
 
+def _kept(path, study: Study, tasks, records) -> int:
+    """Tasks of ``tasks`` finished and kept: reused, or in the journal at ``path``. Read from
+    the file, since a signal may interrupt the bookkeeping of a task whose line is written."""
+    from .journal import read_journal
+
+    keys = {t["key"]: t["id"] for t in tasks}
+    try:
+        lines = read_journal(path).records
+    except BundleError:
+        lines = ()
+    kept = {keys[r["key"]] for r in lines if r.get("type") == "task" and
+            r.get("study") == study.identity and r.get("key") in keys}
+    return len(kept | set(records))
+
+
 def _check_model(study: Study):
     """Load the plant once up front: a missing model or a bad scenario input fails early."""
     from .loading import load_plant
 
-    plant = load_plant(study.model.ref, dict(study.model.parameters))
+    params = dict(study.model.parameters)
+    _check_parameter_shapes(study)
+    try:
+        plant = load_plant(study.model.ref, params)
+    except (ModelNotFoundError, UnknownParameterError):
+        raise
+    except OptdiscError as exc:
+        if not params:
+            raise
+        raise ConfigError(f"{study.source or 'study'}: model.parameters "
+                          f"{_inline(params)}: building model {study.model.ref!r} with them "
+                          f"failed: {exc}") from None
     step_amplitudes(study, plant.input_names)
     if study.envelope is not None:
         from .envelope_study import check_envelope_model
 
         check_envelope_model(study, plant)
     return plant
+
+
+def _inline(params: dict) -> str:
+    return "{ " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in params.items()) + " }"
+
+
+def _check_parameter_shapes(study: Study) -> None:
+    """A parameter the model's factory declares with a list default must be given as a list
+    of the same length (a number for a number): refused naming ``model.parameters.KEY``."""
+    import inspect
+
+    from .loading import load_factory
+
+    params = dict(study.model.parameters)
+    if not params:
+        return
+    factory, _ = load_factory(study.model.ref)
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # pragma: no cover - a builtin or C factory
+        return
+    for key, value in params.items():
+        default = sig.parameters[key].default if key in sig.parameters else inspect.Parameter.empty
+        if not isinstance(default, (list, tuple)) or isinstance(value, str):
+            continue
+        n = len(value) if isinstance(value, list) else None
+        if n != len(default):
+            got = f"{n} values" if n is not None else f"the number {value!r}"
+            raise ConfigError(
+                f"{study.source or 'study'}: model.parameters.{key} = {json.dumps(value)}: "
+                f"model {study.model.ref!r} takes {len(default)} values there (its default is "
+                f"{json.dumps(list(default))}), got {got}")
 
 
 def step_amplitudes(study: Study, input_names) -> list[float]:
@@ -1042,10 +1245,15 @@ def run_response_task(spec: dict) -> dict:
         sig = InputSignal("step", np.asarray(spec["step"], dtype=float), spec["step_time"])
         sim = simulate(plant, spec["fs"], spec["beta"], spec.get("family") or spec["steps"],
                        Environment(**spec["environment"]), sig, spec["duration"])
-        return {"status": "ok", "label": spec["label"], "t": sim.t.tolist(), "y": sim.y.tolist(),
-                "y_hat": sim.y_hat.tolist(), "output_names": list(sim.output_names),
-                "diverged": bool(sim.diverged), "diverged_at": sim.diverged_at,
-                "error_integral": None if sim.diverged else float(sim.error_integral)}
+        units = plant.units
+        # after a divergence the simulated values are NaN: JSON null (optdisc.serialize)
+        return _plain_json({
+            "status": "ok", "label": spec["label"], "t": sim.t, "y": sim.y, "y_hat": sim.y_hat,
+            "output_names": list(sim.output_names),
+            "output_units": [units.get(name, "") for name in sim.output_names],
+            "diverged": bool(sim.diverged), "diverged_at": sim.diverged_at,
+            "error_integral": None if sim.diverged else float(sim.error_integral),
+            "error_integral_until_stop": float(sim.error_integral_partial)})
     except Exception as exc:  # noqa: BLE001
         return {"status": "failed", "label": spec["label"], "error": _describe(exc)}
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import io
 import json
+import re
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -429,9 +431,239 @@ def test_pool_worker_killed_mid_run_its_tasks_rerun(tmp_path):
     study, calls = _counted_study(tmp_path)
     (tmp_path / "counted.py").write_text(KILLING_PLANT)
     (tmp_path / "calls.txt.kill").write_text("")
-    res = run_study(load_study(study), tmp_path / "b", jobs=2, progress="none", plots=False)
+    notes = io.StringIO()
+    res = run_study(load_study(study), tmp_path / "b", jobs=2, progress="none", plots=False,
+                    stream=notes)
     assert not (tmp_path / "calls.txt.kill").exists()  # a worker was killed
+    assert "note: a worker process died (BrokenProcessPool: " in notes.getvalue()
+    assert "the process pool is replaced by a new one of 2 workers and the tasks it was " \
+        "running are run again (at most 2 times each)" in notes.getvalue()
     assert res.ok and len(res.records) == 4
     serial = run_study(load_study(study), tmp_path / "c", progress="none", plots=False)
     for a, b in zip(res.records, serial.records):
         assert a.result["J"] == pytest.approx(b.result["J"], rel=1e-10), a.id
+
+
+# Forward Euler at 6 Hz is unstable on the spring-mass (spectral radius 1.085 a frame), so its
+# step response leaves the divergence bound (1e3 times the accurate excursion) within 20 s.
+DIVERGING = """
+name = "diverging"
+[model]
+ref = "spring_mass"
+[design]
+rates = [6]
+formulas = []
+compare = ["euler"]
+[scenario]
+rates = [6]
+step = 0.1
+step_time = 0.2
+duration = 20.0
+"""
+
+
+def test_diverged_step_response_is_recorded_and_plotted(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(DIVERGING)
+    out = tmp_path / "b"
+    assert main(["run", str(study), "--out", str(out), "--quiet"]) == 0
+    resp = json.loads((out / "results.json").read_text())["responses"]["6"]["fs6-euler"]
+    assert resp["status"] == "ok" and resp["diverged"] and resp["error_integral"] is None
+    assert 0.2 < resp["diverged_at"] < 20.0
+    # the journal holds strict JSON: the simulated values after the divergence are null
+    recs = [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines()]
+    (sim,) = [r["result"] for r in recs if r["type"] == "response"]
+    gone = [row for t, row in zip(sim["t"], sim["y_hat"]) if t > resp["diverged_at"]]
+    kept = [row for t, row in zip(sim["t"], sim["y_hat"]) if t < resp["diverged_at"]]
+    assert gone and all(v is None for row in gone for v in row)
+    assert kept and all(isinstance(v, float) for row in kept for v in row)
+    md = (out / "summary.md").read_text()
+    assert f"diverged at t = {resp['diverged_at']:.4g} s" in md and "`step_fs6.png`" in md
+    assert (out / "step_fs6.png").stat().st_size > 0
+    # a re-run reuses the task and the response, and writes the same bundle
+    assert main(["run", str(study), "--out", str(out)]) == 0
+    assert "simulating" not in capsys.readouterr().err
+    again = json.loads((out / "results.json").read_text())["responses"]["6"]["fs6-euler"]
+    assert again == resp
+
+
+VECTOR_PLANT = '''
+import casadi as ca
+
+from optdisc import Plant
+
+
+def make_plant(c=(16.0, 1.6, 16.0)):
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    rhs = ca.vertcat(x[1], *[-c[0] * x[0] - c[1] * x[1] + c[i] * u for i in range(2, len(c))])
+    return Plant(states=x, inputs=u, rhs=rhs, outputs=x[0], name="vector")
+'''
+
+
+@pytest.mark.parametrize("value, pattern", [
+    ("[1, 2]", r"model\.parameters\.c = \[1, 2\]: model .* takes 3 values there \(its "
+               r"default is \[16\.0, 1\.6, 16\.0\]\), got 2 values"),
+    ("5", r"model\.parameters\.c = 5: .* takes 3 values there .* got the number 5"),
+    ("[1, 2, 3, 4]", r"model\.parameters\.c = \[1, 2, 3, 4\]: .* got 4 values"),
+])
+def test_model_parameter_of_the_wrong_shape_named(tmp_path, capsys, value, pattern):
+    (tmp_path / "vector.py").write_text(VECTOR_PLANT)
+    (tmp_path / "s.toml").write_text(
+        f'name = "v"\n[model]\nref = "vector.py"\nparameters = {{ c = {value} }}\n'
+        '[design]\nrates = [20]\nformulas = []\ncompare = ["ab2"]\n')
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(pattern, err), err
+    assert not (tmp_path / "b").exists()  # refused before anything ran
+
+
+def test_model_build_failure_names_the_parameters(tmp_path, capsys):
+    (tmp_path / "vector.py").write_text(VECTOR_PLANT.replace("c=(16.0, 1.6, 16.0)", "c=None"))
+    (tmp_path / "s.toml").write_text(
+        'name = "v"\n[model]\nref = "vector.py"\nparameters = { c = [1, 2, 3, 4] }\n'
+        '[design]\nrates = [20]\nformulas = []\ncompare = ["ab2"]\n')
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "model.parameters { c = [1, 2, 3, 4] }: building model" in err
+    assert "rhs has 3 rows but there are 2 states" in err
+
+
+def test_overflowing_scenario_step_fails_its_response_quickly(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(DIVERGING.replace("step = 0.1", "step = 1e300")
+                     .replace('compare = ["euler"]', 'compare = ["ab2"]'))
+    assert main(["run", str(study), "--out", str(tmp_path / "b"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "1 of 1 step responses failed: fs6-ab2 at 6 Hz: SolverError: the accurate " \
+           "integration (DOP853) is not finite at t = 0.2 s" in err
+    md = (tmp_path / "b" / "summary.md").read_text()
+    assert "failed: SolverError" in md and "step_fs6.png" not in md
+    assert not (tmp_path / "b" / "step_fs6.png").exists()
+
+
+EDITABLE = """
+name = "editable"
+[model]
+ref = "spring_mass"
+[design]
+rates = [6, 20]
+formulas = []
+compare = ["euler", "ab2"]
+"""
+
+
+def _edit_journal(path, task_id, **changes):
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        rec = json.loads(line)
+        if rec.get("type") == "task" and rec["id"] == task_id:
+            rec["result"].update(changes)
+            lines[i] = json.dumps(rec)  # NaN and Infinity as Python's json writes them
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("task_id, changes, why", [
+    ("fs20-ab2", {"J": -1.0}, "J = -1.0 is negative"),
+    ("fs20-ab2", {"J": float("nan")}, "J = nan is not a finite number"),
+    ("fs6-euler", {"stable": True}, "stable = true contradicts spectral_radius = 1.08"),
+    ("fs6-euler", {"J": 0.5}, "J = 0.5 for an unstable formula"),
+    ("fs20-euler", {"beta": [1.0, None]}, "beta = [1.0, None] is not a list of finite numbers"),
+    ("fs20-euler", {"e_t2": float("inf")}, "e_t2 = inf is not a finite number"),
+])
+def test_edited_journal_record_is_recomputed_with_a_note(tmp_path, task_id, changes, why):
+    study = parse_study(EDITABLE, source="study.toml")
+    out = tmp_path / "b"
+    first = run_study(study, out, progress="none", plots=False)
+    _edit_journal(out / "journal.jsonl", task_id, **changes)
+    notes = io.StringIO()
+    again = run_study(study, out, progress="none", plots=False, stream=notes)
+    assert f"the kept result of task {task_id} fails the accuracy guard's checks ({why}" \
+        in notes.getvalue()
+    assert again.reused == 3 and not again.record(task_id).reused
+    assert again.record(task_id).result["J"] == first.record(task_id).result["J"]
+    data = json.loads((out / "results.json").read_text())
+    (entry,) = [t for t in data["tasks"] if t["id"] == task_id]
+    assert entry["result"]["J"] == first.record(task_id).result["J"]
+
+
+def test_edited_results_json_without_journal_is_recomputed(tmp_path):
+    study = parse_study(EDITABLE, source="study.toml")
+    out = tmp_path / "b"
+    first = run_study(study, out, progress="none", plots=False)
+    (out / "journal.jsonl").unlink()
+    data = json.loads((out / "results.json").read_text())
+    next(t for t in data["tasks"] if t["id"] == "fs20-ab2")["result"]["J"] = -1.0
+    (out / "results.json").write_text(json.dumps(data))
+    notes = io.StringIO()
+    again = run_study(study, out, progress="none", plots=False, stream=notes)
+    assert "task fs20-ab2 fails the accuracy guard's checks (J = -1.0 is negative" \
+        in notes.getvalue()
+    assert again.record("fs20-ab2").result["J"] == first.record("fs20-ab2").result["J"]
+
+
+SUBSET = """
+name = "subset"
+[model]
+ref = "spring_mass"
+[design]
+rates = [6, 10, 20]
+formulas = []
+compare = ["euler", "ab2"]
+[scenario]
+rates = [6, 20]
+step = 0.1
+step_time = 0.2
+duration = 2.0
+"""
+
+
+def test_run_rates_subset_then_whole_study_reuses_it(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(SUBSET)
+    out = tmp_path / "b"
+    assert main(["run", str(study), "--out", str(out), "--rates", "20", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert [r["id"] for r in got["results"]] == ["fs20-euler", "fs20-ab2"]
+    data = json.loads((out / "results.json").read_text())
+    assert data["study"]["settings"]["design"]["rates"] == [20]
+    assert list(data["responses"]) == ["20"] and (out / "step_fs20.png").exists()
+    assert not (out / "step_fs6.png").exists()
+    assert main(["run", str(study), "--out", str(out), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["tasks"] == 6 and got["reused"] == 2
+    assert sorted(json.loads((out / "results.json").read_text())["responses"]) == ["20", "6"]
+
+
+def test_run_rates_must_be_study_rates(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(SUBSET)
+    assert main(["run", str(study), "--out", str(tmp_path / "b"), "--rates", "20,25,30"]) == 2
+    assert "--rates: 25, 30 Hz are not among the design.rates of study 'subset' (6, 10, 20 Hz)" \
+        in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_with_rates_keeps_the_order_identity_and_map_rates():
+    s = load_study("rotor_envelope")
+    sub = s.with_rates([35, 30])
+    assert sub.design.rates == (30, 35) and sub.identity == s.identity
+    assert sub.envelope.map_rates == (30,)
+    assert s.with_rates([20]).envelope.map_rates == ()
+    r = load_study("rotor").with_rates([25, 60])
+    assert r.scenario.rates == (25,) and r.design.rates == (25, 60)
+
+
+def test_journal_writes_strict_json_whatever_the_values(tmp_path):
+    """A non-finite value (a diverged trajectory, an overflowed number) is written as null,
+    so appending never fails on a value (it raised ValueError before)."""
+    import numpy as np
+
+    from optdisc.journal import Journal, read_journal
+
+    with Journal(tmp_path / "journal.jsonl") as j:
+        j.append({"type": "response", "y_hat": np.array([[0.1, np.nan], [np.inf, -np.inf]])})
+    line = (tmp_path / "journal.jsonl").read_text()
+    assert "NaN" not in line and "Infinity" not in line
+    (rec,) = read_journal(tmp_path / "journal.jsonl").records
+    assert rec["y_hat"] == [[0.1, None], [None, None]]

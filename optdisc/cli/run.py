@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -12,17 +13,21 @@ from ..errors import ConfigError, OptdiscError
 from ..runner import StudyInterrupted, check_dask, check_out_dir, run_study
 from ..study import load_study
 from . import emit_json
+from .options import parse_float_list
 
-__all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED"]
+__all__ = ["register", "EXIT_TASK_FAILED", "EXIT_INTERRUPTED", "EXIT_TERMINATED"]
 
 #: Result fields of each task in ``--json`` (design and evaluate tasks, envelope tasks).
 _SHOWN_KEYS = (("J", "spectral_radius", "beta"),
                ("label", "stable_points", "n_points", "sum", "max", "beta"))
 
-#: Exit status when at least one task of the study failed (the bundle is written anyway).
+#: Exit status when at least one task or step response of the study failed (the bundle is
+#: written anyway).
 EXIT_TASK_FAILED = 1
 #: Exit status after Ctrl-C (128 + SIGINT); the finished tasks are kept in the journal.
 EXIT_INTERRUPTED = 130
+#: Exit status after SIGTERM (128 + SIGTERM); as after Ctrl-C, the finished tasks are kept.
+EXIT_TERMINATED = 143
 
 
 def register(sub) -> None:
@@ -31,8 +36,8 @@ def register(sub) -> None:
         description="Run every design and evaluation of a study file in parallel and write "
         "results.json, summary.md, summary.csv and PNG plots into the output folder. Every "
         "finished task is kept in the folder's journal at once: running the same command "
-        "again after a crash, kill -9, Ctrl-C or a full disk reuses them and computes only "
-        "the rest. The folder is locked while a run uses it.",
+        "again after a crash, kill -9, Ctrl-C, SIGTERM or a full disk reuses them and computes "
+        "only the rest. The folder is locked while a run uses it.",
     )
     p.add_argument("study", metavar="STUDY", nargs="?",
                    help="a study file (see docs/studies.md) or the name of a bundled study")
@@ -49,6 +54,11 @@ def register(sub) -> None:
     p.add_argument("--yes", action="store_true",
                    help="run a study of more than 10,000 tasks (otherwise refused with the "
                    "count and an estimated time)")
+    p.add_argument("--rates", default=None, metavar="HZ[,HZ...]",
+                   help="run the study at these of its design rates only (comma-separated, "
+                   "Hz): their designs and evaluations, and the step responses and heatmaps "
+                   "at those rates; a later run of the whole study into the same folder "
+                   "reuses them")
     p.add_argument("--force", action="store_true",
                    help="recompute every task; overwrite a folder holding another study")
     p.add_argument("--no-plots", action="store_true",
@@ -78,6 +88,8 @@ def run(args) -> int:
         raise ConfigError(f"--jobs must be a positive integer, got {args.jobs}")
     check_dask(args.dask)
     study = load_study(args.study)
+    if args.rates is not None:
+        study = study.with_rates(parse_float_list(args.rates, "--rates"))
     out = Path(args.out) if args.out else Path("results") / study.name
     check_out_dir(out)
     command = shlex.join(["optdisc", "run", str(args.study), "--out", str(out)])
@@ -90,13 +102,15 @@ def run(args) -> int:
         print(f"optdisc: interrupted: {exc.done} of {exc.total} tasks finished and are kept in "
               f"{exc.journal}; run the same command again to resume (they are reused)",
               file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if exc.signal == signal.SIGTERM else EXIT_INTERRUPTED
     failed = result.failed
     if args.json:
         emit_json({
             "study": study.name, "out": str(out), "wall_s": result.wall_s,
             "tasks": len(result.records), "reused": result.reused,
             "failed": [{"id": r.id, "error": r.error} for r in failed],
+            "failed_responses": [{"fs": fs, "of": of, "error": error}
+                                 for fs, of, error in result.failed_responses],
             "files": [str(f) for f in result.files],
             "results": [{"id": r.id, "status": r.status, **(
                 {k: r.result.get(k) for k in _SHOWN_KEYS[r.kind in ENVELOPE_KINDS]
@@ -118,9 +132,16 @@ def run(args) -> int:
                   else f"  {r.id:<32} unstable (rho {r.result['spectral_radius']:.4f})")
         for r in failed:
             print(f"  {r.id:<32} FAILED: {r.error}")
+        for fs, of, error in result.failed_responses:
+            print(f"  step response of {of} at {fs:g} Hz FAILED: {error}")
     if failed:
         print(f"optdisc: error: {len(failed)} of {len(result.records)} tasks failed: "
               + ", ".join(r.id for r in failed) + f" (listed in {out / 'summary.md'})",
               file=sys.stderr)
-        return EXIT_TASK_FAILED
-    return 0
+    bad = result.failed_responses
+    if bad:
+        total = sum(len(by) for by in result.responses.values())
+        print(f"optdisc: error: {len(bad)} of {total} step responses failed: "
+              + "; ".join(f"{of} at {fs:g} Hz: {error}" for fs, of, error in bad)
+              + f" (listed in {out / 'summary.md'})", file=sys.stderr)
+    return EXIT_TASK_FAILED if failed or bad else 0
