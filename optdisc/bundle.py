@@ -348,7 +348,7 @@ def _write_md(path: Path, study, records, software, responses) -> Path:
 def _plots(out: Path, study, records, responses) -> list:
     import matplotlib.pyplot as plt
 
-    from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate
+    from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate, plot_step_responses
 
     files = []
     families = list(study.design.formulas)
@@ -417,33 +417,7 @@ def _plots(out: Path, study, records, responses) -> list:
 
     for fs, by in sorted(responses.items()):
         ok = {k: v for k, v in by.items() if v["status"] == "ok"}
-        if not ok:
-            continue
-        first = next(iter(ok.values()))
-        outs = first["output_names"]
-        fig, axes = plt.subplots(len(outs), 1, figsize=(8, 2.8 * len(outs)), squeeze=False,
-                                 sharex=True)
-        for k, name in enumerate(outs):
-            ax = axes[k][0]
-            ax.plot(first["t"], [row[k] for row in first["y"]], color="k", lw=1.8,
-                    label="accurate (nonlinear)")
-            for task_id, v in ok.items():
-                label = v.get("label", task_id) + (" (diverged)" if v["diverged"] else "")
-                ax.plot(v["t"], [row[k] for row in v["y_hat"]], ls="--", lw=1.0, label=label)
-            ax.set_ylabel(name)
-            ax.grid(True, alpha=0.3)
-            # keep the axes on the accurate response (a diverging run would swamp it)
-            yk = [row[k] for row in first["y"]]
-            lo, hi = min(yk), max(yk)
-            pad = 0.5 * (hi - lo) + 1e-12
-            ax.set_ylim(lo - pad, hi + pad)
-        axes[0][0].legend(fontsize=7, ncol=2)
-        axes[-1][0].set_xlabel("time (s)")
-        fig.suptitle(f"{study.name}: step response at {fs:g} Hz (broken: real-time simulation, "
-                     "zero-order hold)", fontsize=10)
-        fig.tight_layout()
-        p = out / f"step_fs{fs:g}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        files.append(p)
+        if ok:
+            files.append(plot_step_responses(ok, out / f"step_fs{fs:g}.png",
+                                             title=f"{study.name}: step response at {fs:g} Hz"))
     return files

@@ -22,11 +22,18 @@ from .outputs import check_output_file  # noqa: E402
 
 __all__ = [
     "plot_time_history",
+    "time_history_figure",
+    "plot_step_responses",
+    "step_responses_figure",
+    "squared_unit",
     "plot_cost_vs_rate",
     "plot_beta_vs_rate",
     "draw_cost_vs_rate",
     "draw_beta_vs_rate",
     "plot_fidelity_map",
+    "fidelity_map_figure",
+    "radius_norm",
+    "MARGIN_LEVELS",
     "UNSTABLE_NOTE",
     "check_writable",
 ]
@@ -48,81 +55,193 @@ def check_writable(path) -> Path:
     return p
 
 
-def plot_time_history(result, path, *, title=None, degrees=True, ylims=None, note=None):
+def _display_unit(unit: str, degrees: bool) -> tuple[float, str]:
+    """The factor and the label unit a signal in ``unit`` is drawn with: angles (``rad``,
+    ``rad/s``, ...) in degrees when ``degrees``; an undeclared unit is "model units"."""
+    if degrees and (unit == "rad" or unit.startswith("rad/")):
+        return 180.0 / math.pi, "deg" + unit[3:]
+    return 1.0, unit or "model units"
+
+
+def squared_unit(units, *, tex=True) -> str:
+    """The unit of a squared-output integral (J, the error integral) for outputs declared in
+    ``units``: ``"rad² s"`` when they share one declared unit, ``"output units² s"`` else."""
+    units = set(units)
+    base = units.pop() if len(units) == 1 and "" not in units else "output units"
+    return f"{base}$^2$ s" if tex else f"{base}² s"
+
+
+def _output_units(units, names) -> list[str]:
+    units = dict(units or {})
+    return [units.get(n, "") for n in names]
+
+
+def _mark_exit(ax, t, yh, lo, hi):
+    """Mark where a simulated trace leaves the axes ``[lo, hi]``: a triangle on the edge and
+    the time in the panel's left title (outside the data). Returns the exit time or None."""
+    with np.errstate(invalid="ignore"):
+        out = np.isfinite(yh) & ((yh > hi) | (yh < lo))
+    if not np.any(out):
+        return None
+    k = int(np.argmax(out))
+    up = yh[k] > hi
+    ax.plot([t[k]], [hi if up else lo], "^" if up else "v", color="C3", ms=9, clip_on=False,
+            zorder=6)
+    ax.set_title(f"simulation leaves the axes at t = {t[k]:.2f} s "
+                 f"({'upward' if up else 'downward'} triangle)", loc="left", fontsize=9,
+                 color="C3")
+    return float(t[k])
+
+
+def time_history_figure(result, *, units=None, title=None, degrees=True, ylims=None,
+                        note=None):
+    """The figure of :func:`plot_time_history` (a ``matplotlib.figure.Figure``, not saved).
+
+    Text is kept off the data: the legend sits below the time axis, a divergence and a trace
+    leaving the axes are named in the panel titles (the diverged stretch is shaded), the
+    note in a box under the legend."""
+    from matplotlib.figure import Figure
+
+    out_units = _output_units(units, result.output_names)
+    in_units = _output_units(units, result.input_names)
+    p = result.y.shape[1]
+    fig = Figure(figsize=(7.5, 2.6 * p + (1.9 if note else 1.4)))
+    axes = np.atleast_1d(fig.subplots(p, 1, sharex=True))
+    t = result.t
+    for i, ax in enumerate(axes):
+        scale, shown = _display_unit(out_units[i], degrees)
+        ax.plot(t, result.y[:, i] * scale, "k-", lw=1.6, label="accurate (nonlinear plant)")
+        ax.plot(t, result.y_hat[:, i] * scale, "C3--", lw=1.3, drawstyle="steps-post"
+                if result.hold == "zoh" else "default",
+                label=f"simulation ({result.hold} output)")
+        ax.set_ylabel(f"{result.output_names[i]} [{shown}]")
+        ax.axvline(result.input.t0, color="0.6", lw=0.8, ls=":")
+        ax.grid(alpha=0.3)
+        if ylims is not None:
+            lo, hi = ylims[i]
+            ax.set_ylim(lo, hi)
+            _mark_exit(ax, t, result.y_hat[:, i] * scale, lo, hi)
+        if result.diverged:
+            ax.axvspan(result.diverged_at, result.t_end, color="C3", alpha=0.15)
+            ax.set_title(f"DIVERGED at t = {result.diverged_at:.3g} s (shaded: stopped)",
+                         loc="right", fontsize=9, color="C3", weight="bold")
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(0.0, result.t_end)
+    axes[-1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.32 if p > 1 else -0.25),
+                    ncol=2, fontsize=8, frameon=False)
+    head = title or f"{result.model}: {result.fs:g} Hz, {result.steps}-step formula"
+    J = ("diverged" if result.diverged
+         else f"$\\int e^Te\\,dt$ = {result.error_integral:.3g} {squared_unit(out_units)}")
+    sig = result.input
+    what = "step" if sig.kind == "step" else "exponential input"
+    amps = []
+    for a, u in zip(sig.amplitude, in_units):
+        scale, shown = _display_unit(u, degrees)
+        amps.append(f"{a * scale:.3g} {shown}")
+    fig.suptitle(f"{head}\n{what} of {', '.join(amps)} in {', '.join(result.input_names)} at "
+                 f"t = {sig.t0:g} s (dotted line); {J}", fontsize=10)
+    if note:
+        fig.text(0.5, 0.01, note, ha="center", va="bottom", fontsize=9, color="C3",
+                 bbox={"boxstyle": "round", "fc": "white", "ec": "C3"})
+        fig.tight_layout(rect=(0.0, 0.75 / fig.get_figheight(), 1.0, 1.0))
+    else:
+        fig.tight_layout()
+    return fig
+
+
+def plot_time_history(result, path, *, units=None, title=None, degrees=True, ylims=None,
+                      note=None):
     """Accurate (solid) and simulated (dashed, as held) outputs against time, one panel per
-    output.
+    output, written as a PNG.
 
     Parameters
     ----------
     result : optdisc.simulate.SimulationResult
     path : str or Path
         PNG file to write.
+    units : mapping signal name -> unit, optional
+        The model's declared units (:attr:`optdisc.plant.Plant.units`); they label the axes,
+        the input step and the error integral. Undeclared signals are in "model units".
     title : str, optional
     degrees : bool
-        Plot angles in degrees (outputs in rad).
+        Draw angles (signals declared in rad, rad/s, ...) in degrees.
     ylims : sequence of (lo, hi), optional
-        Axis limits per output (to give several figures the same axes). A simulated trace
-        leaving them is clipped and marked with an arrow and a note.
+        Axis limits per output in the drawn units (to give several figures the same axes). A
+        simulated trace leaving them is clipped and its exit marked and named.
     note : str, optional
         Extra text in a box (e.g. the linearized spectral radius of an unstable run).
     """
     path = check_writable(path)
-    scale = 180.0 / math.pi if degrees else 1.0
-    unit = "deg" if degrees else "(model units)"
-    p = result.y.shape[1]
-    fig, axes = plt.subplots(p, 1, figsize=(7.5, 2.6 * p + (1.1 if note else 0.6)),
-                             sharex=True)
-    axes = np.atleast_1d(axes)
-    t = result.t
-    for i, ax in enumerate(axes):
-        name = result.output_names[i]
-        ax.plot(t, result.y[:, i] * scale, "k-", lw=1.6, label="accurate (nonlinear plant)")
-        ax.plot(t, result.y_hat[:, i] * scale, "C3--", lw=1.3, drawstyle="steps-post"
-                if result.hold == "zoh" else "default",
-                label=f"simulation ({result.hold} output)")
-        ax.set_ylabel(f"{name} [{unit}]")
-        ax.axvline(result.input.t0, color="0.6", lw=0.8, ls=":")
-        ax.grid(alpha=0.3)
-        if ylims is not None:
-            lo, hi = ylims[i]
-            ax.set_ylim(lo, hi)
-            yh = result.y_hat[:, i] * scale
-            with np.errstate(invalid="ignore"):
-                out = np.isfinite(yh) & ((yh > hi) | (yh < lo))
-            if np.any(out):
-                t_out = float(t[np.argmax(out)])
-                ax.annotate(f"simulation leaves the axes at t = {t_out:.2f} s",
-                            xy=(t_out, hi if yh[np.argmax(out)] > hi else lo),
-                            xytext=(0.5, 0.9), textcoords="axes fraction",
-                            arrowprops={"arrowstyle": "->", "color": "C3"}, color="C3",
-                            fontsize=9, bbox={"fc": "white", "ec": "none", "alpha": 0.85})
-        if result.diverged:
-            ax.axvspan(result.diverged_at, result.t_end, color="C3", alpha=0.15)
-            wide = (result.t_end - result.diverged_at) > 0.4 * result.t_end
-            ax.text(0.5 * (result.diverged_at + result.t_end) if wide else 0.5, 0.5,
-                    f"DIVERGED at\nt = {result.diverged_at:.3g} s\n(simulation stopped)",
-                    transform=ax.get_xaxis_transform() if wide else ax.transAxes,
-                    ha="center", va="center", color="C3", fontsize=12, weight="bold",
-                    bbox={"fc": "white", "ec": "C3", "alpha": 0.85})
-    axes[0].legend(loc="lower right", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    axes[-1].set_xlim(0.0, result.t_end)
-    head = title or f"{result.model}: {result.fs:g} Hz, {result.steps}-step formula"
-    J = ("diverged" if result.diverged
-         else f"$\\int e^Te\\,dt$ = {result.error_integral:.3g} rad$^2$s")
-    sig = result.input
-    what = "step" if sig.kind == "step" else "exponential input"
-    amp = ", ".join(f"{a * scale:.3g} {unit}" if degrees else f"{a:.3g}" for a in sig.amplitude)
-    axes[0].set_title(f"{head}\n{what} of {amp} in {', '.join(result.input_names)} at "
-                      f"t = {sig.t0:g} s (dotted line); {J}", fontsize=10)
-    if note:
-        fig.text(0.5, 0.01, note, ha="center", va="bottom", fontsize=9, color="C3",
-                 bbox={"boxstyle": "round", "fc": "white", "ec": "C3"})
-        fig.tight_layout(rect=(0.0, 0.09, 1.0, 1.0))
-    else:
-        fig.tight_layout()
+    fig = time_history_figure(result, units=units, title=title, degrees=degrees, ylims=ylims,
+                              note=note)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return path
+
+
+def step_responses_figure(responses, *, title, units=None):
+    """The figure of :func:`plot_step_responses` (not saved)."""
+    from matplotlib.figure import Figure
+
+    first = next(iter(responses.values()))
+    outs = first["output_names"]
+    units = units if units is not None else first.get("units")
+    out_units = _output_units(units, outs)
+    fig = Figure(figsize=(8, 2.8 * len(outs) + 1.1))
+    axes = np.atleast_1d(fig.subplots(len(outs), 1, sharex=True))
+    for k, (name, ax) in enumerate(zip(outs, axes)):
+        yk = np.array([row[k] for row in first["y"]], dtype=float)
+        ax.plot(first["t"], yk, color="k", lw=1.8, label="accurate (nonlinear)")
+        for task_id, v in responses.items():
+            label = v.get("label", task_id)
+            if v.get("diverged"):
+                at = v.get("diverged_at")
+                label += " (diverged" + (f" at t = {at:.3g} s)" if at is not None else ")")
+            ax.plot(v["t"], [np.nan if row[k] is None else row[k] for row in v["y_hat"]],
+                    ls="--", lw=1.0, label=label)
+        _, shown = _display_unit(out_units[k], False)
+        ax.set_ylabel(f"{name} [{shown}]")
+        ax.grid(True, alpha=0.3)
+        # keep the axes on the accurate response (a diverging run would swamp it)
+        lo, hi = float(np.nanmin(yk)), float(np.nanmax(yk))
+        pad = 0.5 * (hi - lo) + 1e-12 * max(1.0, abs(hi))
+        ax.set_ylim(lo - pad, hi + pad)
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].legend(fontsize=7, ncol=2, loc="upper center", frameon=False,
+                    bbox_to_anchor=(0.5, -0.3 if len(outs) > 1 else -0.22))
+    step = first.get("step")
+    names = first.get("input_names")
+    what = ""
+    if step is not None and names:
+        in_units = _output_units(units, names)
+        what = "; step of " + ", ".join(
+            f"{a:.3g} {_display_unit(u, False)[1]} in {n}"
+            for a, u, n in zip(step, in_units, names))
+        if first.get("step_time") is not None:
+            what += f" at t = {first['step_time']:g} s"
+    fig.suptitle(f"{title}{what}\n(dashed: the real-time simulations)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_step_responses(responses, path, *, title, units=None):
+    """The accurate step response (solid) and the real-time simulations of several formulas
+    (dashed) at one frame rate, one panel per output, written as a PNG.
+
+    Parameters
+    ----------
+    responses : dict task id -> dict
+        Responses as :func:`optdisc.runner.run_response_task` returns them (``t``, ``y``,
+        ``y_hat``, ``output_names``, ``label``, ``diverged``; optionally ``diverged_at``,
+        ``units``, ``input_names``, ``step``, ``step_time``); the first gives the accurate
+        trajectory. Non-finite simulated values (``None``) leave gaps.
+    path : str or Path
+    title : str
+    units : mapping signal name -> unit, optional
+        The model's declared units (default: the first response's ``units``).
+    """
+    path = check_writable(path)
+    fig = step_responses_figure(responses, title=title, units=units)
+    fig.savefig(path, dpi=110)
     return path
 
 
@@ -179,7 +298,8 @@ def draw_beta_vs_rate(ax, fs, beta, *, label, color=None, **style):
     return line
 
 
-def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=()):
+def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=(),
+                      output_units=()):
     """J against fs on a log axis, one line per formula; unstable rates are gaps marked with
     an x on the top edge (:func:`draw_cost_vs_rate`).
 
@@ -193,6 +313,8 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=())
     no_design : collection of str
         Labels of designed families: their gaps are rates without a converged design
         (marked "no design"), not instability.
+    output_units : sequence of str
+        The model's units of the outputs J integrates (:func:`squared_unit`).
     """
     path = check_writable(path)
     fig, ax = plt.subplots(figsize=(10.5, 4.8))
@@ -206,7 +328,7 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=())
         ax.text(x, 0.9, text, rotation=90, va="top", ha="right", fontsize=8,
                 transform=ax.get_xaxis_transform())
     ax.set_xlabel("frame rate fs [Hz]")
-    ax.set_ylabel("fidelity J [rad$^2$ s] (log)")
+    ax.set_ylabel(f"fidelity J [{squared_unit(output_units)}] (log)")
     note = UNSTABLE_NOTE + (" or no design" if no_design else "")
     ax.set_title(f"{title or 'J against the frame rate'}; {note}", fontsize=10)
     ax.grid(alpha=0.3, which="both")
@@ -260,15 +382,36 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
 _HATCHED_CELLS = 2000
 
 
-def plot_fidelity_map(fmap, path, *, title=None):
-    """Heatmaps (2-D grid) or line plots (1-D grid) of a fidelity map.
+#: Radius levels drawn as thin labelled contours on a map's radius panel (where the stable
+#: points reach them): how much margin the stable points keep.
+MARGIN_LEVELS = (0.9, 0.95, 0.99)
 
-    Two panels: J on a log colour scale (a log axis in 1-D), and the simulator's spectral
-    radius. On both the stability boundary is the contour ``simulator spectral radius = 1``
-    (in 1-D: the interpolated crossings, dashed); points where the formula is unstable are
-    grey and hatched, points that could not be evaluated (trim failed, unstable plant, model
-    error, J inaccurate) carry their own colour and hatch, each named in the legend with its
-    count; design points (``fmap.marks``) are white stars. Axes carry the parameters' units.
+
+def radius_norm(radii):
+    """The colour scale of simulator spectral radii: white at 1, blue below, red above.
+
+    The stable half spans the smallest radius up to 1, the unstable half as far above 1
+    (without stable points: up to the largest radius), at least 1e-3 each side; larger radii
+    saturate. A few strongly unstable points so leave the whole blue half to the margin of
+    the stable ones.
+
+    Returns
+    -------
+    (matplotlib.colors.TwoSlopeNorm, str)
+        The norm and the colour bar's ``extend`` (``"max"`` when radii saturate).
+    """
+    from matplotlib.colors import TwoSlopeNorm
+
+    r = np.asarray(radii, dtype=float)
+    r = r[np.isfinite(r)]
+    lo, hi = (float(r.min()), float(r.max())) if r.size else (1.0, 1.0)
+    span = 1.0 - lo if lo < 1.0 else hi - 1.0
+    span = min(max(span, 1e-3), 1.0)
+    return TwoSlopeNorm(1.0, 1.0 - span, 1.0 + span), ("max" if hi > 1.0 + span else "neither")
+
+
+def plot_fidelity_map(fmap, path, *, title=None):
+    """Write :func:`fidelity_map_figure` as a PNG.
 
     Parameters
     ----------
@@ -277,10 +420,38 @@ def plot_fidelity_map(fmap, path, *, title=None):
         PNG file to write.
     title : str, optional
     """
-    from matplotlib.colors import ListedColormap, LogNorm, TwoSlopeNorm
+    path = check_writable(path)
+    fig = fidelity_map_figure(fmap, title=title)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def fidelity_map_figure(fmap, *, title=None):
+    """Heatmaps (2-D grid) or line plots (1-D grid) of a fidelity map.
+
+    Two panels: J on a log colour scale (a log axis in 1-D), and the simulator's spectral
+    radius. On both the stability boundary is the contour ``simulator spectral radius = 1``
+    (in 1-D: the interpolated crossings, dashed); points where the formula is unstable are
+    grey and hatched, points that could not be evaluated (trim failed, unstable plant, model
+    error, J inaccurate) carry their own colour and hatch, each named in the legend with its
+    count; design points (``fmap.marks``) are white stars. Axes carry the parameters' units. The
+    radius colour scale is :func:`radius_norm`, with the margin levels ``MARGIN_LEVELS``
+    the stable points reach drawn as thin labelled contours; legends sit outside the axes.
+
+    Parameters
+    ----------
+    fmap : optdisc.fidelity_map.FidelityMap
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.colors import ListedColormap, LogNorm
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    path = check_writable(path)
     # statuses drawn as hatched cells: face colour, hatch, legend text
     special = {
         "unstable": ("0.80", "//", "formula unstable (J infinite)"),
@@ -312,7 +483,8 @@ def plot_fidelity_map(fmap, path, *, title=None):
     if len(axes) == 2:
         ax1v, ax2v = axes[0].values, axes[1].values
         X, Y = np.meshgrid(ax1v, ax2v, indexing="ij")
-        fig, (pj, pr) = plt.subplots(1, 2, figsize=(12.5, 5.2))
+        fig = Figure(figsize=(12.5, 5.2))
+        pj, pr = fig.subplots(1, 2)
         for ax in (pj, pr):
             ax.set_facecolor("white")
         if good.size:
@@ -332,12 +504,16 @@ def plot_fidelity_map(fmap, path, *, title=None):
                     bbox={"fc": "white", "ec": "0.5"})
         finite_r = rs[np.isfinite(rs)]
         if finite_r.size:
-            rlo, rhi = float(finite_r.min()), float(finite_r.max())
-            span = max(1.0 - rlo, rhi - 1.0, 1e-3)  # symmetric about 1: blue stable, red not
-            mr = pr.pcolormesh(X, Y, np.ma.masked_invalid(rs), cmap="coolwarm",
-                               norm=TwoSlopeNorm(1.0, 1.0 - span, 1.0 + span),
+            rnorm, extend = radius_norm(finite_r)
+            mr = pr.pcolormesh(X, Y, np.ma.masked_invalid(rs), cmap="coolwarm", norm=rnorm,
                                shading="nearest")
-            fig.colorbar(mr, ax=pr, label="simulator spectral radius [-] (white at 1)")
+            fig.colorbar(mr, ax=pr, extend=extend,
+                         label="simulator spectral radius [-] (white at 1)")
+            levels = [v for v in MARGIN_LEVELS if float(finite_r.min()) < v]
+            if levels and min(X.shape) >= 2:
+                cm = pr.contour(X, Y, np.ma.masked_invalid(rs), levels=levels, colors="0.25",
+                                linewidths=0.8, linestyles="--")
+                pr.clabel(cm, fmt="%g", fontsize=7)
         for s, (c, h, _t) in special.items():
             mask = status == s
             if not np.any(mask):
@@ -367,8 +543,6 @@ def plot_fidelity_map(fmap, path, *, title=None):
             ax.set_ylabel(axes[1].label)
         pj.set_title("fidelity J", fontsize=10)
         pr.set_title("simulator spectral radius (stable below 1)", fontsize=10)
-        from matplotlib.lines import Line2D
-
         if boundary:
             handles.append(Line2D([], [], color="k", lw=1.6,
                                   label="stability boundary: simulator spectral radius = 1"))
@@ -385,13 +559,26 @@ def plot_fidelity_map(fmap, path, *, title=None):
     else:
         ax0 = axes[0]
         x = np.asarray(ax0.values, dtype=float)
-        fig, (pj, pr) = plt.subplots(2, 1, figsize=(8.5, 6.8), sharex=True)
+        fig = Figure(figsize=(8.5, 6.8))
+        pj, pr = fig.subplots(2, 1, sharex=True)
         half = 0.5 * (np.min(np.diff(x)) if x.size > 1 else 1.0)
         pj.semilogy(x, np.where(np.isfinite(J) & (J > 0), J, np.nan), "o-", ms=4, color="C0",
                     label="J")
         pr.plot(x, np.where(np.isfinite(rs), rs, np.nan), "o-", ms=4, color="C3",
                 label="simulator spectral radius")
         pr.axhline(1.0, color="k", lw=0.9, ls="-")
+        finite_r = rs[np.isfinite(rs)]
+        if finite_r.size:  # the axis spans the radii near 1 (radius_norm's range)
+            rnorm, _ = radius_norm(finite_r)
+            pad = 0.05 * (rnorm.vmax - rnorm.vmin)
+            top = min(float(finite_r.max()), rnorm.vmax) + pad
+            pr.set_ylim(max(float(finite_r.min()), rnorm.vmin) - pad, top)
+            over = np.isfinite(rs) & (rs > top)
+            if np.any(over):  # radii above the axis: a triangle on its top edge
+                pr.plot(x[over], np.full(int(over.sum()), top), "^", color="C3", ms=7,
+                        clip_on=False, label="radius above the axis")
+                handles.append(Line2D([], [], ls="", marker="^", color="C3", ms=7,
+                                      label="radius above the axis"))
         if not good.size:
             pj.text(0.5, 0.5, "no stable point: J infinite everywhere", ha="center",
                     va="center", transform=pj.transAxes, fontsize=10)
@@ -411,8 +598,6 @@ def plot_fidelity_map(fmap, path, *, title=None):
         for xc in crossings:
             for ax in (pj, pr):
                 ax.axvline(xc, color="k", ls="--", lw=1.2)
-        from matplotlib.lines import Line2D
-
         if crossings:
             handles.append(Line2D([], [], color="k", ls="--", lw=1.2,
                                   label="stability boundary: simulator spectral radius = 1"))
@@ -432,10 +617,9 @@ def plot_fidelity_map(fmap, path, *, title=None):
         for ax in (pj, pr):
             ax.grid(alpha=0.3, which="both")
         pj.set_title(head, fontsize=10)
-        if handles:
-            pj.legend(handles=[Line2D([], [], color="C0", marker="o", ms=4, label="J")]
-                      + handles, fontsize=8, loc="best")
+        if handles:  # below the axes, off the data
+            pr.legend(handles=[Line2D([], [], color="C0", marker="o", ms=4, label="J")]
+                      + handles, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.18),
+                      ncol=2, frameon=False)
         fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -621,17 +621,19 @@ def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
                     f"the nonlinear run diverges at t = {long.diverged_at:.3g} s)"
                     if long.diverged else
                     f"UNSTABLE: spectral radius {rho_lin:.4f} > 1")
-        figures[name] = str(plot_time_history(r, out / f"{name}.png", title=sims[name]["title"],
-                                              ylims=ylims, note=note).name)
+        figures[name] = str(plot_time_history(r, out / f"{name}.png", units=plant.units,
+                                              title=sims[name]["title"], ylims=ylims,
+                                              note=note).name)
     figures["ab2_30hz_long"] = str(plot_time_history(
-        long, out / "fig3b_ab2_30hz_10s.png",
+        long, out / "fig3b_ab2_30hz_10s.png", units=plant.units,
         title="AB2 at 30 Hz over 10 s (own axes)").name)
     sw = data.sweep
+    out_units = [plant.units.get(n, "") for n in plant.output_names]
     marks = [(data.ab2.lowest_stable_rate, "AB2 stability limit"), (35.0, "35 Hz")]
     figures["J_vs_fs"] = str(plot_cost_vs_rate(
         sw.fs, {"Euler (one-step, beta = 1)": sw.euler, "AB2 (two-step, beta = 1.5)":
                 sw.ab2, "optimized one-step": sw.opt1, "optimized two-step":
-                sw.opt2}, out / "J_vs_fs.png", marks=marks,
+                sw.opt2}, out / "J_vs_fs.png", marks=marks, output_units=out_units,
         title="rotor: fidelity J against frame rate (default reading)").name)
     paper_ours = {float(k): data.designs[k]["paper_beta_in_our_order"] for k in ("30", "25")}
     figures["beta_vs_fs"] = str(plot_beta_vs_rate(
@@ -672,6 +674,7 @@ def _beyond(out, plant, figures, ylims, say) -> dict:
         designed = {c.label for c in b.curves if c.kind in ("diagonal", "full")}
         figures[fname] = str(plot_cost_vs_rate(
             b.fs, series, out / f"{fname}.png", marks=marks, no_design=designed,
+            output_units=[plant.units.get(n, "") for n in plant.output_names],
             title=f"rotor: open s-step families ({kind} B_j), AB1-AB4, exact ZOH").name)
     sims = {}
     i35 = b.fs.index(35.0) if 35.0 in b.fs else None
@@ -687,7 +690,7 @@ def _beyond(out, plant, figures, ylims, say) -> dict:
             r = simulate(plant, 35.0, beta, fam, None, FIGURE_INPUT, FIGURE_T_END)
             name = f"beyond_{kind}_best_35hz"
             figures[name] = str(plot_time_history(
-                r, out / f"{name}.png", ylims=ylims,
+                r, out / f"{name}.png", units=plant.units, ylims=ylims,
                 title=f"best {kind} family at 35 Hz: {c.label} (J {c.J[i35]:.3g})").name)
             sims[name] = {"family": c.label, "J": c.J[i35],
                           "error_integral": r.error_integral, "diverged": r.diverged}

@@ -1044,6 +1044,8 @@ def run_response_task(spec: dict) -> dict:
                        Environment(**spec["environment"]), sig, spec["duration"])
         return {"status": "ok", "label": spec["label"], "t": sim.t.tolist(), "y": sim.y.tolist(),
                 "y_hat": sim.y_hat.tolist(), "output_names": list(sim.output_names),
+                "units": plant.units, "input_names": list(sim.input_names),
+                "step": list(spec["step"]), "step_time": spec["step_time"],
                 "diverged": bool(sim.diverged), "diverged_at": sim.diverged_at,
                 "error_integral": None if sim.diverged else float(sim.error_integral)}
     except Exception as exc:  # noqa: BLE001

@@ -71,7 +71,7 @@ def run(args) -> int:
         from ..plotting import plot_time_history
 
         label = args.formula or "beta = [" + ", ".join(f"{b:g}" for b in res.beta) + "]"
-        plot_time_history(res, args.plot, degrees=args.degrees,
+        plot_time_history(res, args.plot, units=plant.units, degrees=args.degrees,
                           title=f"{plant.name}: {label}, {steps}-step, {fs:g} Hz")
         out["plot"] = str(args.plot)
     if args.json:
