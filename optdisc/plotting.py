@@ -97,15 +97,15 @@ def time_history_figure(result, *, units=None, title=None, degrees=True, ylims=N
                         note=None):
     """The figure of :func:`plot_time_history` (a ``matplotlib.figure.Figure``, not saved).
 
-    Text is kept off the data: the legend sits below the time axis, a divergence and a trace
-    leaving the axes are named in the panel titles (the diverged stretch is shaded), the
-    note in a box under the legend."""
+    Text is kept off the data: the legend sits below the time axis with the note as its
+    title, a divergence and a trace leaving the axes are named in the panel titles (the
+    diverged stretch is shaded)."""
     from matplotlib.figure import Figure
 
     out_units = _output_units(units, result.output_names)
     in_units = _output_units(units, result.input_names)
     p = result.y.shape[1]
-    fig = Figure(figsize=(7.5, 2.6 * p + (1.9 if note else 1.4)))
+    fig = Figure(figsize=(7.5, 2.6 * p + (1.6 if note else 1.2)))
     axes = np.atleast_1d(fig.subplots(p, 1, sharex=True))
     t = result.t
     for i, ax in enumerate(axes):
@@ -127,8 +127,10 @@ def time_history_figure(result, *, units=None, title=None, degrees=True, ylims=N
                          loc="right", fontsize=9, color="C3", weight="bold")
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(0.0, result.t_end)
-    axes[-1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.32 if p > 1 else -0.25),
-                    ncol=2, fontsize=8, frameon=False)
+    leg = axes[-1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.32 if p > 1 else -0.25),
+                          ncol=2, fontsize=8, frameon=False, title=note, title_fontsize=9)
+    if note:
+        leg.get_title().set_color("C3")
     head = title or f"{result.model}: {result.fs:g} Hz, {result.steps}-step formula"
     J = ("diverged" if result.diverged
          else f"$\\int e^Te\\,dt$ = {result.error_integral:.3g} {squared_unit(out_units)}")
@@ -140,12 +142,7 @@ def time_history_figure(result, *, units=None, title=None, degrees=True, ylims=N
         amps.append(f"{a * scale:.3g} {shown}")
     fig.suptitle(f"{head}\n{what} of {', '.join(amps)} in {', '.join(result.input_names)} at "
                  f"t = {sig.t0:g} s (dotted line); {J}", fontsize=10)
-    if note:
-        fig.text(0.5, 0.01, note, ha="center", va="bottom", fontsize=9, color="C3",
-                 bbox={"boxstyle": "round", "fc": "white", "ec": "C3"})
-        fig.tight_layout(rect=(0.0, 0.75 / fig.get_figheight(), 1.0, 1.0))
-    else:
-        fig.tight_layout()
+    fig.tight_layout()
     return fig
 
 
@@ -353,7 +350,7 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
     path = check_writable(path)
     fs = np.asarray(fs, dtype=float)
     B = np.array([[np.nan] * len(state_names) if b is None else b for b in betas], float)
-    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    fig, ax = plt.subplots(figsize=(10.0, 4.6))
     markers = "osD^v"
     for i, name in enumerate(state_names):
         draw_beta_vs_rate(ax, fs, B[:, i], marker=markers[i % 5], color=f"C{i}",
@@ -365,13 +362,13 @@ def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, l
     if paper:
         ax.plot([], [], "o", ms=11, mfc="none", mew=2, color="0.3",
                 label="paper (30, 25 Hz; order [beta_dot, beta, zeta_dot, zeta])")
-    ax.axhline(reference[0], color="0.5", lw=0.8, ls="--")
-    ax.text(fs.max(), reference[0], " " + reference[1], va="center", fontsize=8, color="0.4")
+    ax.axhline(reference[0], color="0.5", lw=0.8, ls="--",
+               label=f"{reference[1]} (beta = {reference[0]:g})")
     ax.set_xlabel("frame rate fs [Hz]")
     ax.set_ylabel("coefficient beta [-]")
     ax.set_title(title or "designed coefficients against the frame rate", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the data
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
