@@ -27,6 +27,7 @@ __all__ = [
     "step_responses_figure",
     "squared_unit",
     "plot_cost_vs_rate",
+    "cost_vs_rate_figure",
     "plot_beta_vs_rate",
     "draw_cost_vs_rate",
     "draw_beta_vs_rate",
@@ -314,10 +315,21 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=(),
         The model's units of the outputs J integrates (:func:`squared_unit`).
     """
     path = check_writable(path)
-    fig, ax = plt.subplots(figsize=(10.5, 4.8))
+    fig = cost_vs_rate_figure(fs, series, marks=marks, title=title, no_design=no_design,
+                              output_units=output_units)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def cost_vs_rate_figure(fs, series, *, marks=None, title=None, no_design=(), output_units=()):
+    """The figure of :func:`plot_cost_vs_rate` (not saved)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10.5, 4.8))
+    ax = fig.subplots()
     many = len(series) > 10  # beyond ten lines the default cycle repeats its colours
     for i, (label, vals) in enumerate(series.items()):
-        color = plt.get_cmap("tab20")(i % 20) if many else f"C{i}"
+        color = matplotlib.colormaps["tab20"](i % 20) if many else f"C{i}"
         draw_cost_vs_rate(ax, fs, vals, label=label, color=color, slot=i,
                           gap="no design" if label in no_design else "unstable")
     for x, text in marks or ():
@@ -331,9 +343,7 @@ def plot_cost_vs_rate(fs, series, path, *, marks=None, title=None, no_design=(),
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7 if many else 8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_beta_vs_rate(fs, betas, state_names, path, *, paper=None, title=None, label="two-step",

@@ -218,3 +218,13 @@ def test_map_line_plot_legend_is_off_the_data():
 
     fig = fidelity_map_figure(_synthetic_map(40, 1))
     assert _covering(fig) == []
+
+
+def test_cost_vs_rate_axis_takes_the_models_units():
+    from optdisc.plotting import cost_vs_rate_figure
+
+    fig = cost_vs_rate_figure([20, 30, 40], {"AB2": [None, 0.1, 0.01]}, output_units=["m", "m"])
+    assert fig.axes[0].get_ylabel() == "fidelity J [m$^2$ s] (log)"
+    fig = cost_vs_rate_figure([20, 30], {"AB2": [0.2, 0.1]}, output_units=["rad", "rad/s"])
+    assert fig.axes[0].get_ylabel() == "fidelity J [output units$^2$ s] (log)"
+    assert _covering(fig) == []
