@@ -85,17 +85,18 @@ def rows_as_dicts(rows) -> list[dict]:
     return [r.as_dict() for r in rows]
 
 
-def comparison_table(rows, state_names) -> str:
-    """The comparison as a Markdown table."""
+def comparison_table(rows, state_names, *, timings=True) -> str:
+    """The comparison as a Markdown table; ``timings=False`` leaves out the wall-time column
+    (for committed documents: times belong in benchmark output)."""
     head = ("| fs (Hz) | steps | solver | status | J | beta (" + ", ".join(state_names)
-            + ") | rho | rho simulator | iterations | Lyapunov solves | wall (ms) | "
-            "max abs d_beta | rel dJ |")
-    lines = [head, "|" + "---|" * 13]
+            + ") | rho | rho simulator | iterations | Lyapunov solves | "
+            + ("wall (ms) | " if timings else "") + "max abs d_beta | rel dJ |")
+    lines = [head, "|" + "---|" * (13 if timings else 12)]
     for r in rows:
         beta = ", ".join(f"{b:.6f}" for b in r.beta) if r.beta else "-"
+        wall = f"{r.wall_s * 1e3:.1f} | " if timings else ""
         lines.append(
             f"| {r.fs:g} | {r.steps} | {r.solver} | {r.status} | {r.J:.10g} | {beta} | "
             f"{r.spectral_radius:.6f} | {r.simulator_spectral_radius:.6f} | {r.iterations} | "
-            f"{r.lyapunov_solves} | {r.wall_s * 1e3:.1f} | {r.d_beta:.2e} | "
-            f"{r.rel_dJ:.2e} |")
+            f"{r.lyapunov_solves} | {wall}{r.d_beta:.2e} | {r.rel_dJ:.2e} |")
     return "\n".join(lines)

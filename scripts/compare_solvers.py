@@ -132,7 +132,7 @@ def main(argv=None) -> int:
         rows.extend(srows)
         worst = max((r.rel_dJ for r in srows if np.isfinite(r.rel_dJ)), default=float("nan"))
         md += [f"## {steps}-step formula, default starts", "",
-               optdisc.comparison_table(srows, plant.state_names), "",
+               optdisc.comparison_table(srows, plant.state_names, timings=False), "",
                f"Largest relative difference in J from the best: {worst:.2e}.", ""]
 
     fams = [f for f in args.families.split(",") if f.strip()]
@@ -186,10 +186,11 @@ def main(argv=None) -> int:
             spread = "-" if m["spread_rel_J"] is None else f"{m['spread_rel_J']:.1e}"
             md.append(f"| {fs:g} | {steps} | {m['starts']} ({m['draws']}) | {m['runs']} | "
                       f"{m['failures']} | {m['unconverged']} | {mins} | {spread} |")
-    md += ["", f"Total run time {time.perf_counter() - t0:.0f} s."]
+    print(f"run time {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     (args.out / "comparison.md").write_text("\n".join(md) + "\n")
     doc = {"model": "rotor", "state_names": list(plant.state_names),
-           "rows": [r.as_dict() for r in rows], "multistep": agree, "multistart": ms}
+           "rows": [{k: v for k, v in r.as_dict().items() if k != "wall_s"} for r in rows],
+           "multistep": agree, "multistart": ms}
     (args.out / "comparison.json").write_text(
         json.dumps(optdisc.jsonable(doc), indent=2, allow_nan=False) + "\n")
     print(f"wrote {args.out / 'comparison.md'} and {args.out / 'comparison.json'}")
