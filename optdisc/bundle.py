@@ -383,9 +383,8 @@ def _readable_span(ax) -> None:
 
 def _plots(out: Path, study, records, responses) -> list:
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate
+    from .plotting import UNSTABLE_NOTE, draw_beta_vs_rate, draw_cost_vs_rate, plot_step_responses
 
     files = []
     families = list(study.design.formulas)
@@ -457,49 +456,8 @@ def _plots(out: Path, study, records, responses) -> list:
     hold = dict(study.environment).get("hold", "zoh")
     for fs, by in sorted(responses.items()):
         ok = {k: v for k, v in by.items() if v["status"] == "ok"}
-        if not ok:
-            continue
-        first = next(iter(ok.values()))
-        outs = first["output_names"]
-        units = next((v["output_units"] for v in ok.values() if v.get("output_units")),
-                     [""] * len(outs))
-        t_acc = np.asarray(first["t"], dtype=float)
-        y_acc = np.asarray(first["y"], dtype=float).reshape(t_acc.size, len(outs))
-        fig, axes = plt.subplots(len(outs), 1, figsize=(8, 2.8 * len(outs)), squeeze=False,
-                                 sharex=True)
-        for k, name in enumerate(outs):
-            ax = axes[k][0]
-            ax.plot(t_acc, y_acc[:, k], color="k", lw=1.8, label="accurate (nonlinear)")
-            for slot, (task_id, v) in enumerate(ok.items()):
-                t = np.asarray(v["t"], dtype=float)
-                # JSON null (after a divergence) reads as NaN: the line stops there
-                y_hat = np.asarray(v["y_hat"], dtype=float).reshape(t.size, len(outs))[:, k]
-                label = v.get("label", task_id)
-                if v["diverged"]:
-                    label += f" (diverged at {_fmt(v.get('diverged_at'), '.3g')} s)"
-                color = f"C{slot % 10}"
-                ax.plot(t, y_hat, ls="--", lw=1.0, color=color, label=label)
-                if v["diverged"] and v.get("diverged_at") is not None:  # where it left
-                    ax.axvline(v["diverged_at"], color=color, ls=":", lw=1.2)
-            unit = units[k] if k < len(units) else ""
-            ax.set_ylabel(f"{name} [{unit}]" if unit else name)
-            ax.grid(True, alpha=0.3)
-            # keep the axes on the accurate response (a diverging run would swamp it)
-            lo, hi = float(np.nanmin(y_acc[:, k])), float(np.nanmax(y_acc[:, k]))
-            pad = 0.5 * (hi - lo) + 1e-12 * max(1.0, abs(hi), abs(lo))
-            ax.set_ylim(lo - pad, hi + pad)
-        axes[-1][0].set_xlabel("time (s)")
-        dotted = "; dotted: where a simulation diverged" if any(
-            v["diverged"] for v in ok.values()) else ""
-        fig.suptitle(f"{study.name}: step response at {fs:g} Hz (broken: real-time simulation, "
-                     f"{hold} hold{dotted})", fontsize=10)
-        # the legend below the axes, where it covers no data
-        handles, labels = axes[0][0].get_legend_handles_labels()
-        rows = -(-len(labels) // 3)
-        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
-        fig.tight_layout(rect=(0, 0.035 * rows / len(outs) + 0.02, 1, 1))
-        p = out / _step_plot(fs)
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        files.append(p)
+        if ok:
+            files.append(plot_step_responses(
+                ok, out / _step_plot(fs),
+                title=f"{study.name}: step response at {fs:g} Hz ({hold} hold)"))
     return files
