@@ -9,6 +9,7 @@ import optdisc
 from optdisc import OptdiscError, Plant, load_plant, make_problem
 from optdisc.comparison import compare_problem
 from optdisc.design import design
+from optdisc.design.search import search
 from optdisc.envelope import design_schedule
 from optdisc.fidelity import simulator_spectral_radius
 from optdisc.lyapunov import solve_dlyap, spectral_radius
@@ -49,6 +50,11 @@ CASES = {
                           ("ipopt option 'tol' = 'abc'", "wrong type")),
     "design rtol": (lambda pl, pr, tmp: design(pr, solver="paper", rtol=-1),
                     ("rtol must be", "-1")),
+    "search seed": (lambda pl, pr, tmp: search(pr, seed=-5), ("seed must be", "-5")),
+    "search starts": (lambda pl, pr, tmp: search(pr, starts=10**12),
+                      ("starts must be in [0, 10000]", "1000000000000")),
+    "search spread": (lambda pl, pr, tmp: search(pr, spread=float("nan")),
+                      ("spread must be", "nan")),
     "solve_dlyap shapes": (lambda pl, pr, tmp: solve_dlyap(0.5 * np.eye(2), np.eye(3)),
                            ("shape (2, 2)", "Q has shape (3, 3)")),
     "solve_dlyap nan": (lambda pl, pr, tmp: solve_dlyap(0.5 * np.eye(2),

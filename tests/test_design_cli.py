@@ -98,9 +98,10 @@ def test_design_bad_input(capsys, argv, needle):
 
 
 @pytest.mark.parametrize("argv,needle", [
-    (("--seed", "-5", "--starts", "2", "--steps", "3"), "--seed must be a non-negative "
-     "integer, got -5"),
-    (("--starts", "-1"), "--starts must be >= 0, got -1"),
+    (("--seed", "-5", "--starts", "2", "--steps", "3"), "--seed must be non-negative, "
+     "got -5"),
+    (("--starts", "-1"), "--starts must be in [0, 10000], got -1"),
+    (("--starts", "1000000000000"), "--starts must be in [0, 10000], got 1000000000000"),
     (("--max-iter", "-3"), "--max-iter must be >= 1, got -3"),
     (("--margin", "0.9"), "margin must lie in"),
     (("--margin", "nan"), "got nan"),

@@ -9,8 +9,8 @@ import numpy as np
 
 from ..design import DEFAULT_SOLVER, SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning, check_margin
-from ..design.search import search
-from ..errors import ConfigError
+from ..design.search import check_search_options, search
+from ..errors import ConfigError, ParameterValueError
 from ..formulas import check_steps
 from ..lyapunov import format_radius
 from ..problem import check_fs
@@ -142,10 +142,10 @@ def _check_numeric_options(args) -> None:
     frame rate, the search's counts and seed, the iteration limit and the margin; the options
     a single-point design alone takes are refused with ``--envelope`` and ``--schedule``."""
     check_fs(args.fs)
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
-    if args.starts is not None and args.starts < 0:
-        raise ConfigError(f"--starts must be >= 0, got {args.starts}")
+    try:
+        check_search_options(0 if args.starts is None else args.starts, args.seed)
+    except ParameterValueError as exc:
+        raise ConfigError(f"--{exc}") from None
     if args.max_iter is not None and args.max_iter < 1:
         raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
     if args.margin is not None:

@@ -35,7 +35,7 @@ from ..problem import DesignProblem, make_problem
 from .result import DesignResult
 from .start import exact_candidates, labelled_start
 
-__all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL"]
+__all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL", "MAX_STARTS", "check_search_options"]
 
 #: Two answers are the same minimum when their J agree to this relative tolerance (the
 #: solvers' agreement is 1e-6).
@@ -84,6 +84,28 @@ def _problem_for(problem: DesignProblem, family) -> DesignProblem:
     return make_problem((pl.A, pl.B, pl.C, pl.D), problem.fs, family, problem.env)
 
 
+#: Most random starts a search takes: each is a whole design, so more is a typing error
+#: (``--starts 1e12`` would run for years), not a wish.
+MAX_STARTS = 10_000
+
+
+def check_search_options(starts, seed, spread=0.05) -> None:
+    """Refuse search options that cannot be meant, naming the value (one rule for the API and
+    the CLI): ``starts`` an integer in [0, :data:`MAX_STARTS`], ``seed`` a non-negative
+    integer (numpy's generators take no negative seeds), ``spread`` finite and positive."""
+    from ..errors import ParameterValueError
+
+    for name, value, top in (("starts", starts, MAX_STARTS), ("seed", seed, None)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ParameterValueError(f"{name} must be an integer, got {value!r}")
+        if value < 0 or (top is not None and value > top):
+            rng = f"in [0, {top}]" if top is not None else "non-negative"
+            raise ParameterValueError(f"{name} must be {rng}, got {value}")
+    if (isinstance(spread, bool) or not isinstance(spread, (int, float, np.floating))
+            or not np.isfinite(spread) or spread <= 0):
+        raise ParameterValueError(f"spread must be a finite positive number, got {spread!r}")
+
+
 def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4,
            seed: int = 0, previous=(), spread: float = 0.05, nested: bool = True,
            **options) -> SearchResult:
@@ -115,6 +137,7 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
     """
     from . import DEFAULT_SOLVER, design
 
+    check_search_options(starts, seed, spread)
     solver = DEFAULT_SOLVER if solver is None else solver
     fam, n = problem.family, problem.n
     cands: list[tuple[str, np.ndarray]] = []
