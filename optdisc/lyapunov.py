@@ -84,8 +84,12 @@ def format_radius(rho: float) -> str:
     '0.500000'
     >>> format_radius(1 - 3e-7)
     '1.000000 (1 - 3e-07)'
+    >>> format_radius(9.309169730616435e+149)
+    '9.30917e+149'
     """
     rho = float(rho)
+    if np.isfinite(rho) and rho >= 1e6:  # far outside: significant digits, not 150 of them
+        return f"{rho:.6g}"
     if not np.isfinite(rho) or abs(rho - 1.0) >= 1e-4:
         return f"{rho:.6f}"
     if rho == 1.0:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _maps import synthetic_map
 
 import optdisc.fidelity_map as fm
 from optdisc import ConfigError, UnknownParameterError, load_plant
@@ -297,30 +298,13 @@ def test_cli_map_grids_over_a_parameter_the_design_set(tmp_path, capsys):
     assert code == 2 and "'W' is both a grid axis and set to" in err
 
 
-def _synthetic_map(n1, n2):
-    from optdisc.environment import Environment
-    from optdisc.fidelity_map import FidelityMap, GridAxis
-
-    x, y = np.linspace(0.0, 1.0, n1), np.linspace(0.0, 1.0, n2)
-    X, Y = np.meshgrid(x, y, indexing="ij")
-    rs = 0.9 + 0.2 * X + 0.05 * np.sin(6.0 * Y)
-    status = np.where(rs < 1.0, "ok", "unstable").astype(object)
-    status[(X < 0.1) & (Y < 0.1)] = "trim_failed"
-    J = np.where(status == "ok", np.exp(5.0 * X), np.nan)
-    rs = np.where(status == "trim_failed", np.nan, rs)
-    return FidelityMap("synthetic", 30.0, 2, "ab2", np.ones(2), ("a", "b"),
-                       (GridAxis("p", x, "m"), GridAxis("q", y, "s")), J, rs.copy(), rs, J,
-                       status, np.full(status.shape, "", dtype=object), Environment(),
-                       ("rad", "rad"), marks=({"p": 0.2, "q": 0.5},))
-
-
 @pytest.mark.parametrize("shape", [(12, 9), (80, 80), (40, 1)])
 def test_plot_fidelity_map_writes_a_png(tmp_path, shape):
     # small grids hatch cell by cell, large ones (> 2000 unstable cells) as regions; a
     # single-valued second axis is drawn as a line plot
     from optdisc.plotting import plot_fidelity_map
 
-    path = plot_fidelity_map(_synthetic_map(*shape), tmp_path / "map.png")
+    path = plot_fidelity_map(synthetic_map(*shape), tmp_path / "map.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -6,6 +6,7 @@ build (titles, axis labels, the positions of drawn artists in display coordinate
 import casadi as ca
 import numpy as np
 import pytest
+from _maps import synthetic_map
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from optdisc import Plant, SignalInfo
@@ -192,11 +193,10 @@ def test_map_radius_scale_shows_the_margin():
     # stable radii 0.95..1 beside a few strongly unstable points (2.3): the colour scale is
     # centred at 1 and spans the stable points' margin, so 0.97 and 0.99 get clearly
     # different blues; larger radii saturate (extend arrow)
-    from test_fidelity_map import _synthetic_map
 
     from optdisc.plotting import fidelity_map_figure, radius_norm
 
-    fmap = _synthetic_map(12, 9)
+    fmap = synthetic_map(12, 9)
     rs = fmap.simulator_spectral_radius
     rs[-1, :] = 2.3
     norm, extend = radius_norm(rs)
@@ -212,11 +212,10 @@ def test_map_radius_scale_shows_the_margin():
 
 
 def test_map_line_plot_legend_is_off_the_data():
-    from test_fidelity_map import _synthetic_map
 
     from optdisc.plotting import fidelity_map_figure
 
-    fig = fidelity_map_figure(_synthetic_map(40, 1))
+    fig = fidelity_map_figure(synthetic_map(40, 1))
     assert _covering(fig) == []
 
 

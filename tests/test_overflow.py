@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from optdisc.cli import main
-from optdisc.errors import NumericalOverflowError
+from optdisc.errors import NumericalOverflowError, UnstableDesignError
 from optdisc.fidelity import adjoint_state, cost, evaluate
 from optdisc.loading import load_plant
 from optdisc.lyapunov import solve_dlyap
@@ -38,14 +38,20 @@ def test_large_gains_below_the_overflow_still_evaluate():
     assert J == pytest.approx(J1 * 1e200, rel=1e-12)
 
 
-@pytest.mark.parametrize("func", [evaluate, cost, adjoint_state])
-def test_huge_coefficient_names_the_coefficient(func):
+def test_huge_coefficient_is_an_unstable_formula():
+    """beta[0] = 1e300 makes the simulator unstable, with a spectral radius of about
+    sqrt(1e300) (it scales as sqrt(beta[0]): 1e150 gives 9.3e74). It is evaluated as unstable
+    (J infinite), never as a small radius (LAPACK's own scaling of such a matrix returned
+    4e-11) or an overflow of a stable formula."""
     problem = make_problem(load_plant("rotor").linearize(), 30.0, 2)
-    with pytest.raises(NumericalOverflowError) as info:
-        func(problem, [1e300, 1.0, 1.0, 1.0])
-    msg = str(info.value)
-    assert "it overflowed the float range" in msg and "diverged" not in msg
-    assert "beta[0] ('beta') = 1e+300" in msg
+    beta = [1e300, 1.0, 1.0, 1.0]
+    r = evaluate(problem, beta)
+    assert not r.stable and r.J is None
+    assert r.spectral_radius == pytest.approx(
+        evaluate(problem, [1e150, 1.0, 1.0, 1.0]).spectral_radius * 1e75, rel=1e-6)
+    assert cost(problem, beta) == float("inf")
+    with pytest.raises(UnstableDesignError, match=r"beta = \[1e\+300, .*spectral radius 9.3"):
+        adjoint_state(problem, beta)
 
 
 def test_lyapunov_overflow_of_a_stable_matrix():
@@ -58,6 +64,7 @@ def test_lyapunov_overflow_of_a_stable_matrix():
 
 def test_cli_evaluate_huge_beta(capsys):
     code = main(["evaluate", "rotor", "--fs", "30", "--beta", "1e300,1,1,1"])
-    err = capsys.readouterr().err
-    assert code == 2 and err.startswith("optdisc: error: ") and "Traceback" not in err
-    assert "it overflowed the float range" in err and "beta[0] ('beta') = 1e+300" in err
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "spectral radius of Phi_bar: 9.30917e+149 (UNSTABLE)" in out
+    assert "J is infinite" in out
