@@ -20,6 +20,7 @@ __all__ = [
     "BundleError",
     "FolderLockedError",
     "SerializationError",
+    "TemplateError",
 ]
 
 
@@ -106,3 +107,8 @@ class FolderLockedError(BundleError):
 
 class SerializationError(OptdiscError, TypeError):
     """A value has no JSON form (:func:`optdisc.serialize.jsonable`)."""
+
+
+class TemplateError(OptdiscError, LookupError):
+    """A C or XML template of :mod:`optdisc.render` and the values given for it do not match
+    (a placeholder without a value, a value without a placeholder)."""

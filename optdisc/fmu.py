@@ -13,11 +13,14 @@
   descriptions where the model declares them, a GUID derived from the content, and the
   design's provenance (optdisc version, family, J, the spectral radius of the whole
   discretization and of its simulator block) in the description and in a vendor annotation;
-* ``sources/``: the generated frame, the FMI glue (:mod:`optdisc.fmi2_glue`) and the FMI 2.0
-  headers copied from the installed FMPy package, listed as source files, so any FMI tool
-  (e.g. ``fmpy.build.build_platform_binary``) can compile them;
+* ``sources/``: the generated frame, the FMI glue and the FMI 2.0 headers copied from the
+  installed FMPy package, listed as source files, so any FMI tool (e.g.
+  ``fmpy.build.build_platform_binary``) can compile them;
 * ``binaries/linux64/MODEL.so`` compiled with the system C compiler when there is one (on
   Linux x86-64); otherwise the FMU is a source FMU and the result says so.
+
+``modelDescription.xml`` and the glue are rendered from the templates
+``modelDescription.xml.in`` and ``fmi2.c.in`` (:mod:`optdisc.render`).
 
 Variable names follow the structured naming convention: a model name that is not an FMI
 identifier (``[A-Za-z_][A-Za-z0-9_]*``) is sanitized (other characters become ``_``, a leading
@@ -53,6 +56,7 @@ import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import casadi as ca
 import numpy as np
@@ -60,12 +64,12 @@ import numpy as np
 from ._version import __version__
 from .codegen import c_identifier, generate_c
 from .environment import Environment
-from .errors import ConfigError, UnstableDesignError
+from .errors import ConfigError, TemplateError, UnstableDesignError
 from .fidelity import evaluate, is_stable
-from .fmi2_glue import GLUE_TEMPLATE
 from .formulas import get_family
 from .lyapunov import format_radius
 from .problem import check_fs, make_problem
+from .render import render
 
 __all__ = [
     "FmuBuild",
@@ -74,8 +78,13 @@ __all__ = [
     "fmi_name",
     "fmi_headers_dir",
     "FMI_PLATFORM",
+    "MAX_FRAMES_PER_STEP",
 ]
 
+#: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
+#: (a master splits it), so that a step size typed in the wrong unit (``1e12 / fs``) returns
+#: at once instead of running for hours.
+MAX_FRAMES_PER_STEP = 100_000
 #: FMI 2.0 platform folder of the binaries this module compiles.
 FMI_PLATFORM = "linux64"
 _HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
@@ -229,55 +238,40 @@ def _description(plant, kind, name, fmi) -> str:
     return text
 
 
+def _xml_text(value) -> str:
+    """``value`` escaped for a double-quoted XML attribute."""
+    return escape(str(value), {'"': "&quot;", "\n": "&#10;", "\r": "&#13;", "\t": "&#9;"})
+
+
+def _attributes(pairs) -> str:
+    """`` name="value"`` per pair whose value is not ``None``, escaped."""
+    return "".join(f' {k}="{_xml_text(v)}"' for k, v in pairs if v is not None)
+
+
+def _element(tag: str, pairs, indent: int) -> str:
+    return " " * indent + render("element.xml.in", tag=tag,
+                                 attributes=_attributes(pairs)).rstrip("\n")
+
+
 def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) -> tuple:
-    """The modelDescription.xml text (with the GUID placeholder) and the variable table."""
+    """The values of ``modelDescription.xml.in`` (all but ``guid``), the variable table and
+    the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``P``,
+    ``guid`` and ``max_frames``)."""
     units = set()
-    root = ET.Element("fmiModelDescription", {
-        "fmiVersion": "2.0", "modelName": plant.name, "guid": "@GUID@",
-        "description": prov["description"], "generationTool": f"optdisc {prov['optdisc']}",
-        "variableNamingConvention": "structured", "numberOfEventIndicators": "0",
-    })
-    cs = ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": model_id, "needsExecutionTool": "false",
-        "canHandleVariableCommunicationStepSize": "false", "canInterpolateInputs": "false",
-        "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
-        "canBeInstantiatedOnlyOncePerProcess": "false",
-        "canNotUseMemoryManagementFunctions": "false", "canGetAndSetFMUstate": "true",
-        "canSerializeFMUstate": "true", "providesDirectionalDerivative": "false",
-    })
-    src = ET.SubElement(cs, "SourceFiles")
-    for f in sources:
-        ET.SubElement(src, "File", {"name": f})
-    unit_defs = ET.SubElement(root, "UnitDefinitions")
-    logs = ET.SubElement(root, "LogCategories")
-    ET.SubElement(logs, "Category", {"name": "logStatusError",
-                                     "description": "refused calls (fmi2Error)"})
-    ET.SubElement(logs, "Category", {"name": "logStatusDiscard",
-                                     "description": "discarded frames (fmi2Discard)"})
-    ET.SubElement(logs, "Category", {"name": "logAll", "description": "all messages"})
-    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": _fmt(1.0 / fs)})
-    va = ET.SubElement(root, "VendorAnnotations")
-    tool = ET.SubElement(va, "Tool", {"name": "optdisc"})
-    ET.SubElement(tool, "Design", {k: str(v) for k, v in prov["annotation"].items()})
-    mv = ET.SubElement(root, "ModelVariables")
+    variables: list[str] = []
     table: dict[str, dict] = {}
     index = {}
 
     def var(name, vr, causality, variability, initial, typ, desc, **attrs):
-        sv = ET.SubElement(mv, "ScalarVariable", {"name": name, "valueReference": str(vr)})
-        if desc:
-            sv.set("description", desc)
-        sv.set("causality", causality)
-        sv.set("variability", variability)
-        if initial:
-            sv.set("initial", initial)
-        t = ET.SubElement(sv, typ)
-        for k, v in attrs.items():
-            if v is None or v == "":
-                continue
-            if k == "unit":
-                units.add(v)
-            t.set(k, v if isinstance(v, str) else _fmt(v))
+        values = [(k, v if isinstance(v, str) else _fmt(v)) for k, v in attrs.items()
+                  if v is not None and v != ""]
+        units.update(v for k, v in values if k == "unit")
+        variables.append(render(
+            "scalar_variable.xml.in", type=typ, attributes=_attributes(values),
+            variable=_attributes([("name", name), ("valueReference", str(vr)),
+                                  ("description", desc or None), ("causality", causality),
+                                  ("variability", variability), ("initial", initial)]),
+        ).rstrip("\n"))
         index[name] = len(index) + 1
         table[name] = {"valueReference": vr, "causality": causality, "type": typ}
 
@@ -328,34 +322,51 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
         vr += 1
     var(names.steps, vr, "local", "constant", "exact", "Integer",
         "1: one-step formula, 2: two-step formula", start=str(int(steps)))
-    for u in sorted(units):
-        ET.SubElement(unit_defs, "Unit", {"name": u})
-    if not units:
-        root.remove(unit_defs)
-    ms = ET.SubElement(root, "ModelStructure")
-    outs = ET.SubElement(ms, "Outputs")
     _, u_sym, _, h = plant.symbols
-    for i in range(p):
-        deps = [str(index[names.u[j]]) for j in range(m) if ca.depends_on(h[i], u_sym[j])]
-        ET.SubElement(outs, "Unknown", {"index": str(index[names.y[i]]),
-                                        "dependencies": " ".join(deps)})
-    inits = ET.SubElement(ms, "InitialUnknowns")
-    for i in range(p):
-        ET.SubElement(inits, "Unknown", {"index": str(index[names.y[i]])})
-    ET.indent(root, "  ")
-    xml = '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode")
-    c_tables = {
-        "@U_NAMES@": _c_list(names.u, _c_str), "@Y_NAMES@": _c_list(names.y, _c_str),
-        "@X_NAMES@": _c_list(names.x, _c_str),
-        "@U_MIN@": _c_list(u_lo, _c_bound), "@U_MAX@": _c_list(u_hi, _c_bound),
-        "@X_MIN@": _c_list(x_lo, _c_bound), "@X_MAX@": _c_list(x_hi, _c_bound),
-        "@NP@": str(len(real_params)), "@NS@": str(len(str_params)),
-        "@P_NAMES@": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
-        "@P_VALUES@": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
-        "@S_NAMES@": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
-        "@S_VALUES@": _c_list([q.value for _, q in str_params] + [""], _c_str),
+    outputs = [_element("Unknown", [
+        ("index", str(index[names.y[i]])),
+        ("dependencies", " ".join(str(index[names.u[j]]) for j in range(m)
+                                  if ca.depends_on(h[i], u_sym[j])))], 6)
+        for i in range(p)]
+    xml_values = {
+        "model_name": _xml_text(plant.name), "description": _xml_text(prov["description"]),
+        "generation_tool": _xml_text(f"optdisc {prov['optdisc']}"),
+        "model_identifier": _xml_text(model_id),
+        "source_files": "\n".join(_element("File", [("name", f)], 6) for f in sources),
+        "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
+            _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
+        if units else "",
+        "step_size": _xml_text(_fmt(1.0 / fs)),
+        "design": _attributes((k, str(v)) for k, v in prov["annotation"].items()),
+        "model_variables": "\n".join(variables),
+        "outputs": "\n".join(outputs),
+        "initial_unknowns": "\n".join(_element("Unknown", [("index", str(index[names.y[i]]))],
+                                                6) for i in range(p)),
     }
-    return xml, table, c_tables
+    c_values = {
+        "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
+        "x_names": _c_list(names.x, _c_str),
+        "u_min": _c_list(u_lo, _c_bound), "u_max": _c_list(u_hi, _c_bound),
+        "x_min": _c_list(x_lo, _c_bound), "x_max": _c_list(x_hi, _c_bound),
+        "np": len(real_params), "ns": len(str_params),
+        "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
+        "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
+        "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
+        "s_values": _c_list([q.value for _, q in str_params] + [""], _c_str),
+    }
+    return xml_values, table, c_values
+
+
+def _render_fmu_texts(xml_values, c_values, pre, guid) -> tuple[str, str]:
+    """``modelDescription.xml`` and the FMI glue ``PREFIX_fmi2.c`` with ``guid``."""
+    xml = render("modelDescription.xml.in", guid=_xml_text(guid), **xml_values)
+    try:
+        ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise TemplateError(f"modelDescription.xml.in rendered to malformed XML: {exc}") from None
+    glue = render("fmi2.c.in", pre=pre, P=pre.upper(), guid=guid,
+                  max_frames=MAX_FRAMES_PER_STEP, **c_values)
+    return xml, glue
 
 
 def _find_compiler(compiler):
@@ -497,17 +508,15 @@ def build_fmu(
                          operating_point=op, check_stable=False)
         for hname in _HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)
-        xml, table, c_tables = _model_description(plant, names, op, b, fs, steps, prov,
-                                                  model_id, sources)
-        glue = GLUE_TEMPLATE.replace("@ID@", model_id).replace("@PRE@", gen.prefix)
-        glue = glue.replace("@P@", gen.prefix.upper())
-        for token, text in c_tables.items():
-            glue = glue.replace(token, text)
+        xml_values, table, c_values = _model_description(plant, names, op, b, fs, steps, prov,
+                                                          model_id, sources)
+        # the GUID is the digest of the artefacts rendered with an empty GUID
         digest = hashlib.sha256()
-        for text in (xml, glue, gen.source.read_text(), gen.header.read_text()):
+        for text in (*_render_fmu_texts(xml_values, c_values, gen.prefix, ""),
+                     gen.source.read_text(), gen.header.read_text()):
             digest.update(text.encode("utf-8"))
         guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
-        xml, glue = xml.replace("@GUID@", guid), glue.replace("@GUID@", guid)
+        xml, glue = _render_fmu_texts(xml_values, c_values, gen.prefix, guid)
         (src_dir / f"{model_id}_fmi2.c").write_text(glue, encoding="utf-8")
         (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
         cc, note = _find_compiler(compiler)

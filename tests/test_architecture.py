@@ -23,7 +23,7 @@ STAGES = (
                  "family_multistep", "formulas", "problem")),
     ("fidelity", ("fidelity",)),
     ("design", ("design", "envelope")),
-    ("applications", ("simulate", "codegen", "fmi2_glue", "fmu", "comparison", "fidelity_map",
+    ("applications", ("simulate", "codegen", "render", "fmu", "comparison", "fidelity_map",
                       "plotting",
                       "study", "journal", "folderlock", "runner", "bundle", "envelope_study",
                       "reproduce",

@@ -576,7 +576,7 @@ def test_huge_step_refused_at_once(tmp_path):
     import sys
     from pathlib import Path
 
-    from optdisc.fmi2_glue import MAX_FRAMES_PER_STEP
+    from optdisc.fmu import MAX_FRAMES_PER_STEP
 
     plant = load_plant("spring_mass")
     path = tmp_path / "sm.fmu"
