@@ -13,8 +13,8 @@ classical members         :attr:`~FormulaFamily.members` (:class:`Formula`)
 augmented layout          :meth:`~FormulaFamily.layout` (``lags`` previous frames kept)
 linear model              :meth:`~FormulaFamily.matrices`: its block of ``Phi``, ``Pi``,
                           ``N`` with ``Phi_bar(beta) = Phi + Pi diag(beta) N``
-nonlinear frame           :meth:`~FormulaFamily.frame_function` (used by ``simulate``)
-C update                  :meth:`~FormulaFamily.c_update` (used by ``generate_c``)
+nonlinear frame           :meth:`~FormulaFamily.frame_function` (``simulate`` steps it,
+                          ``generate_c`` compiles it by CasADi's code generator)
 start-point candidates    :meth:`~FormulaFamily.start_candidates`,
                           :meth:`~FormulaFamily.scalar_candidates`
 ========================  ============================================================
@@ -24,6 +24,12 @@ start-point candidates    :meth:`~FormulaFamily.start_candidates`,
 unit entry per column). A constraint on the coefficients (consistency, an order condition)
 is written into ``Phi`` and ``N`` by the family, as the two-step family does with
 ``beta_{k-1} = 1 - beta_k``.
+
+The update rule is written once, in :meth:`~FormulaFamily.frame_function`. The linear
+matrices are the frame function on the linearized plant: :func:`frame_transition` derives
+them from it, and a family's :meth:`~FormulaFamily.matrices` (its structured, affine form)
+must equal what :func:`frame_transition` gives at every ``beta``; the tests check that for
+every registered family.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ __all__ = [
     "check_beta",
     "frame_inputs",
     "frame_function",
+    "frame_transition",
 ]
 
 
@@ -206,8 +213,9 @@ class FormulaFamily:
     """Base class of a family of open integration formulas with one coefficient per state.
 
     Subclasses set :attr:`name`, :attr:`steps`, :attr:`lags`, :attr:`description`,
-    :attr:`update_text`, :attr:`members` and implement :meth:`matrices`,
-    :meth:`frame_function` and :meth:`c_update`.
+    :attr:`update_text`, :attr:`members` and implement :meth:`frame_function` (the update
+    rule, for simulation and generated code) and :meth:`matrices` (its affine form in the
+    coefficients, equal to :func:`frame_transition`).
     """
 
     #: Registry key, the name studies use (``design.formulas``) and reports print.
@@ -299,18 +307,14 @@ class FormulaFamily:
         """The family's block of ``Phi``, ``Pi``, ``N`` (see :class:`FamilyMatrices`)."""
         raise NotImplementedError
 
-    # -- nonlinear frame and generated code -----------------------------------------------
+    # -- nonlinear frame: simulation and generated code ---------------------------------
     def frame_function(self, n: int) -> ca.Function:  # pragma: no cover
         """One real-time frame as a CasADi ``Function``: inputs ``x``, ``xdot`` (derivative
         at this frame), ``xdot_prev`` (``derivative_memory`` previous derivatives stacked,
-        newest first), ``beta``, ``dt``; output ``x_next``."""
-        raise NotImplementedError
-
-    def c_update(self, nx: str) -> str:  # pragma: no cover
-        """C statement(s) advancing state ``i`` inside the frame loop; may read ``beta[i]``,
-        ``dt``, ``s->xdot[i]`` and ``s->xdot_prev[j * NX + i]`` (``j + 1`` frames back; ``NX``
-        is the macro named by ``nx``, the state count) and update ``s->x[i]``. The code
-        generator shifts ``xdot_prev`` after the loop body."""
+        newest first), ``beta``, ``dt``; output ``x_next``. :func:`optdisc.simulate.simulate`
+        evaluates it and :func:`optdisc.codegen.generate_c` compiles it to C, so both run
+        the same update; it must be linear in ``x``, ``xdot`` and ``xdot_prev`` (an open
+        formula) for :meth:`matrices` to describe it."""
         raise NotImplementedError
 
     # -- design start ---------------------------------------------------------------------
@@ -323,3 +327,63 @@ class FormulaFamily:
         """``(label, beta)`` of the scalar members ``beta = c`` on every state, ``c`` in
         ``grid``."""
         return [(f"scalar member beta = {c:g}", np.full(n, float(c))) for c in grid]
+
+
+def frame_transition(family: FormulaFamily, ctx: FrameContext, beta) -> np.ndarray:
+    """The family's rows of ``Phi_bar(beta)`` derived from its frame function.
+
+    On the linearized plant the derivative ``j`` frames back is ``x'_{k-j} = A x_hat_{k-j} +
+    B u_f,k-j``, read from the augmented state (``x_hat_{k-j}`` in slot ``j - 1`` of
+    ``layout.xhat_prev``, ``u_f,k-j`` from slot ``j - 1`` of ``layout.hist``). The frame
+    function is linear in ``x``, ``xdot`` and ``xdot_prev``, so its Jacobians at ``beta``
+    give the ``x_hat`` rows of ``Phi_bar``; the memory rows shift each slot one frame back.
+    The result is a ``layout.size`` square matrix that is zero on the rows of ``eta`` (the
+    design problem puts ``Phi_c`` there) and equals ``Phi + Pi diag(beta) N`` of
+    :meth:`FormulaFamily.matrices`.
+
+    Raises
+    ------
+    DimensionError
+        The frame function reads more previous derivatives than the layout keeps.
+    """
+    lay = ctx.layout
+    n, size, r = lay.xhat.size, lay.size, ctx.input_reads.size
+    frame = family.frame_function(n)
+    args = [ca.SX.sym(frame.name_in(i), frame.sparsity_in(i)) for i in range(frame.n_in())]
+    x_next = frame.call(args)[0]
+    jac = ca.Function("frame_jacobians", [args[3], args[4]],
+                      [ca.jacobian(x_next, a) for a in args[:3]])
+    J_x, J_xdot, J_prev = (np.asarray(v.full()).reshape(n, -1)
+                           for v in jac(np.asarray(beta, dtype=float), ctx.dt))
+
+    def derivative(j):  # x'_{k-j} as a map of the augmented state
+        S, U = np.zeros((n, size)), np.zeros((ctx.Us_eta.shape[0], size))
+        if j == 0:
+            S[:, lay.xhat] = np.eye(n)
+            U = ctx.Us
+        else:
+            S[:, lay.xhat_prev[(j - 1) * n: j * n]] = np.eye(n)
+            U[:, lay.hist[(j - 1) * r: j * r]] = ctx.Us_eta[:, ctx.input_reads]
+        return ctx.A @ S + ctx.B @ U
+
+    S_xhat = np.zeros((n, size))
+    S_xhat[:, lay.xhat] = np.eye(n)
+    out = np.zeros((size, size))
+    out[lay.xhat, :] = J_x @ S_xhat + J_xdot @ derivative(0)
+    for j in range(1, J_prev.shape[1] // n + 1):
+        block = J_prev[:, (j - 1) * n: j * n]
+        if not np.any(block):
+            continue
+        if j > family.lags:
+            raise DimensionError(
+                f"the {family.name} frame function reads x'_(k-{j}); its layout keeps "
+                f"{family.lags} previous frames")
+        out[lay.xhat, :] += block @ derivative(j)
+    for j in range(1, family.lags + 1):
+        dst = lay.xhat_prev[(j - 1) * n: j * n]
+        src = lay.xhat if j == 1 else lay.xhat_prev[(j - 2) * n: (j - 1) * n]
+        out[np.ix_(dst, src)] = np.eye(n)
+        hd = lay.hist[(j - 1) * r: j * r]
+        hs = lay.eta[ctx.input_reads] if j == 1 else lay.hist[(j - 2) * r: (j - 1) * r]
+        out[np.ix_(hd, hs)] = np.eye(r)
+    return out

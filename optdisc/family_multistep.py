@@ -267,7 +267,7 @@ class MultistepFamily(FormulaFamily):
             S_prev[:, lay.xhat_prev[:n]] = np.eye(n)
         return FamilyMatrices(Phi, Pi, N, S_prev)
 
-    # -- nonlinear frame and generated code -----------------------------------------------
+    # -- nonlinear frame (simulation and generated code) --------------------------------
     def frame_function(self, n: int) -> ca.Function:
         s, free = self.steps, self.steps - self.order
         inputs = x, xd, xdp, beta, dt = frame_inputs(n, n * self.derivative_memory,
@@ -289,55 +289,6 @@ class MultistepFamily(FormulaFamily):
                             beta[mm * n * n:(mm + 1) * n * n], n, n).T
                 acc += ca.mtimes(Bj, lagged[j])
         return frame_function("multistep_frame", inputs, x + dt * acc)
-
-    def _c_weight(self, j: int, param) -> str:
-        """C expression of ``B_j`` from the parameters (``param(mm)`` their C lvalue)."""
-        terms = [repr(float(self.b0[j]))] if self.b0[j] else []
-        for mm in range(self.steps - self.order):
-            z = float(self.Z[j, mm])
-            if z == 1.0:
-                terms.append(param(mm))
-            elif z:
-                terms.append(f"{z!r} * {param(mm)}")
-        return "(" + " + ".join(terms or ["0.0"]) + ")"
-
-    def c_update(self, nx: str) -> str:
-        s = self.steps
-
-        def lag(j, idx):
-            return f"s->xdot[{idx}]" if j == 0 else (
-                f"s->xdot_prev[{idx}]" if j == 1 else f"s->xdot_prev[{j - 1} * {nx} + {idx}]")
-
-        if self.structure == "diagonal":
-            terms = " + ".join(
-                f"{self._c_weight(j, lambda mm: f'beta[{mm} * {nx} + i]')} * {lag(j, 'i')}"
-                for j in range(s))
-            return f"        s->x[i] += dt * ({terms});"
-        ident = [f"{float(self.b0[j])!r} * {lag(j, 'i')}" for j in range(s) if self.b0[j]]
-        free = [j for j in range(s) if np.any(self.Z[j])]
-        lines = ["        {", "            int l;", "            double acc = 0.0;"]
-        if free:
-            body = " + ".join(
-                f"{self._c_weight_free(j, nx)} * {lag(j, 'l')}" for j in free)
-            lines.append(f"            for (l = 0; l < {nx}; ++l) acc += {body};")
-        else:
-            lines.append("            (void)l;")
-        if ident:
-            lines.append(f"            acc += {' + '.join(ident)};")
-        lines += ["            s->x[i] += dt * acc;", "        }"]
-        return "\n".join(lines)
-
-    def _c_weight_free(self, j: int, nx: str) -> str:
-        """The parameter part of ``B_j[i, l]`` (the identity part is added separately)."""
-        terms = []
-        for mm in range(self.steps - self.order):
-            z = float(self.Z[j, mm])
-            ref = f"beta[({mm} * {nx} + i) * {nx} + l]"
-            if z == 1.0:
-                terms.append(ref)
-            elif z:
-                terms.append(f"{z!r} * {ref}")
-        return "(" + " + ".join(terms) + ")"
 
     # -- design start ---------------------------------------------------------------------
     def start_candidates(self, n: int) -> list[tuple[str, np.ndarray]]:

@@ -54,9 +54,6 @@ class OneStepFamily(FormulaFamily):
         inputs = x, xd, _, beta, dt = frame_inputs(n, n, n)
         return frame_function("one_step_frame", inputs, x + dt * beta * xd)
 
-    def c_update(self, nx: str) -> str:
-        return "        s->x[i] += dt * (beta[i] * s->xdot[i]);"
-
 
 #: The registered one-step family.
 ONE_STEP = OneStepFamily()

@@ -84,10 +84,6 @@ class TwoStepFamily(FormulaFamily):
         return frame_function("two_step_frame", inputs,
                               x + dt * (beta * xd + (1 - beta) * xdp))
 
-    def c_update(self, nx: str) -> str:
-        return ("        s->x[i] += dt * (beta[i] * s->xdot[i]"
-                " + (1.0 - beta[i]) * s->xdot_prev[i]);")
-
 
 #: The registered two-step family.
 TWO_STEP = TwoStepFamily()

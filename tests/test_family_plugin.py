@@ -1,11 +1,11 @@
 """A formula family defined here, outside the library, flows through evaluate, design,
 simulate and code generation: the family object is the only family-specific code.
 
-The family keeps two previous frames (the built-in ones keep at most one), so it exercises
-the generic parts of the layout, the derivative memory of the nonlinear frame and of the C
-code. Its member ``beta = 1`` is forward Euler written with two frames of memory, which
-gives independent checks: its J, simulation and C frames must equal those of the one-step
-Euler formula.
+The family keeps two previous frames (the paper's families keep at most one), so it
+exercises the generic parts of the layout, the derivative memory of the nonlinear frame and of
+the C code, which is compiled from the family's frame function. Its member ``beta = 1`` is
+forward Euler written with two frames of memory, which gives independent checks: its J,
+simulation and C frames must equal those of the one-step Euler formula.
 """
 
 from __future__ import annotations
@@ -16,11 +16,12 @@ import subprocess
 import casadi as ca
 import numpy as np
 import pytest
+from _frame_context import family_transition, random_context
 
 from optdisc.codegen import generate_c
 from optdisc.design import design
 from optdisc.environment import Environment
-from optdisc.family import FamilyMatrices, Formula, FormulaFamily
+from optdisc.family import FamilyMatrices, Formula, FormulaFamily, frame_transition
 from optdisc.fidelity import cost, cost_and_gradient, evaluate
 from optdisc.formulas import FAMILIES, get_family
 from optdisc.loading import load_plant
@@ -72,10 +73,6 @@ class ThreeStepFamily(FormulaFamily):
         return ca.Function("three_step_frame", [x, xd, xdp, beta, dt], [x_next],
                            ["x", "xdot", "xdot_prev", "beta", "dt"], ["x_next"])
 
-    def c_update(self, nx):
-        return (f"        s->x[i] += dt * (beta[i] * s->xdot[i] + (1.0 - beta[i]) * "
-                f"(2.0 * s->xdot_prev[i] - s->xdot_prev[{nx} + i]));")
-
 
 FAMILY = ThreeStepFamily()
 
@@ -87,6 +84,18 @@ pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarn
 def test_not_registered_and_passed_through():
     assert FAMILY.name not in FAMILIES
     assert get_family(FAMILY) is FAMILY
+
+
+def test_matrices_are_the_frame_function_on_the_linear_plant():
+    """The family's hand-written matrices() equal its frame function on a random linear
+    plant (:func:`optdisc.family.frame_transition`) to rounding (1e-13 of the largest entry,
+    entries O(1)), at its Euler member and away from it."""
+    ctx = random_context(FAMILY, np.random.default_rng(1), n=2)
+    assert ctx.layout.hist.size == 2 * ctx.input_reads.size > 0
+    for beta in (np.ones(2), np.array([1.3, 0.7])):
+        want = frame_transition(FAMILY, ctx, beta)
+        got = family_transition(FAMILY, ctx, beta)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
 
 
 @pytest.mark.parametrize("env", [
