@@ -99,17 +99,15 @@ import math
 import casadi as ca
 
 from optdisc import (
+    Model,
     Parameter,
     ParameterValueError,
-    ParametricPlant,
-    Plant,
+    PlantEquations,
     SignalInfo,
     TrimSpec,
-    resolve_parameters,
 )
 
-__all__ = ["PARAMETERS", "SIGNALS", "ENVELOPE", "make_plant", "make_parametric_plant",
-           "air_density", "forces"]
+__all__ = ["PARAMETERS", "SIGNALS", "ENVELOPE", "make_plant", "define", "air_density", "forces"]
 
 PARAMETERS = (
     Parameter("Va", 25.0, "m/s", "trim airspeed"),
@@ -168,19 +166,19 @@ def air_density(h: float, g: float = 9.80665) -> float:
     if not 0.0 <= h <= _H_MAX:
         raise ParameterValueError(
             f"aerosonde parameter h = {h:g} m is outside the ISA troposphere 0..{_H_MAX:g} m")
-    T = _T0 - _LAPSE * h  # K
-    return _RHO0 * (T / _T0) ** (g / (_LAPSE * _R_AIR) - 1.0)
+    return _density_expr(h, g)
 
 
 def _density_expr(h, g):
-    """:func:`air_density` for a CasADi symbol ``h`` or ``g`` (the range is checked on the
-    numbers, by the parametric plant's check)."""
+    """The ISA troposphere density of :func:`air_density` for numbers or CasADi symbols
+    ``h`` and ``g``, without the range check (the model's check makes it on the numbers)."""
     T = _T0 - _LAPSE * h  # K
     return _RHO0 * (T / _T0) ** (g / (_LAPSE * _R_AIR) - 1.0)
 
 
-def _resolve(overrides) -> dict:
-    params = resolve_parameters(PARAMETERS, overrides)
+def _check(params) -> None:
+    """Refuse a non-positive magnitude and an altitude outside the troposphere (``params``:
+    the resolved Parameters)."""
     for name, q in params.items():
         if name not in SIGNED and q.value <= 0:
             unit = f" {q.unit}" if q.unit else ""
@@ -188,7 +186,6 @@ def _resolve(overrides) -> dict:
                 f"aerosonde parameter {name} = {q.value:g}{unit} must be positive: "
                 f"{q.description}")
     air_density(params["h"].value, params["g"].value)
-    return params
 
 
 def forces(x, u, p: dict):
@@ -220,9 +217,16 @@ def forces(x, u, p: dict):
     return f_x, f_z, moment, Va, alpha
 
 
-def _parts(p: dict):
-    """States, inputs, rhs, outputs and trim for parameter values ``p`` (numbers, or CasADi
-    symbols for the parametric plant) with ``p["rho"]``."""
+def _ratio_or_zero(num, den):
+    """``num / den``, or 0 where ``den`` is 0 (numbers or CasADi symbols alike)."""
+    return ca.if_else(den != 0, num / ca.if_else(den != 0, den, 1.0), 0.0)
+
+
+def define(p) -> PlantEquations:
+    """The Aerosonde's longitudinal equations, trimmed level at airspeed ``Va`` and altitude
+    ``h``, for the parameters ``p`` (numbers, or CasADi symbols for those a map or an envelope
+    varies)."""
+    p = {**p, "rho": _density_expr(p["h"], p["g"])}
     x = ca.SX.sym("x", 4)  # u [m/s], w [m/s], q [rad/s], theta [rad]
     u = ca.SX.sym("u", 2)  # delta_e [rad], delta_t [-]
     f_x, f_z, moment, Va, alpha = forces(x, u, p)
@@ -234,76 +238,31 @@ def _parts(p: dict):
     )
     # level-flight guess: lift = weight with the linear lift, elevator from C_m = 0
     qS = 0.5 * p["rho"] * p["Va"] ** 2 * p["S"]
-    if any(isinstance(v, ca.SX) for v in p.values()):  # the same guess as CasADi expressions
-        a_guess = ca.if_else(p["C_L_alpha"] != 0,
-                             (p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"], 0.0)
-        a_guess = ca.fmin(ca.fmax(a_guess, -0.2), 0.3)
-        de_guess = ca.if_else(p["C_m_delta_e"] != 0,
-                              -(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"], 0.0)
-        cos, sin = ca.cos, ca.sin
-    else:
-        a_guess = ((p["mass"] * p["g"] / qS - p["C_L_0"]) / p["C_L_alpha"]
-                   if p["C_L_alpha"] else 0.0)
-        a_guess = min(max(a_guess, -0.2), 0.3)
-        de_guess = (-(p["C_m_0"] + p["C_m_alpha"] * a_guess) / p["C_m_delta_e"]
-                    if p["C_m_delta_e"] else 0.0)
-        cos, sin = math.cos, math.sin
+    a_guess = _ratio_or_zero(p["mass"] * p["g"] / qS - p["C_L_0"], p["C_L_alpha"])
+    a_guess = ca.fmin(ca.fmax(a_guess, -0.2), 0.3)
+    de_guess = _ratio_or_zero(-(p["C_m_0"] + p["C_m_alpha"] * a_guess), p["C_m_delta_e"])
     trim = TrimSpec(
-        guess={"u": p["Va"] * cos(a_guess), "w": p["Va"] * sin(a_guess),
+        guess={"u": p["Va"] * ca.cos(a_guess), "w": p["Va"] * ca.sin(a_guess),
                "theta": a_guess, "delta_e": de_guess, "delta_t": 0.4},
         equations={"airspeed": Va - p["Va"], "flight_path": x[3] - alpha},
     )
-    return x, u, rhs, ca.vertcat(x[3], x[3] - alpha), trim
+    return PlantEquations(x, u, rhs, ca.vertcat(x[3], x[3] - alpha),
+                          state_names=("u", "w", "q", "theta"),
+                          input_names=("delta_e", "delta_t"), output_names=("theta", "gamma"),
+                          trim=trim)
 
 
-_NAMES = {"state_names": ("u", "w", "q", "theta"), "input_names": ("delta_e", "delta_t"),
-          "output_names": ("theta", "gamma")}
-
-
-def make_plant(**overrides) -> Plant:
-    """The Aerosonde's longitudinal plant, trimmed level at airspeed ``Va`` and altitude ``h``."""
-    params = _resolve(overrides)
-    p = {k: q.value for k, q in params.items()}
-    p["rho"] = air_density(p["h"], p["g"])
-    x, u, rhs, y, trim = _parts(p)
-    return Plant(
-        states=x,
-        inputs=u,
-        rhs=rhs,
-        outputs=y,
-        name="aerosonde",
-        **_NAMES,
-        parameters=params,
-        signals=SIGNALS,
-        trim=trim,
-        description=(
-            "Aerosonde UAV longitudinal dynamics (Beard & McLain, Small Unmanned Aircraft, 2012, "
-            "Ch. 3-5, App. E; blended lift, parabolic drag, ISA air density), SI units. States "
-            "u, w [m/s], q [rad/s], theta [rad]; inputs elevator delta_e [rad], throttle "
-            f"delta_t [0..1]; outputs theta, gamma [rad]. Trim: level flight at Va = "
-            f"{p['Va']:g} m/s, h = {p['h']:g} m (rho = {p['rho']:.5g} kg/m^3)."
-        ),
+def _description(values) -> str:
+    rho = air_density(values["h"], values["g"])
+    return (
+        "Aerosonde UAV longitudinal dynamics (Beard & McLain, Small Unmanned Aircraft, 2012, "
+        "Ch. 3-5, App. E; blended lift, parabolic drag, ISA air density), SI units. States "
+        "u, w [m/s], q [rad/s], theta [rad]; inputs elevator delta_e [rad], throttle "
+        f"delta_t [0..1]; outputs theta, gamma [rad]. Trim: level flight at Va = "
+        f"{values['Va']:g} m/s, h = {values['h']:g} m (rho = {rho:.5g} kg/m^3)."
     )
 
 
-def make_parametric_plant(names, **overrides) -> ParametricPlant:
-    """The Aerosonde with the parameters ``names`` as CasADi symbols (one trim and one
-    linearization for every value of them) and ``overrides`` fixed; its trim and
-    linearization at any values are those of ``make_plant(**overrides, **values)``."""
-    params = _resolve(overrides)
-    p = {k: q.value for k, q in params.items()}
-    symbols = {}
-    for name in names:
-        if name not in params:
-            raise ParameterValueError(f"aerosonde has no parameter {name!r}")
-        symbols[name] = p[name] = ca.SX.sym(name)
-    p["rho"] = (_density_expr(p["h"], p["g"]) if "h" in symbols or "g" in symbols
-                else air_density(p["h"], p["g"]))
-    x, u, rhs, y, trim = _parts(p)
-    fixed = dict(overrides)
-    return ParametricPlant(x, u, rhs, y, symbols,
-                           check=lambda values: _resolve({**fixed, **values}),
-                           name="aerosonde", **_NAMES, trim=trim)
-
-
-make_plant.parametric = make_parametric_plant
+#: The Aerosonde's longitudinal plant, trimmed level at airspeed ``Va`` and altitude ``h``.
+make_plant = Model("aerosonde", PARAMETERS, define, check=_check, description=_description,
+                   signals=SIGNALS)

@@ -6,9 +6,9 @@ import math
 
 import casadi as ca
 
-from optdisc import Parameter, Plant, TrimSpec, resolve_parameters
+from optdisc import Model, Parameter, PlantEquations, TrimSpec
 
-__all__ = ["PARAMETERS", "make_plant"]
+__all__ = ["PARAMETERS", "define", "make_plant"]
 
 # Equation: the pendulum with viscous friction and an applied torque of Khalil, "Nonlinear
 # Systems", 3rd ed. (2002), Sec. 1.2.1, written for a point mass on a massless rod:
@@ -23,33 +23,35 @@ PARAMETERS = (
 )
 
 
-def make_plant(**overrides) -> Plant:
+def define(p) -> PlantEquations:
     """Pendulum; trim: angle fixed at ``phi_trim``, rate and torque free (the rate comes out 0)."""
-    params = resolve_parameters(PARAMETERS, overrides)
-    p = {k: q.value for k, q in params.items()}
     x = ca.SX.sym("x", 2)  # phi [rad], phi_dot [rad/s]
     tau = ca.SX.sym("tau")  # pivot torque [N*m]
     ml2 = p["m"] * p["l"] ** 2  # kg*m^2
     phi_ddot = (
         -p["m"] * p["g"] * p["l"] * ca.sin(x[0]) - p["k"] * p["l"] ** 2 * x[1] + tau
     ) / ml2  # rad/s^2
-    return Plant(
+    return PlantEquations(
         states=x,
         inputs=tau,
         rhs=ca.vertcat(x[1], phi_ddot),
         outputs=x[0],
-        name="pendulum",
         state_names=("phi", "phi_dot"),
         input_names=("tau",),
         output_names=("phi",),
-        parameters=params,
         trim=TrimSpec(
-            fixed={"phi": math.radians(p["phi_trim"])},  # phi_dot = 0 follows from dphi/dt = 0
+            # phi_dot = 0 follows from dphi/dt = 0; degrees to radians as math.radians does
+            fixed={"phi": p["phi_trim"] * (math.pi / 180.0)},
             guess={"tau": p["m"] * p["g"] * p["l"] * 0.5},
         ),
-        description=(
-            "Damped pendulum m l^2 phi'' = -m g l sin(phi) - k l^2 phi' + tau (Khalil, Nonlinear "
-            "Systems, 3rd ed., Sec. 1.2.1); SI units, angle phi [rad] from the downward vertical, "
-            "torque tau [N*m]; illustrative values. Trim at phi = phi_trim with tau free."
-        ),
     )
+
+
+make_plant = Model(
+    "pendulum", PARAMETERS, define,
+    description=(
+        "Damped pendulum m l^2 phi'' = -m g l sin(phi) - k l^2 phi' + tau (Khalil, Nonlinear "
+        "Systems, 3rd ed., Sec. 1.2.1); SI units, angle phi [rad] from the downward vertical, "
+        "torque tau [N*m]; illustrative values. Trim at phi = phi_trim with tau free."
+    ),
+)

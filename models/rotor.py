@@ -65,17 +65,16 @@ import math
 import casadi as ca
 
 from optdisc import (
+    Model,
     Parameter,
     ParameterValueError,
-    ParametricPlant,
-    Plant,
+    PlantEquations,
     SignalInfo,
     TrimSpec,
-    resolve_parameters,
 )
 
-__all__ = ["PARAMETERS", "SIGNALS", "make_plant", "make_parametric_plant", "closed_form_trim",
-           "equations", "inflow_ratio"]
+__all__ = ["PARAMETERS", "SIGNALS", "make_plant", "define", "closed_form_trim", "equations",
+           "inflow_ratio"]
 
 PARAMETERS = (
     Parameter("W", 16400.0, "lb", "vehicle weight (thrust at trim)"),
@@ -113,9 +112,8 @@ def _values(params) -> dict:
     return {k: q.value if isinstance(q, Parameter) else q for k, q in params.items()}
 
 
-def _resolve(overrides) -> dict:
-    """The parameters with ``overrides`` applied, each magnitude checked for its sign."""
-    params = resolve_parameters(PARAMETERS, overrides)
+def _check(params) -> None:
+    """Refuse a magnitude of the wrong sign (``params``: the resolved Parameters)."""
     for name, q in params.items():
         if q.choices is not None:
             continue
@@ -125,7 +123,6 @@ def _resolve(overrides) -> dict:
             raise ParameterValueError(
                 f"rotor parameter {name} = {q.value:g}{unit} must be {need}: {q.description}"
             )
-    return params
 
 
 def closed_form_trim(**overrides) -> dict:
@@ -134,7 +131,7 @@ def closed_form_trim(**overrides) -> dict:
     Returns a dict with ``C_T0``, ``lam0``, ``theta0`` (rad), ``beta0`` (rad, Eq. 72) and
     ``zeta0`` (rad, Eq. 73 with ``-xi/a``).
     """
-    p = _values(_resolve(overrides))
+    p = _values(make_plant.resolve(overrides))
     ebar = p["e"] / p["R"]
     C_T0 = p["W"] / (p["rho"] * math.pi * p["R"] ** 4 * p["Omega"] ** 2)  # -
     lam0 = -math.sqrt(C_T0 / 2.0)  # -
@@ -151,11 +148,9 @@ def closed_form_trim(**overrides) -> dict:
 def inflow_ratio(theta, params):
     """Induced inflow ratio lam as used in the rhs: lam0 (frozen) or lam(theta) (coupled)."""
     p = _values(params)
-    if p["inflow"] == "frozen":
-        if any(isinstance(v, ca.SX) for v in p.values()):  # symbolic parameters
-            C_T0 = p["W"] / (p["rho"] * math.pi * p["R"] ** 4 * p["Omega"] ** 2)
-            return -ca.sqrt(C_T0 / 2.0)
-        return closed_form_trim(**{k: v for k, v in p.items()})["lam0"]
+    if p["inflow"] == "frozen":  # Eq. (71) at the trim: lam0 = -sqrt(C_T0/2)
+        C_T0 = p["W"] / (p["rho"] * math.pi * p["R"] ** 4 * p["Omega"] ** 2)
+        return -ca.sqrt(C_T0 / 2.0)
     s = p["a"] * p["sigma"]  # -
     return s / 16.0 - ca.sqrt((s / 16.0) ** 2 + s * theta / 12.0)
 
@@ -193,63 +188,34 @@ def equations(x, u, params):
     return rhs, thrust
 
 
-def make_plant(**overrides) -> Plant:
-    """The rotor plant; every Table 1 parameter and ``inflow`` can be overridden."""
-    params = _resolve(overrides)
+def define(p) -> PlantEquations:
+    """The rotor's equations for the parameters ``p``: the Table 1 values (numbers, or CasADi
+    symbols for those a map or an envelope varies) and ``inflow``."""
     x = ca.SX.sym("x", 4)  # beta [rad], beta_dot [rad/s], zeta [rad], zeta_dot [rad/s]
     u = ca.SX.sym("theta")  # blade pitch [rad]
-    rhs, thrust = equations(x, u, params)
-    return Plant(
+    rhs, thrust = equations(x, u, p)
+    return PlantEquations(
         states=x,
         inputs=u,
         rhs=rhs,
         outputs=ca.vertcat(x[0], x[2]),
-        name="rotor",
         state_names=("beta", "beta_dot", "zeta", "zeta_dot"),
         input_names=("theta",),
         output_names=("beta", "zeta"),
-        parameters=params,
-        signals=SIGNALS,
         trim=TrimSpec(
             guess={"theta": 0.15, "beta": 0.05, "zeta": -0.1},
             equations={"thrust": thrust},
         ),
-        description=(
-            "Rigid articulated blade, flap and lag in hover, Eqs. (69)-(71) of the paper with the "
+    )
+
+
+def _description(values) -> str:
+    return ("Rigid articulated blade, flap and lag in hover, Eqs. (69)-(71) of the paper with the "
             "Table 1 parameters (UH-60-like; lb, ft, slug, s, rad). States beta, zeta [rad] and "
-            f"rates [rad/s]; input blade pitch theta [rad]; inflow {params['inflow'].value}. "
-            "Trim: thrust = weight."
-        ),
-    )
+            f"rates [rad/s]; input blade pitch theta [rad]; inflow {values['inflow']}. "
+            "Trim: thrust = weight.")
 
 
-def make_parametric_plant(names, **overrides) -> ParametricPlant:
-    """The rotor with the numeric parameters ``names`` as CasADi symbols (one trim and one
-    linearization for every value of them) and ``overrides`` fixed; its trim and
-    linearization at any values are those of ``make_plant(**overrides, **values)``."""
-    params = _resolve(overrides)
-    p = _values(params)
-    symbols = {}
-    for name in names:
-        if name not in params or params[name].choices is not None:
-            raise ParameterValueError(f"rotor parameter {name!r} is not a numeric parameter")
-        symbols[name] = p[name] = ca.SX.sym(name)
-    x = ca.SX.sym("x", 4)  # beta [rad], beta_dot [rad/s], zeta [rad], zeta_dot [rad/s]
-    u = ca.SX.sym("theta")  # blade pitch [rad]
-    rhs, thrust = equations(x, u, p)
-    fixed = dict(overrides)
-    return ParametricPlant(
-        x, u, rhs, ca.vertcat(x[0], x[2]), symbols,
-        check=lambda values: _resolve({**fixed, **values}),
-        name="rotor",
-        state_names=("beta", "beta_dot", "zeta", "zeta_dot"),
-        input_names=("theta",),
-        output_names=("beta", "zeta"),
-        trim=TrimSpec(
-            guess={"theta": 0.15, "beta": 0.05, "zeta": -0.1},
-            equations={"thrust": thrust},
-        ),
-    )
-
-
-make_plant.parametric = make_parametric_plant
+#: The rotor plant; every Table 1 parameter and ``inflow`` can be overridden.
+make_plant = Model("rotor", PARAMETERS, define, check=_check, description=_description,
+                   signals=SIGNALS)

@@ -2,16 +2,19 @@
 
 import casadi as ca
 
-from optdisc import Plant, resolve_parameters
+from optdisc import Model, PlantEquations
 
-__all__ = ["PARAMETERS", "make_plant"]
+__all__ = ["PARAMETERS", "define", "make_plant"]
 PARAMETERS = ()
 
 
-def make_plant(**overrides) -> Plant:
-    resolve_parameters(PARAMETERS, overrides)  # no parameters: rejects any override by name
+def define(p) -> PlantEquations:
+    """x'' = -16 x - 1.6 x' + 16 u; no parameters (``p`` is empty)."""
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
     rhs = ca.vertcat(x[1], -16 * x[0] - 1.6 * x[1] + 16 * u)
-    return Plant(states=x, inputs=u, rhs=rhs, outputs=x[0], name="spring_mass",
-                 description="x'' = -16 x - 1.6 x' + 16 u (dimensionless; unit DC gain)")
+    return PlantEquations(states=x, inputs=u, rhs=rhs, outputs=x[0])
+
+
+make_plant = Model("spring_mass", PARAMETERS, define,
+                   description="x'' = -16 x - 1.6 x' + 16 u (dimensionless; unit DC gain)")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-from optdisc import Parameter, Plant, TrimSpec, resolve_parameters
+from optdisc import Model, Parameter, PlantEquations, TrimSpec
 
-__all__ = ["PARAMETERS", "make_plant"]
+__all__ = ["PARAMETERS", "define", "make_plant"]
 
 # Equations: the standard two-inertia model of an elastic drive (e.g. Schroeder, "Elektrische
 # Antriebe - Regelung von Antriebssystemen", Springer; Szabat and Orlowska-Kowalska, IEEE Trans.
@@ -36,10 +36,8 @@ PARAMETERS = (
 )
 
 
-def make_plant(**overrides) -> Plant:
+def define(p) -> PlantEquations:
     """Two-mass drive; trim: load speed and load torque fixed, torque command free."""
-    params = resolve_parameters(PARAMETERS, overrides)
-    p = {k: q.value for k, q in params.items()}
     x = ca.SX.sym("x", 4)  # T_m [N*m], omega_m [rad/s], twist [rad], omega_l [rad/s]
     u = ca.SX.sym("u", 2)  # T_cmd [N*m], T_L [N*m]
     T_m, omega_m, twist, omega_l = x[0], x[1], x[2], x[3]
@@ -52,24 +50,27 @@ def make_plant(**overrides) -> Plant:
         omega_m - omega_l,  # rad/s
         (T_s - friction_l - T_L) / p["J_l"],  # rad/s^2
     )
-    return Plant(
+    return PlantEquations(
         states=x,
         inputs=u,
         rhs=rhs,
         outputs=ca.vertcat(omega_m, omega_l),
-        name="two_mass",
         state_names=("T_m", "omega_m", "twist", "omega_l"),
         input_names=("T_cmd", "T_L"),
         output_names=("omega_m", "omega_l"),
-        parameters=params,
         trim=TrimSpec(
             fixed={"omega_l": p["omega_trim"], "T_L": p["T_L_trim"]},
             guess={"omega_m": p["omega_trim"], "T_m": p["T_L_trim"], "T_cmd": p["T_L_trim"]},
         ),
-        description=(
-            "Two-mass elastic drive (motor and load inertia, compliant shaft, viscous friction to "
-            "ground, smooth Coulomb friction on the load, torque loop as a first-order lag); SI "
-            "units; inputs torque command T_cmd and load/brake torque T_L [N*m]; outputs motor and "
-            "load speed [rad/s]; illustrative values. Trim at omega_l = omega_trim, T_L = T_L_trim."
-        ),
     )
+
+
+make_plant = Model(
+    "two_mass", PARAMETERS, define,
+    description=(
+        "Two-mass elastic drive (motor and load inertia, compliant shaft, viscous friction to "
+        "ground, smooth Coulomb friction on the load, torque loop as a first-order lag); SI "
+        "units; inputs torque command T_cmd and load/brake torque T_L [N*m]; outputs motor and "
+        "load speed [rad/s]; illustrative values. Trim at omega_l = omega_trim, T_L = T_L_trim."
+    ),
+)

@@ -50,7 +50,6 @@ from .errors import (
     DimensionError,
     FolderLockedError,
     ModelError,
-    ModelMismatchError,
     ModelNotFoundError,
     NoStableStartError,
     NothingToOptimiseError,
@@ -80,7 +79,7 @@ from .holds import HOLDS, Hold, get_hold
 from .loading import known_models, load_plant
 from .lyapunov import is_stable, solve_dlyap, spectral_radius
 from .parameters import Parameter, resolve_parameters
-from .parametric import ParametricPlant, PointLinearizer
+from .parametric import Model, ParametricPlant, PlantEquations, PointLinearizer
 from .plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
 from .problem import DesignProblem, make_problem
 from .reproduce import reproduce
@@ -92,6 +91,8 @@ from .study import Study, load_study, parse_study
 __all__ = [
     "__version__",
     # model
+    "Model",
+    "PlantEquations",
     "Plant",
     "ParametricPlant",
     "PointLinearizer",
@@ -171,7 +172,6 @@ __all__ = [
     "OptdiscError",
     "DimensionError",
     "ModelError",
-    "ModelMismatchError",
     "ModelNotFoundError",
     "UnknownParameterError",
     "ParameterValueError",

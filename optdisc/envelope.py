@@ -236,7 +236,8 @@ def make_envelope(model, envelope, fs, steps=2, env: Environment | None = None, 
     """Trim, linearize and build the design problem at every point of an envelope.
 
     The points are trimmed and linearized by :class:`optdisc.parametric.PointLinearizer`: one
-    parametric plant for all of them when the model has one, else the plant point by point.
+    parametric plant for all of them when the model is a :class:`optdisc.parametric.Model`,
+    else the plant point by point.
 
     Parameters
     ----------

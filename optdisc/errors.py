@@ -4,7 +4,6 @@ __all__ = [
     "OptdiscError",
     "DimensionError",
     "ModelError",
-    "ModelMismatchError",
     "ModelNotFoundError",
     "UnknownParameterError",
     "ParameterValueError",
@@ -34,11 +33,6 @@ class DimensionError(OptdiscError, ValueError):
 
 class ModelError(OptdiscError, ValueError):
     """A plant model is malformed (symbols, expressions, names)."""
-
-
-class ModelMismatchError(ModelError):
-    """A model's parametric plant (:mod:`optdisc.parametric`) is not the model its factory
-    builds: their trims or linearizations differ at the same parameter values."""
 
 
 class ModelNotFoundError(OptdiscError, LookupError):

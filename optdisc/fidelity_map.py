@@ -3,10 +3,11 @@
 Each grid point is the model at that point's parameter values, trimmed with its own default
 trim, linearized and assembled into a design problem at the frame rate and environment of the
 map; :func:`optdisc.fidelity.evaluate` then gives J (or none, when the simulation is unstable)
-and both spectral radii. A model with a parametric plant (:mod:`optdisc.parametric`) is
-trimmed and linearized by one rootfinder and one Jacobian Function built for the whole grid;
-any other is built point by point. A point that cannot be evaluated does not
-stop the map: its ``status`` says why and ``reasons`` holds the message.
+and both spectral radii. A model defined once with its parameters
+(:class:`optdisc.parametric.Model`) is trimmed and linearized by one rootfinder and one
+Jacobian Function built for the whole grid; a factory written as a plain function is built
+point by point. A point that cannot be evaluated does not stop the map: its ``status`` says
+why and ``reasons`` holds the message.
 
 Statuses
 --------
@@ -42,7 +43,6 @@ import numpy as np
 from .environment import Environment
 from .errors import (
     ConfigError,
-    ModelMismatchError,
     NumericalAccuracyError,
     OptdiscError,
     ParameterValueError,
@@ -387,8 +387,6 @@ def fidelity_map(
         point = {ax.name: float(ax.values[i]) for ax, i in zip(axes, idx)}
         try:
             problem = make_problem(points.linearize(point), fs, steps, env)
-        except ModelMismatchError:
-            raise
         except TrimError as exc:
             status[idx], reasons[idx] = "trim_failed", _first_line(exc)
             continue

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from optdisc.models import pendulum, rotor, spring_mass, two_mass
 
-from optdisc import ParameterValueError, UnknownParameterError, known_models, load_plant
+from optdisc import Model, ParameterValueError, UnknownParameterError, known_models, load_plant
 
 MODELS = ["rotor", "pendulum", "two_mass", "spring_mass"]
 
@@ -43,6 +43,10 @@ def test_model_contract(module):
     assert "make_plant" in module.__all__ and "PARAMETERS" in module.__all__
     summary = module.__doc__.strip().splitlines()[0]
     assert summary.endswith(".") and len(summary) <= 100  # one-line summary first
+    # one definition: the factory is a Model of the module's parameters and define()
+    assert isinstance(module.make_plant, Model)
+    assert module.make_plant.parameters == module.PARAMETERS
+    assert "define" in module.__all__
     plant = module.make_plant()
     assert plant.description
     assert set(plant.parameters) == {p.name for p in module.PARAMETERS}

@@ -1,8 +1,8 @@
-"""Parametric plants: one trim rootfinder and Jacobian Function for many points, checked against
-building the plant at each point (the rotor, a model file with failing points, envelopes)."""
+"""One model definition: the point plant and the parametric plant of maps and envelopes from one
+``define(p)``, checked against building the plant at each point (the rotor, the Aerosonde, a
+model file with failing points, envelopes) and for models written as plain factories."""
 
 import doctest
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -10,12 +10,15 @@ import pytest
 
 import optdisc.parametric as parametric
 from optdisc import (
+    Model,
     ModelError,
-    ModelMismatchError,
+    Parameter,
     ParameterValueError,
     ParametricPlant,
+    PlantEquations,
     PointLinearizer,
     TrimError,
+    UnknownParameterError,
     UnstablePlantError,
     load_plant,
 )
@@ -23,11 +26,12 @@ from optdisc.envelope import make_envelope
 from optdisc.fidelity import evaluate
 from optdisc.fidelity_map import GridSpec, fidelity_map
 from optdisc.formulas import get_formula
+from optdisc.loading import load_factory
 from optdisc.problem import make_problem
 
-# Tolerances. The parametric plant and the factory's plant are the same expressions with the
-# constants folded differently, so their operating points and Jacobians agree to a few
-# rounding errors (5e-18 relative measured on the rotor, 0 on the pendulum below): 1e-12 for
+# Tolerances. The parametric plant and the factory's plant are the same define(p), with the
+# varied parameters' constants folded by Python in one and kept symbolic by CasADi in the
+# other, so their operating points and Jacobians agree to a few rounding errors: 1e-12 for
 # the linearizations. J's own accuracy guard is 1e-9; the two J agree to 4e-14 over the
 # 1000 points of the rotor benchmark grid, so 1e-12 (J, relative) and 1e-13 (spectral radii,
 # absolute) still leave a margin for points near the stability boundary.
@@ -36,10 +40,9 @@ J_RTOL = 1e-12
 RHO_ATOL = 1e-13
 
 PENDULUM = '''
-"""Torque-driven damped pendulum with a parametric plant (a test model)."""
+"""Torque-driven damped pendulum defined once (a test model)."""
 import casadi as ca
-from optdisc import (Parameter, ParameterValueError, ParametricPlant, Plant, TrimSpec,
-                     resolve_parameters)
+from optdisc import Model, Parameter, ParameterValueError, PlantEquations, TrimSpec
 
 PARAMETERS = (Parameter("tau0", 0.5, "N*m", "trim torque"),
               Parameter("c", 0.4, "1/s", "damping rate"),
@@ -48,15 +51,13 @@ PARAMETERS = (Parameter("tau0", 0.5, "N*m", "trim torque"),
 G = 9.81
 
 
-def _resolve(overrides):
-    params = resolve_parameters(PARAMETERS, overrides)
+def check(params):
     for name in ("l", "mass"):
         if params[name].value <= 0:
             raise ParameterValueError(f"pendulum {name} = {params[name].value:g} must be positive")
-    return params
 
 
-def _parts(p):
+def define(p):
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("tau")
     rhs = ca.vertcat(x[1], -G / p["l"] * ca.sin(x[0]) - p["c"] * x[1]
@@ -64,39 +65,40 @@ def _parts(p):
     # the trim torque is fixed, the guess is the small-angle answer: both depend on parameters
     trim = TrimSpec(fixed={"tau": p["tau0"]},
                     guess={"theta": p["tau0"] / (p["mass"] * G * p["l"])})
-    return x, u, rhs, trim
+    return PlantEquations(x, u, rhs, x[0], state_names=("theta", "omega"),
+                          input_names=("tau",), output_names=("theta",), trim=trim)
+
+
+make_plant = Model("pendulum_p", PARAMETERS, define, check=check)
+'''
+
+# The same pendulum written as a plain factory (with a parametric attribute, which is not
+# read: only a Model has a parametric plant).
+PENDULUM_PLAIN = '''
+import casadi as ca
+from optdisc import Parameter, Plant, TrimSpec, resolve_parameters
+
+PARAMETERS = (Parameter("tau0", 0.5, "N*m", "trim torque"),
+              Parameter("c", 0.4, "1/s", "damping rate"))
 
 
 def make_plant(**overrides):
-    params = _resolve(overrides)
+    params = resolve_parameters(PARAMETERS, overrides)
     p = {k: q.value for k, q in params.items()}
-    x, u, rhs, trim = _parts(p)
-    return Plant(x, u, rhs, x[0], name="pendulum_p", state_names=("theta", "omega"),
-                 input_names=("tau",), output_names=("theta",), parameters=params, trim=trim)
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("tau")
+    rhs = ca.vertcat(x[1], -9.81 * ca.sin(x[0]) - p["c"] * x[1] + u)
+    return Plant(x, u, rhs, x[0], name="pendulum_plain", state_names=("theta", "omega"),
+                 input_names=("tau",), output_names=("theta",), parameters=params,
+                 trim=TrimSpec(fixed={"tau": p["tau0"]}))
 
 
-def make_parametric_plant(names, **overrides):
-    p = {k: q.value for k, q in _resolve(overrides).items()}
-    symbols = {k: ca.SX.sym(k) for k in names}
-    p.update(symbols)
-    p["c"] = DAMPING
-    x, u, rhs, trim = _parts(p)
-    fixed = dict(overrides)
-    return ParametricPlant(x, u, rhs, x[0], symbols,
-                           check=lambda values: _resolve({**fixed, **values}),
-                           name="pendulum_p", state_names=("theta", "omega"),
-                           input_names=("tau",), output_names=("theta",), trim=trim)
-
-
-make_plant.parametric = make_parametric_plant
+make_plant.parametric = lambda names, **overrides: 1 / 0
 '''
 
 
-def _model_file(tmp_path, name="pendulum_p", damping='p["c"]', parametric_too=True):
-    """The pendulum as a model file; ``damping`` is the parametric plant's damping rate."""
-    text = PENDULUM.replace("DAMPING", damping, 1)
-    if not parametric_too:
-        text = text.replace("make_plant.parametric = make_parametric_plant", "")
+def _model_file(tmp_path, name="pendulum_p", text=PENDULUM):
+    """A model file ``name.py`` holding ``text``."""
     path = tmp_path / f"{name}.py"
     path.write_text(text)
     return str(path)
@@ -194,8 +196,8 @@ def test_model_file_values_the_model_refuses_are_model_errors(tmp_path):
     assert "must be positive" in fmap.reasons[0]
 
 
-def test_model_file_without_parametric_plant_is_built_per_point(tmp_path):
-    model = _model_file(tmp_path, "pendulum_plain", parametric_too=False)
+def test_plain_factory_is_built_per_point(tmp_path):
+    model = _model_file(tmp_path, "pendulum_plain", PENDULUM_PLAIN)
     assert not PointLinearizer(model, ("tau0",)).parametric
     fmap = fidelity_map(model, 20.0, [GridSpec("tau0", 0.0, 15.0, 5)], formula="ab2")
     beta = get_formula("ab2").beta_vector(2)
@@ -204,22 +206,83 @@ def test_model_file_without_parametric_plant_is_built_per_point(tmp_path):
         assert fmap.status[i] == status
         if status == "ok":
             assert fmap.J[i] == fid.J
+    assert list(fmap.status).count("trim_failed") == 2  # tau0 > m g l: no equilibrium
 
 
-def test_parametric_plant_that_is_another_model_is_refused(tmp_path):
-    model = _model_file(tmp_path, "pendulum_wrong", damping='p["c"] * (1 + 1e-6)')
-    with pytest.raises(ModelMismatchError, match="disagree at tau0=0, c=-0.2.*Jacobian"):
-        fidelity_map(model, 20.0, [GridSpec("tau0", 0.0, 1.0, 2), GridSpec("c", -0.2, 0.8, 2)],
-                     formula="ab2")
-    with pytest.raises(ModelMismatchError):
+@pytest.mark.parametrize("model", ["rotor", "aerosonde", "pendulum", "two_mass"])
+def test_every_bundled_model_with_parameters_has_one_definition(model):
+    factory = load_factory(model)[0]
+    assert isinstance(factory, Model)
+    numeric = [q.name for q in factory.parameters if q.choices is None]
+    plant = load_plant(model)
+    assert set(plant.parameters) == {q.name for q in factory.parameters}
+    # every numeric parameter at once symbolic: the same trim and Jacobians as the point plant
+    lin = PointLinearizer(model, numeric)
+    assert lin.parametric
+    fast = lin.linearize({k: plant.parameters[k].value for k in numeric})
+    ref = plant.linearize()
+    for a, b in ((fast.x0, ref.x0), (fast.u0, ref.u0), (fast.A, ref.A), (fast.B, ref.B),
+                 (fast.C, ref.C), (fast.D, ref.D)):
+        assert np.max(np.abs(a - b)) <= LIN_RTOL * max(np.max(np.abs(b)), 1.0)
+
+
+def test_a_definition_that_is_not_symbolic_is_refused_naming_the_model(tmp_path):
+    text = PENDULUM.replace('-G / p["l"] * ca.sin(x[0])',
+                            '-G / math.fabs(p["l"]) * ca.sin(x[0])')
+    model = _model_file(tmp_path, "pendulum_math", "import math\n" + text)
+    same = _model_file(tmp_path)  # the point plant still works, and is the same model
+    assert np.array_equal(load_plant(model, {"l": 2.0}).linearize().A,
+                          load_plant(same, {"l": 2.0}).linearize().A)
+    with pytest.raises(ModelError, match=r"model 'pendulum_p' .*pendulum_math\.py.*l as "
+                                         r"CasADi SX symbols gives NaN.*ca\.sin"):
+        fidelity_map(model, 20.0, [GridSpec("l", 1.0, 2.0, 2)], formula="ab2")
+    # a parameter it does not pass to math is still varied symbolically
+    assert PointLinearizer(model, ("c",)).parametric
+    # a Python if on a parameter symbol
+    text = PENDULUM.replace('fixed={"tau": p["tau0"]}',
+                            'fixed={"tau": p["tau0"] if p["tau0"] > 0 else 0.0}')
+    model = _model_file(tmp_path, "pendulum_if", text)
+    assert load_plant(model, {"tau0": 1.0}).trim_spec.fixed == {"tau": 1.0}
+    with pytest.raises(ModelError, match=r"model 'pendulum_p' .*pendulum_if\.py.*define\(p\) "
+                                         r"failed with tau0 as CasADi SX symbols.*Python if"):
         make_envelope(model, {"tau0": [0.5, 1.0]}, 20.0)
-    # a parametric plant whose trim fails where the factory's does not is refused as well
-    model = _model_file(tmp_path, "pendulum_fails", damping='p["c"]')
-    text = Path(model).read_text().replace(
-        'p["c"] = p["c"]', 'p["c"] = p["c"]\n    p["tau0"] = 20.0 * p["tau0"]')
-    Path(model).write_text(text)
-    with pytest.raises(ModelMismatchError, match="fails at tau0=1.*where its factory"):
-        fidelity_map(model, 20.0, [GridSpec("tau0", 1.0, 2.0, 2)], formula="ab2")
+
+
+def test_a_model_without_parameters_refuses_maps_and_envelopes_naming_it(tmp_path):
+    model = _model_file(tmp_path, "lag", '''
+import casadi as ca
+from optdisc import Plant
+
+def make_plant():
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    return Plant(x, u, -2.0 * x + u, x, name="lag")
+''')
+    assert load_plant(model).linearize().A.tolist() == [[-2.0]]  # still a valid model
+    with pytest.raises(UnknownParameterError, match="model 'lag' has no parameter 'a'.*none"):
+        fidelity_map(model, 20.0, [GridSpec("a", 1.0, 2.0, 2)], formula="ab2")
+    with pytest.raises(UnknownParameterError, match="model 'lag' has no numeric parameter 'a'"):
+        make_envelope(model, {"a": [1.0, 2.0]}, 20.0)
+
+
+def test_model_declaration_errors():
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    ok = (Parameter("a", 1.0),)
+    with pytest.raises(ModelError, match="non-empty name"):
+        Model("", ok, lambda p: None)
+    with pytest.raises(ModelError, match="optdisc.Parameter declarations, got tuple"):
+        Model("m", (("a", 1.0),), lambda p: None)
+    with pytest.raises(ModelError, match="declared twice: a"):
+        Model("m", ok + ok, lambda p: None)
+    with pytest.raises(ModelError, match="define must be a function"):
+        Model("m", ok, None)
+    with pytest.raises(ModelError, match="returned tuple, not optdisc.PlantEquations"):
+        Model("m", ok, lambda p: (x, u))()
+    with pytest.raises(ModelError, match="trim of its equations must be a TrimSpec"):
+        Model("m", ok, lambda p: PlantEquations(x, u, -x + u, x, trim={"fixed": {}}))()
+    with pytest.raises(ParameterValueError, match="option .* not a number to vary"):
+        load_factory("rotor")[0].parametric(("inflow",))
+    with pytest.raises(UnknownParameterError, match="model 'rotor' has no parameter 'Omgea'"):
+        load_factory("rotor")[0].parametric(("Omgea",))
 
 
 def test_envelope_problems_equal_pointwise(tmp_path):
