@@ -187,8 +187,15 @@ class Model:
         UnknownParameterError, ParameterValueError
         """
         params = resolve_parameters(self.parameters, overrides)
-        if self._check is not None:
+        if self._check is None:
+            return params
+        try:
             self._check(params)
+        except OptdiscError:
+            raise
+        except Exception as exc:  # a model's own failure: named, as define's are
+            raise ModelError(f"model {self.name!r} ({_source(self._check)}): check(params) "
+                             f"failed: {type(exc).__name__}: {_last_line(exc)}") from exc
         return params
 
     def describe(self, values: Mapping[str, object]) -> str:
@@ -429,7 +436,14 @@ def load_parametric(ref: str, names: Sequence[str],
     factory, label = load_factory(ref)
     if not isinstance(factory, Model):
         return None
-    return factory.parametric(tuple(names), check_overrides(factory, label, overrides))
+    overrides = check_overrides(factory, label, overrides)
+    try:
+        return factory.parametric(tuple(names), overrides)
+    except OptdiscError:
+        raise
+    except Exception as exc:  # CasADi's, building the parametric plant's Functions
+        raise ModelError(f"model {ref!r}: building the parametric plant failed: "
+                         f"{type(exc).__name__}: {_last_line(exc)}") from exc
 
 
 class PointLinearizer:

@@ -279,6 +279,12 @@ def test_model_declaration_errors():
         Model("m", ok, lambda p: (x, u))()
     with pytest.raises(ModelError, match="trim of its equations must be a TrimSpec"):
         Model("m", ok, lambda p: PlantEquations(x, u, -x + u, x, trim={"fixed": {}}))()
+    def bad_check(params):
+        raise KeyError("b")
+
+    with pytest.raises(ModelError, match=r"model 'm' \(.*test_parametric\.py\): check\(params\) "
+                                         "failed: KeyError"):
+        Model("m", ok, lambda p: PlantEquations(x, u, -x + u, x), check=bad_check)()
     with pytest.raises(ParameterValueError, match="option .* not a number to vary"):
         load_factory("rotor")[0].parametric(("inflow",))
     with pytest.raises(UnknownParameterError, match="model 'rotor' has no parameter 'Omgea'"):
