@@ -296,7 +296,7 @@ def _has_nan(eq: PlantEquations) -> bool:
     for v in (*trim.fixed.values(), *trim.guess.values()):
         if isinstance(v, ca.SX):
             exprs.append(v)
-        elif not np.all(np.isfinite(np.asarray(v, dtype=float))):
+        elif isinstance(v, float) and math.isnan(v):
             return True
     exprs = [e for e in exprs if isinstance(e, ca.SX)]
     if not exprs:
