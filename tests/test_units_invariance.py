@@ -25,7 +25,7 @@ import warnings
 import numpy as np
 import pytest
 
-from optdisc.design import design
+from optdisc.design import design, ipopt_reduced
 from optdisc.design.scale import reference_J
 from optdisc.design.search import search
 from optdisc.envelope import design_envelope, make_envelope
@@ -175,17 +175,42 @@ def test_envelope_design_does_not_depend_on_output_units(envelope, objective, so
         assert ref.converged
 
 
-def test_high_frame_rate_design_leaves_the_start():
+@pytest.mark.parametrize("solver", ["newton", "ipopt-reduced"])
+def test_high_frame_rate_design_converges_to_Js_accuracy(solver):
     """spring_mass at 1 MHz (J about 5e-12 at the start, |dJ/dbeta| about 5e-12): the design
-    used to stop at the start as converged (an absolute gradient test of 1e-10). Now it
-    leaves it and ends converged with a gradient test relative to J (or says why not)."""
-    problem = make_problem(load_plant("spring_mass", {}), 1e6, 2)
-    r = design(problem)
+    used to stop at the start as converged (an absolute gradient test of 1e-10), then to run
+    for minutes (the adjoint gradient is accurate there only to about 1e-5 of its size at the
+    start, so no gradient test passes: IPOPT cycled for 3000 iterations). It leaves the start
+    and converges to J's accuracy (STATIONARY_RTOL: a positive definite Hessian whose Newton
+    model predicts less than that relative decrease), the same J in other output units and
+    from both solvers to that accuracy."""
+    plant = load_plant("spring_mass", {})
+    problem = make_problem(plant, 1e6, 2)
+    r = design(problem, solver)
     start = cost_and_gradient(problem, r.beta0)
-    assert r.iterations > 0
+    assert r.converged, r.message
+    assert 0 < r.iterations <= 200, r.message
     assert r.J < 0.9 * start.J
-    if r.converged:
-        g = cost_and_gradient(problem, r.beta).gradient
-        assert np.max(np.abs(g)) <= 1e-5 * r.J, r.message
-    else:
-        assert "iteration limit" in r.message or "no " in r.message
+    other = design(problem, "ipopt-reduced" if solver == "newton" else "newton")
+    assert r.J == pytest.approx(other.J, rel=ipopt_reduced.STATIONARY_RTOL)
+    lin = plant.linearize()
+    s = 1e-3
+    scaled = design(make_problem((lin.A, lin.B, s * lin.C, s * lin.D), 1e6, 2), solver)
+    assert scaled.converged, scaled.message
+    assert scaled.J / s**2 == pytest.approx(r.J, rel=ipopt_reduced.STATIONARY_RTOL)
+
+
+def test_newton_decrement_is_invariant_to_units(rotor, reference):
+    """g^T H^-1 g / J, the certificate of a stalled design, is the same with J scaled (C by s)
+    and with beta's effect unchanged: at a point off the optimum, to rounding."""
+    from optdisc.fidelity import adjoint_state, value_and_gradient
+
+    beta = np.asarray(reference.beta) * 1.01
+    out = []
+    for s in (1.0, 1e-5, 1e4):
+        problem = _scaled(rotor, out=s)
+        st = adjoint_state(problem, beta)
+        out.append(ipopt_reduced.newton_decrement(problem, st,
+                                                  value_and_gradient(problem, st)[1]))
+    assert out[0] > 0
+    np.testing.assert_allclose(out, out[0], rtol=1e-8)

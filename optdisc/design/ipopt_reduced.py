@@ -100,7 +100,40 @@ from .start import resolve_start
 
 __all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
-           "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian"]
+           "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian",
+           "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL"]
+
+#: A run whose best J has fallen by no more than :data:`STALL_RTOL` (relative) over
+#: :data:`STALL_ITER` iterations, off the margin, has stalled: IPOPT is stopped (its iteration
+#: callback) and the best iterate is judged by :func:`newton_decrement`. (At a frame rate of
+#: 1 MHz the adjoint gradient of spring_mass is accurate only to about 1e-5 of its size at the
+#: start, so no gradient test can pass, and IPOPT cycled for its 3000 iterations between
+#: iterates whose J agreed to 1e-8.) On the margin J is flat along it, and IPOPT's
+#: "acceptable" exit (below) ends the run.
+STALL_ITER = 50
+STALL_RTOL = 1e-10
+#: A stalled design has converged to J's accuracy where J's exact Hessian is positive definite
+#: and the Newton model predicts a decrease ``g^T H^-1 g`` of at most this fraction of J: the
+#: minimum of J then lies within that fraction of the answer's J.
+STATIONARY_RTOL = 1e-8
+
+
+def newton_decrement(problem: DesignProblem, state: AdjointState, gradient) -> float | None:
+    """``g^T H^-1 g / J`` at ``state`` (H: J's exact Hessian), or ``None`` where H is not
+    positive definite or cannot be computed: twice the decrease, relative to J, that the
+    Newton model predicts from there. Invariant to the scale of J and to the units of
+    beta."""
+    try:
+        H = hessian_at(problem, state)
+        J = float(value_and_gradient(problem, state)[0])
+        factor = np.linalg.cholesky(H)
+    except (UnstableDesignError, NumericalAccuracyError, np.linalg.LinAlgError):
+        return None
+    if not J > 0.0:
+        return None
+    y = np.linalg.solve(factor, np.asarray(gradient, dtype=float))
+    return float(y @ y) / J
+
 
 #: Iteration limit of the unconstrained first phase of :func:`solve` (the paper's families on
 #: the rotor converge in 5-23 iterations).
@@ -490,6 +523,7 @@ class _Iter(BufferCallback):
     def __init__(self, n, oracle, history, progress):
         ca.Callback.__init__(self)
         self.n, self.oracle, self.history, self.progress = n, oracle, history, progress
+        self.reset()
         self.construct("iter", {})
 
     def get_n_in(self):
@@ -512,6 +546,17 @@ class _Iter(BufferCallback):
             return ca.Sparsity.dense(self.n, 1)
         return ca.Sparsity(0, 0)
 
+    def reset(self) -> None:
+        """Start the stall test (:data:`STALL_ITER`) afresh (a new solve or phase)."""
+        self.best, self.best_at, self.stalled = float("inf"), len(self.history or ()), False
+
+    def _off_the_margin(self) -> bool:
+        """The last iterate lies farther than twice the margin from it: a stall there is J's
+        accuracy (on the margin J is flat along it, and IPOPT's own "acceptable" exit ends
+        the run)."""
+        st, near = self.oracle.state, self.oracle.near
+        return st is not None and near is not None and st.simulator_spectral_radius <= near
+
     def eval_buffer(self, arg, res):
         b = np.frombuffer(arg[0], dtype=np.float64).copy()
         J, g = self.oracle(b)  # J itself (IPOPT's f is J / J_ref)
@@ -522,9 +567,13 @@ class _Iter(BufferCallback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
+        if J < self.best * (1.0 - STALL_RTOL):
+            self.best, self.best_at = J, rec.iteration
+        elif rec.iteration - self.best_at >= STALL_ITER and self._off_the_margin():
+            self.stalled = True
         # the first phase of solve() stops at its first trial point refused beyond the
-        # margin, or at an iterate within the margin of the margin
-        stop = self.oracle.limit is not None and self.oracle.unclean()
+        # margin, or at an iterate within the margin of the margin; every phase when J stalls
+        stop = self.stalled or (self.oracle.limit is not None and self.oracle.unclean())
         if res[0] is not None:
             np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
         return 0
@@ -561,6 +610,7 @@ class _FirstPhase:
         """Route the callbacks to one design (``None`` releases it)."""
         self.values.oracle = self.itcb.oracle = oracle
         self.itcb.history, self.itcb.progress = history, progress
+        self.itcb.reset()
 
 
 #: Built first phases by problem shape (at most :data:`_CACHE_SIZE`, the oldest dropped).
@@ -656,10 +706,11 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         sol = phase.solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
         stats = phase.solver.stats()
         phase_note = ""
+        stalled = phase.itcb.stalled and not oracle.unclean()
         clean = stats.get("success", False) and not oracle.unclean()
         at_limit = (stats.get("return_status") == "Maximum_Iterations_Exceeded"
                     and phase.cap == int(ipopt_opts["max_iter"]) and not oracle.unclean())
-        if not (clean or at_limit):
+        if not (clean or at_limit or stalled):
             # Second phase, from the same start: the margin as a constraint on the simulator
             # radius, with its exact gradient and Hessian. (Started where the first phase
             # stopped instead, next to the margin with a fresh barrier, it lost the free
@@ -672,8 +723,10 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                       "ipopt": {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
+            phase.itcb.reset()
             sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
                          ubg=1.0 - margin)
+            stalled = phase.itcb.stalled  # on the margin: no Newton certificate (below)
             stats = dict(solver.stats())
             stats["iter_count"] = first + int(stats.get("iter_count", 0))
             phase_note = (f"; with the margin constraint from the start after {first} "
@@ -682,6 +735,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0
     iterations = int(stats.get("iter_count", len(history)))
+    if stalled:
+        return _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phase_note,
+                        t0)
     if not stats.get("success", False):
         if status == "Diverging_Iterates":
             raise SolverError(
@@ -724,3 +780,39 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                           f"(spectral radius {res.spectral_radius:.6g}, status {status})")
     return res
 
+
+def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phase_note, t0):
+    """The result of a run stopped by the stall test: its best iterate, converged to J's
+    accuracy where :func:`newton_decrement` certifies it (positive definite Hessian, no
+    coefficient on the box, away from the margin), else not converged, with the reason."""
+    best = min((r for r in history if np.isfinite(r.J)), key=lambda r: r.J)
+    beta = np.asarray(best.beta, dtype=float)
+    st = adjoint_state(problem, beta)
+    g = value_and_gradient(problem, st)[1]
+    on_box = _at_bounds(beta, lo, hi, converged=False)
+    dec = (None if on_box or st.simulator_spectral_radius > near_margin(margin)
+           else newton_decrement(problem, st, g))
+    converged = dec is not None and dec <= STATIONARY_RTOL
+    what = (f"J fell by less than {STALL_RTOL:g} (relative) in {STALL_ITER} iterations, "
+            f"stopped at the best iterate ({best.iteration})")
+    if converged:
+        message = (f"converged to J's accuracy: {what}; there J's Hessian is positive "
+                   f"definite and the Newton model predicts a decrease of {dec:.1e} J <= "
+                   f"{STATIONARY_RTOL:g} J (|grad J| {best.gradient_norm:.1e}, at its rounding "
+                   f"level)")
+    else:
+        why = ("coefficients on the box" if on_box else "near the margin"
+               if dec is None and st.simulator_spectral_radius > near_margin(margin)
+               else "J's Hessian is not positive definite" if dec is None
+               else f"the Newton model predicts a decrease of {dec:.1e} J > "
+                    f"{STATIONARY_RTOL:g} J")
+        message = f"stalled: {what}; not a certified minimum ({why})"
+    res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
+                 iterations=iterations, evaluations=oracle.evaluations,
+                 lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves + problem.n_params,
+                 wall_s=time.perf_counter() - t0, converged=converged,
+                 message=f"IPOPT {message}; start: {start.source}{phase_note}",
+                 history=tuple(history), margin=margin, state=st)
+    if not res.stable:
+        raise SolverError(f"IPOPT (reduced space) stalled at an unstable beta {beta.tolist()}")
+    return res

@@ -60,7 +60,7 @@ from .result import DesignResult, IterationRecord
 from .scale import reference_J
 from .start import resolve_start
 
-__all__ = ["solve", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER"]
+__all__ = ["solve", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER", "STATIONARY_RTOL"]
 
 #: Sufficient decrease of the Armijo condition (the fraction of the predicted decrease).
 ARMIJO = 1e-4
@@ -69,6 +69,11 @@ ARMIJO = 1e-4
 J_NOISE = 1e-13
 #: Step halvings before the line search gives up (a step of 2^-30 is no Newton step).
 MAX_HALVINGS = 30
+#: Where no step along the Newton direction lowers J and the Newton model (H positive
+#: definite) predicts a decrease ``g^T H^-1 g`` of at most this fraction of J, the design has
+#: converged to J's accuracy (the gradient is at its own rounding level): ipopt-reduced's
+#: certificate of a stalled run (:data:`~optdisc.design.ipopt_reduced.STATIONARY_RTOL`).
+STATIONARY_RTOL = ipopt_reduced.STATIONARY_RTOL
 #: Newton iterations before the design is handed over when the caller set no ``max_iter``
 #: (quadratic convergence needs a handful; the rotor's take 4 to 15 with IPOPT).
 MAX_NEWTON_ITER = 50
@@ -149,6 +154,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     beta = np.array(start.beta, dtype=float)
     k = 0
     halvings = 0
+    stationary = None  # the Newton model's relative decrease where J stopped falling
     near = ipopt_reduced.near_margin(margin)
     try:
         st, J, g = evaluate_at(beta)
@@ -190,6 +196,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 a *= 0.5
                 halvings += 1
             else:
+                if -slope <= STATIONARY_RTOL * J:
+                    stationary = -slope / J
+                    break
                 raise _HandOver(f"no acceptable step at iteration {k} after {MAX_HALVINGS} "
                                 f"halvings")
             beta, st, J, g = trial, st1, J1, g1
@@ -206,8 +215,13 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         # ipopt-reduced starts from the same point, under its own name (its solves counted)
         given = dataclasses.replace(start, lyapunov_solves=0)
         return _hand_over(problem, given, options, f"{exc}", k, (start, counts), history, t0)
-    converged = gn <= tol
-    if converged:
+    converged = gn <= tol or stationary is not None
+    if stationary is not None:
+        message = (f"Newton (exact Hessian) converged to J's accuracy: no step along the "
+                   f"Newton direction lowers J at iteration {k}, whose model predicts a "
+                   f"decrease of {stationary:.1e} J <= {STATIONARY_RTOL:g} J (|grad J| "
+                   f"{gn:.1e}, J_ref {ref:.3g}, at its rounding level); start: {start.source}")
+    elif converged:
         message = (f"Newton (exact Hessian) converged: |grad J| {gn:.1e} <= "
                    f"{tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start) after {k} "
                    f"iterations ({halvings} step halvings); start: {start.source}")
