@@ -62,10 +62,11 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.optimize as sopt
 
-from .design import design
+from .design import DEFAULT_SOLVER, design
 from .design.callbacks import RadiusValues, VectorCallback
 from .design.checks import design_margin
 from .design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start, hessian_at
+from .design.registry import envelope_solvers, get_solver, parse_options
 from .design.scale import reference_J
 from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
@@ -119,8 +120,9 @@ __all__ = [
 #: Objectives of a multi-point design.
 OBJECTIVES = ("sum", "max")
 
-#: Solvers per objective (``"ipopt"``, the full-space NLP, is refused: module docstring).
-ENVELOPE_SOLVERS = {"sum": ("ipopt-reduced", "paper"), "max": ("ipopt-reduced",)}
+#: Solvers per objective, from the solver registry (:attr:`optdisc.design.registry.SolverSpec.
+#: envelope`; the full-space NLP is refused: module docstring).
+ENVELOPE_SOLVERS = {objective: envelope_solvers(objective) for objective in OBJECTIVES}
 
 
 def point_label(parameters: Mapping[str, float]) -> str:
@@ -733,21 +735,15 @@ def check_envelope_options(objective: str, solver: str) -> None:
     if objective not in OBJECTIVES:
         raise ConfigError(f"unknown objective {objective!r}; choose one of "
                           f"{', '.join(OBJECTIVES)}")
-    if solver == "ipopt":
-        raise ConfigError(
-            "the full-space solver 'ipopt' does not take envelopes: it carries P and a "
-            "stability certificate per point as NLP variables and converges through trust-box "
-            "solves started feasible at one point; use 'ipopt-reduced' (default) or 'paper'")
-    if solver not in ENVELOPE_SOLVERS[objective]:
+    spec = get_solver(solver)
+    if objective not in spec.envelope:
         raise ConfigError(
             f"objective {objective!r} needs solver "
             f"{' or '.join(map(repr, ENVELOPE_SOLVERS[objective]))}, not {solver!r}"
-            + (": the paper's algorithm minimizes a smooth sum (its Eq. 65 matrix has no "
-               "counterpart for a max; the max is an epigraph NLP)" if solver == "paper"
-               else ""))
+            + (f": {spec.envelope_note}" if spec.envelope_note else ""))
 
 
-def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "ipopt-reduced",
+def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = DEFAULT_SOLVER,
                     beta0=None, *, max_iter: int | None = None,
                     progress=None) -> EnvelopeDesign:
     """One coefficient vector for every point of ``ep`` (see the module docstring).
@@ -762,6 +758,7 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "
     beta0 : array_like, optional
         A start stable at every point (default: :func:`common_start`).
     max_iter : int, optional
+        An integer >= 1 (the solver's ``max_iter`` option); default: the solver's own limit.
     progress : callable, optional
         Called as ``progress(iteration, value, gradient_norm)``.
 
@@ -778,9 +775,7 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "
         raise ConfigError(f"design_envelope needs an EnvelopeProblem (make_envelope), got "
                           f"{type(ep).__name__}")
     check_envelope_options(objective, solver)
-    if max_iter is not None and (isinstance(max_iter, bool) or int(max_iter) != max_iter
-                                 or max_iter < 0):
-        raise ParameterValueError(f"max_iter must be a non-negative integer, got {max_iter!r}")
+    parse_options(solver, {"max_iter": max_iter})  # the solvers' one rule
     t0 = time.perf_counter()
     with blas_threads(max(p.size for p in ep.problems)):  # see optdisc.threads
         b0 = common_start(ep, objective, beta0)
@@ -969,7 +964,7 @@ class Schedule:
 
 
 def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment | None = None,
-                    *, solver: str = "ipopt-reduced", overrides: Mapping | None = None,
+                    *, solver: str = DEFAULT_SOLVER, overrides: Mapping | None = None,
                     **options) -> Schedule:
     """Design at each knot of ``variable`` and check the interpolation at the midpoints.
 

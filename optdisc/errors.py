@@ -14,6 +14,7 @@ __all__ = [
     "SolverError",
     "NoStableStartError",
     "ConfigError",
+    "SolverOptionError",
     "NumericalAccuracyError",
     "NumericalOverflowError",
     "NothingToOptimiseError",
@@ -78,6 +79,11 @@ class NoStableStartError(OptdiscError, RuntimeError):
 
 class ConfigError(OptdiscError, ValueError):
     """A study file or command-line setting is invalid."""
+
+
+class SolverOptionError(ParameterValueError, ConfigError):
+    """A solver option is unknown to its solver, or its value has the wrong type or lies out
+    of range (the same error from the API, a study file and the command line)."""
 
 
 class NumericalAccuracyError(SolverError):

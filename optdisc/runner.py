@@ -35,6 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .design.registry import COST_RANK
 from .errors import (
     BundleError,
     ConfigError,
@@ -245,8 +246,10 @@ class SerialExecutor(cf.Executor):
         return fut
 
 
-#: Submission order of the tasks (typical cost, most expensive first).
-_COST_RANK = {"paper": 0, "ipopt": 1, "ipopt-reduced": 2}
+#: Submission rank of a task without a solver (evaluations of classical formulas): after every
+#: design (whose rank is its solver's :attr:`~optdisc.design.registry.SolverSpec.cost_rank`,
+#: the most expensive first).
+_LAST = max(COST_RANK.values(), default=0) + 1
 
 
 def _fs_label(fs: float) -> str:
@@ -1025,7 +1028,7 @@ def run_study(
             _large_study_check(study, tasks, todo, journal, records, workers, stream)
         # the slowest kind first (the paper's algorithm takes thousands of cheap iterations),
         # so that a pool is not left waiting on one long task at the end
-        todo.sort(key=lambda t: _COST_RANK.get(t.get("solver"), len(_COST_RANK)))
+        todo.sort(key=lambda t: COST_RANK.get(t.get("solver"), _LAST))
         if not callable(progress) and progress != "none":
             where = ("on the given executor" if executor is not None else
                      f"with --dask {dask}" if dask_spec is not None else

@@ -15,10 +15,10 @@ known key when a key is misspelt). The format, section by section::
     [design]
     rates = [18, 20, 25]                 # required, frame rates in Hz (non-empty)
     formulas = ["one-step", "two-step"]  # optimized families (default both)
-    solvers = ["paper"]                  # keys of optdisc.design.SOLVERS (default ["paper"])
+    solvers = ["paper"]                  # keys of optdisc.design.SOLVERS (default: DEFAULT_SOLVER)
     compare = ["euler", "ab2"]           # named classical formulas evaluated (default none)
 
-    [design.options.paper]               # optional keyword options per solver (SOLVER_OPTIONS)
+    [design.options.paper]               # optional options per solver (its options class)
     max_iter = 200
 
     [environment]                        # optional; keys and defaults of optdisc.Environment
@@ -61,6 +61,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from .bundled import study_path
+from .design.registry import DEFAULT_SOLVER, SOLVERS, parse_options
 from .environment import Environment
 from .errors import ConfigError, OptdiscError
 from .formulas import FAMILIES
@@ -80,7 +81,6 @@ __all__ = [
     "parse_study",
     "FORMULA_FAMILIES",
     "ENVIRONMENT_KEYS",
-    "SOLVER_OPTIONS",
     "check_solver_options",
 ]
 
@@ -103,25 +103,6 @@ ENVIRONMENT_KEYS = (
     "initial_covariance",
     "hold",
 )
-
-#: The solver options a study may set, by solver, and the kind of value each takes: "count"
-#: (an integer >= 0), "positive" (a number > 0), "bool", "pair" (two numbers ``[lo, hi]``),
-#: "table" (IPOPT's own options: a table of numbers, strings and booleans) or a tuple of the
-#: allowed strings. The solvers' ``progress`` callback has no TOML form.
-SOLVER_OPTIONS = {
-    "paper": {"max_iter": "count", "rtol": "positive", "gtol": "positive",
-              "eps_min": "positive", "noise": "positive", "auto_start": "bool",
-              "margin": "positive"},
-    "ipopt": {"certificate": ("block", "full", "off"), "certificate_scale": "positive",
-              "scale_p": "bool", "trust_radius": "positive", "max_outer": "count",
-              "max_iter": "count", "ipopt": "table", "auto_start": "bool"},
-    "ipopt-reduced": {"max_iter": "count", "ipopt": "table", "auto_start": "bool",
-                      "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair",
-                      "margin": "positive"},
-    "newton": {"max_iter": "count", "auto_start": "bool", "margin": "positive",
-               "fallback": "bool", "ipopt": "table",
-               "hessian": ("auto", "exact", "limited-memory"), "bounds": "pair"},
-}
 
 _TOP_KEYS = ("name", "description", "confirm_large", "model", "design", "environment",
              "scenario", "envelope")
@@ -254,89 +235,22 @@ def _plain(value, key: str, source: str):
     )
 
 
-def _option(value, kind, key: str, source: str):
-    where = _where(source, key)
-    if kind == "count":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r} ({_typename(value)})")
-        if value < 0:
-            raise ConfigError(f"{where} must be >= 0, got {value!r}")
-        return value
-    if kind == "positive":
-        _number(value, key, source, positive=True)
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r} "
-                              f"({_typename(value)})")
-        return value
-    if kind == "pair":
-        items = _list(value, key, source)
-        if len(items) != 2:
-            raise ConfigError(f"{where} must be a pair [lo, hi], got {value!r}")
-        lo, hi = (_number(v, f"{key}[{i}]", source) for i, v in enumerate(items))
-        if not lo < hi:
-            raise ConfigError(f"{where} must have lo < hi, got {value!r}")
-        return list(items)
-    if kind == "table":
-        table = _table(value, key, source)
-        for k, v in table.items():
-            if isinstance(v, list) or not isinstance(v, (bool, int, float, str)):
-                raise ConfigError(f"{_where(source, f'{key}.{k}')} must be a number, string "
-                                  f"or boolean, got {v!r} ({_typename(v)})")
-            _plain(v, f"{key}.{k}", source)
-            _check_ipopt_option(k, v, f"{key}.{k}", source)
-        return dict(table)
-    name = _string(value, key, source)  # one of the strings in ``kind``
-    if name not in kind:
-        raise ConfigError(f"{where} must be one of {', '.join(map(repr, kind))}, got {name!r}"
-                          f"{_suggest(name, kind)}")
-    return name
-
-
-#: What CasADi's type assertion on an IPOPT option value asks for, in words.
-_IPOPT_TYPES = {"is_double()": "a number", "is_int()": "an integer",
-                "is_string()": "a string"}
-
-
-def _check_ipopt_option(name: str, value, key: str, source: str) -> None:
-    """Refuse an IPOPT option IPOPT does not know, or a value of the wrong type, naming
-    ``key``: the option is handed to a one-variable IPOPT problem, which CasADi checks when it
-    builds the solver (nothing is solved)."""
-    import casadi as ca
-
-    x = ca.SX.sym("x")
-    opts = {"ipopt": {name: value, "print_level": 0, "sb": "yes"}, "print_time": False}
-    try:
-        ca.nlpsol("optdisc_option_check", "ipopt", {"x": x, "f": x * x}, opts)
-    except RuntimeError as exc:
-        text = str(exc)
-        if "No such IPOPT option" in text:
-            why = f"IPOPT has no option {name!r}"
-        else:
-            wanted = next((w for a, w in _IPOPT_TYPES.items() if a in text), None)
-            why = (f"IPOPT's option {name!r} takes {wanted}" if wanted else
-                   f"IPOPT refuses it ({text.strip().splitlines()[-1]})")
-        raise ConfigError(f"{_where(source, key)} = {value!r}: {why}") from None
-
-
 def check_solver_options(solver: str, options: Mapping, source: str = "") -> dict:
-    """Validate the options of ``solver`` against :data:`SOLVER_OPTIONS` (a solver of
-    :data:`optdisc.design.SOLVERS` missing there takes plain values, checked by the solver).
+    """Validate the options of ``solver`` against its options class in the solver registry
+    (:func:`optdisc.design.registry.parse_options`: the rule of the API and the CLI too).
 
     Returns
     -------
     dict
-        The options as plain TOML/JSON values.
+        The options as plain TOML/JSON values, as written.
 
     Raises
     ------
     ConfigError
-        An unknown solver or option, or a value of the wrong type or range; the message names
-        the key ``design.options.<solver>.<key>`` and the value.
+        An unknown solver; :class:`~optdisc.errors.SolverOptionError` (a ConfigError) for an
+        unknown option or a value of the wrong type or range, naming the key
+        ``design.options.<solver>.<key>`` and the value.
     """
-    from .design import SOLVERS
-
     if solver not in SOLVERS:
         raise ConfigError(
             f"{_where(source, '[design.options]')}: unknown solver {solver!r}"
@@ -345,18 +259,10 @@ def check_solver_options(solver: str, options: Mapping, source: str = "") -> dic
     if not isinstance(options, Mapping):
         raise ConfigError(f"{_where(source, f'design.options.{solver}')} must be a table, got "
                           f"{options!r} ({_typename(options)})")
-    if solver not in SOLVER_OPTIONS:  # a solver registered elsewhere: plain values, unchecked
-        return {k: _plain(v, f"design.options.{solver}.{k}", source) for k, v in options.items()}
-    known = SOLVER_OPTIONS[solver]
-    out = {}
-    for key, value in options.items():
-        if key not in known:
-            raise ConfigError(
-                f"{_where(source, f'[design.options.{solver}]')}: unknown option {key!r}"
-                f"{_suggest(key, known)}; known options: {', '.join(known)}"
-            )
-        out[key] = _option(value, known[key], f"design.options.{solver}.{key}", source)
-    return out
+    parse_options(solver, options, prefix=_where(source, f"design.options.{solver}."),
+                  where=_where(source, f"[design.options.{solver}]") + ": ")
+    return {k: dict(v) if isinstance(v, Mapping) else list(v) if isinstance(v, list) else v
+            for k, v in options.items()}
 
 
 @dataclass(frozen=True)
@@ -381,12 +287,11 @@ class DesignSpec:
 
     rates: tuple[float, ...]
     formulas: tuple[str, ...] = DEFAULT_FAMILIES
-    solvers: tuple[str, ...] = ("paper",)
+    solvers: tuple[str, ...] = (DEFAULT_SOLVER,)
     compare: tuple[str, ...] = ()
     options: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
 
     def __post_init__(self):
-        from .design import SOLVERS
         from .formulas import FORMULAS
 
         _rates(list(self.rates), "design.rates", "", allow_empty=False)
@@ -543,7 +448,7 @@ class EnvelopeSpec:
 
 
 def _parse_envelope(e, design: DesignSpec, params: Mapping, source: str) -> EnvelopeSpec:
-    from .envelope import ENVELOPE_SOLVERS
+    from .design.registry import envelope_solvers
 
     e = _table(e, "envelope", source)
     _check_keys(e, _ENVELOPE_KEYS, "envelope", source)
@@ -598,10 +503,10 @@ def _parse_envelope(e, design: DesignSpec, params: Mapping, source: str) -> Enve
         raise ConfigError(f"{_where(source, 'envelope.map.rates')} without envelope.map.grid")
     for solver in design.solvers:
         for objective in objectives:
-            if solver not in ENVELOPE_SOLVERS[objective]:
+            if solver not in envelope_solvers(objective):
                 raise ConfigError(
                     f"{_where(source, 'envelope.objectives')}: the {objective!r} envelope "
-                    f"design needs solver {' or '.join(map(repr, ENVELOPE_SOLVERS[objective]))}"
+                    f"design needs solver {' or '.join(map(repr, envelope_solvers(objective)))}"
                     f"; design.solvers lists {solver!r} (drop it or the objective)")
     if map_grid:
         from .formulas import get_family, get_formula
@@ -805,13 +710,12 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
     _check_keys(d, _DESIGN_KEYS, "design", source)
     if "rates" not in d:
         raise ConfigError(f"{_where(source, 'design.rates')}: missing: list the frame rates in Hz")
-    from .design import SOLVERS
     from .formulas import FORMULAS
 
     rates = _rates(d["rates"], "design.rates", source, allow_empty=False)
     formulas = _names(d.get("formulas", list(DEFAULT_FAMILIES)), "design.formulas", source,
                       FORMULA_FAMILIES, allow_empty=True)
-    solvers = _names(d.get("solvers", ["paper"]), "design.solvers", source, SOLVERS,
+    solvers = _names(d.get("solvers", [DEFAULT_SOLVER]), "design.solvers", source, SOLVERS,
                      allow_empty=True)
     compare = _names(d.get("compare", []), "design.compare", source, FORMULAS, allow_empty=True)
     options_t = _table(d.get("options", {}), "design.options", source)

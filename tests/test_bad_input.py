@@ -412,9 +412,9 @@ def test_a_design_problem_that_is_not_one(thing):
 
 
 @pytest.mark.parametrize("solver", list(SOLVERS))
-@pytest.mark.parametrize("max_iter", [-5, 2.5, "10", True])
+@pytest.mark.parametrize("max_iter", [-5, 0, 2.5, "10", True])
 def test_bad_max_iter(problem, solver, max_iter):
-    with pytest.raises(ParameterValueError, match=r"max_iter must be a non-negative integer"):
+    with pytest.raises(ParameterValueError, match=r"max_iter must be (an integer|>= 1), got"):
         design(problem, solver, max_iter=max_iter)
 
 

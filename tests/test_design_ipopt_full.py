@@ -8,8 +8,8 @@ import pytest
 import scipy.linalg as sla
 import scipy.optimize as sopt
 
-from optdisc.design import ipopt_full
-from optdisc.design.ipopt_full import DEFAULT_IPOPT_OPTIONS, GRAD_RTOL, FullSpaceNLP, solve
+from optdisc.design import design, ipopt_full
+from optdisc.design.ipopt_full import DEFAULT_IPOPT_OPTIONS, GRAD_RTOL, FullSpaceNLP
 from optdisc.errors import ConfigError, ParameterValueError, SolverError, UnstableDesignError
 from optdisc.fidelity import (
     STABILITY_MARGIN,
@@ -27,6 +27,11 @@ pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarn
 #: helper notes): a stable design at those rates that ours must not be worse than.
 PAPER_BETA = {30.0: np.array([1.78325, 1.00791, 1.65778, 1.41291])[[1, 0, 3, 2]],
               25.0: np.array([1.75576, 0.91654, 1.66885, 1.42628])[[1, 0, 3, 2]]}
+
+
+def solve(problem, beta0=None, **options):
+    """The full-space solver through :func:`optdisc.design.design` (options checked there)."""
+    return design(problem, "ipopt", beta0=beta0, **options)
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +193,7 @@ def test_bad_input(rotor):
         solve(problem, certificate="sometimes")
     with pytest.raises(ParameterValueError, match="trust_radius"):
         solve(problem, trust_radius=-1.0)
-    with pytest.raises(ParameterValueError, match="No such IPOPT option: bogus_option"):
+    with pytest.raises(ParameterValueError, match="IPOPT has no option 'bogus_option'"):
         solve(problem, beta0=PAPER_BETA[30.0], ipopt={"bogus_option": 1})
 
 

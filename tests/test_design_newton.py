@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from optdisc.design import design
-from optdisc.errors import ParameterValueError, SolverError
+from optdisc.errors import ParameterValueError, SolverError, SolverOptionError
 from optdisc.fidelity import cost
 from optdisc.formulas import family_for
 from optdisc.loading import load_plant
@@ -96,13 +96,13 @@ def test_newton_iteration_limit(rotor):
     assert not r.converged and r.stable and r.iterations == 3
     assert "iteration limit (3) reached" in r.message
     assert len(r.history) == 4
-    r0 = design(problem, "newton", max_iter=0)
-    assert not r0.converged and r0.iterations == 0 and np.array_equal(r0.beta, r0.beta0)
+    with pytest.raises(SolverOptionError, match=r"max_iter must be >= 1, got 0"):
+        design(problem, "newton", max_iter=0)
 
 
 def test_newton_options(rotor):
     problem = make_problem(rotor, 30.0, 2)
-    with pytest.raises(ParameterValueError, match=r"unknown option\(s\) for newton: tol"):
+    with pytest.raises(ParameterValueError, match=r"unknown option 'tol' for solver 'newton'"):
         design(problem, "newton", tol=1e-8)
     # ipopt-reduced's own options hand over at once: the same answer as ipopt-reduced's
     for opts in ({"bounds": (0.0, 1.3)}, {"hessian": "limited-memory"},
@@ -113,10 +113,10 @@ def test_newton_options(rotor):
         assert r.J == ref.J and np.array_equal(r.beta, ref.beta), opts
     with pytest.raises(SolverError, match=r"option\(s\) bounds are ipopt-reduced's"):
         design(problem, "newton", bounds=(0.0, 1.3), fallback=False)
-    with pytest.raises(ParameterValueError, match=r"hessian must be 'auto', 'exact' or "
+    with pytest.raises(ParameterValueError, match=r"hessian must be one of 'auto', 'exact', "
                        r"'limited-memory', got 'bfgs'"):
         design(problem, "newton", hessian="bfgs")
-    with pytest.raises(ParameterValueError, match=r"fallback must be True or False, got 'no'"):
+    with pytest.raises(ParameterValueError, match=r"fallback must be true or false, got 'no'"):
         design(problem, "newton", fallback="no")
     seen = []
     r = design(problem, "newton", progress=seen.append)

@@ -21,7 +21,6 @@ import pytest
 
 from optdisc.cli import build_parser
 from optdisc.design import SOLVERS
-from optdisc.study import SOLVER_OPTIONS
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -149,11 +148,11 @@ def test_studies_doc_lists_every_solver_and_its_options():
     row = re.search(r"^\| `solvers` \|.*$", text, re.M).group(0)
     for name in SOLVERS:
         assert f"`{name}`" in row, name
-    for name, options in SOLVER_OPTIONS.items():
-        line = re.search(rf"^\| `{re.escape(name)}` \| (.*)$", text, re.M)
-        assert line, f"no solver-options row for {name}"
-        for opt in options:
-            assert f"`{opt}`" in line.group(1), (name, opt)
+    for name, spec in SOLVERS.items():
+        for opt in spec.option_specs:
+            if opt.kind.toml:  # a study file can set it
+                assert re.search(rf"^\| `{re.escape(name)}` \| `{opt.name}` \|", text, re.M), \
+                    f"no solver-options row for {name}.{opt.name}"
 
 
 def test_design_doc_calls_ipopt_reduced_reduced_space():

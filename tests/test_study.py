@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from optdisc.design import DEFAULT_SOLVER
 from optdisc.errors import ConfigError
-from optdisc.study import SOLVER_OPTIONS, DesignSpec, load_study, parse_study
+from optdisc.study import DesignSpec, load_study, parse_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 
@@ -41,7 +42,7 @@ def test_rotor_study_is_the_papers():
 def test_minimal_defaults():
     s = parse_study(MINIMAL)
     assert s.design.formulas == ("one-step", "two-step")
-    assert s.design.solvers == ("paper",)
+    assert s.design.solvers == (DEFAULT_SOLVER,) == ("ipopt-reduced",)
     assert s.design.compare == ()
     assert s.scenario.rates == ()
     assert s.make_environment().alpha == 1.0
@@ -163,7 +164,8 @@ def test_identity_depends_on_name_and_model_only():
      r"s\.toml: design\.options\.paper\.max_iter must be an integer, got 'abc' \(str\)"),
     ("[design.options.paper]\nmax_iter = 2.5",
      r"design\.options\.paper\.max_iter must be an integer, got 2\.5 \(float\)"),
-    ("[design.options.paper]\nmax_iter = -5", r"design\.options\.paper\.max_iter must be >= 0"),
+    ("[design.options.paper]\nmax_iter = -5", r"design\.options\.paper\.max_iter must be >= 1"),
+    ("[design.options.paper]\nmax_iter = 0", r"design\.options\.paper\.max_iter must be >= 1"),
     ("[design.options.paper]\nrtol = 'tight'",
      r"design\.options\.paper\.rtol must be a number, got 'tight'"),
     ("[design.options.paper]\nauto_start = 'yes'",
@@ -195,16 +197,6 @@ def test_valid_solver_options_kept_as_written():
         "ipopt-reduced": {"max_iter": 300, "bounds": [0, 3],
                           "ipopt": {"tol": 1e-8, "mu_strategy": "adaptive"}},
         "paper": {"rtol": 1e-12, "auto_start": True}}
-
-
-def test_solver_options_table_matches_the_solvers():
-    """SOLVER_OPTIONS lists exactly the options each solver accepts (but the callback)."""
-    from optdisc.design import ipopt_full, ipopt_reduced, newton, paper_algorithm
-
-    own = {"paper": set(paper_algorithm.DEFAULTS), "ipopt": set(ipopt_full._OWN),
-           "ipopt-reduced": set(ipopt_reduced._OWN), "newton": set(newton._OWN)}
-    assert {k: set(v) for k, v in SOLVER_OPTIONS.items()} == \
-        {k: v - {"progress"} for k, v in own.items()}
 
 
 def test_solver_options_checked_in_code_too():

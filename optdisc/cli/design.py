@@ -8,7 +8,8 @@ import warnings
 import numpy as np
 
 from ..design import DEFAULT_SOLVER, SOLVERS, design
-from ..design.checks import LEMMA_SOLVERS, LemmaWarning, check_margin
+from ..design.checks import LemmaWarning
+from ..design.registry import check_option, get_solver, solvers_with, solvers_with_option
 from ..design.search import check_search_options, search
 from ..errors import ConfigError, ParameterValueError
 from ..formulas import check_steps
@@ -24,8 +25,8 @@ from .options import (
     problem_from_args,
 )
 
-__all__ = ["register", "add_solver_arguments", "solver_options", "EXIT_UNCONVERGED",
-           "print_lemma_warnings"]
+__all__ = ["register", "add_solver_arguments", "solver_options", "check_flag",
+           "EXIT_UNCONVERGED", "print_lemma_warnings"]
 
 #: Exit status when a design stopped without converging (iteration limit) and
 #: ``--allow-unconverged`` was not given.
@@ -43,7 +44,7 @@ def add_solver_arguments(p) -> None:
     p.add_argument("--margin", type=float, default=None, metavar="DELTA",
                    help="design margin: keep the simulator spectral radius at or below "
                    "1 - DELTA (default: no simulator mode decays 100 times slower than the "
-                   "plant's slowest; paper, ipopt-reduced and newton solvers)")
+                   f"plant's slowest; solvers {', '.join(solvers_with('margin'))})")
     p.add_argument("--max-iter", type=int, default=None,
                    help="iteration limit (default: each solver's own)")
     p.add_argument("--allow-unconverged", action="store_true",
@@ -51,15 +52,33 @@ def add_solver_arguments(p) -> None:
                    f"{EXIT_UNCONVERGED})")
 
 
-def solver_options(args) -> dict:
-    """Solver keyword options from the parsed arguments."""
+def check_flag(solver: str | None, name: str, value, flag: str):
+    """The value of the flag ``flag`` that sets solver option ``name``, checked by the
+    option's rule in the solver registry (``solver``: ``None`` for every solver that has the
+    option, e.g. ``optdisc compare``'s).
+
+    Raises
+    ------
+    SolverOptionError
+        The value is refused (the message names ``flag``).
+    ConfigError
+        ``solver`` has no such option.
+    """
+    having = solvers_with_option(name)
+    if solver is not None and solver not in having:
+        raise ConfigError(f"{flag} needs --solver {' or '.join(having)}; the {solver} solver "
+                          f"has no {name} option")
+    return check_option(solver or having[0], name, value, flag)
+
+
+def solver_options(args, solver: str | None = None) -> dict:
+    """Solver keyword options from the parsed arguments (``solver``: the one they are for,
+    ``None`` for several), each checked by its rule in the solver registry."""
     opts = {"auto_start": bool(args.auto_start)}
     if args.max_iter is not None:
-        if args.max_iter < 1:
-            raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
-        opts["max_iter"] = int(args.max_iter)
+        opts["max_iter"] = check_flag(solver, "max_iter", args.max_iter, "--max-iter")
     if getattr(args, "margin", None) is not None:
-        opts["margin"] = check_margin(args.margin)
+        opts["margin"] = check_flag(solver, "margin", args.margin, "--margin")
     return opts
 
 
@@ -82,11 +101,8 @@ def register(sub) -> None:
     add_model_arguments(p)
     p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
     p.add_argument("--solver", choices=tuple(SOLVERS), default=None,
-                   help="newton (exact-Hessian Newton steps on beta, handing the design to "
-                   "ipopt-reduced where they cannot go; the default for single-point and "
-                   "scheduled designs), ipopt-reduced (IPOPT on beta only, Lyapunov solves "
-                   "inside; the default with --envelope), paper (Section III algorithm) or "
-                   "ipopt (full-space NLP); see docs/design.md")
+                   help="; ".join(f"{name}: {spec.summary}" for name, spec in SOLVERS.items())
+                   + f" (default {DEFAULT_SOLVER}; see docs/design.md)")
     add_solver_arguments(p)
     add_environment_arguments(p)
     add_envelope_arguments(p)
@@ -100,35 +116,35 @@ def register(sub) -> None:
                    "coefficients per state, else 0: one start); reports the distinct minima")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
     p.add_argument("--bounds", default=None, metavar="LO,HI",
-                   help="keep every coefficient in [LO, HI], e.g. 0,3 (solved by "
-                   "ipopt-reduced, to which newton hands it; see docs/design.md: a "
+                   help="keep every coefficient in [LO, HI], e.g. 0,3 (solvers "
+                   f"{', '.join(solvers_with('bounds'))}; see docs/design.md: a "
                    "box-constrained optimum where one ends on a bound)")
     p.set_defaults(func=run, formula=None)
 
 
 def _bounds(args) -> tuple[float, float] | None:
     """``--bounds LO,HI`` as a pair, checked before any design: two finite numbers, LO < HI,
-    with the ipopt-reduced or newton solver and a single-point design."""
+    with a solver that takes a box (:attr:`~optdisc.design.registry.SolverSpec.bounds`) and a
+    single-point design."""
     if args.bounds is None:
         return None
     lo_hi = parse_float_list(args.bounds, "--bounds")
     if len(lo_hi) != 2 or not lo_hi[0] < lo_hi[1]:
         raise ConfigError(f"--bounds needs LO,HI with LO < HI, got {args.bounds!r}")
-    if args.solver not in ("ipopt-reduced", "newton"):
-        raise ConfigError(f"--bounds needs --solver ipopt-reduced (or newton, which hands a "
-                          f"box to it); the {args.solver} solver has no box")
+    bounds = check_flag(args.solver, "bounds", tuple(lo_hi), "--bounds")
     if args.envelope or args.schedule is not None:
         raise ConfigError("--bounds applies to single-point designs; the envelope and "
                           "schedule designs have no box")
-    return float(lo_hi[0]), float(lo_hi[1])
+    return bounds
 
 
 def _progress_printer(solver: str):
     """Per-iteration progress line on stderr (the paper's algorithm can take thousands of
     iterations: there only iterations 0-9 and every 100th are printed)."""
+    sparse = get_solver(solver).sparse_progress
 
     def show(rec):
-        if solver == "paper" and rec.iteration >= 10 and rec.iteration % 100:
+        if sparse and rec.iteration >= 10 and rec.iteration % 100:
             return
         eps = "" if rec.epsilon != rec.epsilon else f"  eps {rec.epsilon:.3g}"
         print(f"[{solver}] iter {rec.iteration:5d}  J {rec.J:.10e}  |grad| "
@@ -146,10 +162,10 @@ def _check_numeric_options(args) -> None:
         check_search_options(0 if args.starts is None else args.starts, args.seed)
     except ParameterValueError as exc:
         raise ConfigError(f"--{exc}") from None
-    if args.max_iter is not None and args.max_iter < 1:
-        raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
+    if args.max_iter is not None:
+        check_flag(args.solver, "max_iter", args.max_iter, "--max-iter")
     if args.margin is not None:
-        check_margin(args.margin)
+        check_flag(args.solver, "margin", args.margin, "--margin")
     if args.envelope or args.schedule is not None:
         given = [opt for opt, on in (("--starts", args.starts is not None),
                                      ("--seed", args.seed != 0),
@@ -162,9 +178,9 @@ def _check_numeric_options(args) -> None:
 
 def run(args) -> int:
     check_steps(args.steps)
+    if args.solver is None:
+        args.solver = DEFAULT_SOLVER
     _check_numeric_options(args)
-    if args.solver is None:  # the envelope's summed and worst-case designs are IPOPT's
-        args.solver = "ipopt-reduced" if args.envelope else DEFAULT_SOLVER
     bounds = _bounds(args)
     if args.schedule is not None:
         return run_schedule(args, EXIT_UNCONVERGED)
@@ -175,7 +191,7 @@ def run(args) -> int:
     problem, plant = problem_from_args(args)
     beta0 = None if args.beta0 is None else problem.check_beta(
         parse_float_list(args.beta0, "--beta0"))
-    opts = solver_options(args)
+    opts = solver_options(args, args.solver)
     if bounds is not None:
         opts["bounds"] = bounds
     if not args.json:
@@ -223,7 +239,7 @@ def run(args) -> int:
           f", |grad|_inf {res.gradient_norm:.2e}")
     print(f"{res.iterations} iterations, {res.evaluations} evaluations, "
           f"{res.lyapunov_solves} Lyapunov solves, {res.wall_s * 1e3:.1f} ms")
-    if res.solver in LEMMA_SOLVERS:  # the others: "controllable", "observable" in --json
+    if get_solver(res.solver).lemma_checks:  # the others: "controllable", "observable" in --json
         print(f"Lemma: {{Phi_bar, Z}} "
               f"{'controllable' if res.controllable else 'NOT controllable'}, "
               f"{{M, Phi_bar}} {'observable' if res.observable else 'NOT observable'}")

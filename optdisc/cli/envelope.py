@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 import warnings
 
+from ..design.registry import get_solver
 from ..envelope import (
     OBJECTIVES,
     ScheduleWarning,
@@ -109,8 +110,10 @@ def run_design(args, exit_unconverged: int) -> int:
     check_envelope_options(args.objective, args.solver)
     ep = envelope_from_args(args)
 
+    sparse = get_solver(args.solver).sparse_progress
+
     def show(it, value, gnorm):
-        if args.solver == "paper" and 10 <= it and it % 100:
+        if sparse and 10 <= it and it % 100:
             return
         print(f"[{args.solver}] iter {it:5d}  {args.objective} J {value:.10e}", file=sys.stderr,
               flush=True)
@@ -167,11 +170,7 @@ def run_schedule(args, exit_unconverged: int) -> int:
     sets = parse_sets(args.sets)
     if name in sets:
         raise ConfigError(f"parameter {name!r} is given both by --set and by --schedule")
-    opts = {}
-    if args.max_iter is not None:
-        if args.max_iter < 1:
-            raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
-        opts["max_iter"] = int(args.max_iter)
+    opts = {} if args.max_iter is None else {"max_iter": args.max_iter}  # checked by the caller
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ScheduleWarning)
         sched = design_schedule(args.model, name, knots, args.fs, family_from_args(args),

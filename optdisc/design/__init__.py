@@ -2,70 +2,41 @@
 
 from __future__ import annotations
 
-import importlib
-import numbers
-
 import numpy as np
 
-from ..errors import ConfigError, NothingToOptimiseError, ParameterValueError
+from ..errors import NothingToOptimiseError
 from ..problem import check_problem
 from ..threads import blas_threads
-from .checks import check_option_values
+from .registry import DEFAULT_SOLVER, SOLVERS, SolverSpec, get_solver, parse_options
 from .result import DesignResult, IterationRecord
 
-__all__ = ["SOLVERS", "DEFAULT_SOLVER", "design", "get_solver", "DesignResult",
-           "IterationRecord"]
-
-#: Explicit registry: solver name -> "module:function". Each function has the signature
-#: ``solve(problem, beta0=None, **options) -> DesignResult``.
-SOLVERS = {
-    "paper": "optdisc.design.paper_algorithm:solve",
-    "ipopt": "optdisc.design.ipopt_full:solve",
-    "ipopt-reduced": "optdisc.design.ipopt_reduced:solve",
-    "newton": "optdisc.design.newton:solve",
-}
-
-
-#: The solver of :func:`design` and ``optdisc design`` when none is named: Newton's method with
-#: the exact Hessian, handing over to reduced-space IPOPT where it cannot go on (the same
-#: answers, without IPOPT's per-iteration cost where Newton's method suffices; see
-#: :mod:`optdisc.design.newton`).
-DEFAULT_SOLVER = "newton"
-
-
-def get_solver(name: str):
-    """The ``solve`` function of a registered solver."""
-    if name not in SOLVERS:
-        raise ConfigError(f"unknown solver {name!r}; known solvers: {', '.join(SOLVERS)}")
-    module, _, func = SOLVERS[name].partition(":")
-    return getattr(importlib.import_module(module), func)
+__all__ = ["SOLVERS", "DEFAULT_SOLVER", "SolverSpec", "design", "get_solver", "parse_options",
+           "DesignResult", "IterationRecord"]
 
 
 def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> DesignResult:
     """Minimize J over beta for ``problem`` with ``solver`` (see :data:`SOLVERS`).
 
-    The default, :data:`DEFAULT_SOLVER` (``"newton"``), is the CLI's default too (``optdisc
-    design``); pass ``solver="ipopt-reduced"`` for IPOPT throughout, ``solver="paper"`` for
-    the paper's algorithm.
+    The default, :data:`DEFAULT_SOLVER` (``"ipopt-reduced"``, IPOPT in the reduced space), is
+    the default of ``optdisc design`` and of studies too; ``solver="newton"`` is the fast
+    alternative (Newton's method, handing hard cases to ipopt-reduced), ``solver="paper"`` the
+    paper's algorithm. ``options`` are the fields of the solver's options class
+    (:attr:`SolverSpec.options`), checked by :func:`parse_options` before anything runs.
 
     Raises
     ------
     ConfigError
         ``problem`` is not a :class:`optdisc.problem.DesignProblem` or ``solver`` is unknown.
-    ParameterValueError
-        ``max_iter`` is not a non-negative integer.
+    SolverOptionError
+        An option the solver does not know, or a value of the wrong type or out of range
+        (e.g. ``max_iter`` not an integer >= 1).
     NothingToOptimiseError
         When J is identically zero: no excitation (``Z = 0``, e.g. ``alpha = 0`` with no noise)
         or no error weight (``M = 0``).
     """
     check_problem(problem)
-    solve = get_solver(solver)
-    check_option_values(options)
-    max_iter = options.get("max_iter")
-    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(
-            max_iter, numbers.Integral) or max_iter < 0):
-        raise ParameterValueError(
-            f"max_iter must be a non-negative integer (iterations), got {max_iter!r}")
+    spec = get_solver(solver)
+    opts = parse_options(solver, options)
     if problem.n_params == 0:
         raise NothingToOptimiseError(
             f"nothing to optimise: the {problem.family.name} family has no free coefficient "
@@ -83,4 +54,4 @@ def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> Desi
             "nothing to optimise: the error weight M is zero (the plant has no output)"
         )
     with blas_threads(problem.size):  # the whole design: see optdisc.threads
-        return solve(problem, beta0=beta0, **options)
+        return spec.solve(problem, beta0, opts)

@@ -6,7 +6,6 @@ import contextlib
 import ctypes
 import io
 import math
-import numbers
 import os
 import sys
 import tempfile
@@ -15,14 +14,13 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from ..errors import ParameterValueError
+from ..errors import SolverOptionError
 from ..fidelity import STABILITY_MARGIN, AdjointState, cost_and_gradient, evaluate
 from ..problem import DesignProblem
+from .options import Real
 from .result import DesignResult, IterationRecord
 
 __all__ = [
-    "check_options",
-    "check_option_values",
     "check_ipopt_options",
     "LemmaWarning",
     "pbh_margins",
@@ -35,8 +33,8 @@ __all__ = [
     "margin_note",
     "SLOWDOWN",
     "MARGIN_FLOOR",
+    "MARGIN",
     "PBH_RTOL",
-    "LEMMA_SOLVERS",
 ]
 
 #: Relative tolerance of the PBH rank tests. For each eigenvalue ``lam`` of ``Phi_bar`` we take
@@ -67,57 +65,13 @@ SLOWDOWN = 100.0
 #: The smallest design margin (ten times the stability margin of :func:`optdisc.is_stable`).
 MARGIN_FLOOR = 10.0 * STABILITY_MARGIN
 
+#: The values the ``margin`` option of a solver takes.
+MARGIN = Real(MARGIN_FLOOR, 0.5)
+
 #: A margin constraint counts as active when the answer's simulator radius exceeds
 #: ``1 - _ACTIVE_FACTOR * margin`` (IPOPT's barrier leaves an active constraint a few per
 #: cent of the margin inside).
 _ACTIVE_FACTOR = 1.5
-
-
-def check_options(options, known, solver: str, hint: str = "") -> None:
-    """Refuse keyword options that ``solver`` (its name in messages) does not know, naming
-    them and the ``known`` ones (``hint``: a last remark in parentheses, e.g. where other
-    options go).
-
-    Raises
-    ------
-    ParameterValueError
-        An option outside ``known``.
-    """
-    unknown = set(options) - set(known)
-    if unknown:
-        raise ParameterValueError(
-            f"unknown option(s) for {solver}: {', '.join(sorted(unknown))}; known: "
-            f"{', '.join(known)}{f' ({hint})' if hint else ''}")
-
-
-#: Numeric solver options and the smallest value each may take (``0.0``: non-negative;
-#: ``None``: positive): the tolerances and step parameters of the solvers of
-#: :data:`optdisc.design.SOLVERS`.
-NUMERIC_OPTIONS = {"rtol": 0.0, "gtol": 0.0, "noise": 0.0, "eps_min": None,
-                   "trust_radius": None, "certificate_scale": None}
-
-
-def check_option_values(options) -> None:
-    """Refuse a numeric solver option (:data:`NUMERIC_OPTIONS`) that is not a finite real
-    number in its range, and IPOPT options (``ipopt={...}``) that IPOPT refuses
-    (:func:`check_ipopt_options`), naming the option and the value.
-
-    Raises
-    ------
-    ParameterValueError
-    """
-    for key, low in NUMERIC_OPTIONS.items():
-        if options.get(key) is None:
-            continue
-        v = options[key]
-        ok = (isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_))
-              and math.isfinite(float(v)) and (v > 0 if low is None else v >= low))
-        if not ok:
-            raise ParameterValueError(
-                f"{key} must be a {'positive' if low is None else 'non-negative'} finite "
-                f"number, got {v!r}")
-    if options.get("ipopt") is not None:
-        check_ipopt_options(options["ipopt"])
 
 
 def _flush_c_stdout() -> None:
@@ -128,25 +82,32 @@ def _flush_c_stdout() -> None:
         pass
 
 
-def check_ipopt_options(opts) -> None:
-    """Refuse IPOPT options that IPOPT does not know or whose value it refuses, naming the
-    option, the value and IPOPT's reason: each option is tried on a one-variable problem
-    (IPOPT's own check, whose report it prints on the C-level stdout, captured here).
+#: What CasADi's type assertion on an IPOPT option value asks for, in words.
+_IPOPT_TYPES = {"is_double()": "a number", "is_int()": "an integer", "is_string()": "a string"}
+
+
+def check_ipopt_options(opts, key: str = "ipopt") -> None:
+    """Refuse IPOPT options that IPOPT does not know or whose value it refuses, naming
+    ``key.option``, the value and IPOPT's reason: each option is tried on a one-variable
+    problem (IPOPT's own check, whose report it prints on the C-level stdout, captured here).
 
     Raises
     ------
-    ParameterValueError
+    SolverOptionError
     """
     if not isinstance(opts, dict):
-        raise ParameterValueError(f"ipopt must be a dict of IPOPT options, got "
-                                  f"{type(opts).__name__} {opts!r}")
+        raise SolverOptionError(f"{key} must be a table of IPOPT options, got "
+                                f"{opts!r} ({type(opts).__name__})")
     x = ca.SX.sym("x")
-    for key, value in opts.items():
-        if not isinstance(key, str):
-            raise ParameterValueError(f"ipopt: option names are strings, got {key!r}")
-        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
-            raise ParameterValueError(f"ipopt option {key!r} must be a string or a number, "
-                                      f"got {type(value).__name__} {value!r}")
+    for name, value in opts.items():
+        where = f"{key}.{name}"
+        if not isinstance(name, str):
+            raise SolverOptionError(f"{key}: IPOPT option names are strings, got {name!r}")
+        if not isinstance(value, (bool, str, int, float)):
+            raise SolverOptionError(f"{where} must be a number, string or boolean, got "
+                                    f"{value!r} ({type(value).__name__})")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise SolverOptionError(f"{where} must be finite, got {value!r}")
         with tempfile.TemporaryFile(mode="w+b") as out:
             sys.stdout.flush()  # Python's buffered text goes out before fd 1 is redirected
             saved = os.dup(1)
@@ -155,11 +116,11 @@ def check_ipopt_options(opts) -> None:
                 os.dup2(out.fileno(), 1)
                 with contextlib.redirect_stdout(text):
                     ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x * x},
-                              {"ipopt": {"print_level": 0, "sb": "yes", key: value},
+                              {"ipopt": {"print_level": 0, "sb": "yes", name: value},
                                "print_time": False})
                 failure = None
             except RuntimeError as exc:
-                failure = str(exc).strip().splitlines()[-1]
+                failure = str(exc).strip()
             finally:
                 _flush_c_stdout()  # IPOPT's report is in C's stdout buffer (a pipe: full)
                 os.dup2(saved, 1)
@@ -171,30 +132,21 @@ def check_ipopt_options(opts) -> None:
             report = [line.strip() for line in printed.splitlines()
                       if line.strip() and not line.startswith("#")]
         if "No such IPOPT option" in failure:
-            raise ParameterValueError(f"ipopt: unknown IPOPT option {key!r} (value {value!r})")
-        if "type mismatch" in failure:
-            raise ParameterValueError(f"ipopt option {key!r} = {value!r} has the wrong type "
-                                      "for IPOPT (a number where a string is needed, or a "
-                                      "string where a number is)")
-        detail = "; ".join(report[:1] + report[-1:]) if report else failure
-        raise ParameterValueError(f"ipopt option {key!r} = {value!r} is refused by IPOPT: "
-                                  f"{detail}")
+            raise SolverOptionError(f"{where} = {value!r}: IPOPT has no option {name!r}")
+        wanted = next((w for a, w in _IPOPT_TYPES.items() if a in failure), None)
+        if wanted is not None or "type mismatch" in failure:
+            raise SolverOptionError(
+                f"{where} = {value!r}: IPOPT's option {name!r} takes "
+                f"{wanted or 'a value of another type (a number or a string)'}")
+        detail = "; ".join(report[:1] + report[-1:]) if report else failure.splitlines()[-1]
+        raise SolverOptionError(f"{where} = {value!r} is refused by IPOPT: {detail}")
 
 
 def check_margin(margin) -> float | None:
     """A design margin given by the caller: ``None`` (the default of :func:`design_margin`)
-    or a number in ``[MARGIN_FLOOR, 0.5]``."""
-    if margin is None:
-        return None
-    try:
-        v = float(margin)
-    except (TypeError, ValueError):
-        raise ParameterValueError(f"margin must be a number, got {margin!r}") from None
-    if not (MARGIN_FLOOR <= v <= 0.5):
-        raise ParameterValueError(
-            f"margin must lie in [{MARGIN_FLOOR:g}, 0.5] (the simulator spectral radius "
-            f"is kept at or below 1 - margin), got {margin!r}")
-    return v
+    or a number in ``[MARGIN_FLOOR, 0.5]`` (:data:`MARGIN`: the simulator spectral radius is
+    kept at or below ``1 - margin``)."""
+    return None if margin is None else MARGIN.check(margin, "margin")
 
 
 def design_margin(problem: DesignProblem, margin=None) -> float:
@@ -215,13 +167,6 @@ def margin_note(rho_sim: float, margin: float) -> str:
     return (f"; on the simulator margin (spectral radius {rho_sim:.12g}, limit 1 - {margin:g}):"
             " J falls towards the stability boundary, the answer is the best formula whose "
             "modes all decay by the margin per frame")
-
-
-#: Solvers whose search direction is built on the Eq. (65) matrix, so that the Lemma's
-#: conditions (which make that matrix positive definite) matter for them: :func:`finish` warns
-#: for these only. For every solver the conditions are recorded in the result
-#: (``controllable``, ``observable``).
-LEMMA_SOLVERS = ("paper",)
 
 
 class LemmaWarning(UserWarning):
@@ -353,6 +298,14 @@ def lemma_conditions(problem: DesignProblem, beta) -> tuple[bool, bool]:
     return _controllable(ctrb, F.shape[0]), _controllable(obsv, F.shape[0])
 
 
+def _checks_lemma(solver: str) -> bool:
+    """Whether registered solver ``solver`` warns of a failing Lemma condition (the registry
+    imports the solvers, which import this module: it is looked up at the call)."""
+    from .registry import SOLVERS
+
+    return solver in SOLVERS and SOLVERS[solver].lemma_checks
+
+
 def finish(
     problem: DesignProblem,
     beta,
@@ -373,8 +326,9 @@ def finish(
 
     J, e_ss2 and e_t2 are recomputed by :func:`optdisc.fidelity.evaluate` (so every solver is
     judged by the same code), the gradient norm by the adjoint, and the Lemma's conditions by
-    PBH rank tests; a :class:`LemmaWarning` is issued when one fails and ``solver`` is one of
-    :data:`LEMMA_SOLVERS` (for the others the result's fields carry them). An unstable ``beta`` is
+    PBH rank tests; a :class:`LemmaWarning` is issued when one fails and ``solver`` checks the
+    Lemma (:attr:`optdisc.design.registry.SolverSpec.lemma_checks`; for the others the
+    result's fields carry them). An unstable ``beta`` is
     returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
     before that happens, this is only a last line of defence. An answer whose simulator
     spectral radius exceeds ``1 - margin / 2`` (``margin`` default :func:`design_margin`)
@@ -407,7 +361,7 @@ def finish(
                        f"{margin:g}): J falls towards the stability boundary")
         else:
             message += margin_note(fid.simulator_spectral_radius, margin)
-    if fid.stable and not (ctrb and obsv) and solver in LEMMA_SOLVERS:
+    if fid.stable and not (ctrb and obsv) and _checks_lemma(solver):
         failed = []
         if not ctrb:
             failed.append("{Phi_bar, Z} is not controllable")

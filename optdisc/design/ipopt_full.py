@@ -92,22 +92,26 @@ against O(N^3) for a Lyapunov solve: the reduced-space solver is the one for lar
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import weakref
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ConfigError, ParameterValueError, SolverError, UnstableDesignError
+from ..errors import ParameterValueError, SolverError, UnstableDesignError
 from ..fidelity import is_stable, solve_dlyap, spectral_radius
 from ..problem import DesignProblem
-from .checks import check_options, finish
+from .checks import finish
+from .options import Callback, Choice, Count, Flag, IpoptTable, Real, option
 from .result import DesignResult, IterationRecord
 from .start import resolve_start
 
 __all__ = [
     "solve",
+    "IpoptFullOptions",
     "certificate_index",
     "TRUST_RADIUS",
     "FullSpaceNLP",
@@ -137,13 +141,39 @@ _FINAL_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded",
                    "Maximum_WallTime_Exceeded", "User_Requested_Stop")
 
 _CERTIFICATES = ("block", "full", "off")
-_OWN = ("certificate", "certificate_scale", "scale_p", "trust_radius", "max_outer", "max_iter",
-        "ipopt", "auto_start", "progress")
+#: The certificate option's values (``True``: ``"block"``, ``False``: ``"off"``).
+_CERTIFICATE = Choice(_CERTIFICATES, booleans=True)
 
 #: Initial half-width of the box ``|beta - beta_k|_inf <= radius`` of each IPOPT solve (see
 #: the module docstring, "Globalization"); quartered after a failed solve, doubled when the
 #: answer lies on its edge.
 TRUST_RADIUS = 0.25
+
+
+@dataclasses.dataclass(frozen=True)
+class IpoptFullOptions:
+    """Options of the full-space IPOPT design (:func:`solve`)."""
+
+    certificate: str = option("block", "stability certificate: on the simulator block, on all "
+                              "of Phi_bar, or off (which exposes the unbounded-below trap)",
+                              _CERTIFICATE)
+    certificate_scale: float | None = option(None, "the certificate's c (default: "
+                                             "1/lambda_max(S_1) at each start)",
+                                             Real(0.0, strict=True))
+    scale_p: bool = option(True, "scale P's NLP variables by their value at the start", Flag())
+    trust_radius: float | None = option(TRUST_RADIUS, "initial half-width of the box on beta "
+                                        "(None: one IPOPT solve without a box)",
+                                        Real(0.0, strict=True), nullable=True)
+    max_outer: int = option(50, "box solves at most", Count())
+    max_iter: int | None = option(None, "IPOPT's iteration limit per box solve, final (default: "
+                                  "50 per solve, which only shrinks the box)", Count(),
+                                  cli="--max-iter")
+    ipopt: dict | None = option(None, "IPOPT's own options, merged over "
+                                "DEFAULT_IPOPT_OPTIONS", IpoptTable())
+    auto_start: bool = option(False, "search a stable start when beta0 is unstable (False: an "
+                              "unstable beta0 raises)", Flag(), cli="--auto-start")
+    progress: Callable | None = option(None, "called with an IterationRecord per box solve",
+                                       Callback())
 #: Below this half-width a failed IPOPT solve is reported instead of retried.
 MIN_TRUST_RADIUS = 1e-3
 #: The box counts as inactive when every |beta_i - center_i| < radius (1 - BOX_ACTIVE_RTOL).
@@ -188,18 +218,6 @@ def _lower_nz(A: np.ndarray) -> np.ndarray:
     return np.concatenate([A[j:, j] for j in range(n)]) if n else np.zeros(0)
 
 
-def _check_certificate(value) -> str:
-    if value is True:
-        return "block"
-    if value is False or value is None:
-        return "off"
-    if isinstance(value, str) and value.lower() in _CERTIFICATES:
-        return value.lower()
-    raise ConfigError(
-        f"certificate must be one of {', '.join(_CERTIFICATES)} (or True/False), got {value!r}"
-    )
-
-
 def _simulator_block(problem: DesignProblem) -> np.ndarray | None:
     """Indices of the simulator states when ``Phi_bar`` is block triangular with a
     beta-independent stable rest, else ``None``."""
@@ -237,7 +255,7 @@ class FullSpaceNLP:
     """
 
     def __init__(self, problem: DesignProblem, certificate="block", *, weak: bool = False):
-        cert = _check_certificate(certificate)
+        cert = _CERTIFICATE.check(certificate, "certificate")
         n, Nn = problem.n_params, problem.size
         # the solver cache keys on the problem weakly; a strong reference here would keep
         # every cached problem (and its solver) alive for ever
@@ -367,18 +385,6 @@ def certificate_index(problem: DesignProblem, certificate: str) -> np.ndarray:
     return np.arange(problem.size) if idx is None else idx
 
 
-def _positive(name, value, allow_none=False):
-    if value is None and allow_none:
-        return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = float("nan")
-    if not np.isfinite(v) or v <= 0:
-        raise ParameterValueError(f"{name} must be a positive number, got {value!r}")
-    return v
-
-
 #: Solvers already built, per problem: building the SX expressions, their exact Hessian and
 #: the IPOPT instance costs more than a solve (see the module docstring).
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -400,24 +406,17 @@ def _solver_for(problem: DesignProblem, certificate: str, ipopt: dict):
     return per_problem[key]
 
 
-def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+def solve(problem: DesignProblem, beta0, options: IpoptFullOptions) -> DesignResult:
     """Minimize J over beta by IPOPT on the full-space NLP (module docstring).
 
     Parameters
     ----------
     problem : DesignProblem
-    beta0 : array_like, optional
-        Stable starting coefficients; by default the automatic stable start
+    beta0 : array_like or None
+        Stable starting coefficients; ``None``: the automatic stable start
         (:func:`optdisc.design.start.resolve_start`).
-    **options
-        ``certificate`` (``"block"`` default, ``"full"``, or ``False``: no certificate, which
-        exposes the unbounded-below trap), ``certificate_scale`` (``c``; default
-        ``1/lambda_max(S_1)`` at each start), ``scale_p`` (default True), ``trust_radius``
-        (initial half-width of the box on beta, default :data:`TRUST_RADIUS`; ``None``: one
-        IPOPT solve without a box), ``max_outer`` (box solves, default 50), ``max_iter``
-        (IPOPT's, per solve), ``ipopt`` (dict of IPOPT options merged over
-        :data:`DEFAULT_IPOPT_OPTIONS`), ``auto_start`` (False: an unstable ``beta0`` raises),
-        ``progress`` (callable receiving an :class:`IterationRecord` per box solve).
+    options : IpoptFullOptions
+        Checked options (:func:`optdisc.design.registry.parse_options`).
 
     Returns
     -------
@@ -444,26 +443,23 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         ``converged=False`` and the status ``Maximum_Iterations_Exceeded`` in the message.
         The default limit (50 per solve) only shrinks the box.
     ParameterValueError
-        An unknown or invalid option.
+        IPOPT refuses its options.
     """
-    check_options(options, _OWN, "ipopt (full space)", "IPOPT's own options go in ipopt={...}")
-    certificate = _check_certificate(options.get("certificate", "block"))
-    certificate_scale = _positive("certificate_scale", options.get("certificate_scale"),
-                                  allow_none=True)
-    scale_p = bool(options.get("scale_p", True))
-    radius = _positive("trust_radius", options.get("trust_radius", TRUST_RADIUS),
-                       allow_none=True)
-    max_outer = int(_positive("max_outer", options.get("max_outer", 50)))
-    user = dict(options.get("ipopt") or {})
-    if options.get("max_iter") is not None:
-        user["max_iter"] = int(_positive("max_iter", options["max_iter"]))
+    certificate = options.certificate
+    certificate_scale = options.certificate_scale
+    scale_p = options.scale_p
+    radius = options.trust_radius
+    max_outer = options.max_outer
+    user = dict(options.ipopt or {})
+    if options.max_iter is not None:
+        user["max_iter"] = options.max_iter
     # an iteration limit the caller chose is final; the default one only shrinks the box
     final = _FINAL_STATUSES if "max_iter" in user else _FINAL_STATUSES[1:]
     ipopt = {**DEFAULT_IPOPT_OPTIONS, **user}
-    progress = options.get("progress")
+    progress = options.progress
 
     t0 = time.perf_counter()
-    start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
     nlp, solver = _solver_for(problem, certificate, ipopt)
     beta = start.beta.copy()
     st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)

@@ -65,8 +65,10 @@ IPOPT's return status must be a success (``stats()["success"]``); otherwise
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import threading
 import time
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -93,12 +95,14 @@ from .callbacks import (
     RadiusValues,
     VectorCallback,
 )
-from .checks import check_options, design_margin, finish
+from .checks import MARGIN, design_margin, finish
+from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
 from .start import resolve_start
 
-__all__ = ["solve", "exact_hessian", "hessian_at", "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
+__all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "exact_hessian", "hessian_at",
+           "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
            "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian"]
 
@@ -167,10 +171,7 @@ def resolve_hessian(hessian, n: int) -> str:
     ParameterValueError
         ``hessian`` is not ``None``, ``"auto"``, ``"exact"`` or ``"limited-memory"``.
     """
-    hessian = hessian or "auto"
-    if hessian not in ("auto", "exact", "limited-memory"):
-        raise ParameterValueError(
-            f"hessian must be 'auto', 'exact' or 'limited-memory', got {hessian!r}")
+    hessian = Choice(HESSIANS).check(hessian or "auto", "hessian")
     if hessian == "auto":
         return "exact" if n <= EXACT_HESSIAN_MAX_N else "limited-memory"
     return hessian
@@ -221,7 +222,29 @@ LBFGS_DEFAULTS = {
     "acceptable_iter": 10,
 }
 
-_OWN = ("auto_start", "progress", "ipopt", "max_iter", "hessian", "bounds", "margin")
+#: The values of the ``hessian`` option.
+HESSIANS = ("auto", "exact", "limited-memory")
+
+
+@dataclasses.dataclass(frozen=True)
+class IpoptReducedOptions:
+    """Options of the reduced-space IPOPT design (:func:`solve`)."""
+
+    auto_start: bool = option(False, "search a stable start when beta0 is unstable (False: an "
+                              "unstable beta0 raises)", Flag(), cli="--auto-start")
+    progress: Callable | None = option(None, "called with an IterationRecord per IPOPT "
+                                       "iteration", Callback())
+    ipopt: dict | None = option(None, "IPOPT's own options, merged over IPOPT_DEFAULTS",
+                                IpoptTable())
+    max_iter: int | None = option(None, "IPOPT's iteration limit (default: IPOPT_DEFAULTS' "
+                                  "3000)", Count(), cli="--max-iter")
+    hessian: str = option("auto", "J's exact Hessian, IPOPT's L-BFGS, or auto: exact up to "
+                          "EXACT_HESSIAN_MAX_N coefficients", Choice(HESSIANS))
+    bounds: tuple | None = option(None, "a box (lo, hi) on every coefficient (default: "
+                                  "unbounded)", Pair(), cli="--bounds")
+    margin: float | None = option(None, "design margin: the simulator spectral radius stays at "
+                                  "or below 1 - margin (default: design_margin)",
+                                  MARGIN, cli="--margin")
 
 
 def check_bounds(bounds, beta0) -> tuple[np.ndarray, np.ndarray]:
@@ -600,23 +623,17 @@ def _first_phase(n: int, hessian: str, ipopt_opts: dict, oracle, history, progre
         phase.lock.release()
 
 
-def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> DesignResult:
     """Minimize J over beta with IPOPT in the reduced space.
 
     Parameters
     ----------
     problem : DesignProblem
-    beta0 : array_like, optional
-        Stable starting point; default: the automatic stable start.
-    **options
-        ``max_iter`` (IPOPT's, default 3000), ``ipopt`` (dict of IPOPT options merged over
-        :data:`IPOPT_DEFAULTS`), ``auto_start`` (False: an unstable ``beta0`` raises),
-        ``progress`` (callable receiving an :class:`IterationRecord` per IPOPT iteration),
-        ``hessian`` (``"auto"``, ``"exact"``, ``"limited-memory"``), ``bounds`` (``None``,
-        the default, or ``(lo, hi)``: a box on every coefficient, see :func:`check_bounds`),
-        ``margin`` (the design margin: the simulator spectral radius is kept at or below
-        ``1 - margin``, default :func:`~optdisc.design.checks.design_margin`; see the module
-        docstring for the two phases).
+    beta0 : array_like or None
+        Stable starting point; ``None``: the automatic stable start.
+    options : IpoptReducedOptions
+        Checked options (:func:`optdisc.design.registry.parse_options`); ``bounds``: see
+        :func:`check_bounds`; ``margin``: see the module docstring for the two phases.
 
     Raises
     ------
@@ -626,25 +643,24 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     UnstableDesignError, NoStableStartError
         No stable start.
     """
-    check_options(options, _OWN, "ipopt-reduced", "IPOPT's own options go in ipopt={...}")
-    user = dict(options.get("ipopt") or {})
-    if "max_iter" in options and options["max_iter"] is not None:
-        user["max_iter"] = int(options["max_iter"])
-    hessian = resolve_hessian(options.get("hessian"), problem.n_params)
+    user = dict(options.ipopt or {})
+    if options.max_iter is not None:
+        user["max_iter"] = options.max_iter
+    hessian = resolve_hessian(options.hessian, problem.n_params)
     extra = LBFGS_DEFAULTS if hessian == "limited-memory" else {}
     ipopt_opts = {**IPOPT_DEFAULTS, **extra, **user}
-    progress = options.get("progress")
+    progress = options.progress
 
     t0 = time.perf_counter()
-    start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
     n = problem.n_params
-    lo, hi = check_bounds(options.get("bounds"), start.beta)
-    if options.get("bounds") is not None:
+    lo, hi = check_bounds(options.bounds, start.beta)
+    if options.bounds is not None:
         # IPOPT relaxes bounds by 1e-8 by default: its answer then lies up to 3e-8 outside
         # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
         # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
-    margin = design_margin(problem, options.get("margin"))
+    margin = design_margin(problem, options.margin)
     oracle = _Oracle(problem)
     oracle.scale = 1.0 / reference_J(start.J)
     history: list[IterationRecord] = []

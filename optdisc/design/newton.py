@@ -47,20 +47,22 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg.lapack
 
-from ..errors import NumericalAccuracyError, ParameterValueError, SolverError, UnstableDesignError
+from ..errors import NumericalAccuracyError, SolverError, UnstableDesignError
 from ..fidelity import adjoint_state, value_and_gradient
 from ..problem import DesignProblem
 from . import ipopt_reduced
-from .checks import check_options, design_margin, finish
+from .checks import MARGIN, design_margin, finish
+from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
 from .start import resolve_start
 
-__all__ = ["solve", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER"]
+__all__ = ["solve", "NewtonOptions", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER"]
 
 #: Sufficient decrease of the Armijo condition (the fraction of the predicted decrease).
 ARMIJO = 1e-4
@@ -75,7 +77,30 @@ MAX_NEWTON_ITER = 50
 
 #: Options that only ipopt-reduced acts on: given, they hand the design over at once.
 _IPOPT_ONLY = ("ipopt", "hessian", "bounds")
-_OWN = ("auto_start", "progress", "max_iter", "margin", "fallback") + _IPOPT_ONLY
+
+
+@dataclasses.dataclass(frozen=True)
+class NewtonOptions:
+    """Options of the Newton design (:func:`solve`); ``ipopt``, ``hessian`` and ``bounds`` are
+    ipopt-reduced's (given, they hand the design over at once)."""
+
+    auto_start: bool = option(False, "search a stable start when beta0 is unstable (False: an "
+                              "unstable beta0 raises)", Flag(), cli="--auto-start")
+    progress: Callable | None = option(None, "called with an IterationRecord per iteration",
+                                       Callback())
+    max_iter: int | None = option(None, "Newton iterations, and ipopt-reduced's limit after a "
+                                  "hand-over (default: a hand-over after MAX_NEWTON_ITER)",
+                                  Count(), cli="--max-iter")
+    margin: float | None = option(None, "design margin: the simulator spectral radius stays at "
+                                  "or below 1 - margin (default: design_margin)",
+                                  MARGIN, cli="--margin")
+    fallback: bool = option(True, "hand over to ipopt-reduced where Newton's method cannot go "
+                            "on (False: raise SolverError)", Flag())
+    ipopt: dict | None = option(None, "IPOPT's own options, for ipopt-reduced", IpoptTable())
+    hessian: str = option("auto", "as for ipopt-reduced; limited-memory hands over at once",
+                          Choice(ipopt_reduced.HESSIANS))
+    bounds: tuple | None = option(None, "a box (lo, hi) on every coefficient, for "
+                                  "ipopt-reduced", Pair(), cli="--bounds")
 
 
 _potrf, _potrs = scipy.linalg.lapack.dpotrf, scipy.linalg.lapack.dpotrs
@@ -89,20 +114,17 @@ def _gradient_norm(g: np.ndarray) -> float:
     return float(np.max(np.abs(g))) if g.size else 0.0
 
 
-def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult:
     """Minimize J over beta by Newton's method with the exact Hessian, handing over to
     reduced-space IPOPT where that method does not apply (see the module docstring).
 
     Parameters
     ----------
     problem : DesignProblem
-    beta0 : array_like, optional
-        Stable starting point; default: the automatic stable start.
-    **options
-        ``max_iter`` (Newton iterations, and ipopt-reduced's limit after a hand-over),
-        ``auto_start`` (False: an unstable ``beta0`` raises), ``progress``, ``margin``,
-        ``fallback`` (False: raise instead of handing over); ``ipopt``, ``hessian`` and
-        ``bounds`` as for ipopt-reduced (given, they hand the design over at once).
+    beta0 : array_like or None
+        Stable starting point; ``None``: the automatic stable start.
+    options : NewtonOptions
+        Checked options (:func:`optdisc.design.registry.parse_options`).
 
     Raises
     ------
@@ -112,11 +134,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     UnstableDesignError, NoStableStartError
         No stable start.
     """
-    check_options(options, _OWN, "newton")
-    max_iter = options.get("max_iter")
-    fallback = options.get("fallback", True)
-    if not isinstance(fallback, bool):
-        raise ParameterValueError(f"fallback must be True or False, got {fallback!r}")
+    max_iter = options.max_iter
+    fallback = options.fallback
     n = problem.n_params
     t0 = time.perf_counter()
     why = _ipopt_reduceds(options, n)
@@ -124,9 +143,9 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         if not fallback:
             raise _cannot_go_on(problem, why)
         return _hand_over(problem, beta0, options, why, 0, None, (), t0)
-    progress = options.get("progress")
-    start = resolve_start(problem, beta0, auto_start=bool(options.get("auto_start", False)))
-    margin = design_margin(problem, options.get("margin"))
+    progress = options.progress
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
+    margin = design_margin(problem, options.margin)
     # the gradient test of ipopt-reduced: |dJ/dbeta|_inf <= tol J_ref (optdisc.design.scale)
     ref = reference_J(start.J)
     tol = float(ipopt_reduced.IPOPT_DEFAULTS["tol"]) * ref
@@ -226,9 +245,9 @@ def _ipopt_reduceds(options, n: int) -> str:
     """Why ``options`` make the design ipopt-reduced's from the outset (empty if they do not):
     a box, IPOPT options, or IPOPT's L-BFGS (asked for, or ``hessian="auto"`` above
     :data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N` coefficients)."""
-    given = [key for key in ("ipopt", "bounds") if options.get(key) not in (None, {})]
-    if ipopt_reduced.resolve_hessian(options.get("hessian"), n) == "limited-memory":
-        if options.get("hessian") == "limited-memory":
+    given = [key for key in ("ipopt", "bounds") if getattr(options, key) not in (None, {})]
+    if ipopt_reduced.resolve_hessian(options.hessian, n) == "limited-memory":
+        if options.hessian == "limited-memory":
             given.append("hessian")
         else:
             return (f"{n} coefficients, more than the exact Hessian's "
@@ -247,9 +266,9 @@ def _hand_over(problem, beta0, options, why: str, k: int, newton, history, t0) -
     counts and iterations (Newton's first, IPOPT's renumbered after them). ``newton``: the
     start and the counts of the ``k`` Newton iterations before, or ``None`` when none ran
     (then ipopt-reduced resolves the start itself, ``auto_start`` included)."""
-    passed = {key: options[key] for key in ("max_iter", "auto_start", "progress", "margin")
-              + _IPOPT_ONLY if options.get(key) is not None}
-    res = ipopt_reduced.solve(problem, beta0=beta0, **passed)
+    passed = {key: getattr(options, key) for key in ("max_iter", "auto_start", "progress",
+                                                     "margin") + _IPOPT_ONLY}
+    res = ipopt_reduced.solve(problem, beta0, ipopt_reduced.IpoptReducedOptions(**passed))
     evaluations = solves = 0
     where = ""
     if newton is not None:

@@ -20,36 +20,55 @@ descent direction); each such iteration is counted and named in the result's mes
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import ParameterValueError
 from ..fidelity import cost, cost_and_gradient, simulator_spectral_radius
 from ..problem import DesignProblem
-from .checks import check_options, design_margin, finish, margin_note
+from .checks import MARGIN, design_margin, finish, margin_note
+from .options import Callback, Count, Flag, Real, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
 from .start import resolve_start
 
-__all__ = ["solve", "DEFAULTS"]
+__all__ = ["solve", "PaperOptions"]
 
-#: Default options. ``noise``: relative rounding level of J. J = tr(P M) is a small
-#: difference of large terms (P and L carry the slow input-model mode, which the error does
-#: not see), and we measured its rounding noise at about 1e-10 relative on the rotor; when eps
-#: underflows while the predicted decrease ``g^T H^{-1} g`` is below ``noise * |J|`` the
-#: iteration has reached J's rounding level and counts as converged. The floor is also at
-#: least ``100 eps sum|P_ij M_ij|`` (the rounding of the sum ``tr(P M)`` itself: measured
-#: noise about ``eps/8 sum|P_ij M_ij|``), which matters when J is tiny against P's entries.
-#: ``max_iter`` 10000: the algorithm converges linearly (H of Eq. 65 is not the Hessian of J)
-#: and needs thousands of iterations on the rotor at low frame rates.
-#: ``rtol`` 1e-13 on the relative decrease of J and ``gtol`` 1e-10 (times
-#: J_ref, :func:`~optdisc.design.scale.reference_J` of J at the start) on the gradient:
-#: far tighter than the 1e-6 agreement in J the solvers are required to reach, so that the
-#: answer is limited by the optimum, not by the stopping rule.
-DEFAULTS = {"max_iter": 10000, "rtol": 1e-13, "gtol": 1e-10, "eps_min": 2.0 ** -40,
-            "noise": 1e-9, "auto_start": False, "progress": None, "margin": None}
+
+@dataclasses.dataclass(frozen=True)
+class PaperOptions:
+    """Options of the paper's algorithm (:func:`solve`).
+
+    ``noise``: J = tr(P M) is a small difference of large terms (P and L carry the slow
+    input-model mode, which the error does not see), and its rounding noise is about 1e-10
+    relative on the rotor; when eps underflows while the predicted decrease ``g^T H^{-1} g`` is
+    below ``noise * |J|`` the iteration has reached J's rounding level and counts as converged.
+    The floor is also at least ``100 eps sum|P_ij M_ij|`` (the rounding of the sum ``tr(P M)``
+    itself), which matters when J is tiny against P's entries. ``max_iter`` 10000: the
+    algorithm converges linearly (H of Eq. 65 is not the Hessian of J) and needs thousands of
+    iterations on the rotor at low frame rates. ``rtol`` 1e-13 and ``gtol`` 1e-10 are far
+    tighter than the 1e-6 agreement in J the solvers are required to reach, so that the answer
+    is limited by the optimum, not by the stopping rule.
+    """
+
+    max_iter: int = option(10000, "iteration limit", Count(), cli="--max-iter")
+    rtol: float = option(1e-13, "converged when the relative decrease of J is at most this",
+                         Real(0.0))
+    gtol: float = option(1e-10, "converged when the gradient's largest entry is at most gtol "
+                         "J_ref (J_ref: J at the start)", Real(0.0))
+    eps_min: float = option(2.0 ** -40, "smallest step length of the halving line search",
+                            Real(0.0, strict=True))
+    noise: float = option(1e-9, "relative rounding level of J: a step-size underflow below it "
+                          "counts as converged", Real(0.0))
+    auto_start: bool = option(False, "search a stable start when beta0 is unstable (False: an "
+                              "unstable beta0 raises)", Flag(), cli="--auto-start")
+    progress: Callable | None = option(None, "called with each IterationRecord", Callback())
+    margin: float | None = option(None, "design margin: the simulator spectral radius stays at "
+                                  "or below 1 - margin (default: design_margin)",
+                                  MARGIN, cli="--margin")
 
 
 def _direction(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -63,38 +82,29 @@ def _direction(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, bool]:
         return np.linalg.solve(H + mu * np.eye(H.shape[0]), g), True
 
 
-def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
+def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
     """Minimize J over beta by the paper's algorithm.
 
     Parameters
     ----------
     problem : DesignProblem
-    beta0 : array_like, optional
-        Stable starting point; default: the automatic stable start.
-    **options
-        ``max_iter`` (10000), ``rtol`` (1e-13), ``gtol`` (1e-10, times J_ref, J at the start),
-        ``eps_min`` (2**-40), ``auto_start`` (False: an unstable ``beta0`` raises),
-        ``progress`` (callable receiving each :class:`IterationRecord`), ``margin``
-        (the design margin, default :func:`~optdisc.design.checks.design_margin`).
+    beta0 : array_like or None
+        Stable starting point; ``None``: the automatic stable start.
+    options : PaperOptions
+        Checked options (:func:`optdisc.design.registry.parse_options`).
 
     Raises
     ------
     UnstableDesignError, NoStableStartError
         No stable start (see :func:`optdisc.design.start.resolve_start`).
-    ParameterValueError
-        Unknown or invalid option.
     """
-    check_options(options, tuple(DEFAULTS), "the paper's algorithm")
-    opt = {**DEFAULTS, **options}
-    max_iter = int(opt["max_iter"])
-    if max_iter < 0:
-        raise ParameterValueError(f"max_iter must be >= 0, got {opt['max_iter']!r}")
-    rtol, gtol, eps_min = float(opt["rtol"]), float(opt["gtol"]), float(opt["eps_min"])
-    progress = opt["progress"]
-    margin = design_margin(problem, opt["margin"])
+    max_iter = options.max_iter
+    rtol, gtol, eps_min = float(options.rtol), float(options.gtol), float(options.eps_min)
+    progress = options.progress
+    margin = design_margin(problem, options.margin)
 
     t0 = time.perf_counter()
-    start = resolve_start(problem, beta0, auto_start=bool(opt["auto_start"]))
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
     beta = start.beta.copy()
     gscale = gtol * reference_J(start.J)  # the gradient test, relative to J's scale
     lyap = start.lyapunov_solves
@@ -138,7 +148,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                 break
         if eps < eps_min:
             predicted = float(g @ d)
-            floor = max(float(opt["noise"]) * abs(J),
+            floor = max(float(options.noise) * abs(J),
                         100.0 * np.finfo(float).eps * float(np.sum(np.abs(sens.P * problem.M))))
             if predicted <= floor:
                 converged = True
