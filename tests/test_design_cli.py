@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from optdisc.cli import main
+from optdisc.design import DEFAULT_SOLVER
 from optdisc.fidelity import cost
 from optdisc.loading import load_plant
 from optdisc.problem import make_problem
@@ -28,7 +29,7 @@ def test_design_json_rotor_30hz(capsys):
     assert code == 0, err
     d = json.loads(out)
     assert KEYS <= set(d)
-    assert d["solver"] == "newton" and d["stable"] and d["converged"]  # the default
+    assert d["solver"] == DEFAULT_SOLVER and d["stable"] and d["converged"]  # the default
     assert d["state_names"] == ["beta", "beta_dot", "zeta", "zeta_dot"]
     # lower than J of the paper's published 30 Hz vector (its entries in our state order)
     problem = make_problem(load_plant("rotor"), 30.0, 2)
