@@ -66,8 +66,9 @@ def check_flag(solver: str | None, name: str, value, flag: str):
     """
     having = solvers_with_option(name)
     if solver is not None and solver not in having:
-        raise ConfigError(f"{flag} needs --solver {' or '.join(having)}; the {solver} solver "
-                          f"has no {name} option")
+        either = ", ".join(having[:-1]) + (" or " if len(having) > 1 else "") + having[-1]
+        raise ConfigError(f"{flag} needs --solver {either}; the {solver} solver has no {name} "
+                          "option")
     return check_option(solver or having[0], name, value, flag)
 
 

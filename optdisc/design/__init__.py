@@ -7,6 +7,7 @@ import numpy as np
 from ..errors import NothingToOptimiseError
 from ..problem import check_problem
 from ..threads import blas_threads
+from .checks import warn_lemma
 from .registry import DEFAULT_SOLVER, SOLVERS, SolverSpec, get_solver, parse_options
 from .result import DesignResult, IterationRecord
 
@@ -54,4 +55,7 @@ def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> Desi
             "nothing to optimise: the error weight M is zero (the plant has no output)"
         )
     with blas_threads(problem.size):  # the whole design: see optdisc.threads
-        return spec.solve(problem, beta0, opts)
+        result = spec.solve(problem, beta0, opts)
+    if spec.lemma_checks:
+        warn_lemma(result)
+    return result

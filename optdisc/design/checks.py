@@ -2,26 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import io
-import math
-import os
-import sys
-import tempfile
 import warnings
 
-import casadi as ca
 import numpy as np
 
-from ..errors import SolverOptionError
 from ..fidelity import STABILITY_MARGIN, AdjointState, cost_and_gradient, evaluate
 from ..problem import DesignProblem
 from .options import Real
 from .result import DesignResult, IterationRecord
 
 __all__ = [
-    "check_ipopt_options",
+    "warn_lemma",
     "LemmaWarning",
     "pbh_margins",
     "is_controllable",
@@ -72,74 +63,6 @@ MARGIN = Real(MARGIN_FLOOR, 0.5)
 #: ``1 - _ACTIVE_FACTOR * margin`` (IPOPT's barrier leaves an active constraint a few per
 #: cent of the margin inside).
 _ACTIVE_FACTOR = 1.5
-
-
-def _flush_c_stdout() -> None:
-    """``fflush(NULL)``: C's buffered output reaches its file descriptors now."""
-    try:
-        ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError, TypeError):  # no C library to call: nothing buffered
-        pass
-
-
-#: What CasADi's type assertion on an IPOPT option value asks for, in words.
-_IPOPT_TYPES = {"is_double()": "a number", "is_int()": "an integer", "is_string()": "a string"}
-
-
-def check_ipopt_options(opts, key: str = "ipopt") -> None:
-    """Refuse IPOPT options that IPOPT does not know or whose value it refuses, naming
-    ``key.option``, the value and IPOPT's reason: each option is tried on a one-variable
-    problem (IPOPT's own check, whose report it prints on the C-level stdout, captured here).
-
-    Raises
-    ------
-    SolverOptionError
-    """
-    if not isinstance(opts, dict):
-        raise SolverOptionError(f"{key} must be a table of IPOPT options, got "
-                                f"{opts!r} ({type(opts).__name__})")
-    x = ca.SX.sym("x")
-    for name, value in opts.items():
-        where = f"{key}.{name}"
-        if not isinstance(name, str):
-            raise SolverOptionError(f"{key}: IPOPT option names are strings, got {name!r}")
-        if not isinstance(value, (bool, str, int, float)):
-            raise SolverOptionError(f"{where} must be a number, string or boolean, got "
-                                    f"{value!r} ({type(value).__name__})")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise SolverOptionError(f"{where} must be finite, got {value!r}")
-        with tempfile.TemporaryFile(mode="w+b") as out:
-            sys.stdout.flush()  # Python's buffered text goes out before fd 1 is redirected
-            saved = os.dup(1)
-            text = io.StringIO()  # CasADi prints IPOPT's report through sys.stdout
-            try:
-                os.dup2(out.fileno(), 1)
-                with contextlib.redirect_stdout(text):
-                    ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x * x},
-                              {"ipopt": {"print_level": 0, "sb": "yes", name: value},
-                               "print_time": False})
-                failure = None
-            except RuntimeError as exc:
-                failure = str(exc).strip()
-            finally:
-                _flush_c_stdout()  # IPOPT's report is in C's stdout buffer (a pipe: full)
-                os.dup2(saved, 1)
-                os.close(saved)
-            if failure is None:
-                continue
-            out.seek(0)
-            printed = text.getvalue() + out.read().decode(errors="replace")
-            report = [line.strip() for line in printed.splitlines()
-                      if line.strip() and not line.startswith("#")]
-        if "No such IPOPT option" in failure:
-            raise SolverOptionError(f"{where} = {value!r}: IPOPT has no option {name!r}")
-        wanted = next((w for a, w in _IPOPT_TYPES.items() if a in failure), None)
-        if wanted is not None or "type mismatch" in failure:
-            raise SolverOptionError(
-                f"{where} = {value!r}: IPOPT's option {name!r} takes "
-                f"{wanted or 'a value of another type (a number or a string)'}")
-        detail = "; ".join(report[:1] + report[-1:]) if report else failure.splitlines()[-1]
-        raise SolverOptionError(f"{where} = {value!r} is refused by IPOPT: {detail}")
 
 
 def check_margin(margin) -> float | None:
@@ -298,12 +221,19 @@ def lemma_conditions(problem: DesignProblem, beta) -> tuple[bool, bool]:
     return _controllable(ctrb, F.shape[0]), _controllable(obsv, F.shape[0])
 
 
-def _checks_lemma(solver: str) -> bool:
-    """Whether registered solver ``solver`` warns of a failing Lemma condition (the registry
-    imports the solvers, which import this module: it is looked up at the call)."""
-    from .registry import SOLVERS
-
-    return solver in SOLVERS and SOLVERS[solver].lemma_checks
+def warn_lemma(result: DesignResult) -> None:
+    """Issue a :class:`LemmaWarning` when a condition of the Lemma fails at a stable design
+    ``result`` (for the solvers that check the Lemma,
+    :attr:`optdisc.design.registry.SolverSpec.lemma_checks`; for the others the result's
+    ``controllable`` and ``observable`` fields carry the conditions)."""
+    if not result.stable or (result.controllable and result.observable):
+        return
+    failed = []
+    if not result.controllable:
+        failed.append("{Phi_bar, Z} is not controllable")
+    if not result.observable:
+        failed.append("{M, Phi_bar} is not observable")
+    warnings.warn(LemmaWarning(result.solver, result.fs, failed), stacklevel=3)
 
 
 def finish(
@@ -326,9 +256,8 @@ def finish(
 
     J, e_ss2 and e_t2 are recomputed by :func:`optdisc.fidelity.evaluate` (so every solver is
     judged by the same code), the gradient norm by the adjoint, and the Lemma's conditions by
-    PBH rank tests; a :class:`LemmaWarning` is issued when one fails and ``solver`` checks the
-    Lemma (:attr:`optdisc.design.registry.SolverSpec.lemma_checks`; for the others the
-    result's fields carry them). An unstable ``beta`` is
+    PBH rank tests (:func:`warn_lemma` warns of a failing one for the solvers that check the
+    Lemma). An unstable ``beta`` is
     returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
     before that happens, this is only a last line of defence. An answer whose simulator
     spectral radius exceeds ``1 - margin / 2`` (``margin`` default :func:`design_margin`)
@@ -361,13 +290,6 @@ def finish(
                        f"{margin:g}): J falls towards the stability boundary")
         else:
             message += margin_note(fid.simulator_spectral_radius, margin)
-    if fid.stable and not (ctrb and obsv) and _checks_lemma(solver):
-        failed = []
-        if not ctrb:
-            failed.append("{Phi_bar, Z} is not controllable")
-        if not obsv:
-            failed.append("{M, Phi_bar} is not observable")
-        warnings.warn(LemmaWarning(solver, problem.fs, failed), stacklevel=2)
     hist = tuple(h if isinstance(h, IterationRecord) else IterationRecord(*h) for h in history)
     return DesignResult(
         beta=b, state_names=tuple(problem.state_names), J=J, e_ss2=e_ss2, e_t2=e_t2,

@@ -9,12 +9,19 @@ wrong type or one out of range by one rule and in one message form.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
 import difflib
+import io
 import math
 import numbers
+import os
+import sys
+import tempfile
 from collections.abc import Mapping
 
+import casadi as ca
 import numpy as np
 
 from ..errors import SolverOptionError
@@ -32,6 +39,7 @@ __all__ = [
     "OptionSpec",
     "option_specs",
     "suggest",
+    "check_ipopt_options",
 ]
 
 
@@ -174,13 +182,11 @@ class Pair(Kind):
 @dataclasses.dataclass(frozen=True)
 class IpoptTable(Kind):
     """A table of IPOPT's own options, each checked by IPOPT
-    (:func:`optdisc.design.checks.check_ipopt_options`)."""
+    (:func:`check_ipopt_options`)."""
 
     text = "table of IPOPT's own options"
 
     def check(self, value, key: str) -> dict:
-        from .checks import check_ipopt_options
-
         check_ipopt_options(value, key)
         return dict(value)
 
@@ -248,3 +254,71 @@ def option_specs(options_class) -> tuple[OptionSpec, ...]:
         OptionSpec(f.name, str(f.type), f.default, f.metadata["doc"], f.metadata["kind"],
                    f.metadata["nullable"], f.metadata["cli"])
         for f in dataclasses.fields(options_class))
+
+
+def _flush_c_stdout() -> None:
+    """``fflush(NULL)``: C's buffered output reaches its file descriptors now."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to call: nothing buffered
+        pass
+
+
+#: What CasADi's type assertion on an IPOPT option value asks for, in words.
+_IPOPT_TYPES = {"is_double()": "a number", "is_int()": "an integer", "is_string()": "a string"}
+
+
+def check_ipopt_options(opts, key: str = "ipopt") -> None:
+    """Refuse IPOPT options that IPOPT does not know or whose value it refuses, naming
+    ``key.option``, the value and IPOPT's reason: each option is tried on a one-variable
+    problem (IPOPT's own check, whose report it prints on the C-level stdout, captured here).
+
+    Raises
+    ------
+    SolverOptionError
+    """
+    if not isinstance(opts, dict):
+        raise SolverOptionError(f"{key} must be a table of IPOPT options, got "
+                                f"{opts!r} ({type(opts).__name__})")
+    x = ca.SX.sym("x")
+    for name, value in opts.items():
+        where = f"{key}.{name}"
+        if not isinstance(name, str):
+            raise SolverOptionError(f"{key}: IPOPT option names are strings, got {name!r}")
+        if not isinstance(value, (bool, str, int, float)):
+            raise SolverOptionError(f"{where} must be a number, string or boolean, got "
+                                    f"{value!r} ({type(value).__name__})")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise SolverOptionError(f"{where} must be finite, got {value!r}")
+        with tempfile.TemporaryFile(mode="w+b") as out:
+            sys.stdout.flush()  # Python's buffered text goes out before fd 1 is redirected
+            saved = os.dup(1)
+            text = io.StringIO()  # CasADi prints IPOPT's report through sys.stdout
+            try:
+                os.dup2(out.fileno(), 1)
+                with contextlib.redirect_stdout(text):
+                    ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x * x},
+                              {"ipopt": {"print_level": 0, "sb": "yes", name: value},
+                               "print_time": False})
+                failure = None
+            except RuntimeError as exc:
+                failure = str(exc).strip()
+            finally:
+                _flush_c_stdout()  # IPOPT's report is in C's stdout buffer (a pipe: full)
+                os.dup2(saved, 1)
+                os.close(saved)
+            if failure is None:
+                continue
+            out.seek(0)
+            printed = text.getvalue() + out.read().decode(errors="replace")
+            report = [line.strip() for line in printed.splitlines()
+                      if line.strip() and not line.startswith("#")]
+        if "No such IPOPT option" in failure:
+            raise SolverOptionError(f"{where} = {value!r}: IPOPT has no option {name!r}")
+        wanted = next((w for a, w in _IPOPT_TYPES.items() if a in failure), None)
+        if wanted is not None or "type mismatch" in failure:
+            raise SolverOptionError(
+                f"{where} = {value!r}: IPOPT's option {name!r} takes "
+                f"{wanted or 'a value of another type (a number or a string)'}")
+        detail = "; ".join(report[:1] + report[-1:]) if report else failure.splitlines()[-1]
+        raise SolverOptionError(f"{where} = {value!r} is refused by IPOPT: {detail}")

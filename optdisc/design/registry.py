@@ -111,7 +111,7 @@ SOLVERS: dict[str, SolverSpec] = {
             "point as NLP variables and converges through trust-box solves started feasible "
             "at one point", cost_rank=1),
         SolverSpec(
-            "ipopt-reduced", "IPOPT on beta only, Lyapunov solves inside (the default)",
+            "ipopt-reduced", "IPOPT on beta only, Lyapunov solves inside",
             ipopt_reduced.solve, ipopt_reduced.IpoptReducedOptions, envelope=("sum", "max"),
             cost_rank=2),
         SolverSpec(
