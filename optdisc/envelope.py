@@ -775,7 +775,7 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
         raise ConfigError(f"design_envelope needs an EnvelopeProblem (make_envelope), got "
                           f"{type(ep).__name__}")
     check_envelope_options(objective, solver)
-    parse_options(solver, {"max_iter": max_iter})  # the solvers' one rule
+    parse_options(solver, {} if max_iter is None else {"max_iter": max_iter})  # the one rule
     t0 = time.perf_counter()
     with blas_threads(max(p.size for p in ep.problems)):  # see optdisc.threads
         b0 = common_start(ep, objective, beta0)

@@ -208,11 +208,15 @@ def test_max_iter_rule_alike(problem, tmp_path, capsys, name):
         assert str(api.value) == f"max_iter {tail}"
         assert str(study.value) == f"s.toml: design.options.{name}.max_iter {tail}"
         assert code == 2 and f"--max-iter {tail}" in err, err
-    # None is "not given" where the default is None (the solver's own limit)
-    wrong = [2.5, "10", True] + ([None] if SOLVERS[name].options().max_iter is not None else [])
-    for bad in wrong:
+    for bad in (2.5, "10", True):
         with pytest.raises(SolverOptionError, match=r"max_iter must be an integer, got"):
             design(problem, name, max_iter=bad)
+
+
+@pytest.mark.parametrize("name,opt", OPTIONS, ids=IDS)
+def test_none_is_the_default_unless_a_value(name, opt):
+    got = getattr(registry.parse_options(name, {opt.name: None}), opt.name)
+    assert got is None if opt.nullable else _same(got, opt.default)
 
 
 def test_capabilities_derived():

@@ -218,8 +218,8 @@ def option(default, doc: str, kind: Kind, *, nullable: bool = False, cli: str | 
     kind : Kind
         The type and valid range of a value.
     nullable : bool
-        ``None`` is a valid value with a meaning of its own (told by ``doc``). An option whose
-        default is ``None`` takes ``None`` as "not given".
+        ``None`` is a value with a meaning of its own (told by ``doc``). Elsewhere ``None``
+        stands for the default.
     cli : str, optional
         The ``optdisc design`` flag that sets the option, when there is one.
     """
@@ -241,10 +241,11 @@ class OptionSpec:
     cli: str | None
 
     def check(self, value, key: str | None = None):
-        """``value`` checked against the option's kind (``None`` where it is valid), naming
-        ``key`` (default: the option's name) in the error."""
-        if value is None and self.nullable:
-            return None
+        """``value`` checked against the option's kind, naming ``key`` (default: the option's
+        name) in the error; ``None`` is kept where it is a value of the option
+        (:attr:`nullable`) and stands for the default elsewhere."""
+        if value is None:
+            return None if self.nullable else self.default
         return self.kind.check(value, self.name if key is None else key)
 
 

@@ -171,8 +171,8 @@ def parse_options(solver: str, options: Mapping, *, prefix: str = "", where: str
     solver : str
         A registered solver.
     options : mapping
-        Option name -> value; an option left out (or ``None`` where its default is ``None``)
-        takes its default.
+        Option name -> value; an option left out, or given as ``None`` (unless ``None`` is one
+        of its values, e.g. ``trust_radius``), takes its default.
     prefix : str
         Put before an option's name in messages (a study: ``"s.toml: design.options.paper."``).
     where : str
