@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from optdisc.design import design
+from optdisc.design import SOLVERS, design
 from optdisc.design.checks import (
     PBH_RTOL,
     LemmaWarning,
@@ -14,6 +14,7 @@ from optdisc.design.checks import (
     is_controllable,
     is_observable,
     pbh_margins,
+    warn_lemma,
 )
 from optdisc.design.paper_algorithm import _direction
 from optdisc.design.start import resolve_start, stable_start
@@ -170,21 +171,25 @@ def test_pbh_finds_an_unexcited_oscillatory_pair():
     assert is_controllable(F, np.diag([1.0, 0.0, 1.0]))
 
 
-def test_finish_warns_when_lemma_fails_and_recomputes(rotor):
+def test_finish_records_lemma_and_warn_lemma_warns(rotor):
     problem = make_problem(rotor, 35.0, 2)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", LemmaWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LemmaWarning)  # finish records, never warns
         res = finish(problem, [1.5] * 4, solver="paper", beta0=[1.5] * 4, iterations=0,
                      evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
                      message="m")
     # two-step rotor: structurally uncontrollable/unobservable modes at lambda = 0
     assert not res.controllable and not res.observable
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LemmaWarning)
+        warn_lemma(res)
     lemma = [w for w in caught if issubclass(w.category, LemmaWarning)]
     assert len(lemma) == 1 and lemma[0].message.solver == "paper"
     assert lemma[0].message.failed == ("{Phi_bar, Z} is not controllable",
                                        "{M, Phi_bar} is not observable")
     assert res.J == evaluate(problem, [1.5] * 4).J  # AB2 at 35 Hz, recomputed by evaluate
-    # a solver that does not rest on the Eq. (65) matrix: the same fields, no warning
+    # design() warns for the solvers whose entry checks the Lemma only (the paper's)
+    assert [n for n, spec in SOLVERS.items() if spec.lemma_checks] == ["paper"]
     with warnings.catch_warnings():
         warnings.simplefilter("error", LemmaWarning)
         other = finish(problem, [1.5] * 4, solver="ipopt", beta0=[1.5] * 4, iterations=0,
