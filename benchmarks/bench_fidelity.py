@@ -1,6 +1,6 @@
 """Timing of the fidelity measure on the rotor two-step problem (augmented size 17).
 
-Targets (issue 3): one J evaluation ``cost(problem, beta)`` for a new beta <= 0.5 ms; the
+Targets: one J evaluation ``cost(problem, beta)`` for a new beta <= 0.5 ms; the
 set-up ``make_problem`` for a new fs <= 20 ms; both printed beside one
 ``scipy.linalg.solve_discrete_lyapunov`` call of the same size. Medians of many repeats with
 ``time.perf_counter``; every repeat uses a new beta (or fs) so nothing is cached.

@@ -23,7 +23,7 @@ from optdisc.problem import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 
-#: Required agreement in J between solvers (issue 4).
+#: Required agreement in J between solvers.
 J_RTOL = 1e-6
 RATES = (18, 20, 22, 25, 28, 30, 32, 35, 40, 45, 50, 60)
 ALL = tuple(SOLVERS)  # paper, ipopt (full space), ipopt-reduced, newton

@@ -23,8 +23,8 @@ from optdisc.problem import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 
-#: The paper's published coefficients, in our state order (paper[[1, 0, 3, 2]], see the
-#: helper notes): a stable design at those rates that ours must not be worse than.
+#: The paper's published coefficients, in our state order (paper[[1, 0, 3, 2]]): a stable
+#: design at those rates that ours must not be worse than.
 PAPER_BETA = {30.0: np.array([1.78325, 1.00791, 1.65778, 1.41291])[[1, 0, 3, 2]],
               25.0: np.array([1.75576, 0.91654, 1.66885, 1.42628])[[1, 0, 3, 2]]}
 
@@ -223,7 +223,7 @@ def test_random_plant_matches_nelder_mead(seed, n, steps, fs):
 
 
 def test_full_certificate_agrees_on_a_small_plant():
-    """The certificate on all of Phi_bar (the brief's original form) gives the same answer as
+    """The certificate on all of Phi_bar (the original form) gives the same answer as
     the simulator-block certificate where it is well conditioned (small random plant)."""
     rng = np.random.default_rng(2718)
     problem = make_problem(_random_stable_plant(rng, 2, 1), 20.0, 1)

@@ -123,13 +123,16 @@ def test_readme_example_runs():
 #: Phrases product files and docs must not contain: references outside the repository and
 #: narratives of how the code came about.
 FORBIDDEN = [r"\.\./shared", r"shared/paper", r"NOTES item", r"\bissue #?\d+",
-             r"this session", r"loaded machine"]
+             r"this session", r"loaded machine", r"\bthe brief\b", r"\bbrief's\b",
+             r"\bhelper notes?\b", r"\bthe issue asks\b", r"\(issue\b"]
 
 
 def test_no_references_outside_the_repository_or_history():
     files = [p for p in _tracked("*") if p.suffix in {".py", ".md", ".toml"}
              and p.relative_to(ROOT).parts[0] in {"optdisc", "models", "docs", "studies",
-                                                  "README.md"}]
+                                                  "tests", "benchmarks", "scripts",
+                                                  "README.md"}
+             and p.name != "test_docs.py"]  # this file spells the phrases out
     assert any(p.name == "rotor.py" for p in files)
     hits = []
     for path in files:

@@ -9,7 +9,7 @@ Tolerance: RTOL = 1e-6 relative. The two error sources of the reference are (a) 
 sub-steps per frame (measured: changing 16 -> 32 sub-steps moves the result by <= 1.4e-7, so the
 32-step error is ~1e-8 since Simpson converges as h^4) and (b) truncating the infinite sum
 after the squared slowest mode has decayed to 1e-9 of its start (horizon_frames). Both are well
-below 1e-6, which is itself 100x tighter than the 1e-4 the issue asks for.
+below 1e-6, itself 100x tighter than a 1e-4 agreement.
 """
 
 import control

@@ -72,7 +72,7 @@ def test_rotor_closed_forms_satisfy_eq71():
     assert abs(cf["C_T0"] - 16400.0 / (0.00238 * math.pi * 26.83**4 * 27.0**2)) < 1e-15
     assert abs(cf["lam0"] + math.sqrt(cf["C_T0"] / 2)) < 1e-15
     assert abs(a * sigma * (cf["theta0"] / 3 + cf["lam0"] / 2) / 2 - cf["C_T0"]) < 1e-15
-    # the brief's check numbers
+    # the paper's check numbers
     assert cf["C_T0"] == pytest.approx(0.0058, abs=5e-5)
     assert cf["lam0"] == pytest.approx(-0.0539, abs=5e-5)
     assert cf["theta0"] == pytest.approx(0.155, abs=5e-4)

@@ -55,7 +55,7 @@ compare = ["ab2"]
 """
 N_TASKS = 12
 
-#: Generous limits for a loaded machine; the assertions that matter do not depend on them.
+#: Generous limits for a busy machine; the assertions that matter do not depend on them.
 STARTUP_S = 120.0
 
 

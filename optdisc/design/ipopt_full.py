@@ -40,7 +40,7 @@ states ``x_hat_k, x_hat_{k-1}``. So the spectrum of ``Phi_bar`` is that of the s
 checked once. By default (``certificate="block"``) the certificate covers the simulator block
 only: 36 entries of R for the rotor two-step instead of 153. It is used only when the zero
 coupling is verified on the matrices; otherwise, or with ``certificate="full"``, it covers all
-of ``Phi_bar`` (the brief's N(N+1)/2 form). The full form is badly conditioned for the rotor:
+of ``Phi_bar`` (its N(N+1)/2 form). The full form is badly conditioned for the rotor:
 ``S_1`` of the whole ``Phi_bar`` at AB2, 35 Hz has condition number 3e10 (slow input-model
 pole, non-normal coupling), that of the simulator block 2.6e3; IPOPT fails with the full form
 there (with and without the box).
