@@ -207,7 +207,8 @@ class FormulaFamily:
 
     Subclasses set :attr:`name`, :attr:`steps`, :attr:`lags`, :attr:`description`,
     :attr:`update_text`, :attr:`members` and implement :meth:`matrices`,
-    :meth:`frame_function` and :meth:`c_update`.
+    :meth:`frame_function`, :meth:`c_update` and :meth:`coefficients` (the step weights
+    every design result reports; :meth:`parameters_from_coefficients` reads them back).
     """
 
     #: Registry key, the name studies use (``design.formulas``) and reports print.

@@ -85,6 +85,7 @@ from .threads import sized_by
 
 __all__ = [
     "Fidelity",
+    "FIDELITY_KEYS",
     "Sensitivity",
     "AdjointState",
     "adjoint_state",
@@ -331,9 +332,18 @@ def _exact_trace(P: np.ndarray, M: np.ndarray) -> tuple[float, float]:
     return math.fsum(prod), float(np.sum(np.abs(prod)))
 
 
+#: The keys of the fidelity record, the same in every result (a point design, each point of
+#: an envelope design, each knot and midpoint of a schedule, ``optdisc evaluate``, a study
+#: task, a row of ``optdisc compare``): :meth:`Fidelity.record` gives them.
+FIDELITY_KEYS = ("J", "e_ss2", "e_t2", "spectral_radius", "simulator_spectral_radius",
+                 "J_error_bound", "stable")
+
+
 @dataclass(frozen=True)
 class Fidelity:
-    """The fidelity of one discretization.
+    """The fidelity of one discretization: the record every result carries (its
+    :data:`FIDELITY_KEYS`), with the coefficients, steps, frame rate and state names it was
+    evaluated for.
 
     ``J``, ``e_ss2`` and ``e_t2`` are ``None`` exactly when ``stable`` is false (the measure is
     then infinite: the simulation error grows without bound); a stable discretization always
@@ -353,15 +363,14 @@ class Fidelity:
     fs: float
     state_names: tuple[str, ...]
 
+    def record(self) -> dict:
+        """The fidelity record: J, e_ss2, e_t2, both spectral radii, J's error bound and
+        stability under :data:`FIDELITY_KEYS` (J and its parts ``None`` when unstable)."""
+        return {k: getattr(self, k) for k in FIDELITY_KEYS}
+
     def as_dict(self) -> dict:
         return {
-            "J": self.J,
-            "e_ss2": self.e_ss2,
-            "e_t2": self.e_t2,
-            "stable": self.stable,
-            "spectral_radius": self.spectral_radius,
-            "simulator_spectral_radius": self.simulator_spectral_radius,
-            "J_error_bound": self.J_error_bound,
+            **self.record(),
             "fs": self.fs,
             "steps": self.steps,
             "beta": [float(b) for b in self.beta],

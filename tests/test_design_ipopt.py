@@ -48,10 +48,10 @@ def test_rotor_sweep_all_solvers_agree(rotor):
                 assert r.converged, (s, fs, steps, r.message)
             # the margin is inactive on the paper's families; where the unconstrained phase
             # ran cleanly (no trial point refused) it is the answer: at 30 Hz two-step
-            msg = res["ipopt-reduced"].message
-            assert "on the simulator margin" not in msg, (fs, steps, msg)
+            red = res["ipopt-reduced"]
+            assert not _on_margin(red), (fs, steps, red.notes)
             if (fs, steps) == (30, 2):
-                assert "margin constraint" not in msg, msg
+                assert [p.solver for p in red.phases] == ["ipopt-reduced"], red.message
             Js = np.array([r.J for r in res.values()])
             spread = (Js.max() - Js.min()) / Js.min()
             worst = max(worst, spread)
@@ -105,12 +105,12 @@ def test_reduced_cuts_back_unstable_trial_points_and_keeps_the_margin(rotor):
     one = design(make_problem(rotor, 25.0, 1), "ipopt-reduced")
     problem = make_problem(rotor, 25.0, family_for(steps=2, order=0))
     r = design(problem, "ipopt-reduced", beta0=np.concatenate([one.beta, np.zeros(4)]))
-    n_unstable = int(re.search(r"(\d+) trial point\(s\) unstable", r.message).group(1))
+    n_unstable = int(re.search(r"(\d+) trial point\(s\) unstable", r.stop_detail).group(1))
     assert n_unstable > 0
     assert r.stable and r.converged
-    assert "on the simulator margin" in r.message
+    assert _on_margin(r), r.notes
     # the constraint came in a second phase, after a trial point beyond the margin
-    assert "with the margin constraint from the start after" in r.message
+    assert _constrained_phase(r) and "beyond the design margin" in r.phases[0].reason
     margin = design_margin(problem)  # (1 - exp(-0.694 / 25)) / 100 = 2.7e-4
     assert 2.6e-4 < margin < 2.8e-4
     assert 1.0 - 1.5 * margin <= r.simulator_spectral_radius <= 1.0 - margin + 1e-10
@@ -132,8 +132,8 @@ def test_an_active_margin_takes_the_constrained_phase(rotor):
     free = design(problem, "ipopt-reduced")
     assert free.simulator_spectral_radius > 0.97
     r = design(problem, "ipopt-reduced", margin=0.03)
-    assert r.converged and "with the margin constraint from the start" in r.message
-    assert "on the simulator margin" in r.message
+    assert r.converged and _constrained_phase(r)
+    assert _on_margin(r), r.notes
     assert 0.97 - 1e-4 <= r.simulator_spectral_radius <= 0.97 + 1e-9
     assert r.J > free.J
     # towards the unconstrained optimum J falls but the radius leaves the margin
@@ -167,7 +167,7 @@ def test_first_phase_takes_tiny_newton_steps_whole(rotor):
     tol times J_ref (J at the start)."""
     problem = make_problem(rotor, 30.0, 1)
     r = design(problem, "ipopt-reduced")
-    assert r.converged and "margin constraint" not in r.message, r.message
+    assert r.converged and not _constrained_phase(r), r.message
     assert r.iterations <= 14, [(h.iteration, h.J, h.gradient_norm) for h in r.history]
     assert r.gradient_norm <= 1e-10 * cost(problem, r.beta0)
     old = design(problem, "ipopt-reduced", ipopt={"tiny_step_tol": 10 * np.finfo(float).eps})
@@ -187,7 +187,7 @@ def test_free_families_converge_onto_the_margin(rotor, fs, steps):
     steps) and took 1562 iterations (25 Hz, two steps)."""
     problem = make_problem(rotor, fs, family_for(steps, 0))
     r = design(problem, "ipopt-reduced")
-    assert r.converged and "margin constraint" in r.message, r.message
+    assert r.converged and _constrained_phase(r), r.message
     assert r.iterations <= 400, r.iterations
     gap = 1.0 - design_margin(problem) - r.simulator_spectral_radius
     assert 0.0 <= gap <= 1e-8, gap
@@ -218,15 +218,32 @@ def test_diverging_coefficients_are_reported(rotor):
 def test_iteration_limit(rotor):
     problem = make_problem(rotor, 30.0, 2)
     r = design(problem, "ipopt-reduced", max_iter=1)
-    assert not r.converged and "Maximum_Iterations_Exceeded" in r.message and r.stable
+    assert not r.converged and r.stop_reason == "iteration-limit" and r.stable
+    assert "Maximum_Iterations_Exceeded" in r.stop_detail
     # the full-space solver likewise returns its last iterate, not converged
     r = design(problem, "ipopt", max_iter=1)
-    assert not r.converged and "Maximum_Iterations_Exceeded" in r.message and r.stable
+    assert not r.converged and r.stop_reason == "iteration-limit" and r.stable
+    assert "Maximum_Iterations_Exceeded" in r.stop_detail
 
 
-def _message_eigenvalues(message: str) -> tuple[float, float]:
-    m = re.search(r"eigenvalues (\S+) to ([^)]+)\)", message)
+def _message_eigenvalues(note: str) -> tuple[float, float]:
+    m = re.search(r"eigenvalues (\S+) to ([^)]+)\)", note)
     return float(m.group(1)), float(m.group(2))
+
+
+def _curvature(r) -> str:
+    """The note on J's Hessian at an unconverged last iterate."""
+    (note,) = [n for n in r.notes if n.startswith("J's Hessian at the last iterate")]
+    return note
+
+
+def _on_margin(r) -> bool:
+    return any(n.startswith("on the simulator margin") for n in r.notes)
+
+
+def _constrained_phase(r) -> bool:
+    """The design went through the phase with the margin constraint."""
+    return [p.solver for p in r.phases][-1:] == ["ipopt-reduced (margin constraint)"]
 
 
 def test_iteration_limit_names_the_curvature_there(rotor):
@@ -236,16 +253,16 @@ def test_iteration_limit_names_the_curvature_there(rotor):
     the Hessian recomputed at the returned beta (3 significant digits, as printed)."""
     two = make_problem(rotor, 30.0, 2)
     r = design(two, "ipopt-reduced", max_iter=3)
-    assert not r.converged and "is positive definite" in r.message
+    assert not r.converged and "is positive definite" in _curvature(r)
     w = np.linalg.eigvalsh(exact_hessian(two, r.beta)[0])
-    assert np.allclose(_message_eigenvalues(r.message), (w[0], w[-1]), rtol=5e-3)
+    assert np.allclose(_message_eigenvalues(_curvature(r)), (w[0], w[-1]), rtol=5e-3)
     assert w[0] > 0.0
     assert design(two, "ipopt-reduced", beta0=r.beta).converged
     one = make_problem(rotor, 30.0, 1)
     r = design(one, "ipopt-reduced", max_iter=5)
-    assert not r.converged and "is indefinite (1 of 4 eigenvalues negative" in r.message
+    assert not r.converged and "is indefinite (1 of 4 eigenvalues negative" in _curvature(r)
     w = np.linalg.eigvalsh(exact_hessian(one, r.beta)[0])
-    assert np.allclose(_message_eigenvalues(r.message), (w[0], w[-1]), rtol=5e-3)
+    assert np.allclose(_message_eigenvalues(_curvature(r)), (w[0], w[-1]), rtol=5e-3)
     assert np.sum(w < 0.0) == 1
 
 
@@ -256,8 +273,10 @@ def test_iteration_limit_on_the_box_names_no_curvature(rotor):
     coefficients there; the optimum has three)."""
     problem = make_problem(rotor, 30.0, 2)
     r = design(problem, "ipopt-reduced", max_iter=6, bounds=(0.0, 1.3))
-    assert not r.converged and "coefficient(s) on the bounds (0, 1.3)" in r.message
-    assert "optimum" not in r.message and "Hessian" not in r.message
+    assert not r.converged and len(r.on_bounds) == 2 and r.bounds == (0.0, 1.3)
+    assert set(r.on_bounds) <= set(r.parameter_names)
+    assert "coefficient(s) on the bounds (0, 1.3)" in r.message  # rendered from the fields
+    assert "optimum" not in r.message and not r.notes
 
 
 def test_iteration_limit_names_an_ill_conditioned_hessian(rotor, monkeypatch):
@@ -268,8 +287,8 @@ def test_iteration_limit_names_an_ill_conditioned_hessian(rotor, monkeypatch):
     monkeypatch.setattr(ipopt_reduced, "hessian_at",
                         lambda problem, state: np.diag([1e-9, 1e-3, 0.1, 1.0]))
     r = design(make_problem(rotor, 30.0, 2), "ipopt-reduced", max_iter=3)
-    assert "is ill-conditioned (eigenvalues 1e-09 to 1)" in r.message
-    assert "narrow valley" in r.message
+    assert "is ill-conditioned (eigenvalues 1e-09 to 1)" in _curvature(r)
+    assert "narrow valley" in _curvature(r)
 
 
 @pytest.mark.parametrize("solver", ["ipopt-reduced", "ipopt"])
@@ -287,9 +306,9 @@ def test_reduced_box_bounds_kkt(rotor):
     # adjoint gradient: interior components stationary, components on a bound pushing outward.
     problem = make_problem(rotor, 18.0, 1)
     free = design(problem, "ipopt-reduced")
-    assert "bounds" not in free.message  # unbounded: nothing to report
+    assert free.on_bounds == () and "bounds" not in free.message  # unbounded: none
     r = design(problem, "ipopt-reduced", bounds=(0.0, 3.0))
-    assert r.converged and r.stable and "on the bounds (0, 3)" in r.message
+    assert r.converged and r.stable and r.on_bounds and r.bounds == (0.0, 3.0)
     assert np.any((free.beta < 0.0) | (free.beta > 3.0))  # why the box is active here
     assert np.all((r.beta >= 0.0) & (r.beta <= 3.0))
     assert r.J >= free.J  # a box cannot do better than the unbounded optimum
@@ -298,6 +317,7 @@ def test_reduced_box_bounds_kkt(rotor):
     lower, upper = r.beta <= tol, r.beta >= 3.0 - tol
     inner = ~(lower | upper)
     assert np.any(lower | upper)
+    assert r.on_bounds == tuple(np.array(r.parameter_names)[lower | upper])
     # interior: same gradient test as the unbounded designs (IPOPT tol 1e-10 on the
     # gradient's infinity norm, plus the barrier's influence near the box: 1e-8 * J)
     assert np.all(np.abs(g[inner]) <= 1e-8 * r.J + 1e-10)

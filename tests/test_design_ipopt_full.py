@@ -170,7 +170,7 @@ def test_iteration_limit_returns_unconverged_last_iterate(rotor):
     problem = make_problem(rotor, 35.0, 2)
     r = solve(problem, max_iter=2)
     assert not r.converged and r.stable and r.iterations == 2
-    assert "Maximum_Iterations_Exceeded" in r.message
+    assert r.stop_reason == "iteration-limit" and "Maximum_Iterations_Exceeded" in r.stop_detail
     assert r.J == pytest.approx(cost(problem, r.beta), rel=1e-12)
     # the same limit through ipopt={...} counts as the caller's too
     r2 = solve(problem, ipopt={"max_iter": 2})
@@ -224,7 +224,7 @@ def test_full_certificate_agrees_on_a_small_plant():
     problem = make_problem(_random_stable_plant(rng, 2, 1), 20.0, 1)
     a = solve(problem)
     b = solve(problem, certificate="full")
-    assert "certificate block" in a.message and "certificate full" in b.message
+    assert "certificate block" in a.stop_detail and "certificate full" in b.stop_detail
     assert a.stable and b.stable and a.converged and b.converged
     assert abs(a.J - b.J) <= 1e-9 * a.J
 

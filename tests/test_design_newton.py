@@ -35,7 +35,9 @@ def test_newton_path_reaches_ipopt_reduceds_minimum(rotor):
     ref = design(problem, "ipopt-reduced")
     r = design(problem, "newton")
     assert r.converged and r.solver == "newton"
-    assert r.message.startswith("Newton (exact Hessian) converged"), r.message
+    assert r.stop_reason == "converged" and [ph.solver for ph in r.phases] == ["newton"]
+    assert r.phases[0].reason.startswith("Newton (exact Hessian) converged"), r.message
+    assert r.message.startswith(r.phases[0].reason)  # the message renders the fields
     assert r.iterations == ref.iterations == 9
     assert r.J == pytest.approx(ref.J, rel=1e-12)
     assert np.max(np.abs(r.beta - ref.beta)) < 1e-7
@@ -67,11 +69,14 @@ def test_indefinite_hessian_hands_over_to_ipopt_reduced(rotor):
     ref = design(problem, "ipopt-reduced")
     r = design(problem, "newton")
     assert r.converged and r.solver == "newton"
-    assert r.message.startswith("handed over to ipopt-reduced after ")
-    assert "J's Hessian is not positive definite" in r.message
+    assert [ph.solver for ph in r.phases] == ["newton", "ipopt-reduced"]
+    assert r.phases[0].reason.startswith("J's Hessian is not positive definite")
+    assert r.phases[1] == ref.phases[0] and r.stop_reason == ref.stop_reason == "converged"
     assert r.J == ref.J and np.array_equal(r.beta, ref.beta)
-    newton_its = int(r.message.split("after ")[1].split(" ")[0])
-    assert r.iterations == newton_its + ref.iterations
+    assert r.phases[0].iterations > 0
+    assert r.iterations == r.phases[0].iterations + ref.iterations
+    assert r.message.startswith(f"newton handed over to ipopt-reduced after "
+                                f"{r.phases[0].iterations} iteration(s): {r.phases[0].reason}")
     assert r.lyapunov_solves > ref.lyapunov_solves
     assert [h.iteration for h in r.history] == list(range(len(r.history)))
     with pytest.raises(SolverError, match=r"Newton's method at fs = 30 Hz cannot go on: J's "
@@ -85,8 +90,8 @@ def test_margin_cases_end_as_ipopt_reduceds(rotor):
     problem = make_problem(rotor, 25.0, family_for(2, 0))
     ref = design(problem, "ipopt-reduced")
     r = design(problem, "newton")
-    assert r.converged and "handed over to ipopt-reduced" in r.message
-    assert "on the simulator margin" in r.message
+    assert r.converged and r.phases[0].solver == "newton" and r.phases[1:] == ref.phases
+    assert any(n.startswith("on the simulator margin") for n in r.notes), r.notes
     assert r.J == ref.J and np.array_equal(r.beta, ref.beta)
 
 
@@ -94,7 +99,7 @@ def test_newton_iteration_limit(rotor):
     problem = make_problem(rotor, 30.0, 2)
     r = design(problem, "newton", max_iter=3)
     assert not r.converged and r.stable and r.iterations == 3
-    assert "iteration limit (3) reached" in r.message
+    assert r.stop_reason == "iteration-limit" and "iteration limit (3)" in r.stop_detail
     assert len(r.history) == 4
     r0 = design(problem, "newton", max_iter=0)
     assert not r0.converged and r0.iterations == 0 and np.array_equal(r0.beta, r0.beta0)
@@ -109,7 +114,8 @@ def test_newton_options(rotor):
                  {"ipopt": {"tol": 1e-9}}):
         r = design(problem, "newton", **opts)
         ref = design(problem, "ipopt-reduced", **opts)
-        assert r.message.startswith("handed over to ipopt-reduced after 0 Newton")
+        assert r.phases[0].solver == "newton" and r.phases[0].iterations == 0, opts
+        assert "ipopt-reduced's" in r.phases[0].reason and r.start == ref.start, opts
         assert r.J == ref.J and np.array_equal(r.beta, ref.beta), opts
     with pytest.raises(SolverError, match=r"option\(s\) bounds are ipopt-reduced's"):
         design(problem, "newton", bounds=(0.0, 1.3), fallback=False)
@@ -124,13 +130,13 @@ def test_newton_options(rotor):
 
 
 def test_hand_over_names_the_start_it_was_given(rotor):
-    """One-step 30 Hz (handed over): the message names the automatic start (a scalar member)
-    in both places, never "given beta0" when no beta0 was given; a beta0 given is named so."""
+    """One-step 30 Hz (handed over): the start is the automatic one Newton's method began
+    from (a scalar member), not the "given beta0" ipopt-reduced received; a beta0 given is
+    named so."""
     problem = make_problem(rotor, 30.0, 1)
     r = design(problem, "newton")
-    assert "given beta0" not in r.message, r.message
-    where = r.message.split("from the start (")[1].split("):")[0]
-    assert where.startswith("scalar member") and r.message.endswith(f"start: {where}")
+    assert len(r.phases) == 2 and r.start.startswith("scalar member"), r.start
+    assert f"start: {r.start}" in r.message
     given = design(problem, "newton", beta0=r.beta0)
-    assert given.message.endswith("start: given beta0"), given.message
+    assert given.start == "given beta0", given.start
     assert given.J == r.J

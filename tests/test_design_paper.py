@@ -65,7 +65,7 @@ def test_iteration_limit_marks_not_converged(rotor):
     res = design(problem, "paper", beta0=[1.5] * 4, max_iter=3)
     assert not res.converged
     assert res.iterations == 3
-    assert "iteration limit (3)" in res.message
+    assert res.stop_reason == "iteration-limit" and "iteration limit (3)" in res.stop_detail
     assert res.stable
 
 
@@ -176,7 +176,7 @@ def test_finish_warns_when_lemma_fails_and_recomputes(rotor):
         warnings.simplefilter("always", LemmaWarning)
         res = finish(problem, [1.5] * 4, solver="paper", beta0=[1.5] * 4, iterations=0,
                      evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
-                     message="m")
+                     stop_reason="converged", stop_detail="m")
     # two-step rotor: structurally uncontrollable/unobservable modes at lambda = 0
     assert not res.controllable and not res.observable
     lemma = [w for w in caught if issubclass(w.category, LemmaWarning)]
@@ -189,15 +189,17 @@ def test_finish_warns_when_lemma_fails_and_recomputes(rotor):
         warnings.simplefilter("error", LemmaWarning)
         other = finish(problem, [1.5] * 4, solver="ipopt", beta0=[1.5] * 4, iterations=0,
                        evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
-                       message="m")
+                       stop_reason="converged", stop_detail="m")
     assert not other.controllable and not other.observable
     one = make_problem(rotor, 60.0, 1)
     with warnings.catch_warnings():
         warnings.simplefilter("error", LemmaWarning)
         r1 = finish(one, [1.0] * 4, solver="test", beta0=[1.0] * 4, iterations=0,
-                    evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True, message="m")
+                    evaluations=0, lyapunov_solves=0, wall_s=0.0, converged=True,
+                    stop_reason="converged", stop_detail="m")
     assert r1.controllable and r1.observable
     unstable = finish(make_problem(rotor, 30.0, 2), [1.5] * 4, solver="test", beta0=[1.5] * 4,
                       iterations=0, evaluations=0, lyapunov_solves=0, wall_s=0.0,
-                      converged=True, message="m")
-    assert not unstable.stable and not unstable.converged and "UNSTABLE" in unstable.message
+                      converged=True, stop_reason="converged", stop_detail="m")
+    assert not unstable.stable and not unstable.converged
+    assert unstable.stop_reason == "unstable" and "UNSTABLE" in unstable.notes[0]

@@ -446,7 +446,7 @@ def test_full_one_step_designs_below_30_hz_from_the_zoh_equivalent(fs):
     S = pr.phibar(b)[np.ix_(idx, idx)]
     assert np.max(np.abs(S - sla.expm(pr.plant.A / fs))) < 1e-13
     r = design(pr)
-    assert r.converged and r.stable and "ZOH" in r.message
+    assert r.converged and r.stable and "ZOH" in r.start
     assert r.J <= evaluate(pr, b).J
 
 

@@ -76,6 +76,13 @@ class ThreeStepFamily(FormulaFamily):
         return (f"        s->x[i] += dt * (beta[i] * s->xdot[i] + (1.0 - beta[i]) * "
                 f"(2.0 * s->xdot_prev[i] - s->xdot_prev[{nx} + i]));")
 
+    def coefficients(self, beta, n):
+        b = np.asarray(beta, dtype=float)
+        return np.array([b, 2.0 * (1.0 - b), -(1.0 - b)])
+
+    def parameters_from_coefficients(self, B, n):
+        return np.asarray(B, dtype=float)[0]
+
 
 FAMILY = ThreeStepFamily()
 
@@ -131,7 +138,7 @@ def test_design_from_the_familys_start(solver):
     res = design(pr, solver)
     assert res.stable and res.converged
     assert res.steps == 3
-    assert "euler3" in res.message or solver == "paper"
+    assert "euler3" in res.start or solver == "paper"
     assert res.J < evaluate(pr, np.ones(4)).J  # better than its classical member
     assert res.gradient_norm < 1e-6
 

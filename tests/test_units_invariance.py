@@ -188,4 +188,4 @@ def test_high_frame_rate_design_leaves_the_start():
         g = cost_and_gradient(problem, r.beta).gradient
         assert np.max(np.abs(g)) <= 1e-5 * r.J, r.message
     else:
-        assert "iteration limit" in r.message or "no " in r.message
+        assert r.stop_reason in ("iteration-limit", "no-decrease"), r.message

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import ParameterValueError
 from ..fidelity import STABILITY_MARGIN, AdjointState, cost_and_gradient, evaluate
 from ..problem import DesignProblem
-from .result import DesignResult, IterationRecord
+from .result import DesignResult, IterationRecord, Phase
 
 __all__ = [
     "check_options",
@@ -209,10 +209,10 @@ def design_margin(problem: DesignProblem, margin=None) -> float:
 
 
 def margin_note(rho_sim: float, margin: float) -> str:
-    """Message fragment for an answer on the margin constraint (empty when it is inactive)."""
+    """The note on an answer on the margin constraint (empty when it is inactive)."""
     if rho_sim < 1.0 - _ACTIVE_FACTOR * margin:
         return ""
-    return (f"; on the simulator margin (spectral radius {rho_sim:.12g}, limit 1 - {margin:g}):"
+    return (f"on the simulator margin (spectral radius {rho_sim:.12g}, limit 1 - {margin:g}):"
             " J falls towards the stability boundary, the answer is the best formula whose "
             "modes all decay by the margin per frame")
 
@@ -364,7 +364,13 @@ def finish(
     lyapunov_solves: int,
     wall_s: float,
     converged: bool,
-    message: str,
+    stop_reason: str,
+    stop_detail: str,
+    start: str = "",
+    phases=(),
+    notes=(),
+    on_bounds=(),
+    bounds=(),
     history=(),
     margin: float | None = None,
     state: AdjointState | None = None,
@@ -375,18 +381,26 @@ def finish(
     judged by the same code), the gradient norm by the adjoint, and the Lemma's conditions by
     PBH rank tests; a :class:`LemmaWarning` is issued when one fails and ``solver`` is one of
     :data:`LEMMA_SOLVERS` (for the others the result's fields carry them). An unstable ``beta`` is
-    returned with ``stable=False``, ``J = inf`` and ``converged=False``; the solvers raise
-    before that happens, this is only a last line of defence. An answer whose simulator
-    spectral radius exceeds ``1 - margin / 2`` (``margin`` default :func:`design_margin`)
-    is not converged: it lies beyond the design margin (a solver that does not impose it ran
-    into the boundary). ``state``, the solver's :class:`~optdisc.fidelity.AdjointState` at
+    returned with ``stable=False``, ``J = inf``, ``converged=False`` and the stop reason
+    ``"unstable"``; the solvers raise before that happens, this is only a last line of
+    defence. An answer whose simulator spectral radius exceeds ``1 - margin / 2`` (``margin``
+    default :func:`design_margin`) is not converged, with the stop reason
+    ``"beyond-margin"``: it lies beyond the design margin (a solver that does not impose it
+    ran into the boundary). ``state``, the solver's :class:`~optdisc.fidelity.AdjointState` at
     ``beta`` when it has one, saves the gradient's two Lyapunov solves (it is ignored at any
     other beta).
+
+    ``stop_reason`` is a key of :data:`~optdisc.design.result.STOP_REASONS`, ``stop_detail``
+    the solver's account of it; ``phases`` (default: one phase of ``solver``) are the
+    :class:`~optdisc.design.result.Phase` records of the solvers that ran, the last one's
+    reason ``stop_detail``; ``on_bounds`` the indices of the coefficients on a bound of the box
+    ``bounds``.
     """
     margin = design_margin(problem, margin)
     b = problem.check_beta(beta)
     b0 = problem.check_beta(beta0)
     fid = evaluate(problem, b)
+    notes = [str(n) for n in notes]
     if fid.stable:
         at = state if state is not None and np.array_equal(state.beta, b) else None
         sens = cost_and_gradient(problem, b, with_hessian=False, state=at)
@@ -396,17 +410,17 @@ def finish(
     else:
         gnorm, ctrb, obsv = float("nan"), False, False
         J = e_ss2 = e_t2 = float("inf")
-        converged = False
-        message = (f"{message}; the answer is UNSTABLE (spectral radius "
-                   f"{fid.spectral_radius:.6g} >= 1 - {STABILITY_MARGIN:g})")
+        converged, stop_reason = False, "unstable"
+        notes.append(f"the answer is UNSTABLE (spectral radius {fid.spectral_radius:.6g} >= "
+                     f"1 - {STABILITY_MARGIN:g})")
     if fid.stable:
         if fid.simulator_spectral_radius > 1.0 - 0.5 * margin:
-            converged = False
-            message = (f"{message}; the answer lies beyond the design margin (simulator "
-                       f"spectral radius {fid.simulator_spectral_radius:.12g} > 1 - "
-                       f"{margin:g}): J falls towards the stability boundary")
-        else:
-            message += margin_note(fid.simulator_spectral_radius, margin)
+            converged, stop_reason = False, "beyond-margin"
+            notes.append(f"the answer lies beyond the design margin (simulator spectral "
+                         f"radius {fid.simulator_spectral_radius:.12g} > 1 - {margin:g}): J "
+                         "falls towards the stability boundary")
+        elif margin_note(fid.simulator_spectral_radius, margin):
+            notes.append(margin_note(fid.simulator_spectral_radius, margin))
     if fid.stable and not (ctrb and obsv) and solver in LEMMA_SOLVERS:
         failed = []
         if not ctrb:
@@ -415,13 +429,21 @@ def finish(
             failed.append("{M, Phi_bar} is not observable")
         warnings.warn(LemmaWarning(solver, problem.fs, failed), stacklevel=2)
     hist = tuple(h if isinstance(h, IterationRecord) else IterationRecord(*h) for h in history)
+    names = tuple(problem.parameter_names)
+    phases = tuple(phases) or (Phase(solver, int(iterations), str(stop_detail)),)
+    fam = problem.family
     return DesignResult(
         beta=b, state_names=tuple(problem.state_names), J=J, e_ss2=e_ss2, e_t2=e_t2,
         stable=bool(fid.stable), spectral_radius=float(fid.spectral_radius),
         simulator_spectral_radius=float(fid.simulator_spectral_radius), solver=solver,
         iterations=int(iterations), evaluations=int(evaluations),
         lyapunov_solves=int(lyapunov_solves), wall_s=float(wall_s), converged=bool(converged),
-        message=str(message), gradient_norm=gnorm, controllable=ctrb, observable=obsv,
+        gradient_norm=gnorm, controllable=ctrb, observable=obsv,
         fs=float(problem.fs), steps=int(problem.steps), beta0=b0, history=hist,
-        parameter_names=tuple(problem.parameter_names),
+        parameter_names=names, J_error_bound=fid.J_error_bound,
+        family=str(fam.name), order=int(fam.order), structure=str(fam.structure),
+        coefficients=np.asarray(fam.coefficients(b, problem.n), dtype=float),
+        start=str(start), phases=phases, on_bounds=tuple(names[i] for i in on_bounds),
+        bounds=tuple(float(v) for v in bounds), stop_reason=str(stop_reason),
+        stop_detail=str(stop_detail), notes=tuple(notes),
     )

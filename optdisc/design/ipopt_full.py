@@ -441,7 +441,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         active after ``max_outer`` solves; or the caller's iteration limit stopped IPOPT at an
         unstable iterate. The caller's iteration limit (``max_iter``, or ``max_iter`` in
         ``ipopt``) reached at a stable iterate is not an error: that iterate is returned with
-        ``converged=False`` and the status ``Maximum_Iterations_Exceeded`` in the message.
+        ``converged=False``, the stop reason ``"iteration-limit"`` and the status
+        ``Maximum_Iterations_Exceeded`` in ``stop_detail``.
         The default limit (50 per solve) only shrinks the box.
     ParameterValueError
         An unknown or invalid option.
@@ -469,7 +470,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     st = nlp.start(beta, certificate_scale=certificate_scale, scale_p=scale_p)
     lyap, iterations, evaluations = start.lyapunov_solves + st["lyapunov_solves"], 0, 0
     history, status, converged, outer = [], "not started", False, 0
-    refining, note = False, ""
+    refining, reason, notes = False, "converged", []
     while True:
         if outer >= max_outer:
             raise SolverError(
@@ -500,10 +501,11 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                     problem, last, solver="ipopt", beta0=start.beta, iterations=iterations,
                     evaluations=evaluations, lyapunov_solves=lyap,
                     wall_s=time.perf_counter() - t0, converged=False,
-                    message=(f"IPOPT status {status}: iteration limit ({ipopt['max_iter']} per "
-                             f"solve) reached in solve {outer} (certificate {nlp.certificate}); "
-                             f"last iterate returned; start: {start.source}"),
-                    history=tuple(history))
+                    stop_reason="iteration-limit",
+                    stop_detail=(f"IPOPT status {status}: iteration limit ({ipopt['max_iter']} "
+                                 f"per solve) reached in solve {outer} (certificate "
+                                 f"{nlp.certificate}); last iterate returned"),
+                    start=start.source, history=tuple(history))
             if radius is None or radius <= MIN_TRUST_RADIUS or status in final:
                 box = "" if radius is None else f", box half-width on beta {radius:g}"
                 raise SolverError(
@@ -532,12 +534,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         if progress is not None:
             progress(rec)
         if inside and gnorm <= GRAD_RTOL * abs(st["J"]):
-            converged = True  # interior, exact gradient small; IPOPT's status is in message
+            converged = True  # interior, exact gradient small; IPOPT's status is in stop_detail
             break
         if stalled:  # a refinement solve no longer moves beta: nothing more to gain
-            converged = True
-            note = (f"; refinement stalled with |dJ/dbeta| = {gnorm:.2g} > "
-                    f"{GRAD_RTOL:g} J (accuracy limit of the full-space solve)")
+            converged, reason = True, "stalled"
+            notes.append(f"refinement stalled with |dJ/dbeta| = {gnorm:.2g} > {GRAD_RTOL:g} J "
+                         "(accuracy limit of the full-space solve)")
             break
         refining = inside
         if not inside:
@@ -548,7 +550,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     res = finish(
         problem, beta, solver="ipopt", beta0=start.beta, iterations=iterations,
         evaluations=evaluations, lyapunov_solves=lyap, wall_s=wall, converged=converged,
-        message=(f"IPOPT {status} ({iterations} iterations in {outer} solve(s), certificate "
-                 f"{nlp.certificate}){note}; start: {start.source}"),
-        history=tuple(history))
+        stop_reason=reason, stop_detail=(f"IPOPT {status} ({iterations} iterations in "
+                                         f"{outer} solve(s), certificate {nlp.certificate})"),
+        start=start.source, notes=notes, history=tuple(history))
     return res

@@ -25,8 +25,9 @@ the unbounded problem can be ill-posed: on the 32-state plant of benchmarks/benc
 AB2 sit at 1 and 1.5, and a weight outside (0, 3) extrapolates the derivative further than any
 integration formula would. The box is not the default because it changes real answers: the
 rotor one-step design at 18 Hz has a coefficient outside it (J 1.027 in the box against 0.532
-without). The message counts the coefficients that end on a bound (there the gradient is not
-zero: the answer is the box-constrained optimum, not comparable with the other solvers').
+without). The result names the coefficients that end on a bound (``on_bounds``: there the
+gradient is not zero, the answer is the box-constrained optimum, not comparable with the other
+solvers').
 
 Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator
 spectral radius must not exceed ``1 - margin``. The design runs in two phases. The first has
@@ -94,7 +95,7 @@ from .callbacks import (
     VectorCallback,
 )
 from .checks import check_options, design_margin, finish
-from .result import DesignResult, IterationRecord
+from .result import DesignResult, IterationRecord, Phase
 from .scale import reference_J
 from .start import resolve_start
 
@@ -176,7 +177,7 @@ def resolve_hessian(hessian, n: int) -> str:
     return hessian
 
 
-#: Smallest over largest eigenvalue of J's Hessian below which an unconverged design's message
+#: Smallest over largest eigenvalue of J's Hessian below which an unconverged design's note
 #: calls the Hessian ill-conditioned rather than positive definite (:func:`_curvature_note`):
 #: there a Newton step's relative error, about cond(H) times the machine epsilon, passes 1e-8.
 ILL_CONDITIONED = 1e-8
@@ -254,29 +255,22 @@ def check_bounds(bounds, beta0) -> tuple[np.ndarray, np.ndarray]:
 ON_BOUND_RTOL = 1e-4
 
 
-def _at_bounds(beta, lo, hi, converged: bool = True) -> str:
-    """Message fragment naming how many coefficients ended on a bound (empty if none); at a
-    ``converged`` answer, that it is a box-constrained optimum.
+def _at_bounds(beta, lo, hi) -> tuple[int, ...]:
+    """The indices of the coefficients that end on a bound (none without bounds).
 
     On a bound means within :data:`ON_BOUND_RTOL` of the box width: IPOPT's barrier leaves an
     active coefficient about mu / |g_i| inside (measured 1e-6 to 1e-5 on the benchmark plants,
     against >= 0.17 for the free ones).
     """
     if not np.all(np.isfinite(lo)):  # no bounds
-        return ""
+        return ()
     tol = ON_BOUND_RTOL * (hi - lo)
-    k = int(np.sum((beta - lo <= tol) | (hi - beta <= tol)))
-    if not k:
-        return ""
-    where = f"; {k} coefficient(s) on the bounds ({lo[0]:g}, {hi[0]:g})"
-    if not converged:
-        return where
-    return f"{where}: a box-constrained optimum, the gradient there is not zero"
+    return tuple(int(i) for i in np.flatnonzero((beta - lo <= tol) | (hi - beta <= tol)))
 
 
 def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: float) -> str:
     """What J's exact Hessian at an unconverged last iterate ``beta`` says about the missing
-    iterations, as a message suffix: positive definite (J locally convex: more iterations
+    iterations, as a note: positive definite (J locally convex: more iterations
     should finish), indefinite (not near a minimizer) or ill-conditioned (a narrow curved
     valley, along which the steps stay short). Empty where it does not apply: more
     than :data:`EXACT_HESSIAN_MAX_N` coefficients, an iterate within twice the margin of
@@ -297,12 +291,12 @@ def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: flo
     span = f"eigenvalues {w[0]:.3g} to {w[-1]:.3g}"
     negative = int(np.sum(w < 0.0))
     if negative:
-        return (f"; J's Hessian at the last iterate is indefinite ({negative} of {w.size} "
+        return (f"J's Hessian at the last iterate is indefinite ({negative} of {w.size} "
                 f"eigenvalues negative; {span}): it is not near a minimizer")
     if w[0] <= ILL_CONDITIONED * w[-1]:
-        return (f"; J's Hessian at the last iterate is ill-conditioned ({span}): J lies in a "
+        return (f"J's Hessian at the last iterate is ill-conditioned ({span}): J lies in a "
                 f"narrow valley, along which the steps stay short")
-    return (f"; J's Hessian at the last iterate is positive definite ({span}): J is locally "
+    return (f"J's Hessian at the last iterate is positive definite ({span}): J is locally "
             f"convex there, so more iterations should finish the design")
 
 
@@ -600,6 +594,19 @@ def _first_phase(n: int, hessian: str, ipopt_opts: dict, oracle, history, progre
         phase.lock.release()
 
 
+def _phases(first, iterations: int, detail: str) -> tuple:
+    """The phases of a design: the unconstrained first phase where it handed over (``first``)
+    and the phase that ended it, with the rest of the ``iterations``."""
+    done = sum(p.iterations for p in first)
+    name = "ipopt-reduced (margin constraint)" if first else "ipopt-reduced"
+    return (*first, Phase(name, iterations - done, detail))
+
+
+def _box(options) -> tuple[float, ...]:
+    bounds = options.get("bounds")
+    return () if bounds is None else tuple(float(v) for v in bounds)
+
+
 def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     """Minimize J over beta with IPOPT in the reduced space.
 
@@ -655,7 +662,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     with _first_phase(n, hessian, ipopt_opts, oracle, history, progress) as phase:
         sol = phase.solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
         stats = phase.solver.stats()
-        phase_note = ""
+        phases = []
         clean = stats.get("success", False) and not oracle.unclean()
         at_limit = (stats.get("return_status") == "Maximum_Iterations_Exceeded"
                     and phase.cap == int(ipopt_opts["max_iter"]) and not oracle.unclean())
@@ -665,6 +672,12 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             # stopped instead, next to the margin with a fresh barrier, it lost the free
             # two-step family's designs at 25 and 30 Hz within the sweep's 300 iterations.)
             first = int(stats.get("iter_count", 0))
+            why = (f"{oracle.beyond} trial point(s) beyond the design margin refused"
+                   if oracle.beyond else "an iterate came within twice the design margin of "
+                   "it" if oracle.approached else
+                   f"IPOPT status {stats.get('return_status', 'unknown')}")
+            phases.append(Phase("ipopt-reduced", first, f"{why}; the margin constraint "
+                                "imposed from the start"))
             oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
             gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
             x = phase.x
@@ -676,8 +689,6 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
                          ubg=1.0 - margin)
             stats = dict(solver.stats())
             stats["iter_count"] = first + int(stats.get("iter_count", 0))
-            phase_note = (f"; with the margin constraint from the start after {first} "
-                          "unconstrained iterations")
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0
@@ -687,7 +698,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             raise SolverError(
                 f"IPOPT (reduced space) at fs = {problem.fs:g} Hz: the coefficients diverge "
                 f"(|beta| beyond {DIVERGING_BETA:g} after {iterations} iterations"
-                f"{phase_note}): J falls as they grow, so this run found no minimizer; bound "
+                f"{' with the margin constraint' if phases else ''}): J falls as they grow, "
+                f"so this run found no minimizer; bound "
                 f"the coefficients (e.g. bounds=(-3, 3)), impose order conditions (order >= 1) "
                 f"or start elsewhere (beta0)")
         if status == "Maximum_Iterations_Exceeded":
@@ -695,15 +707,17 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             # last iterate as not converged, like the paper's algorithm does (with J's
             # curvature there, unless the box holds coefficients: then J's Hessian alone
             # does not tell a minimizer).
-            on_box = _at_bounds(beta, lo, hi, converged=False)
+            on_box = _at_bounds(beta, lo, hi)
             curvature = "" if on_box else _curvature_note(problem, beta, oracle.state, margin)
+            detail = (f"IPOPT status {status}: iteration limit ({ipopt_opts['max_iter']}) "
+                      "reached")
             res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
                          iterations=iterations, evaluations=oracle.evaluations,
                          lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves,
-                         wall_s=wall, converged=False,
-                         message=f"IPOPT status {status}: iteration limit "
-                         f"({ipopt_opts['max_iter']}) reached; start: {start.source}"
-                         f"{phase_note}{on_box}{curvature}",
+                         wall_s=wall, converged=False, stop_reason="iteration-limit",
+                         stop_detail=detail, start=start.source,
+                         phases=_phases(phases, iterations, detail), on_bounds=on_box,
+                         bounds=_box(options), notes=[curvature] if curvature else (),
                          history=tuple(history), margin=margin, state=oracle.state)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
@@ -712,12 +726,13 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         raise SolverError(
             f"IPOPT (reduced space) failed at fs = {problem.fs:g} Hz: return status {status} "
             f"after {iterations} iterations ({oracle.failures} evaluations at unstable beta)")
+    detail = f"IPOPT status {status}; {oracle.failures} trial point(s) unstable (cut back)"
     res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
                  evaluations=oracle.evaluations,
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
-                 converged=True,
-                 message=f"IPOPT status {status}; {oracle.failures} trial point(s) unstable "
-                 f"(cut back); start: {start.source}{phase_note}{_at_bounds(beta, lo, hi)}",
+                 converged=True, stop_reason="converged", stop_detail=detail,
+                 start=start.source, phases=_phases(phases, iterations, detail),
+                 on_bounds=_at_bounds(beta, lo, hi), bounds=_box(options),
                  history=tuple(history), margin=margin, state=oracle.state)
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "

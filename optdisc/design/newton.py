@@ -27,9 +27,10 @@ from ``beta0`` as given), where the options make it ipopt-reduced's: a box (``bo
 IPOPT options (``ipopt``) or IPOPT's L-BFGS (``hessian="limited-memory"``, or ``"auto"``
 above :data:`~optdisc.design.ipopt_reduced.EXACT_HESSIAN_MAX_N` coefficients, where each
 exact Hessian would cost as many solves), so that every call of ipopt-reduced works with this
-solver. Its result is returned under this solver's name, with the reason in the message and
-the iterations, evaluations and Lyapunov solves of both; ``fallback=False`` raises
-:class:`~optdisc.errors.SolverError` naming the reason instead.
+solver. Its result is returned under this solver's name, with a first phase (``newton``,
+its iterations and the reason) in ``phases`` and the iterations, evaluations and Lyapunov
+solves of both; ``fallback=False`` raises :class:`~optdisc.errors.SolverError` naming the
+reason instead.
 
 Why: where it applies, these are the Newton steps IPOPT's first phase takes (it takes full
 steps there), without IPOPT's KKT solve per iteration and the callback crossings of CasADi;
@@ -56,7 +57,7 @@ from ..fidelity import adjoint_state, value_and_gradient
 from ..problem import DesignProblem
 from . import ipopt_reduced
 from .checks import check_options, design_margin, finish
-from .result import DesignResult, IterationRecord
+from .result import DesignResult, IterationRecord, Phase
 from .scale import reference_J
 from .start import resolve_start
 
@@ -82,7 +83,7 @@ _potrf, _potrs = scipy.linalg.lapack.dpotrf, scipy.linalg.lapack.dpotrs
 
 
 class _HandOver(Exception):
-    """Newton's method cannot go on from here (the reason is the message)."""
+    """Newton's method cannot go on from here (the reason is the exception's text)."""
 
 
 def _gradient_norm(g: np.ndarray) -> float:
@@ -208,18 +209,20 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         return _hand_over(problem, given, options, f"{exc}", k, (start, counts), history, t0)
     converged = gn <= tol
     if converged:
-        message = (f"Newton (exact Hessian) converged: |grad J| {gn:.1e} <= "
-                   f"{tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start) after {k} "
-                   f"iterations ({halvings} step halvings); start: {start.source}")
+        reason = "converged"
+        detail = (f"Newton (exact Hessian) converged: |grad J| {gn:.1e} <= "
+                  f"{tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start) after {k} "
+                  f"iterations ({halvings} step halvings)")
     else:
-        message = (f"Newton (exact Hessian): iteration limit ({limit}) reached, |grad J| "
-                   f"{gn:.1e} > {tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start); "
-                   f"start: {start.source}")
+        reason = "iteration-limit"
+        detail = (f"Newton (exact Hessian): iteration limit ({limit}) reached, |grad J| "
+                  f"{gn:.1e} > {tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start)")
     return finish(problem, beta, solver="newton", beta0=start.beta, iterations=k,
                   evaluations=counts["evaluations"],
                   lyapunov_solves=counts["solves"] + start.lyapunov_solves,
-                  wall_s=time.perf_counter() - t0, converged=converged, message=message,
-                  history=tuple(history), margin=margin, state=st)
+                  wall_s=time.perf_counter() - t0, converged=converged, stop_reason=reason,
+                  stop_detail=detail, start=start.source, history=tuple(history),
+                  margin=margin, state=st)
 
 
 def _ipopt_reduceds(options, n: int) -> str:
@@ -244,24 +247,24 @@ def _cannot_go_on(problem, why) -> SolverError:
 
 def _hand_over(problem, beta0, options, why: str, k: int, newton, history, t0) -> DesignResult:
     """ipopt-reduced from ``beta0``, its result under this solver's name with both solvers'
-    counts and iterations (Newton's first, IPOPT's renumbered after them). ``newton``: the
-    start and the counts of the ``k`` Newton iterations before, or ``None`` when none ran
-    (then ipopt-reduced resolves the start itself, ``auto_start`` included)."""
+    counts and iterations (Newton's first, IPOPT's renumbered after them) and a first phase
+    of ``k`` Newton iterations handing over for ``why``. ``newton``: the start and the counts
+    of the ``k`` Newton iterations before, or ``None`` when none ran (then ipopt-reduced
+    resolves the start itself, ``auto_start`` included, and its start is the design's)."""
     passed = {key: options[key] for key in ("max_iter", "auto_start", "progress", "margin")
               + _IPOPT_ONLY if options.get(key) is not None}
     res = ipopt_reduced.solve(problem, beta0=beta0, **passed)
     evaluations = solves = 0
-    where = ""
+    source = res.start
     if newton is not None:
         start, counts = newton
         evaluations, solves = counts["evaluations"], counts["solves"] + start.lyapunov_solves
-        where = f" from the start ({start.source})"
+        source = start.source
     offset = len(history)
     later = tuple(dataclasses.replace(rec, iteration=offset + rec.iteration)
                   for rec in res.history)
     return dataclasses.replace(
         res, solver="newton", iterations=k + res.iterations,
         evaluations=evaluations + res.evaluations, lyapunov_solves=solves + res.lyapunov_solves,
-        wall_s=time.perf_counter() - t0, history=tuple(history) + later,
-        message=f"handed over to ipopt-reduced after {k} Newton iteration(s){where}: {why}; "
-                f"{res.message}")
+        wall_s=time.perf_counter() - t0, history=tuple(history) + later, start=source,
+        phases=(Phase("newton", k, why),) + res.phases)

@@ -15,7 +15,7 @@
 Safeguard (not in the paper): the Lemma makes H positive definite only when {Phi_bar, Z} is
 controllable and {M, Phi_bar} observable. If the Cholesky factorization of H fails, we use
 ``H + mu I`` with ``mu = 2 |lambda_min(H)| + 1e-10 ||H||`` (a Levenberg-Marquardt shift, still a
-descent direction); each such iteration is counted and named in the result's message.
+descent direction); each such iteration is counted and named in the result's notes.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
     history = []
     shifted = 0
     converged = False
-    message = f"iteration limit ({max_iter}) reached"
+    reason, detail, notes = "iteration-limit", f"iteration limit ({max_iter}) reached", []
     it = 0
     sens = cost_and_gradient(problem, beta)
     lyap += 2
@@ -116,7 +116,8 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
         if progress is not None:
             progress(rec)
         if gnorm <= gscale:
-            converged, message = True, f"gradient norm {gnorm:.3g} <= gtol J_ref"
+            converged, reason = True, "converged"
+            detail = f"gradient norm {gnorm:.3g} <= gtol J_ref"
             break
         if it >= max_iter:
             break
@@ -141,18 +142,18 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             floor = max(float(opt["noise"]) * abs(J),
                         100.0 * np.finfo(float).eps * float(np.sum(np.abs(sens.P * problem.M))))
             if predicted <= floor:
-                converged = True
-                message = (f"J at its rounding level: step size underflow with predicted "
-                           f"decrease {predicted:.3g} <= rounding floor {floor:.3g}, "
-                           f"gradient norm {gnorm:.3g}")
+                converged, reason = True, "rounding-level"
+                detail = (f"J at its rounding level: step size underflow with predicted "
+                          f"decrease {predicted:.3g} <= rounding floor {floor:.3g}, "
+                          f"gradient norm {gnorm:.3g}")
                 break
-            converged = False
-            message = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "
-                       f"decreased along the Eq. (66) direction; gradient norm {gnorm:.3g}")
+            converged, reason = False, "no-decrease"
+            detail = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "
+                      f"decreased along the Eq. (66) direction; gradient norm {gnorm:.3g}")
             rho_sim = simulator_spectral_radius(problem, problem.phibar(beta))
             if margin_note(rho_sim, margin):
-                message += (" (the step leaves the design margin: this algorithm has no "
-                            "constraint step; the ipopt-reduced solver imposes the margin)")
+                notes.append("the step leaves the design margin: this algorithm has no "
+                             "constraint step; the ipopt-reduced solver imposes the margin")
             break
         it += 1
         beta = trial
@@ -165,12 +166,14 @@ def solve(problem: DesignProblem, beta0=None, **options) -> DesignResult:
             if progress is not None:
                 progress(history[-1])
             rel = abs(J - sens.J) / abs(J)
-            converged, message = True, f"relative change in J {rel:.3g} <= rtol"
+            converged, reason = True, "converged"
+            detail = f"relative change in J {rel:.3g} <= rtol"
             break
     if shifted:
-        message += f"; H not positive definite in {shifted} iteration(s): shifted H + mu I used"
-    message += f"; start: {start.source}"
+        notes.append(f"H not positive definite in {shifted} iteration(s): shifted H + mu I "
+                     "used")
     wall = time.perf_counter() - t0
     return finish(problem, beta, solver="paper", beta0=start.beta, iterations=it,
                   evaluations=evals, lyapunov_solves=lyap, wall_s=wall, converged=converged,
-                  message=message, history=tuple(history), margin=margin)
+                  stop_reason=reason, stop_detail=detail, start=start.source, notes=notes,
+                  history=tuple(history), margin=margin)
