@@ -17,7 +17,10 @@ import json
 import math
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from .errors import BundleError, ConfigError
 from .formulas import get_formula
@@ -32,6 +35,12 @@ __all__ = [
     "find_design",
     "write_bundle",
     "remove_leftovers",
+    "SCHEMA_VERSION",
+    "StoredDesign",
+    "document",
+    "environment_record",
+    "plant_parameters",
+    "read_design",
 ]
 
 #: Prefix of the staging folder a bundle is written into before it is renamed into place.
@@ -227,6 +236,7 @@ def _write_files(out: Path, study, records, responses, plots, wall_s) -> list:
     data = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
+        "schema_version": SCHEMA_VERSION,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "study": {"name": study.name, "description": study.description, "source": study.source,
                   "identity": study.identity, "settings": study.settings()},
@@ -461,3 +471,222 @@ def _plots(out: Path, study, records, responses) -> list:
                 ok, out / _step_plot(fs),
                 title=f"{study.name}: step response at {fs:g} Hz ({hold} hold)"))
     return files
+
+
+# -- the documents of the command line ---------------------------------------------------
+
+#: The version of the schema of every JSON document optdisc writes (the ``--json`` output of
+#: the commands, a result bundle's ``results.json``; docs/cli.md): raised when a key changes
+#: meaning or goes away.
+SCHEMA_VERSION = 1
+
+#: The environment fields a document records (those the command line sets).
+_ENVIRONMENT_FIELDS = ("alpha", "prefilter_order", "prefilter_cutoff_hz", "input_pole",
+                       "input_noise", "prefilter_noise", "discretization_noise",
+                       "initial_covariance", "hold")
+
+
+def environment_record(env) -> dict:
+    """The fields of an :class:`~optdisc.environment.Environment` a document carries (a
+    custom prefilter or input model has no plain form and is left out)."""
+    return {k: getattr(env, k) for k in _ENVIRONMENT_FIELDS}
+
+
+def document(kind: str, body: dict, *, model: str, parameters, environment=None,
+             family=None) -> dict:
+    """A JSON document of ``kind`` (``"design"``, ``"envelope-design"``, ``"schedule"``,
+    ``"evaluation"``, ``"envelope-evaluation"``, ``"comparison"``): ``schema_version``,
+    ``kind``, the ``model`` and its ``parameters``, the ``environment`` and the family
+    (``family``, ``steps``, ``order``, ``structure``) ahead of ``body``."""
+    head = {"schema_version": SCHEMA_VERSION, "kind": kind, "model": str(model),
+            "parameters": dict(parameters)}
+    if environment is not None:
+        head["environment"] = environment_record(environment)
+    if family is not None:
+        head.update(family=str(family.name), steps=int(family.steps), order=int(family.order),
+                    structure=str(family.structure))
+    return {**head, **body}
+
+
+def plant_parameters(plant) -> dict:
+    """A plant's parameter values by name (a document's ``parameters``)."""
+    return {k: q.value for k, q in plant.parameters.items()}
+
+
+@dataclass(frozen=True)
+class StoredDesign:
+    """A design read back from any document optdisc writes (:func:`read_design`).
+
+    Attributes
+    ----------
+    label : str
+        Where it came from, for messages and provenance.
+    model : str or None
+        The model the design was made for.
+    parameters : dict
+        The model parameters it was made with.
+    environment : Environment or None
+    fs : float or None
+    family : FormulaFamily or None
+        ``None`` for a schedule (its family is the schedule's).
+    beta : numpy.ndarray
+        The family's free coefficients (empty for a schedule).
+    J : float or None
+        J as the document recorded it (of a schedule: ``None``).
+    schedule : Schedule or None
+        A coefficient schedule (``optdisc design --schedule``, a schedule task).
+    points : tuple of dict
+        The operating points of an envelope design (empty otherwise).
+    """
+
+    label: str
+    model: str | None
+    parameters: dict
+    environment: object
+    fs: float | None
+    family: object
+    beta: np.ndarray
+    J: float | None
+    schedule: object = None
+    points: tuple = ()
+
+
+def _family_of(rec: dict, where: str):
+    """The formula family a record names: its registered ``family``, else its ``steps``,
+    ``order`` and ``structure``."""
+    from .formulas import FAMILIES, family_for
+
+    name = rec.get("family")
+    if isinstance(name, str) and name in FAMILIES:
+        return FAMILIES[name]
+    if "steps" not in rec:
+        raise ConfigError(f"{where}: the design names no family (fields 'family' or 'steps')")
+    return family_for(rec["steps"], rec.get("order"), rec.get("structure") or "diagonal")
+
+
+def _beta_of(rec: dict, family, where: str) -> np.ndarray:
+    """The free coefficients of a record: ``beta``, else its ``coefficients`` mapped back
+    by the family."""
+    if isinstance(rec.get("beta"), list) and rec["beta"]:
+        return np.asarray(rec["beta"], dtype=float)
+    B = rec.get("coefficients")
+    if not isinstance(B, list) or not B:
+        raise ConfigError(f"{where}: the design has neither 'beta' nor 'coefficients'")
+    try:
+        B = np.asarray(B, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: field 'coefficients' is not a table of numbers") from None
+    if B.ndim not in (2, 3) or B.shape[0] != family.steps:
+        raise ConfigError(f"{where}: 'coefficients' must be {family.steps} step weight lists, "
+                          f"got shape {list(B.shape)}")
+    return np.asarray(family.parameters_from_coefficients(B, B.shape[1]), dtype=float)
+
+
+def _environment_of(doc: dict, where: str):
+    from .environment import Environment
+
+    env = doc.get("environment")
+    if env is None:
+        return None
+    if not isinstance(env, dict):
+        raise ConfigError(f"{where}: field 'environment' is not a table")
+    return Environment(**env)
+
+
+def _from_task(entry: dict, data: dict | None, ref: str) -> StoredDesign:
+    """A study task (an entry of ``results.json``, or one saved on its own)."""
+    from .envelope import Schedule
+
+    s, result = entry["settings"], entry["result"]
+    model_spec = ((data or {}).get("study") or {}).get("settings", {}).get("model") or {}
+    model = s.get("model", model_spec.get("ref"))
+    params = dict(s.get("parameters", model_spec.get("parameters", {})) or {})
+    env = _environment_of(s, ref)
+    label = f"{str(ref).rpartition('/')[2]} ({entry.get('kind')})"
+    if "schedule" in result and "beta" not in result:
+        sched = Schedule.from_dict(result["schedule"], f"{ref}: result.schedule")
+        return StoredDesign(f"{str(ref).rpartition('/')[2]} (schedule in {sched.variable})",
+                            model, params, env, sched.fs, None, np.zeros(0), None, sched)
+    rec = {**s, **{k: v for k, v in result.items() if k in ("family", "steps", "order",
+                                                            "structure")}}
+    if "family" not in result and s.get("family") is None:
+        rec.pop("family", None)
+    family = _family_of(rec, ref)
+    return StoredDesign(label, model, params, env, float(s["fs"]), family,
+                        _beta_of(result, family, ref), result.get("J"))
+
+
+def _rows_key(row: dict) -> str:
+    return f"{row.get('solver')}@{row.get('fs'):g}"
+
+
+def _from_document(doc: dict, key: str, ref: str) -> StoredDesign:
+    """A design in a document of ``optdisc design``, ``design --envelope``, ``design
+    --schedule``, ``evaluate`` or ``compare`` (``key``: a row of a comparison)."""
+    from .envelope import Schedule
+
+    where = f"--design {ref}"
+    model, params = doc.get("model"), dict(doc.get("parameters") or {})
+    env = _environment_of(doc, where)
+    label = Path(str(ref).partition("#")[0]).name
+    if "knots" in doc and "variable" in doc:
+        sched = Schedule.from_dict(doc, where)
+        return StoredDesign(f"{label} (schedule in {sched.variable})", model, params, env,
+                            sched.fs, None, np.zeros(0), None, sched)
+    rec = doc
+    if isinstance(doc.get("rows"), list):
+        rows = [r for r in doc["rows"] if isinstance(r, dict) and r.get("status") != "error"]
+        keys = [_rows_key(r) for r in rows]
+        solvers = [r.get("solver") for r in rows]
+        if key in keys:
+            rec = rows[keys.index(key)]
+        elif key and solvers.count(key) == 1:
+            rec = rows[solvers.index(key)]
+        elif not key and len(rows) == 1:
+            rec = rows[0]
+        else:
+            raise ConfigError(f"{where}: name one row of the comparison as FILE#SOLVER or "
+                              f"FILE#SOLVER@FS: {', '.join(keys) or '(no row)'}")
+        rec = {**{k: doc[k] for k in ("family", "steps", "order", "structure") if k in doc},
+               **rec}
+        label = f"{label}#{_rows_key(rec)}"
+    elif key:
+        raise ConfigError(f"{where}: #{key} names a row, but the file is not a comparison")
+    if not (any(k in rec for k in ("beta", "coefficients"))
+            and any(k in rec for k in ("family", "steps"))):
+        raise ConfigError(
+            f"--design {str(ref)!r} is neither RESULTS.json#ID (a task of a study bundle) nor "
+            "a design saved by an optdisc command with --json (design, design --envelope, "
+            "design --schedule, evaluate, compare)")
+    family = _family_of(rec, where)
+    if rec.get("fs") is None and doc.get("fs") is None:
+        raise ConfigError(f"{where}: the design names no frame rate (field 'fs')")
+    fs = float(rec.get("fs", doc.get("fs")))
+    points = tuple(dict(p.get("parameters") or {}) for p in rec.get("points") or ()
+                   if isinstance(p, dict))
+    return StoredDesign(label, model, params, env, fs, family, _beta_of(rec, family, where),
+                        rec.get("J"), None, points)
+
+
+def read_design(ref) -> StoredDesign:
+    """The design ``ref`` names: ``RESULTS.json#ID`` (a task of a study bundle), or a file of
+    JSON that any command wrote (``optdisc design``, ``design --envelope``, ``design
+    --schedule``, ``evaluate`` and ``compare`` with ``--json``, as ``FILE#SOLVER`` or
+    ``FILE#SOLVER@FS`` for a row; a study task saved on its own).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or unreadable, holds no design, or ``#ID`` names none.
+    """
+    path, _, key = str(ref).partition("#")
+    p = Path(path)
+    doc = read_json(p / "results.json" if p.is_dir() else p, "--design file")
+    if isinstance(doc, dict) and doc.get("format") == FORMAT:
+        entry, data = find_design(ref)
+        return _from_task(entry, data, ref)
+    if not isinstance(doc, dict):
+        raise ConfigError(f"--design {ref}: not a JSON object")
+    if isinstance(doc.get("settings"), dict) and isinstance(doc.get("result"), dict):
+        return _from_task(doc, None, ref)
+    return _from_document(doc, key, ref)

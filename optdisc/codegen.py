@@ -53,11 +53,17 @@ class GeneratedCode:
     output_names: tuple[str, ...]
     x0: tuple[float, ...]
     u0: tuple[float, ...]
+    family: str = ""
+    order: int = 0
+    structure: str = "diagonal"
+    coefficients: tuple = ()
 
     def as_dict(self) -> dict:
         return {
             "source": str(self.source), "header": str(self.header), "prefix": self.prefix,
-            "fs": self.fs, "steps": self.steps, "beta": list(self.beta),
+            "fs": self.fs, "family": self.family, "steps": self.steps, "order": self.order,
+            "structure": self.structure, "coefficients": [list(c) for c in self.coefficients],
+            "beta": list(self.beta),
             "spectral_radius": self.spectral_radius, "formula": self.formula,
             "state_names": list(self.state_names), "input_names": list(self.input_names),
             "output_names": list(self.output_names), "x0": list(self.x0), "u0": list(self.u0),
@@ -384,7 +390,9 @@ int {pre}_frame_step({pre}_frame_state* s, const double* u, double* y) {{
     return GeneratedCode(
         src, hdr, pre, fs, steps, tuple(float(v) for v in b), rho, formula or family,
         tuple(plant.state_names), tuple(plant.input_names), tuple(plant.output_names),
-        tuple(float(v) for v in op.x0), tuple(float(v) for v in op.u0),
+        tuple(float(v) for v in op.x0), tuple(float(v) for v in op.u0), family,
+        int(fam.order), str(fam.structure),
+        tuple(np.asarray(fam.coefficients(b, plant.n), dtype=float).tolist()),
     )
 
 

@@ -4,11 +4,12 @@ and the distance to the best answer."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .design import SOLVERS, design
+from .design.result import Phase
 from .errors import ConfigError, OptdiscError
 from .problem import check_problem
 
@@ -40,9 +41,28 @@ class ComparisonRow:
     observable: bool | None = None
     spectral_radius: float = float("nan")
     simulator_spectral_radius: float = float("nan")
+    e_ss2: float = float("nan")
+    e_t2: float = float("nan")
+    J_error_bound: float | None = None
+    coefficients: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    start: str = ""
+    phases: tuple[Phase, ...] = ()
+    on_bounds: tuple[str, ...] = ()
+    stop_reason: str = ""
 
     def as_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        """The row as plain data: the fidelity record under
+        :data:`~optdisc.fidelity.FIDELITY_KEYS` (J and its parts ``None`` where the answer is
+        unstable or the solver failed), the step weights ``coefficients`` and the solver's
+        structured outcome."""
+        ok = self.stable and self.status != "error"
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__
+               if k not in ("phases", "coefficients")}
+        out.update({k: (getattr(self, k) if ok else None) for k in ("J", "e_ss2", "e_t2",
+                                                                     "J_error_bound")})
+        out["coefficients"] = np.asarray(self.coefficients, dtype=float).tolist()
+        out["phases"] = [p.as_dict() for p in self.phases]
+        return out
 
 
 def compare_problem(problem, solvers, beta0=None, **options) -> list[ComparisonRow]:
@@ -90,7 +110,10 @@ def compare_problem(problem, solvers, beta0=None, **options) -> list[ComparisonR
                                   tuple(float(b) for b in res.beta), res.iterations,
                                   res.lyapunov_solves, wall, res.converged, res.stable,
                                   d_beta, float(rel), msg, res.controllable, res.observable,
-                                  res.spectral_radius, res.simulator_spectral_radius))
+                                  res.spectral_radius, res.simulator_spectral_radius,
+                                  float(res.e_ss2), float(res.e_t2), res.J_error_bound,
+                                  np.asarray(res.coefficients), res.start, res.phases,
+                                  res.on_bounds, res.stop_reason))
     return rows
 
 

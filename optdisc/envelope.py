@@ -55,7 +55,7 @@ import math
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -83,6 +83,8 @@ from .errors import (
     UnstablePlantError,
 )
 from .fidelity import (
+    FIDELITY_KEYS,
+    Fidelity,
     adjoint_state,
     cost,
     cost_and_gradient,
@@ -302,12 +304,21 @@ class PointFidelity:
     simulator_spectral_radius: float
     e_ss2: float | None
     e_t2: float | None
+    J_error_bound: float | None = None
+
+    @classmethod
+    def of(cls, parameters, fid: Fidelity) -> PointFidelity:
+        """The point ``parameters`` with the :class:`~optdisc.fidelity.Fidelity` ``fid``."""
+        return cls(dict(parameters), fid.J, bool(fid.stable), float(fid.spectral_radius),
+                   float(fid.simulator_spectral_radius), fid.e_ss2, fid.e_t2,
+                   fid.J_error_bound)
+
+    def record(self) -> dict:
+        """The fidelity record (:data:`~optdisc.fidelity.FIDELITY_KEYS`)."""
+        return {k: getattr(self, k) for k in FIDELITY_KEYS}
 
     def as_dict(self) -> dict:
-        return {"parameters": dict(self.parameters), "J": self.J, "stable": self.stable,
-                "spectral_radius": self.spectral_radius,
-                "simulator_spectral_radius": self.simulator_spectral_radius,
-                "e_ss2": self.e_ss2, "e_t2": self.e_t2}
+        return {"parameters": dict(self.parameters), **self.record()}
 
 
 def _points(ep: EnvelopeProblem, beta) -> tuple[PointFidelity, ...]:
@@ -317,8 +328,7 @@ def _points(ep: EnvelopeProblem, beta) -> tuple[PointFidelity, ...]:
             f = evaluate(prob, beta)
         except NumericalAccuracyError as exc:
             raise NumericalAccuracyError(f"operating point {point_label(p)}: {exc}") from exc
-        out.append(PointFidelity(dict(p), f.J, bool(f.stable), float(f.spectral_radius),
-                                 float(f.simulator_spectral_radius), f.e_ss2, f.e_t2))
+        out.append(PointFidelity.of(p, f))
     return tuple(out)
 
 
@@ -396,6 +406,10 @@ class EnvelopeDesign:
     fs : float
     steps : int
     beta0 : numpy.ndarray
+    family, order, structure : str, int, str
+        The formula family's registered name, order conditions and structure.
+    coefficients : numpy.ndarray
+        The step weights at ``beta`` (as :attr:`optdisc.design.DesignResult.coefficients`).
     """
 
     beta: np.ndarray
@@ -413,13 +427,19 @@ class EnvelopeDesign:
     fs: float
     steps: int
     beta0: np.ndarray
+    family: str = ""
+    order: int = 0
+    structure: str = "diagonal"
+    coefficients: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def stable(self) -> bool:
         return all(p.stable for p in self.points)
 
     def as_dict(self) -> dict:
-        return {"coefficients": [float(b) for b in self.beta],
+        return {"family": self.family, "steps": int(self.steps), "order": int(self.order),
+                "structure": self.structure,
+                "coefficients": np.asarray(self.coefficients, dtype=float).tolist(),
                 "beta": [float(b) for b in self.beta],
                 "parameter_names": list(self.parameter_names),
                 "points": [p.as_dict() for p in self.points],
@@ -429,7 +449,7 @@ class EnvelopeDesign:
                 "stable": self.stable, "solver": self.solver,
                 "converged": self.converged, "message": self.message,
                 "iterations": self.iterations, "evaluations": self.evaluations,
-                "wall_s": self.wall_s, "fs": self.fs, "steps": self.steps,
+                "wall_s": self.wall_s, "fs": self.fs,
                 "beta0": [float(b) for b in self.beta0]}
 
 
@@ -807,7 +827,16 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = "
         weights=ep.weights, objective=objective,
         value=_objective_value(pts, ep.weights, objective), solver=solver,
         converged=bool(conv), message=msg, iterations=int(iters), evaluations=int(evals),
-        wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=b0)
+        wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=b0,
+        **family_fields(ep.problems[0], beta))
+
+
+def family_fields(problem, beta) -> dict:
+    """``family``, ``order``, ``structure`` and the step weights ``coefficients`` of
+    ``problem``'s family at ``beta`` (the fields every design record carries)."""
+    fam = problem.family
+    return {"family": str(fam.name), "order": int(fam.order), "structure": str(fam.structure),
+            "coefficients": np.asarray(fam.coefficients(beta, problem.n), dtype=float)}
 
 
 def _family_name(problem) -> str:
@@ -832,11 +861,13 @@ class ScheduleCheck:
     stable: bool
     spectral_radius: float
     simulator_spectral_radius: float
+    e_ss2: float | None = None
+    e_t2: float | None = None
+    J_error_bound: float | None = None
 
     def as_dict(self) -> dict:
-        return {"value": self.value, "beta": [float(b) for b in self.beta], "J": self.J,
-                "stable": self.stable, "spectral_radius": self.spectral_radius,
-                "simulator_spectral_radius": self.simulator_spectral_radius}
+        return {"value": self.value, "beta": [float(b) for b in self.beta],
+                **{k: getattr(self, k) for k in FIDELITY_KEYS}}
 
 
 @dataclass(frozen=True)
@@ -861,6 +892,14 @@ class Schedule:
     steps : int
     family : str
         The formula family's registered name (``""``: the family registered for ``steps``).
+    knot_points : tuple of PointFidelity
+        The fidelity record of each knot's design at its knot.
+    coefficients : numpy.ndarray
+        The step weights of each knot's design: ``(len(knots), steps, n)`` (diagonal) or
+        ``(len(knots), steps, n, n)`` (full), in state order.
+    order : int
+    structure : str
+        The family's order conditions and structure.
     """
 
     variable: str
@@ -872,6 +911,10 @@ class Schedule:
     fs: float
     steps: int
     family: str = ""
+    knot_points: tuple = ()
+    coefficients: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    order: int = 0
+    structure: str = "diagonal"
 
     def beta_at(self, value: float) -> np.ndarray:
         """The interpolated coefficients at ``value`` (clamped to the end knots)."""
@@ -893,11 +936,18 @@ class Schedule:
         return all(c.stable for c in self.midpoints)
 
     def as_dict(self) -> dict:
-        return {"variable": self.variable, "knots": self.knots.tolist(),
+        """The schedule as plain data: the family (``family``, ``steps``, ``order``,
+        ``structure``), the knots, each knot's ``coefficients`` (step weights) and ``betas``,
+        each knot's fidelity record (``knot_points``) and the midpoint checks."""
+        return {"family": self.family, "steps": self.steps, "order": int(self.order),
+                "structure": self.structure, "variable": self.variable,
+                "knots": self.knots.tolist(),
+                "coefficients": np.asarray(self.coefficients, dtype=float).tolist(),
                 "betas": self.betas.tolist(), "knot_J": self.knot_J.tolist(),
+                "knot_points": [p.as_dict() for p in self.knot_points],
                 "midpoints": [c.as_dict() for c in self.midpoints],
                 "parameter_names": list(self.parameter_names), "fs": self.fs,
-                "steps": self.steps, "family": self.family, "stable": self.stable}
+                "stable": self.stable}
 
     @classmethod
     def from_dict(cls, data: Mapping, source: str = "schedule") -> Schedule:
@@ -958,14 +1008,27 @@ class Schedule:
                 mids.append(ScheduleCheck(float(c["value"]), np.array(c["beta"], dtype=float),
                                           None if c["J"] is None else float(c["J"]),
                                           bool(c["stable"]), float(c["spectral_radius"]),
-                                          float(c["simulator_spectral_radius"])))
+                                          float(c["simulator_spectral_radius"]),
+                                          c.get("e_ss2"), c.get("e_t2"),
+                                          c.get("J_error_bound")))
             except (KeyError, TypeError, ValueError):
                 bad(f"midpoints[{i}]", "is malformed")
         family = data.get("family") or ""
         if not isinstance(family, str):
             bad("family", f"is not a family name (got {family!r})")
+        pts = []
+        for i, c in enumerate(data.get("knot_points") or ()):
+            try:
+                pts.append(PointFidelity(dict(c["parameters"]), c["J"], bool(c["stable"]),
+                                         float(c["spectral_radius"]),
+                                         float(c["simulator_spectral_radius"]), c.get("e_ss2"),
+                                         c.get("e_t2"), c.get("J_error_bound")))
+            except (KeyError, TypeError, ValueError):
+                bad(f"knot_points[{i}]", "is malformed")
+        coefficients = np.asarray(data.get("coefficients") or np.zeros((0, 0, 0)), dtype=float)
         return cls(data["variable"], knots, betas, knot_J, tuple(mids), tuple(names),
-                   float(fs), int(steps), family)
+                   float(fs), int(steps), family, tuple(pts), coefficients,
+                   int(data.get("order") or 0), str(data.get("structure") or "diagonal"))
 
 
 def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment | None = None,
@@ -999,7 +1062,7 @@ def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment |
         raise ParameterValueError(f"a schedule needs at least two knots of {variable}, got "
                                   f"{list(knots)!r}")
     ep = make_envelope(model, {variable: vals}, fs, steps, env, overrides=overrides)
-    betas, knot_J, prev = [], [], None
+    betas, knot_J, prev, knot_points = [], [], None, []
     for p, prob in zip(ep.points, ep.problems):
         try:
             res = design(prob, solver, beta0=prev, auto_start=True, **options)
@@ -1010,6 +1073,7 @@ def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment |
                               f"({res.message})")
         betas.append(res.beta)
         knot_J.append(res.J)
+        knot_points.append(PointFidelity.of(p, res.fidelity))
         prev = res.beta
     betas = np.array(betas)
     sched = Schedule(variable, np.array(vals), betas, np.array(knot_J), (), ep.parameter_names,
@@ -1021,10 +1085,14 @@ def design_schedule(model, variable: str, knots, fs, steps=2, env: Environment |
         b = sched.beta_at(v)
         f = evaluate(prob, b)
         checks.append(ScheduleCheck(v, b, f.J, bool(f.stable), float(f.spectral_radius),
-                                    float(f.simulator_spectral_radius)))
+                                    float(f.simulator_spectral_radius), f.e_ss2, f.e_t2,
+                                    f.J_error_bound))
         if not f.stable:
             warnings.warn(ScheduleWarning(
                 f"the interpolated schedule is unstable at {variable} = {v:g} (spectral "
                 f"radius {f.spectral_radius:.6g}); add a knot there"), stacklevel=2)
+    fam = ep.problems[0].family
+    coefficients = np.array([fam.coefficients(b, ep.problems[0].n) for b in betas], dtype=float)
     return Schedule(variable, np.array(vals), betas, np.array(knot_J), tuple(checks),
-                    ep.parameter_names, ep.fs, ep.steps, _family_name(ep.problems[0]))
+                    ep.parameter_names, ep.fs, ep.steps, _family_name(ep.problems[0]),
+                    tuple(knot_points), coefficients, int(fam.order), str(fam.structure))

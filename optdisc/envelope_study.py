@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["ENVELOPE_KINDS", "envelope_tasks", "check_envelope_model", "run_envelope_task",
+           "scheduled_points",
            "write_envelope_files"]
 
 #: Task kinds of an envelope study.
@@ -102,7 +103,7 @@ def check_envelope_model(study, plant) -> None:
                 raise type(exc)(f"{where}{key}: {exc}") from None
 
 
-def _scheduled_points(ep, sched, own: float):
+def scheduled_points(ep, sched, own: float):
     """Each point evaluated with the schedule's coefficients at its own value of the
     variable (``own``, the model's, when the variable is not a grid axis)."""
     from .envelope import PointFidelity, point_label
@@ -115,8 +116,7 @@ def _scheduled_points(ep, sched, own: float):
             f = evaluate(prob, sched.beta_at(p.get(sched.variable, own)))
         except NumericalAccuracyError as exc:
             raise NumericalAccuracyError(f"operating point {point_label(p)}: {exc}") from exc
-        out.append(PointFidelity(dict(p), f.J, bool(f.stable), float(f.spectral_radius),
-                                 float(f.simulator_spectral_radius), f.e_ss2, f.e_t2))
+        out.append(PointFidelity.of(p, f))
     return tuple(out)
 
 
@@ -170,7 +170,8 @@ def run_envelope_task(spec: dict) -> dict:
     Returns
     -------
     dict
-        ``label``, ``beta`` (not for a schedule, which has ``schedule``: its
+        ``label``, ``beta`` with the family and its ``coefficients`` (not for a schedule,
+        which has ``schedule``: its
         :meth:`~optdisc.envelope.Schedule.as_dict`), ``points`` (each point's parameters, J,
         stability and spectral radii), ``stable_points``, ``n_points``, ``sum`` and ``max``
         of J (``None`` unless every point is stable), ``unstable_at``, the largest spectral
@@ -184,7 +185,13 @@ def run_envelope_task(spec: dict) -> dict:
         failed).
     """
     from .design import design
-    from .envelope import design_envelope, design_schedule, evaluate_envelope, make_envelope
+    from .envelope import (
+        design_envelope,
+        design_schedule,
+        evaluate_envelope,
+        family_fields,
+        make_envelope,
+    )
     from .environment import Environment
     from .formulas import get_formula
     from .loading import load_plant
@@ -229,7 +236,7 @@ def run_envelope_task(spec: dict) -> dict:
         var, knots = spec["schedule"]["variable"], spec["schedule"]["knots"]
         sched = design_schedule(spec["model"], var, knots, spec["fs"], spec["family"], env,
                                 solver=spec["solver"], overrides=params, **spec["options"])
-        points = _scheduled_points(ep, sched, own[var])
+        points = scheduled_points(ep, sched, own[var])
         extra = {"schedule": sched.as_dict()}
         if var in names:
             marks = tuple({k: (float(v) if k == var else own[k]) for k in names}
@@ -240,7 +247,8 @@ def run_envelope_task(spec: dict) -> dict:
     every = len(stable) == len(points)
     out = {
         "label": spec["label"],
-        **({} if beta is None else {"beta": [float(b) for b in beta]}),
+        **({} if beta is None else {"beta": [float(b) for b in beta],
+                                    **family_fields(ep.problems[0], beta)}),
         "points": [p.as_dict() for p in points],
         "n_points": len(points),
         "stable_points": len(stable),

@@ -102,12 +102,17 @@ class FmuBuild:
     binary_note: str
     variables: dict[str, dict]
     renamed: dict[str, str] = field(default_factory=dict)
+    order: int = 0
+    structure: str = "diagonal"
+    coefficients: tuple = ()
 
     def as_dict(self) -> dict:
         return {
             "path": str(self.path), "model_identifier": self.model_identifier,
-            "guid": self.guid, "fs": self.fs, "steps": self.steps, "beta": list(self.beta),
-            "formula": self.formula, "family": self.family, "J": self.J,
+            "guid": self.guid, "fs": self.fs, "family": self.family, "steps": self.steps,
+            "order": self.order, "structure": self.structure,
+            "coefficients": [list(c) for c in self.coefficients], "beta": list(self.beta),
+            "formula": self.formula, "J": self.J,
             "spectral_radius": self.spectral_radius,
             "simulator_spectral_radius": self.simulator_spectral_radius,
             "binary": self.binary, "binary_note": self.binary_note,
@@ -537,4 +542,6 @@ def build_fmu(
         beta=tuple(float(v) for v in b), formula=label, family=family, J=J_value,
         spectral_radius=float(fid.spectral_radius), simulator_spectral_radius=rho_sim,
         binary=binary, binary_note=note, variables=table, renamed=dict(names.renamed),
+        order=int(fam.order), structure=str(fam.structure),
+        coefficients=tuple(np.asarray(fam.coefficients(b, plant.n), dtype=float).tolist()),
     )

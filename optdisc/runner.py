@@ -84,7 +84,8 @@ class TaskRecord:
     status : str
         ``"ok"`` or ``"failed"``.
     result : dict or None
-        ``DesignResult.as_dict()`` or ``Fidelity.as_dict()`` (plus ``beta``), when ok.
+        ``DesignResult.as_dict()``, or ``Fidelity.as_dict()`` with the family and its
+        ``coefficients`` (``FormulaFamily.describe``), when ok.
     error : str or None
         ``"ErrorType: message"`` when failed.
     wall_s : float
@@ -335,8 +336,11 @@ def run_task(spec: dict) -> dict:
                 from .formulas import get_formula
 
                 problem = _problem(spec)
-                fid = evaluate(problem, get_formula(spec["formula"]).beta_vector(problem.n))
-                result = fid.as_dict()
+                beta = get_formula(spec["formula"]).beta_vector(problem.n)
+                fid = evaluate(problem, beta)
+                result = {**fid.as_dict(),
+                          **problem.family.describe(beta, problem.state_names),
+                          "parameter_names": list(problem.parameter_names)}
             out = {"status": "ok", "result": _plain_json(result)}
         except Exception as exc:  # noqa: BLE001 - reported per task, the study goes on
             out = {"status": "failed", "error": _describe(exc),

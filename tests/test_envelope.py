@@ -91,7 +91,7 @@ def test_cli_envelope_design_matches_pointwise_evaluate_and_beats_hover(capsys, 
         assert p["stable"] and p["spectral_radius"] < 1 and p["simulator_spectral_radius"] < 1
         # the same J from the single-point command at that weight (same code path: equal to
         # rounding of the trim, 1e-12)
-        J = _cli_point_J(capsys, p["parameters"]["W"], res["coefficients"])
+        J = _cli_point_J(capsys, p["parameters"]["W"], res["beta"])
         assert p["J"] == pytest.approx(J, rel=1e-12)
         Js.append(J)
     value = sum(Js) if objective == "sum" else max(Js)

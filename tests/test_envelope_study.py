@@ -198,7 +198,8 @@ def test_bundle_designs_feed_codegen(small, tmp_path, capsys):
     assert out["beta"] == small.record("fs30-two-step-ipopt-reduced-sum").result["beta"]
     assert main(["fmu", "rotor", "--design", res + "fs30-two-step-ipopt-reduced-schedule-"
                  "Omega", "--out", str(tmp_path / "x.fmu")]) == 2
-    assert "only `optdisc codegen` takes schedules" in capsys.readouterr().err
+    assert "only `optdisc codegen`, `optdisc evaluate` and `optdisc simulate` take schedules" \
+        in capsys.readouterr().err
 
 
 def test_rotor_envelope_study_at_one_rate(tmp_path):

@@ -315,7 +315,8 @@ def test_cli_environment_options_reach_the_problem(capsys):
     fid = evaluate(make_problem(load_plant("rotor"), 40.0, 2, env), b)
     for key in ("J", "e_ss2", "e_t2", "spectral_radius"):
         assert out[key] == pytest.approx(getattr(fid, key), rel=1e-12), key
-    assert out["alpha"] == 0.3 and out["hold"] == "extrapolate" and out["beta"] == b.tolist()
+    assert out["environment"]["alpha"] == 0.3 and out["environment"]["hold"] == "extrapolate"
+    assert out["beta"] == b.tolist()
     assert out["augmented_size"] == 4 + 4 + 3 + 3 + 4 + 1
     default = evaluate(make_problem(load_plant("rotor"), 40.0, 2), b)
     assert abs(out["J"] - default.J) > 1e-3 * default.J

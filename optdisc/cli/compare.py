@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import warnings
 
+from ..bundle import document, plant_parameters
 from ..comparison import compare_problem, comparison_table, rows_as_dicts
 from ..design import SOLVERS
 from ..design.checks import LemmaWarning
@@ -51,6 +52,7 @@ def run(args) -> int:
         for fs in rates:
             problem, plant = problem_from_args(args, fs=fs)
             model, names = plant.name, problem.state_names
+            parameters = plant_parameters(plant)
             beta0 = None if args.beta0 is None else problem.check_beta(
                 parse_float_list(args.beta0, "--beta0"))
             if not args.json:
@@ -65,8 +67,10 @@ def run(args) -> int:
     elif bad and not args.allow_unconverged:
         status = EXIT_UNCONVERGED
     if args.json:
-        emit_json({"model": model, "state_names": list(names), "steps": args.steps,
-                   "rows": rows_as_dicts(rows)})
+        emit_json(document("comparison", {"state_names": list(names),
+                                          "rows": rows_as_dicts(rows)},
+                           model=model, parameters=parameters, environment=problem.env,
+                           family=problem.family))
         return status
     print(f"model {model}, {args.steps}-step formula; d_beta and dJ against the lowest J at "
           f"each rate")

@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 
+from ..bundle import document, plant_parameters
 from ..design import DEFAULT_SOLVER, SOLVERS, design
 from ..design.checks import LEMMA_SOLVERS, LemmaWarning, check_margin
 from ..design.search import check_search_options, search
@@ -196,14 +197,15 @@ def run(args) -> int:
     print_lemma_warnings(caught)
     status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
     if args.json:
-        emit_json({"model": plant.name, **res.as_dict(history=args.history),
-                   **problem.family.describe(res.beta, problem.state_names),
-                   **({} if found is None else {
-                       "distinct_minima": found.distinct_minima, "minima": found.minima,
-                       "search_runs": found.runs, "search_failed": found.failed,
-                       "search_unconverged": found.unconverged}),
-                   "alpha": problem.env.alpha, "hold": problem.env.hold,
-                   "augmented_size": problem.size})
+        emit_json(document(
+            "design", {**res.as_dict(history=args.history),
+                       **({} if found is None else {
+                           "distinct_minima": found.distinct_minima, "minima": found.minima,
+                           "search_runs": found.runs, "search_failed": found.failed,
+                           "search_unconverged": found.unconverged}),
+                       "augmented_size": problem.size},
+            model=plant.name, parameters=plant_parameters(plant), environment=problem.env,
+            family=problem.family))
         return status
     print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
           f"solver {res.solver}")
@@ -212,7 +214,7 @@ def run(args) -> int:
     print(f"  {'coefficient':<{w}}  {'beta0':>12}  {'beta':>12}")
     for name, b0, b in zip(names, res.beta0, res.beta):
         print(f"  {name:<{w}}  {b0:12.6f}  {b:12.8f}")
-    for j, Bj in enumerate(problem.family.coefficients(res.beta, problem.n)):
+    for j, Bj in enumerate(res.coefficients):
         print(f"  B{j} = {np.array2string(np.asarray(Bj), precision=8)}")
     print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g})")
     print(f"e_ss2  = {res.e_ss2:.6e}")

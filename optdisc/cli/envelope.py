@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 import warnings
 
+from ..bundle import document, read_design
 from ..envelope import (
     OBJECTIVES,
     ScheduleWarning,
@@ -13,14 +14,23 @@ from ..envelope import (
     design_envelope,
     design_schedule,
     evaluate_envelope,
+    family_fields,
     make_envelope,
     point_label,
 )
+from ..envelope_study import scheduled_points
 from ..errors import ConfigError
 from ..formulas import get_formula
+from ..loading import load_plant
 from ..lyapunov import format_radius
 from . import emit_json, parse_sets
-from .options import environment_from_args, family_from_args, parse_float_list
+from .options import (
+    environment_from_args,
+    family_from_args,
+    parse_coefficients,
+    parse_float_list,
+    stored_design_defaults,
+)
 
 __all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args",
            "parse_schedule", "run_design", "run_evaluate", "run_schedule"]
@@ -78,8 +88,11 @@ def parse_schedule(text, what: str = "--schedule") -> tuple[str, list[float]]:
     return name, knots
 
 
-def envelope_from_args(args):
-    """The :class:`~optdisc.envelope.EnvelopeProblem` of the parsed arguments."""
+def envelope_from_args(args, stored=None):
+    """The :class:`~optdisc.envelope.EnvelopeProblem` of the parsed arguments and the model
+    parameters common to its points; ``stored``, a :class:`~optdisc.bundle.StoredDesign`,
+    gives the model parameters (but the envelope's axes), frame rate, environment and family
+    where the arguments do not."""
     axes = _parse_axes(args.envelope)
     sets = parse_sets(args.sets)
     both = sorted(set(axes) & set(sets))
@@ -88,8 +101,24 @@ def envelope_from_args(args):
     weights = getattr(args, "weights", None)
     if weights is not None:
         weights = parse_float_list(weights, "--weights")
-    return make_envelope(args.model, axes, args.fs, family_from_args(args),
-                         environment_from_args(args), weights=weights, overrides=sets)
+    if stored is not None:
+        params, fs, env, family = stored_design_defaults(args, stored)
+        params = {k: v for k, v in params.items() if k not in axes}
+        return make_envelope(args.model, axes, fs, family, env, weights=weights,
+                             overrides=params), params
+    if args.fs is None:
+        raise ConfigError("--fs is required (unless --design gives it)")
+    n = load_plant(args.model, sets).n if getattr(args, "coefficients", None) else None
+    return make_envelope(args.model, axes, args.fs, family_from_args(args, n),
+                         environment_from_args(args), weights=weights, overrides=sets), sets
+
+
+def _document(kind, args, ep, parameters, body: dict) -> dict:
+    """The JSON document of an envelope command: the model with the parameters common to
+    every point (each point's own are in ``points``)."""
+    prob = ep.problems[0]
+    return document(kind, {**body, "state_names": list(ep.state_names)}, model=args.model,
+                    parameters=parameters, environment=prob.env, family=prob.family)
 
 
 def _print_points(points, weights) -> None:
@@ -107,7 +136,7 @@ def run_design(args, exit_unconverged: int) -> int:
         raise ConfigError("--beta0 with --envelope: not supported (the start is searched "
                           "over every point)")
     check_envelope_options(args.objective, args.solver)
-    ep = envelope_from_args(args)
+    ep, common = envelope_from_args(args)
 
     def show(it, value, gnorm):
         if args.solver == "paper" and 10 <= it and it % 100:
@@ -119,8 +148,7 @@ def run_design(args, exit_unconverged: int) -> int:
                           progress=None if args.json else show)
     status = 0 if (res.converged or args.allow_unconverged) else exit_unconverged
     if args.json:
-        emit_json({"model": args.model, **res.as_dict(), "state_names": list(ep.state_names),
-                   "alpha": ep.problems[0].env.alpha, "hold": ep.problems[0].env.hold})
+        emit_json(_document("envelope-design", args, ep, common, res.as_dict()))
         return status
     print(f"model {args.model}, fs = {ep.fs:g} Hz, {ep.steps}-step formula, {len(ep.points)} "
           f"operating points, objective {res.objective}, solver {res.solver}")
@@ -134,22 +162,46 @@ def run_design(args, exit_unconverged: int) -> int:
 
 
 def run_evaluate(args) -> int:
-    """``optdisc evaluate MODEL --envelope ... (--formula F | --beta B)``."""
-    ep = envelope_from_args(args)
-    if args.formula:
-        beta = get_formula(args.formula).beta_vector(ep.problems[0].n)
+    """``optdisc evaluate MODEL --envelope ... (--formula F | --beta B | --coefficients C |
+    --design FILE)``; a schedule's coefficients are each point's own."""
+    stored = read_design(args.design) if getattr(args, "design", None) else None
+    ep, common = envelope_from_args(args, stored)
+    n = ep.problems[0].n
+    if stored is not None and stored.schedule is not None:
+        sched = stored.schedule
+        own = float(load_plant(args.model, stored_design_defaults(args, stored)[0])
+                    .parameters[sched.variable].value)
+        points = scheduled_points(ep, sched, own)
+        fid = None
     else:
-        beta = ep.check_beta(parse_float_list(args.beta, "--beta"))
-    fid = evaluate_envelope(ep, beta)
+        if stored is not None:
+            beta = stored.beta
+        elif args.formula:
+            beta = get_formula(args.formula).beta_vector(n)
+        elif getattr(args, "coefficients", None):
+            B, _ = parse_coefficients(args.coefficients, n)
+            beta = ep.problems[0].family.parameters_from_coefficients(B, n)
+        else:
+            beta = parse_float_list(args.beta, "--beta")
+        fid = evaluate_envelope(ep, ep.check_beta(beta))
+        points = fid.points
     if args.json:
-        emit_json({"model": args.model, "formula": args.formula, **fid.as_dict(),
-                   "state_names": list(ep.state_names), "alpha": ep.problems[0].env.alpha,
-                   "hold": ep.problems[0].env.hold})
+        body = (fid.as_dict() if fid is not None else
+                {"schedule": stored.schedule.as_dict(), "fs": ep.fs,
+                 "points": [p.as_dict() for p in points], "weights": ep.weights,
+                 "stable": all(p.stable for p in points)})
+        if fid is not None:
+            body.update(family_fields(ep.problems[0], fid.beta))
+        emit_json(_document("envelope-evaluation", args, ep, common,
+                            {"formula": args.formula, **body}))
         return 0
     print(f"model {args.model}, fs = {ep.fs:g} Hz, {ep.steps}-step formula"
           + (f" ({args.formula})" if args.formula else "") + f", {len(ep.points)} points")
-    _print_points(fid.points, fid.weights)
-    if fid.stable:
+    _print_points(points, ep.weights)
+    if fid is None:
+        print("coefficients of the schedule at each point's own "
+              f"{stored.schedule.variable}")
+    elif fid.stable:
         print(f"sum of weighted J = {fid.sum:.10e}, max = {fid.max:.10e}")
     else:
         print("unstable at some point: J is infinite there")
@@ -181,8 +233,10 @@ def run_schedule(args, exit_unconverged: int) -> int:
         if isinstance(w.message, ScheduleWarning):
             print(f"optdisc: warning: {w.message}", file=sys.stderr)
     if args.json:
-        emit_json({"model": args.model, "parameters": sets, **sched.as_dict(),
-                   "solver": args.solver})
+        emit_json(document("schedule", {**sched.as_dict(), "solver": args.solver},
+                           model=args.model, parameters=sets,
+                           environment=environment_from_args(args),
+                           family=family_from_args(args)))
         return 0
     print(f"model {args.model}, fs = {sched.fs:g} Hz, {sched.steps}-step formula, schedule in "
           f"{sched.variable} ({sched.knots.size} knots), solver {args.solver}")

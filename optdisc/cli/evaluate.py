@@ -4,17 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bundle import document, plant_parameters
 from ..fidelity import evaluate
 from ..lyapunov import format_radius
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments
 from .envelope import run_evaluate as run_envelope_evaluate
-from .options import (
-    add_environment_arguments,
-    add_formula_arguments,
-    beta_from_args,
-    problem_from_args,
-)
+from .options import add_environment_arguments, add_formula_arguments, point_formula_from_args
 
 __all__ = ["register"]
 
@@ -22,8 +18,9 @@ __all__ = ["register"]
 def register(sub) -> None:
     p = sub.add_parser("evaluate", help="fidelity J of a formula at a frame rate")
     add_model_arguments(p)
-    p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
-    add_formula_arguments(p)
+    p.add_argument("--fs", type=float, default=None,
+                   help="frame rate in Hz (required unless --design gives it)")
+    add_formula_arguments(p, design=True)
     add_environment_arguments(p)
     add_envelope_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -33,23 +30,28 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.envelope:
         return run_envelope_evaluate(args)
-    problem, plant = problem_from_args(args)
-    beta = beta_from_args(args, problem)
+    pf = point_formula_from_args(args)
+    problem, plant, beta = pf.problem, pf.plant, pf.beta
     fid = evaluate(problem, beta)
-    out = {"model": plant.name, "formula": args.formula, **fid.as_dict(),
-           **problem.family.describe(beta, problem.state_names),
-           "alpha": problem.env.alpha, "hold": problem.env.hold,
-           "augmented_size": problem.size}
+    B = problem.family.coefficients(beta, problem.n)
     if args.json:
-        emit_json(out)
+        emit_json(document(
+            "evaluation", {"formula": args.formula, "label": pf.label,
+                           "coefficients": np.asarray(B, dtype=float),
+                           "beta": [float(b) for b in beta],
+                           "parameter_names": list(problem.parameter_names),
+                           "state_names": list(problem.state_names), "fs": problem.fs,
+                           **fid.record(), "augmented_size": problem.size},
+            model=plant.name, parameters=plant_parameters(plant), environment=problem.env,
+            family=problem.family))
         return 0
     print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
-          f"family {problem.family.name}" + (f" ({args.formula})" if args.formula else ""))
+          f"family {problem.family.name}" + (f" ({pf.label})" if pf.label else ""))
     names = problem.parameter_names
     w = max((len(s) for s in names), default=0)
     for name, b in zip(names, beta):
         print(f"  beta[{name:<{w}}] = {b:.6g}")
-    for j, Bj in enumerate(problem.family.coefficients(beta, problem.n)):
+    for j, Bj in enumerate(B):
         print(f"  B{j} = {np.array2string(np.asarray(Bj), precision=6)}")
     print(f"spectral radius of Phi_bar: {format_radius(fid.spectral_radius)}"
           f" ({'stable' if fid.stable else 'UNSTABLE'}); of the simulator block: "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bundle import find_design
+from ..bundle import read_design
 from ..envelope import Schedule
 from ..environment import Environment
 from ..errors import ConfigError
@@ -17,7 +17,6 @@ from ..formulas import FORMULAS, check_steps, family_for, get_family, get_formul
 from ..holds import HOLDS
 from ..loading import load_plant
 from ..problem import DesignProblem, check_fs, make_problem
-from ..serialize import read_json
 from . import parse_sets
 
 __all__ = [
@@ -37,6 +36,9 @@ __all__ = [
     "add_family_arguments",
     "family_from_args",
     "parse_coefficients",
+    "PointFormula",
+    "point_formula_from_args",
+    "stored_design_defaults",
 ]
 
 
@@ -95,10 +97,17 @@ def add_family_arguments(p: argparse.ArgumentParser, *, steps_default=None) -> N
                    "(diagonal, default) or an n x n matrix per step (full)")
 
 
-def add_formula_arguments(p: argparse.ArgumentParser, *, required: bool = True) -> None:
-    """``--formula NAME | --beta B1,... | --coefficients "B0;B1;..."`` and the family
-    options."""
+def add_formula_arguments(p: argparse.ArgumentParser, *, required: bool = True,
+                          design: bool = False) -> None:
+    """``--formula NAME | --beta B1,... | --coefficients "B0;B1;..."`` (with ``design``, also
+    ``| --design FILE``) and the family options."""
     g = p.add_mutually_exclusive_group(required=required)
+    if design:
+        g.add_argument("--design", metavar="FILE[#KEY]",
+                       help="the coefficients of a saved design: the --json output of optdisc "
+                       "design (also --envelope, --schedule), evaluate or compare "
+                       "(FILE#SOLVER[@FS] for a row), or RESULTS.json#ID of a study bundle; "
+                       "its model parameters, frame rate and environment are the defaults")
     g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
     g.add_argument("--beta", help="the family's free coefficients, comma-separated (one per "
                    "state for the paper's families)")
@@ -239,43 +248,54 @@ def _check_same(name, given, stored, ref):
 
 @dataclass(frozen=True)
 class DesignEntry:
-    """A ``--design RESULTS.json#ID`` checked against ``MODEL``, ``--fs`` and ``--steps``: its
-    frame rate, steps, coefficients, label, J, environment and model parameters."""
+    """A ``--design`` of fixed coefficients checked against ``MODEL``, ``--fs`` and
+    ``--steps``: its frame rate, steps, family, coefficients, label, J, environment (``None``
+    where the document records none) and model parameters."""
 
     fs: float
     steps: int
     beta: np.ndarray
     label: str
     J: float | None
-    environment: Environment
+    environment: Environment | None
     parameters: dict
+    family: object = None
 
 
 def _check_model(args, ref) -> None:
+    if ref is None:
+        return
     if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
         raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
                           f"{args.model!r}")
 
 
+def _check_family(args, family, ref) -> None:
+    """``--steps``, ``--order`` and ``--structure``, when given, must be the design's."""
+    for opt, given, own in (("--steps", getattr(args, "steps", None), family.steps),
+                            ("--order", getattr(args, "order", None), family.order),
+                            ("--structure", getattr(args, "structure", None),
+                             family.structure)):
+        if given is not None and given != own:
+            raise ConfigError(f"{opt} {given} contradicts the design {ref} ({opt} {own}); "
+                              f"leave {opt} out")
+
+
 def design_entry_from_args(args) -> DesignEntry:
-    """Read ``args.design``; a design for another model, or ``--fs``/``--steps`` other than
-    the design's, is refused naming both."""
-    entry, data = find_design(args.design)
-    s = entry["settings"]
-    study_model = data["study"]["settings"]["model"]
-    ref = s.get("model", study_model.get("ref"))
-    _check_model(args, ref)
-    if "schedule" in entry["result"]:
+    """Read ``args.design`` (any document :func:`optdisc.bundle.read_design` reads); a
+    design for another model, or ``--fs``/``--steps``/``--order``/``--structure`` other
+    than the design's, is refused naming both."""
+    d = read_design(args.design)
+    _check_model(args, d.model)
+    if d.schedule is not None:
         raise ConfigError(f"the design {args.design} is a coefficient schedule in "
-                          f"{entry['result']['schedule'].get('variable')!r}; only `optdisc "
-                          "codegen` takes schedules (give a design of fixed coefficients)")
-    _check_same("--fs", args.fs, s["fs"], args.design)
-    _check_same("--steps", args.steps, s["steps"], args.design)
-    result = entry["result"]
-    return DesignEntry(float(s["fs"]), int(s["steps"]), np.asarray(result["beta"], dtype=float),
-                       f"{args.design.rpartition('/')[2]} ({entry['kind']})", result.get("J"),
-                       Environment(**s.get("environment", {})),
-                       dict(s.get("parameters", study_model.get("parameters", {}))))
+                          f"{d.schedule.variable!r}; only `optdisc codegen`, `optdisc "
+                          "evaluate` and `optdisc simulate` take schedules (give a design of "
+                          "fixed coefficients)")
+    _check_same("--fs", args.fs, d.fs, args.design)
+    _check_family(args, d.family, args.design)
+    return DesignEntry(d.fs, int(d.family.steps), d.beta, d.label, d.J, d.environment,
+                       dict(d.parameters), d.family)
 
 
 def frame_formula_from_args(args) -> FrameFormula:
@@ -296,7 +316,7 @@ def frame_formula_from_args(args) -> FrameFormula:
                     raise ConfigError(
                         f"the design {args.design} was made with {k} = {made!r}, not --set "
                         f"{k}={sets.get(k, q.value)}; drop the --set or design for that value")
-        return FrameFormula(plant, d.fs, d.steps, d.beta, d.label, d.J, d.environment)
+        return FrameFormula(plant, d.fs, d.family, d.beta, d.label, d.J, d.environment)
     if args.fs is None:
         raise ConfigError("--fs is required (unless --design gives it)")
     fs = check_fs(args.fs)
@@ -328,33 +348,69 @@ def schedule_entry_from_args(args) -> ScheduleEntry | None:
     coefficients.
 
     ``args.design`` is ``RESULTS.json#ID`` of a schedule task of an envelope study bundle, or
-    a file written by ``optdisc design MODEL --schedule ... --json`` (no ``#ID``). The
-    schedule must be for ``MODEL``; ``--fs`` and ``--steps``, when given, must be its own.
+    a file written by ``optdisc design MODEL --schedule ... --json``. The schedule must be for
+    ``MODEL``; ``--fs`` and ``--steps``, when given, must be its own.
     """
     ref = args.design
-    if "#" in str(ref):
-        entry, data = find_design(ref)
-        result = entry["result"]
-        if "schedule" not in result:
-            return None
-        s = entry["settings"]
-        _check_model(args, s.get("model", data["study"]["settings"]["model"].get("ref")))
-        sched = Schedule.from_dict(result["schedule"], f"{ref}: result.schedule")
-        params = dict(s.get("parameters", {}))
-        label = f"{ref.rpartition('/')[2]} (schedule in {sched.variable})"
-    else:
-        data = read_json(ref, "--design file")
-        if not isinstance(data, dict) or "knots" not in data:
-            raise ConfigError(
-                f"--design {ref!r} is neither RESULTS.json#ID (a design of a study bundle) nor "
-                "a schedule saved by `optdisc design MODEL --schedule NAME=K1,... --json`")
-        if "model" in data:
-            _check_model(args, data["model"])
-        sched = Schedule.from_dict(data, f"--design {ref}")
-        params = data.get("parameters") or {}
-        if not isinstance(params, dict):
-            raise ConfigError(f"--design {ref}: field 'parameters' is not a table")
-        label = f"{Path(ref).name} (schedule in {sched.variable})"
+    d = read_design(ref)
+    if d.schedule is None:
+        return None
+    _check_model(args, d.model)
+    sched = d.schedule
     _check_same("--fs", args.fs, sched.fs, ref)
     _check_same("--steps", args.steps, sched.steps, ref)
-    return ScheduleEntry(sched, params, label)
+    return ScheduleEntry(sched, dict(d.parameters), d.label)
+
+
+@dataclass(frozen=True)
+class PointFormula:
+    """The formula of ``--formula``/``--beta``/``--coefficients``/``--design`` on the
+    design problem it is evaluated in (``optdisc evaluate``, ``optdisc simulate``)."""
+
+    problem: DesignProblem
+    plant: object
+    beta: np.ndarray
+    label: str | None
+
+
+def stored_design_defaults(args, d):
+    """The plant parameters, frame rate, environment and family of the stored design ``d``
+    with the command line's ``--set``, ``--fs`` and environment options over them (the
+    environment options count as given where they differ from the defaults)."""
+    _check_model(args, d.model)
+    params = {**d.parameters, **parse_sets(args.sets)}
+    fs = check_fs(d.fs if args.fs is None else args.fs)
+    given = environment_from_args(args)
+    env = d.environment if given == Environment() and d.environment is not None else given
+    if d.schedule is not None:
+        family = get_family(d.schedule.family or d.schedule.steps)
+    else:
+        family = d.family
+    _check_family(args, family, args.design)
+    return params, fs, env, family
+
+
+def point_formula_from_args(args) -> PointFormula:
+    """The formula the arguments give and its design problem; a ``--design`` schedule runs
+    its coefficients at the model's value of its variable."""
+    if not getattr(args, "design", None):
+        if args.fs is None:
+            raise ConfigError("--fs is required (unless --design gives it)")
+        problem, plant = problem_from_args(args)
+        coefficients = getattr(args, "coefficients", None)
+        label = args.formula or (f"coefficients = {coefficients}" if coefficients else None)
+        return PointFormula(problem, plant, beta_from_args(args, problem), label)
+    d = read_design(args.design)
+    params, fs, env, family = stored_design_defaults(args, d)
+    plant = load_plant(args.model, params)
+    problem = make_problem(plant, fs, family, env)
+    if d.schedule is not None:
+        own = plant.parameters.get(d.schedule.variable)
+        if own is None or own.choices is not None:
+            raise ConfigError(f"the schedule of {args.design} is in "
+                              f"{d.schedule.variable!r}, which is not a numeric parameter of "
+                              f"model {plant.name!r}")
+        beta = d.schedule.beta_at(float(own.value))
+    else:
+        beta = d.beta
+    return PointFormula(problem, plant, problem.check_beta(beta), d.label)

@@ -2,20 +2,10 @@
 
 from __future__ import annotations
 
-from ..formulas import get_formula
-from ..loading import load_plant
 from ..outputs import check_output_file, plot_formats
-from ..problem import check_fs
 from ..simulate import EVALUATIONS_PER_FRAME, MAX_EVALUATIONS, MAX_FRAMES, simulate
-from . import add_model_arguments, emit_json, parse_sets
-from .options import (
-    add_environment_arguments,
-    add_formula_arguments,
-    environment_from_args,
-    family_from_args,
-    parse_coefficients,
-    parse_float_list,
-)
+from . import add_model_arguments, emit_json
+from .options import add_environment_arguments, add_formula_arguments, point_formula_from_args
 
 __all__ = ["register"]
 
@@ -34,8 +24,9 @@ def register(sub) -> None:
         "and whether the simulation diverged.",
     )
     add_model_arguments(p)
-    p.add_argument("--fs", type=float, required=True, help="frame rate in Hz")
-    add_formula_arguments(p)
+    p.add_argument("--fs", type=float, default=None,
+                   help="frame rate in Hz (required unless --design gives it)")
+    add_formula_arguments(p, design=True)
     p.add_argument(
         "--input", default="step:0.01@0.05", metavar="SPEC",
         help="input in deviation from trim: step:AMPL@T0 or exp:AMPL@T0:POLE; AMPL in the "
@@ -55,19 +46,10 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.plot is not None:
         check_output_file(args.plot, "--plot", plot_formats())  # fail before the work
-    fs = check_fs(args.fs)
-    plant = load_plant(args.model, parse_sets(args.sets))
-    env = environment_from_args(args)
-    family = family_from_args(args, plant.n)
+    pf = point_formula_from_args(args)
+    plant, fs, family, env = pf.plant, pf.problem.fs, pf.problem.family, pf.problem.env
     steps = family.steps
-    if args.formula:
-        beta = get_formula(args.formula).beta_vector(plant.n)
-    elif getattr(args, "coefficients", None):
-        beta = family.parameters_from_coefficients(
-            parse_coefficients(args.coefficients, plant.n)[0], plant.n)
-    else:
-        beta = parse_float_list(args.beta, "--beta")
-    res = simulate(plant, fs, beta, family, env, args.input, args.t_end)
+    res = simulate(plant, fs, pf.beta, family, env, args.input, args.t_end)
     out = res.as_dict()
     out["formula"] = args.formula
     if args.plot is not None:
