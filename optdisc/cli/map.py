@@ -42,9 +42,10 @@ def register(sub) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="NAME=LO:HI:N",
                    help="a grid axis: N values of parameter NAME from LO to HI (once or twice)")
     add_formula_arguments(p, required=False)
-    p.add_argument("--design", metavar="RESULTS.json#ID",
-                   help="the coefficients, frame rate and environment of a design of a study "
-                   "bundle (its parameter values are marked on the map)")
+    p.add_argument("--design", metavar="FILE[#KEY]",
+                   help="the coefficients, frame rate and environment of a saved design (the "
+                   "--json output of optdisc design, evaluate or compare, or RESULTS.json#ID "
+                   "of a study bundle; its parameter values are marked on the map)")
     add_environment_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for map.csv, map.json and map.png")

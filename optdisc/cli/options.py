@@ -213,11 +213,12 @@ def add_frame_formula_arguments(p: argparse.ArgumentParser, *, schedule: bool = 
     g.add_argument("--coefficients", metavar="B0;B1;...",
                    help="step weights of an s-step formula: comma-separated numbers per step, "
                    "semicolons between steps")
-    g.add_argument("--design", metavar="RESULTS.json#ID",
-                   help="a design of a study bundle, e.g. results/rotor/results.json#"
-                   "fs30-two-step-paper" + ("; or a schedule: a schedule task of an envelope "
-                   "study, or a file saved by optdisc design --schedule ... --json"
-                   if schedule else ""))
+    g.add_argument("--design", metavar="FILE[#KEY]",
+                   help="a saved design: the --json output of optdisc design, evaluate or "
+                   "compare (FILE#SOLVER[@FS] for a row), or a design of a study bundle, e.g. "
+                   "results/rotor/results.json#fs30-two-step-paper" + (
+                       "; or a schedule: a schedule task of an envelope study, or a file "
+                       "saved by optdisc design --schedule ... --json" if schedule else ""))
     if schedule:
         g.add_argument("--schedule", metavar="NAME=K1,K2,...",
                        help="design at the knots of one parameter (increasing) and emit the "
