@@ -142,6 +142,9 @@ def test_envelope_design_through_evaluate(docs):
         assert a["parameters"] == b["parameters"]
         assert a["J"] == pytest.approx(b["J"], rel=J_RTOL)
     assert got["coefficients"] == env["coefficients"]
+    # without --envelope: the design's own grid
+    own = _json("evaluate", "rotor", "--design", files["envelope"])
+    assert own["kind"] == "envelope-evaluation" and own["points"] == got["points"]
 
 
 def test_schedule_through_evaluate_and_codegen(docs, tmp_path):

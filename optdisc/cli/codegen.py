@@ -5,10 +5,12 @@ from __future__ import annotations
 import sys
 import warnings
 
+from ..bundle import document, plant_parameters
 from ..codegen import generate_c, generate_scheduled_c
 from ..design import DEFAULT_SOLVER, SOLVERS
 from ..envelope import ScheduleWarning, design_schedule, envelope_grid
 from ..errors import ConfigError
+from ..formulas import get_family
 from ..loading import load_plant
 from ..lyapunov import format_radius
 from ..outputs import check_output_dir
@@ -107,8 +109,10 @@ def run(args) -> int:
         own = float(plant.parameters[sched.variable].value)
         outside = not sched.knots[0] <= own <= sched.knots[-1]
         if args.json:
-            emit_json({**gen.as_dict(), "formula": label, "schedule": sched.as_dict(),
-                       "sigma0": own})
+            emit_json(document("codegen", {**gen.as_dict(), "formula": label,
+                                            "schedule": sched.as_dict(), "sigma0": own},
+                               model=plant.name, parameters=plant_parameters(plant),
+                               family=get_family(sched.family or sched.steps)))
             return 0
         print(f"wrote {gen.source} and {gen.header}")
         print(f"  {plant.name}: {gen.steps}-step formula, coefficients scheduled in "
@@ -128,7 +132,8 @@ def run(args) -> int:
     plant, fs, steps, beta, label = ff.plant, ff.fs, ff.steps, ff.beta, ff.label
     gen = generate_c(plant, fs, beta, steps, args.out, formula=label, prefix=args.prefix)
     if args.json:
-        emit_json(gen.as_dict())
+        emit_json(document("codegen", gen.as_dict(), model=plant.name,
+                           parameters=plant_parameters(plant), family=get_family(steps)))
         return 0
     print(f"wrote {gen.source} and {gen.header}")
     print(f"  {plant.name}: {gen.steps}-step formula ({label}) at fs = {fs:g} Hz, linearized "

@@ -32,7 +32,7 @@ from .options import (
     stored_design_defaults,
 )
 
-__all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args",
+__all__ = ["add_envelope_arguments", "add_objective_arguments", "envelope_from_args", "grid_of",
            "parse_schedule", "run_design", "run_evaluate", "run_schedule"]
 
 
@@ -111,6 +111,14 @@ def envelope_from_args(args, stored=None):
     n = load_plant(args.model, sets).n if getattr(args, "coefficients", None) else None
     return make_envelope(args.model, axes, args.fs, family_from_args(args, n),
                          environment_from_args(args), weights=weights, overrides=sets), sets
+
+
+def grid_of(points) -> list[str]:
+    """The ``--envelope NAME=V1,...`` arguments whose product grid is ``points`` (the
+    operating points of an envelope design, in its order)."""
+    names = list(points[0]) if points else []
+    axes = {k: list(dict.fromkeys(float(p[k]) for p in points)) for k in names}
+    return [f"{k}={','.join(repr(v) for v in vals)}" for k, vals in axes.items()]
 
 
 def _document(kind, args, ep, parameters, body: dict) -> dict:

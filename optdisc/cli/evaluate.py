@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..bundle import document, plant_parameters
+from ..bundle import document, plant_parameters, read_design
 from ..fidelity import evaluate
 from ..lyapunov import format_radius
 from . import add_model_arguments, emit_json
-from .envelope import add_envelope_arguments
+from .envelope import add_envelope_arguments, grid_of
 from .envelope import run_evaluate as run_envelope_evaluate
 from .options import add_environment_arguments, add_formula_arguments, point_formula_from_args
 
@@ -28,6 +28,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if not args.envelope and args.design:
+        points = read_design(args.design).points  # an envelope design: its own grid
+        args.envelope = grid_of(points)
     if args.envelope:
         return run_envelope_evaluate(args)
     pf = point_formula_from_args(args)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from ..bundle import document, plant_parameters
+from ..environment import Environment
 from ..fmu import build_fmu, check_fmu_path, fmi_headers_dir
+from ..formulas import get_family
 from . import add_model_arguments, emit_json
 from .options import add_frame_formula_arguments, frame_formula_from_args
 
@@ -36,7 +39,10 @@ def run(args) -> int:
     res = build_fmu(plant, fs, beta, steps, args.out, formula=label, J=J, environment=env,
                     compiler=False if args.source_only else None)
     if args.json:
-        emit_json(res.as_dict())
+        emit_json(document("fmu", res.as_dict(), model=plant.name,
+                           parameters=plant_parameters(plant),
+                           environment=env if env is not None else Environment(),
+                           family=get_family(steps)))
         return 0
     print(f"wrote {res.path} (FMI 2.0 Co-Simulation, model identifier "
           f"{res.model_identifier}, GUID {res.guid})")

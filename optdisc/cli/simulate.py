@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..bundle import document, plant_parameters
 from ..outputs import check_output_file, plot_formats
 from ..simulate import EVALUATIONS_PER_FRAME, MAX_EVALUATIONS, MAX_FRAMES, simulate
 from . import add_model_arguments, emit_json
@@ -60,7 +61,8 @@ def run(args) -> int:
                           title=f"{plant.name}: {label}, {steps}-step, {fs:g} Hz")
         out["plot"] = str(args.plot)
     if args.json:
-        emit_json(out)
+        emit_json(document("simulation", out, model=plant.name,
+                           parameters=plant_parameters(plant), environment=env, family=family))
         return 0
     print(f"model {plant.name}, fs = {fs:g} Hz, {steps}-step formula"
           + (f" ({args.formula})" if args.formula else "") + f", hold {res.hold}")
