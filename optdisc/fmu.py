@@ -72,6 +72,7 @@ __all__ = [
     "build_fmu",
     "check_fmu_path",
     "fmi_name",
+    "coefficients_text",
     "fmi_headers_dir",
     "FMI_PLATFORM",
 ]
@@ -118,6 +119,12 @@ class FmuBuild:
             "binary": self.binary, "binary_note": self.binary_note,
             "variables": self.variables, "renamed": self.renamed,
         }
+
+
+def coefficients_text(B) -> str:
+    """Step weights as ``--coefficients`` reads them: the numbers of each step (row-major
+    for full ``B_j``) separated by commas, the steps by semicolons."""
+    return ";".join(",".join(_fmt(v) for v in np.ravel(Bj)) for Bj in np.asarray(B))
 
 
 def fmi_name(name: str) -> str:
@@ -486,7 +493,9 @@ def build_fmu(
         "description": prov_text, "optdisc": __version__,
         "annotation": {
             "optdiscVersion": __version__, "model": plant.name, "formula": label,
-            "family": family, "steps": steps, "fs": _fmt(fs),
+            "family": family, "steps": steps, "order": int(fam.order),
+            "structure": fam.structure, "fs": _fmt(fs),
+            "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
             "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
             "spectralRadius": _fmt(fid.spectral_radius),
             "simulatorSpectralRadius": _fmt(rho_sim),

@@ -190,3 +190,23 @@ def test_study_task_through_evaluate(docs, tmp_path):
                 _save(tmp_path, "task.json", task)):
         got = _json("evaluate", "rotor", "--design", ref)
         assert got["J"] == pytest.approx(res["J"], rel=J_RTOL)
+
+
+def test_fmu_provenance_names_the_step_weights(docs, tmp_path):
+    """The FMU's design annotation carries the family and the step weights in the
+    ``--coefficients`` grammar: fed back, they give the design's J."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    doc, files, _ = docs
+    d = doc["design"]
+    fmu = tmp_path / "r.fmu"
+    out = _json("fmu", "rotor", "--design", files["design"], "--out", fmu, "--source-only")
+    assert out["coefficients"] == d["coefficients"] and out["schema_version"] == SCHEMA_VERSION
+    with zipfile.ZipFile(fmu) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    (design,) = root.iter("Design")
+    assert (design.get("family"), design.get("order")) == (d["family"], str(d["order"]))
+    got = _json("evaluate", "rotor", "--fs", design.get("fs"), "--coefficients",
+                design.get("coefficients"), "--order", design.get("order"))
+    assert got["J"] == pytest.approx(d["J"], rel=J_RTOL)
