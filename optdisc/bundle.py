@@ -41,6 +41,7 @@ __all__ = [
     "environment_record",
     "plant_parameters",
     "read_design",
+    "stamp",
 ]
 
 #: Prefix of the staging folder a bundle is written into before it is renamed into place.
@@ -506,6 +507,13 @@ def document(kind: str, body: dict, *, model: str, parameters, environment=None,
         head.update(family=str(family.name), steps=int(family.steps), order=int(family.order),
                     structure=str(family.structure))
     return {**head, **body}
+
+
+def stamp(kind: str, body: dict) -> dict:
+    """``body`` as a document of ``kind`` that is not a result of one model and family (a
+    study run's summary, a reproduction, a fidelity map): ``schema_version`` and ``kind``
+    ahead of it."""
+    return {"schema_version": SCHEMA_VERSION, "kind": kind, **body}
 
 
 def plant_parameters(plant) -> dict:

@@ -150,8 +150,8 @@ def _check_report(rep):
     assert rep["state_names"] == ["beta", "beta_dot", "zeta", "zeta_dot"]
     assert rep["input_names"] == ["theta"]
     assert rep["output_names"] == ["beta", "zeta"]
-    assert rep["parameters"]["gamma"]["value"] == 8.194
-    assert rep["parameters"]["Omega"]["unit"] == "rad/s"
+    assert rep["parameters"]["gamma"] == 8.194
+    assert rep["parameter_info"]["Omega"]["unit"] == "rad/s"
     cf = rotor.closed_form_trim()
     assert rep["u0"][0] == pytest.approx(cf["theta0"], abs=1e-10)
     assert np.array(rep["A"]).shape == (4, 4) and np.array(rep["B"]).shape == (4, 1)
@@ -178,7 +178,7 @@ def test_cli_json_subprocess(tmp_path):
 def test_cli_set_changes_model(capsys):
     assert main(["trim", "rotor", "--json", "--set", "inflow=coupled", "--set", "Omega=25"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["parameters"]["Omega"]["value"] == 25.0
+    assert rep["parameters"]["Omega"] == 25.0
     assert rep["u0"][0] == pytest.approx(rotor.closed_form_trim(Omega=25.0)["theta0"], abs=1e-10)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ..bundle import stamp
 from ..environment import Environment
 from ..errors import ConfigError
 from ..fidelity_map import fidelity_map, parse_grid
@@ -116,12 +117,13 @@ def run(args) -> int:
     files = {"csv": out / "map.csv", "json": out / "map.json", "png": out / "map.png"}
     fmap.write_csv(files["csv"])
     with open(files["json"], "w", encoding="utf-8") as fh:
-        emit_json(fmap.as_dict(), fh)
+        emit_json(stamp("map", fmap.as_dict()), fh)
     plot_fidelity_map(fmap, files["png"])
     counts = fmap.counts()
     if args.json:
-        emit_json({**fmap.as_dict(), "files": {k: str(v) for k, v in files.items()},
-                   "elapsed_s": elapsed})
+        emit_json(stamp("map", {**fmap.as_dict(),
+                                "files": {k: str(v) for k, v in files.items()},
+                                "elapsed_s": elapsed}))
         return 0
     total = sum(counts.values())
     print(f"{fmap.model}: {fmap.formula} ({fmap.steps}-step) at fs = {fmap.fs:g} Hz over "

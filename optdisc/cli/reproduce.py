@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from ..bundle import stamp
 from . import emit_json
 
 __all__ = ["register"]
@@ -47,7 +48,7 @@ def run(args) -> int:
     result = reproduce(args.out, solver=args.solver, check_solver=args.check_solver,
                        progress=progress, beyond=args.beyond)
     if args.json:
-        emit_json({**result.summary(), "out": args.out})
+        emit_json(stamp("reproduction", {**result.summary(), "out": args.out}))
         return 0
     print(f"wrote {args.out}/report.md, report.json and {len(result.figures)} figures "
           f"in {result.wall_s:.1f} s")

@@ -7,6 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
+from ..bundle import stamp
 from ..bundled import known_studies, study_path
 from ..envelope_study import ENVELOPE_KINDS
 from ..errors import ConfigError, OptdiscError
@@ -105,7 +106,7 @@ def run(args) -> int:
         return EXIT_TERMINATED if exc.signal == signal.SIGTERM else EXIT_INTERRUPTED
     failed = result.failed
     if args.json:
-        emit_json({
+        emit_json(stamp("run", {
             "study": study.name, "out": str(out), "wall_s": result.wall_s,
             "tasks": len(result.records), "reused": result.reused,
             "failed": [{"id": r.id, "error": r.error} for r in failed],
@@ -115,7 +116,7 @@ def run(args) -> int:
             "results": [{"id": r.id, "status": r.status, **(
                 {k: r.result.get(k) for k in _SHOWN_KEYS[r.kind in ENVELOPE_KINDS]
                  if k in r.result} if r.ok else {"error": r.error})} for r in result.records],
-        })
+        }))
     else:
         print(f"study {study.name!r}: {len(result.records)} tasks ({result.reused} reused) in "
               f"{result.wall_s:.1f} s; bundle in {out}/")

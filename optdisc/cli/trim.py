@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bundle import document, plant_parameters
 from ..loading import load_plant
 from . import add_model_arguments, emit_json, parse_sets
 
@@ -23,16 +24,13 @@ def trim_report(model: str, overrides) -> dict:
     op = plant.trim()
     lin = plant.linearize(op)
     ev = lin.eigenvalues
-    return {
-        "model": plant.name,
+    return document("trim", {
         "description": plant.description,
         "state_names": list(plant.state_names),
         "input_names": list(plant.input_names),
         "output_names": list(plant.output_names),
-        "parameters": {
-            k: {"value": q.value, "unit": q.unit, "description": q.description}
-            for k, q in plant.parameters.items()
-        },
+        "parameter_info": {k: {"unit": q.unit, "description": q.description}
+                           for k, q in plant.parameters.items()},
         "x0": op.x0,
         "u0": op.u0,
         "y0": op.y0,
@@ -44,7 +42,7 @@ def trim_report(model: str, overrides) -> dict:
         "D": lin.D,
         "eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
         "stable": lin.is_stable,
-    }
+    }, model=plant.name, parameters=plant_parameters(plant))
 
 
 def _table(title, names, values, unit_of=None):
@@ -73,9 +71,10 @@ def run(args) -> int:
     print(f"model: {rep['model']}")
     if rep["parameters"]:
         print("parameters:")
-        for k, q in rep["parameters"].items():
+        for k, value in rep["parameters"].items():
+            q = rep["parameter_info"][k]
             unit = f" [{q['unit']}]" if q["unit"] else ""
-            print(f"  {k} = {q['value']}{unit}  {q['description']}")
+            print(f"  {k} = {value}{unit}  {q['description']}")
     print(f"trim residual: {rep['trim_residual']:.3e} (free: {', '.join(rep['trim_free'])})")
     print(_table("operating point, states:", rep["state_names"], rep["x0"]))
     print(_table("operating point, inputs:", rep["input_names"], rep["u0"]))
