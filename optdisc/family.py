@@ -214,8 +214,10 @@ class FormulaFamily:
 
     Subclasses set :attr:`name`, :attr:`steps`, :attr:`lags`, :attr:`description`,
     :attr:`update_text`, :attr:`members` and implement :meth:`frame_function` (the update
-    rule, for simulation and generated code) and :meth:`matrices` (its affine form in the
-    coefficients, equal to :func:`frame_transition`).
+    rule, for simulation and generated code), :meth:`matrices` (its affine form in the
+    coefficients, equal to :func:`frame_transition`) and :meth:`coefficients` (the step
+    weights every design result reports; :meth:`parameters_from_coefficients` reads them
+    back).
     """
 
     #: Registry key, the name studies use (``design.formulas``) and reports print.

@@ -76,6 +76,7 @@ __all__ = [
     "build_fmu",
     "check_fmu_path",
     "fmi_name",
+    "coefficients_text",
     "fmi_headers_dir",
     "FMI_PLATFORM",
     "MAX_FRAMES_PER_STEP",
@@ -111,17 +112,28 @@ class FmuBuild:
     binary_note: str
     variables: dict[str, dict]
     renamed: dict[str, str] = field(default_factory=dict)
+    order: int = 0
+    structure: str = "diagonal"
+    coefficients: tuple = ()
 
     def as_dict(self) -> dict:
         return {
             "path": str(self.path), "model_identifier": self.model_identifier,
-            "guid": self.guid, "fs": self.fs, "steps": self.steps, "beta": list(self.beta),
-            "formula": self.formula, "family": self.family, "J": self.J,
+            "guid": self.guid, "fs": self.fs, "family": self.family, "steps": self.steps,
+            "order": self.order, "structure": self.structure,
+            "coefficients": [list(c) for c in self.coefficients], "beta": list(self.beta),
+            "formula": self.formula, "J": self.J,
             "spectral_radius": self.spectral_radius,
             "simulator_spectral_radius": self.simulator_spectral_radius,
             "binary": self.binary, "binary_note": self.binary_note,
             "variables": self.variables, "renamed": self.renamed,
         }
+
+
+def coefficients_text(B) -> str:
+    """Step weights as ``--coefficients`` reads them: the numbers of each step (row-major
+    for full ``B_j``) separated by commas, the steps by semicolons."""
+    return ";".join(",".join(_fmt(v) for v in np.ravel(Bj)) for Bj in np.asarray(B))
 
 
 def fmi_name(name: str) -> str:
@@ -492,7 +504,9 @@ def build_fmu(
         "description": prov_text, "optdisc": __version__,
         "annotation": {
             "optdiscVersion": __version__, "model": plant.name, "formula": label,
-            "family": family, "steps": steps, "fs": _fmt(fs),
+            "family": family, "steps": steps, "order": int(fam.order),
+            "structure": fam.structure, "fs": _fmt(fs),
+            "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
             "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
             "spectralRadius": _fmt(fid.spectral_radius),
             "simulatorSpectralRadius": _fmt(rho_sim),
@@ -546,4 +560,6 @@ def build_fmu(
         beta=tuple(float(v) for v in b), formula=label, family=family, J=J_value,
         spectral_radius=float(fid.spectral_radius), simulator_spectral_radius=rho_sim,
         binary=binary, binary_note=note, variables=table, renamed=dict(names.renamed),
+        order=int(fam.order), structure=str(fam.structure),
+        coefficients=tuple(np.asarray(fam.coefficients(b, plant.n), dtype=float).tolist()),
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ..bundle import stamp
 from ..environment import Environment
 from ..errors import ConfigError
 from ..fidelity_map import fidelity_map, parse_grid
@@ -42,9 +43,10 @@ def register(sub) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="NAME=LO:HI:N",
                    help="a grid axis: N values of parameter NAME from LO to HI (once or twice)")
     add_formula_arguments(p, required=False)
-    p.add_argument("--design", metavar="RESULTS.json#ID",
-                   help="the coefficients, frame rate and environment of a design of a study "
-                   "bundle (its parameter values are marked on the map)")
+    p.add_argument("--design", metavar="FILE[#KEY]",
+                   help="the coefficients, frame rate and environment of a saved design (the "
+                   "--json output of optdisc design, evaluate or compare, or RESULTS.json#ID "
+                   "of a study bundle; its parameter values are marked on the map)")
     add_environment_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for map.csv, map.json and map.png")
@@ -115,12 +117,13 @@ def run(args) -> int:
     files = {"csv": out / "map.csv", "json": out / "map.json", "png": out / "map.png"}
     fmap.write_csv(files["csv"])
     with open(files["json"], "w", encoding="utf-8") as fh:
-        emit_json(fmap.as_dict(), fh)
+        emit_json(stamp("map", fmap.as_dict()), fh)
     plot_fidelity_map(fmap, files["png"])
     counts = fmap.counts()
     if args.json:
-        emit_json({**fmap.as_dict(), "files": {k: str(v) for k, v in files.items()},
-                   "elapsed_s": elapsed})
+        emit_json(stamp("map", {**fmap.as_dict(),
+                                "files": {k: str(v) for k, v in files.items()},
+                                "elapsed_s": elapsed}))
         return 0
     total = sum(counts.values())
     print(f"{fmap.model}: {fmap.formula} ({fmap.steps}-step) at fs = {fmap.fs:g} Hz over "
