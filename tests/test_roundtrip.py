@@ -19,6 +19,7 @@ import pytest
 
 from optdisc.bundle import SCHEMA_VERSION
 from optdisc.cli import main
+from optdisc.design import DEFAULT_SOLVER
 from optdisc.fidelity import FIDELITY_KEYS
 
 #: Relative agreement of J read back against J recorded (the same computation on the same
@@ -178,7 +179,7 @@ def test_study_task_through_evaluate(docs, tmp_path):
     from optdisc.study import parse_study
 
     study = parse_study('name = "mini"\n[model]\nref = "rotor"\n[design]\nrates = [30]\n'
-                        'formulas = ["two-step"]\nsolvers = ["newton"]\n')
+                        f'formulas = ["two-step"]\nsolvers = ["{DEFAULT_SOLVER}"]\n')
     run_study(study, tmp_path / "b", progress="none", plots=False)
     data = json.loads((tmp_path / "b" / "results.json").read_text())
     assert data["schema_version"] == SCHEMA_VERSION
