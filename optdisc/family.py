@@ -48,6 +48,7 @@ __all__ = [
     "FamilyMatrices",
     "Layout",
     "check_beta",
+    "derivative_map",
     "frame_inputs",
     "frame_function",
     "frame_transition",
@@ -331,6 +332,22 @@ class FormulaFamily:
         return [(f"scalar member beta = {c:g}", np.full(n, float(c))) for c in grid]
 
 
+def derivative_map(ctx: FrameContext, j: int) -> np.ndarray:
+    """The derivative ``j`` frames back, ``x'_{k-j} = A x_hat_{k-j} + B u_f,k-j``, as a map
+    of the augmented state (``x_hat_{k-j}`` from slot ``j - 1`` of ``layout.xhat_prev``,
+    ``u_f,k-j`` from slot ``j - 1`` of ``layout.hist``; ``j = 0``: the current ones)."""
+    lay = ctx.layout
+    n, size, r = lay.xhat.size, lay.size, ctx.input_reads.size
+    S, U = np.zeros((n, size)), np.zeros((ctx.Us_eta.shape[0], size))
+    if j == 0:
+        S[:, lay.xhat] = np.eye(n)
+        U = ctx.Us
+    else:
+        S[:, lay.xhat_prev[(j - 1) * n: j * n]] = np.eye(n)
+        U[:, lay.hist[(j - 1) * r: j * r]] = ctx.Us_eta[:, ctx.input_reads]
+    return ctx.A @ S + ctx.B @ U
+
+
 def frame_transition(family: FormulaFamily, ctx: FrameContext, beta) -> np.ndarray:
     """The family's rows of ``Phi_bar(beta)`` derived from its frame function.
 
@@ -358,15 +375,8 @@ def frame_transition(family: FormulaFamily, ctx: FrameContext, beta) -> np.ndarr
     J_x, J_xdot, J_prev = (np.asarray(v.full()).reshape(n, -1)
                            for v in jac(np.asarray(beta, dtype=float), ctx.dt))
 
-    def derivative(j):  # x'_{k-j} as a map of the augmented state
-        S, U = np.zeros((n, size)), np.zeros((ctx.Us_eta.shape[0], size))
-        if j == 0:
-            S[:, lay.xhat] = np.eye(n)
-            U = ctx.Us
-        else:
-            S[:, lay.xhat_prev[(j - 1) * n: j * n]] = np.eye(n)
-            U[:, lay.hist[(j - 1) * r: j * r]] = ctx.Us_eta[:, ctx.input_reads]
-        return ctx.A @ S + ctx.B @ U
+    def derivative(j):
+        return derivative_map(ctx, j)
 
     S_xhat = np.zeros((n, size))
     S_xhat[:, lay.xhat] = np.eye(n)

@@ -42,6 +42,7 @@ from .family import (
     FormulaFamily,
     FrameContext,
     check_beta,
+    derivative_map,
     frame_function,
     frame_inputs,
 )
@@ -222,20 +223,10 @@ class MultistepFamily(FormulaFamily):
 
     # -- linear model ---------------------------------------------------------------------
     def matrices(self, ctx: FrameContext) -> FamilyMatrices:
-        lay, dt, A, B = ctx.layout, ctx.dt, ctx.A, ctx.B
-        n, size, m = lay.xhat.size, lay.size, ctx.Us_eta.shape[0]
+        lay, dt = ctx.layout, ctx.dt
+        n, size = lay.xhat.size, lay.size
         s, r = self.steps, ctx.input_reads.size
-        d = []  # the derivative x'_{k-j} as a map of the augmented state
-        for j in range(s):
-            S = np.zeros((n, size))
-            U = np.zeros((m, size))
-            if j == 0:
-                S[:, lay.xhat] = np.eye(n)
-                U = ctx.Us
-            else:
-                S[:, lay.xhat_prev[(j - 1) * n: j * n]] = np.eye(n)
-                U[:, lay.hist[(j - 1) * r: j * r]] = ctx.Us_eta[:, ctx.input_reads]
-            d.append(A @ S + B @ U)
+        d = [derivative_map(ctx, j) for j in range(s)]  # x'_{k-j} on the augmented state
         Phi = np.zeros((size, size))
         Phi[np.ix_(lay.xhat, lay.xhat)] = np.eye(n)
         Phi[lay.xhat, :] += dt * sum(self.b0[j] * d[j] for j in range(s))
