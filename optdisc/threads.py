@@ -32,11 +32,10 @@ from pathlib import Path
 __all__ = ["BLAS_THREADS_MIN_SIZE", "blas_threads", "threads_for", "sized_by"]
 
 #: Smallest size (augmented size of a problem, order of a matrix) whose kernels run with the
-#: BLAS libraries' own thread setting; smaller ones run with one thread. Measured with
-#: ``python benchmarks/bench_threads.py`` on a 2-core machine shared with other jobs: the
-#: default (two) threads were slower than one at every augmented size measured from 53 to
-#: 389 (J and a design iteration up to an order of magnitude), so the threshold lies above
-#: the largest size measured (docs/design.md, "Speed").
+#: BLAS libraries' own thread setting; smaller ones run with one thread: below it the BLAS
+#: calls are too small to gain from a second thread and lose to its synchronisation.
+#: ``python benchmarks/bench_threads.py [--large]`` prints the ratio of the two settings by
+#: size on the machine that runs it (docs/design.md, "Speed").
 BLAS_THREADS_MIN_SIZE = 1000
 
 _lock = threading.Lock()
