@@ -6,20 +6,23 @@ parameter, :func:`envelope_grid`); each point has its own trim and linearization
 environment and frame rate (:func:`make_envelope`). A multi-point design
 (:func:`design_envelope`) chooses one coefficient vector ``beta`` for all of them:
 
-* ``objective="sum"``: minimize ``sum_i w_i J_i(beta)``. The gradient and the Eq. (65) matrix
-  of a sum are the sums of the points' (:func:`optdisc.fidelity.cost_and_gradient`), so the
-  paper's algorithm (``solver="paper"``) runs unchanged on them; IPOPT in the reduced space
-  (``solver="ipopt-reduced"``, the default) sums J, the adjoint gradients and the exact
-  Hessians (:func:`optdisc.design.ipopt_reduced.hessian_at`).
+* ``objective="sum"``: minimize ``sum_i w_i J_i(beta)``, the
+  :class:`~optdisc.design.objective.SumObjective` of the points (:func:`envelope_objective`):
+  its gradient, Eq. (65) matrix and exact Hessian are the weighted sums of the points', so
+  every registered solver with the ``"sum"`` envelope capability (the paper's algorithm,
+  ``ipopt-reduced``, ``newton``: :attr:`optdisc.design.registry.SolverSpec.envelope`) runs
+  on it as on one point, with the same start search, design margin (the smallest of the
+  points', at every point), stopping rules and options.
 * ``objective="max"``: minimize ``max_i w_i J_i(beta)`` as the epigraph NLP
   ``min t  s.t.  w_i J_i(beta) <= t`` (one constraint per point; smooth, unlike the max),
   solved by IPOPT with the J_i, their gradients and exact Hessians from CasADi callbacks.
-  It starts from the sum design, with multipliers from non-negative least squares on the
-  epigraph's optimality conditions there (:func:`_epigraph_multipliers`). From poorer starts
-  (or with IPOPT's zero multipliers) the first steps leave the feasible set far behind and
-  meet unstable points. On some problems it still stops at the iteration limit (measured:
-  rotor one-step, 30 Hz, alpha = 0.5 with input noise, W = 12000 and 22000 lb); the result is
-  then ``converged=False`` (exit status 3 on the command line), never a converged answer.
+  It starts from the sum design (by ``ipopt-reduced``), with multipliers from non-negative
+  least squares on the epigraph's optimality conditions there
+  (:func:`_epigraph_multipliers`). From poorer starts (or with IPOPT's zero multipliers) the
+  first steps leave the feasible set far behind and meet unstable points. On some problems
+  it still stops at the iteration limit (rotor one-step, 30 Hz, alpha = 0.5 with input
+  noise, W = 12000 and 22000 lb); the result is then ``converged=False`` (exit status 3 on
+  the command line), never a converged answer.
 
 Every point must stay stable: a trial ``beta`` unstable at any point, or whose J fails the
 accuracy guard of :mod:`optdisc.fidelity` at any point, counts as a failed evaluation (IPOPT
@@ -30,7 +33,7 @@ The full-space solver (``"ipopt"``) is refused for envelopes: it carries P and a
 certificate as NLP variables and converges only through a sequence of trust-box solves each
 started exactly feasible (see :mod:`optdisc.design.ipopt_full`); an envelope of K points
 multiplies those unknowns by K (K x 171 for the rotor two-step) and its globalization is built
-for one point. The reduced-space solver handles any number of points at the cost of two
+for one point. The reduced-space solvers handle any number of points at the cost of two
 Lyapunov solves per point and evaluation.
 
 A schedule (:func:`design_schedule`) designs at each knot of one parameter and interpolates
@@ -49,6 +52,7 @@ True
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import itertools
 import math
@@ -59,20 +63,17 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from .design import DEFAULT_SOLVER, design
 from .design.callbacks import RadiusValues, VectorCallback
-from .design.checks import design_margin
-from .design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start, hessian_at
+from .design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start
+from .design.objective import SumObjective
 from .design.registry import envelope_solvers, get_solver, parse_options
 from .design.scale import reference_J
-from .design.start import SCALAR_GRID, stable_start
 from .environment import Environment
 from .errors import (
     ConfigError,
-    NoStableStartError,
     NothingToOptimiseError,
     NumericalAccuracyError,
     OptdiscError,
@@ -84,13 +85,7 @@ from .errors import (
     UnstablePlantError,
 )
 from .fidelity import (
-    adjoint_state,
-    cost,
-    cost_and_gradient,
     evaluate,
-    is_stable,
-    spectral_radius,
-    value_and_gradient,
 )
 from .loading import load_plant
 from .parametric import PointLinearizer
@@ -113,7 +108,7 @@ __all__ = [
     "design_envelope",
     "design_schedule",
     "point_label",
-    "common_start",
+    "envelope_objective",
     "check_envelope_options",
 ]
 
@@ -436,210 +431,61 @@ class EnvelopeDesign:
                 "beta0": [float(b) for b in self.beta0]}
 
 
-class _Oracle:
-    """J_i, their gradients and Hessians at the last beta, for all points; ``None`` when a
-    point is unstable or fails the accuracy guard."""
+def envelope_objective(ep: EnvelopeProblem) -> SumObjective:
+    """The weighted sum of J over the points of ``ep``
+    (:class:`~optdisc.design.objective.SumObjective`, the points named in its messages): the
+    objective every registered solver with the ``"sum"`` envelope capability minimizes."""
+    return SumObjective(ep.problems, ep.weights, [point_label(p) for p in ep.points])
 
-    def __init__(self, ep: EnvelopeProblem):
-        self.ep = ep
-        self.key = self.value = self.hkey = self.hvalue = self.states = None
-        self.evaluations = 0
-        self.failures = 0
 
-    def __call__(self, beta):
-        key = np.asarray(beta, dtype=float).tobytes()
+class _PointValues:
+    """The weighted J_i of every point, their gradients and exact Hessians, for the
+    epigraph's CasADi callbacks (:class:`~optdisc.design.callbacks.VectorCallback`), times
+    ``scale`` (``1 / J_ref``, so that IPOPT's tolerances are relative to J's scale; see
+    :mod:`optdisc.design.scale`). A beta unstable at a point, or whose J there fails the
+    accuracy guard, gives non-finite values (IPOPT cuts its step back)."""
+
+    def __init__(self, objective: SumObjective):
+        self.objective = objective
+        self.n, self.m = objective.n_params, len(objective.problems)
+        self.scale = 1.0
+        self.key = self.state = self.value = self.hkey = self.hvalue = None
+        self.evaluations = self.failures = 0
+
+    def _at(self, b):
+        key = b.tobytes()
         if key != self.key:
-            self.evaluations += 1
             self.key = key
+            self.evaluations += 1
             try:
-                self.states = [adjoint_state(p, beta) for p in self.ep.problems]
-                s = [value_and_gradient(p, st) for p, st in zip(self.ep.problems, self.states)]
+                self.state = self.objective.state(b)
+                self.value = self.objective.point_values(self.state)
             except (UnstableDesignError, NumericalAccuracyError):
                 self.failures += 1
-                self.value = self.states = None
-            else:
-                self.value = (self.ep.weights * np.array([J for J, _ in s]),
-                              self.ep.weights[:, None] * np.array([g for _, g in s]))
+                self.state = self.value = None
         return self.value
 
-    def hessians(self, beta):
-        key = np.asarray(beta, dtype=float).tobytes()
-        if key != self.hkey:
-            self.hkey = key
-            if self(beta) is None:
-                self.hvalue = None
-                return None
-            try:
-                self.hvalue = np.array([w * hessian_at(p, st) for w, p, st in
-                                        zip(self.ep.weights, self.ep.problems, self.states)])
-            except (UnstableDesignError, NumericalAccuracyError):
-                self.hvalue = None
-        return self.hvalue
-
-
-class _Values:
-    """What the CasADi callbacks evaluate: the vector of weighted J_i (``"max"``) or their sum,
-    times ``scale`` (``1 / J_ref``, so that IPOPT's tolerances are relative to J's scale; see
-    :mod:`optdisc.design.scale`)."""
-
-    def __init__(self, oracle: _Oracle, objective: str, n: int):
-        self.oracle, self.n = oracle, n
-        self.m = 1 if objective == "sum" else len(oracle.ep.problems)
-        self.sum = objective == "sum"
-        self.scale = 1.0
-
     def f(self, b):
-        v = self.oracle(b)
-        if v is None:
-            return np.full(self.m, np.inf)
-        return self.scale * (np.array([v[0].sum()]) if self.sum else v[0])
+        v = self._at(b)
+        return np.full(self.m, np.inf) if v is None else self.scale * v[0]
 
     def jac(self, b):
-        v = self.oracle(b)
-        if v is None:
-            return np.full((self.m, self.n), np.nan)
-        return self.scale * (v[1].sum(axis=0, keepdims=True) if self.sum else v[1])
+        v = self._at(b)
+        return np.full((self.m, self.n), np.nan) if v is None else self.scale * v[1]
 
     def hess(self, b):
-        H = self.oracle.hessians(b)
-        if H is None:
+        key = b.tobytes()
+        if key != self.hkey:
+            self.hkey = key
+            self.hvalue = None
+            if self._at(b) is not None:
+                try:
+                    self.hvalue = self.objective.point_hessians(self.state)
+                except (UnstableDesignError, NumericalAccuracyError):
+                    pass
+        if self.hvalue is None:
             return np.full((self.m, self.n, self.n), np.nan)
-        return self.scale * (H.sum(axis=0, keepdims=True) if self.sum else H)
-
-
-def _worst_rho(ep: EnvelopeProblem, b) -> float:
-    return max(spectral_radius(p.phibar(b)) for p in ep.problems)
-
-
-def _score(ep: EnvelopeProblem, b, objective: str) -> float:
-    """The weighted objective by :func:`optdisc.fidelity.cost` (``inf`` if a point is
-    unstable or fails the guard)."""
-    try:
-        J = np.array([cost(p, b) for p in ep.problems])
-    except NumericalAccuracyError:
-        return float("inf")
-    if not np.all(np.isfinite(J)):  # unstable at a point (whatever its weight)
-        return float("inf")
-    vals = ep.weights * J
-    return float(np.sum(vals) if objective == "sum" else np.max(vals))
-
-
-def common_start(ep: EnvelopeProblem, objective: str = "sum", beta0=None) -> np.ndarray:
-    """A beta stable at every point: ``beta0`` if given; else the best of the family's
-    classical and scalar members and each point's own stable start; else a Nelder-Mead
-    search on the largest spectral radius over the points.
-
-    Raises
-    ------
-    UnstableDesignError
-        ``beta0`` is unstable at a point (named).
-    NoStableStartError
-        A point has no stable coefficient set (named), or none common to all was found.
-    """
-    if beta0 is not None:
-        b = ep.check_beta(beta0)
-        for p, prob in zip(ep.points, ep.problems):
-            r = spectral_radius(prob.phibar(b))
-            if not is_stable(r):
-                raise UnstableDesignError(
-                    f"the start beta0 = {b.tolist()} is unstable at operating point "
-                    f"{point_label(p)} (spectral radius {r:.6g})")
-        return b
-    fam, n = ep.problems[0].family, ep.problems[0].n  # the candidates take the state count
-    cands = [b for _, b in fam.start_candidates(n)]
-    cands += [b for _, b in fam.scalar_candidates(n, SCALAR_GRID)]
-    best = min(cands, key=lambda b: _score(ep, b, objective))
-    if np.isfinite(_score(ep, best, objective)):
-        return np.asarray(best, dtype=float)
-    own, missing = [], []
-    for p, prob in zip(ep.points, ep.problems):
-        try:
-            own.append(stable_start(prob).beta)
-        except NoStableStartError as exc:
-            missing.append(f"{point_label(p)} ({exc})")
-    if missing:
-        raise NoStableStartError("no stable coefficient set found at operating point(s) "
-                                 + "; ".join(missing))
-    cands = own + cands
-    best = min(cands, key=lambda b: _score(ep, b, objective))
-    if np.isfinite(_score(ep, best, objective)):
-        return np.asarray(best, dtype=float)
-
-    class _Found(Exception):
-        pass
-
-    def worst(x):
-        r = _worst_rho(ep, x)
-        if is_stable(r) and np.isfinite(_score(ep, x, objective)):
-            raise _Found(np.array(x, dtype=float))
-        return r
-
-    tried = float("inf")
-    for b0 in sorted(own, key=lambda b: _worst_rho(ep, b)):
-        try:
-            res = sopt.minimize(worst, b0, method="Nelder-Mead", options={"maxfev": 2000})
-            tried = min(tried, float(res.fun))
-        except _Found as found:
-            return found.args[0]
-    raise NoStableStartError(
-        f"every operating point has a stable coefficient set, but no single one stable at all "
-        f"{len(ep.points)} points was found at fs = {ep.fs:g} Hz (smallest worst-case spectral "
-        f"radius {tried:.8g}); narrow the envelope, raise the frame rate or use a schedule")
-
-
-def _solve_paper(ep: EnvelopeProblem, b0, max_iter, progress):
-    """The paper's iteration (Eqs. 63-67) on the weighted sum: summed gradients and Eq. (65)
-    matrices, step halving until the sum decreases with every point stable. The tolerances
-    are those of :mod:`optdisc.design.paper_algorithm` (the gradient's relative to the sum at
-    the start, :func:`~optdisc.design.scale.reference_J`)."""
-    rtol, gtol, eps_min, noise = 1e-13, 1e-10, 2.0 ** -40, 1e-9
-    max_iter = 10000 if max_iter is None else int(max_iter)
-    w = ep.weights
-    beta, evals, it = b0.copy(), 0, 0
-
-    def sens(b):
-        s = [cost_and_gradient(p, b) for p in ep.problems]
-        return (float(np.sum(w * [x.J for x in s])), sum(wi * x.gradient for wi, x in zip(w, s)),
-                sum(wi * x.hessian for wi, x in zip(w, s)))
-
-    J, g, H = sens(beta)
-    evals += 1
-    gscale = gtol * reference_J(J)
-    while True:
-        gnorm = float(np.max(np.abs(g)))
-        if progress is not None:
-            progress(it, J, gnorm)
-        if gnorm <= gscale:
-            return beta, it, evals, True, f"gradient norm {gnorm:.3g} <= gtol J_ref"
-        if it >= max_iter:
-            return beta, it, evals, False, f"iteration limit ({max_iter}) reached"
-        try:
-            d = sla.cho_solve(sla.cho_factor(H), g)
-        except (np.linalg.LinAlgError, ValueError):
-            ev = np.linalg.eigvalsh(0.5 * (H + H.T))
-            mu = 2.0 * abs(float(ev.min())) + 1e-10 * float(np.max(np.abs(ev)) or 1.0)
-            d = np.linalg.solve(H + mu * np.eye(H.shape[0]), g)
-        eps = 1.0
-        while True:
-            trial = beta - eps * d
-            Jt = _score(ep, trial, "sum")
-            evals += 1
-            if Jt < J:
-                break
-            eps *= 0.5
-            if eps < eps_min:
-                pred = float(g @ d)
-                if pred <= noise * abs(J):
-                    return beta, it, evals, True, (
-                        f"J at its rounding level: predicted decrease {pred:.3g}")
-                return beta, it, evals, False, f"step size underflow at iteration {it}"
-        it += 1
-        beta = trial
-        Jn, g, H = sens(beta)
-        evals += 1
-        if abs(J - Jn) <= rtol * abs(J):
-            return beta, it, evals, True, f"relative change in J {abs(J - Jn) / abs(J):.3g}"
-        J = Jn
+        return self.scale * self.hvalue
 
 
 #: The epigraph's start: t0 = (1 + _EPI_MU) max_i w_i J_i, IPOPT's initial barrier parameter
@@ -666,49 +512,38 @@ def _epigraph_multipliers(values, b0, t0) -> np.ndarray:
     return lam
 
 
-def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
-    n = ep.n_params
-    oracle = _Oracle(ep)
-    values = _Values(oracle, objective, n)
-    fun = VectorCallback(f"envelope_{objective}", values)
-    radii = VectorCallback("envelope_rho_sim", RadiusValues(ep.problems, n))
-    k = len(ep.problems)
+def _solve_epigraph(objective: SumObjective, b0, options, progress):
+    """The worst-case design: ``min t  s.t.  w_i J_i(beta) <= t`` and every point's simulator
+    radius within the design margin, by IPOPT from ``b0`` (see the module docstring)."""
+    n, k = objective.n_params, len(objective.problems)
+    values = _PointValues(objective)
+    fun = VectorCallback("envelope_max", values)
+    radii = VectorCallback("envelope_rho_sim", RadiusValues(objective.problems, n))
     # IPOPT sees the objective over its value at the start (optdisc.design.scale)
     values.scale = 1.0 / reference_J(np.max(values.f(b0)))
     beta = ca.MX.sym("beta", n)
-    opts = dict(IPOPT_DEFAULTS)
-    if max_iter is not None:
-        opts["max_iter"] = int(max_iter)
-    # every point's simulator radius within its design margin
-    top = np.array([1.0 - design_margin(p) for p in ep.problems])
-    if objective == "sum":
-        nlp = {"x": beta, "f": fun(beta), "g": radii(beta)}
-        x0, bounds = b0, {"lbg": np.full(k, -np.inf), "ubg": top}
-        # the margins' barrier starts relative to the objective, as in ipopt_reduced's
-        # second phase (IPOPT's 0.1 lost the free two-step family at 25 Hz to an
-        # Error_In_Step_Computation; see docs/envelope.md)
-        opts["mu_init"] = barrier_start(values.f(b0)[0])
-    else:
-        # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
-        # start carries the multipliers of every constraint and of its slack's bound
-        t, slack = ca.MX.sym("t"), ca.MX.sym("s", k)
-        nlp = {"x": ca.vertcat(beta, t, slack), "f": t,
-               "g": ca.vertcat(fun(beta) - t + slack, radii(beta))}
-        v0 = values.f(b0)
-        lam = _epigraph_multipliers(values, b0, float(np.max(v0)))
-        t0 = float(np.max(v0)) * (1.0 + _EPI_MU)
-        s0 = t0 - v0
-        x0 = np.concatenate([b0, [t0], s0])
-        lbx = np.concatenate([np.full(n + 1, -np.inf), np.zeros(k)])
-        # CasADi's sign convention: lam_x < 0 on an active lower bound; lam_g = -d f/d g
-        bounds = {"lbg": np.concatenate([np.zeros(k), np.full(k, -np.inf)]),
-                  "ubg": np.concatenate([np.zeros(k), top]), "lbx": lbx,
-                  "lam_g0": np.concatenate([lam, np.zeros(k)]),
-                  "lam_x0": np.concatenate([np.zeros(n + 1), -lam])}
-        opts.update({"warm_start_init_point": "yes", "mu_init": barrier_start(t0),
-                     "warm_start_bound_push": _EPI_PUSH, "warm_start_mult_bound_push": _EPI_PUSH,
-                     "warm_start_slack_bound_push": _EPI_PUSH, "warm_start_bound_frac": _EPI_PUSH,
-                     "warm_start_slack_bound_frac": _EPI_PUSH})
+    opts = {**IPOPT_DEFAULTS, **(options.ipopt or {})}
+    if options.max_iter is not None:
+        opts["max_iter"] = int(options.max_iter)
+    # min t  s.t.  w_i J_i(beta) - t + s_i = 0, s_i >= 0: explicit slacks, so that the
+    # start carries the multipliers of every constraint and of its slack's bound
+    t, slack = ca.MX.sym("t"), ca.MX.sym("s", k)
+    nlp = {"x": ca.vertcat(beta, t, slack), "f": t,
+           "g": ca.vertcat(fun(beta) - t + slack, radii(beta))}
+    v0 = values.f(b0)
+    lam = _epigraph_multipliers(values, b0, float(np.max(v0)))
+    t0 = float(np.max(v0)) * (1.0 + _EPI_MU)
+    x0 = np.concatenate([b0, [t0], t0 - v0])
+    # CasADi's sign convention: lam_x < 0 on an active lower bound; lam_g = -d f/d g
+    bounds = {"lbg": np.concatenate([np.zeros(k), np.full(k, -np.inf)]),
+              "ubg": np.concatenate([np.zeros(k), 1.0 - objective.margins(options.margin)]),
+              "lbx": np.concatenate([np.full(n + 1, -np.inf), np.zeros(k)]),
+              "lam_g0": np.concatenate([lam, np.zeros(k)]),
+              "lam_x0": np.concatenate([np.zeros(n + 1), -lam])}
+    opts.update({"warm_start_init_point": "yes", "mu_init": barrier_start(t0),
+                 "warm_start_bound_push": _EPI_PUSH, "warm_start_mult_bound_push": _EPI_PUSH,
+                 "warm_start_slack_bound_push": _EPI_PUSH, "warm_start_bound_frac": _EPI_PUSH,
+                 "warm_start_slack_bound_frac": _EPI_PUSH})
     solver = ca.nlpsol("envelope_ipopt", "ipopt", nlp,
                        {"ipopt": opts, "print_time": False, "error_on_fail": False,
                         "show_eval_warnings": False})
@@ -721,12 +556,12 @@ def _solve_ipopt(ep: EnvelopeProblem, b0, objective, max_iter, progress):
         progress(iters, float(sol["f"]) / values.scale, float("nan"))
     if not stats.get("success", False):
         if status == "Maximum_Iterations_Exceeded":
-            return x, iters, oracle.evaluations, False, f"IPOPT status {status}"
-        raise SolverError(f"IPOPT (envelope, objective {objective}) failed at fs = {ep.fs:g} "
+            return x, iters, values.evaluations, False, f"IPOPT status {status}"
+        raise SolverError(f"IPOPT (envelope, objective max) failed at fs = {objective.fs:g} "
                           f"Hz: return status {status} after {iters} iterations "
-                          f"({oracle.failures} evaluations unstable at some point)")
-    return x, iters, oracle.evaluations, True, (
-        f"IPOPT status {status}; {oracle.failures} trial point(s) unstable at some operating "
+                          f"({values.failures} evaluations unstable at some point)")
+    return x, iters, values.evaluations, True, (
+        f"IPOPT status {status}; {values.failures} trial point(s) unstable at some operating "
         f"point (cut back)")
 
 
@@ -745,54 +580,61 @@ def check_envelope_options(objective: str, solver: str) -> None:
 
 
 def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = DEFAULT_SOLVER,
-                    beta0=None, *, max_iter: int | None = None,
-                    progress=None) -> EnvelopeDesign:
+                    beta0=None, *, progress=None, **options) -> EnvelopeDesign:
     """One coefficient vector for every point of ``ep`` (see the module docstring).
 
     Parameters
     ----------
     ep : EnvelopeProblem
     objective : {"sum", "max"}
-        Weighted sum of J, or worst weighted J (epigraph NLP, IPOPT only).
-    solver : {"ipopt-reduced", "paper"}
-        ``"paper"`` with ``objective="sum"`` only; the full-space ``"ipopt"`` is refused.
+        Weighted sum of J (every solver with the ``"sum"`` envelope capability of
+        :data:`optdisc.design.registry.SOLVERS`), or worst weighted J (epigraph NLP,
+        ``"ipopt-reduced"`` only).
+    solver : str
+        A registered solver whose :attr:`~optdisc.design.registry.SolverSpec.envelope`
+        holds ``objective`` (the full-space ``"ipopt"`` has none).
     beta0 : array_like, optional
-        A start stable at every point (default: :func:`common_start`).
-    max_iter : int, optional
-        An integer >= 1 (the solver's ``max_iter`` option); default: the solver's own limit.
+        A start stable at every point (default: the automatic start of
+        :func:`optdisc.design.start.stable_start` over all points).
     progress : callable, optional
         Called as ``progress(iteration, value, gradient_norm)``.
+    **options
+        The solver's options (:func:`optdisc.design.registry.parse_options`), e.g.
+        ``max_iter``, ``margin``; ``progress`` here replaces the solver's own.
 
     Raises
     ------
     ConfigError
         Unknown objective, or a solver the objective does not support.
+    SolverOptionError
+        An option the solver does not know, or a value out of its range.
     NoStableStartError, UnstableDesignError
         No start stable at every point (the failing point is named).
     SolverError
-        IPOPT failed, or the answer is unstable at a point.
+        The solver failed, or the answer is unstable at a point.
     """
     if not isinstance(ep, EnvelopeProblem):
         raise ConfigError(f"design_envelope needs an EnvelopeProblem (make_envelope), got "
                           f"{type(ep).__name__}")
     check_envelope_options(objective, solver)
-    parse_options(solver, {} if max_iter is None else {"max_iter": max_iter})  # the one rule
+    opts = parse_options(solver, options)  # the one rule
+    if progress is not None:
+        opts = dataclasses.replace(
+            opts, progress=lambda rec: progress(rec.iteration, rec.J, rec.gradient_norm))
+    target = envelope_objective(ep)
     t0 = time.perf_counter()
     with blas_threads(max(p.size for p in ep.problems)):  # see optdisc.threads
-        b0 = common_start(ep, objective, beta0)
-        if solver == "paper":
-            beta, iters, evals, conv, msg = _solve_paper(ep, b0, max_iter, progress)
-        elif objective == "max" and len(ep.points) > 1:
+        res = get_solver(solver).solve(target, beta0, opts)
+        beta, iters, evals, conv, msg = (res.beta, res.iterations, res.evaluations,
+                                         res.converged, res.message)
+        if objective == "max" and len(ep.points) > 1:
             # The epigraph NLP from a poor start wanders (IPOPT trades constraint violation for
             # t and meets unstable trial points); the sum design is smooth and close to the
             # worst-case one, so the epigraph starts from it.
-            bs, it_s, ev_s, conv_s, _ = _solve_ipopt(ep, b0, "sum", max_iter, progress)
-            start = bs if conv_s else b0
-            beta, iters, evals, conv, msg = _solve_ipopt(ep, start, "max", max_iter, progress)
-            iters, evals = iters + it_s, evals + ev_s
-            msg += f"; started from the {'sum design' if conv_s else 'common start'}"
-        else:
-            beta, iters, evals, conv, msg = _solve_ipopt(ep, b0, objective, max_iter, progress)
+            start = res.beta if res.converged else res.beta0
+            beta, it_e, ev_e, conv, msg = _solve_epigraph(target, start, opts, progress)
+            iters, evals = iters + it_e, evals + ev_e
+            msg += f"; started from the {'sum design' if res.converged else 'common start'}"
         pts = _points(ep, beta)
         unstable = [point_label(p.parameters) for p in pts if not p.stable]
         if unstable:
@@ -803,7 +645,7 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
         weights=ep.weights, objective=objective,
         value=_objective_value(pts, ep.weights, objective), solver=solver,
         converged=bool(conv), message=msg, iterations=int(iters), evaluations=int(evals),
-        wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=b0)
+        wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=res.beta0)
 
 
 def _family_name(problem) -> str:

@@ -214,8 +214,7 @@ def run_envelope_task(spec: dict) -> dict:
         marks = ({k: own[k] for k in names},)
     elif kind == "envelope-design":
         opts = spec["options"]
-        res = design_envelope(ep, spec["objective"], spec["solver"],
-                              max_iter=opts.get("max_iter"))
+        res = design_envelope(ep, spec["objective"], spec["solver"], **opts)
         beta, points = res.beta, res.points
         extra = {"objective": res.objective, "value": res.value, "converged": res.converged,
                  "iterations": res.iterations, "message": res.message}

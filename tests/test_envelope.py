@@ -11,6 +11,7 @@ import scipy.optimize as sopt
 
 import optdisc
 from optdisc.cli import main
+from optdisc.design.registry import envelope_solvers
 from optdisc.envelope import (
     ScheduleWarning,
     design_envelope,
@@ -289,6 +290,80 @@ def test_one_point_envelope_is_the_single_point_design():
         np.testing.assert_allclose(res.beta, single.beta, rtol=1e-5)
 
 
+@pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
+@pytest.mark.parametrize("solver", envelope_solvers("sum"))
+def test_one_point_envelope_equals_the_point_design_by_every_solver(solver):
+    """A one-point sum is J itself: every solver takes the same path on it as on the point
+    (same start, same values and derivatives), so J and beta agree to 1e-12."""
+    ep = make_envelope("rotor", {"W": [19000.0]}, 25.0)
+    single = optdisc.design(ep.problems[0], solver)
+    res = design_envelope(ep, "sum", solver)
+    assert res.converged == single.converged and res.iterations == single.iterations
+    assert res.value == pytest.approx(single.J, rel=1e-12)
+    np.testing.assert_allclose(res.beta, single.beta, rtol=1e-12)
+
+
+def test_sum_design_agrees_across_solvers(rotor_envelope):
+    """The rotor over three weights at 30 Hz: ipopt-reduced, newton and the paper's
+    algorithm minimize the same sum. IPOPT and Newton (exact Hessian, quadratic convergence)
+    agree to 1e-9 in J and 1e-6 in beta; the paper's iteration converges linearly and stops
+    on the relative change of J (rtol), so its beta is held to J's agreement only: 1e-9 in
+    J, and 1e-4 in beta (a minimum's J is flat to second order in beta)."""
+    ref = design_envelope(rotor_envelope, "sum", "ipopt-reduced")
+    assert ref.converged
+    for solver in envelope_solvers("sum"):
+        res = design_envelope(rotor_envelope, "sum", solver)
+        assert res.converged, (solver, res.message)
+        assert res.solver == solver
+        assert res.value == pytest.approx(ref.value, rel=1e-9), solver
+        np.testing.assert_allclose(res.beta, ref.beta, rtol=1e-4 if solver == "paper" else 1e-6,
+                                   err_msg=solver)
+
+
+def test_every_sum_solver_keeps_the_design_margin(rotor_envelope):
+    """A margin of 0.05 (simulator radius <= 0.95) is active on the rotor at 30 Hz (the
+    unconstrained sum design has radii up to 0.975, the start 0.993). IPOPT and Newton (which
+    hands over to IPOPT's constrained phase) end inside it at every point; the paper's
+    algorithm, which has no constraint step, refuses every step beyond it and so stays at a
+    start beyond it: its answer is reported as not converged, never as a design within the
+    margin."""
+    for solver in envelope_solvers("sum"):
+        res = design_envelope(rotor_envelope, "sum", solver, margin=0.05)
+        worst = max(p.simulator_spectral_radius for p in res.points)
+        if solver == "paper":
+            assert not res.converged and "beyond the design margin" in res.message
+            assert worst > 0.975
+        else:
+            assert res.converged and worst <= 0.95 + 1e-9, solver
+
+
+def test_ipopt_full_refuses_an_envelope_by_its_registry_capability(rotor_envelope):
+    from optdisc.design.registry import get_solver
+
+    assert "sum" not in get_solver("ipopt").envelope
+    with pytest.raises(ConfigError, match="full-space"):
+        design_envelope(rotor_envelope, "sum", "ipopt")
+
+
+def test_envelope_solver_options_are_the_solvers(rotor_envelope):
+    """design_envelope checks its options by the registry's one rule."""
+    from optdisc.errors import SolverOptionError
+
+    with pytest.raises(SolverOptionError, match="max_iter"):
+        design_envelope(rotor_envelope, "sum", "newton", max_iter=0)
+    with pytest.raises(SolverOptionError, match="unknown option"):
+        design_envelope(rotor_envelope, "sum", "paper", hessian="exact")
+
+
+@pytest.mark.parametrize("solver", ["newton", "paper"])
+def test_cli_envelope_design_by_any_sum_solver(capsys, solver):
+    code, res = run_json(capsys, ["design", "rotor", "--fs", "30", "--envelope",
+                                  "W=12000,16400,22000", "--solver", solver])
+    assert code == 0 and res["solver"] == solver and res["converged"]
+    ep = make_envelope("rotor", {"W": list(WEIGHTS)}, 30.0)
+    assert evaluate_envelope(ep, res["beta"]).sum == pytest.approx(res["value"], rel=1e-12)
+
+
 def test_cli_iteration_limit_exits_3(capsys):
     argv = ["design", "rotor", "--fs", "30", "--envelope", "W=12000,22000", "--solver", "paper",
             "--max-iter", "2"]
@@ -304,9 +379,10 @@ def test_a_guard_failure_is_a_failed_trial_never_a_converged_answer(monkeypatch,
     reported. (The guard itself is tested on real data in the fidelity tests; here only
     what the envelope code does with its error.)"""
     import optdisc.envelope as envelope
+    from optdisc.design import objective
     from optdisc.errors import NumericalAccuracyError
 
-    real = envelope.value_and_gradient
+    real = objective.value_and_gradient
     bad_problem = rotor_envelope.problems[1]
 
     def guarded(problem, state):
@@ -314,16 +390,16 @@ def test_a_guard_failure_is_a_failed_trial_never_a_converged_answer(monkeypatch,
             raise NumericalAccuracyError("residual too large (test)")
         return real(problem, state)
 
-    monkeypatch.setattr(envelope, "value_and_gradient", guarded)
-    oracle = envelope._Oracle(rotor_envelope)
-    assert oracle(np.array([1.2, 1.5, 1.5, 1.5])) is None and oracle.failures == 1
-    assert oracle(np.array([0.9, 1.5, 1.5, 1.5])) is not None
+    monkeypatch.setattr(objective, "value_and_gradient", guarded)
+    values = envelope._PointValues(envelope.envelope_objective(rotor_envelope))
+    assert np.all(np.isinf(values.f(np.array([1.2, 1.5, 1.5, 1.5])))) and values.failures == 1
+    assert np.all(np.isfinite(values.f(np.array([0.9, 1.5, 1.5, 1.5]))))
 
     def failing_evaluate(problem, beta):
         raise NumericalAccuracyError("J is accurate only to 1e-3 (test)")
 
-    monkeypatch.setattr(envelope, "value_and_gradient", real)
-    monkeypatch.setattr(envelope, "evaluate", failing_evaluate)
+    monkeypatch.setattr(objective, "value_and_gradient", real)
+    monkeypatch.setattr(objective, "evaluate", failing_evaluate)
     with pytest.raises(NumericalAccuracyError, match="operating point W=12000"):
         design_envelope(rotor_envelope)
 

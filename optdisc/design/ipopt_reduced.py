@@ -84,7 +84,6 @@ from ..fidelity import (
     adjoint_state,
     cost_and_gradient,
     eq65_matrix,
-    value_and_gradient,
 )
 from ..lyapunov import TriangularLyapunov
 from ..problem import DesignProblem
@@ -95,11 +94,11 @@ from .callbacks import (
     RadiusValues,
     VectorCallback,
 )
-from .checks import MARGIN, design_margin, finish
+from .checks import MARGIN
+from .objective import Objective, as_objective
 from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
-from .start import resolve_start
 
 __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "exact_hessian", "hessian_at",
            "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
@@ -113,7 +112,10 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "exact_hessian", "hessian
 #: 1 MHz the adjoint gradient of spring_mass is accurate only to about 1e-5 of its size at the
 #: start, so no gradient test can pass, and IPOPT cycled for its 3000 iterations between
 #: iterates whose J agreed to 1e-8.) On the margin J is flat along it, and IPOPT's
-#: "acceptable" exit (below) ends the run.
+#: "acceptable" exit (below) ends the run. An iteration after trial points were cut back
+#: (unstable, or J failing the accuracy guard) starts the count afresh: there the line search
+#: meets the stability boundary, which is no stall of J (the free two-step family summed over
+#: the rotor's three weights at 25 Hz crosses such a stretch on its way to the margin).
 STALL_ITER = 50
 STALL_RTOL = 1e-10
 #: A stalled design has converged to J's accuracy where J's exact Hessian is positive definite
@@ -122,14 +124,16 @@ STALL_RTOL = 1e-10
 STATIONARY_RTOL = 1e-8
 
 
-def newton_decrement(problem: DesignProblem, state: AdjointState, gradient) -> float | None:
-    """``g^T H^-1 g / J`` at ``state`` (H: J's exact Hessian), or ``None`` where H is not
+def newton_decrement(problem: DesignProblem | Objective, state, gradient) -> float | None:
+    """``g^T H^-1 g / J`` at ``state`` (H: J's exact Hessian; ``state`` the objective's, e.g.
+    an :class:`~optdisc.fidelity.AdjointState`), or ``None`` where H is not
     positive definite or cannot be computed: twice the decrease, relative to J, that the
     Newton model predicts from there. Invariant to the scale of J and to the units of
     beta."""
+    problem = as_objective(problem)
     try:
-        H = hessian_at(problem, state)
-        J = float(value_and_gradient(problem, state)[0])
+        H = problem.hessian(state)
+        J = float(problem.value_and_gradient(state)[0])
         factor = np.linalg.cholesky(H)
     except (UnstableDesignError, NumericalAccuracyError, np.linalg.LinAlgError):
         return None
@@ -330,7 +334,7 @@ def _at_bounds(beta, lo, hi, converged: bool = True) -> str:
     return f"{where}: a box-constrained optimum, the gradient there is not zero"
 
 
-def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: float) -> str:
+def _curvature_note(problem: Objective, beta: np.ndarray, state, margin: float) -> str:
     """What J's exact Hessian at an unconverged last iterate ``beta`` says about the missing
     iterations, as a message suffix: positive definite (J locally convex: more iterations
     should finish), indefinite (not near a minimizer) or ill-conditioned (a narrow curved
@@ -344,10 +348,10 @@ def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: flo
         return ""
     try:
         st = (state if state is not None and np.array_equal(state.beta, beta)
-              else adjoint_state(problem, beta))
+              else problem.state(beta))
         if st.simulator_spectral_radius > near_margin(margin):
             return ""
-        w = np.linalg.eigvalsh(hessian_at(problem, st))
+        w = np.linalg.eigvalsh(problem.hessian(st))
     except (UnstableDesignError, NumericalAccuracyError):
         return ""
     span = f"eigenvalues {w[0]:.3g} to {w[-1]:.3g}"
@@ -454,8 +458,9 @@ class _Oracle:
     betas that were stable (inside the stability boundary but beyond the margin); ``near``
     is the radius from which an iterate counts as approaching the margin."""
 
-    def __init__(self, problem):
+    def __init__(self, problem: Objective):
         self.problem = problem
+        self.per_state = len(problem.problems)  # Lyapunov solves: two per problem and state
         self.limit = None
         self.near = None
         self.beyond = 0
@@ -475,12 +480,12 @@ class _Oracle:
         if key != self.key:
             self.evaluations += 1
             try:
-                st = adjoint_state(self.problem, beta)
+                st = self.problem.state(beta)
                 if self.limit is not None and st.simulator_spectral_radius > self.limit:
                     self.beyond += 1
                     st = None
                 else:
-                    value = value_and_gradient(self.problem, st)
+                    value = self.problem.value_and_gradient(st)
             except (UnstableDesignError, NumericalAccuracyError):
                 # Non-finite values make IPOPT treat the trial point as an evaluation error
                 # and cut its step back (no exception: CasADi would print a traceback).
@@ -490,7 +495,7 @@ class _Oracle:
                 self.key, self.state = key, None
                 self.value = (float("inf"), np.full(beta.size, np.nan))
                 return self.value
-            self.lyapunov_solves += 2
+            self.lyapunov_solves += 2 * self.per_state
             self.key, self.value, self.state = key, value, st
         return self.value
 
@@ -509,11 +514,11 @@ class _Oracle:
             H = np.full((beta.size, beta.size), np.nan)
             if self.state is not None:
                 try:
-                    H = hessian_at(self.problem, self.state)
+                    H = self.problem.hessian(self.state)
                 except (UnstableDesignError, NumericalAccuracyError):
                     pass
                 else:
-                    self.lyapunov_solves += beta.size
+                    self.lyapunov_solves += beta.size * self.per_state
             self.hkey, self.hvalue = key, H
         return self.hvalue
 
@@ -572,6 +577,7 @@ class _Iter(BufferCallback):
     def reset(self) -> None:
         """Start the stall test (:data:`STALL_ITER`) afresh (a new solve or phase)."""
         self.best, self.best_at, self.stalled = float("inf"), len(self.history or ()), False
+        self.failures_seen = self.oracle.failures if self.oracle is not None else 0
 
     def _off_the_margin(self) -> bool:
         """The last iterate lies farther than twice the margin from it: a stall there is J's
@@ -590,8 +596,14 @@ class _Iter(BufferCallback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
+        failed = self.oracle.failures != self.failures_seen
+        self.failures_seen = self.oracle.failures
         if J < self.best * (1.0 - STALL_RTOL):
             self.best, self.best_at = J, rec.iteration
+        elif failed:
+            # trial points cut back since the last iteration: IPOPT's line search meets the
+            # stability boundary, a stall of the path, not J at its rounding level
+            self.best_at = rec.iteration
         elif rec.iteration - self.best_at >= STALL_ITER and self._off_the_margin():
             self.stalled = True
         # the first phase of solve() stops at its first trial point refused beyond the
@@ -673,12 +685,15 @@ def _first_phase(n: int, hessian: str, ipopt_opts: dict, oracle, history, progre
         phase.lock.release()
 
 
-def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> DesignResult:
+def solve(problem: DesignProblem | Objective, beta0,
+          options: IpoptReducedOptions) -> DesignResult:
     """Minimize J over beta with IPOPT in the reduced space.
 
     Parameters
     ----------
-    problem : DesignProblem
+    problem : DesignProblem or Objective
+        J of one problem, or a weighted sum of J (:mod:`optdisc.design.objective`; its
+        margin constraint is one per problem)
     beta0 : array_like or None
         Stable starting point; ``None``: the automatic stable start.
     options : IpoptReducedOptions
@@ -693,6 +708,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
     UnstableDesignError, NoStableStartError
         No stable start.
     """
+    problem = as_objective(problem)
     user = dict(options.ipopt or {})
     if options.max_iter is not None:
         user["max_iter"] = options.max_iter
@@ -702,7 +718,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
     progress = options.progress
 
     t0 = time.perf_counter()
-    start = resolve_start(problem, beta0, auto_start=options.auto_start)
+    start = problem.start(beta0, auto_start=options.auto_start)
     n = problem.n_params
     lo, hi = check_bounds(options.bounds, start.beta)
     if options.bounds is not None:
@@ -710,7 +726,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
         # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
         # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
-    margin = design_margin(problem, options.margin)
+    margin = problem.margin(options.margin)
     oracle = _Oracle(problem)
     oracle.scale = 1.0 / reference_J(start.J)
     history: list[IterationRecord] = []
@@ -733,15 +749,16 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
             # two-step family's designs at 25 and 30 Hz within the sweep's 300 iterations.)
             first = int(stats.get("iter_count", 0))
             oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
-            gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
+            gcb = VectorCallback("rho_sim", RadiusValues(problem.problems, n))
             x = phase.x
             second = {**phase.nlp_opts,
                       "ipopt": {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
             phase.itcb.reset()
-            sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
-                         ubg=1.0 - margin)
+            tops = 1.0 - problem.margins(options.margin)  # each problem's own margin
+            sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi),
+                         lbg=ca.DM(np.full(tops.size, -np.inf)), ubg=ca.DM(tops))
             stalled = phase.itcb.stalled  # on the margin: no Newton certificate (below)
             stats = dict(solver.stats())
             stats["iter_count"] = first + int(stats.get("iter_count", 0))
@@ -769,7 +786,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
             # does not tell a minimizer).
             on_box = _at_bounds(beta, lo, hi, converged=False)
             curvature = "" if on_box else _curvature_note(problem, beta, oracle.state, margin)
-            res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
+            res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta,
                          iterations=iterations, evaluations=oracle.evaluations,
                          lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves,
                          wall_s=wall, converged=False,
@@ -784,7 +801,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
         raise SolverError(
             f"IPOPT (reduced space) failed at fs = {problem.fs:g} Hz: return status {status} "
             f"after {iterations} iterations ({oracle.failures} evaluations at unstable beta)")
-    res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
+    res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
                  evaluations=oracle.evaluations,
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
                  converged=True,
@@ -803,8 +820,8 @@ def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phase_
     coefficient on the box, away from the margin), else not converged, with the reason."""
     best = min((r for r in history if np.isfinite(r.J)), key=lambda r: r.J)
     beta = np.asarray(best.beta, dtype=float)
-    st = adjoint_state(problem, beta)
-    g = value_and_gradient(problem, st)[1]
+    st = problem.state(beta)
+    g = problem.value_and_gradient(st)[1]
     on_box = _at_bounds(beta, lo, hi, converged=False)
     dec = (None if on_box or st.simulator_spectral_radius > near_margin(margin)
            else newton_decrement(problem, st, g))
@@ -823,9 +840,10 @@ def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phase_
                else f"the Newton model predicts a decrease of {dec:.1e} J > "
                     f"{STATIONARY_RTOL:g} J")
         message = f"stalled: {what}; not a certified minimum ({why})"
-    res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
+    res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta,
                  iterations=iterations, evaluations=oracle.evaluations,
-                 lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves + problem.n_params,
+                 lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves
+                 + problem.n_params * len(problem.problems),
                  wall_s=time.perf_counter() - t0, converged=converged,
                  message=f"IPOPT {message}; start: {start.source}{phase_note}",
                  history=tuple(history), margin=margin, state=st)

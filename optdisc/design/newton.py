@@ -53,14 +53,13 @@ import numpy as np
 import scipy.linalg.lapack
 
 from ..errors import NumericalAccuracyError, SolverError, UnstableDesignError
-from ..fidelity import adjoint_state, value_and_gradient
 from ..problem import DesignProblem
 from . import ipopt_reduced
-from .checks import MARGIN, design_margin, finish
+from .checks import MARGIN
+from .objective import Objective, as_objective
 from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
-from .start import resolve_start
 
 __all__ = ["solve", "NewtonOptions", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER",
            "STATIONARY_RTOL"]
@@ -120,13 +119,14 @@ def _gradient_norm(g: np.ndarray) -> float:
     return float(np.max(np.abs(g))) if g.size else 0.0
 
 
-def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult:
+def solve(problem: DesignProblem | Objective, beta0, options: NewtonOptions) -> DesignResult:
     """Minimize J over beta by Newton's method with the exact Hessian, handing over to
     reduced-space IPOPT where that method does not apply (see the module docstring).
 
     Parameters
     ----------
-    problem : DesignProblem
+    problem : DesignProblem or Objective
+        J of one problem, or a weighted sum of J (:mod:`optdisc.design.objective`)
     beta0 : array_like or None
         Stable starting point; ``None``: the automatic stable start.
     options : NewtonOptions
@@ -142,7 +142,9 @@ def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult
     """
     max_iter = options.max_iter
     fallback = options.fallback
+    problem = as_objective(problem)
     n = problem.n_params
+    per_state = len(problem.problems)
     t0 = time.perf_counter()
     why = _ipopt_reduceds(options, n)
     if why:  # before any start: ipopt-reduced finds its own, from beta0 as given
@@ -150,8 +152,8 @@ def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult
             raise _cannot_go_on(problem, why)
         return _hand_over(problem, beta0, options, why, 0, None, (), t0)
     progress = options.progress
-    start = resolve_start(problem, beta0, auto_start=options.auto_start)
-    margin = design_margin(problem, options.margin)
+    start = problem.start(beta0, auto_start=options.auto_start)
+    margin = problem.margin(options.margin)
     # the gradient test of ipopt-reduced: |dJ/dbeta|_inf <= tol J_ref (optdisc.design.scale)
     ref = reference_J(start.J)
     tol = float(ipopt_reduced.IPOPT_DEFAULTS["tol"]) * ref
@@ -160,10 +162,10 @@ def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult
     counts = {"evaluations": 0, "solves": 0}
 
     def evaluate_at(beta):
-        st = adjoint_state(problem, beta)
+        st = problem.state(beta)
         counts["evaluations"] += 1
-        counts["solves"] += 2
-        return st, *value_and_gradient(problem, st)
+        counts["solves"] += 2 * per_state
+        return st, *problem.value_and_gradient(st)
 
     def record(k, J, gn, beta):
         rec = IterationRecord(k, float(J), gn, float("nan"), tuple(beta.tolist()))
@@ -189,10 +191,10 @@ def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult
                     raise _HandOver(f"no convergence in {limit} Newton iterations")
                 break
             try:
-                H = ipopt_reduced.hessian_at(problem, st)
+                H = problem.hessian(st)
             except (UnstableDesignError, NumericalAccuracyError) as exc:
                 raise _HandOver(f"the exact Hessian failed at iteration {k} ({exc})") from None
-            counts["solves"] += n
+            counts["solves"] += n * per_state
             factor, info = _potrf(H, lower=False)
             if info != 0:  # a non-positive pivot: H is not positive definite
                 raise _HandOver(f"J's Hessian is not positive definite at iteration {k} "
@@ -249,7 +251,7 @@ def solve(problem: DesignProblem, beta0, options: NewtonOptions) -> DesignResult
         message = (f"Newton (exact Hessian): iteration limit ({limit}) reached, |grad J| "
                    f"{gn:.1e} > {tol / ref:g} J_ref (J_ref {ref:.3g}, J at the start); "
                    f"start: {start.source}")
-    return finish(problem, beta, solver="newton", beta0=start.beta, iterations=k,
+    return problem.finish(beta, solver="newton", beta0=start.beta, iterations=k,
                   evaluations=counts["evaluations"],
                   lyapunov_solves=counts["solves"] + start.lyapunov_solves,
                   wall_s=time.perf_counter() - t0, converged=converged, message=message,

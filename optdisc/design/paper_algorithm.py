@@ -27,13 +27,12 @@ from collections.abc import Callable
 import numpy as np
 import scipy.linalg as sla
 
-from ..fidelity import cost, cost_and_gradient, simulator_spectral_radius
 from ..problem import DesignProblem
-from .checks import MARGIN, design_margin, finish, margin_note
+from .checks import MARGIN, margin_note
+from .objective import Objective, as_objective
 from .options import Callback, Count, Flag, Real, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
-from .start import resolve_start
 
 __all__ = ["solve", "PaperOptions"]
 
@@ -82,12 +81,14 @@ def _direction(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, bool]:
         return np.linalg.solve(H + mu * np.eye(H.shape[0]), g), True
 
 
-def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
+def solve(problem: DesignProblem | Objective, beta0, options: PaperOptions) -> DesignResult:
     """Minimize J over beta by the paper's algorithm.
 
     Parameters
     ----------
-    problem : DesignProblem
+    problem : DesignProblem or Objective
+        J of one problem, or a weighted sum of J (:mod:`optdisc.design.objective`: the
+        gradient and the Eq. 65 matrix of a sum are the sums of the points')
     beta0 : array_like or None
         Stable starting point; ``None``: the automatic stable start.
     options : PaperOptions
@@ -101,10 +102,12 @@ def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
     max_iter = options.max_iter
     rtol, gtol, eps_min = float(options.rtol), float(options.gtol), float(options.eps_min)
     progress = options.progress
-    margin = design_margin(problem, options.margin)
+    problem = as_objective(problem)
+    margin = problem.margin(options.margin)
+    per_state = 2 * len(problem.problems)  # Lyapunov solves of one state
 
     t0 = time.perf_counter()
-    start = resolve_start(problem, beta0, auto_start=options.auto_start)
+    start = problem.start(beta0, auto_start=options.auto_start)
     beta = start.beta.copy()
     gscale = gtol * reference_J(start.J)  # the gradient test, relative to J's scale
     lyap = start.lyapunov_solves
@@ -114,12 +117,13 @@ def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
     converged = False
     message = f"iteration limit ({max_iter}) reached"
     it = 0
-    sens = cost_and_gradient(problem, beta)
-    lyap += 2
+    state = problem.state(beta)
+    J, g = problem.value_and_gradient(state)
+    hessian = problem.eq65_matrix(state)
+    lyap += per_state
     evals += 1
     eps = float("nan")
     while True:
-        J, g = sens.J, sens.gradient
         gnorm = float(np.max(np.abs(g))) if g.size else 0.0
         rec = IterationRecord(it, J, gnorm, eps, tuple(float(v) for v in beta))
         history.append(rec)
@@ -130,16 +134,16 @@ def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
             break
         if it >= max_iter:
             break
-        d, was_shifted = _direction(sens.hessian, g)
+        d, was_shifted = _direction(hessian, g)
         shifted += was_shifted
         eps = 1.0
         while True:
             trial = beta - eps * d
-            if simulator_spectral_radius(problem, problem.phibar(trial)) > 1.0 - margin:
+            if problem.simulator_radius(trial) > 1.0 - margin:
                 Jt = float("inf")  # beyond the design margin: rejected like instability
             else:
-                Jt = cost(problem, trial)  # inf when Phi_bar(trial) is unstable (Eq. 67)
-                lyap += np.isfinite(Jt)
+                Jt = problem.cost(trial)  # inf when Phi_bar(trial) is unstable (Eq. 67)
+                lyap += np.isfinite(Jt) * len(problem.problems)
             evals += 1
             if Jt < J:
                 break
@@ -149,7 +153,7 @@ def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
         if eps < eps_min:
             predicted = float(g @ d)
             floor = max(float(options.noise) * abs(J),
-                        100.0 * np.finfo(float).eps * float(np.sum(np.abs(sens.P * problem.M))))
+                        100.0 * np.finfo(float).eps * problem.rounding_magnitude(state))
             if predicted <= floor:
                 converged = True
                 message = (f"J at its rounding level: step size underflow with predicted "
@@ -159,28 +163,31 @@ def solve(problem: DesignProblem, beta0, options: PaperOptions) -> DesignResult:
             converged = False
             message = (f"step size underflow (eps < {eps_min:g}) at iteration {it}: J cannot be "
                        f"decreased along the Eq. (66) direction; gradient norm {gnorm:.3g}")
-            rho_sim = simulator_spectral_radius(problem, problem.phibar(beta))
+            rho_sim = problem.simulator_radius(beta)
             if margin_note(rho_sim, margin):
                 message += (" (the step leaves the design margin: this algorithm has no "
                             "constraint step; the ipopt-reduced solver imposes the margin)")
             break
         it += 1
         beta = trial
-        sens = cost_and_gradient(problem, beta)
-        lyap += 2
+        state = problem.state(beta)
+        Jn, g = problem.value_and_gradient(state)
+        hessian = problem.eq65_matrix(state)
+        lyap += per_state
         evals += 1
-        if abs(J - sens.J) <= rtol * abs(J):
-            gn = float(np.max(np.abs(sens.gradient))) if sens.gradient.size else 0.0
-            history.append(IterationRecord(it, sens.J, gn, eps, tuple(float(v) for v in beta)))
+        if abs(J - Jn) <= rtol * abs(J):
+            gn = float(np.max(np.abs(g))) if g.size else 0.0
+            history.append(IterationRecord(it, Jn, gn, eps, tuple(float(v) for v in beta)))
             if progress is not None:
                 progress(history[-1])
-            rel = abs(J - sens.J) / abs(J)
+            rel = abs(J - Jn) / abs(J)
             converged, message = True, f"relative change in J {rel:.3g} <= rtol"
             break
+        J = Jn
     if shifted:
         message += f"; H not positive definite in {shifted} iteration(s): shifted H + mu I used"
     message += f"; start: {start.source}"
     wall = time.perf_counter() - t0
-    return finish(problem, beta, solver="paper", beta0=start.beta, iterations=it,
+    return problem.finish(beta, solver="paper", beta0=start.beta, iterations=it,
                   evaluations=evals, lyapunov_solves=lyap, wall_s=wall, converged=converged,
                   message=message, history=tuple(history), margin=margin)

@@ -44,7 +44,10 @@ class SolverSpec:
         One line: what the solver does (the CLI's ``--solver`` help).
     solve : callable
         ``solve(problem, beta0, options) -> DesignResult``, ``options`` an instance of
-        :attr:`options` checked by :func:`parse_options`.
+        :attr:`options` checked by :func:`parse_options`; ``problem`` a
+        :class:`~optdisc.problem.DesignProblem` or, for a solver with the ``"sum"`` envelope
+        capability, any :class:`~optdisc.design.objective.Objective` (then it returns the
+        objective's result, :meth:`~optdisc.design.objective.SumObjective.finish`).
     options : type
         Its frozen options dataclass (fields made by :func:`optdisc.design.options.option`).
     envelope : tuple of str
@@ -107,9 +110,10 @@ SOLVERS: dict[str, SolverSpec] = {
         SolverSpec(
             "ipopt", "IPOPT on the full-space NLP (beta, P and a stability certificate)",
             ipopt_full.solve, ipopt_full.IpoptFullOptions,
-            envelope_note="the full-space solver carries P and a stability certificate per "
-            "point as NLP variables and converges through trust-box solves started feasible "
-            "at one point", cost_rank=1),
+            envelope_note="the full-space solver carries P and a stability certificate of "
+            "one problem as NLP variables and converges through trust-box solves started "
+            "feasible at that problem; a sum over points would multiply those unknowns and "
+            "needs a globalization of its own", cost_rank=1),
         SolverSpec(
             "ipopt-reduced", "IPOPT on beta only, Lyapunov solves inside",
             ipopt_reduced.solve, ipopt_reduced.IpoptReducedOptions, envelope=("sum", "max"),
@@ -117,7 +121,9 @@ SOLVERS: dict[str, SolverSpec] = {
         SolverSpec(
             "newton", "exact-Hessian Newton steps on beta, handing the design to "
             "ipopt-reduced where they cannot go (the fast alternative)",
-            newton.solve, newton.NewtonOptions, cost_rank=3),
+            newton.solve, newton.NewtonOptions, envelope=("sum",),
+            envelope_note="Newton's method minimizes a smooth sum (the max is an epigraph NLP)",
+            cost_rank=3),
     )
 }
 

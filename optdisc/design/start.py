@@ -14,6 +14,11 @@ Search, in this order (the first stable point wins):
    stops as soon as a stable point is met (the spectral radius is not smooth, but Nelder-Mead
    needs no derivatives).
 
+The search takes any :class:`~optdisc.design.objective.Objective`: for a weighted sum over
+several problems (an envelope) a candidate must be stable at every problem and is scored by
+the weighted sum of J; where no classical or scalar member is, each problem's own start is a
+candidate too (before the Nelder-Mead search on the largest spectral radius over them).
+
 If none is stable, :class:`~optdisc.errors.NoStableStartError` names the frame rate and the
 smallest spectral radius seen. (That is a failed search, not a proof that no stable beta
 exists; at very low frame rates for the rotor none does.)
@@ -27,9 +32,10 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.optimize as sopt
 
-from ..errors import NoStableStartError, UnstableDesignError
-from ..fidelity import block_radii, cost, is_stable
+from ..errors import NoStableStartError, NumericalAccuracyError, UnstableDesignError
+from ..fidelity import is_stable
 from ..problem import DesignProblem
+from .objective import Objective, as_objective
 
 __all__ = ["StartPoint", "stable_start", "resolve_start", "labelled_start", "exact_candidates",
            "SCALAR_GRID"]
@@ -78,13 +84,24 @@ def exact_candidates(problem: DesignProblem) -> list[tuple[str, np.ndarray]]:
              fam.parameters_from_coefficients(B, n))]
 
 
-def _rho(problem, b) -> float:
+def _rho(objective: Objective, b) -> float:
     """The spectral radius of ``Phi_bar(b)`` from its blocks
-    (:func:`~optdisc.fidelity.block_radii`)."""
-    return block_radii(problem, problem.phibar_error(b))[0]
+    (:func:`~optdisc.fidelity.block_radii`; the largest over an objective's problems)."""
+    return objective.radii(b)[0]
 
 
-def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPoint:
+def _cost(objective: Objective, b) -> float:
+    """The objective at ``b``; ``inf`` where a J fails the accuracy guard at a problem of a
+    sum (a candidate there is no start)."""
+    if len(objective.problems) == 1:
+        return objective.cost(b)
+    try:
+        return objective.cost(b)
+    except NumericalAccuracyError:
+        return float("inf")
+
+
+def stable_start(problem: DesignProblem | Objective, *, max_nm_evals: int = 4000) -> StartPoint:
     """Find a stable beta for ``problem`` (see the module docstring for the search).
 
     Raises
@@ -92,35 +109,50 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
     NoStableStartError
         When no stable point is found.
     """
-    family = problem.family
-    n = problem.n  # the candidates are built for n states
+    objective = as_objective(problem)
+    family = objective.problems[0].family
+    n = objective.problems[0].n  # the candidates are built for n states
     solves = 0
     best_rho = np.inf
     classical = [(f"classical member {name}", b) for name, b in family.start_candidates(n)]
-    classical += exact_candidates(problem)
+    for p in objective.problems:
+        classical += exact_candidates(p)
     candidates = []
-    for name, b in classical:
-        r = _rho(problem, b)
-        best_rho = min(best_rho, r)
-        if is_stable(r):
-            candidates.append((cost(problem, b), b, r, name))
-            solves += 1
-    if not candidates:
-        for label, b in family.scalar_candidates(n, SCALAR_GRID):
-            r = _rho(problem, b)
+    several = len(objective.problems) > 1
+
+    def consider(items):
+        nonlocal best_rho, solves
+        for name, b in items:
+            r = _rho(objective, b)
             best_rho = min(best_rho, r)
             if is_stable(r):
-                candidates.append((cost(problem, b), b, r, label))
-                solves += 1
+                J = _cost(objective, b)
+                solves += len(objective.problems)
+                if np.isfinite(J) or not several:
+                    candidates.append((J, b, r, name))
+
+    consider(classical)
+    if not candidates:
+        consider(family.scalar_candidates(n, SCALAR_GRID))
+    if not candidates and several:
+        own = []
+        for label, p in zip(objective.labels, objective.problems):
+            try:
+                own.append((f"the start of {label}", stable_start(p).beta))
+            except NoStableStartError as exc:
+                raise NoStableStartError(f"no stable coefficient set found at operating "
+                                         f"point {label} ({exc})") from exc
+        consider(own)
+        classical = own + classical
     if candidates:
         J, b, r, src = min(candidates, key=lambda t: t[0])
         return StartPoint(b, float(J), float(r), src, solves)
 
     def obj(x):
         nonlocal best_rho
-        r = _rho(problem, x)
+        r = _rho(objective, x)
         best_rho = min(best_rho, r)
-        if is_stable(r):
+        if is_stable(r) and (not several or np.isfinite(_cost(objective, x))):
             raise _Found(np.array(x, dtype=float))
         return r
 
@@ -131,17 +163,20 @@ def stable_start(problem: DesignProblem, *, max_nm_evals: int = 4000) -> StartPo
                                    "initial_simplex": None})
         except _Found as found:
             b = found.beta
-            return StartPoint(b, cost(problem, b), _rho(problem, b),
-                              f"Nelder-Mead on the spectral radius from {name}", solves + 1)
+            return StartPoint(b, objective.cost(b), _rho(objective, b),
+                              f"Nelder-Mead on the spectral radius from {name}",
+                              solves + len(objective.problems))
+    where = f" common to all {len(objective.problems)} operating points" if several else ""
     raise NoStableStartError(
-        f"no stable {problem.steps}-step formula found at fs = {problem.fs:g} Hz: classical "
+        f"no stable {objective.steps}-step formula{where} found at fs = {objective.fs:g} Hz: "
+        f"classical "
         f"members, scalar members beta in [{SCALAR_GRID[0]:g}, {SCALAR_GRID[-1]:g}] and a "
         f"Nelder-Mead search on the spectral radius all failed; the smallest spectral radius "
         f"found is {best_rho:.8g} (a stable design needs < 1). Try a higher frame rate."
     )
 
 
-def labelled_start(problem: DesignProblem, beta, source: str) -> StartPoint:
+def labelled_start(problem: DesignProblem | Objective, beta, source: str) -> StartPoint:
     """``beta`` as a start described by ``source`` (e.g. a search's "random start 2"), to pass
     as a solver's ``beta0``.
 
@@ -150,16 +185,18 @@ def labelled_start(problem: DesignProblem, beta, source: str) -> StartPoint:
     UnstableDesignError
         ``beta`` is unstable.
     """
-    b = problem.check_beta(beta)
-    r = _rho(problem, b)
+    objective = as_objective(problem)
+    b = objective.check_beta(beta)
+    r = _rho(objective, b)
     if not is_stable(r):
         raise UnstableDesignError(
-            f"the start {source} beta = {b.tolist()} is unstable at fs = {problem.fs:g} Hz "
+            f"the start {source} beta = {b.tolist()} is unstable at fs = {objective.fs:g} Hz "
             f"(spectral radius {r:.6g} >= 1)")
-    return StartPoint(b, cost(problem, b), r, source, 1)
+    return StartPoint(b, objective.cost(b), r, source, len(objective.problems))
 
 
-def resolve_start(problem: DesignProblem, beta0=None, *, auto_start: bool = False) -> StartPoint:
+def resolve_start(problem: DesignProblem | Objective, beta0=None, *,
+                  auto_start: bool = False) -> StartPoint:
     """The starting point of a design: ``beta0`` if given and stable, else the automatic
     stable start (when ``beta0`` is None, or when ``auto_start`` is true).
 
@@ -176,19 +213,25 @@ def resolve_start(problem: DesignProblem, beta0=None, *, auto_start: bool = Fals
     NoStableStartError
         The automatic search fails.
     """
+    objective = as_objective(problem)
     if beta0 is None:
-        return stable_start(problem)
+        return stable_start(objective)
     if isinstance(beta0, StartPoint):
-        return StartPoint(problem.check_beta(beta0.beta), beta0.J, beta0.spectral_radius,
+        return StartPoint(objective.check_beta(beta0.beta), beta0.J, beta0.spectral_radius,
                           beta0.source, beta0.lyapunov_solves)
-    b = problem.check_beta(beta0)
-    r = _rho(problem, b)
+    b = objective.check_beta(beta0)
+    r = _rho(objective, b)
     if is_stable(r):
-        return StartPoint(b, cost(problem, b), r, "given beta0", 1)
+        return StartPoint(b, objective.cost(b), r, "given beta0", len(objective.problems))
     if auto_start:
-        return stable_start(problem)
+        return stable_start(objective)
+    where = ""
+    if len(objective.problems) > 1:
+        bad = next(label for label, p in zip(objective.labels, objective.problems)
+                   if not is_stable(_rho(as_objective(p), b)))
+        where = f" at operating point {bad}"
     raise UnstableDesignError(
-        f"starting beta0 = {b.tolist()} is unstable at fs = {problem.fs:g} Hz (spectral radius "
-        f"{r:.6g} >= 1); give a stable beta0, or none (or ask for the automatic stable start) "
-        f"to search for one"
+        f"starting beta0 = {b.tolist()} is unstable{where} at fs = {objective.fs:g} Hz "
+        f"(spectral radius {r:.6g} >= 1); give a stable beta0, or none (or ask for the "
+        f"automatic stable start) to search for one"
     )
