@@ -94,6 +94,7 @@ __all__ = [
     "value_and_gradient",
     "newton_matrix",
     "eq65_matrix",
+    "hessian_at",
     "block_radii",
     "spectral_radius",
     "solve_dlyap",
@@ -642,3 +643,58 @@ def eq65_matrix(problem: DesignProblem, state: AdjointState) -> np.ndarray:
 def newton_matrix(problem: DesignProblem, beta) -> np.ndarray:
     """The matrix of Eq. (65) (with the factor 2, see the module docstring)."""
     return cost_and_gradient(problem, beta).hessian
+
+
+def hessian_at(problem: DesignProblem, state: AdjointState) -> np.ndarray:
+    """J's exact Hessian d2J/dbeta2 from the adjoint state at its beta alone (n Lyapunov
+    solves; no J or gradient); the formula is derived at
+    :func:`optdisc.design.ipopt_reduced.exact_hessian`."""
+    F, P, L, Pi, N = state.F, state.P, state.L, problem.Pi, problem.error_coordinates.N
+    W = F @ P @ N.T  # column j: w_j = F P nu_j
+    Z = F.T @ L @ Pi  # column i: z_i = F^T L pi_i
+    lyap = state.lyapunov
+    if isinstance(lyap, TriangularLyapunov) and lyap.stack_by_schur(Pi.shape[1]):
+        A = _schur_term(lyap, Pi, W, N.T, Z)
+    else:
+        Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j w_j^T
+        Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
+        A = 2.0 * np.einsum("jik,ki->ij", N @ Ps, Z)  # A[i, j] = 2 nu_i^T P_j z_i
+    H = eq65_matrix(problem, state) + A + A.T
+    if not np.all(np.isfinite(H)):
+        raise NumericalAccuracyError(
+            f"the Hessian of J at beta = {state.beta.tolist()} is not finite")
+    return 0.5 * (H + H.T)
+
+
+def _schur_term(lyap: TriangularLyapunov, Pi: np.ndarray, W: np.ndarray, Nu: np.ndarray,
+                Z: np.ndarray) -> np.ndarray:
+    """``A_ij = 2 nu_i^T P_j z_i`` of :func:`exact_hessian` in the Schur coordinates of the
+    simulator block ``S = U_a T_a U_a^T`` and the exact block ``E = U_b T_b U_b^T`` (columns
+    of ``Pi``, ``W``, ``Nu``, ``Z``: ``pi_j``, ``w_j``, ``nu_j``, ``z_j``).
+
+    ``pi_j`` has simulator rows only (its coefficient's row), so ``P_j``'s bottom block is
+    zero. With ``~`` the transformed top (``U_a^T v_t``) and bottom (``U_b^T v_b``) parts of
+    a vector, its other blocks ``Z_tt,j = U_a^T P_j,tt U_a`` and ``Z_tb,j = U_a^T P_j,tb U_b``
+    solve the equations of :meth:`~optdisc.lyapunov.TriangularLyapunov.solve_many_schur`
+    with ``R~_tt,j = pi~_t,j w~_t,j^T + w~_t,j pi~_t,j^T`` and ``R~_tb,j = pi~_t,j
+    w~_b,j^T``, and ``nu_i^T P_j z_i = nu~_t,i^T Z_tt,j z~_t,i + nu~_t,i^T Z_tb,j z~_b,i +
+    nu~_b,i^T Z_tb,j^T z~_t,i``. The vectors are transformed once; no ``P_j`` is formed.
+    """
+    top, bottom = lyap.top, lyap.bottom
+    sa, sb = lyap.schur_forms()
+    Ua, Ub = sa.U.T, sb.U.T
+    pt, wt, wb = Ua @ Pi[top], Ua @ W[top], Ub @ W[bottom]
+    nt, nb, zt, zb = Ua @ Nu[top], Ub @ Nu[bottom], Ua @ Z[top], Ub @ Z[bottom]
+    # the stacks as [column, right-hand side, row] (solve_many_schur's own order, no copy)
+    Rtt = wt[:, :, None] * pt.T[None, :, :]
+    Rtt += pt[:, :, None] * wt.T[None, :, :]
+    Rtb = wb[:, :, None] * pt.T[None, :, :]
+    Ztt, Ztb = lyap.solve_many_schur(Rtt.transpose(1, 2, 0), Rtb.transpose(1, 2, 0))
+    Ztt, Ztb = Ztt.transpose(2, 0, 1), Ztb.transpose(2, 0, 1)  # [column, j, row] again
+    p, n, q = Ztt.shape[0], Ztt.shape[1], Ztb.shape[0]
+    # sum over rows first (one product each), then over columns
+    Ytt = (Ztt.reshape(p * n, p) @ nt).reshape(p, n, n)  # [l, j, i] = (nu~_t,i^T Z_tt,j)_l
+    Ytb = (Ztb.reshape(q * n, p) @ np.hstack([nt, zt])).reshape(q, n, 2 * n)
+    At = np.einsum("lji,li->ji", Ytt, zt)  # A^T: [j, i]
+    Bt = np.einsum("bjc,bc->jc", Ytb, np.hstack([zb, nb]))
+    return 2.0 * (At + Bt[:, :n] + Bt[:, n:]).T

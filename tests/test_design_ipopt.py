@@ -263,9 +263,9 @@ def test_iteration_limit_on_the_box_names_no_curvature(rotor):
 def test_iteration_limit_names_an_ill_conditioned_hessian(rotor, monkeypatch):
     """The ill-conditioned branch of the curvature note (no rotor design stops on one within
     a test's budget): the Hessian is replaced by one whose eigenvalues span 1e-9 to 1."""
-    from optdisc.design import ipopt_reduced
+    from optdisc.design import objective
 
-    monkeypatch.setattr(ipopt_reduced, "hessian_at",
+    monkeypatch.setattr(objective, "hessian_at",
                         lambda problem, state: np.diag([1e-9, 1e-3, 0.1, 1.0]))
     r = design(make_problem(rotor, 30.0, 2), "ipopt-reduced", max_iter=3)
     assert "is ill-conditioned (eigenvalues 1e-09 to 1)" in r.message

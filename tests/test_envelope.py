@@ -421,3 +421,31 @@ def test_cli_schedule(capsys, toy):
         assert main(["design", toy, "--fs", "10"] + argv) == 2, argv
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err, (argv, err)
+
+
+def test_sum_objective_is_the_weighted_sum_of_the_points(rotor_envelope, hover_beta):
+    """SumObjective's value, gradient, Eq. (65) matrix and exact Hessian are the weighted
+    sums of the points' (weights 1, 0.5, 2; the weight-zero case is the test above), and
+    its gradient matches central differences of its value (step 1e-5: J's relative rounding
+    of about 1e-13 gives an error of about 1e-9 absolute, truncation less; held to 1e-6 of
+    the gradient's largest entry)."""
+    from optdisc.design.objective import PointObjective, SumObjective
+
+    w = np.array([1.0, 0.5, 2.0])
+    obj = SumObjective(rotor_envelope.problems, w)
+    st = obj.state(hover_beta)
+    J, g = obj.value_and_gradient(st)
+    points = [PointObjective(p) for p in rotor_envelope.problems]
+    states = [p.state(hover_beta) for p in points]
+    parts = [p.value_and_gradient(s) for p, s in zip(points, states)]
+    assert J == pytest.approx(sum(wi * Ji for wi, (Ji, _) in zip(w, parts)), rel=1e-14)
+    np.testing.assert_allclose(g, sum(wi * gi for wi, (_, gi) in zip(w, parts)), rtol=1e-13)
+    np.testing.assert_allclose(obj.eq65_matrix(st), sum(
+        wi * p.eq65_matrix(s) for wi, p, s in zip(w, points, states)), rtol=1e-13)
+    np.testing.assert_allclose(obj.hessian(st), sum(
+        wi * p.hessian(s) for wi, p, s in zip(w, points, states)), rtol=1e-12)
+    h = 1e-5
+    fd = np.array([(obj.cost(hover_beta + h * e) - obj.cost(hover_beta - h * e)) / (2 * h)
+                   for e in np.eye(hover_beta.size)])
+    np.testing.assert_allclose(fd, g, rtol=0, atol=1e-6 * np.max(np.abs(g)))
+    assert obj.cost(hover_beta) == pytest.approx(J, rel=1e-12)

@@ -83,9 +83,8 @@ from ..fidelity import (
     AdjointState,
     adjoint_state,
     cost_and_gradient,
-    eq65_matrix,
+    hessian_at,
 )
-from ..lyapunov import TriangularLyapunov
 from ..problem import DesignProblem
 from .callbacks import (
     BufferCallback,
@@ -99,6 +98,7 @@ from .objective import Objective, as_objective
 from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
+from .start import resolve_start
 
 __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "exact_hessian", "hessian_at",
            "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
@@ -388,65 +388,12 @@ def exact_hessian(problem: DesignProblem, beta, *,
     :class:`optdisc.problem.ErrorCoordinates`) with ``state``'s Lyapunov solver; where that
     solves the stack by the Schur forms of the simulator and exact blocks
     (:meth:`~optdisc.lyapunov.TriangularLyapunov.stack_by_schur`), the whole computation stays
-    in their coordinates (:func:`_schur_term`). Checked against central differences of the
-    adjoint gradient in the tests.
+    in their coordinates (:func:`optdisc.fidelity._schur_term`). Checked against central
+    differences of the adjoint gradient in the tests. (:func:`~optdisc.fidelity.hessian_at`
+    computes it; it is importable from here too.)
     """
     st = state if state is not None else adjoint_state(problem, beta)
     return hessian_at(problem, st), cost_and_gradient(problem, beta, state=st)
-
-
-def hessian_at(problem: DesignProblem, state: AdjointState) -> np.ndarray:
-    """The exact Hessian of :func:`exact_hessian` from the adjoint state at its beta alone
-    (n Lyapunov solves; no J or gradient)."""
-    F, P, L, Pi, N = state.F, state.P, state.L, problem.Pi, problem.error_coordinates.N
-    W = F @ P @ N.T  # column j: w_j = F P nu_j
-    Z = F.T @ L @ Pi  # column i: z_i = F^T L pi_i
-    lyap = state.lyapunov
-    if isinstance(lyap, TriangularLyapunov) and lyap.stack_by_schur(Pi.shape[1]):
-        A = _schur_term(lyap, Pi, W, N.T, Z)
-    else:
-        Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j w_j^T
-        Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
-        A = 2.0 * np.einsum("jik,ki->ij", N @ Ps, Z)  # A[i, j] = 2 nu_i^T P_j z_i
-    H = eq65_matrix(problem, state) + A + A.T
-    if not np.all(np.isfinite(H)):
-        raise NumericalAccuracyError(
-            f"the Hessian of J at beta = {state.beta.tolist()} is not finite")
-    return 0.5 * (H + H.T)
-
-
-def _schur_term(lyap: TriangularLyapunov, Pi: np.ndarray, W: np.ndarray, Nu: np.ndarray,
-                Z: np.ndarray) -> np.ndarray:
-    """``A_ij = 2 nu_i^T P_j z_i`` of :func:`exact_hessian` in the Schur coordinates of the
-    simulator block ``S = U_a T_a U_a^T`` and the exact block ``E = U_b T_b U_b^T`` (columns
-    of ``Pi``, ``W``, ``Nu``, ``Z``: ``pi_j``, ``w_j``, ``nu_j``, ``z_j``).
-
-    ``pi_j`` has simulator rows only (its coefficient's row), so ``P_j``'s bottom block is
-    zero. With ``~`` the transformed top (``U_a^T v_t``) and bottom (``U_b^T v_b``) parts of
-    a vector, its other blocks ``Z_tt,j = U_a^T P_j,tt U_a`` and ``Z_tb,j = U_a^T P_j,tb U_b``
-    solve the equations of :meth:`~optdisc.lyapunov.TriangularLyapunov.solve_many_schur`
-    with ``R~_tt,j = pi~_t,j w~_t,j^T + w~_t,j pi~_t,j^T`` and ``R~_tb,j = pi~_t,j
-    w~_b,j^T``, and ``nu_i^T P_j z_i = nu~_t,i^T Z_tt,j z~_t,i + nu~_t,i^T Z_tb,j z~_b,i +
-    nu~_b,i^T Z_tb,j^T z~_t,i``. The vectors are transformed once; no ``P_j`` is formed.
-    """
-    top, bottom = lyap.top, lyap.bottom
-    sa, sb = lyap.schur_forms()
-    Ua, Ub = sa.U.T, sb.U.T
-    pt, wt, wb = Ua @ Pi[top], Ua @ W[top], Ub @ W[bottom]
-    nt, nb, zt, zb = Ua @ Nu[top], Ub @ Nu[bottom], Ua @ Z[top], Ub @ Z[bottom]
-    # the stacks as [column, right-hand side, row] (solve_many_schur's own order, no copy)
-    Rtt = wt[:, :, None] * pt.T[None, :, :]
-    Rtt += pt[:, :, None] * wt.T[None, :, :]
-    Rtb = wb[:, :, None] * pt.T[None, :, :]
-    Ztt, Ztb = lyap.solve_many_schur(Rtt.transpose(1, 2, 0), Rtb.transpose(1, 2, 0))
-    Ztt, Ztb = Ztt.transpose(2, 0, 1), Ztb.transpose(2, 0, 1)  # [column, j, row] again
-    p, n, q = Ztt.shape[0], Ztt.shape[1], Ztb.shape[0]
-    # sum over rows first (one product each), then over columns
-    Ytt = (Ztt.reshape(p * n, p) @ nt).reshape(p, n, n)  # [l, j, i] = (nu~_t,i^T Z_tt,j)_l
-    Ytb = (Ztb.reshape(q * n, p) @ np.hstack([nt, zt])).reshape(q, n, 2 * n)
-    At = np.einsum("lji,li->ji", Ytt, zt)  # A^T: [j, i]
-    Bt = np.einsum("bjc,bc->jc", Ytb, np.hstack([zb, nb]))
-    return 2.0 * (At + Bt[:, :n] + Bt[:, n:]).T
 
 
 class _Oracle:
@@ -718,7 +665,7 @@ def solve(problem: DesignProblem | Objective, beta0,
     progress = options.progress
 
     t0 = time.perf_counter()
-    start = problem.start(beta0, auto_start=options.auto_start)
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
     n = problem.n_params
     lo, hi = check_bounds(options.bounds, start.beta)
     if options.bounds is not None:

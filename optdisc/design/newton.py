@@ -3,11 +3,12 @@ path stays in J's convex region and inside the design margin; reduced-space IPOP
 (:mod:`~optdisc.design.ipopt_reduced`) takes over where it does not.
 
 Method. From the automatic stable start (or ``beta0``), each iteration solves ``H d = -g``
-by the Cholesky factor of the exact Hessian ``H`` (:func:`~optdisc.design.ipopt_reduced.
-hessian_at`, n Lyapunov solves) and tries ``beta + a d`` for ``a = 1, 1/2, 1/4, ...``
-(at most :data:`MAX_HALVINGS` halvings). A trial is accepted when it is stable, its J passes
-the accuracy guard and J does not exceed ``J + ARMIJO a g^T d + J_NOISE J`` (the Armijo
-condition, with J's relative rounding noise as slack). A step whose predicted decrease
+by the Cholesky factor of the exact Hessian ``H`` (:func:`~optdisc.fidelity.hessian_at`, n
+Lyapunov solves per problem of the objective, :mod:`~optdisc.design.objective`) and tries
+``beta + a d`` for ``a = 1, 1/2, 1/4, ...`` (at most :data:`MAX_HALVINGS` halvings). A trial
+is accepted when it is stable, its J passes the accuracy guard and J does not exceed
+``J + ARMIJO a g^T d + J_NOISE J`` (the Armijo condition, with J's relative rounding noise as
+slack). A step whose predicted decrease
 ``-g^T d`` lies below that noise is taken whole: J cannot tell its effect, the gradient can
 (as ipopt-reduced's first phase takes tiny steps whole). The design has converged when
 ``|g|_inf <= tol J_ref`` (J_ref: J at the start, see :mod:`~optdisc.design.scale`), the
@@ -60,6 +61,7 @@ from .objective import Objective, as_objective
 from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
+from .start import resolve_start
 
 __all__ = ["solve", "NewtonOptions", "ARMIJO", "J_NOISE", "MAX_HALVINGS", "MAX_NEWTON_ITER",
            "STATIONARY_RTOL"]
@@ -152,7 +154,7 @@ def solve(problem: DesignProblem | Objective, beta0, options: NewtonOptions) -> 
             raise _cannot_go_on(problem, why)
         return _hand_over(problem, beta0, options, why, 0, None, (), t0)
     progress = options.progress
-    start = problem.start(beta0, auto_start=options.auto_start)
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
     margin = problem.margin(options.margin)
     # the gradient test of ipopt-reduced: |dJ/dbeta|_inf <= tol J_ref (optdisc.design.scale)
     ref = reference_J(start.J)

@@ -4,7 +4,8 @@ over several (the operating points of an envelope).
 Every solver of :data:`optdisc.design.registry.SOLVERS` that minimizes a smooth objective
 reads it through :class:`Objective`: the value and gradient (adjoint), the Eq. (65) matrix
 (the paper's algorithm), the exact Hessian (Newton, IPOPT), the simulator spectral radius
-that the design margin bounds (per problem, as IPOPT's constraints), the start and the
+that the design margin bounds (per problem, as IPOPT's constraints), the spectral radii and
+J alone from which :func:`optdisc.design.start.resolve_start` finds the start, and the
 finishing step. :class:`PointObjective` is J of one :class:`~optdisc.problem.DesignProblem`,
 computed by exactly the functions the solvers called before there was an interface;
 :class:`SumObjective` is ``sum_i w_i J_i`` over problems sharing one coefficient layout, its
@@ -35,6 +36,7 @@ from ..fidelity import (
     cost,
     eq65_matrix,
     evaluate,
+    hessian_at,
     simulator_spectral_radius,
     value_and_gradient,
 )
@@ -93,15 +95,7 @@ class Objective(Protocol):
 
     def margins(self, margin=None) -> np.ndarray: ...
 
-    def start(self, beta0=None, *, auto_start: bool = False): ...
-
     def finish(self, beta, **kwargs): ...
-
-
-def _hessian_at(problem, state):
-    from .ipopt_reduced import hessian_at  # the exact Hessian of J (n Lyapunov solves)
-
-    return hessian_at(problem, state)
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,8 +147,8 @@ class PointObjective:
         return H
 
     def hessian(self, state) -> np.ndarray:
-        """J's exact Hessian (:func:`~optdisc.design.ipopt_reduced.hessian_at`)."""
-        return _hessian_at(self.problem, state)
+        """J's exact Hessian (:func:`~optdisc.fidelity.hessian_at`)."""
+        return hessian_at(self.problem, state)
 
     def rounding_magnitude(self, state) -> float:
         """``sum |P_ij M_ij|`` (paper coordinates): the size of the terms of ``tr(P M)``,
@@ -181,12 +175,6 @@ class PointObjective:
     def margins(self, margin=None) -> np.ndarray:
         """The design margin as a one-entry array (one per problem)."""
         return np.array([self.margin(margin)])
-
-    def start(self, beta0=None, *, auto_start: bool = False):
-        """The starting point (:func:`~optdisc.design.start.resolve_start`)."""
-        from .start import resolve_start
-
-        return resolve_start(self.problem, beta0, auto_start=auto_start)
 
     def finish(self, beta, **kwargs):
         """The :class:`~optdisc.design.result.DesignResult` at ``beta``
@@ -309,7 +297,7 @@ class SumObjective:
 
     def point_hessians(self, state: SumState) -> np.ndarray:
         """The exact Hessians of ``w_i J_i`` at ``state``."""
-        return np.array([w * _hessian_at(p, s) for w, p, s in
+        return np.array([w * hessian_at(p, s) for w, p, s in
                          zip(self.weights, self.problems, state.states)])
 
     def value_and_gradient(self, state: SumState) -> tuple[float, np.ndarray]:
@@ -365,12 +353,6 @@ class SumObjective:
         """Each problem's design margin (``margin`` itself when given): IPOPT's constraints,
         one per problem, and the answer's test (:meth:`finish`)."""
         return np.array([design_margin(p, margin) for p in self.problems])
-
-    def start(self, beta0=None, *, auto_start: bool = False):
-        """A start stable at every problem (:func:`~optdisc.design.start.resolve_start`)."""
-        from .start import resolve_start
-
-        return resolve_start(self, beta0, auto_start=auto_start)
 
     def finish(self, beta, *, solver: str, beta0, iterations: int, evaluations: int,
                lyapunov_solves: int, wall_s: float, converged: bool, message: str,

@@ -33,6 +33,7 @@ from .objective import Objective, as_objective
 from .options import Callback, Count, Flag, Real, option
 from .result import DesignResult, IterationRecord
 from .scale import reference_J
+from .start import resolve_start
 
 __all__ = ["solve", "PaperOptions"]
 
@@ -107,7 +108,7 @@ def solve(problem: DesignProblem | Objective, beta0, options: PaperOptions) -> D
     per_state = 2 * len(problem.problems)  # Lyapunov solves of one state
 
     t0 = time.perf_counter()
-    start = problem.start(beta0, auto_start=options.auto_start)
+    start = resolve_start(problem, beta0, auto_start=options.auto_start)
     beta = start.beta.copy()
     gscale = gtol * reference_J(start.J)  # the gradient test, relative to J's scale
     lyap = start.lyapunov_solves
