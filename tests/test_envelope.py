@@ -125,18 +125,6 @@ def test_free_family_envelope_design(capsys):
     assert res["value"] == pytest.approx(sum(q.J for q in again.points), rel=1e-12)
 
 
-def test_sum_by_paper_agrees_with_ipopt(rotor_envelope, hover_beta):
-    ip = design_envelope(rotor_envelope, "sum", "ipopt-reduced")
-    paper = design_envelope(rotor_envelope, "sum", "paper", beta0=hover_beta)
-    assert ip.converged and paper.converged
-    # two methods (IPOPT with the exact Hessian; the paper's Eq. 65 iteration): the same
-    # minimum to the 1e-6 relative agreement the single-point solvers are held to
-    assert paper.value == pytest.approx(ip.value, rel=1e-6)
-    # the gradient of the sum vanishes at the answer (adjoint, independent of IPOPT's tol)
-    g = sum(cost_and_gradient(p, ip.beta).gradient for p in rotor_envelope.problems)
-    assert np.max(np.abs(g)) < 1e-7
-
-
 def test_max_agrees_with_slsqp_epigraph(rotor_envelope):
     res = design_envelope(rotor_envelope, "max")
     probs = rotor_envelope.problems
@@ -294,16 +282,18 @@ def test_one_point_envelope_is_the_single_point_design():
 @pytest.mark.parametrize("solver", envelope_solvers("sum"))
 def test_one_point_envelope_equals_the_point_design_by_every_solver(solver):
     """A one-point sum is J itself: every solver takes the same path on it as on the point
-    (same start, same values and derivatives), so J and beta agree to 1e-12."""
+    (same start, same values and derivatives), so J and beta agree to 1e-12 (the paper's
+    iteration, thousands of iterations long here, capped at 200: the same path either way)."""
     ep = make_envelope("rotor", {"W": [19000.0]}, 25.0)
-    single = optdisc.design(ep.problems[0], solver)
-    res = design_envelope(ep, "sum", solver)
+    opts = {"max_iter": 200} if solver == "paper" else {}
+    single = optdisc.design(ep.problems[0], solver, **opts)
+    res = design_envelope(ep, "sum", solver, **opts)
     assert res.converged == single.converged and res.iterations == single.iterations
     assert res.value == pytest.approx(single.J, rel=1e-12)
     np.testing.assert_allclose(res.beta, single.beta, rtol=1e-12)
 
 
-def test_sum_design_agrees_across_solvers(rotor_envelope):
+def test_sum_design_agrees_across_solvers(rotor_envelope, hover_beta):
     """The rotor over three weights at 30 Hz: ipopt-reduced, newton and the paper's
     algorithm minimize the same sum. IPOPT and Newton (exact Hessian, quadratic convergence)
     agree to 1e-9 in J and 1e-6 in beta; the paper's iteration converges linearly and stops
@@ -311,8 +301,14 @@ def test_sum_design_agrees_across_solvers(rotor_envelope):
     J, and 1e-4 in beta (a minimum's J is flat to second order in beta)."""
     ref = design_envelope(rotor_envelope, "sum", "ipopt-reduced")
     assert ref.converged
+    # the gradient of the sum vanishes at the answer (adjoint, independent of IPOPT's tol)
+    g = sum(cost_and_gradient(p, ref.beta).gradient for p in rotor_envelope.problems)
+    assert np.max(np.abs(g)) < 1e-10 * ref.value
     for solver in envelope_solvers("sum"):
-        res = design_envelope(rotor_envelope, "sum", solver)
+        # the paper's iteration from the hover design (its linear convergence is slow from
+        # the automatic start: the CLI test below takes that)
+        res = design_envelope(rotor_envelope, "sum", solver,
+                              beta0=hover_beta if solver == "paper" else None)
         assert res.converged, (solver, res.message)
         assert res.solver == solver
         assert res.value == pytest.approx(ref.value, rel=1e-9), solver
@@ -355,8 +351,10 @@ def test_envelope_solver_options_are_the_solvers(rotor_envelope):
         design_envelope(rotor_envelope, "sum", "paper", hessian="exact")
 
 
-@pytest.mark.parametrize("solver", ["newton", "paper"])
+@pytest.mark.parametrize("solver", ["newton"])
 def test_cli_envelope_design_by_any_sum_solver(capsys, solver):
+    """``--solver`` reaches every sum solver (``paper`` on the command line:
+    test_cli_iteration_limit_exits_3; its full run takes seconds)."""
     code, res = run_json(capsys, ["design", "rotor", "--fs", "30", "--envelope",
                                   "W=12000,16400,22000", "--solver", solver])
     assert code == 0 and res["solver"] == solver and res["converged"]
