@@ -84,10 +84,8 @@ from ..fidelity import (
     AdjointState,
     adjoint_state,
     cost_and_gradient,
-    eq65_matrix,
-    value_and_gradient,
+    hessian_at,
 )
-from ..lyapunov import TriangularLyapunov
 from ..problem import DesignProblem
 from .callbacks import (
     BufferCallback,
@@ -96,7 +94,8 @@ from .callbacks import (
     RadiusValues,
     VectorCallback,
 )
-from .checks import MARGIN, design_margin, finish
+from .checks import MARGIN
+from .objective import Objective, as_objective
 from .options import Callback, Choice, Count, Flag, IpoptTable, Pair, option
 from .result import DesignResult, IterationRecord, Phase
 from .scale import reference_J
@@ -114,7 +113,10 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "exact_hessian", "hessian
 #: 1 MHz the adjoint gradient of spring_mass is accurate only to about 1e-5 of its size at the
 #: start, so no gradient test can pass, and IPOPT cycled for its 3000 iterations between
 #: iterates whose J agreed to 1e-8.) On the margin J is flat along it, and IPOPT's
-#: "acceptable" exit (below) ends the run.
+#: "acceptable" exit (below) ends the run. An iteration after trial points were cut back
+#: (unstable, or J failing the accuracy guard) starts the count afresh: there the line search
+#: meets the stability boundary, which is no stall of J (the free two-step family summed over
+#: the rotor's three weights at 25 Hz crosses such a stretch on its way to the margin).
 STALL_ITER = 50
 STALL_RTOL = 1e-10
 #: A stalled design has converged to J's accuracy where J's exact Hessian is positive definite
@@ -123,14 +125,16 @@ STALL_RTOL = 1e-10
 STATIONARY_RTOL = 1e-8
 
 
-def newton_decrement(problem: DesignProblem, state: AdjointState, gradient) -> float | None:
-    """``g^T H^-1 g / J`` at ``state`` (H: J's exact Hessian), or ``None`` where H is not
+def newton_decrement(problem: DesignProblem | Objective, state, gradient) -> float | None:
+    """``g^T H^-1 g / J`` at ``state`` (H: J's exact Hessian; ``state`` the objective's, e.g.
+    an :class:`~optdisc.fidelity.AdjointState`), or ``None`` where H is not
     positive definite or cannot be computed: twice the decrease, relative to J, that the
     Newton model predicts from there. Invariant to the scale of J and to the units of
     beta."""
+    problem = as_objective(problem)
     try:
-        H = hessian_at(problem, state)
-        J = float(value_and_gradient(problem, state)[0])
+        H = problem.hessian(state)
+        J = float(problem.value_and_gradient(state)[0])
         factor = np.linalg.cholesky(H)
     except (UnstableDesignError, NumericalAccuracyError, np.linalg.LinAlgError):
         return None
@@ -324,7 +328,7 @@ def _at_bounds(beta, lo, hi) -> tuple[int, ...]:
     return tuple(int(i) for i in np.flatnonzero((beta - lo <= tol) | (hi - beta <= tol)))
 
 
-def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: float) -> str:
+def _curvature_note(problem: Objective, beta: np.ndarray, state, margin: float) -> str:
     """What J's exact Hessian at an unconverged last iterate ``beta`` says about the missing
     iterations, as a note: positive definite (J locally convex: more iterations
     should finish), indefinite (not near a minimizer) or ill-conditioned (a narrow curved
@@ -338,10 +342,10 @@ def _curvature_note(problem: DesignProblem, beta: np.ndarray, state, margin: flo
         return ""
     try:
         st = (state if state is not None and np.array_equal(state.beta, beta)
-              else adjoint_state(problem, beta))
+              else problem.state(beta))
         if st.simulator_spectral_radius > near_margin(margin):
             return ""
-        w = np.linalg.eigvalsh(hessian_at(problem, st))
+        w = np.linalg.eigvalsh(problem.hessian(st))
     except (UnstableDesignError, NumericalAccuracyError):
         return ""
     span = f"eigenvalues {w[0]:.3g} to {w[-1]:.3g}"
@@ -378,65 +382,12 @@ def exact_hessian(problem: DesignProblem, beta, *,
     :class:`optdisc.problem.ErrorCoordinates`) with ``state``'s Lyapunov solver; where that
     solves the stack by the Schur forms of the simulator and exact blocks
     (:meth:`~optdisc.lyapunov.TriangularLyapunov.stack_by_schur`), the whole computation stays
-    in their coordinates (:func:`_schur_term`). Checked against central differences of the
-    adjoint gradient in the tests.
+    in their coordinates (:func:`optdisc.fidelity._schur_term`). Checked against central
+    differences of the adjoint gradient in the tests. (:func:`~optdisc.fidelity.hessian_at`
+    computes it; it is importable from here too.)
     """
     st = state if state is not None else adjoint_state(problem, beta)
     return hessian_at(problem, st), cost_and_gradient(problem, beta, state=st)
-
-
-def hessian_at(problem: DesignProblem, state: AdjointState) -> np.ndarray:
-    """The exact Hessian of :func:`exact_hessian` from the adjoint state at its beta alone
-    (n Lyapunov solves; no J or gradient)."""
-    F, P, L, Pi, N = state.F, state.P, state.L, problem.Pi, problem.error_coordinates.N
-    W = F @ P @ N.T  # column j: w_j = F P nu_j
-    Z = F.T @ L @ Pi  # column i: z_i = F^T L pi_i
-    lyap = state.lyapunov
-    if isinstance(lyap, TriangularLyapunov) and lyap.stack_by_schur(Pi.shape[1]):
-        A = _schur_term(lyap, Pi, W, N.T, Z)
-    else:
-        Qp = np.einsum("ij,kj->jik", Pi, W)  # Qp[j] = pi_j w_j^T
-        Ps = lyap.solve_many(Qp + np.swapaxes(Qp, 1, 2))
-        A = 2.0 * np.einsum("jik,ki->ij", N @ Ps, Z)  # A[i, j] = 2 nu_i^T P_j z_i
-    H = eq65_matrix(problem, state) + A + A.T
-    if not np.all(np.isfinite(H)):
-        raise NumericalAccuracyError(
-            f"the Hessian of J at beta = {state.beta.tolist()} is not finite")
-    return 0.5 * (H + H.T)
-
-
-def _schur_term(lyap: TriangularLyapunov, Pi: np.ndarray, W: np.ndarray, Nu: np.ndarray,
-                Z: np.ndarray) -> np.ndarray:
-    """``A_ij = 2 nu_i^T P_j z_i`` of :func:`exact_hessian` in the Schur coordinates of the
-    simulator block ``S = U_a T_a U_a^T`` and the exact block ``E = U_b T_b U_b^T`` (columns
-    of ``Pi``, ``W``, ``Nu``, ``Z``: ``pi_j``, ``w_j``, ``nu_j``, ``z_j``).
-
-    ``pi_j`` has simulator rows only (its coefficient's row), so ``P_j``'s bottom block is
-    zero. With ``~`` the transformed top (``U_a^T v_t``) and bottom (``U_b^T v_b``) parts of
-    a vector, its other blocks ``Z_tt,j = U_a^T P_j,tt U_a`` and ``Z_tb,j = U_a^T P_j,tb U_b``
-    solve the equations of :meth:`~optdisc.lyapunov.TriangularLyapunov.solve_many_schur`
-    with ``R~_tt,j = pi~_t,j w~_t,j^T + w~_t,j pi~_t,j^T`` and ``R~_tb,j = pi~_t,j
-    w~_b,j^T``, and ``nu_i^T P_j z_i = nu~_t,i^T Z_tt,j z~_t,i + nu~_t,i^T Z_tb,j z~_b,i +
-    nu~_b,i^T Z_tb,j^T z~_t,i``. The vectors are transformed once; no ``P_j`` is formed.
-    """
-    top, bottom = lyap.top, lyap.bottom
-    sa, sb = lyap.schur_forms()
-    Ua, Ub = sa.U.T, sb.U.T
-    pt, wt, wb = Ua @ Pi[top], Ua @ W[top], Ub @ W[bottom]
-    nt, nb, zt, zb = Ua @ Nu[top], Ub @ Nu[bottom], Ua @ Z[top], Ub @ Z[bottom]
-    # the stacks as [column, right-hand side, row] (solve_many_schur's own order, no copy)
-    Rtt = wt[:, :, None] * pt.T[None, :, :]
-    Rtt += pt[:, :, None] * wt.T[None, :, :]
-    Rtb = wb[:, :, None] * pt.T[None, :, :]
-    Ztt, Ztb = lyap.solve_many_schur(Rtt.transpose(1, 2, 0), Rtb.transpose(1, 2, 0))
-    Ztt, Ztb = Ztt.transpose(2, 0, 1), Ztb.transpose(2, 0, 1)  # [column, j, row] again
-    p, n, q = Ztt.shape[0], Ztt.shape[1], Ztb.shape[0]
-    # sum over rows first (one product each), then over columns
-    Ytt = (Ztt.reshape(p * n, p) @ nt).reshape(p, n, n)  # [l, j, i] = (nu~_t,i^T Z_tt,j)_l
-    Ytb = (Ztb.reshape(q * n, p) @ np.hstack([nt, zt])).reshape(q, n, 2 * n)
-    At = np.einsum("lji,li->ji", Ytt, zt)  # A^T: [j, i]
-    Bt = np.einsum("bjc,bc->jc", Ytb, np.hstack([zb, nb]))
-    return 2.0 * (At + Bt[:, :n] + Bt[:, n:]).T
 
 
 class _Oracle:
@@ -448,8 +399,9 @@ class _Oracle:
     betas that were stable (inside the stability boundary but beyond the margin); ``near``
     is the radius from which an iterate counts as approaching the margin."""
 
-    def __init__(self, problem):
+    def __init__(self, problem: Objective):
         self.problem = problem
+        self.per_state = len(problem.problems)  # Lyapunov solves: two per problem and state
         self.limit = None
         self.near = None
         self.beyond = 0
@@ -469,12 +421,12 @@ class _Oracle:
         if key != self.key:
             self.evaluations += 1
             try:
-                st = adjoint_state(self.problem, beta)
+                st = self.problem.state(beta)
                 if self.limit is not None and st.simulator_spectral_radius > self.limit:
                     self.beyond += 1
                     st = None
                 else:
-                    value = value_and_gradient(self.problem, st)
+                    value = self.problem.value_and_gradient(st)
             except (UnstableDesignError, NumericalAccuracyError):
                 # Non-finite values make IPOPT treat the trial point as an evaluation error
                 # and cut its step back (no exception: CasADi would print a traceback).
@@ -484,7 +436,7 @@ class _Oracle:
                 self.key, self.state = key, None
                 self.value = (float("inf"), np.full(beta.size, np.nan))
                 return self.value
-            self.lyapunov_solves += 2
+            self.lyapunov_solves += 2 * self.per_state
             self.key, self.value, self.state = key, value, st
         return self.value
 
@@ -503,11 +455,11 @@ class _Oracle:
             H = np.full((beta.size, beta.size), np.nan)
             if self.state is not None:
                 try:
-                    H = hessian_at(self.problem, self.state)
+                    H = self.problem.hessian(self.state)
                 except (UnstableDesignError, NumericalAccuracyError):
                     pass
                 else:
-                    self.lyapunov_solves += beta.size
+                    self.lyapunov_solves += beta.size * self.per_state
             self.hkey, self.hvalue = key, H
         return self.hvalue
 
@@ -566,6 +518,7 @@ class _Iter(BufferCallback):
     def reset(self) -> None:
         """Start the stall test (:data:`STALL_ITER`) afresh (a new solve or phase)."""
         self.best, self.best_at, self.stalled = float("inf"), len(self.history or ()), False
+        self.failures_seen = self.oracle.failures if self.oracle is not None else 0
 
     def _off_the_margin(self) -> bool:
         """The last iterate lies farther than twice the margin from it: a stall there is J's
@@ -584,8 +537,14 @@ class _Iter(BufferCallback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
+        failed = self.oracle.failures != self.failures_seen
+        self.failures_seen = self.oracle.failures
         if J < self.best * (1.0 - STALL_RTOL):
             self.best, self.best_at = J, rec.iteration
+        elif failed:
+            # trial points cut back since the last iteration: IPOPT's line search meets the
+            # stability boundary, a stall of the path, not J at its rounding level
+            self.best_at = rec.iteration
         elif rec.iteration - self.best_at >= STALL_ITER and self._off_the_margin():
             self.stalled = True
         # the first phase of solve() stops at its first trial point refused beyond the
@@ -680,12 +639,15 @@ def _box(options) -> tuple[float, ...]:
     return () if bounds is None else tuple(float(v) for v in bounds)
 
 
-def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> DesignResult:
+def solve(problem: DesignProblem | Objective, beta0,
+          options: IpoptReducedOptions) -> DesignResult:
     """Minimize J over beta with IPOPT in the reduced space.
 
     Parameters
     ----------
-    problem : DesignProblem
+    problem : DesignProblem or Objective
+        J of one problem, or a weighted sum of J (:mod:`optdisc.design.objective`; its
+        margin constraint is one per problem)
     beta0 : array_like or None
         Stable starting point; ``None``: the automatic stable start.
     options : IpoptReducedOptions
@@ -700,6 +662,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
     UnstableDesignError, NoStableStartError
         No stable start.
     """
+    problem = as_objective(problem)
     user = dict(options.ipopt or {})
     if options.max_iter is not None:
         user["max_iter"] = options.max_iter
@@ -717,7 +680,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
         # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
         # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
-    margin = design_margin(problem, options.margin)
+    margin = problem.margin(options.margin)
     oracle = _Oracle(problem)
     oracle.scale = 1.0 / reference_J(start.J)
     history: list[IterationRecord] = []
@@ -746,15 +709,16 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
             phases.append(Phase("ipopt-reduced", first, f"{why}; the margin constraint "
                                 "imposed from the start"))
             oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
-            gcb = VectorCallback("rho_sim", RadiusValues([problem], n))
+            gcb = VectorCallback("rho_sim", RadiusValues(problem.problems, n))
             x = phase.x
             second = {**phase.nlp_opts,
                       "ipopt": {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
             phase.itcb.reset()
-            sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi), lbg=-ca.inf,
-                         ubg=1.0 - margin)
+            tops = 1.0 - problem.margins(options.margin)  # each problem's own margin
+            sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi),
+                         lbg=ca.DM(np.full(tops.size, -np.inf)), ubg=ca.DM(tops))
             stalled = phase.itcb.stalled  # on the margin: no Newton certificate (below)
             stats = dict(solver.stats())
             stats["iter_count"] = first + int(stats.get("iter_count", 0))
@@ -783,7 +747,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
             curvature = "" if on_box else _curvature_note(problem, beta, oracle.state, margin)
             detail = (f"IPOPT status {status}: iteration limit ({ipopt_opts['max_iter']}) "
                       "reached")
-            res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
+            res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta,
                          iterations=iterations, evaluations=oracle.evaluations,
                          lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves,
                          wall_s=wall, converged=False, stop_reason="iteration-limit",
@@ -799,7 +763,7 @@ def solve(problem: DesignProblem, beta0, options: IpoptReducedOptions) -> Design
             f"IPOPT (reduced space) failed at fs = {problem.fs:g} Hz: return status {status} "
             f"after {iterations} iterations ({oracle.failures} evaluations at unstable beta)")
     detail = f"IPOPT status {status}; {oracle.failures} trial point(s) unstable (cut back)"
-    res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
+    res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
                  evaluations=oracle.evaluations,
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
                  converged=True, stop_reason="converged", stop_detail=detail,
@@ -819,8 +783,8 @@ def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases
     converged (``"no-decrease"``), with the reason."""
     best = min((r for r in history if np.isfinite(r.J)), key=lambda r: r.J)
     beta = np.asarray(best.beta, dtype=float)
-    st = adjoint_state(problem, beta)
-    g = value_and_gradient(problem, st)[1]
+    st = problem.state(beta)
+    g = problem.value_and_gradient(st)[1]
     on_box = _at_bounds(beta, lo, hi)
     near = st.simulator_spectral_radius > near_margin(margin)
     dec = None if on_box or near else newton_decrement(problem, st, g)
@@ -838,9 +802,10 @@ def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases
                else f"the Newton model predicts a decrease of {dec:.1e} J > "
                     f"{STATIONARY_RTOL:g} J")
         detail = f"{what}, not a certified minimum ({why})"
-    res = finish(problem, beta, solver="ipopt-reduced", beta0=start.beta,
+    res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta,
                  iterations=iterations, evaluations=oracle.evaluations,
-                 lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves + problem.n_params,
+                 lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves
+                 + problem.n_params * len(problem.problems),
                  wall_s=time.perf_counter() - t0, converged=converged,
                  stop_reason="rounding-level" if converged else "no-decrease",
                  stop_detail=detail, start=start.source,
