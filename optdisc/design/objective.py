@@ -212,7 +212,6 @@ class SumResult:
     lyapunov_solves: int
     wall_s: float
     converged: bool
-    message: str
     gradient_norm: float
     controllable: bool
     observable: bool
@@ -221,6 +220,20 @@ class SumResult:
     beta0: np.ndarray
     points: tuple = ()
     history: tuple[IterationRecord, ...] = field(default=())
+    start: str = ""
+    phases: tuple = ()
+    stop_reason: str = ""
+    stop_detail: str = ""
+    on_bounds: tuple = ()
+    bounds: tuple = ()
+    notes: tuple = ()
+
+    @property
+    def message(self) -> str:
+        """The one-line account rendered from the outcome fields, as for
+        :attr:`~optdisc.design.result.DesignResult.message`."""
+        return render_message(self.phases, self.stop_detail, self.start, self.on_bounds,
+                              self.bounds, self.converged, self.notes)
 
 
 class SumObjective:
@@ -365,8 +378,7 @@ class SumObjective:
         :func:`~optdisc.design.checks.finish`; its ``message`` is their rendering
         (:func:`~optdisc.design.result.render_message`)."""
         phases = tuple(phases) or (Phase(solver, int(iterations), str(stop_detail)),)
-        message = render_message(phases, stop_detail, start, on_bounds, bounds, converged,
-                                 tuple(n for n in notes if n))
+        notes = [n for n in notes if n]
         margins = self.margins(margin)
         b, b0 = self.check_beta(beta), self.check_beta(beta0)
         points = []
@@ -389,23 +401,27 @@ class SumObjective:
             beyond = np.flatnonzero(radii > 1.0 - 0.5 * margins)
             if beyond.size:
                 i = int(beyond[0])
-                converged = False
-                message = (f"{message}; the answer lies beyond the design margin at "
-                           f"{self.labels[i]} (simulator spectral radius {radii[i]:.12g} > 1 - "
-                           f"{margins[i]:g})")
+                converged, stop_reason = False, "beyond-margin"
+                notes.append(f"the answer lies beyond the design margin at {self.labels[i]} "
+                             f"(simulator spectral radius {radii[i]:.12g} > 1 - "
+                             f"{margins[i]:g})")
             else:
                 i = int(np.argmax(radii + margins))  # the closest to its limit
-                message += margin_note(radii[i], margins[i])
+                if margin_note(radii[i], margins[i]):
+                    notes.append(margin_note(radii[i], margins[i]).removeprefix("; "))
         else:
             J, gnorm, ctrb, obsv, converged = math.inf, math.nan, False, False, False
+            stop_reason = "unstable"
             bad = [lb for lb, f in zip(self.labels, points) if not f.stable]
-            message = f"{message}; the answer is UNSTABLE at {'; '.join(bad)}"
+            notes.append(f"the answer is UNSTABLE at {'; '.join(bad)}")
         hist = tuple(h if isinstance(h, IterationRecord) else IterationRecord(*h)
                      for h in history)
         return SumResult(b, J, stable, rho, rho_sim, solver, int(iterations),
                          int(evaluations), int(lyapunov_solves), float(wall_s),
-                         bool(converged), str(message), gnorm, ctrb, obsv, float(self.fs),
-                         int(self.steps), b0, tuple(points), hist)
+                         bool(converged), gnorm, ctrb, obsv, float(self.fs),
+                         int(self.steps), b0, tuple(points), hist, str(start), phases,
+                         str(stop_reason), str(stop_detail), tuple(on_bounds), tuple(bounds),
+                         tuple(notes))
 
 
 def as_objective(problem) -> Objective:
