@@ -1,10 +1,11 @@
 """Nanoseconds per real-time frame of the generated C code for the rotor (target <= 1 us).
 
-Generates the rotor's two-step AB2 frame at 35 Hz (``optdisc.codegen.generate_c``), compiles
+Generates the rotor's two-step AB2 frame at 35 Hz (``optdisc.export.codegen.generate_c``), compiles
 it with ``cc -std=c99 -O2`` together with a timing driver, and times ``--frames`` frames in C
 with ``clock_gettime(CLOCK_MONOTONIC)`` (the best of ``--repeats`` runs; the input alternates
 between two values so no frame is the same). Printed beside the Python stepping of the same
-frame (``plant.rhs_function`` + ``optdisc.formulas.step_function``, as ``optdisc.simulate``
+frame (``plant.rhs_function`` + ``optdisc.families.registry.step_function``, as
+``optdisc.analysis.simulate``
 and the tests do it), per frame.
 
 Run: ``python benchmarks/bench_codegen.py [--frames N] [--repeats N] [--json]``.
@@ -23,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from optdisc.codegen import generate_c
-from optdisc.formulas import get_formula, step_function
-from optdisc.loading import load_plant
+from optdisc.export.codegen import generate_c
+from optdisc.families.registry import get_formula, step_function
+from optdisc.model.loading import load_plant
 
 TARGET_NS = 1000.0
 

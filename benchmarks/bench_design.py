@@ -18,9 +18,9 @@ import numpy as np
 from optdisc.design import design
 from optdisc.design.checks import LemmaWarning
 from optdisc.design.start import stable_start
-from optdisc.loading import load_plant
-from optdisc.lyapunov import solve_dlyap
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.numerics.lyapunov import solve_dlyap
+from optdisc.problem.augmented import make_problem
 
 __all__ = ["random_stable_plant", "main"]
 

@@ -12,7 +12,7 @@ plant's unbounded design: where its infimum lies; it takes about two minutes). A
 gradient by the block-by-block Lyapunov solve against the whole-matrix sum it replaced, timed
 and compared in the same run. Prints measured against target, and ``met`` or ``NOT met``,
 with the machine load. The map is also computed with every point's plant built, trimmed and
-assembled by itself (the path before parametric plants, :mod:`optdisc.parametric`), timed in
+assembled by itself (the path before parametric plants, :mod:`optdisc.model.parametric`), timed in
 the same run, and its J compared.
 
 Run: ``python benchmarks/bench_envelope.py [--large] [--breakdown]`` (``--breakdown``: the
@@ -30,13 +30,13 @@ import numpy as np
 import scipy.linalg
 
 import optdisc
+from optdisc.analysis.fidelity_map import GridSpec, fidelity_map
 from optdisc.design import DEFAULT_SOLVER
 from optdisc.design.ipopt_reduced import clear_cache
 from optdisc.design.start import stable_start
 from optdisc.envelope import design_envelope, make_envelope
-from optdisc.fidelity_map import fidelity_map, parse_grid
-from optdisc.formulas import get_formula
-from optdisc.lyapunov import DiscreteLyapunov
+from optdisc.families.registry import get_formula
+from optdisc.numerics.lyapunov import DiscreteLyapunov
 
 __all__ = ["main"]
 
@@ -151,8 +151,8 @@ def _map_point_by_point(model, fs, grids, formula) -> np.ndarray:
 
 def _whole_matrix_sensitivity(problem, beta):
     """J and its gradient with both Lyapunov equations summed over the whole of Phi_bar
-    (:class:`optdisc.lyapunov.DiscreteLyapunov`): the design path before the block-by-block
-    solve (:class:`optdisc.lyapunov.TriangularLyapunov`)."""
+    (:class:`optdisc.numerics.lyapunov.DiscreteLyapunov`): the design path before the block-by-block
+    solve (:class:`optdisc.numerics.lyapunov.TriangularLyapunov`)."""
     ec = problem.error_coordinates
     F = problem.phibar_error(beta)
     lyap = DiscreteLyapunov(F)
@@ -184,7 +184,7 @@ def _iteration_by_size() -> None:
     from bench_design import random_stable_plant
 
     import optdisc.fidelity as fidelity
-    from optdisc.design.ipopt_reduced import hessian_at
+    from optdisc.fidelity import hessian_at
 
     kept = fidelity.BLOCK_SOLVE_MIN_SIZE
     print("\n| n | augmented size | iteration, whole-matrix sum | iteration, block by block | "
@@ -338,7 +338,7 @@ def main(argv=None) -> int:
     # the seconds targets also in rotor solves, a figure that a slower machine scales less
     _line(f"envelope design, 25 rotor points (sum, ipopt-reduced; problems built once; "
           f"{1e3 * t_env / t_lyap:.4g} rotor solves)", t_env, 1.0, "s")
-    grids = [parse_grid("W=12000:22000:40"), parse_grid("Omega=25.65:28.35:25")]
+    grids = [GridSpec("W", 12000.0, 22000.0, 40), GridSpec("Omega", 25.65, 28.35, 25)]
     t0 = time.perf_counter()
     fmap = fidelity_map("rotor", 30.0, grids, formula="ab2")
     t_map = time.perf_counter() - t0

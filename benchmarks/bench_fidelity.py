@@ -21,8 +21,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from optdisc.fidelity import cost, cost_and_gradient, evaluate, solve_dlyap, spectral_radius
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 COST_TARGET_MS = 0.5
 SETUP_TARGET_MS = 20.0

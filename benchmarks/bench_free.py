@@ -21,9 +21,9 @@ from optdisc.design import design
 from optdisc.design.checks import LemmaWarning, design_margin
 from optdisc.design.ipopt_reduced import DIVERGING_BETA, SECOND_PHASE_MU
 from optdisc.errors import OptdiscError
-from optdisc.formulas import family_for
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.families.registry import family_for
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 __all__ = ["main"]
 

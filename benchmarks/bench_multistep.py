@@ -16,9 +16,9 @@ import time
 import warnings
 
 from optdisc.design import design
-from optdisc.formulas import family_for
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.families.registry import family_for
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 TARGET_MS = 200.0
 

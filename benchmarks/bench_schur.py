@@ -1,5 +1,6 @@
 """Schur solves of the block Lyapunov equations against the doubling sums they replace, timed
-in the same run (with the library's BLAS threads: one at these sizes, see ``optdisc.threads``;
+in the same run (with the library's BLAS threads: one at these sizes, see
+``optdisc.numerics.threads``;
 each ratio is the median over alternating rounds, so that a drift in the machine's speed
 cancels).
 
@@ -35,10 +36,9 @@ import numpy as np
 
 import optdisc
 import optdisc.fidelity
-import optdisc.lyapunov as lyapunov
-from optdisc.design.ipopt_reduced import exact_hessian, hessian_at
+import optdisc.numerics.lyapunov as lyapunov
 from optdisc.design.start import stable_start
-from optdisc.fidelity import adjoint_state
+from optdisc.fidelity import adjoint_state, exact_hessian, hessian_at
 
 __all__ = ["main"]
 

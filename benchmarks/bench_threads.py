@@ -2,7 +2,7 @@
 libraries' own setting (all cores), timed in the same run, in alternating rounds (each ratio
 is the median over the rounds, so that a drift in the machine's speed cancels).
 
-``optdisc.threads`` runs every kernel below ``BLAS_THREADS_MIN_SIZE`` (augmented size) with
+``optdisc.numerics.threads`` runs every kernel below ``BLAS_THREADS_MIN_SIZE`` (augmented size) with
 one thread; this script sets the threshold out of reach (one thread) and to 0 (the
 libraries' setting) in turn. Kernels, on the random stable plants of ``bench_design.py``
 (two-step, 50 Hz, at their stable starts) by size: building the problem (the frame
@@ -24,10 +24,9 @@ import statistics
 import time
 
 import optdisc
-import optdisc.threads as threads
-from optdisc.design.ipopt_reduced import hessian_at
+import optdisc.numerics.threads as threads
 from optdisc.design.start import stable_start
-from optdisc.fidelity import adjoint_state, cost_and_gradient, evaluate
+from optdisc.fidelity import adjoint_state, cost_and_gradient, evaluate, hessian_at
 
 __all__ = ["main"]
 

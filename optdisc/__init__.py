@@ -24,11 +24,10 @@ studies (:func:`load_study`, :func:`run_study`), the solver comparison
 """
 
 from ._version import __version__
-from .codegen import GeneratedCode, generate_c, generate_scheduled_c
-from .comparison import ComparisonRow, compare_problem, comparison_table
+from .analysis.comparison import ComparisonRow, compare_problem, comparison_table
+from .analysis.simulate import InputSignal, SimulationResult, parse_input, simulate
 from .design import SOLVERS, DesignResult, design
 from .design.checks import LemmaWarning
-from .design.ipopt_reduced import exact_hessian
 from .envelope import (
     EnvelopeDesign,
     EnvelopeFidelity,
@@ -43,7 +42,6 @@ from .envelope import (
     evaluate_envelope,
     make_envelope,
 )
-from .environment import LTI, Environment
 from .errors import (
     BundleError,
     ConfigError,
@@ -65,29 +63,31 @@ from .errors import (
     UnstableDesignError,
     UnstablePlantError,
 )
-from .family import Formula, FormulaFamily
+from .export.codegen import GeneratedCode, generate_c, generate_scheduled_c
+from .export.fmu import FmuBuild, build_fmu
+from .families.base import Formula, FormulaFamily
+from .families.registry import FAMILIES, FORMULAS, get_family, get_formula
 from .fidelity import (
     Fidelity,
     Sensitivity,
     cost,
     cost_and_gradient,
     evaluate,
+    exact_hessian,
     simulator_spectral_radius,
 )
-from .fmu import FmuBuild, build_fmu
-from .formulas import FAMILIES, FORMULAS, get_family, get_formula
-from .holds import HOLDS, Hold, get_hold
-from .loading import known_models, load_plant
-from .lyapunov import is_stable, solve_dlyap, spectral_radius
-from .parameters import Parameter, resolve_parameters
-from .parametric import Model, ParametricPlant, PlantEquations, PointLinearizer
-from .plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
-from .problem import DesignProblem, make_problem
-from .reproduce import reproduce
-from .runner import StudyResult, run_study
+from .model.loading import known_models, load_plant
+from .model.parameters import Parameter, resolve_parameters
+from .model.parametric import Model, ParametricPlant, PlantEquations, PointLinearizer
+from .model.plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
+from .numerics.lyapunov import is_stable, solve_dlyap, spectral_radius
+from .paper.reproduce import reproduce
+from .problem.augmented import DesignProblem, make_problem
+from .problem.environment import LTI, Environment
+from .problem.holds import HOLDS, Hold, get_hold
 from .serialize import jsonable, software_versions
-from .simulate import InputSignal, SimulationResult, parse_input, simulate
-from .study import Study, load_study, parse_study
+from .study.run import StudyResult, run_study
+from .study.spec import Study, load_study, parse_study
 
 __all__ = [
     "__version__",

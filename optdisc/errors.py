@@ -110,5 +110,5 @@ class SerializationError(OptdiscError, TypeError):
 
 
 class TemplateError(OptdiscError, LookupError):
-    """A C or XML template of :mod:`optdisc.render` and the values given for it do not match
+    """A C or XML template of :mod:`optdisc.export.render` and the values given for it do not match
     (a placeholder without a value, a value without a placeholder)."""

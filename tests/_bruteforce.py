@@ -1,7 +1,8 @@
 """Independent reference computations of e_t^2 and e_ss^2 for the fidelity tests.
 
 Nothing here uses the library's Phi, Pi, N, Theta, M, holds or Van Loan integrals. From a
-:class:`optdisc.problem.DesignProblem` we read only the *inputs* of the problem -- the plant,
+:class:`optdisc.problem.augmented.DesignProblem` we read only the *inputs* of the problem -- the
+plant,
 prefilter and input-model state-space blocks, dt, beta, the number of steps, the hold name,
 the noise intensities and X0 -- plus the documented layout of the augmented state (to unpack
 an initial augmented vector into its physical parts). Everything else is rebuilt from the
@@ -97,7 +98,8 @@ def build_reference(problem) -> Reference:
 
 def unpack(problem, ref: Reference, V: np.ndarray):
     """Physical initial values from augmented vectors (columns of ``V``), following the
-    documented :class:`optdisc.problem.Layout`: ``x_hat_0``, ``x_hat_{-1}``, ``u_f,-1`` and
+    documented :class:`optdisc.problem.augmented.Layout`: ``x_hat_0``, ``x_hat_{-1}``, ``u_f,-1``
+    and
     ``eta_0 = [x_f, x, x_u]``. The history block keeps the previous values of the prefilter
     state (if the prefilter output reads it) and then of the input-model state (if the
     prefilter has feedthrough); ``u_f,-1`` is rebuilt from them."""

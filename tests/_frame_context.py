@@ -1,11 +1,11 @@
 """A frame context of random numbers for checking a family's matrices against its frame
-function (:func:`optdisc.family.frame_transition`)."""
+function (:func:`optdisc.families.base.frame_transition`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from optdisc.family import FrameContext
+from optdisc.families.base import FrameContext
 
 
 def random_context(family, rng, n: int = 3, m: int = 2, nf: int = 2, nu: int = 1,

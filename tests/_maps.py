@@ -4,8 +4,8 @@ import numpy as np
 
 
 def synthetic_map(n1, n2):
-    from optdisc.environment import Environment
-    from optdisc.fidelity_map import FidelityMap, GridAxis
+    from optdisc.analysis.fidelity_map import FidelityMap, GridAxis
+    from optdisc.problem.environment import Environment
 
     x, y = np.linspace(0.0, 1.0, n1), np.linspace(0.0, 1.0, n2)
     X, Y = np.meshgrid(x, y, indexing="ij")

@@ -7,15 +7,15 @@ import pytest
 
 import optdisc
 from optdisc import OptdiscError, Plant, load_plant, make_problem
-from optdisc.comparison import compare_problem
+from optdisc.analysis.comparison import compare_problem
+from optdisc.analysis.simulate import parse_input
 from optdisc.design import design
 from optdisc.design.search import search
 from optdisc.envelope import design_schedule
 from optdisc.fidelity import simulator_spectral_radius
-from optdisc.lyapunov import solve_dlyap, spectral_radius
+from optdisc.numerics.lyapunov import solve_dlyap, spectral_radius
 from optdisc.serialize import jsonable
-from optdisc.simulate import parse_input
-from optdisc.study import parse_study
+from optdisc.study.spec import parse_study
 
 X = ca.SX.sym("x", 2)
 U = ca.SX.sym("u")

@@ -7,32 +7,26 @@ alike: a lazy import is still a dependency)."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "optdisc"
+ARCHITECTURE = PACKAGE.parent / "docs" / "architecture.md"
 
-#: The stages of docs/architecture.md, in data-path order, and their modules (``design`` and
-#: ``cli`` stand for the subpackages and all their modules).
-STAGES = (
-    ("numerics", ("errors", "_version", "serialize", "threads", "integrals", "lyapunov",
-                  "outputs", "bundled")),
-    ("model", ("parameters", "plant", "loading", "parametric", "models")),
-    ("problem", ("environment", "holds", "family", "family_one_step", "family_two_step",
-                 "family_multistep", "formulas", "problem")),
-    ("fidelity", ("fidelity",)),
-    ("design", ("design", "envelope")),
-    ("applications", ("simulate", "codegen", "render", "fmu", "comparison", "fidelity_map",
-                      "plotting",
-                      "study", "journal", "folderlock", "runner", "bundle", "envelope_study",
-                      "reproduce",
-                      "report", "beyond")),
-    ("api", ("__init__",)),
-    ("cli", ("cli", "__main__")),
-)
-STAGE_OF = {mod: i for i, (_, mods) in enumerate(STAGES) for mod in mods}
-STAGE_NAMES = [name for name, _ in STAGES]
+
+def _stage_order() -> tuple[str, ...]:
+    """The stages in data-path order, read from the layering diagram of docs/architecture.md
+    (the first fenced block: one row per stage, ``  NAME  | ...``). ``base`` is the top-level
+    modules of optdisc, ``api`` its ``__init__``, every other name a subpackage."""
+    text = ARCHITECTURE.read_text(encoding="utf-8")
+    block = text.split("```", 2)[1]
+    return tuple(m.group(1) for m in re.finditer(r"^  ([a-z_]+) +\|", block, flags=re.M))
+
+
+STAGE_NAMES = _stage_order()
+SUBPACKAGES = sorted(p.parent.name for p in PACKAGE.glob("*/__init__.py"))
 
 
 def _module_name(path: Path) -> str:
@@ -44,15 +38,22 @@ def _module_name(path: Path) -> str:
 
 
 def _stage(module: str) -> int:
-    """Stage of ``optdisc.X[.Y]`` (the package itself is the public API)."""
+    """Stage of ``optdisc.X[.Y]``: the subpackage ``X``, the base stage for a top-level module
+    (``__main__`` belongs to the CLI), the API for the package itself."""
     if module == "optdisc":
-        return STAGE_OF["__init__"]
+        return STAGE_NAMES.index("api")
     top = module.split(".")[1]
-    if top not in STAGE_OF:
-        raise AssertionError(
-            f"module optdisc.{top} has no stage: add it to the layering table of "
-            "docs/architecture.md and to STAGES in tests/test_architecture.py")
-    return STAGE_OF[top]
+    if top == "__main__":
+        return STAGE_NAMES.index("cli")
+    if top in SUBPACKAGES:
+        if top not in STAGE_NAMES:
+            raise AssertionError(
+                f"subpackage optdisc.{top} has no stage: add it to the layering diagram of "
+                "docs/architecture.md")
+        return STAGE_NAMES.index(top)
+    if (PACKAGE / f"{top}.py").is_file():
+        return STAGE_NAMES.index("base")
+    raise AssertionError(f"optdisc.{top} is neither a module nor a subpackage of optdisc")
 
 
 def _imports(path: Path, module: str) -> set[str]:
@@ -97,6 +98,14 @@ def test_every_module_has_a_stage():
         _stage(module)
 
 
+def test_the_stages_are_the_subpackages():
+    """The diagram names each subpackage once, besides the base and API stages, and the CLI
+    comes last."""
+    assert len(set(STAGE_NAMES)) == len(STAGE_NAMES), STAGE_NAMES
+    assert sorted(set(STAGE_NAMES) - {"base", "api"}) == SUBPACKAGES
+    assert STAGE_NAMES[0] == "base" and STAGE_NAMES[-2:] == ("api", "cli")
+
+
 @pytest.mark.parametrize("module", sorted(GRAPH))
 def test_imports_go_down_the_data_path(module):
     """A module imports only from its own stage or earlier ones (the CLI is the last stage:
@@ -132,10 +141,12 @@ def test_no_import_cycles():
 
 def test_the_checker_sees_imports():
     """The scan is not vacuous: known edges are found, including relative and lazy ones."""
-    assert "optdisc.problem" in GRAPH["optdisc.fidelity"]
-    assert "optdisc.lyapunov" in GRAPH["optdisc.problem"]
-    assert "optdisc.fidelity" in GRAPH["optdisc.codegen"]  # a function-level import
+    assert "optdisc.problem.augmented" in GRAPH["optdisc.fidelity"]
+    assert "optdisc.numerics.lyapunov" in GRAPH["optdisc.problem.augmented"]
+    assert "optdisc.fidelity" in GRAPH["optdisc.export.codegen"]  # a function-level import
     assert "optdisc.design.checks" in GRAPH["optdisc.design.ipopt_reduced"]
+    assert _stage("optdisc.numerics.lyapunov") == STAGE_NAMES.index("numerics")
+    assert _stage("optdisc.errors") == STAGE_NAMES.index("base")
 
 
 SCRIPTS = PACKAGE.parent / "scripts"

@@ -13,14 +13,14 @@ import pytest
 
 from models import rotor
 from optdisc import ConfigError, ModelError, ParameterValueError, load_plant
-from optdisc.bundle import read_results
 from optdisc.cli import main
 from optdisc.design import SOLVERS, design
-from optdisc.environment import Environment
 from optdisc.fidelity import cost, cost_and_gradient, evaluate
-from optdisc.problem import make_problem
-from optdisc.runner import run_study
-from optdisc.study import parse_study
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
+from optdisc.study.bundle import read_results
+from optdisc.study.run import run_study
+from optdisc.study.spec import parse_study
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -398,7 +398,7 @@ def test_complex_or_boolean_beta(problem, beta, needle):
 
 @pytest.mark.parametrize("env", ["zoh", {"alpha": 0.5}, 0.5, Environment])
 def test_env_of_the_wrong_type(env):
-    with pytest.raises(ConfigError, match=r"^env must be an optdisc.environment.Environment"):
+    with pytest.raises(ConfigError, match=r"^env must be an optdisc.Environment"):
         make_problem(load_plant("rotor"), 35.0, 2, env)
 
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from optdisc.cli import main
-from optdisc.codegen import c_identifier, generate_c
 from optdisc.errors import UnstableDesignError
-from optdisc.formulas import get_formula, step_function
-from optdisc.loading import load_plant
+from optdisc.export.codegen import c_identifier, generate_c
+from optdisc.families.registry import get_formula, step_function
+from optdisc.model.loading import load_plant
 
 CC = shutil.which("cc") or shutil.which("gcc")
 needs_cc = pytest.mark.skipif(CC is None, reason="no system C compiler (cc/gcc) on PATH")
@@ -47,7 +47,8 @@ int main(void) {{
 
 
 def python_frames(plant, fs, beta, steps, delta):
-    """The reference: plant.rhs_function + optdisc.formulas.step_function, frame by frame."""
+    """The reference: plant.rhs_function + optdisc.families.registry.step_function, frame by
+    frame."""
     op = plant.trim()
     step = step_function(steps, plant.n)
     x = op.x0.copy()
@@ -153,8 +154,8 @@ def test_c_identifier():
 
 
 def test_cli_codegen_from_study_design(tmp_path, capsys):
-    from optdisc.runner import run_study
-    from optdisc.study import parse_study
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
 
     study = parse_study('name = "mini"\n[model]\nref = "rotor"\n[design]\nrates = [35]\n'
                         'formulas = ["two-step"]\nsolvers = ["ipopt-reduced"]\n')

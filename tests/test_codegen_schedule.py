@@ -9,11 +9,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from optdisc.codegen import generate_scheduled_c
 from optdisc.envelope import design_schedule
 from optdisc.errors import UnstableDesignError
-from optdisc.formulas import step_function
-from optdisc.loading import load_plant
+from optdisc.export.codegen import generate_scheduled_c
+from optdisc.families.registry import step_function
+from optdisc.model.loading import load_plant
 
 CC = shutil.which("cc") or shutil.which("gcc")
 needs_cc = pytest.mark.skipif(CC is None, reason="no system C compiler (cc/gcc) on PATH")
@@ -160,7 +160,7 @@ def test_cli_codegen_schedule_compiles_and_matches_python(tmp_path, capsys):
     sched = Schedule.from_dict(out["schedule"])
     assert out["sigma0"] == 16400.0 and out["beta"] == sched.beta_at(16400.0).tolist()
     plant = load_plant("rotor")
-    from optdisc.codegen import GeneratedCode
+    from optdisc.export.codegen import GeneratedCode
 
     gen = GeneratedCode(**{**{k: out[k] for k in GeneratedCode.__dataclass_fields__},
                            "source": tmp_path / "a" / "rotor_frame.c",

@@ -8,9 +8,9 @@ import pytest
 from optdisc.cli import main
 from optdisc.design import DEFAULT_SOLVER
 from optdisc.fidelity import cost
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.reproduce import PAPER_BETA, PAPER_ORDER_GUESS
+from optdisc.model.loading import load_plant
+from optdisc.paper.reproduce import PAPER_BETA, PAPER_ORDER_GUESS
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

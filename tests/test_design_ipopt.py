@@ -8,18 +8,19 @@ import pytest
 
 from optdisc.design import SOLVERS, design
 from optdisc.design.checks import design_margin
-from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, barrier_start, exact_hessian
+from optdisc.design.ipopt_reduced import ON_BOUND_RTOL, barrier_start
 from optdisc.errors import SolverError, UnstableDesignError
+from optdisc.families.registry import family_for
 from optdisc.fidelity import (
     STABILITY_MARGIN,
     cost,
     cost_and_gradient,
     evaluate,
+    exact_hessian,
     simulator_radius_derivatives,
 )
-from optdisc.formulas import family_for
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

@@ -18,8 +18,8 @@ from optdisc.fidelity import (
     is_stable,
     spectral_radius,
 )
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

@@ -12,10 +12,10 @@ import pytest
 
 from optdisc.design import design
 from optdisc.errors import ParameterValueError, SolverError, SolverOptionError
+from optdisc.families.registry import family_for
 from optdisc.fidelity import cost
-from optdisc.formulas import family_for
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

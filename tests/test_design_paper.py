@@ -20,8 +20,8 @@ from optdisc.design.paper_algorithm import _direction
 from optdisc.design.start import resolve_start, stable_start
 from optdisc.errors import NoStableStartError, ParameterValueError, UnstableDesignError
 from optdisc.fidelity import STABILITY_MARGIN, cost, evaluate
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

@@ -7,15 +7,15 @@ import pytest
 
 from optdisc.cli import main
 from optdisc.design import design
-from optdisc.environment import Environment
 from optdisc.errors import NothingToOptimiseError
 from optdisc.fidelity import ACCURACY_RTOL, evaluate
-from optdisc.plant import Plant
-from optdisc.problem import make_problem
+from optdisc.model.plant import Plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
 
 LAG_MODEL = '''
 import casadi as ca
-from optdisc.plant import Plant
+from optdisc.model.plant import Plant
 PARAMETERS = {}
 def make_plant():
     x = ca.SX.sym("x", 2)
@@ -77,7 +77,7 @@ def test_simulator_radius_is_the_formula_margin():
     """AB2 at 35 Hz on the rotor: the whole Phi_bar's radius is the input model's
     exp(-0.01/35); the simulator block's is AB2's own margin on the rotor's modes, computed
     here from the two-step companion matrix of the linearized plant."""
-    from optdisc.loading import load_plant
+    from optdisc.model.loading import load_plant
 
     plant = load_plant("rotor")
     lin = plant.linearize()
@@ -106,7 +106,7 @@ def test_modes_beyond_the_accurate_range(capsys, args, culprit):
 
 def test_cutoff_1000_fs_is_accurate():
     """The top of the stated range (cutoff 1000 fs, |lambda| dt = 6.3e3) passes the guard."""
-    from optdisc.loading import load_plant
+    from optdisc.model.loading import load_plant
 
     problem = make_problem(load_plant("rotor"), 35.0, 2, Environment(prefilter_cutoff_hz=35e3))
     fid = evaluate(problem, np.full(4, 1.5))

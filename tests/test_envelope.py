@@ -28,8 +28,8 @@ from optdisc.errors import (
     UnknownParameterError,
     UnstablePlantError,
 )
+from optdisc.families.registry import family_for
 from optdisc.fidelity import cost_and_gradient
-from optdisc.formulas import family_for
 
 WEIGHTS = (12000.0, 16400.0, 22000.0)
 

@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 import optdisc
+from optdisc.analysis.fidelity_map import GridSpec, fidelity_map
 from optdisc.cli import main
 from optdisc.envelope import Schedule
 from optdisc.errors import ConfigError
-from optdisc.fidelity_map import GridSpec, fidelity_map
-from optdisc.runner import run_study, study_tasks
-from optdisc.study import load_study, parse_study
+from optdisc.study.run import run_study, study_tasks
+from optdisc.study.spec import load_study, parse_study
 
 BASE = """
 name = "env"
@@ -136,7 +136,7 @@ def test_small_study_numbers_are_pointwise_J(small):
             beta = (sched.beta_at(p["parameters"]["Omega"]) if label == "schedule-Omega"
                     else r.result["beta"])
             f = optdisc.evaluate(prob, beta)
-            # the study's points come from the parametric rotor (optdisc.parametric), this
+            # the study's points come from the parametric rotor (optdisc.model.parametric), this
             # one from make_plant: the same expressions with constants folded differently,
             # equal to rounding
             assert p["stable"] == f.stable, label
@@ -222,7 +222,7 @@ def test_rotor_envelope_study_at_one_rate(tmp_path):
 
 
 def test_envelope_spec_checked_in_code_too():
-    from optdisc.study import EnvelopeSpec
+    from optdisc.study.spec import EnvelopeSpec
 
     assert EnvelopeSpec({"W": (12000, 22000)}).points == 2
     for kw, pattern in [({"grid": {}}, "non-empty table"),

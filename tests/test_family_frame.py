@@ -11,9 +11,9 @@ import pytest
 from _frame_context import family_transition, random_context
 
 from optdisc.errors import DimensionError
-from optdisc.family import frame_transition
-from optdisc.family_one_step import ONE_STEP, OneStepFamily
-from optdisc.formulas import FAMILIES
+from optdisc.families.base import frame_transition
+from optdisc.families.one_step import ONE_STEP, OneStepFamily
+from optdisc.families.registry import FAMILIES
 
 
 def _betas(family, n, rng):

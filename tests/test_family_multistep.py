@@ -1,4 +1,4 @@
-"""The open s-step families (optdisc.family_multistep): order conditions, J against
+"""The open s-step families (optdisc.families.multistep): order conditions, J against
 brute-force time stepping and the paper's families, the textbook stability intervals of AB3
 and AB4, the adjoint gradient, the solvers, simulation and generated C, and the CLI."""
 
@@ -15,21 +15,21 @@ import numpy as np
 import pytest
 from _bruteforce import build_reference, fine_propagators, horizon_frames, simpson_weights
 
-from optdisc.codegen import generate_c
+from optdisc.analysis.simulate import simulate
 from optdisc.design import design
-from optdisc.environment import Environment
 from optdisc.errors import (
     DimensionError,
     NothingToOptimiseError,
     OptdiscError,
     ParameterValueError,
 )
-from optdisc.family_multistep import MultistepFamily, adams_weights, order_conditions
+from optdisc.export.codegen import generate_c
+from optdisc.families.multistep import MultistepFamily, adams_weights, order_conditions
+from optdisc.families.registry import FAMILIES, family_for, get_family, get_formula
 from optdisc.fidelity import cost, cost_and_gradient, evaluate
-from optdisc.formulas import FAMILIES, family_for, get_family, get_formula
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.simulate import simulate
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

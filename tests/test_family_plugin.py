@@ -18,15 +18,15 @@ import numpy as np
 import pytest
 from _frame_context import family_transition, random_context
 
-from optdisc.codegen import generate_c
+from optdisc.analysis.simulate import simulate
 from optdisc.design import design
-from optdisc.environment import Environment
-from optdisc.family import FamilyMatrices, Formula, FormulaFamily, frame_transition
+from optdisc.export.codegen import generate_c
+from optdisc.families.base import FamilyMatrices, Formula, FormulaFamily, frame_transition
+from optdisc.families.registry import FAMILIES, get_family
 from optdisc.fidelity import cost, cost_and_gradient, evaluate
-from optdisc.formulas import FAMILIES, get_family
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.simulate import simulate
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
 
 
 class ThreeStepFamily(FormulaFamily):
@@ -95,7 +95,7 @@ def test_not_registered_and_passed_through():
 
 def test_matrices_are_the_frame_function_on_the_linear_plant():
     """The family's hand-written matrices() equal its frame function on a random linear
-    plant (:func:`optdisc.family.frame_transition`) to rounding (1e-13 of the largest entry,
+    plant (:func:`optdisc.families.base.frame_transition`) to rounding (1e-13 of the largest entry,
     entries O(1)), at its Euler member and away from it."""
     ctx = random_context(FAMILY, np.random.default_rng(1), n=2)
     assert ctx.layout.hist.size == 2 * ctx.input_reads.size > 0
@@ -248,7 +248,7 @@ class SplitTwoStep(FormulaFamily):
     lags = 1
 
     def __init__(self):
-        from optdisc.formulas import FAMILIES
+        from optdisc.families.registry import FAMILIES
 
         self.base = FAMILIES["two-step"]
 

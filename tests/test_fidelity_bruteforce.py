@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from _bruteforce import build_reference, reference_e_ss2, reference_e_t2, transition_matrix
 
-from optdisc.environment import LTI, Environment
 from optdisc.fidelity import evaluate
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import LTI, Environment
 
 RTOL = 1e-6
 

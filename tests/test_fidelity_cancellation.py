@@ -17,10 +17,10 @@ import pytest
 
 from optdisc.design import design
 from optdisc.errors import NumericalAccuracyError
+from optdisc.families.registry import family_for
 from optdisc.fidelity import ACCURACY_RTOL, adjoint_state, cost, evaluate
-from optdisc.formulas import family_for
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18,
                                 reason="long double is not extended precision here")

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from optdisc.environment import Environment, butterworth
 from optdisc.fidelity import (
     STABILITY_MARGIN,
     cost,
@@ -18,9 +17,10 @@ from optdisc.fidelity import (
     solve_dlyap,
     spectral_radius,
 )
-from optdisc.integrals import expm
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.numerics.integrals import expm
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment, butterworth
 
 
 def _scalar(a, b=1.0, c=1.0, d=0.0):

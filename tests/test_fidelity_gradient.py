@@ -6,7 +6,6 @@ import control
 import numpy as np
 import pytest
 
-from optdisc.environment import Environment
 from optdisc.errors import UnstableDesignError
 from optdisc.fidelity import (
     adjoint_state,
@@ -15,8 +14,9 @@ from optdisc.fidelity import (
     newton_matrix,
     value_and_gradient,
 )
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
 
 CASES = [
     # (id, model, fs, steps, beta, env)
@@ -165,8 +165,8 @@ def test_simulator_radius_derivatives_match_differences(family, fs, seed):
     member (whose spurious roots at 0 are multiple: the case an eigenvector-basis formula
     gets wrong) and at a perturbed point."""
     from optdisc.design.start import resolve_start
+    from optdisc.families.registry import get_family
     from optdisc.fidelity import simulator_radius_derivatives, simulator_spectral_radius
-    from optdisc.formulas import get_family
 
     pr = make_problem(load_plant("rotor"), fs, get_family(family))
     rng = np.random.default_rng(seed)

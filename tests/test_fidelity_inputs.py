@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from optdisc.cli import main
-from optdisc.environment import LTI, Environment
 from optdisc.errors import (
     ConfigError,
     DimensionError,
@@ -22,8 +21,9 @@ from optdisc.errors import (
     UnstablePlantError,
 )
 from optdisc.fidelity import cost, cost_and_gradient, evaluate
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import LTI, Environment
 
 
 @pytest.fixture(scope="module")

@@ -17,10 +17,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from optdisc.environment import Environment
 from optdisc.fidelity import evaluate
-from optdisc.holds import HOLDS
-from optdisc.problem import make_problem
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
+from optdisc.problem.holds import HOLDS
 
 #: J is a sum of O(N^2) products of Lyapunov-solution entries; rescaling the states by up to
 #: 1e2 in condition number costs a few digits of the double-precision result, not more.

@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 from _maps import synthetic_map
 
-import optdisc.fidelity_map as fm
+import optdisc.analysis.fidelity_map as fm
 from optdisc import ConfigError, UnknownParameterError, load_plant
+from optdisc.analysis.fidelity_map import MAX_POINTS, GridSpec, fidelity_map
 from optdisc.cli import main
+from optdisc.cli.map import parse_grid
 from optdisc.errors import NumericalAccuracyError
+from optdisc.families.registry import get_formula
 from optdisc.fidelity import evaluate
-from optdisc.fidelity_map import MAX_POINTS, GridSpec, fidelity_map, parse_grid
-from optdisc.formulas import get_formula
-from optdisc.parametric import PointLinearizer
-from optdisc.problem import make_problem
+from optdisc.model.parametric import PointLinearizer
+from optdisc.problem.augmented import make_problem
 
 
 def cli(capsys, *argv):
@@ -246,8 +247,8 @@ def test_out_checked_before_any_work(tmp_path, capsys):
 
 
 def test_cli_map_from_a_design_marks_it(tmp_path, capsys):
-    from optdisc.runner import run_study
-    from optdisc.study import parse_study
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
 
     study = parse_study('name = "mini"\n[model]\nref = "rotor"\n[design]\nrates = [30]\n'
                         'formulas = ["two-step"]\nsolvers = ["ipopt-reduced"]\n')
@@ -277,8 +278,8 @@ def test_cli_map_from_a_design_marks_it(tmp_path, capsys):
 
 
 def test_cli_map_grids_over_a_parameter_the_design_set(tmp_path, capsys):
-    from optdisc.runner import run_study
-    from optdisc.study import parse_study
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
 
     study = parse_study('name = "heavy"\n[model]\nref = "rotor"\nparameters = { W = 20000.0 }\n'
                         '[design]\nrates = [35]\nformulas = ["two-step"]\n'
@@ -302,7 +303,7 @@ def test_cli_map_grids_over_a_parameter_the_design_set(tmp_path, capsys):
 def test_plot_fidelity_map_writes_a_png(tmp_path, shape):
     # small grids hatch cell by cell, large ones (> 2000 unstable cells) as regions; a
     # single-valued second axis is drawn as a line plot
-    from optdisc.plotting import plot_fidelity_map
+    from optdisc.analysis.plotting import plot_fidelity_map
 
     path = plot_fidelity_map(synthetic_map(*shape), tmp_path / "map.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

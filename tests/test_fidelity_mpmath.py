@@ -19,11 +19,11 @@ import mpmath as mp
 import numpy as np
 import pytest
 
-from optdisc.environment import Environment
 from optdisc.errors import NumericalAccuracyError
 from optdisc.fidelity import ACCURACY_RTOL, evaluate
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
 
 DPS = 50
 

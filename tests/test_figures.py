@@ -10,14 +10,14 @@ from _maps import synthetic_map
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from optdisc import Plant, SignalInfo
-from optdisc.loading import load_plant
-from optdisc.plotting import (
+from optdisc.analysis.plotting import (
     plot_step_responses,
     squared_unit,
     step_responses_figure,
     time_history_figure,
 )
-from optdisc.simulate import simulate
+from optdisc.analysis.simulate import simulate
+from optdisc.model.loading import load_plant
 
 
 @pytest.fixture(scope="module")
@@ -174,8 +174,8 @@ def test_study_step_plot_has_units_and_an_uncovered_legend(tmp_path):
 def test_study_responses_carry_the_models_units(tmp_path):
     # a study of a model that declares units: its journaled responses name them, so the step
     # plot labels the axes and the step in rad
-    from optdisc.runner import run_study
-    from optdisc.study import parse_study
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
 
     text = ('name = "rotor-units"\n[model]\nref = "rotor"\nparameters = { inflow = "frozen" }\n'
             '[design]\nrates = [35]\nformulas = []\ncompare = ["ab2"]\n'
@@ -194,7 +194,7 @@ def test_map_radius_scale_shows_the_margin():
     # centred at 1 and spans the stable points' margin, so 0.97 and 0.99 get clearly
     # different blues; larger radii saturate (extend arrow)
 
-    from optdisc.plotting import fidelity_map_figure, radius_norm
+    from optdisc.analysis.plotting import fidelity_map_figure, radius_norm
 
     fmap = synthetic_map(12, 9)
     rs = fmap.simulator_spectral_radius
@@ -213,14 +213,14 @@ def test_map_radius_scale_shows_the_margin():
 
 def test_map_line_plot_legend_is_off_the_data():
 
-    from optdisc.plotting import fidelity_map_figure
+    from optdisc.analysis.plotting import fidelity_map_figure
 
     fig = fidelity_map_figure(synthetic_map(40, 1))
     assert _covering(fig) == []
 
 
 def test_cost_vs_rate_axis_takes_the_models_units():
-    from optdisc.plotting import cost_vs_rate_figure
+    from optdisc.analysis.plotting import cost_vs_rate_figure
 
     fig = cost_vs_rate_figure([20, 30, 40], {"AB2": [None, 0.1, 0.01]}, output_units=["m", "m"])
     assert fig.axes[0].get_ylabel() == "fidelity J [m$^2$ s] (log)"

@@ -31,9 +31,9 @@ from fmpy.validation import validate_fmu  # noqa: E402
 
 from optdisc.cli import main  # noqa: E402
 from optdisc.errors import ConfigError, UnstableDesignError  # noqa: E402
-from optdisc.fmu import build_fmu  # noqa: E402
-from optdisc.formulas import get_formula, step_function  # noqa: E402
-from optdisc.loading import load_plant  # noqa: E402
+from optdisc.export.fmu import build_fmu  # noqa: E402
+from optdisc.families.registry import get_formula, step_function  # noqa: E402
+from optdisc.model.loading import load_plant  # noqa: E402
 
 CC = shutil.which("cc") or shutil.which("gcc")
 needs_cc = pytest.mark.skipif(CC is None, reason="no system C compiler (cc/gcc) on PATH")
@@ -57,8 +57,8 @@ CASES = [
 @pytest.fixture(scope="module")
 def design30(tmp_path_factory):
     """A two-step design of the rotor at 30 Hz by a study (IPOPT, reduced space)."""
-    from optdisc.runner import run_study
-    from optdisc.study import parse_study
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
 
     out = tmp_path_factory.mktemp("study")
     study = parse_study('name = "fmu30"\n[model]\nref = "rotor"\n[design]\nrates = [30]\n'
@@ -513,7 +513,7 @@ def test_invalid_names_sanitized_and_collisions_refused(tmp_path):
     assert res.model_identifier == "odd_model" and res.binary is None
     assert "source FMU only" in res.binary_note
 
-    from optdisc.loading import load_factory
+    from optdisc.model.loading import load_factory
     clash = load_factory(str(model))[0](y="torque_in")
     with pytest.raises(ConfigError, match=r"output 'torque_in' and the input 'torque-in' both"):
         build_fmu(clash, 50.0, [1.5, 1.5], 2, tmp_path / "clash.fmu", compiler=False)
@@ -576,7 +576,7 @@ def test_huge_step_refused_at_once(tmp_path):
     import sys
     from pathlib import Path
 
-    from optdisc.fmu import MAX_FRAMES_PER_STEP
+    from optdisc.export.fmu import MAX_FRAMES_PER_STEP
 
     plant = load_plant("spring_mass")
     path = tmp_path / "sm.fmu"

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from optdisc.fidelity import evaluate
-from optdisc.integrals import interval_integrals
-from optdisc.problem import make_problem
+from optdisc.numerics.integrals import interval_integrals
+from optdisc.problem.augmented import make_problem
 
 A_SPRING = np.array([[0.0, 1.0], [-16.0, -1.6]])
 

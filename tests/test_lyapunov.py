@@ -1,4 +1,4 @@
-"""The one discrete Lyapunov solver (optdisc.lyapunov): the shared-F solver of the exact
+"""The one discrete Lyapunov solver (optdisc.numerics.lyapunov): the shared-F solver of the exact
 Hessian is the same doubling sum as the one of J, and stays accurate near rho = 1."""
 
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 import scipy.linalg as sla
 
 from optdisc.errors import SolverError
-from optdisc.loading import load_plant
-from optdisc.lyapunov import DiscreteLyapunov, is_stable, solve_dlyap, spectral_radius
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.numerics.lyapunov import DiscreteLyapunov, is_stable, solve_dlyap, spectral_radius
+from optdisc.problem.augmented import make_problem
 
 
 def _rel_residual(F, X, Q):
@@ -98,15 +98,15 @@ def _force(monkeypatch, method, group=3):
     """Send the block equations of TriangularLyapunov to ``method``: "direct" (the default for
     small blocks), "doubling" (KRONECKER_MAX_UNKNOWNS at 0) or "schur" (also SCHUR_MIN_RHS at
     1, and index groups of ``group``, so that small blocks have several)."""
-    import optdisc.lyapunov
+    import optdisc.numerics.lyapunov
 
     if method != "direct":
-        monkeypatch.setattr(optdisc.lyapunov, "KRONECKER_MAX_UNKNOWNS", 0)
+        monkeypatch.setattr(optdisc.numerics.lyapunov, "KRONECKER_MAX_UNKNOWNS", 0)
     if method == "schur":
-        monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 1)
-        monkeypatch.setattr(optdisc.lyapunov, "_SCHUR_GROUP", group)
+        monkeypatch.setattr(optdisc.numerics.lyapunov, "SCHUR_MIN_RHS", 1)
+        monkeypatch.setattr(optdisc.numerics.lyapunov, "_SCHUR_GROUP", group)
     elif method == "doubling":
-        monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
+        monkeypatch.setattr(optdisc.numerics.lyapunov, "SCHUR_MIN_RHS", 10**9)
 
 
 def _block_triangular(rho_exact):
@@ -139,7 +139,7 @@ def test_block_triangular_solver_against_the_whole_matrix_sum(rho_exact, method,
     or by their Schur forms (groups of 3 indices: several column groups per equation).
     Tolerance 1e-12 relative: the condition of these equations is about 1 / (1 - rho^2) <= 2e3
     here, times eps (measured: at most 2.1e-14, by each method)."""
-    from optdisc.lyapunov import TriangularLyapunov
+    from optdisc.numerics.lyapunov import TriangularLyapunov
 
     _force(monkeypatch, method)
 
@@ -177,8 +177,8 @@ def test_stack_solve_in_schur_coordinates(rho_exact, monkeypatch):
     blocks, passed both as plain arrays and as the views the recursion reads without a copy.
     Tolerance 1e-12 relative as above (measured: at most 5e-15); Z_tt is symmetric to the bit.
     Where the block equations are solved directly it refuses the stack."""
-    import optdisc.lyapunov
-    from optdisc.lyapunov import TriangularLyapunov
+    import optdisc.numerics.lyapunov
+    from optdisc.numerics.lyapunov import TriangularLyapunov
 
     _force(monkeypatch, "schur")
     rng, N, top, bottom, F, E = _block_triangular(rho_exact)
@@ -201,7 +201,7 @@ def test_stack_solve_in_schur_coordinates(rho_exact, monkeypatch):
         for Y, ref in ((Ua @ Ztt @ Ua.T, X[:, top[:, None], top]),
                        (Ua @ Ztb @ Ub.T, X[:, top[:, None], bottom])):
             assert np.max(np.abs(Y - ref)) <= 1e-12 * np.max(np.abs(X))
-    monkeypatch.setattr(optdisc.lyapunov, "KRONECKER_MAX_UNKNOWNS", 128)
+    monkeypatch.setattr(optdisc.numerics.lyapunov, "KRONECKER_MAX_UNKNOWNS", 128)
     direct = TriangularLyapunov(F, top, bottom, DiscreteLyapunov(E))
     assert not direct.stack_by_schur(4)
     with pytest.raises(SolverError, match="not solved by Schur forms"):
@@ -214,10 +214,15 @@ def test_design_path_block_solve_on_a_large_plant():
     the exact Hessian (its stack by the Schur path) matches central differences."""
     import control
 
-    from optdisc.design.ipopt_reduced import exact_hessian
     from optdisc.design.start import stable_start
-    from optdisc.fidelity import BLOCK_SOLVE_MIN_SIZE, adjoint_state, cost_and_gradient, evaluate
-    from optdisc.lyapunov import SCHUR_MIN_RHS, TriangularLyapunov
+    from optdisc.fidelity import (
+        BLOCK_SOLVE_MIN_SIZE,
+        adjoint_state,
+        cost_and_gradient,
+        evaluate,
+        exact_hessian,
+    )
+    from optdisc.numerics.lyapunov import SCHUR_MIN_RHS, TriangularLyapunov
 
     rng = np.random.default_rng(3)
     n = 42
@@ -293,20 +298,20 @@ def test_schur_solves_of_the_50_state_plant_agree_with_doubling(monkeypatch, ben
     relative: the computed Schur forms are exact for matrices within a few eps of S and E, and
     the solutions move by about that over 1 - rho(S) rho(E) (measured: 3e-14; residuals
     5e-15)."""
-    import optdisc.lyapunov
+    import optdisc.numerics.lyapunov
     from optdisc.design.start import stable_start
     from optdisc.fidelity import adjoint_state
-    from optdisc.lyapunov import TriangularLyapunov
+    from optdisc.numerics.lyapunov import TriangularLyapunov
 
     pr = make_problem(benchmark_plant, 50.0, 2)
     st = adjoint_state(pr, stable_start(pr).beta)
     ex = pr.exact_part
     Qs = _hessian_stack(pr, st)
-    assert Qs.shape[0] >= optdisc.lyapunov.SCHUR_MIN_RHS
+    assert Qs.shape[0] >= optdisc.numerics.lyapunov.SCHUR_MIN_RHS
     tri = TriangularLyapunov(st.F, ex.top, ex.bottom, ex.lyapunov)
     X1 = tri.solve_many(Qs)
     assert tri._tt._work[False] and tri._tb._work[False]  # both by Schur
-    monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
+    monkeypatch.setattr(optdisc.numerics.lyapunov, "SCHUR_MIN_RHS", 10**9)
     X0 = TriangularLyapunov(st.F, ex.top, ex.bottom, ex.lyapunov).solve_many(Qs)
     rho_S = spectral_radius(tri.S)
     tol = 10 * np.finfo(float).eps / (1.0 - rho_S * spectral_radius(st.F))
@@ -323,10 +328,9 @@ def test_hessian_in_schur_coordinates_on_the_50_state_plant(monkeypatch, benchma
     every block solve a doubling sum (the stack then by TriangularLyapunov.solve_many and the
     P_j contracted as they are). Tolerance 10 eps / (1 - rho(S) rho(F)) = 1.05e-13 relative,
     the stack solve's (measured: 2.3e-14)."""
-    import optdisc.lyapunov
-    from optdisc.design.ipopt_reduced import hessian_at
+    import optdisc.numerics.lyapunov
     from optdisc.design.start import stable_start
-    from optdisc.fidelity import adjoint_state
+    from optdisc.fidelity import adjoint_state, hessian_at
 
     pr = make_problem(benchmark_plant, 50.0, 2)
     st = adjoint_state(pr, stable_start(pr).beta)
@@ -338,7 +342,7 @@ def test_hessian_in_schur_coordinates_on_the_50_state_plant(monkeypatch, benchma
                         lambda self, *a: calls.append(1) or real(self, *a))
     H1 = hessian_at(pr, st)
     assert calls == [1]
-    monkeypatch.setattr(optdisc.lyapunov, "SCHUR_MIN_RHS", 10**9)
+    monkeypatch.setattr(optdisc.numerics.lyapunov, "SCHUR_MIN_RHS", 10**9)
     assert not tri.stack_by_schur(pr.n_params)
     H0 = hessian_at(pr, st)
     assert calls == [1] and not np.array_equal(H1, H0)
@@ -386,7 +390,7 @@ def test_schur_solves_near_rho_one_against_mpmath(seed, monkeypatch):
     10 eps / (1 - rho^2) = 1.1e-11 relative: the computed Schur forms are exact for matrices
     within a few eps of S and E, and the solutions move by about that over 1 - rho^2
     (measured: Schur at most 5.3e-12, doubling at most 6e-13)."""
-    from optdisc.lyapunov import TriangularLyapunov
+    from optdisc.numerics.lyapunov import TriangularLyapunov
 
     rng = np.random.default_rng(seed)
     nt, nb = (6, 6) if seed == 11 else (7, 5)
@@ -429,8 +433,7 @@ def test_rotor_design_path_by_schur(monkeypatch):
     P 1.2e-13, L 4.2e-13, the Hessian 2.9e-13 against the direct blocks; P 1.9e-13 against
     mpmath, the direct blocks' P 1.1e-13)."""
     import optdisc.fidelity
-    from optdisc.design.ipopt_reduced import exact_hessian
-    from optdisc.fidelity import adjoint_state
+    from optdisc.fidelity import adjoint_state, exact_hessian
 
     pr = make_problem(load_plant("rotor"), 30.0, 2)
     b = np.array([0.98, 1.8, 1.42, 1.68])  # near the design's answer
@@ -451,7 +454,7 @@ def test_schur_solve_failures_are_solver_errors(monkeypatch):
     """A Schur solve of a pair with rho(A) rho(B) >= 1 (no convergent sum: doubling would
     diverge), one whose right-hand side is not finite and one of a matrix that is not (no
     Schur form) raise SolverError, as the other methods do."""
-    from optdisc.lyapunov import _Stein
+    from optdisc.numerics.lyapunov import _Stein
 
     _force(monkeypatch, "schur")
     rng = np.random.default_rng(2)
@@ -475,7 +478,7 @@ def test_schur_solve_failures_are_solver_errors(monkeypatch):
 def test_schur_form_of_the_transpose_and_its_groups():
     """The Schur form of F^T built from F's (indices reversed) reproduces F^T with a quasi upper
     triangular factor, and no index group of either splits a 2x2 block."""
-    from optdisc.lyapunov import _SchurForm
+    from optdisc.numerics.lyapunov import _SchurForm
 
     rng = np.random.default_rng(4)
     F = rng.normal(size=(23, 23))
@@ -500,7 +503,7 @@ def _interleaved(rng, n):
         F = rng.normal(size=(n, n))
         F *= 0.9 / spectral_radius(F)
         T, _ = sla.schur(F, output="real")
-        from optdisc.lyapunov import _block_runs
+        from optdisc.numerics.lyapunov import _block_runs
 
         if len(_block_runs(T)) >= 4:
             return F
@@ -514,7 +517,7 @@ def test_column_factors_are_the_kronecker_matrices(s):
     blocks interleave (several runs) and for fewer rows than T_a has: D^-1 M is unit upper
     triangular where the solve reads it, and the solve is M^-1 Y (np.linalg.solve). Tolerance
     1e-13 relative (these matrices have condition numbers below 1e2)."""
-    from optdisc.lyapunov import _ColumnFactors, _SchurForm
+    from optdisc.numerics.lyapunov import _ColumnFactors, _SchurForm
 
     rng = np.random.default_rng(5)
     Ta, _ = sla.schur(_interleaved(rng, 9), output="real")
@@ -544,8 +547,8 @@ def test_schur_forms_and_their_runs(sort, monkeypatch):
     Stein solve by either form, symmetric or not, with column groups of 2 matches the
     Kronecker solve to 1e-12 relative (condition about 1 / (1 - 0.81): measured at most
     4.4e-15)."""
-    import optdisc.lyapunov
-    from optdisc.lyapunov import _SchurForm, _Stein
+    import optdisc.numerics.lyapunov
+    from optdisc.numerics.lyapunov import _SchurForm, _Stein
 
     rng = np.random.default_rng(6)
     F, G = _interleaved(rng, 9), _interleaved(rng, 7)
@@ -557,7 +560,7 @@ def test_schur_forms_and_their_runs(sort, monkeypatch):
     assert np.max(np.abs(form.U @ form.T @ form.U.T - F)) <= 1e-14 * np.max(np.abs(F)) * 9
     pairs = [z for _, _, z in form.runs]
     assert (pairs == [2, 1]) if sort else (len(pairs) >= 4)
-    monkeypatch.setattr(optdisc.lyapunov, "_SCHUR_GROUP", 2)
+    monkeypatch.setattr(optdisc.numerics.lyapunov, "_SCHUR_GROUP", 2)
     a, b = DiscreteLyapunov(F), DiscreteLyapunov(G)
     R = rng.normal(size=(9, 9))
     for other, Q, symmetric in ((b, R[:, :7], False), (a, R + R.T, True)):

@@ -9,9 +9,9 @@ import pytest
 from optdisc.cli import main
 from optdisc.errors import NumericalOverflowError, UnstableDesignError
 from optdisc.fidelity import adjoint_state, cost, evaluate
-from optdisc.loading import load_plant
-from optdisc.lyapunov import solve_dlyap
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.numerics.lyapunov import solve_dlyap
+from optdisc.problem.augmented import make_problem
 
 A = np.array([[0.0, 1.0], [-16.0, -1.6]])
 

@@ -17,7 +17,7 @@ import optdisc
 from optdisc.bundled import MODELS_DIR, STUDIES_DIR, known_models, known_studies, study_path
 from optdisc.cli import main
 from optdisc.errors import ConfigError
-from optdisc.study import load_study
+from optdisc.study.spec import load_study
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-import optdisc.parametric as parametric
+import optdisc.model.parametric as parametric
 from optdisc import (
     Model,
     ModelError,
@@ -22,12 +22,12 @@ from optdisc import (
     UnstablePlantError,
     load_plant,
 )
+from optdisc.analysis.fidelity_map import GridSpec, fidelity_map
 from optdisc.envelope import make_envelope
+from optdisc.families.registry import get_formula
 from optdisc.fidelity import evaluate
-from optdisc.fidelity_map import GridSpec, fidelity_map
-from optdisc.formulas import get_formula
-from optdisc.loading import load_factory
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_factory
+from optdisc.problem.augmented import make_problem
 
 # Tolerances. The parametric plant and the factory's plant are the same define(p), with the
 # varied parameters' constants folded by Python in one and kept symbolic by CasADi in the

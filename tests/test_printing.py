@@ -4,7 +4,7 @@ and every step weight of an s-step design."""
 import pytest
 
 from optdisc.cli import main
-from optdisc.lyapunov import STABILITY_MARGIN, format_radius
+from optdisc.numerics.lyapunov import STABILITY_MARGIN, format_radius
 
 
 @pytest.mark.parametrize("rho,text", [

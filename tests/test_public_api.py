@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import optdisc
-import optdisc.lyapunov
+import optdisc.numerics.lyapunov
 
 
 def test_all_names_exist_once():
@@ -26,7 +26,7 @@ def test_the_package_example_runs():
     """The docstring example of optdisc (load, problem, evaluate, design, simulate)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optdisc.LemmaWarning)
-        for mod in (optdisc, optdisc.lyapunov):
+        for mod in (optdisc, optdisc.numerics.lyapunov):
             res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
             assert res.attempted > 0 and res.failed == 0, mod.__name__
 
@@ -46,7 +46,7 @@ def test_import_loads_no_cli_no_matplotlib_and_no_scipy_signal():
 def test_butterworth_realization_equals_scipy_signal_to_the_bit(order):
     import scipy.signal
 
-    from optdisc.environment import _butterworth_companion
+    from optdisc.problem.environment import _butterworth_companion
 
     for cutoff_hz in (0.01, 0.3, 1.0, 2.5, 7.0, 13.3, 123.456, 1e3, 1e5):
         wc = 2.0 * np.pi * cutoff_hz

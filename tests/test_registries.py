@@ -9,11 +9,11 @@ import re
 import pytest
 
 from optdisc.design import SOLVERS, design, get_solver
-from optdisc.environment import Environment
 from optdisc.errors import OptdiscError
-from optdisc.formulas import FORMULAS, get_formula
-from optdisc.holds import HOLDS, get_hold
-from optdisc.problem import make_problem
+from optdisc.families.registry import FORMULAS, get_formula
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
+from optdisc.problem.holds import HOLDS, get_hold
 
 #: (kind, registry, lookup): the lookup turns a registered name into its entry.
 REGISTRIES = [

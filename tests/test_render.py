@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from optdisc.errors import TemplateError
-from optdisc.render import placeholders, render, template_names
+from optdisc.export.render import placeholders, render, template_names
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -25,7 +25,7 @@ TEMPLATES = PACKAGE / "templates"
 
 def test_no_c_source_in_python():
     """No module of optdisc holds C (``#include``) or a C function signature of the FMI
-    interface: the C is in optdisc/templates/ or comes from CasADi's code generator."""
+    interface: the C is in optdisc/export/templates/ or comes from CasADi's code generator."""
     for path in PACKAGE.rglob("*.py"):
         text = path.read_text(encoding="utf-8")
         assert "#include" not in text, path

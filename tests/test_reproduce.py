@@ -8,9 +8,9 @@ import pytest
 
 from optdisc.cli import main
 from optdisc.fidelity import cost
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.reproduce import PAPER_BETA, bisect_rate, ordering_table
+from optdisc.model.loading import load_plant
+from optdisc.paper.reproduce import PAPER_BETA, bisect_rate, ordering_table
+from optdisc.problem.augmented import make_problem
 
 
 def test_reproduce_end_to_end(tmp_path, capsys):
@@ -69,7 +69,7 @@ def test_reproduce_unknown_check_solver(tmp_path, capsys):
 
 def test_reproduce_api_unknown_check_solver(tmp_path):
     from optdisc.errors import ConfigError
-    from optdisc.reproduce import reproduce
+    from optdisc.paper.reproduce import reproduce
 
     with pytest.raises(ConfigError, match="check_solver: unknown solver 'bogus'"):
         reproduce(tmp_path / "rep", check_solver="bogus")

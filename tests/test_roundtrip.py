@@ -17,10 +17,10 @@ import json
 import numpy as np
 import pytest
 
-from optdisc.bundle import SCHEMA_VERSION
 from optdisc.cli import main
 from optdisc.design import DEFAULT_SOLVER
 from optdisc.fidelity import FIDELITY_KEYS
+from optdisc.study.bundle import SCHEMA_VERSION
 
 #: Relative agreement of J read back against J recorded (the same computation on the same
 #: numbers; the coefficients pass through JSON's shortest round-tripping repr).
@@ -175,8 +175,8 @@ def test_comparison_rows_through_evaluate(docs):
 
 def test_study_task_through_evaluate(docs, tmp_path):
     """A design task of a study bundle, as ``RESULTS.json#ID`` and saved on its own."""
-    from optdisc.runner import run_study
-    from optdisc.study import parse_study
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
 
     study = parse_study('name = "mini"\n[model]\nref = "rotor"\n[design]\nrates = [30]\n'
                         f'formulas = ["two-step"]\nsolvers = ["{DEFAULT_SOLVER}"]\n')

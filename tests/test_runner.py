@@ -14,14 +14,14 @@ import pytest
 
 from optdisc.cli import main
 from optdisc.design import design
-from optdisc.environment import Environment
 from optdisc.errors import ConfigError, ModelNotFoundError
+from optdisc.families.registry import get_formula
 from optdisc.fidelity import evaluate
-from optdisc.formulas import get_formula
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.runner import LARGE_STUDY, SerialExecutor, run_study, run_task, study_tasks
-from optdisc.study import load_study, parse_study
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
+from optdisc.study.run import LARGE_STUDY, SerialExecutor, run_study, run_task, study_tasks
+from optdisc.study.spec import load_study, parse_study
 
 # The rotor at 35 Hz with the fast reduced-space solver (about 0.1 s a design) and AB2 for
 # comparison; a non-default environment so that the comparison exercises passing it through.
@@ -355,7 +355,7 @@ def test_large_study_needs_yes(tmp_path, capsys):
 
 
 def test_large_study_threshold_and_yes(tmp_path, monkeypatch):
-    import optdisc.runner as runner
+    import optdisc.study.run as runner
 
     monkeypatch.setattr(runner, "LARGE_STUDY", 3)
     with pytest.raises(ConfigError, match=r"has 4 tasks, more than 3: 2 left to compute"):
@@ -659,7 +659,7 @@ def test_journal_writes_strict_json_whatever_the_values(tmp_path):
     so appending never fails on a value (it raised ValueError before)."""
     import numpy as np
 
-    from optdisc.journal import Journal, read_journal
+    from optdisc.study.journal import Journal, read_journal
 
     with Journal(tmp_path / "journal.jsonl") as j:
         j.append({"type": "response", "y_hat": np.array([[0.1, np.nan], [np.inf, -np.inf]])})

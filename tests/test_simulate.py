@@ -1,4 +1,4 @@
-"""optdisc.simulate: agreement with the fidelity measure on a linear plant, a second
+"""optdisc.analysis.simulate: agreement with the fidelity measure on a linear plant, a second
 integrator, divergence detection and bad input."""
 
 import json
@@ -8,13 +8,13 @@ import warnings
 import numpy as np
 import pytest
 
+from optdisc.analysis.simulate import MAX_FRAMES, parse_input, simulate
 from optdisc.cli import main
-from optdisc.environment import Environment
 from optdisc.errors import ConfigError, DimensionError, SolverError
 from optdisc.fidelity import evaluate
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
-from optdisc.simulate import MAX_FRAMES, parse_input, simulate
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
+from optdisc.problem.environment import Environment
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_diverging_run_is_detected_without_overflow(rotor, tmp_path):
         assert np.all(np.isfinite(r.x_hat_frames[~after]))
         assert r.as_dict()["error_integral"] is None
     assert low.diverged_at < res.diverged_at
-    from optdisc.plotting import plot_time_history
+    from optdisc.analysis.plotting import plot_time_history
 
     png = plot_time_history(res, tmp_path / "div.png")
     assert png.stat().st_size > 10_000
@@ -199,7 +199,7 @@ def test_overflowing_input_is_a_named_error(rotor):
 def test_evaluation_budget_ends_the_integration(spring, monkeypatch):
     import importlib
 
-    sim_mod = importlib.import_module("optdisc.simulate")  # the module, not the function
+    sim_mod = importlib.import_module("optdisc.analysis.simulate")  # the module, not the function
     monkeypatch.setattr(sim_mod, "MAX_EVALUATIONS", 200)  # the run needs about 3,000
     monkeypatch.setattr(sim_mod, "EVALUATIONS_PER_FRAME", 2)  # 120 frames: 240
     with pytest.raises(SolverError, match=r"more than 240 evaluations .* reached only t = "):

@@ -17,9 +17,9 @@ import pytest
 from optdisc.cli import build_parser, main
 from optdisc.design import DEFAULT_SOLVER, SOLVERS, design, registry
 from optdisc.errors import SolverOptionError
-from optdisc.problem import make_problem
-from optdisc.runner import study_tasks
-from optdisc.study import parse_study
+from optdisc.problem.augmented import make_problem
+from optdisc.study.run import study_tasks
+from optdisc.study.spec import parse_study
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 
@@ -223,7 +223,7 @@ def test_capabilities_derived():
     """The lists read elsewhere come from the entries: Lemma checks, bounds, envelopes, cost."""
     from optdisc.design.checks import __all__ as checks_all
     from optdisc.envelope import ENVELOPE_SOLVERS, OBJECTIVES
-    from optdisc.runner import COST_RANK
+    from optdisc.study.run import COST_RANK
 
     assert "LEMMA_SOLVERS" not in checks_all
     assert registry.LEMMA_SOLVERS == tuple(n for n, s in SOLVERS.items() if s.lemma_checks)

@@ -9,7 +9,7 @@ import pytest
 
 from optdisc.design import DEFAULT_SOLVER
 from optdisc.errors import ConfigError
-from optdisc.study import DesignSpec, load_study, parse_study
+from optdisc.study.spec import DesignSpec, load_study, parse_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

@@ -1,4 +1,4 @@
-"""BLAS threads chosen by problem size (optdisc.threads): one thread inside the kernels of
+"""BLAS threads chosen by problem size (optdisc.numerics.threads): one thread inside the kernels of
 small problems, the user's setting outside and for large ones, and numbers that do not
 depend on the setting around them."""
 
@@ -11,8 +11,8 @@ import pytest
 from threadpoolctl import threadpool_info, threadpool_limits
 
 import optdisc
-from optdisc import threads
-from optdisc.lyapunov import DiscreteLyapunov, _Stein
+from optdisc.numerics import threads
+from optdisc.numerics.lyapunov import DiscreteLyapunov, _Stein
 
 
 def _counts() -> list[int]:

@@ -30,8 +30,8 @@ from optdisc.design.scale import reference_J
 from optdisc.design.search import search
 from optdisc.envelope import design_envelope, make_envelope
 from optdisc.fidelity import cost_and_gradient
-from optdisc.loading import load_plant
-from optdisc.problem import make_problem
+from optdisc.model.loading import load_plant
+from optdisc.problem.augmented import make_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
 

@@ -5,16 +5,16 @@ from __future__ import annotations
 import sys
 import warnings
 
-from ..bundle import document, plant_parameters
-from ..codegen import generate_c, generate_scheduled_c
 from ..design import DEFAULT_SOLVER, SOLVERS
 from ..envelope import ScheduleWarning, design_schedule, envelope_grid
 from ..errors import ConfigError
-from ..formulas import get_family
-from ..loading import load_plant
-from ..lyapunov import format_radius
+from ..export.codegen import generate_c, generate_scheduled_c
+from ..families.registry import get_family
+from ..model.loading import load_plant
+from ..numerics.lyapunov import format_radius
 from ..outputs import check_output_dir
-from ..problem import check_fs
+from ..problem.augmented import check_fs
+from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json, parse_sets
 from .envelope import parse_schedule
 from .options import (

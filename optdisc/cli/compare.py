@@ -5,12 +5,12 @@ from __future__ import annotations
 import sys
 import warnings
 
-from ..bundle import document, plant_parameters
-from ..comparison import compare_problem, comparison_table, rows_as_dicts
+from ..analysis.comparison import compare_problem, comparison_table, rows_as_dicts
 from ..design import SOLVERS
 from ..design.checks import LemmaWarning
 from ..errors import ConfigError
-from ..formulas import check_steps
+from ..families.registry import check_steps
+from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json
 from .design import EXIT_UNCONVERGED, add_solver_arguments, print_lemma_warnings, solver_options
 from .options import add_environment_arguments, parse_float_list, problem_from_args

@@ -7,15 +7,15 @@ import warnings
 
 import numpy as np
 
-from ..bundle import document, plant_parameters
 from ..design import DEFAULT_SOLVER, SOLVERS, design
 from ..design.checks import LemmaWarning
 from ..design.registry import check_option, get_solver, solvers_with, solvers_with_option
 from ..design.search import check_search_options, search
 from ..errors import ConfigError, ParameterValueError
-from ..formulas import check_steps
-from ..lyapunov import format_radius
-from ..problem import check_fs
+from ..families.registry import check_steps
+from ..numerics.lyapunov import format_radius
+from ..problem.augmented import check_fs
+from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments, add_objective_arguments, run_schedule
 from .envelope import run_design as run_envelope_design

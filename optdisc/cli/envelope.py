@@ -6,7 +6,6 @@ from __future__ import annotations
 import sys
 import warnings
 
-from ..bundle import document, read_design
 from ..design.registry import get_solver
 from ..envelope import (
     OBJECTIVES,
@@ -19,11 +18,12 @@ from ..envelope import (
     make_envelope,
     point_label,
 )
-from ..envelope_study import scheduled_points
 from ..errors import ConfigError
-from ..formulas import get_formula
-from ..loading import load_plant
-from ..lyapunov import format_radius
+from ..families.registry import get_formula
+from ..model.loading import load_plant
+from ..numerics.lyapunov import format_radius
+from ..study.bundle import document, read_design
+from ..study.envelope_study import scheduled_points
 from . import emit_json, parse_sets
 from .options import (
     environment_from_args,
@@ -91,7 +91,7 @@ def parse_schedule(text, what: str = "--schedule") -> tuple[str, list[float]]:
 
 def envelope_from_args(args, stored=None):
     """The :class:`~optdisc.envelope.EnvelopeProblem` of the parsed arguments and the model
-    parameters common to its points; ``stored``, a :class:`~optdisc.bundle.StoredDesign`,
+    parameters common to its points; ``stored``, a :class:`~optdisc.study.bundle.StoredDesign`,
     gives the model parameters (but the envelope's axes), frame rate, environment and family
     where the arguments do not."""
     axes = _parse_axes(args.envelope)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..bundle import document, plant_parameters, read_design
 from ..fidelity import evaluate
-from ..lyapunov import format_radius
+from ..numerics.lyapunov import format_radius
+from ..study.bundle import document, plant_parameters, read_design
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments, grid_of
 from .envelope import run_evaluate as run_envelope_evaluate

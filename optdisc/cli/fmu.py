@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from ..bundle import document, plant_parameters
-from ..environment import Environment
-from ..fmu import build_fmu, check_fmu_path, fmi_headers_dir
-from ..formulas import get_family
+from ..export.fmu import build_fmu, check_fmu_path, fmi_headers_dir
+from ..families.registry import get_family
+from ..problem.environment import Environment
+from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json
 from .options import add_frame_formula_arguments, frame_formula_from_args
 

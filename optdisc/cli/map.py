@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
-from ..bundle import stamp
-from ..environment import Environment
+from ..analysis.fidelity_map import GridSpec, fidelity_map
 from ..errors import ConfigError
-from ..fidelity_map import fidelity_map, parse_grid
-from ..loading import load_plant
+from ..model.loading import load_plant
 from ..outputs import check_output_dir
+from ..problem.environment import Environment
+from ..study.bundle import stamp
 from . import add_model_arguments, emit_json, parse_sets
 from .options import (
     add_environment_arguments,
@@ -20,10 +21,41 @@ from .options import (
     parse_float_list,
 )
 
-__all__ = ["register"]
+__all__ = ["register", "parse_grid"]
 
 #: Points that could not be evaluated listed in the text output (all are in map.csv).
 _SHOWN = 10
+
+
+def parse_grid(text: str) -> GridSpec:
+    """``"W=12000:22000:11"`` -> ``GridSpec("W", 12000.0, 22000.0, 11)``.
+
+    Raises
+    ------
+    ConfigError
+        The text is not ``NAME=LO:HI:N``, a bound is not a finite number, ``N`` is not a whole
+        number in ``1..MAX_POINTS``, or the bounds are not increasing.
+    """
+    name, eq, rest = str(text).partition("=")
+    parts = rest.split(":")
+    if not eq or not name.strip() or len(parts) != 3:
+        raise ConfigError(f"--grid expects NAME=LO:HI:N (e.g. W=12000:22000:11), got {text!r}")
+    name = name.strip()
+    bounds = []
+    for what, item in zip(("LO", "HI"), parts[:2]):
+        try:
+            v = float(item)
+        except ValueError:
+            raise ConfigError(f"--grid {text!r}: {what} {item.strip()!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ConfigError(f"--grid {text!r}: {what} {item.strip()!r} is not finite")
+        bounds.append(v)
+    try:
+        n = int(parts[2])
+    except ValueError:
+        raise ConfigError(f"--grid {text!r}: N {parts[2].strip()!r} is not a whole number") \
+            from None
+    return GridSpec(name, bounds[0], bounds[1], n)
 
 
 def register(sub) -> None:
@@ -110,7 +142,7 @@ def run(args) -> int:
         from dataclasses import replace
 
         fmap = replace(fmap, formula=label)
-    from ..plotting import plot_fidelity_map
+    from ..analysis.plotting import plot_fidelity_map
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -8,15 +8,22 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bundle import read_design
 from ..envelope import Schedule
-from ..environment import Environment
 from ..errors import ConfigError
-from ..family_multistep import STRUCTURES
-from ..formulas import FORMULAS, check_steps, family_for, get_family, get_formula, step_choices
-from ..holds import HOLDS
-from ..loading import load_plant
-from ..problem import DesignProblem, check_fs, make_problem
+from ..families.multistep import STRUCTURES
+from ..families.registry import (
+    FORMULAS,
+    check_steps,
+    family_for,
+    get_family,
+    get_formula,
+    step_choices,
+)
+from ..model.loading import load_plant
+from ..problem.augmented import DesignProblem, check_fs, make_problem
+from ..problem.environment import Environment
+from ..problem.holds import HOLDS
+from ..study.bundle import read_design
 from . import parse_sets
 
 __all__ = [
@@ -283,7 +290,7 @@ def _check_family(args, family, ref) -> None:
 
 
 def design_entry_from_args(args) -> DesignEntry:
-    """Read ``args.design`` (any document :func:`optdisc.bundle.read_design` reads); a
+    """Read ``args.design`` (any document :func:`optdisc.study.bundle.read_design` reads); a
     design for another model, or ``--fs``/``--steps``/``--order``/``--structure`` other
     than the design's, is refused naming both."""
     d = read_design(args.design)

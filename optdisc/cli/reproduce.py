@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ..bundle import stamp
+from ..study.bundle import stamp
 from . import emit_json
 
 __all__ = ["register"]
@@ -36,7 +36,7 @@ def run(args) -> int:
     from ..design import SOLVERS
     from ..errors import ConfigError
     from ..outputs import check_output_dir
-    from ..reproduce import reproduce
+    from ..paper.reproduce import reproduce
 
     for opt, name in (("--solver", args.solver), ("--check-solver", args.check_solver)):
         if name not in SOLVERS:  # before the work

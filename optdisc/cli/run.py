@@ -7,12 +7,12 @@ import signal
 import sys
 from pathlib import Path
 
-from ..bundle import stamp
 from ..bundled import known_studies, study_path
-from ..envelope_study import ENVELOPE_KINDS
 from ..errors import ConfigError, OptdiscError
-from ..runner import StudyInterrupted, check_dask, check_out_dir, run_study
-from ..study import load_study
+from ..study.bundle import stamp
+from ..study.envelope_study import ENVELOPE_KINDS
+from ..study.run import StudyInterrupted, check_dask, check_out_dir, run_study
+from ..study.spec import load_study
 from . import emit_json
 from .options import parse_float_list
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..bundle import document, plant_parameters
+from ..analysis.simulate import EVALUATIONS_PER_FRAME, MAX_EVALUATIONS, MAX_FRAMES, simulate
 from ..outputs import check_output_file, plot_formats
-from ..simulate import EVALUATIONS_PER_FRAME, MAX_EVALUATIONS, MAX_FRAMES, simulate
+from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json
 from .options import add_environment_arguments, add_formula_arguments, point_formula_from_args
 
@@ -54,7 +54,7 @@ def run(args) -> int:
     out = res.as_dict()
     out["formula"] = args.formula
     if args.plot is not None:
-        from ..plotting import plot_time_history
+        from ..analysis.plotting import plot_time_history
 
         label = args.formula or "beta = [" + ", ".join(f"{b:g}" for b in res.beta) + "]"
         plot_time_history(res, args.plot, units=plant.units, degrees=args.degrees,

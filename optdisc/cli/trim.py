@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..bundle import document, plant_parameters
-from ..loading import load_plant
+from ..model.loading import load_plant
+from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json, parse_sets
 
 __all__ = ["register", "trim_report"]

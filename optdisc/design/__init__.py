@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import NothingToOptimiseError
-from ..problem import check_problem
-from ..threads import blas_threads
+from ..numerics.threads import blas_threads
+from ..problem.augmented import check_problem
 from .checks import warn_lemma
 from .registry import DEFAULT_SOLVER, SOLVERS, SolverSpec, get_solver, parse_options
 from .result import DesignResult, IterationRecord
@@ -27,7 +27,8 @@ def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> Desi
     Raises
     ------
     ConfigError
-        ``problem`` is not a :class:`optdisc.problem.DesignProblem` or ``solver`` is unknown.
+        ``problem`` is not a :class:`optdisc.problem.augmented.DesignProblem` or ``solver`` is
+        unknown.
     SolverOptionError
         An option the solver does not know, or a value of the wrong type or out of range
         (e.g. ``max_iter`` not an integer >= 1).
@@ -54,7 +55,7 @@ def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> Desi
         raise NothingToOptimiseError(
             "nothing to optimise: the error weight M is zero (the plant has no output)"
         )
-    with blas_threads(problem.size):  # the whole design: see optdisc.threads
+    with blas_threads(problem.size):  # the whole design: see optdisc.numerics.threads
         result = spec.solve(problem, beta0, opts)
     if spec.lemma_checks:
         warn_lemma(result)

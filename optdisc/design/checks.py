@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 
 from ..fidelity import STABILITY_MARGIN, AdjointState, cost_and_gradient, evaluate
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from .options import Real
 from .result import DesignResult, IterationRecord, Phase
 

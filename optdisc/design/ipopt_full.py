@@ -103,7 +103,7 @@ import scipy.sparse as sp
 
 from ..errors import ParameterValueError, SolverError, UnstableDesignError
 from ..fidelity import is_stable, solve_dlyap, spectral_radius
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from .checks import finish
 from .options import Callback, Choice, Count, Flag, IpoptTable, Real, option
 from .result import DesignResult, IterationRecord

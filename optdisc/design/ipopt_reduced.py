@@ -2,7 +2,8 @@
 from Lyapunov solves inside a CasADi callback.
 
 Hessian (option ``hessian``): ``"exact"`` computes d2J/dbeta2 from n extra Lyapunov
-solves per evaluation (:func:`exact_hessian`); ``"limited-memory"`` is IPOPT's L-BFGS on the
+solves per evaluation (:func:`optdisc.fidelity.exact_hessian`); ``"limited-memory"`` is IPOPT's
+L-BFGS on the
 exact gradient. The default ``"auto"`` takes the exact Hessian for n <= ``EXACT_HESSIAN_MAX_N``
 states and L-BFGS above (each exact Hessian costs n Lyapunov solves of size about 3 n).
 Why: for the rotor (n = 4) the exact Newton iteration converges in
@@ -80,13 +81,7 @@ from ..errors import (
     SolverError,
     UnstableDesignError,
 )
-from ..fidelity import (
-    AdjointState,
-    adjoint_state,
-    cost_and_gradient,
-    hessian_at,
-)
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from .callbacks import (
     BufferCallback,
     ObjectiveGradient,
@@ -101,8 +96,8 @@ from .result import DesignResult, IterationRecord, Phase
 from .scale import reference_J
 from .start import resolve_start
 
-__all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "exact_hessian", "hessian_at",
-           "check_bounds", "clear_cache", "IPOPT_DEFAULTS",
+__all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_cache",
+           "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
            "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian",
            "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL"]
@@ -358,36 +353,6 @@ def _curvature_note(problem: Objective, beta: np.ndarray, state, margin: float) 
                 f"narrow valley, along which the steps stay short")
     return (f"J's Hessian at the last iterate is positive definite ({span}): J is locally "
             f"convex there, so more iterations should finish the design")
-
-
-def exact_hessian(problem: DesignProblem, beta, *,
-                  state: AdjointState | None = None) -> tuple[np.ndarray, object]:
-    """The exact Hessian d2J/dbeta2 (n + 2 Lyapunov solves; n with ``state``, the
-    :func:`~optdisc.fidelity.adjoint_state` at ``beta``) and the
-    :class:`~optdisc.fidelity.Sensitivity` at ``beta``.
-
-    With ``E_j = dPhi_bar/dbeta_j = pi_j nu_j^T`` (``pi_j`` column j of Pi, ``nu_j^T`` row j of
-    N) and ``g_i = 2 nu_i^T P F^T L pi_i``::
-
-        d g_i / d beta_j = H65_ij + 2 nu_i^T P_j z_i + 2 w_i^T L_j pi_i
-
-    where H65 is the Eq. (65) matrix (P and L frozen), ``w_i = F P nu_i``, ``z_i = F^T L pi_i``,
-    ``P_j = F P_j F^T + E_j P F^T + F P E_j^T`` and ``L_j = F^T L_j F + E_j^T L F + F^T L E_j``
-    (the derivatives of Eqs. 46 and 62). The last term is the transpose of the middle one:
-    with ``R_i = pi_i w_i^T + w_i pi_i^T`` and ``S_j = nu_j z_j^T + z_j nu_j^T`` the right-hand
-    sides of ``P_i`` and ``L_j``, ``2 w_i^T L_j pi_i = <L_j, R_i> = <S_j, P_i> = 2 nu_j^T P_i
-    z_j``, the Lyapunov operator and its transpose being adjoint. So ``H = H65 + A + A^T`` with
-    ``A_ij = 2 nu_i^T P_j z_i`` takes the n solves ``P_j`` only (one batch). Computed in error
-    coordinates (the formulas are the same there, see
-    :class:`optdisc.problem.ErrorCoordinates`) with ``state``'s Lyapunov solver; where that
-    solves the stack by the Schur forms of the simulator and exact blocks
-    (:meth:`~optdisc.lyapunov.TriangularLyapunov.stack_by_schur`), the whole computation stays
-    in their coordinates (:func:`optdisc.fidelity._schur_term`). Checked against central
-    differences of the adjoint gradient in the tests. (:func:`~optdisc.fidelity.hessian_at`
-    computes it; it is importable from here too.)
-    """
-    st = state if state is not None else adjoint_state(problem, beta)
-    return hessian_at(problem, st), cost_and_gradient(problem, beta, state=st)
 
 
 class _Oracle:

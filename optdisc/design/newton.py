@@ -55,7 +55,7 @@ import numpy as np
 import scipy.linalg.lapack
 
 from ..errors import NumericalAccuracyError, SolverError, UnstableDesignError
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from . import ipopt_reduced
 from .checks import MARGIN
 from .objective import Objective, as_objective

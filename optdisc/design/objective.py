@@ -6,7 +6,8 @@ reads it through :class:`Objective`: the value and gradient (adjoint), the Eq. (
 (the paper's algorithm), the exact Hessian (Newton, IPOPT), the simulator spectral radius
 that the design margin bounds (per problem, as IPOPT's constraints), the spectral radii and
 J alone from which :func:`optdisc.design.start.resolve_start` finds the start, and the
-finishing step. :class:`PointObjective` is J of one :class:`~optdisc.problem.DesignProblem`,
+finishing step. :class:`PointObjective` is J of one
+:class:`~optdisc.problem.augmented.DesignProblem`,
 computed by exactly the functions the solvers called before there was an interface;
 :class:`SumObjective` is ``sum_i w_i J_i`` over problems sharing one coefficient layout, its
 derivatives the weighted sums of the points' (the Eq. 65 matrix of a sum is the sum of the
@@ -40,7 +41,7 @@ from ..fidelity import (
     simulator_spectral_radius,
     value_and_gradient,
 )
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from .checks import design_margin, finish, lemma_conditions, margin_note
 from .result import IterationRecord, Phase, render_message
 
@@ -425,7 +426,8 @@ class SumObjective:
 
 
 def as_objective(problem) -> Objective:
-    """``problem`` as an :class:`Objective`: a :class:`~optdisc.problem.DesignProblem` as its
+    """``problem`` as an :class:`Objective`: a :class:`~optdisc.problem.augmented.DesignProblem` as
+    its
     :class:`PointObjective`, an objective as itself.
 
     Raises
@@ -437,7 +439,7 @@ def as_objective(problem) -> Objective:
         return PointObjective(problem)
     if isinstance(problem, (PointObjective, SumObjective)) or isinstance(problem, Objective):
         return problem
-    from ..problem import check_problem
+    from ..problem.augmented import check_problem
 
     check_problem(problem)  # the refusal naming how to build a problem
     raise ConfigError(f"not a design objective: {type(problem).__name__}")

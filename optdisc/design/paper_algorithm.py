@@ -27,7 +27,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.linalg as sla
 
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from .checks import MARGIN, margin_note
 from .objective import Objective, as_objective
 from .options import Callback, Count, Flag, Real, option

@@ -3,7 +3,7 @@ cost, and the one check of an options mapping against a solver's options class.
 
 Everything that lists solvers or their options reads them from here: :func:`optdisc.design.
 design`, ``optdisc design --solver`` (choices and help), ``optdisc compare``, the study schema
-(:mod:`optdisc.study`), the runner's submission order, the Lemma warnings and the envelope
+(:mod:`optdisc.study.spec`), the runner's submission order, the Lemma warnings and the envelope
 designs. A new solver is one module (its ``solve`` and options dataclass) and one entry of
 :data:`SOLVERS`.
 """
@@ -45,7 +45,8 @@ class SolverSpec:
     solve : callable
         ``solve(problem, beta0, options) -> DesignResult``, ``options`` an instance of
         :attr:`options` checked by :func:`parse_options`; ``problem`` a
-        :class:`~optdisc.problem.DesignProblem` or, for a solver with the ``"sum"`` envelope
+        :class:`~optdisc.problem.augmented.DesignProblem` or, for a solver with the ``"sum"``
+        envelope
         capability, any :class:`~optdisc.design.objective.Objective` (then it returns the
         objective's result, :meth:`~optdisc.design.objective.SumObjective.finish`).
     options : type

@@ -107,14 +107,14 @@ class DesignResult:
         The starting point.
     history : tuple of IterationRecord
     parameter_names : tuple of str
-        A name per coefficient (:attr:`optdisc.problem.DesignProblem.parameter_names`).
+        A name per coefficient (:attr:`optdisc.problem.augmented.DesignProblem.parameter_names`).
     J_error_bound : float or None
         The estimate of J's absolute error (``None`` when unstable).
     family, order, structure : str, int, str
         The formula family's registered name, its order conditions and its structure.
     coefficients : numpy.ndarray
         The step weights at ``beta``: shape ``(steps, n)`` (diagonal) or ``(steps, n, n)``
-        (full), in state order (:meth:`optdisc.family.FormulaFamily.coefficients`).
+        (full), in state order (:meth:`optdisc.families.base.FormulaFamily.coefficients`).
     start : str
         The start the design began from (e.g. ``"given beta0"``, ``"scalar member ab2"``).
     phases : tuple of Phase

@@ -7,10 +7,10 @@ Families with several coefficients per state have several local minima, far apar
 search runs the solver from, in this order:
 
 1. every stable classical member of the family
-   (:meth:`~optdisc.family.FormulaFamily.start_candidates`) and, for a free full-structure
+   (:meth:`~optdisc.families.base.FormulaFamily.start_candidates`) and, for a free full-structure
    family, the ZOH equivalent (:func:`~optdisc.design.start.exact_candidates`);
 2. the optimum of the nested family with one step fewer at the same order and structure
-   (:meth:`~optdisc.family.FormulaFamily.nested_family`, found by this search recursively),
+   (:meth:`~optdisc.families.base.FormulaFamily.nested_family`, found by this search recursively),
    embedded with ``B_{s-1} = 0``, so a larger nested family never returns a worse J;
 3. for a full structure, the optimum of the diagonal family of the same steps and order,
    embedded as diagonal matrices;
@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import OptdiscError
 from ..fidelity import is_stable, spectral_radius
-from ..problem import DesignProblem, make_problem
+from ..problem.augmented import DesignProblem, make_problem
 from .result import DesignResult
 from .start import exact_candidates, labelled_start
 

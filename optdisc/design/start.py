@@ -3,11 +3,11 @@
 Search, in this order (the first stable point wins):
 
 1. The classical members of the problem's formula family
-   (:meth:`~optdisc.family.FormulaFamily.start_candidates`: AB2, Euler, the AB2/Euler
+   (:meth:`~optdisc.families.base.FormulaFamily.start_candidates`: AB2, Euler, the AB2/Euler
    midpoint for two steps; Euler for one step) and, for a free full-structure family, the
    exact (ZOH) discretization of the linearized plant (:func:`exact_candidates`); among the
    stable ones the one with the lowest J.
-2. The family's scalar members (:meth:`~optdisc.family.FormulaFamily.scalar_candidates`:
+2. The family's scalar members (:meth:`~optdisc.families.base.FormulaFamily.scalar_candidates`:
    ``beta = c`` on every state) over ``c`` in ``SCALAR_GRID``; the stable one with the lowest
    J.
 3. Nelder-Mead on the spectral radius of ``Phi_bar(beta)`` from each classical member; it
@@ -34,7 +34,7 @@ import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, NumericalAccuracyError, UnstableDesignError
 from ..fidelity import is_stable
-from ..problem import DesignProblem
+from ..problem.augmented import DesignProblem
 from .objective import Objective, as_objective
 
 __all__ = ["StartPoint", "stable_start", "resolve_start", "labelled_start", "exact_candidates",
