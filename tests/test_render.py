@@ -20,7 +20,7 @@ else:  # pragma: no cover
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "optdisc"
-TEMPLATES = PACKAGE / "templates"
+TEMPLATES = PACKAGE / "export" / "templates"
 
 
 def test_no_c_source_in_python():
@@ -38,7 +38,7 @@ def test_templates_are_the_shipped_files_and_package_data():
     assert {"frame.c.in", "frame.h.in", "frame_schedule.c.in", "frame_schedule.h.in",
             "fmi2.c.in", "modelDescription.xml.in"} <= set(on_disk)
     data = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
-    globs = data["tool"]["setuptools"]["package-data"]["optdisc"]
+    globs = data["tool"]["setuptools"]["package-data"]["optdisc.export"]
     for name in on_disk:
         assert any(fnmatch(f"templates/{name}", g) for g in globs), name
 
