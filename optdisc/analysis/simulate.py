@@ -68,11 +68,10 @@ MAX_FRAMES = 100_000
 #: Tolerances of the accurate integration (relative, absolute).
 DEFAULT_RTOL = 1e-10
 DEFAULT_ATOL = 1e-12
-#: The accurate integration may evaluate the right-hand side (a CasADi call from Python, about
-#: 0.1 ms) ``max(MAX_EVALUATIONS, EVALUATIONS_PER_FRAME * frames)`` times: the bundled studies'
-#: scenarios need at most 16,000 and 20 to 40 a frame; a run needing more (a trajectory too
-#: fast or stiff for the method) is stopped with an error naming the time it reached, instead
-#: of running for minutes.
+#: The accurate integration may evaluate the right-hand side (a CasADi call from Python)
+#: ``max(MAX_EVALUATIONS, EVALUATIONS_PER_FRAME * frames)`` times, well above what the bundled
+#: studies' scenarios need; a run needing more (a trajectory too fast or stiff for the method)
+#: is stopped with an error naming the time it reached, instead of running for minutes.
 MAX_EVALUATIONS = 50_000
 EVALUATIONS_PER_FRAME = 100
 #: A state or derivative entry beyond this ends the accurate integration as an overflow: the

@@ -129,9 +129,8 @@ def _sqrt_psd(Q: np.ndarray) -> np.ndarray:
     return V[:, keep] * np.sqrt(w[keep])
 
 
-#: Largest size of ``F`` whose PBH tests take one batched SVD call (the rotor's 17: 0.44 ms
-#: against 0.65 ms one call per eigenvalue); above it one call per eigenvalue (size 155: the
-#: 155 complex matrices of the batch took 1.5 times as long).
+#: Largest size of ``F`` whose PBH tests take one batched SVD call; above it one call per
+#: eigenvalue (a batch of many large complex matrices costs more than the calls it saves).
 _PBH_BATCH_MAX_N = 64
 
 

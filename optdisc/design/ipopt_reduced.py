@@ -104,10 +104,10 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_ca
 
 #: A run whose best J has fallen by no more than :data:`STALL_RTOL` (relative) over
 #: :data:`STALL_ITER` iterations, off the margin, has stalled: IPOPT is stopped (its iteration
-#: callback) and the best iterate is judged by :func:`newton_decrement`. (At a frame rate of
-#: 1 MHz the adjoint gradient of spring_mass is accurate only to about 1e-5 of its size at the
-#: start, so no gradient test can pass, and IPOPT cycled for its 3000 iterations between
-#: iterates whose J agreed to 1e-8.) On the margin J is flat along it, and IPOPT's
+#: callback) and the best iterate is judged by :func:`newton_decrement`. (Where the adjoint
+#: gradient's rounding exceeds the gradient test, as for a plant sampled far faster than its
+#: dynamics, no gradient test can pass and IPOPT would cycle between iterates of equal J
+#: until its iteration limit.) On the margin J is flat along it, and IPOPT's
 #: "acceptable" exit (below) ends the run. An iteration after trial points were cut back
 #: (unstable, or J failing the accuracy guard) starts the count afresh: there the line search
 #: meets the stability boundary, which is no stall of J (the free two-step family summed over
@@ -148,8 +148,7 @@ FIRST_PHASE_MAX_ITER = 100
 #: without a line search. Next to the minimum J changes along such a step by less than its
 #: own rounding (about 1e-14 relative), so the line search decides on noise: it can cut such
 #: a step back for many iterations, dozens of trial points each, until IPOPT's watchdog takes
-#: it whole (measured on the rotor one-step family at 30 Hz with IPOPT minimizing J itself
-#: rather than J / J_ref: ten iterations). The second phase keeps IPOPT's
+#: it whole. The second phase keeps IPOPT's
 #: default: with the margin constraint active, steps of this size are still the barrier's,
 #: and taken whole they end the free families' designs with "search direction too small".
 FIRST_PHASE_TINY_STEP = 1e-7
@@ -314,8 +313,7 @@ def _at_bounds(beta, lo, hi) -> tuple[int, ...]:
     """The indices of the coefficients that end on a bound (none without bounds).
 
     On a bound means within :data:`ON_BOUND_RTOL` of the box width: IPOPT's barrier leaves an
-    active coefficient about mu / |g_i| inside (measured 1e-6 to 1e-5 on the benchmark plants,
-    against >= 0.17 for the free ones).
+    active coefficient about mu / |g_i| inside, far closer than any free coefficient lies.
     """
     if not np.all(np.isfinite(lo)):  # no bounds
         return ()
@@ -642,8 +640,8 @@ def solve(problem: DesignProblem | Objective, beta0,
     lo, hi = check_bounds(options.bounds, start.beta)
     if options.bounds is not None:
         # IPOPT relaxes bounds by 1e-8 by default: its answer then lies up to 3e-8 outside
-        # the box, and projecting it back moves the interior gradient by H * 3e-8 (measured
-        # 4e-8 at rotor one-step 18 Hz); with no relaxation the iterates stay in the box
+        # the box, and projecting it back moves the interior gradient by H * 3e-8; with no
+        # relaxation the iterates stay in the box
         ipopt_opts = {"bound_relax_factor": 0.0, **ipopt_opts}
     margin = problem.margin(options.margin)
     oracle = _Oracle(problem)

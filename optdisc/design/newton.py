@@ -34,9 +34,8 @@ solves of both; ``fallback=False`` raises :class:`~optdisc.errors.SolverError` n
 reason instead.
 
 Why: where it applies, these are the Newton steps IPOPT's first phase takes (it takes full
-steps there), without IPOPT's KKT solve per iteration and the callback crossings of CasADi;
-the rotor two-step design at 30 Hz takes the same 9 iterations to the same J. The speed is
-measured by ``benchmarks/bench_envelope.py`` (docs/envelope.md).
+steps there), without IPOPT's KKT solve per iteration and the callback crossings of CasADi,
+so both reach the same J by the same steps. ``benchmarks/bench_envelope.py`` times the two.
 
 Options: those of ipopt-reduced (:func:`~optdisc.design.ipopt_reduced.solve`) and
 ``fallback`` (default True). Newton's method itself uses ``max_iter``, ``auto_start``,

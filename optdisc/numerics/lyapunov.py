@@ -47,13 +47,9 @@ _SCHUR_GROUP = 10
 #: Schur forms when its equation has more than :data:`KRONECKER_MAX_UNKNOWNS` unknowns;
 #: fewer are doubling sums. The Schur solve pays a fixed price per ``Phi_bar`` (the simulator
 #: block's Schur form, the column factors and a Python step per column block) for a lower
-#: price per right-hand side; measured with ``python benchmarks/bench_schur.py`` (one BLAS
-#: thread) on the block equations of the 50-state benchmark plant and of 42- and 64-state
-#: ones: the simulator block's own (symmetric) equation breaks even at about 10 right-hand
-#: sides, the Sylvester equation with the exact block at 15 to 20, the two together (the
-#: exact Hessian's stack, one right-hand side per coefficient) at about 20 (1.08 times the
-#: doubling sums' time at 20 states, 0.61 at 30); a single right-hand side by Schur costs 4 to
-#: 6 doublings.
+#: price per right-hand side, so it pays from a stack of about this many right-hand sides on
+#: (the exact Hessian's stack has one per coefficient); ``python benchmarks/bench_schur.py``
+#: prints where the two break even on the machine that runs it.
 SCHUR_MIN_RHS = 20
 
 
