@@ -447,3 +447,27 @@ def test_sum_objective_is_the_weighted_sum_of_the_points(rotor_envelope, hover_b
                    for e in np.eye(hover_beta.size)])
     np.testing.assert_allclose(fd, g, rtol=0, atol=1e-6 * np.max(np.abs(g)))
     assert obj.cost(hover_beta) == pytest.approx(J, rel=1e-12)
+
+
+@pytest.mark.parametrize("objective", ["sum", "max"])
+def test_envelope_design_carries_the_structured_outcome(rotor_envelope, objective):
+    """An envelope design has the outcome fields of a point design (start, phases, stop
+    reason and detail, notes) in the API and its JSON, its message their rendering; the
+    worst-case design's last phase is the epigraph NLP, after the sum design it starts
+    from."""
+    from optdisc.design.result import STOP_REASONS
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = design_envelope(rotor_envelope, objective)
+    assert r.converged and r.stop_reason == "converged" and r.stop_reason in STOP_REASONS
+    assert r.start and r.start in r.message and r.stop_detail in r.message
+    assert sum(p.iterations for p in r.phases) == r.iterations
+    if objective == "max":
+        assert [p.solver for p in r.phases] == ["ipopt-reduced", "ipopt (epigraph, max)"]
+        assert "starts from the sum design" in r.phases[0].reason
+    else:
+        assert [p.solver for p in r.phases] == ["ipopt-reduced"]
+    d = json.loads(json.dumps(r.as_dict()))
+    assert d["stop_reason"] == r.stop_reason and d["start"] == r.start
+    assert [p["solver"] for p in d["phases"]] == [p.solver for p in r.phases]

@@ -70,6 +70,7 @@ from ..design.callbacks import RadiusValues, VectorCallback
 from ..design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start
 from ..design.objective import SumObjective
 from ..design.registry import envelope_solvers, get_solver, parse_options
+from ..design.result import Phase, render_message
 from ..design.scale import reference_J
 from ..errors import (
     ConfigError,
@@ -408,6 +409,10 @@ class EnvelopeDesign:
         The formula family's registered name, order conditions and structure.
     coefficients : numpy.ndarray
         The step weights at ``beta`` (as :attr:`optdisc.design.DesignResult.coefficients`).
+    start, phases, stop_reason, stop_detail, notes
+        The structured outcome, as for :class:`optdisc.design.DesignResult` (for the max
+        objective the epigraph NLP is the last phase, after the sum design it starts from);
+        ``message`` is their rendering.
     """
 
     beta: np.ndarray
@@ -429,10 +434,23 @@ class EnvelopeDesign:
     order: int = 0
     structure: str = "diagonal"
     coefficients: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    start: str = ""
+    phases: tuple = ()
+    stop_reason: str = ""
+    stop_detail: str = ""
+    notes: tuple = ()
 
     @property
     def stable(self) -> bool:
         return all(p.stable for p in self.points)
+
+    def outcome(self) -> dict:
+        """The structured outcome as plain data (the keys of
+        :meth:`optdisc.design.DesignResult.outcome`, without ``on_bounds``: envelope designs
+        take no box)."""
+        return {"start": self.start, "phases": [p.as_dict() for p in self.phases],
+                "stop_reason": self.stop_reason, "stop_detail": self.stop_detail,
+                "notes": list(self.notes), "message": self.message}
 
     def as_dict(self) -> dict:
         return {"family": self.family, "steps": int(self.steps), "order": int(self.order),
@@ -445,7 +463,7 @@ class EnvelopeDesign:
                 "value": self.value, "sum": _objective_value(self.points, self.weights, "sum"),
                 "max": _objective_value(self.points, self.weights, "max"),
                 "stable": self.stable, "solver": self.solver,
-                "converged": self.converged, "message": self.message,
+                "converged": self.converged, **self.outcome(),
                 "iterations": self.iterations, "evaluations": self.evaluations,
                 "wall_s": self.wall_s, "fs": self.fs,
                 "beta0": [float(b) for b in self.beta0]}
@@ -647,14 +665,22 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
         res = get_solver(solver).solve(target, beta0, opts)
         beta, iters, evals, conv, msg = (res.beta, res.iterations, res.evaluations,
                                          res.converged, res.message)
+        phases, reason, detail = tuple(res.phases), res.stop_reason, res.stop_detail
         if objective == "max" and len(ep.points) > 1:
             # The epigraph NLP from a poor start wanders (IPOPT trades constraint violation for
             # t and meets unstable trial points); the sum design is smooth and close to the
             # worst-case one, so the epigraph starts from it.
             start = res.beta if res.converged else res.beta0
-            beta, it_e, ev_e, conv, msg = _solve_epigraph(target, start, opts, progress)
+            beta, it_e, ev_e, conv, detail = _solve_epigraph(target, start, opts, progress)
             iters, evals = iters + it_e, evals + ev_e
-            msg += f"; started from the {'sum design' if res.converged else 'common start'}"
+            origin = "sum design" if res.converged else "common start"
+            phases = (*phases[:-1], Phase(phases[-1].solver if phases else solver,
+                                          phases[-1].iterations if phases else res.iterations,
+                                          f"{res.stop_detail}; the worst-case (epigraph) NLP "
+                                          f"starts from the {origin}"),
+                      Phase("ipopt (epigraph, max)", it_e, detail))
+            reason = "converged" if conv else "iteration-limit"
+            msg = render_message(phases, detail, res.start, (), (), conv, tuple(res.notes))
         pts = _points(ep, beta)
         unstable = [point_label(p.parameters) for p in pts if not p.stable]
         if unstable:
@@ -666,7 +692,8 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
         value=_objective_value(pts, ep.weights, objective), solver=solver,
         converged=bool(conv), message=msg, iterations=int(iters), evaluations=int(evals),
         wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=res.beta0,
-        **family_fields(ep.problems[0], beta))
+        **family_fields(ep.problems[0], beta), start=res.start, phases=phases,
+        stop_reason=reason, stop_detail=detail, notes=tuple(res.notes))
 
 
 def family_fields(problem, beta) -> dict:
