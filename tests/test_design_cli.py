@@ -107,7 +107,7 @@ def test_design_bad_input(capsys, argv, needle):
     (("--margin", "0.9"), "margin must lie in"),
     (("--margin", "nan"), "got nan"),
     (("--schedule", "W=1,2", "--starts", "3"), "--starts: single-point designs only"),
-    (("--envelope", "W=1,2", "--margin", "0.1"), "--margin: single-point designs only"),
+    (("--schedule", "W=1,2", "--margin", "0.1"), "--margin: single-point designs only"),
     (("--schedule", "W=1,2", "--seed", "4"), "--seed: single-point designs only"),
 ])
 def test_design_numeric_options_checked_before_the_model(capsys, argv, needle):

@@ -471,3 +471,17 @@ def test_envelope_design_carries_the_structured_outcome(rotor_envelope, objectiv
     d = json.loads(json.dumps(r.as_dict()))
     assert d["stop_reason"] == r.stop_reason and d["start"] == r.start
     assert [p["solver"] for p in d["phases"]] == [p.solver for p in r.phases]
+
+
+@pytest.mark.parametrize("objective", ["sum", "max"])
+def test_cli_envelope_design_keeps_the_margin_given(capsys, objective):
+    """``--margin`` reaches the envelope design: every point's simulator radius within
+    ``1 - margin`` (to IPOPT's constraint tolerance), where without it the design lies
+    beyond that at some point (so the option changes the answer)."""
+    argv = ["design", "rotor", "--fs", "30", "--envelope", "W=12000,16400,22000",
+            "--objective", objective]
+    _, free = run_json(capsys, argv)
+    code, res = run_json(capsys, argv + ["--margin", "0.05"])
+    assert code == 0 and res["converged"], res["message"]
+    assert max(p["simulator_spectral_radius"] for p in free["points"]) > 0.96
+    assert max(p["simulator_spectral_radius"] for p in res["points"]) <= 0.95 + 1e-9

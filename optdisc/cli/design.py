@@ -157,8 +157,9 @@ def _progress_printer(solver: str):
 
 def _check_numeric_options(args) -> None:
     """Every numeric option of ``optdisc design`` checked before the model is loaded: the
-    frame rate, the search's counts and seed, the iteration limit and the margin; the options
-    a single-point design alone takes are refused with ``--envelope`` and ``--schedule``."""
+    frame rate, the search's counts and seed, the iteration limit and the margin; the search's
+    options are refused with ``--envelope`` and ``--schedule``, the margin with
+    ``--schedule`` (an envelope design keeps every point within it)."""
     check_fs(args.fs)
     try:
         check_search_options(0 if args.starts is None else args.starts, args.seed)
@@ -171,7 +172,8 @@ def _check_numeric_options(args) -> None:
     if args.envelope or args.schedule is not None:
         given = [opt for opt, on in (("--starts", args.starts is not None),
                                      ("--seed", args.seed != 0),
-                                     ("--margin", args.margin is not None)) if on]
+                                     ("--margin", args.margin is not None
+                                      and args.schedule is not None)) if on]
         if given:
             raise ConfigError(f"{', '.join(given)}: single-point designs only; the "
                               f"{'--envelope' if args.envelope else '--schedule'} design "

@@ -155,8 +155,11 @@ def run_design(args, exit_unconverged: int) -> int:
         print(f"[{args.solver}] iter {it:5d}  {args.objective} J {value:.10e}", file=sys.stderr,
               flush=True)
 
-    res = design_envelope(ep, args.objective, args.solver, max_iter=args.max_iter,
-                          progress=None if args.json else show)
+    # the solver options the command line sets (checked before the model was loaded)
+    opts = {name: value for name, value in (("max_iter", args.max_iter),
+                                            ("margin", args.margin)) if value is not None}
+    res = design_envelope(ep, args.objective, args.solver,
+                          progress=None if args.json else show, **opts)
     status = 0 if (res.converged or args.allow_unconverged) else exit_unconverged
     if args.json:
         emit_json(_document("envelope-design", args, ep, common, res.as_dict()))
