@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from ..design import DEFAULT_SOLVER, PAPER_SOLVER
 from ..study.bundle import stamp
 from . import emit_json
 
@@ -20,10 +21,11 @@ def register(sub) -> None:
     )
     p.add_argument("--out", default="out/reproduce", metavar="DIR",
                    help="output folder (default out/reproduce; created)")
-    p.add_argument("--solver", default="paper",
-                   help="solver of the 30 and 25 Hz designs (default: the paper's algorithm)")
-    p.add_argument("--check-solver", default="ipopt-reduced",
-                   help="second solver for the 30 and 25 Hz designs (default ipopt-reduced)")
+    p.add_argument("--solver", default=PAPER_SOLVER,
+                   help=f"solver of the 30 and 25 Hz designs (default {PAPER_SOLVER}, the "
+                   "paper's algorithm)")
+    p.add_argument("--check-solver", default=DEFAULT_SOLVER,
+                   help=f"second solver for the 30 and 25 Hz designs (default {DEFAULT_SOLVER})")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.add_argument("--beyond", action="store_true",
                    help="also sweep the open s-step families (s = 1..4, every order, "

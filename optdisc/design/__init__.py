@@ -8,11 +8,18 @@ from ..errors import NothingToOptimiseError
 from ..numerics.threads import blas_threads
 from ..problem.augmented import check_problem
 from .checks import warn_lemma
-from .registry import DEFAULT_SOLVER, SOLVERS, SolverSpec, get_solver, parse_options
+from .registry import (
+    DEFAULT_SOLVER,
+    PAPER_SOLVER,
+    SOLVERS,
+    SolverSpec,
+    get_solver,
+    parse_options,
+)
 from .result import DesignResult, IterationRecord
 
-__all__ = ["SOLVERS", "DEFAULT_SOLVER", "SolverSpec", "design", "get_solver", "parse_options",
-           "DesignResult", "IterationRecord"]
+__all__ = ["SOLVERS", "DEFAULT_SOLVER", "PAPER_SOLVER", "SolverSpec", "design", "get_solver",
+           "parse_options", "DesignResult", "IterationRecord"]
 
 
 def design(problem, solver: str = DEFAULT_SOLVER, beta0=None, **options) -> DesignResult:

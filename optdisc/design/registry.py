@@ -21,6 +21,7 @@ __all__ = [
     "SolverSpec",
     "SOLVERS",
     "DEFAULT_SOLVER",
+    "PAPER_SOLVER",
     "get_solver",
     "parse_options",
     "check_option",
@@ -132,6 +133,10 @@ SOLVERS: dict[str, SolverSpec] = {
 #: schedules, ``optdisc codegen --schedule`` and the start search when none is named: IPOPT in
 #: the reduced space (``newton`` is the fast alternative on the same problems).
 DEFAULT_SOLVER = "ipopt-reduced"
+
+#: The paper's own algorithm: the solver the reproduction of its example runs (``optdisc
+#: reproduce``), checked there by :data:`DEFAULT_SOLVER`.
+PAPER_SOLVER = "paper"
 
 #: Solvers whose Lemma conditions are warned of (:attr:`SolverSpec.lemma_checks`).
 LEMMA_SOLVERS = tuple(name for name, spec in SOLVERS.items() if spec.lemma_checks)

@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..design import design
+from ..design import DEFAULT_SOLVER, design
 from ..design.search import MINIMA_RTOL, embed
 from ..design.start import exact_candidates
 from ..errors import OptdiscError
@@ -96,7 +96,7 @@ def _design_best(pr, starts):
     results, failed = [], 0
     for _, b in starts:
         try:
-            r = design(pr, "ipopt-reduced", beta0=b, max_iter=300)
+            r = design(pr, DEFAULT_SOLVER, beta0=b, max_iter=300)
         except OptdiscError:
             failed += 1
             continue

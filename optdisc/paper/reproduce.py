@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize as sopt
 
-from ..design import SOLVERS, design, get_solver
+from ..design import DEFAULT_SOLVER, PAPER_SOLVER, SOLVERS, design, get_solver
 from ..errors import (
     ConfigError,
     NoStableStartError,
@@ -60,7 +60,7 @@ PAPER_ORDER_GUESS = ("beta_dot", "beta", "zeta_dot", "zeta")
 #: Options per solver: the paper's algorithm converges linearly here (about 1000-3000
 #: iterations to its own rtol 1e-13 on the rotor); 6000 iterations bound the reproduction's
 #: run time with room to spare.
-SOLVER_OPTIONS = {"paper": {"max_iter": 6000}, "ipopt-reduced": {"max_iter": 300}}
+SOLVER_OPTIONS = {PAPER_SOLVER: {"max_iter": 6000}, DEFAULT_SOLVER: {"max_iter": 300}}
 #: Lower end of the search for the lowest rate with a stable optimized design, Hz.
 LOWEST_RATE_SEARCHED = 2.0
 #: Bisection tolerance on frame rates, Hz.
@@ -180,7 +180,7 @@ def _solver_available(name) -> bool:
 class _RotorCases:
     """Holds the plant(s) and caches; every number of the report is computed here."""
 
-    def __init__(self, solver, check_solver, progress, fast_solver="ipopt-reduced"):
+    def __init__(self, solver, check_solver, progress, fast_solver=DEFAULT_SOLVER):
         _check_solver_name(solver, "solver")
         _check_solver_name(check_solver, "check_solver")
         self.solver = solver
@@ -303,7 +303,7 @@ class ReproductionData:
                 for f in fields(self) for v in (getattr(self, f.name),)}
 
 
-def compute_reproduction(*, solver: str = "paper", check_solver: str = "ipopt-reduced",
+def compute_reproduction(*, solver: str = PAPER_SOLVER, check_solver: str = DEFAULT_SOLVER,
                          fs_grid=None, progress=None) -> ReproductionData:
     """Compute every number of the reproduction report (no files written).
 
@@ -566,8 +566,8 @@ FIGURE_T_END = 1.0
 LONG_T_END = 10.0
 
 
-def reproduce(out_dir="out/reproduce", *, solver: str = "paper",
-              check_solver: str = "ipopt-reduced", progress=None,
+def reproduce(out_dir="out/reproduce", *, solver: str = PAPER_SOLVER,
+              check_solver: str = DEFAULT_SOLVER, progress=None,
               beyond: bool = False) -> Reproduction:
     """Run the whole reproduction and write figures, ``report.md`` and ``report.json``.
 
