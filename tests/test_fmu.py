@@ -596,3 +596,53 @@ def test_huge_step_refused_at_once(tmp_path):
     assert lines[2].startswith(f"{fmi2Error} ") and "at most" in lines[2]  # 1e300
     assert lines[3].startswith(f"{fmi2Error} ") and "not a whole number" in lines[3]  # -1e300
     assert lines[4].startswith("0")  # exactly the limit: runs (fmi2OK)
+
+
+def _perturbed_member(plant, fs, fam, member):
+    """A classical member of ``fam`` with every coefficient moved by seeded noise of 0.005
+    (so the matrices are full, not diagonal), checked stable."""
+    from optdisc.fidelity import evaluate
+    from optdisc.problem.augmented import make_problem
+
+    beta = dict(fam.start_candidates(plant.n))[member]
+    beta = beta + 0.005 * np.random.default_rng(0).standard_normal(beta.size)
+    assert evaluate(make_problem(plant, fs, fam), beta).stable
+    return beta
+
+
+@needs_cc
+@pytest.mark.parametrize("steps, member", [(2, "ab2"), (3, "ab2 (B_j = 0 for j >= 2)")])
+def test_full_matrix_family_fmu_matches_python_stepping(tmp_path, steps, member):
+    """Families with a coefficient matrix per step export as FMUs too: every coefficient a
+    fixed parameter (formula.beta.B1_...), validated by FMPy, and FMPy's run equal to
+    optdisc's own stepping of the family's frame function (with its derivative memory)."""
+    from optdisc.families.registry import family_for
+
+    plant, fs = load_plant("rotor"), 35.0
+    fam = family_for(steps, 1, "full")
+    beta = _perturbed_member(plant, fs, fam, member)
+    path = tmp_path / "full.fmu"
+    build_fmu(plant, fs, beta, fam, path, formula=f"perturbed {member}")
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    coefs = [v for v in md.modelVariables if v.name.startswith("formula.beta.")]
+    assert len(coefs) == beta.size == (steps - 1) * plant.n ** 2
+    assert [float(v.start) for v in coefs] == [float(b) for b in beta]
+    assert all(v.causality == "parameter" and v.variability == "fixed" for v in coefs)
+    res, states, U_set = run_fmpy(path, plant, fs, np.array([np.deg2rad(3.0)]))
+    U = np.column_stack([res[nm] for nm in plant.input_names])[1:]
+    frame = fam.frame_function(plant.n)
+    op = plant.trim()
+    x, lags = op.x0.copy(), fam.derivative_memory
+    prev = np.tile(plant.rhs(op.x0, op.u0), lags)  # the FMU's initialization
+    X = [x]
+    for u in U:
+        xdot = plant.rhs_function(x, u).full().ravel()
+        x = frame(x, xdot, prev, beta, 1.0 / fs).full().ravel()
+        prev = np.concatenate([xdot, prev[:-plant.n]]) if lags > 1 else xdot
+        X.append(x)
+    X = np.array(X)
+    X_fmu = np.column_stack([res[s] for s in states])
+    scale = np.max(np.abs(X), axis=0)
+    assert np.all(np.max(np.abs(X_fmu - X), axis=0) <= 1e-12 * scale)
+    assert np.ptp(X, axis=0).max() > 1e-6  # the step did something

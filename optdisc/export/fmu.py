@@ -215,24 +215,28 @@ class _Names:
     """FMI names of the model's signals and parameters, sanitized and checked for
     collisions."""
 
-    def __init__(self, plant):
+    def __init__(self, plant, coefficients=None):
         self.renamed: dict[str, str] = {}
         self._owner: dict[str, str] = {}
         self.u = [self._add(nm, "", f"input {nm!r}") for nm in plant.input_names]
         self.y = [self._add(nm, "", f"output {nm!r}") for nm in plant.output_names]
         self.x = [self._add(nm, "state.", f"state {nm!r}") for nm in plant.state_names]
-        self.beta = [self._add(nm, "formula.beta.", f"coefficient of {nm!r}")
-                     for nm in plant.state_names]
+        # one coefficient per state: formula.beta.STATE; otherwise the family's names
+        # (formula.beta.B0_beta_zeta_ for B0[beta,zeta] of a full structure)
+        self.per_state = coefficients is None
+        self.coefficients = list(plant.state_names if coefficients is None else coefficients)
+        self.beta = [self._add(nm, "formula.beta.", f"coefficient {nm!r}", self.per_state)
+                     for nm in self.coefficients]
         self.fs = self._add("fs", "formula.", "frame rate")
         self.steps = self._add("steps", "formula.", "number of steps")
         self.p = {k: self._add(k, "parameter.", f"parameter {k!r}") for k in plant.parameters}
 
-    def _add(self, name, prefix, what) -> str:
+    def _add(self, name, prefix, what, report=True) -> str:
         if any(ch in str(name) for ch in "\r\n\t"):
             raise ConfigError(f"the {what} contains a line break or tab, which no FMI variable "
                               "name may hold; rename it in the model")
         base = fmi_name(name)
-        if base != name:
+        if base != name and report:  # a model name the user will look for
             self.renamed[str(name)] = base
         full = prefix + base
         if full in self._owner:
@@ -311,9 +315,10 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
             unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
             start=float(op.x0[i]))
         vr += 1
-    for i, nm in enumerate(plant.state_names):
-        var(names.beta[i], vr, "parameter", "fixed", "exact", "Real",
-            f"formula coefficient of {nm} (compiled: only this value)",
+    for i, (fmi, nm) in enumerate(zip(names.beta, names.coefficients)):
+        what = f"formula coefficient {'of ' if names.per_state else ''}{nm}"
+        var(fmi, vr, "parameter", "fixed", "exact", "Real",
+            f"{what} (compiled: only this value)",
             min=float(b[i]), max=float(b[i]), start=float(b[i]))
         vr += 1
     var(names.fs, vr, "local", "constant", "exact", "Real",
@@ -360,7 +365,7 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
         "x_names": _c_list(names.x, _c_str),
         "u_min": _c_list(u_lo, _c_bound), "u_max": _c_list(u_hi, _c_bound),
         "x_min": _c_list(x_lo, _c_bound), "x_max": _c_list(x_hi, _c_bound),
-        "np": len(real_params), "ns": len(str_params),
+        "np": len(real_params), "ns": len(str_params), "nb": len(names.beta),
         "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
         "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
         "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
@@ -460,14 +465,10 @@ def build_fmu(
     fs = check_fs(fs)
     fam = get_family(steps)
     steps = int(fam.steps)
-    names = _Names(plant)
     env = environment if environment is not None else Environment()
     problem = make_problem(plant, fs, fam, env)
-    if problem.n_params != plant.n:
-        raise ConfigError(
-            f"the {fam.name} family has {problem.n_params} coefficients for {plant.n} states; "
-            "the FMU declares one coefficient per state (formula.beta.STATE), so it supports "
-            "families with one coefficient per state only")
+    per_state = tuple(problem.parameter_names) == tuple(plant.state_names)
+    names = _Names(plant, None if per_state else tuple(problem.parameter_names))
     b = problem.check_beta(beta)
     fid = evaluate(problem, b)
     rho_sim = fid.simulator_spectral_radius
