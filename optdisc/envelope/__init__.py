@@ -399,7 +399,6 @@ class EnvelopeDesign:
         The objective at ``beta``.
     solver : str
     converged : bool
-    message : str
     iterations, evaluations : int
     wall_s : float
     fs : float
@@ -409,10 +408,10 @@ class EnvelopeDesign:
         The formula family's registered name, order conditions and structure.
     coefficients : numpy.ndarray
         The step weights at ``beta`` (as :attr:`optdisc.design.DesignResult.coefficients`).
-    start, phases, stop_reason, stop_detail, notes
+    start, phases, stop_reason, stop_detail, on_bounds, bounds, notes
         The structured outcome, as for :class:`optdisc.design.DesignResult` (for the max
         objective the epigraph NLP is the last phase, after the sum design it starts from);
-        ``message`` is their rendering.
+        :attr:`message` is their rendering.
     """
 
     beta: np.ndarray
@@ -423,7 +422,6 @@ class EnvelopeDesign:
     value: float
     solver: str
     converged: bool
-    message: str
     iterations: int
     evaluations: int
     wall_s: float
@@ -438,19 +436,28 @@ class EnvelopeDesign:
     phases: tuple = ()
     stop_reason: str = ""
     stop_detail: str = ""
+    on_bounds: tuple = ()
+    bounds: tuple = ()
     notes: tuple = ()
 
     @property
     def stable(self) -> bool:
         return all(p.stable for p in self.points)
 
+    @property
+    def message(self) -> str:
+        """The outcome in one line, rendered from the outcome fields (as
+        :attr:`optdisc.design.DesignResult.message`)."""
+        return render_message(self.phases, self.stop_detail, self.start, self.on_bounds,
+                              self.bounds, self.converged, self.notes)
+
     def outcome(self) -> dict:
         """The structured outcome as plain data (the keys of
-        :meth:`optdisc.design.DesignResult.outcome`, without ``on_bounds``: envelope designs
-        take no box)."""
+        :meth:`optdisc.design.DesignResult.outcome`)."""
         return {"start": self.start, "phases": [p.as_dict() for p in self.phases],
-                "stop_reason": self.stop_reason, "stop_detail": self.stop_detail,
-                "notes": list(self.notes), "message": self.message}
+                "on_bounds": list(self.on_bounds), "stop_reason": self.stop_reason,
+                "stop_detail": self.stop_detail, "notes": list(self.notes),
+                "message": self.message}
 
     def as_dict(self) -> dict:
         return {"family": self.family, "steps": int(self.steps), "order": int(self.order),
@@ -663,9 +670,9 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
     t0 = time.perf_counter()
     with blas_threads(max(p.size for p in ep.problems)):  # see optdisc.numerics.threads
         res = get_solver(solver).solve(target, beta0, opts)
-        beta, iters, evals, conv, msg = (res.beta, res.iterations, res.evaluations,
-                                         res.converged, res.message)
+        beta, iters, evals, conv = res.beta, res.iterations, res.evaluations, res.converged
         phases, reason, detail = tuple(res.phases), res.stop_reason, res.stop_detail
+        on_bounds, bounds = tuple(res.on_bounds), tuple(res.bounds)
         if objective == "max" and len(ep.points) > 1:
             # The epigraph NLP from a poor start wanders (IPOPT trades constraint violation for
             # t and meets unstable trial points); the sum design is smooth and close to the
@@ -680,7 +687,7 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
                                           f"starts from the {origin}"),
                       Phase("ipopt (epigraph, max)", it_e, detail))
             reason = "converged" if conv else "iteration-limit"
-            msg = render_message(phases, detail, res.start, (), (), conv, tuple(res.notes))
+            on_bounds = bounds = ()  # the sum design's, not the worst-case answer's
         pts = _points(ep, beta)
         unstable = [point_label(p.parameters) for p in pts if not p.stable]
         if unstable:
@@ -690,10 +697,11 @@ def design_envelope(ep: EnvelopeProblem, objective: str = "sum", solver: str = D
         beta=ep.check_beta(beta), parameter_names=ep.parameter_names, points=pts,
         weights=ep.weights, objective=objective,
         value=_objective_value(pts, ep.weights, objective), solver=solver,
-        converged=bool(conv), message=msg, iterations=int(iters), evaluations=int(evals),
+        converged=bool(conv), iterations=int(iters), evaluations=int(evals),
         wall_s=time.perf_counter() - t0, fs=ep.fs, steps=ep.steps, beta0=res.beta0,
         **family_fields(ep.problems[0], beta), start=res.start, phases=phases,
-        stop_reason=reason, stop_detail=detail, notes=tuple(res.notes))
+        stop_reason=reason, stop_detail=detail, on_bounds=on_bounds,
+        bounds=bounds, notes=tuple(res.notes))
 
 
 def family_fields(problem, beta) -> dict:

@@ -317,9 +317,6 @@ def compute_reproduction(*, solver: str = PAPER_SOLVER, check_solver: str = DEFA
         Frame rates of the J-vs-fs sweep (default 18, 20, ..., 60 Hz).
     progress : callable, optional
         Receives one-line progress messages.
-    beyond : bool
-        Also sweep the open s-step families (:func:`optdisc.paper.beyond.compute_beyond`, several
-        minutes) for the report's section "Beyond the paper" and its figures.
 
     Returns
     -------
