@@ -49,6 +49,7 @@ __all__ = [
     "Layout",
     "check_beta",
     "derivative_map",
+    "memory_shift",
     "frame_inputs",
     "frame_function",
     "frame_transition",
@@ -367,7 +368,7 @@ def frame_transition(family: FormulaFamily, ctx: FrameContext, beta) -> np.ndarr
         The frame function reads more previous derivatives than the layout keeps.
     """
     lay = ctx.layout
-    n, size, r = lay.xhat.size, lay.size, ctx.input_reads.size
+    n, size = lay.xhat.size, lay.size
     frame = family.frame_function(n)
     args = [ca.SX.sym(frame.name_in(i), frame.sparsity_in(i)) for i in range(frame.n_in())]
     x_next = frame.call(args)[0]
@@ -376,13 +377,10 @@ def frame_transition(family: FormulaFamily, ctx: FrameContext, beta) -> np.ndarr
     J_x, J_xdot, J_prev = (np.asarray(v.full()).reshape(n, -1)
                            for v in jac(np.asarray(beta, dtype=float), ctx.dt))
 
-    def derivative(j):
-        return derivative_map(ctx, j)
-
     S_xhat = np.zeros((n, size))
     S_xhat[:, lay.xhat] = np.eye(n)
     out = np.zeros((size, size))
-    out[lay.xhat, :] = J_x @ S_xhat + J_xdot @ derivative(0)
+    out[lay.xhat, :] = J_x @ S_xhat + J_xdot @ derivative_map(ctx, 0)
     for j in range(1, J_prev.shape[1] // n + 1):
         block = J_prev[:, (j - 1) * n: j * n]
         if not np.any(block):
@@ -391,12 +389,21 @@ def frame_transition(family: FormulaFamily, ctx: FrameContext, beta) -> np.ndarr
             raise DimensionError(
                 f"the {family.name} frame function reads x'_(k-{j}); its layout keeps "
                 f"{family.lags} previous frames")
-        out[lay.xhat, :] += block @ derivative(j)
-    for j in range(1, family.lags + 1):
+        out[lay.xhat, :] += block @ derivative_map(ctx, j)
+    memory_shift(ctx, out, family.lags)
+    return out
+
+
+def memory_shift(ctx: FrameContext, out: np.ndarray, lags: int) -> None:
+    """Write the memory rows of ``Phi_bar`` into ``out``: slot ``j`` of ``layout.xhat_prev``
+    takes ``x_hat`` one frame older (slot 1 the current ``x_hat``), and slot ``j`` of
+    ``layout.hist`` the input reads likewise (slot 1 from ``eta``), for ``j = 1..lags``."""
+    lay = ctx.layout
+    n, r = lay.xhat.size, ctx.input_reads.size
+    for j in range(1, lags + 1):
         dst = lay.xhat_prev[(j - 1) * n: j * n]
         src = lay.xhat if j == 1 else lay.xhat_prev[(j - 2) * n: (j - 1) * n]
         out[np.ix_(dst, src)] = np.eye(n)
         hd = lay.hist[(j - 1) * r: j * r]
         hs = lay.eta[ctx.input_reads] if j == 1 else lay.hist[(j - 2) * r: (j - 1) * r]
         out[np.ix_(hd, hs)] = np.eye(r)
-    return out

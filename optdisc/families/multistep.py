@@ -45,6 +45,7 @@ from .base import (
     derivative_map,
     frame_function,
     frame_inputs,
+    memory_shift,
 )
 from .one_step import ONE_STEP
 from .two_step import TWO_STEP
@@ -225,18 +226,12 @@ class MultistepFamily(FormulaFamily):
     def matrices(self, ctx: FrameContext) -> FamilyMatrices:
         lay, dt = ctx.layout, ctx.dt
         n, size = lay.xhat.size, lay.size
-        s, r = self.steps, ctx.input_reads.size
+        s = self.steps
         d = [derivative_map(ctx, j) for j in range(s)]  # x'_{k-j} on the augmented state
         Phi = np.zeros((size, size))
         Phi[np.ix_(lay.xhat, lay.xhat)] = np.eye(n)
         Phi[lay.xhat, :] += dt * sum(self.b0[j] * d[j] for j in range(s))
-        for j in range(1, s):  # memory: x_hat_{k-j+1} -> slot j, input reads likewise
-            dst = lay.xhat_prev[(j - 1) * n: j * n]
-            src = lay.xhat if j == 1 else lay.xhat_prev[(j - 2) * n: (j - 1) * n]
-            Phi[np.ix_(dst, src)] = np.eye(n)
-            hd = lay.hist[(j - 1) * r: j * r]
-            hs = lay.eta[ctx.input_reads] if j == 1 else lay.hist[(j - 2) * r: (j - 1) * r]
-            Phi[np.ix_(hd, hs)] = np.eye(r)
+        memory_shift(ctx, Phi, s - 1)  # x_hat_{k-j+1} -> slot j, input reads likewise
         free = s - self.order
         k = self._per_step(n)
         Pi = np.zeros((size, free * k))
