@@ -203,14 +203,13 @@ def test_high_frame_rate_design_converges_to_Js_accuracy(solver):
 def test_newton_decrement_is_invariant_to_units(rotor, reference):
     """g^T H^-1 g / J, the certificate of a stalled design, is the same with J scaled (C by s)
     and with beta's effect unchanged: at a point off the optimum, to rounding."""
-    from optdisc.fidelity import adjoint_state, value_and_gradient
+    from optdisc.fidelity import adjoint_state
 
     beta = np.asarray(reference.beta) * 1.01
     out = []
     for s in (1.0, 1e-5, 1e4):
         problem = _scaled(rotor, out=s)
         st = adjoint_state(problem, beta)
-        out.append(ipopt_reduced.newton_decrement(problem, st,
-                                                  value_and_gradient(problem, st)[1]))
+        out.append(ipopt_reduced.newton_decrement(problem, st))
     assert out[0] > 0
     np.testing.assert_allclose(out, out[0], rtol=1e-8)

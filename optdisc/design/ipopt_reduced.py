@@ -120,7 +120,7 @@ STALL_RTOL = 1e-10
 STATIONARY_RTOL = 1e-8
 
 
-def newton_decrement(problem: DesignProblem | Objective, state, gradient) -> float | None:
+def newton_decrement(problem: DesignProblem | Objective, state) -> float | None:
     """``g^T H^-1 g / J`` at ``state`` (H: J's exact Hessian; ``state`` the objective's, e.g.
     an :class:`~optdisc.fidelity.AdjointState`), or ``None`` where H is not
     positive definite or cannot be computed: twice the decrease, relative to J, that the
@@ -129,7 +129,8 @@ def newton_decrement(problem: DesignProblem | Objective, state, gradient) -> flo
     problem = as_objective(problem)
     try:
         H = problem.hessian(state)
-        J = float(problem.value_and_gradient(state)[0])
+        J, gradient = problem.value_and_gradient(state)
+        J = float(J)
         factor = np.linalg.cholesky(H)
     except (UnstableDesignError, NumericalAccuracyError, np.linalg.LinAlgError):
         return None
@@ -747,10 +748,9 @@ def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases
     best = min((r for r in history if np.isfinite(r.J)), key=lambda r: r.J)
     beta = np.asarray(best.beta, dtype=float)
     st = problem.state(beta)
-    g = problem.value_and_gradient(st)[1]
     on_box = _at_bounds(beta, lo, hi)
     near = st.simulator_spectral_radius > near_margin(margin)
-    dec = None if on_box or near else newton_decrement(problem, st, g)
+    dec = None if on_box or near else newton_decrement(problem, st)
     converged = dec is not None and dec <= STATIONARY_RTOL
     what = (f"IPOPT stopped: J fell by less than {STALL_RTOL:g} (relative) in {STALL_ITER} "
             f"iterations; the answer is the best iterate ({best.iteration})")
