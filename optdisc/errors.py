@@ -21,6 +21,9 @@ __all__ = [
     "FolderLockedError",
     "SerializationError",
     "TemplateError",
+    "FmuError",
+    "LinearModelFileError",
+    "PlantKindError",
 ]
 
 
@@ -35,6 +38,23 @@ class DimensionError(OptdiscError, ValueError):
 
 class ModelError(OptdiscError, ValueError):
     """A plant model is malformed (symbols, expressions, names)."""
+
+
+class FmuError(ModelError):
+    """An FMU cannot serve as a plant: the file, its archive or modelDescription is unusable,
+    it has no Model Exchange interface or no binary for this platform, or a call into it
+    fails or returns non-finite values."""
+
+
+class LinearModelFileError(ModelError):
+    """A linear model file (``A, B, C, D`` as JSON or ``.npz``) lacks a key or has an entry of
+    the wrong shape, a non-finite entry or a name list of the wrong length."""
+
+
+class PlantKindError(ModelError):
+    """A command needs what this kind of plant does not have: the nonlinear equations (a
+    plant read from a linear model file has only its linearization) or CasADi expressions
+    (an FMU plant's equations are the FMU's binary)."""
 
 
 class ModelNotFoundError(OptdiscError, LookupError):

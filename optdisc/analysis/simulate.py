@@ -426,9 +426,12 @@ def simulate(
     ConfigError
         An input spec that does not parse, a switching time outside ``[0, t_end)``, too many
         frames, an unknown hold or integrator.
+    PlantKindError
+        The plant is only a linearization (a linear model file).
     """
     if not isinstance(plant, Plant):
         raise ConfigError(f"simulate needs a Plant (the nonlinear model), got {type(plant)!r}")
+    plant.check_nonlinear("simulate")
     env = env if env is not None else Environment()
     fs = check_fs(fs)
     family = get_family(steps)

@@ -6,12 +6,21 @@ import argparse
 import importlib
 import re
 import sys
+from dataclasses import replace
 
 from .._version import __version__
-from ..errors import OptdiscError
+from ..errors import ConfigError, OptdiscError
+from ..model.fmi import (
+    JACOBIANS,
+    fmu_reference,
+    is_fmu_reference,
+    parse_fmu_reference,
+    parse_trim_fix,
+)
 from ..serialize import emit_json
 
-__all__ = ["main", "COMMANDS", "add_model_arguments", "parse_sets", "emit_json"]
+__all__ = ["main", "COMMANDS", "add_model_arguments", "model_reference", "parse_sets",
+           "emit_json"]
 
 #: Subcommand modules in ``optdisc.cli``; each defines ``register(subparsers)`` which adds a
 #: parser whose ``func(args) -> int`` runs the command.
@@ -20,16 +29,70 @@ COMMANDS = ("trim", "evaluate", "design", "compare", "simulate", "reproduce", "r
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``MODEL`` positional argument and ``--set NAME=VALUE`` overrides."""
+    """The ``MODEL`` positional argument, ``--set NAME=VALUE`` overrides and the options of
+    FMU plants (``--inputs``, ``--outputs``, ``--trim-free``, ``--trim-fix``,
+    ``--fmu-jacobian``), which :func:`main` folds into the model reference."""
     parser.add_argument(
         "model", metavar="MODEL",
-        help="a bundled model (e.g. rotor or optdisc.models.rotor), a path to a .py file, or "
-        "package.module:factory (looked up in the current directory first)",
+        help="a bundled model (e.g. rotor or optdisc.models.rotor), a path to a .py file, "
+        "package.module:factory (looked up in the current directory first), an FMI 2.0 Model "
+        "Exchange FMU (plant.fmu) or a linear model file (ss.json, ss.npz: A, B, C, D)",
     )
     parser.add_argument(
         "--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
-        help="override a model parameter (repeatable)",
+        help="override a model parameter (repeatable; of an FMU: a real parameter)",
     )
+    fmu = parser.add_argument_group("FMU plants (MODEL ending in .fmu)")
+    fmu.add_argument("--inputs", dest="fmu_inputs", default=None, metavar="NAME,...",
+                     help="the FMU inputs the plant has (default all; the others are held at "
+                     "their start values)")
+    fmu.add_argument("--outputs", dest="fmu_outputs", default=None, metavar="NAME,...",
+                     help="the FMU outputs the plant has (default all)")
+    fmu.add_argument("--trim-free", dest="fmu_trim_free", default=None, metavar="NAME,...",
+                     help="inputs the trim solves for (default none: every input at its start "
+                     "value)")
+    fmu.add_argument("--trim-fix", dest="fmu_trim_fix", action="append", default=[],
+                     metavar="NAME=VALUE",
+                     help="a state, input or output the trim holds at VALUE (repeatable)")
+    fmu.add_argument("--fmu-jacobian", choices=JACOBIANS, default="auto",
+                     help="A, B, C, D from the FMU's directional derivatives ('directional'), "
+                     "by central differences ('differences'), or the first where the FMU "
+                     "provides it ('auto', default)")
+
+
+def model_reference(args) -> str:
+    """``args.model`` with the FMU options of :func:`add_model_arguments` folded in (the
+    reference :func:`optdisc.load_plant` reads).
+
+    Raises
+    ------
+    ConfigError
+        An FMU option is given for a model that is not an FMU.
+    """
+    given = [flag for flag, value in (("--inputs", args.fmu_inputs),
+                                      ("--outputs", args.fmu_outputs),
+                                      ("--trim-free", args.fmu_trim_free),
+                                      ("--trim-fix", args.fmu_trim_fix),
+                                      ("--fmu-jacobian", args.fmu_jacobian != "auto"))
+             if value]
+    if not given:
+        return args.model
+    if not is_fmu_reference(args.model):
+        raise ConfigError(f"{', '.join(given)} apply to FMU plants (a MODEL ending in .fmu), "
+                          f"not to {args.model!r}")
+    path, selection = parse_fmu_reference(args.model)
+
+    def names(text):
+        return None if text is None else tuple(n.strip() for n in text.split(",") if n.strip())
+
+    selection = replace(
+        selection,
+        inputs=names(args.fmu_inputs) if args.fmu_inputs is not None else selection.inputs,
+        outputs=names(args.fmu_outputs) if args.fmu_outputs is not None else selection.outputs,
+        trim_free=names(args.fmu_trim_free) or selection.trim_free,
+        trim_fix=parse_trim_fix(args.fmu_trim_fix) or selection.trim_fix,
+        jacobian=args.fmu_jacobian if args.fmu_jacobian != "auto" else selection.jacobian)
+    return fmu_reference(path, selection)
 
 
 def parse_sets(items) -> dict[str, str]:
@@ -80,6 +143,8 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if hasattr(args, "fmu_inputs"):
+            args.model = model_reference(args)
         return int(args.func(args) or 0)
     except OptdiscError as exc:
         print(f"optdisc: error: {exc}", file=sys.stderr)

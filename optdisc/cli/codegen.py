@@ -61,6 +61,7 @@ def _schedule_from_args(args):
         if name in sets:
             raise ConfigError(f"parameter {name!r} is given both by --set and by --schedule")
         plant = load_plant(args.model, sets)
+        plant.check_expressions("optdisc codegen")
         envelope_grid(plant, {name: knots})  # the name (closest suggested) and the values
         family = family_from_args(args, plant.n)
         with warnings.catch_warnings(record=True) as caught:
@@ -82,6 +83,7 @@ def _schedule_from_args(args):
         raise ConfigError(f"parameter {sched.variable!r} is the schedule's variable; drop "
                           f"--set {sched.variable}")
     plant = load_plant(args.model, entry.parameters)
+    plant.check_expressions("optdisc codegen")
     if sets:
         wanted = load_plant(args.model, {**entry.parameters, **sets})
         for k, q in wanted.parameters.items():
@@ -130,6 +132,7 @@ def run(args) -> int:
         return 0
     ff = frame_formula_from_args(args)
     plant, fs, steps, beta, label = ff.plant, ff.fs, ff.steps, ff.beta, ff.label
+    plant.check_expressions("optdisc codegen")
     gen = generate_c(plant, fs, beta, steps, args.out, formula=label, prefix=args.prefix)
     if args.json:
         emit_json(document("codegen", gen.as_dict(), model=plant.name,

@@ -34,6 +34,7 @@ def run(args) -> int:
     check_fmu_path(args.out)  # before anything is computed
     fmi_headers_dir()
     ff = frame_formula_from_args(args)
+    ff.plant.check_nonlinear("optdisc fmu")
     plant, fs, steps, beta, label, J, env = (ff.plant, ff.fs, ff.steps, ff.beta, ff.label, ff.J,
                                              ff.environment)
     res = build_fmu(plant, fs, beta, steps, args.out, formula=label, J=J, environment=env,

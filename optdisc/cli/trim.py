@@ -40,6 +40,8 @@ def trim_report(model: str, overrides) -> dict:
         "B": lin.B,
         "C": lin.C,
         "D": lin.D,
+        "jacobian_method": lin.method,
+        "jacobian_error_estimate": lin.error_estimate,
         "eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
         "stable": lin.is_stable,
     }, model=plant.name, parameters=plant_parameters(plant))
@@ -83,6 +85,9 @@ def run(args) -> int:
     print(_matrix("B", rep["B"], s, i))
     print(_matrix("C", rep["C"], o, s))
     print(_matrix("D", rep["D"], o, i))
+    if rep["jacobian_method"] != "exact":
+        print(f"A, B, C, D by {rep['jacobian_method']} (estimated largest error of an entry "
+              f"{rep['jacobian_error_estimate']:.1e})")
     print("eigenvalues of A:")
     for re, im in rep["eigenvalues"]:
         wn = np.hypot(re, im)

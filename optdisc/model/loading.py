@@ -20,11 +20,13 @@ from ..errors import (
     OptdiscError,
     UnknownParameterError,
 )
+from .fmi import is_fmu_reference, load_fmu_plant, parse_fmu_reference
+from .linear_file import is_linear_file_reference, load_linear_file
 from .parameters import parse_value
 from .plant import Plant
 
 __all__ = ["load_plant", "load_factory", "check_overrides", "known_models", "MODELS_DIR",
-           "DEFAULT_FACTORY"]
+           "DEFAULT_FACTORY", "FileFactory"]
 
 #: The package the bundled models install as.
 MODELS_PACKAGE = "optdisc.models"
@@ -102,16 +104,44 @@ def _bundled_module(name: str):
     return _module_from_path(MODELS_DIR / f"{name}.py")
 
 
+class FileFactory:
+    """The factory of a plant read from a file rather than built by Python code: an FMU
+    (:func:`optdisc.model.fmi.load_fmu_plant`, with the selection of its reference) or a
+    linear model file (:func:`optdisc.model.linear_file.load_linear_file`).
+    ``factory(**overrides)`` reads the file with the overrides (the FMU's parameters)."""
+
+    def __init__(self, ref: str):
+        self.ref = ref
+        if is_fmu_reference(ref):
+            self.path, self._selection = parse_fmu_reference(ref)
+        else:
+            self.path, self._selection = Path(ref), None
+
+    def __call__(self, **overrides) -> Plant:
+        if self._selection is not None:
+            return load_fmu_plant(self.path, overrides, self._selection)
+        return load_linear_file(self.path, overrides)
+
+    def __repr__(self):
+        return f"FileFactory({self.ref!r})"
+
+
 def load_factory(ref: str):
     """Return ``(factory, label)`` for a model reference.
 
     ``ref`` is one of: the name of a bundled model (``"rotor"``, also spelt
     ``"optdisc.models.rotor"``); a path to a Python file (``"path/to/my_plant.py"``, optionally
-    ``"path.py:factory"``); or ``"package.module:factory"``, imported from the current directory
-    first, then from ``sys.path`` (``":factory"`` may be omitted for ``make_plant``).
+    ``"path.py:factory"``); ``"package.module:factory"``, imported from the current directory
+    first, then from ``sys.path`` (``":factory"`` may be omitted for ``make_plant``); a path to
+    an FMI 2.0 Model Exchange FMU (``"plant.fmu"``, optionally with the query of
+    :func:`optdisc.model.fmi.fmu_reference`); or a path to a linear model file
+    (``"ss.json"``, ``"ss.npz"``).
     """
     if not isinstance(ref, str) or not ref.strip():
         raise ModelNotFoundError(f"empty model reference {ref!r}")
+    if is_fmu_reference(ref) or is_linear_file_reference(ref):
+        factory = FileFactory(ref)
+        return factory, factory.path.stem
     target, _, factory_name = ref.partition(":") if not _is_windows_drive(ref) else (ref, "", "")
     factory_name = factory_name or DEFAULT_FACTORY
     path = Path(target)

@@ -70,8 +70,15 @@ class OperatingPoint:
 
 @dataclass(frozen=True)
 class Linearization:
-    """Exact perturbation model ``dx' = A dx + B du``, ``dy = C dx + D du`` at an operating
-    point."""
+    """Perturbation model ``dx' = A dx + B du``, ``dy = C dx + D du`` at an operating point.
+
+    ``method`` says how the Jacobians were computed: ``"exact"`` (CasADi's automatic
+    differentiation of the plant's expressions, or matrices given as they are),
+    ``"directional derivatives"`` (an FMU's ``fmi2GetDirectionalDerivative``) or
+    ``"central differences"`` (an FMU without directional derivatives);
+    ``error_estimate`` bounds the largest absolute error of an entry of ``A, B, C, D``
+    (0 for the first two, whose error is rounding only).
+    """
 
     A: np.ndarray
     B: np.ndarray
@@ -83,6 +90,8 @@ class Linearization:
     input_names: tuple[str, ...]
     output_names: tuple[str, ...]
     model: str = "plant"
+    method: str = "exact"
+    error_estimate: float = 0.0
 
     @property
     def eigenvalues(self) -> np.ndarray:
@@ -306,6 +315,27 @@ class Plant:
     def __repr__(self):
         return f"Plant({self.name!r}, n={self.n}, m={self.m}, p={self.p})"
 
+    def check_nonlinear(self, purpose: str) -> None:
+        """Refuse ``purpose`` (a command, e.g. ``"simulate"``) when the plant is only a
+        linearization; a plant of a model's equations accepts every purpose.
+
+        Raises
+        ------
+        PlantKindError
+            In subclasses whose equations are not the nonlinear plant's (a linear model file).
+        """
+
+    def check_expressions(self, purpose: str) -> None:
+        """Refuse ``purpose`` (e.g. ``"codegen"``) when the plant's equations are not CasADi
+        expressions that code can be generated from; a plant of a model's equations accepts
+        every purpose.
+
+        Raises
+        ------
+        PlantKindError
+            In subclasses whose equations are a binary (an FMU) or only a linearization.
+        """
+
     # -- numerics ---------------------------------------------------------------------------
     def _vec(self, value, size, what) -> np.ndarray:
         arr = np.asarray(value, dtype=float).reshape(-1)
@@ -431,9 +461,11 @@ class Plant:
 
 
 def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
-                       output_names) -> Linearization:
-    """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)``, or a
-    :class:`ModelError` naming the first non-finite Jacobian entries."""
+                       output_names, *, method: str = "exact",
+                       error_estimate: float = 0.0) -> Linearization:
+    """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)`` computed by
+    ``method`` (with ``error_estimate``), or a :class:`ModelError` naming the first non-finite
+    Jacobian entries."""
     rows = {"A": state_names, "B": state_names, "C": output_names, "D": output_names}
     cols = {"A": state_names, "B": input_names, "C": state_names, "D": input_names}
     bad = []
@@ -449,7 +481,8 @@ def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
         )
     return Linearization(A=A, B=B, C=C, D=D, x0=x0, u0=u0, state_names=tuple(state_names),
                          input_names=tuple(input_names), output_names=tuple(output_names),
-                         model=str(model))
+                         model=str(model), method=str(method),
+                         error_estimate=float(error_estimate))
 
 
 class TrimSolver:
