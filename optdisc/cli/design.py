@@ -22,7 +22,9 @@ from .envelope import run_design as run_envelope_design
 from .options import (
     add_environment_arguments,
     add_family_arguments,
+    jacobian_record,
     parse_float_list,
+    print_jacobian_note,
     problem_from_args,
 )
 
@@ -215,6 +217,7 @@ def run(args) -> int:
             res = design(problem, args.solver, beta0=beta0, **opts)
     print_lemma_warnings(caught)
     status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
+    jac = jacobian_record(plant)
     if args.json:
         emit_json(document(
             "design", {**res.as_dict(history=args.history),
@@ -222,12 +225,13 @@ def run(args) -> int:
                            "distinct_minima": found.distinct_minima, "minima": found.minima,
                            "search_runs": found.runs, "search_failed": found.failed,
                            "search_unconverged": found.unconverged}),
-                       "augmented_size": problem.size},
+                       "augmented_size": problem.size, **jac},
             model=plant.name, parameters=plant_parameters(plant), environment=problem.env,
             family=problem.family))
         return status
     print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
           f"solver {res.solver}")
+    print_jacobian_note(jac)
     names = problem.parameter_names
     w = max(len(s) for s in names)
     print(f"  {'coefficient':<{w}}  {'beta0':>12}  {'beta':>12}")

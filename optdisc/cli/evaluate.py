@@ -10,7 +10,13 @@ from ..study.bundle import document, plant_parameters, read_design
 from . import add_model_arguments, emit_json
 from .envelope import add_envelope_arguments, grid_of
 from .envelope import run_evaluate as run_envelope_evaluate
-from .options import add_environment_arguments, add_formula_arguments, point_formula_from_args
+from .options import (
+    add_environment_arguments,
+    add_formula_arguments,
+    jacobian_record,
+    point_formula_from_args,
+    print_jacobian_note,
+)
 
 __all__ = ["register"]
 
@@ -36,6 +42,7 @@ def run(args) -> int:
     pf = point_formula_from_args(args)
     problem, plant, beta = pf.problem, pf.plant, pf.beta
     fid = evaluate(problem, beta)
+    jac = jacobian_record(plant)
     B = problem.family.coefficients(beta, problem.n)
     if args.json:
         emit_json(document(
@@ -44,12 +51,13 @@ def run(args) -> int:
                            "beta": [float(b) for b in beta],
                            "parameter_names": list(problem.parameter_names),
                            "state_names": list(problem.state_names), "fs": problem.fs,
-                           **fid.record(), "augmented_size": problem.size},
+                           **fid.record(), "augmented_size": problem.size, **jac},
             model=plant.name, parameters=plant_parameters(plant), environment=problem.env,
             family=problem.family))
         return 0
     print(f"model {plant.name}, fs = {problem.fs:g} Hz, {problem.steps}-step formula, "
           f"family {problem.family.name}" + (f" ({pf.label})" if pf.label else ""))
+    print_jacobian_note(jac)
     names = problem.parameter_names
     w = max((len(s) for s in names), default=0)
     for name, b in zip(names, beta):

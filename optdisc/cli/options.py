@@ -46,6 +46,8 @@ __all__ = [
     "PointFormula",
     "point_formula_from_args",
     "stored_design_defaults",
+    "jacobian_record",
+    "print_jacobian_note",
 ]
 
 
@@ -187,6 +189,22 @@ def environment_from_args(args) -> Environment:
         initial_covariance=args.initial_covariance,
         hold=args.hold,
     )
+
+
+def jacobian_record(plant) -> dict:
+    """How the plant's default linearization is computed: ``jacobian_method`` and
+    ``jacobian_error_estimate`` of :class:`optdisc.Linearization` (a result document's
+    keys)."""
+    lin = plant.linearize()
+    return {"jacobian_method": lin.method, "jacobian_error_estimate": lin.error_estimate}
+
+
+def print_jacobian_note(record: dict) -> None:
+    """One line saying how A, B, C, D were computed, unless exactly (by automatic
+    differentiation)."""
+    if record["jacobian_method"] != "exact":
+        print(f"A, B, C, D by {record['jacobian_method']} (estimated largest error of an entry "
+              f"{record['jacobian_error_estimate']:.1e})")
 
 
 def problem_from_args(args, fs=None) -> tuple[DesignProblem, object]:

@@ -36,6 +36,7 @@ import numpy as np
 from ..errors import (
     FmuError,
     ModelNotFoundError,
+    NumericalAccuracyError,
     ParameterValueError,
     PlantKindError,
     TrimError,
@@ -53,7 +54,12 @@ from .plant import (
 
 __all__ = ["FmuVariable", "FmuDescription", "FmuSelection", "FmuPlant", "read_fmu",
            "load_fmu_plant", "fmu_reference", "parse_fmu_reference", "is_fmu_reference",
-           "JACOBIANS"]
+           "parse_trim_fix", "JACOBIANS", "DIFFERENCE_RTOL"]
+
+#: Largest accepted error estimate of a central-difference Jacobian, relative to its largest
+#: entry: beyond it the FMU's equations are too rough (tables, internal solvers, noise) for a
+#: linearization that J can be trusted on.
+DIFFERENCE_RTOL = 1e-6
 
 #: How an FMU plant's Jacobians are computed: ``auto`` (directional derivatives where the FMU
 #: provides them, else central differences), ``directional`` (required), ``differences``.
@@ -204,16 +210,17 @@ def read_fmu(path) -> FmuDescription:
     if "modelDescription.xml" not in names:
         raise FmuError(f"{where} has no modelDescription.xml at the top of its archive")
     fmpy, read_model_description = _fmpy()
-    try:
-        md = read_model_description(str(path), validate=True)
-    except Exception as exc:  # FMPy's schema and consistency checks, lxml's parse errors
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-        detail = "; ".join(lines[:4]) or type(exc).__name__
-        raise FmuError(f"{where}: its modelDescription.xml is malformed: {detail}") from None
-    version = str(md.fmiVersion)
-    if version != "2.0":
-        raise FmuError(f"{where} is an FMI {version} FMU; optdisc loads FMI 2.0 Model Exchange "
-                       "FMUs only (FMI 1.0 and 3.0 are not supported)")
+    for validate in (False, True):  # the version first: FMPy validates each by its own rules
+        try:
+            md = read_model_description(str(path), validate=validate)
+        except Exception as exc:  # FMPy's schema and consistency checks, lxml's parse errors
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            detail = "; ".join(lines[:4]) or type(exc).__name__
+            raise FmuError(f"{where}: its modelDescription.xml is malformed: {detail}") from None
+        version = str(md.fmiVersion)
+        if version != "2.0":
+            raise FmuError(f"{where} is an FMI {version} FMU; optdisc loads FMI 2.0 Model "
+                           "Exchange FMUs only (FMI 1.0 and 3.0 are not supported)")
     if md.modelExchange is None:
         raise FmuError(f"{where} is a co-simulation-only FMU: it has no Model Exchange "
                        "interface, so its derivatives cannot be read; export the model as a "
@@ -399,7 +406,7 @@ class FmuPlant(Plant):
             f = self.rhs_function(x, u).full().reshape(-1)
             h = self.output_function(x, u).full().reshape(-1)
         except RuntimeError as exc:
-            raise FmuError(f"{self._where()}: a call into the FMU failed at "
+            raise FmuError(f"{self._where()}: a call into the FMU failed (fmi2Error) at "
                            f"{_point(self, x, u)}: {_last_line(exc)}") from None
         derivatives = [d.name for d in self.fmu.derivatives]
         for values, names, what in ((f, derivatives, "derivative"),
@@ -448,6 +455,9 @@ class FmuPlant(Plant):
         ------
         FmuError
             A call into the FMU fails or returns non-finite values.
+        NumericalAccuracyError
+            The central differences' error estimate exceeds :data:`DIFFERENCE_RTOL` times the
+            largest entry of ``A, B, C, D``.
         """
         if point is None:
             point = self.trim()
@@ -479,12 +489,23 @@ class FmuPlant(Plant):
             cols.append((4 * d1 - d2) / 3)
             errors.append(np.abs(d1 - d2) + 8 * eps * scale / h)
         J = np.column_stack(cols)
+        err = np.column_stack(errors)
+        worst = np.unravel_index(int(np.argmax(err)), err.shape)
+        if err[worst] > DIFFERENCE_RTOL * max(float(np.max(np.abs(J))), np.finfo(float).tiny):
+            rows = [d.name for d in self.fmu.derivatives] + list(self.output_names)
+            cols_ = list(self.state_names) + list(self.input_names)
+            raise NumericalAccuracyError(
+                f"{self._where()}: the central-difference Jacobian is not accurate: "
+                f"d {rows[worst[0]]} / d {cols_[worst[1]]} = {J[worst]:.6g} has an estimated "
+                f"error {err[worst]:.2e}, more than {DIFFERENCE_RTOL:g} of the largest entry "
+                f"at {_point(self, x0, u0)}; use the FMU's directional derivatives or smooth "
+                "its equations")
         A, B = J[:n, :n], J[:n, n:]
         C, D = J[n:, :n], J[n:, n:]
         return make_linearization(self.name, A, B, C, D, x0, u0, self.state_names,
                                   self.input_names, self.output_names,
                                   method="central differences",
-                                  error_estimate=float(np.max(np.column_stack(errors))))
+                                  error_estimate=float(err[worst]))
 
 
 def _point(plant, x, u) -> str:

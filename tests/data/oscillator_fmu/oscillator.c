@@ -7,8 +7,8 @@
  *
  * Value references: 0 x, 1 der(x), 2 v, 3 der(v), 4 F, 5 y, 6 a, 7 m, 8 k, 9 c, 10 k3.
  * Compile-time switches make it misbehave for the bad-input tests:
- *   OSC_FAIL_ERROR  fmi2GetDerivatives returns fmi2Error
- *   OSC_FAIL_NAN    fmi2GetDerivatives returns NaN derivatives
+ *   OSC_FAIL_ERROR  reading a derivative (fmi2GetDerivatives, fmi2GetReal) returns fmi2Error
+ *   OSC_FAIL_NAN    der(v) and a are NaN
  */
 #include <math.h>
 #include <stdlib.h>
@@ -31,6 +31,10 @@ static void evaluate(Osc *s) {
     s->r[3] = (F - k * x - k3 * x * x * x - c * v) / m;
     s->r[5] = x;
     s->r[6] = s->r[3];
+#if defined(OSC_FAIL_NAN)
+    s->r[3] = NAN;
+    s->r[6] = NAN;
+#endif
 }
 
 /* d r[unknown] / d r[known] */
@@ -106,6 +110,9 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     evaluate(s);
     for (size_t i = 0; i < n; i++) {
         if (vr[i] >= NVR) return fmi2Error;
+#if defined(OSC_FAIL_ERROR)
+        if (vr[i] == 1 || vr[i] == 3) return fmi2Error;
+#endif
         value[i] = s->r[vr[i]];
     }
     return fmi2OK;
@@ -211,9 +218,6 @@ fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t n) {
 #endif
     dx[0] = s->r[1];
     dx[1] = s->r[3];
-#if defined(OSC_FAIL_NAN)
-    dx[1] = NAN;
-#endif
     return fmi2OK;
 }
 
