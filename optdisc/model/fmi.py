@@ -29,6 +29,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from urllib.parse import parse_qsl, urlencode
+from xml.etree import ElementTree
 
 import casadi as ca
 import numpy as np
@@ -209,18 +210,24 @@ def read_fmu(path) -> FmuDescription:
         raise FmuError(f"{where}: the archive member {bad!r} is corrupt")
     if "modelDescription.xml" not in names:
         raise FmuError(f"{where} has no modelDescription.xml at the top of its archive")
+    # the version first, from the root element: FMPy validates each version by its own rules
+    try:
+        with zipfile.ZipFile(path) as archive:
+            root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    except ElementTree.ParseError as exc:
+        raise FmuError(f"{where}: its modelDescription.xml is not well-formed XML: "
+                       f"{exc}") from None
+    version = str(root.get("fmiVersion"))
+    if version != "2.0":
+        raise FmuError(f"{where} is an FMI {version} FMU; optdisc loads FMI 2.0 Model "
+                       "Exchange FMUs only (FMI 1.0 and 3.0 are not supported)")
     fmpy, read_model_description = _fmpy()
-    for validate in (False, True):  # the version first: FMPy validates each by its own rules
-        try:
-            md = read_model_description(str(path), validate=validate)
-        except Exception as exc:  # FMPy's schema and consistency checks, lxml's parse errors
-            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-            detail = "; ".join(lines[:4]) or type(exc).__name__
-            raise FmuError(f"{where}: its modelDescription.xml is malformed: {detail}") from None
-        version = str(md.fmiVersion)
-        if version != "2.0":
-            raise FmuError(f"{where} is an FMI {version} FMU; optdisc loads FMI 2.0 Model "
-                           "Exchange FMUs only (FMI 1.0 and 3.0 are not supported)")
+    try:
+        md = read_model_description(str(path), validate=True)
+    except Exception as exc:  # FMPy's schema and consistency checks
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        detail = "; ".join(lines[:4]) or type(exc).__name__
+        raise FmuError(f"{where}: its modelDescription.xml is malformed: {detail}") from None
     if md.modelExchange is None:
         raise FmuError(f"{where} is a co-simulation-only FMU: it has no Model Exchange "
                        "interface, so its derivatives cannot be read; export the model as a "
