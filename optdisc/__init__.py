@@ -46,7 +46,9 @@ from .errors import (
     BundleError,
     ConfigError,
     DimensionError,
+    FmuError,
     FolderLockedError,
+    LinearModelFileError,
     ModelError,
     ModelNotFoundError,
     NoStableStartError,
@@ -55,6 +57,7 @@ from .errors import (
     NumericalOverflowError,
     OptdiscError,
     ParameterValueError,
+    PlantKindError,
     SerializationError,
     SolverError,
     SolverOptionError,
@@ -76,6 +79,8 @@ from .fidelity import (
     exact_hessian,
     simulator_spectral_radius,
 )
+from .model.fmi import FmuDescription, FmuPlant, FmuSelection, load_fmu_plant, read_fmu
+from .model.linear_file import LinearFilePlant, load_linear_file
 from .model.loading import known_models, load_plant
 from .model.parameters import Parameter, resolve_parameters
 from .model.parametric import Model, ParametricPlant, PlantEquations, PointLinearizer
@@ -105,6 +110,13 @@ __all__ = [
     "resolve_parameters",
     "load_plant",
     "known_models",
+    "FmuPlant",
+    "FmuDescription",
+    "FmuSelection",
+    "read_fmu",
+    "load_fmu_plant",
+    "LinearFilePlant",
+    "load_linear_file",
     # problem: environment, holds, formula families
     "Environment",
     "LTI",
@@ -189,4 +201,7 @@ __all__ = [
     "BundleError",
     "FolderLockedError",
     "SerializationError",
+    "FmuError",
+    "LinearModelFileError",
+    "PlantKindError",
 ]
