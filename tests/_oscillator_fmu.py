@@ -17,7 +17,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from optdisc import Plant, TrimSpec
+from optdisc import Parameter, Plant, TrimSpec
 
 DATA = Path(__file__).resolve().parent / "data" / "oscillator_fmu"
 CC = shutil.which("cc") or shutil.which("gcc")
@@ -72,4 +72,5 @@ def casadi_plant(**overrides) -> Plant:
     acc = (u - p["k"] * x[0] - p["k3"] * x[0] ** 3 - p["c"] * x[1]) / p["m"]
     return Plant(x, u, ca.vertcat(x[1], acc), ca.vertcat(x[0], acc), name="oscillator",
                  state_names=("x", "v"), input_names=("F",), output_names=("y", "a"),
-                 trim=TrimSpec(fixed={"F": F_START}))
+                 trim=TrimSpec(fixed={"F": F_START}),
+                 parameters=[Parameter(k, float(v)) for k, v in p.items()])

@@ -185,3 +185,17 @@ def test_cli_trim_design_and_refusals(osc, capsys, tmp_path):
     assert not (tmp_path / "c").exists() or not any((tmp_path / "c").iterdir())
     code, _, err = cli(capsys, "trim", "rotor", "--inputs", "theta")
     assert code == 2 and "--inputs apply to FMU plants" in err
+
+
+def test_envelope_design_over_an_fmu_parameter(osc, capsys, tmp_path):
+    """The envelope design over the FMU's stiffness equals the CasADi model's."""
+    model = tmp_path / "osc_model.py"
+    model.write_text("from _oscillator_fmu import casadi_plant as make_plant\n")
+    docs = []
+    for ref in (osc["directional"], model):
+        code, out, err = cli(capsys, "design", ref, "--fs", FS, "--envelope", "k=6,10", "--json")
+        assert code == 0, err
+        docs.append(json.loads(out))
+    fmu, cas = docs
+    assert abs(fmu["sum"] - cas["sum"]) <= 1e-9 * cas["sum"]
+    np.testing.assert_allclose(fmu["beta"], cas["beta"], rtol=0, atol=1e-7)
