@@ -199,3 +199,25 @@ def test_envelope_design_over_an_fmu_parameter(osc, capsys, tmp_path):
     fmu, cas = docs
     assert abs(fmu["sum"] - cas["sum"]) <= 1e-9 * cas["sum"]
     np.testing.assert_allclose(fmu["beta"], cas["beta"], rtol=0, atol=1e-7)
+
+
+def test_study_of_an_fmu_next_to_the_study_file(osc, tmp_path):
+    """A study's relative FMU reference (with a selection query) is resolved against the
+    study file's folder, and the study runs."""
+    import shutil
+
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import load_study
+
+    shutil.copy(osc["directional"], tmp_path / "osc.fmu")
+    (tmp_path / "s.toml").write_text(
+        'name = "fmu"\n[model]\nref = "osc.fmu?outputs=y"\nparameters = { k = 9.0 }\n'
+        '[design]\nrates = [20]\nformulas = ["two-step"]\nsolvers = ["ipopt"]\n')
+    study = load_study(tmp_path / "s.toml")
+    assert study.model.ref == str(tmp_path / "osc.fmu") + "?outputs=y"
+    res = run_study(study, tmp_path / "out", progress="none", plots=False)
+    rec = res.record("fs20-two-step-ipopt")
+    plant = load_fmu_plant(osc["directional"], {"k": 9.0}, FmuSelection(outputs=("y",)))
+    want = design(optdisc.make_problem(plant, FS, 2), "ipopt")
+    assert rec.status == "ok", rec.error
+    assert abs(rec.result["J"] - want.J) <= 1e-9 * want.J

@@ -9,7 +9,8 @@ known key when a key is misspelt). The format, section by section::
     confirm_large = false                # optional: run more than 10,000 tasks without --yes
 
     [model]
-    ref = "rotor"                        # required: models/ name, path to a .py, or pkg.mod:factory
+    ref = "rotor"                        # required: models/ name, path to a .py, pkg.mod:factory,
+                                         #   an FMU (.fmu) or a linear model file (.json, .npz)
     parameters = { inflow = "frozen" }   # optional factory keyword overrides
 
     [design]
@@ -64,6 +65,8 @@ from ..bundled import study_path
 from ..design.registry import DEFAULT_SOLVER, SOLVERS, parse_options
 from ..errors import ConfigError, OptdiscError
 from ..families.registry import FAMILIES
+from ..model.fmi import is_fmu_reference
+from ..model.linear_file import is_linear_file_reference
 from ..problem.environment import Environment
 
 if sys.version_info >= (3, 11):
@@ -702,6 +705,10 @@ def parse_study(text: str, source: str = "", base_dir: Path | None = None) -> St
         p = Path(path + ".py")
         if not p.is_absolute():
             ref = str((base_dir / p).resolve()) + factory
+    elif base_dir is not None and (is_fmu_reference(ref) or is_linear_file_reference(ref)):
+        path, sep, query = ref.partition("?")  # an FMU's selection query stays as it is
+        if not Path(path).is_absolute():
+            ref = str((base_dir / path).resolve()) + sep + query
     params = _table(model_t.get("parameters", {}), "model.parameters", source)
     params = {k: _plain(v, f"model.parameters.{k}", source) for k, v in params.items()}
 
