@@ -23,6 +23,7 @@ algebraic loops are not visible in its modelDescription and are not handled.
 
 from __future__ import annotations
 
+import difflib
 import math
 import zipfile
 from collections.abc import Mapping, Sequence
@@ -199,6 +200,19 @@ def read_fmu(path) -> FmuDescription:
     where = f"FMU {str(path)!r}"
     if not path.is_file():
         raise ModelNotFoundError(f"{where} does not exist")
+    st = path.stat()
+    key = (str(path), str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _DESCRIPTIONS:
+        _DESCRIPTIONS[key] = _read_fmu(path, where)
+    return _DESCRIPTIONS[key]
+
+
+#: FMUs already read and checked, by (path as given, resolved path, modification time, size):
+#: a map or an envelope loads the plant once per point.
+_DESCRIPTIONS: dict = {}
+
+
+def _read_fmu(path: Path, where: str) -> FmuDescription:
     try:
         with zipfile.ZipFile(path) as archive:
             names = set(archive.namelist())
@@ -566,8 +580,10 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     values = {k: (v.start if v.start is not None else 0.0) for k, v in params.items()}
     for key, value in dict(overrides or {}).items():
         if key not in params:
+            close = difflib.get_close_matches(str(key), list(params), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else "."
             raise UnknownParameterError(
-                f"{where} has no real parameter {key!r}. Known parameters: "
+                f"{where} has no real parameter {key!r}{hint} Known parameters: "
                 f"{', '.join(params) or '(none)'}")
         values[key] = parse_value(key, value)
     all_inputs = {v.name: v for v in desc.inputs}
