@@ -610,7 +610,7 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     x = ca.MX.sym("x", len(state_names))
     u = ca.MX.sym("u", len(chosen_in))
     start = {k: (v.start if v.start is not None else 0.0) for k, v in all_inputs.items()}
-    held = {k: start[k] for k in dae_u if k not in chosen_in}
+    held = {k: start.get(k, 0.0) for k in dae_u if k not in chosen_in}  # non-real: 0
     u_full = ca.vertcat(*[u[chosen_in.index(k)] if k in chosen_in else ca.MX(held[k])
                           for k in dae_u])
     out = fn(x=x, u=u_full)
