@@ -156,3 +156,14 @@ def test_fmi3_refused(tmp_path):
         os.chdir(cwd)
     with pytest.raises(FmuError, match="FMI 3.0 FMU; optdisc loads FMI 2.0"):
         read_fmu(tmp_path / path)
+
+
+def test_fmi2error_in_a_simulation(bad):
+    """A simulation from a given operating point of an FMU that fails names the FMU."""
+    import optdisc
+
+    op = optdisc.OperatingPoint(x0=[0.1, 0.0], u0=[1.0], y0=[0.1, 0.0], residual=0.0,
+                                residuals={}, free=())
+    with pytest.raises(optdisc.ModelError, match=r"error\.fmu.*failed during the simulation"):
+        optdisc.simulate(load_plant(str(bad["error"])), 20.0, [1.5, 1.5], 2,
+                         operating_point=op, t_end=0.5)

@@ -34,6 +34,7 @@ peak-to-peak excursion of any accurate state over the horizon (floor 1e-12).
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -41,7 +42,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..errors import ConfigError, DimensionError, ParameterValueError, SolverError
+from ..errors import (
+    ConfigError,
+    DimensionError,
+    ModelError,
+    OptdiscError,
+    ParameterValueError,
+    SolverError,
+)
 from ..families.registry import get_family
 from ..model.plant import OperatingPoint, Plant
 from ..problem.augmented import check_fs
@@ -363,6 +371,27 @@ def _inputs_at(sig, t: np.ndarray, u0: np.ndarray) -> np.ndarray:
     return U
 
 
+def _plant_failures(run):
+    """``run`` with a failed evaluation of the plant's CasADi Functions (a ``RuntimeError``:
+    an FMU plant's binary returning ``fmi2Error``) raised as a :class:`ModelError` naming the
+    model."""
+
+    @functools.wraps(run)
+    def checked(plant, *args, **kwargs):
+        try:
+            return run(plant, *args, **kwargs)
+        except OptdiscError:
+            raise
+        except RuntimeError as exc:
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            raise ModelError(f"{getattr(plant, 'origin', repr(plant))}: evaluating the plant "
+                             "failed during the simulation: "
+                             f"{lines[-1] if lines else type(exc).__name__}") from None
+
+    return checked
+
+
+@_plant_failures
 def simulate(
     plant: Plant,
     fs,
@@ -428,6 +457,8 @@ def simulate(
         frames, an unknown hold or integrator.
     PlantKindError
         The plant is only a linearization (a linear model file).
+    ModelError
+        Evaluating the plant fails (an FMU plant's binary returns ``fmi2Error``).
     """
     if not isinstance(plant, Plant):
         raise ConfigError(f"simulate needs a Plant (the nonlinear model), got {type(plant)!r}")

@@ -417,8 +417,13 @@ class FmuPlant(Plant):
             f"{self.name!r} is the FMU {str(self.fmu.path)!r}, whose equations are its "
             "binary; give the model as CasADi equations (a .py model)")
 
-    def _where(self) -> str:
+    @property
+    def origin(self) -> str:
+        """``FMU 'PATH'``: the plant in messages."""
         return f"FMU {str(self.fmu.path)!r}"
+
+    def _where(self) -> str:
+        return self.origin
 
     def _evaluate(self, x, u) -> tuple[np.ndarray, np.ndarray]:
         """``f(x, u)`` and ``h(x, u)`` from the FMU, each finite, or an :class:`FmuError`

@@ -63,6 +63,11 @@ class LinearFilePlant(Plant):
     def __repr__(self):
         return f"LinearFilePlant({str(self.source)!r}, n={self.n}, m={self.m}, p={self.p})"
 
+    @property
+    def origin(self) -> str:
+        """``linear model file 'PATH'``: the plant in messages."""
+        return f"linear model file {str(self.source)!r}"
+
     def _refuse(self, purpose: str):
         raise PlantKindError(
             f"{purpose} needs the nonlinear plant, and {str(self.source)!r} is a linear model "

@@ -315,6 +315,12 @@ class Plant:
     def __repr__(self):
         return f"Plant({self.name!r}, n={self.n}, m={self.m}, p={self.p})"
 
+    @property
+    def origin(self) -> str:
+        """What the plant is, for messages: ``model 'NAME'`` (an FMU or a file names its
+        path)."""
+        return f"model {self.name!r}"
+
     def check_nonlinear(self, purpose: str) -> None:
         """Refuse ``purpose`` (a command, e.g. ``"simulate"``) when the plant is only a
         linearization; a plant of a model's equations accepts every purpose.
