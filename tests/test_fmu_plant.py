@@ -12,7 +12,14 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from _oscillator_fmu import CC, DEFAULTS, F_START, build, casadi_plant  # noqa: E402
+from _oscillator_fmu import (  # noqa: E402
+    CC,
+    DEFAULTS,
+    F_START,
+    build,
+    casadi_plant,
+    model_description,
+)
 from fmpy.validation import validate_fmu  # noqa: E402
 
 import optdisc  # noqa: E402
@@ -33,8 +40,13 @@ FS = 20.0
 def osc(tmp_path_factory):
     """The oscillator FMU with and without directional derivatives, validated by FMPy."""
     folder = tmp_path_factory.mktemp("oscillator")
+    tunable = model_description()
+    for var in tunable.getroot().find("ModelVariables"):
+        if var.get("causality") == "parameter":
+            var.set("variability", "tunable")
     fmus = {"directional": build(folder, "osc"),
-            "plain": build(folder, "osc_plain", directional=False)}
+            "plain": build(folder, "osc_plain", directional=False),
+            "tunable": build(folder, "osc_tunable", tree=tunable)}
     for path in fmus.values():
         assert validate_fmu(str(path)) == []
     return fmus
@@ -117,6 +129,16 @@ def test_J_and_design_equal_the_casadi_model(osc):
     d_fmu = design(optdisc.make_problem(load_plant(str(osc["directional"])), FS, 2), "ipopt")
     assert d_ref.converged and d_fmu.converged
     np.testing.assert_allclose(d_fmu.beta, d_ref.beta, rtol=0, atol=1e-7)
+
+
+def test_tunable_parameters_are_set(osc):
+    """Parameters of variability tunable (inputs of CasADi's FMU function unless given) take
+    the values set, as fixed ones do."""
+    ab2 = optdisc.get_formula("AB2").beta_vector(2)
+    want = optdisc.evaluate(optdisc.make_problem(casadi_plant(k=9.0, c=1.0), FS, 2), ab2).J
+    plant = load_plant(str(osc["tunable"]), {"k": 9.0, "c": 1.0})
+    got = optdisc.evaluate(optdisc.make_problem(plant, FS, 2), ab2).J
+    assert abs(got - want) <= 1e-9 * want
 
 
 def test_simulate_steps_the_fmu(osc):
