@@ -99,6 +99,20 @@ def test_trim_and_directional_linearization_match_closed_form(osc):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
 
 
+def test_the_jacobian_is_the_fmus_own(tmp_path):
+    """An FMU whose directional derivatives are off by 1e-3 gives A, B, C, D off by exactly that
+    where its ModelStructure declares a dependency (they are its fmi2GetDirectionalDerivative,
+    not differences); central differences do not see the offset."""
+    path = str(build(tmp_path, "offset", defines=("OSC_DD_OFFSET=1e-3",)))
+    _, *mats = closed_form()
+    declared = (np.array([[0, 1], [1, 1]]), np.array([[0], [1]]), np.array([[1, 0], [1, 1]]),
+                np.array([[0], [1]]))
+    for jacobian, offset in (("directional", 1e-3), ("differences", 0.0)):
+        lin = load_fmu_plant(path, None, FmuSelection(jacobian=jacobian)).linearize()
+        for got, want, mask in zip((lin.A, lin.B, lin.C, lin.D), mats, declared):
+            np.testing.assert_allclose(got, want + offset * mask, rtol=0, atol=1e-8)
+
+
 @pytest.mark.parametrize("which", ["plain", "directional"])
 def test_central_differences_report_an_honest_estimate(osc, which):
     """Without directional derivatives (or with them switched off) the Jacobians are central

@@ -9,6 +9,8 @@
  * Compile-time switches make it misbehave for the bad-input tests:
  *   OSC_FAIL_ERROR  reading a derivative (fmi2GetDerivatives, fmi2GetReal) returns fmi2Error
  *   OSC_FAIL_NAN    der(v) and a are NaN
+ *   OSC_DD_OFFSET   fmi2GetDirectionalDerivative adds this to every partial derivative (to
+ *                   tell which Jacobian the importer uses)
  */
 #include <math.h>
 #include <stdlib.h>
@@ -170,8 +172,13 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
     Osc *s = c;
     for (size_t i = 0; i < nUnknown; i++) {
         dvUnknown[i] = 0.0;
-        for (size_t j = 0; j < nKnown; j++)
+        for (size_t j = 0; j < nKnown; j++) {
+#if defined(OSC_DD_OFFSET)
+            dvUnknown[i] += (partial(s, vUnknown[i], vKnown[j]) + OSC_DD_OFFSET) * dvKnown[j];
+#else
             dvUnknown[i] += partial(s, vUnknown[i], vKnown[j]) * dvKnown[j];
+#endif
+        }
     }
     return fmi2OK;
 }
