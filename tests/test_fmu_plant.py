@@ -177,6 +177,25 @@ def test_map_over_fmu_parameters(osc, tmp_path):
             assert abs(res.J[i, j] - want) <= 1e-9 * want
 
 
+def test_structured_parameter_names(tmp_path, capsys):
+    """A parameter named as Modelica tools name them (``spring.k``) is set, listed and mapped
+    over."""
+    tree = model_description()
+    for var in tree.getroot().find("ModelVariables"):
+        if var.get("name") == "k":
+            var.set("name", "spring.k")
+    path = build(tmp_path, "structured", tree=tree)
+    plant = load_plant(str(path), {"spring.k": 9.0})
+    assert plant.parameters["spring.k"].value == 9.0
+    res = fidelity_map(str(path), FS, [GridSpec("spring.k", 6.0, 10.0, 2)], formula="ab2")
+    ab2 = optdisc.get_formula("AB2").beta_vector(2)
+    for i, k in enumerate((6.0, 10.0)):
+        want = optdisc.evaluate(optdisc.make_problem(casadi_plant(k=k), FS, 2), ab2).J
+        assert abs(res.J[i] - want) <= 1e-9 * want
+    code, out, err = cli(capsys, "design", path, "--fs", FS, "--envelope", "spring.k=6,10")
+    assert code == 0, err
+
+
 def test_selection_and_trim_options(osc):
     path = str(osc["directional"])
     plant = load_fmu_plant(path, None, FmuSelection(outputs=("y",)))

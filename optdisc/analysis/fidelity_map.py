@@ -52,6 +52,7 @@ from ..errors import (
 from ..families.registry import check_steps, get_formula
 from ..fidelity import STABILITY_MARGIN, evaluate, simulator_spectral_radius, spectral_radius
 from ..model.loading import load_plant
+from ..model.parameters import is_parameter_name
 from ..model.parametric import PointLinearizer
 from ..problem.augmented import check_fs, make_problem
 from ..problem.environment import Environment
@@ -78,7 +79,7 @@ class GridSpec:
 
     def __post_init__(self):
         text = f"{self.name}={self.lo!r}:{self.hi!r}:{self.n!r}"
-        if not isinstance(self.name, str) or not self.name.isidentifier():
+        if not is_parameter_name(self.name):
             raise ConfigError(f"grid {text}: {self.name!r} is not a parameter name")
         for what, v in (("LO", self.lo), ("HI", self.hi)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):

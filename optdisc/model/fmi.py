@@ -44,7 +44,7 @@ from ..errors import (
     TrimError,
     UnknownParameterError,
 )
-from .parameters import Parameter, parse_value
+from .parameters import Parameter, is_parameter_name, parse_value
 from .plant import (
     Linearization,
     OperatingPoint,
@@ -625,7 +625,7 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     signals = {v.name: _signal(v) for v in (*desc.states, *(all_inputs[k] for k in chosen_in),
                                              *(outputs_all[k] for k in chosen_out))}
     plant_params = {k: Parameter(k, values[k], params[k].unit, params[k].description)
-                    for k in params if k.isidentifier()}
+                    for k in params if is_parameter_name(k)}
     tool = f" by {desc.generation_tool}" if desc.generation_tool else ""
     text = (f"FMU {desc.path.name} ({desc.model_name}, FMI {desc.fmi_version} Model Exchange"
             f"{tool})" + (f": {desc.description}" if desc.description else ""))

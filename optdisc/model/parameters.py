@@ -4,12 +4,24 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from ..errors import ParameterValueError, UnknownParameterError
 
-__all__ = ["Parameter", "resolve_parameters", "parse_value"]
+__all__ = ["Parameter", "resolve_parameters", "parse_value", "is_parameter_name"]
+
+#: A parameter name: a Python identifier, or a structured name of identifiers joined by dots
+#: with optional integer subscripts, as FMUs of Modelica models name their parameters
+#: (``spring.c``, ``body.r_0[1]``).
+_NAME = re.compile(r"[A-Za-z_]\w*(\[\d+(,\d+)*\])?(\.[A-Za-z_]\w*(\[\d+(,\d+)*\])?)*")
+
+
+def is_parameter_name(name) -> bool:
+    """True when ``name`` can name a parameter: an ASCII Python identifier, or identifiers
+    joined by dots with optional integer subscripts (``spring.c``, ``body.r_0[1]``)."""
+    return isinstance(name, str) and _NAME.fullmatch(name) is not None and name.isascii()
 
 
 @dataclass(frozen=True)
@@ -19,7 +31,8 @@ class Parameter:
     Parameters
     ----------
     name : str
-        Identifier used in overrides (``--set name=value``).
+        Identifier used in overrides (``--set name=value``); a structured name
+        (``spring.c``, ``body.r_0[1]``) is accepted too.
     value : float or str
         Default value. A string value makes the parameter a model *option*; then ``choices``
         lists the allowed values.
@@ -38,7 +51,7 @@ class Parameter:
     choices: tuple[str, ...] | None = None
 
     def __post_init__(self):
-        if not self.name.isidentifier():
+        if not is_parameter_name(self.name):
             raise ParameterValueError(f"parameter name {self.name!r} is not an identifier")
         if self.choices is not None:
             if self.value not in self.choices:
