@@ -28,10 +28,11 @@ COMMANDS = ("trim", "evaluate", "design", "compare", "simulate", "reproduce", "r
             "fmu", "map")
 
 
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``MODEL`` positional argument, ``--set NAME=VALUE`` overrides and the options of
-    FMU plants (``--inputs``, ``--outputs``, ``--trim-free``, ``--trim-fix``,
-    ``--fmu-jacobian``), which :func:`main` folds into the model reference."""
+def add_model_arguments(parser: argparse.ArgumentParser, *, fmu: bool = True) -> None:
+    """The ``MODEL`` positional argument, ``--set NAME=VALUE`` overrides and, with ``fmu``, the
+    options of FMU plants (``--inputs``, ``--outputs``, ``--trim-free``, ``--trim-fix``,
+    ``--fmu-jacobian``), which :func:`main` folds into the model reference (a command that
+    cannot take an FMU plant leaves them out)."""
     parser.add_argument(
         "model", metavar="MODEL",
         help="a bundled model (e.g. rotor or optdisc.models.rotor), a path to a .py file, "
@@ -42,19 +43,21 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
         "--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
         help="override a model parameter (repeatable; of an FMU: a real parameter)",
     )
-    fmu = parser.add_argument_group("FMU plants (MODEL ending in .fmu)")
-    fmu.add_argument("--inputs", dest="fmu_inputs", default=None, metavar="NAME,...",
+    if not fmu:
+        return
+    group = parser.add_argument_group("FMU plants (MODEL ending in .fmu)")
+    group.add_argument("--inputs", dest="fmu_inputs", default=None, metavar="NAME,...",
                      help="the FMU inputs the plant has (default all; the others are held at "
                      "their start values)")
-    fmu.add_argument("--outputs", dest="fmu_outputs", default=None, metavar="NAME,...",
+    group.add_argument("--outputs", dest="fmu_outputs", default=None, metavar="NAME,...",
                      help="the FMU outputs the plant has (default all)")
-    fmu.add_argument("--trim-free", dest="fmu_trim_free", default=None, metavar="NAME,...",
+    group.add_argument("--trim-free", dest="fmu_trim_free", default=None, metavar="NAME,...",
                      help="inputs the trim solves for (default none: every input at its start "
                      "value)")
-    fmu.add_argument("--trim-fix", dest="fmu_trim_fix", action="append", default=[],
+    group.add_argument("--trim-fix", dest="fmu_trim_fix", action="append", default=[],
                      metavar="NAME=VALUE",
                      help="a state, input or output the trim holds at VALUE (repeatable)")
-    fmu.add_argument("--fmu-jacobian", choices=JACOBIANS, default="auto",
+    group.add_argument("--fmu-jacobian", choices=JACOBIANS, default="auto",
                      help="A, B, C, D from the FMU's directional derivatives ('directional'), "
                      "by central differences ('differences'), or the first where the FMU "
                      "provides it ('auto', default)")

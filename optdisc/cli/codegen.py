@@ -37,7 +37,7 @@ def register(sub) -> None:
         "coefficients are a table over one parameter, interpolated linearly in C and held at "
         "the end knots outside them; that parameter is an input of the frame.",
     )
-    add_model_arguments(p)
+    add_model_arguments(p, fmu=False)  # C needs CasADi expressions: no FMU plants
     add_frame_formula_arguments(p, schedule=True)
     p.add_argument("--solver", choices=tuple(SOLVERS), default=None,
                    help=f"with --schedule: the solver of the knots' designs (default "
