@@ -234,6 +234,11 @@ def test_cli_trim_design_and_refusals(osc, capsys, tmp_path):
     assert code == 0 and rep["converged"] and rep["jacobian_method"] == "directional derivatives"
     code, out, _ = cli(capsys, "evaluate", path, "--fs", FS, "--formula", "AB2")
     assert code == 0 and "A, B, C, D by directional derivatives" in out
+    code, out, err = cli(capsys, "compare", path, "--fs", FS, "--solvers", "ipopt,newton")
+    assert code == 0 and "| 20 | 2 | newton | converged |" in out, err
+    code, out, err = cli(capsys, "simulate", path, "--fs", FS, "--formula", "AB2", "--input",
+                         "step:0.5@0.05", "--t-end", "1", "--json")
+    assert code == 0 and not json.loads(out)["diverged"], err
     code, _, err = cli(capsys, "codegen", path, "--fs", FS, "--formula", "AB2", "--out",
                        tmp_path / "c")
     assert code == 2 and "CasADi expressions" in err and "osc.fmu" in err
