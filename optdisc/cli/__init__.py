@@ -47,20 +47,20 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, fmu: bool = True) ->
         return
     group = parser.add_argument_group("FMU plants (MODEL ending in .fmu)")
     group.add_argument("--inputs", dest="fmu_inputs", default=None, metavar="NAME,...",
-                     help="the FMU inputs the plant has (default all; the others are held at "
-                     "their start values)")
+                       help="the FMU inputs the plant has (default all; the others are held at "
+                       "their start values)")
     group.add_argument("--outputs", dest="fmu_outputs", default=None, metavar="NAME,...",
-                     help="the FMU outputs the plant has (default all)")
+                       help="the FMU outputs the plant has (default all)")
     group.add_argument("--trim-free", dest="fmu_trim_free", default=None, metavar="NAME,...",
-                     help="inputs the trim solves for (default none: every input at its start "
-                     "value)")
+                       help="inputs the trim solves for (default none: every input at its start "
+                       "value)")
     group.add_argument("--trim-fix", dest="fmu_trim_fix", action="append", default=[],
-                     metavar="NAME=VALUE",
-                     help="a state, input or output the trim holds at VALUE (repeatable)")
+                       metavar="NAME=VALUE",
+                       help="a state, input or output the trim holds at VALUE (repeatable)")
     group.add_argument("--fmu-jacobian", choices=JACOBIANS, default="auto",
-                     help="A, B, C, D from the FMU's directional derivatives ('directional'), "
-                     "by central differences ('differences'), or the first where the FMU "
-                     "provides it ('auto', default)")
+                       help="A, B, C, D from the FMU's directional derivatives ('directional'), "
+                       "by central differences ('differences'), or the first where the FMU "
+                       "provides it ('auto', default)")
 
 
 def model_reference(args) -> str:
