@@ -5,7 +5,8 @@ equations evaluated by CasADi's ``DaeBuilder`` FMU import.
 states, inputs, outputs and parameters with value references, units, descriptions, start and
 nominal values). :func:`load_fmu_plant` turns it into an :class:`FmuPlant`, an
 :class:`optdisc.Plant` on CasADi ``MX`` symbols whose right-hand side and outputs are one
-CasADi Function calling the FMU's ``fmi2GetDerivatives`` and ``fmi2GetReal``. Its trim is
+CasADi Function calling the FMU's binary (it sets the states and inputs and reads the
+derivatives and outputs by their value references). Its trim is
 CasADi's Newton rootfinder, as for every plant; its Jacobians come from the FMU's
 ``fmi2GetDirectionalDerivative`` where the FMU provides it, otherwise from central
 differences with a step chosen from the nominal values and an error estimate
@@ -621,7 +622,7 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     out = fn(x=x, u=u_full)
     y_rows = [dae_y.index(k) for k in chosen_out]
     h = ca.vertcat(*[out["y"][i] for i in y_rows])
-    spec = _trim_spec(desc, sel, x, u, h, state_names, chosen_in, chosen_out, start, where)
+    spec = _trim_spec(desc, sel, h, state_names, chosen_in, chosen_out, start, where)
     signals = {v.name: _signal(v) for v in (*desc.states, *(all_inputs[k] for k in chosen_in),
                                              *(outputs_all[k] for k in chosen_out))}
     plant_params = {k: Parameter(k, values[k], params[k].unit, params[k].description)
@@ -662,11 +663,15 @@ def _choose(names, table: Mapping, what: str, where: str) -> list[str]:
     return list(names)
 
 
-def _trim_spec(desc, sel, x, u, h, state_names, inputs, outputs, start, where) -> TrimSpec:
+def _trim_spec(desc, sel, h, state_names, inputs, outputs, start, where) -> TrimSpec:
     for k in sel.trim_free:
         if k not in inputs:
             raise UnknownParameterError(f"{where}: --trim-free names {k!r}, which is not an "
                                         f"input of the plant ({', '.join(inputs)})")
+    both = sorted(set(sel.trim_free) & {k for k, _ in sel.trim_fix})
+    if both:
+        raise ParameterValueError(f"{where}: {', '.join(both)} both free (--trim-free) and "
+                                  "fixed (--trim-fix) in the trim")
     fixed = {k: start[k] for k in inputs if k not in sel.trim_free}
     equations = {}
     for k, value in sel.trim_fix:
