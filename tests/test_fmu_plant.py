@@ -6,6 +6,7 @@ written as a CasADi model; the CLI's FMU options."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -281,3 +282,23 @@ def test_study_of_an_fmu_next_to_the_study_file(osc, tmp_path):
     want = design(optdisc.make_problem(plant, FS, 2), "ipopt")
     assert rec.status == "ok", rec.error
     assert abs(rec.result["J"] - want.J) <= 1e-9 * want.J
+
+
+def test_reference_round_trip_and_refusals(osc):
+    """A selection survives its model reference; asking for directional derivatives an FMU
+    does not provide, or a bad query, is refused."""
+    from optdisc.errors import ParameterValueError
+    from optdisc.model.fmi import fmu_reference, parse_fmu_reference
+
+    sel = FmuSelection(inputs=("F",), outputs=("y", "a"), trim_free=("F",),
+                       trim_fix=(("y", 0.2), ("v", -1e-3)), jacobian="differences")
+    ref = fmu_reference("dir/p q.fmu", sel)
+    assert parse_fmu_reference(ref) == (Path("dir/p q.fmu"), sel)
+    assert fmu_reference("p.fmu") == "p.fmu"
+    with pytest.raises(ParameterValueError, match="does not provide directional derivatives"):
+        load_fmu_plant(osc["plain"], None, FmuSelection(jacobian="directional"))
+    with pytest.raises(ParameterValueError, match="unknown key 'input'"):
+        load_plant(str(osc["directional"]) + "?input=F")
+    with pytest.raises(ParameterValueError, match="both free"):
+        load_fmu_plant(osc["directional"], None,
+                       FmuSelection(trim_free=("F",), trim_fix=(("F", 1.0),)))
