@@ -210,14 +210,36 @@ def is_observable(Q: np.ndarray, F: np.ndarray) -> bool:
     return is_controllable(F.T, Q)
 
 
+def _all_controllable(F: np.ndarray, Q: np.ndarray, lam: np.ndarray) -> bool:
+    """:func:`is_controllable` with ``F``'s eigenvalues ``lam`` given, stopping at the first
+    eigenvalue that fails: above :data:`_PBH_BATCH_MAX_N` each eigenvalue takes its own SVD
+    (the same call as :func:`pbh_margins`, so the same margins), smallest ``|lam|`` first
+    (the formulas' structural modes at 0, which fail for the two-step families); at or below
+    it, :func:`pbh_margins`' batch."""
+    n = F.shape[0]
+    if n <= _PBH_BATCH_MAX_N or not np.isrealobj(F):
+        return _controllable(pbh_margins(F, Q, eigenvalues=lam)[0], n)
+    R = _sqrt_psd(Q)
+    seen = {complex(v) for v in lam[lam.imag > 0]}
+    tests = [v for v in lam if v.imag > 0 or v.imag == 0
+             or complex(np.conj(v)) not in seen]  # one of each conjugate pair
+    for v in sorted(tests, key=abs):
+        value = np.asarray([v.real]) if v.imag == 0 else np.asarray([v])
+        top, low = _smallest_largest(F, R, value)
+        margin = low[0] / top[0] if top[0] > 0 else 0.0
+        if not margin > PBH_RTOL * n:
+            return False
+    return True
+
+
 def lemma_conditions(problem: DesignProblem, beta) -> tuple[bool, bool]:
     """The Lemma's conditions at ``beta``: ``({Phi_bar, Z} controllable, {M, Phi_bar}
     observable)`` (one eigenvalue decomposition serves both tests: ``Phi_bar^T`` has the
-    eigenvalues of ``Phi_bar``)."""
+    eigenvalues of ``Phi_bar``; each test stops at its first failing eigenvalue,
+    :func:`_all_controllable`)."""
     F = problem.phibar(beta)
-    ctrb, lam = pbh_margins(F, problem.Z)
-    obsv, _ = pbh_margins(F.T, problem.M, eigenvalues=lam)
-    return _controllable(ctrb, F.shape[0]), _controllable(obsv, F.shape[0])
+    lam = np.linalg.eigvals(F)
+    return _all_controllable(F, problem.Z, lam), _all_controllable(F.T, problem.M, lam)
 
 
 def warn_lemma(result: DesignResult) -> None:

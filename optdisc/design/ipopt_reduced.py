@@ -14,9 +14,11 @@ direction while J is already right to 2e-14), so with L-BFGS an "acceptable" exi
 gradient below 1e-6 and relative change in J below 1e-12 for 10 iterations. The exact Hessian
 costs about n gradients, yet it needs so many fewer iterations that it is the faster choice on
 the random plants of ``benchmarks/bench_design.py`` up to n = 50 (above n = 20 with the box of
-option ``bounds``, where the unbounded designs do not converge with either Hessian); hence
-``EXACT_HESSIAN_MAX_N = 50``. The timings, and the command that measures them, are in
-docs/design.md.
+option ``bounds``, where the unbounded designs do not converge with either Hessian), and at
+n = 100 the exact Hessian (solved on the Schur forms of the blocks) costs about 5.5 Lyapunov
+solves of the augmented size, against about 1 for J and its gradient
+(``python benchmarks/bench_scaling.py``); hence ``EXACT_HESSIAN_MAX_N = 200``. The timings,
+and the commands that measure them, are in docs/design.md.
 The Eq. (65) matrix is not the Hessian of J (it freezes P and L) and is not used here.
 
 Bounds (option ``bounds``, default ``None``). On plants with many states and few outputs
@@ -100,7 +102,8 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_ca
            "IPOPT_DEFAULTS",
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
            "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian",
-           "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL"]
+           "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL",
+           "coefficient_range"]
 
 #: A run whose best J has fallen by no more than :data:`STALL_RTOL` (relative) over
 #: :data:`STALL_ITER` iterations, off the margin, has stalled: IPOPT is stopped (its iteration
@@ -192,7 +195,7 @@ def barrier_start(J: float) -> float:
 
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
-EXACT_HESSIAN_MAX_N = 50
+EXACT_HESSIAN_MAX_N = 200
 
 
 def resolve_hessian(hessian, n: int) -> str:
@@ -368,8 +371,10 @@ class _Oracle:
         self.per_state = len(problem.problems)  # Lyapunov solves: two per problem and state
         self.limit = None
         self.near = None
+        self.range = None
         self.beyond = 0
         self.approached = False
+        self.left_range = False
         self.key = None
         self.value = None
         self.state = None
@@ -407,10 +412,19 @@ class _Oracle:
     def unclean(self) -> bool:
         """A trial point was refused beyond the margin (stable, but beyond it), or the last
         evaluated beta lies within the margin of it (``near``): the first phase of
-        :func:`solve` stops. (Unstable trial points are cut back as in the second phase.)"""
+        :func:`solve` stops. So does an iterate outside the coefficient range ``range``
+        (:meth:`outside`, set by the iteration callback). (Unstable trial points are cut back
+        as in the second phase.)"""
         if self.state is not None and self.state.simulator_spectral_radius > self.near:
             self.approached = True
-        return self.beyond > 0 or self.approached
+        return self.beyond > 0 or self.approached or self.left_range
+
+    def outside(self, beta: np.ndarray) -> bool:
+        """``beta`` lies outside the coefficient range (never where none is set)."""
+        if self.range is None:
+            return False
+        lo, hi = self.range
+        return bool(np.any(beta < lo) or np.any(beta > hi))
 
     def hessian(self, beta: np.ndarray) -> np.ndarray:
         key = beta.tobytes()
@@ -501,6 +515,8 @@ class _Iter(BufferCallback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
+        if self.oracle.limit is not None and self.oracle.outside(b):
+            self.oracle.left_range = True  # the first phase hands over (Oracle.unclean)
         failed = self.oracle.failures != self.failures_seen
         self.failures_seen = self.oracle.failures
         if J < self.best * (1.0 - STALL_RTOL):
@@ -603,6 +619,19 @@ def _box(options) -> tuple[float, ...]:
     return () if bounds is None else tuple(float(v) for v in bounds)
 
 
+def coefficient_range(problem: Objective, beta0) -> tuple[np.ndarray, np.ndarray] | None:
+    """The default design's coefficient range: the family's
+    (:meth:`~optdisc.families.base.FormulaFamily.coefficient_range`, the coefficients whose
+    formula stays stable on unmodelled modes up to ``FAST_MODE_STEP / dt``), widened per
+    coefficient to hold the start ``beta0``; ``None`` where the family has none."""
+    family = getattr(problem.problems[0], "family", None)
+    r = family.coefficient_range() if family is not None else None
+    if r is None:
+        return None
+    b0 = np.asarray(beta0, dtype=float)
+    return np.minimum(float(r[0]), b0), np.maximum(float(r[1]), b0)
+
+
 def solve(problem: DesignProblem | Objective, beta0,
           options: IpoptReducedOptions) -> DesignResult:
     """Minimize J over beta with IPOPT in the reduced space.
@@ -652,6 +681,11 @@ def solve(problem: DesignProblem | Objective, beta0,
     # the usual case); a beta beyond the margin is refused, and the phase stops at its first
     # trial point refused beyond the margin, near it, or after FIRST_PHASE_MAX_ITER iterations.
     oracle.limit, oracle.near = 1.0 - margin, near_margin(margin)
+    # The coefficient range (without a caller's box): an iterate outside it ends the first
+    # phase as one near the margin does, and the second phase imposes it with the margin.
+    rng = coefficient_range(problem, start.beta) if options.bounds is None else None
+    oracle.range = rng
+    box = _box(options)
     with _first_phase(n, hessian, ipopt_opts, oracle, history, progress) as phase:
         sol = phase.solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
         stats = phase.solver.stats()
@@ -669,14 +703,22 @@ def solve(problem: DesignProblem | Objective, beta0,
             why = (f"{oracle.beyond} trial point(s) beyond the design margin refused"
                    if oracle.beyond else "an iterate came within twice the design margin of "
                    "it" if oracle.approached else
+                   "an iterate left the coefficient range" if oracle.left_range else
                    f"IPOPT status {stats.get('return_status', 'unknown')}")
-            phases.append(Phase("ipopt-reduced", first, f"{why}; the margin constraint "
-                                "imposed from the start"))
+            imposed = "the margin constraint"
+            second_opts = {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}
+            if rng is not None:
+                lo, hi = rng
+                box = tuple(float(v) for v in problem.problems[0].family.coefficient_range())
+                imposed += f" and the coefficient range ({box[0]:g}, {box[1]:g})"
+                second_opts = {"bound_relax_factor": 0.0, **second_opts}
+            phases.append(Phase("ipopt-reduced", first, f"{why}; {imposed} imposed from the "
+                                "start"))
             oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
+            oracle.range = None
             gcb = VectorCallback("rho_sim", RadiusValues(problem.problems, n))
             x = phase.x
-            second = {**phase.nlp_opts,
-                      "ipopt": {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}}
+            second = {**phase.nlp_opts, "ipopt": second_opts}
             solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
             phase.itcb.reset()
@@ -692,7 +734,7 @@ def solve(problem: DesignProblem | Objective, beta0,
     iterations = int(stats.get("iter_count", len(history)))
     if stalled:
         return _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases,
-                        options, t0)
+                        box, t0)
     if not stats.get("success", False):
         if status == "Diverging_Iterates":
             raise SolverError(
@@ -717,7 +759,7 @@ def solve(problem: DesignProblem | Objective, beta0,
                          wall_s=wall, converged=False, stop_reason="iteration-limit",
                          stop_detail=detail, start=start.source,
                          phases=_phases(phases, iterations, detail), on_bounds=on_box,
-                         bounds=_box(options), notes=[curvature] if curvature else (),
+                         bounds=box, notes=[curvature] if curvature else (),
                          history=tuple(history), margin=margin, state=oracle.state)
             if not res.stable:
                 raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta "
@@ -732,7 +774,7 @@ def solve(problem: DesignProblem | Objective, beta0,
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
                  converged=True, stop_reason="converged", stop_detail=detail,
                  start=start.source, phases=_phases(phases, iterations, detail),
-                 on_bounds=_at_bounds(beta, lo, hi), bounds=_box(options),
+                 on_bounds=_at_bounds(beta, lo, hi), bounds=box,
                  history=tuple(history), margin=margin, state=oracle.state)
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
@@ -740,7 +782,7 @@ def solve(problem: DesignProblem | Objective, beta0,
     return res
 
 
-def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases, options, t0):
+def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases, box, t0):
     """The result of a run stopped by the stall test: its best iterate, converged to J's
     accuracy (stop reason ``"rounding-level"``) where :func:`newton_decrement` certifies it
     (positive definite Hessian, no coefficient on the box, away from the margin), else not
@@ -773,7 +815,7 @@ def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases
                  stop_reason="rounding-level" if converged else "no-decrease",
                  stop_detail=detail, start=start.source,
                  phases=_phases(phases, iterations, detail), on_bounds=on_box,
-                 bounds=_box(options), history=tuple(history), margin=margin, state=st)
+                 bounds=box, history=tuple(history), margin=margin, state=st)
     if not res.stable:
         raise SolverError(f"IPOPT (reduced space) stalled at an unstable beta {beta.tolist()}")
     return res

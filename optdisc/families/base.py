@@ -53,7 +53,16 @@ __all__ = [
     "frame_inputs",
     "frame_function",
     "frame_transition",
+    "FAST_MODE_STEP",
 ]
+
+#: The largest ``|lambda| dt`` of an unmodelled decaying mode on which a formula of the
+#: coefficient range (:meth:`FormulaFamily.coefficient_range`) stays stable: a time constant
+#: of three frames. A mode that fast is not resolved by a real-time simulator (the rotor's
+#: fastest modelled mode has ``|lambda| dt`` 0.46 at 60 Hz, the benchmark plants' 0.1 at
+#: 50 Hz); what the range excludes are formulas that amplify the derivative history so
+#: strongly that such a mode, absent from the model, would make the simulator diverge.
+FAST_MODE_STEP = 1.0 / 3.0
 
 
 def check_beta(beta, n: int, names=None) -> np.ndarray:
@@ -262,6 +271,15 @@ class FormulaFamily:
         """The parameters ``beta`` whose :meth:`coefficients` are ``B`` (raises when ``B``
         is not a member of the family)."""
         raise NotImplementedError(f"the {self.name} family does not map step weights back")
+
+    def coefficient_range(self) -> tuple[float, float] | None:
+        """The coefficients (one interval for every coefficient) with which a state's formula
+        stays stable on every unmodelled decaying mode ``x' = lambda x``, ``-lambda dt`` in
+        ``(0, FAST_MODE_STEP]`` (the scalar test equation of the formula); ``None`` where the
+        family has no such per-coefficient interval (the default: families whose
+        coefficients are not one weight per state). The default design imposes it where J
+        alone has no minimizer inside it (:mod:`optdisc.design.ipopt_reduced`)."""
+        return None
 
     def nested_family(self):
         """The family with one step fewer at the same order and structure, embedded in this

@@ -6,6 +6,7 @@ import casadi as ca
 import numpy as np
 
 from .base import (
+    FAST_MODE_STEP,
     FamilyMatrices,
     Formula,
     FormulaFamily,
@@ -33,6 +34,12 @@ class OneStepFamily(FormulaFamily):
     members = (Formula("euler", 1, 1.0, "forward Euler, one-step, beta = 1", "one-step"),
                Formula("ab1", 1, 1.0, "Adams-Bashforth 1 (forward Euler), beta = 1",
                        "one-step"))
+
+    def coefficient_range(self) -> tuple[float, float]:
+        """``(0, 2/c)`` with ``c = FAST_MODE_STEP``: on ``x' = lambda x`` with ``lambda dt =
+        -c`` the formula is ``z = 1 - beta c``, inside the unit circle iff ``0 < beta <
+        2/c``, for every mode up to ``c``. Euler (1) lies well inside (0, 6)."""
+        return (0.0, 2.0 / FAST_MODE_STEP)
 
     def coefficients(self, beta, n: int) -> np.ndarray:
         return np.asarray(beta, dtype=float).reshape(1, n)

@@ -7,6 +7,7 @@ import numpy as np
 
 from ..errors import ParameterValueError
 from .base import (
+    FAST_MODE_STEP,
     FamilyMatrices,
     Formula,
     FormulaFamily,
@@ -44,6 +45,15 @@ class TwoStepFamily(FormulaFamily):
     )
 
     order = 1
+
+    def coefficient_range(self) -> tuple[float, float]:
+        """``(1 - 1/c, 1/c + 1/2)`` with ``c = FAST_MODE_STEP``: on ``x' = lambda x`` with
+        ``lambda dt = -c`` the formula is ``z^2 - (1 - beta c) z + c (1 - beta) = 0``, whose
+        roots lie inside the unit circle (Jury) iff ``|c (1 - beta)| < 1`` and ``2 + c - 2
+        beta c > 0``; the interval shrinks as ``c`` grows, so it holds for every mode up to
+        ``c``. AB2 (1.5) and Euler (1) lie well inside (-2, 3.5)."""
+        c = FAST_MODE_STEP
+        return (1.0 - 1.0 / c, 1.0 / c + 0.5)
 
     def coefficients(self, beta, n: int) -> np.ndarray:
         b = np.asarray(beta, dtype=float).reshape(n)
