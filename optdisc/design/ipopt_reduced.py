@@ -515,8 +515,8 @@ class _Iter(BufferCallback):
         self.history.append(rec)
         if self.progress is not None:
             self.progress(rec)
-        if self.oracle.limit is not None and self.oracle.outside(b):
-            self.oracle.left_range = True  # the first phase hands over (Oracle.unclean)
+        if self.oracle.outside(b):
+            self.oracle.left_range = True  # the phase hands over (Oracle.unclean)
         failed = self.oracle.failures != self.failures_seen
         self.failures_seen = self.oracle.failures
         if J < self.best * (1.0 - STALL_RTOL):
@@ -529,7 +529,9 @@ class _Iter(BufferCallback):
             self.stalled = True
         # the first phase of solve() stops at its first trial point refused beyond the
         # margin, or at an iterate within the margin of the margin; every phase when J stalls
-        stop = self.stalled or (self.oracle.limit is not None and self.oracle.unclean())
+        # (and the margin phase without the coefficient range where an iterate leaves it)
+        stop = (self.stalled or (self.oracle.limit is not None and self.oracle.unclean())
+                or (self.oracle.limit is None and self.oracle.left_range))
         if res[0] is not None:
             np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
         return 0
@@ -705,29 +707,46 @@ def solve(problem: DesignProblem | Objective, beta0,
                    "it" if oracle.approached else
                    "an iterate left the coefficient range" if oracle.left_range else
                    f"IPOPT status {stats.get('return_status', 'unknown')}")
-            imposed = "the margin constraint"
-            second_opts = {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}
-            if rng is not None:
-                lo, hi = rng
-                box = tuple(float(v) for v in problem.problems[0].family.coefficient_range())
-                imposed += f" and the coefficient range ({box[0]:g}, {box[1]:g})"
-                second_opts = {"bound_relax_factor": 0.0, **second_opts}
-            phases.append(Phase("ipopt-reduced", first, f"{why}; {imposed} imposed from the "
-                                "start"))
             oracle.limit = oracle.key = oracle.hkey = None  # refused betas are evaluated now
+            # The coefficient range is imposed with the margin where the first phase left it;
+            # else the margin phase runs without it and, should one of its iterates leave the
+            # range, runs again from the start with it.
+            ranged = rng is not None and oracle.left_range
+            while True:
+                imposed = "the margin constraint"
+                second_opts = {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}
+                if ranged:
+                    lo, hi = rng
+                    box = tuple(float(v) for v in
+                                problem.problems[0].family.coefficient_range())
+                    imposed += f" and the coefficient range ({box[0]:g}, {box[1]:g})"
+                    second_opts = {"bound_relax_factor": 0.0, **second_opts}
+                phases.append(Phase("ipopt-reduced", first, f"{why}; {imposed} imposed from "
+                                    "the start"))
+                oracle.key = oracle.hkey = None
+                oracle.range = None if ranged else rng  # watched, not imposed
+                oracle.left_range = False
+                gcb = VectorCallback("rho_sim", RadiusValues(problem.problems, n))
+                x = phase.x
+                second = {**phase.nlp_opts, "ipopt": second_opts}
+                solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
+                                   {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
+                phase.itcb.reset()
+                tops = 1.0 - problem.margins(options.margin)  # each problem's own margin
+                sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi),
+                             lbg=ca.DM(np.full(tops.size, -np.inf)), ubg=ca.DM(tops))
+                stalled = phase.itcb.stalled  # on the margin: no Newton certificate (below)
+                stats = dict(solver.stats())
+                done = sum(ph.iterations for ph in phases)
+                stats["iter_count"] = done + int(stats.get("iter_count", 0))
+                if ranged or not oracle.left_range:
+                    break
+                first = int(stats["iter_count"]) - done
+                why = "an iterate left the coefficient range"
+                phases[-1] = Phase("ipopt-reduced (margin constraint)", first,
+                                   f"{why}; {imposed} imposed from the start")
+                ranged = True
             oracle.range = None
-            gcb = VectorCallback("rho_sim", RadiusValues(problem.problems, n))
-            x = phase.x
-            second = {**phase.nlp_opts, "ipopt": second_opts}
-            solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
-                               {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
-            phase.itcb.reset()
-            tops = 1.0 - problem.margins(options.margin)  # each problem's own margin
-            sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi),
-                         lbg=ca.DM(np.full(tops.size, -np.inf)), ubg=ca.DM(tops))
-            stalled = phase.itcb.stalled  # on the margin: no Newton certificate (below)
-            stats = dict(solver.stats())
-            stats["iter_count"] = first + int(stats.get("iter_count", 0))
     status = stats.get("return_status", "unknown")
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0

@@ -1,0 +1,252 @@
+"""Scaling benchmark: the cost of J, its gradient and the default design against plant size.
+
+Run ``python benchmarks/bench_scaling.py`` (``--quick``: n = 4, 10, 25 only, no rich families,
+no study). Prints in one run, for the rotor (n = 4, two-step, 30 Hz) and the seeded random
+plants of ``benchmarks/bench_design.py`` (two-step, 50 Hz) with n = 10, 25, 50, 100: the
+augmented size, one Lyapunov solve of that size (``solve_dlyap`` of ``Phi_bar`` at the
+start, one BLAS thread as in the library's kernels: the unit "eq"), J alone and J with its
+gradient (the design path's calls) in eq, and one default design (no options: wall time,
+iterations, eq, its coefficient range, coefficients on the range, simulator radius against
+``1 - margin``); then the rotor's two rich-family designs as ``optdisc design`` runs them
+(``--fs 35 --steps 1 --structure full`` and ``--fs 25 --steps 2 --order 0``: the multi-start
+search, through the API), and a ``--jobs 2`` study of the rotor at 25, 30 and 35 Hz with the
+default two-step family and both rich families. The machine's load (``os.getloadavg``) is
+printed before and after.
+
+``--doc docs/design.md`` writes the table between its ``bench_scaling`` markers and
+``--figure PATH`` the log-log plot of design wall time against n with the fitted exponent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from bench_design import random_stable_plant  # the benchmark plants (run from benchmarks/)
+from threadpoolctl import threadpool_limits
+
+from optdisc.design import design
+from optdisc.design.checks import LemmaWarning, design_margin
+from optdisc.design.search import search
+from optdisc.design.start import stable_start
+from optdisc.fidelity import adjoint_state, cost, value_and_gradient
+from optdisc.model.loading import load_plant
+from optdisc.numerics.lyapunov import solve_dlyap
+from optdisc.problem.augmented import make_problem
+
+__all__ = ["main"]
+
+SIZES = (4, 10, 25, 50, 100)
+QUICK_SIZES = (4, 10, 25)
+#: (label, frame rate, family) of the rotor's rich-family designs.
+RICH = (("rotor --fs 35 --steps 1 --structure full", 35.0, "1-step-order0-full"),
+        ("rotor --fs 25 --steps 2 --order 0", 25.0, "2-step-order0"))
+MARK = ("<!-- bench_scaling table: written by python benchmarks/bench_scaling.py --doc -->",
+        "<!-- /bench_scaling table -->")
+
+
+def load() -> str:
+    a, b, c = os.getloadavg()
+    return f"{a:.2f} {b:.2f} {c:.2f} (1, 5, 15 min) on {os.cpu_count()} cores"
+
+
+def median_time(f, repeats: int) -> float:
+    f()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def problem_of(n: int):
+    if n == 4:
+        return "rotor, 30 Hz", make_problem(load_plant("rotor", {}), 30.0, 2)
+    return "random, 50 Hz", make_problem(random_stable_plant(n, 1, seed=n), 50.0, 2)
+
+
+def size_row(n: int) -> dict:
+    what, problem = problem_of(n)
+    beta = stable_start(problem).beta
+    F = problem.phibar(beta)
+    repeats = 20 if problem.size < 100 else 5
+    with threadpool_limits(1):
+        eq = median_time(lambda: solve_dlyap(F, problem.Z), repeats)
+    t_J = median_time(lambda: cost(problem, beta), repeats)
+    t_Jg = median_time(lambda: value_and_gradient(problem, adjoint_state(problem, beta)),
+                       repeats)
+    t0 = time.perf_counter()
+    r = design(problem)
+    wall = time.perf_counter() - t0
+    margin = design_margin(problem)
+    return {"n": n, "what": what, "size": problem.size, "eq": eq, "J": t_J / eq,
+            "Jg": t_Jg / eq, "wall": wall, "it": r.iterations, "design_eq": wall / eq,
+            "converged": r.converged, "lo": float(r.beta.min()), "hi": float(r.beta.max()),
+            "on": len(r.on_bounds), "n_params": problem.n_params,
+            "rho": r.simulator_spectral_radius, "top": 1.0 - margin, "result": r}
+
+
+def rich_row(label: str, fs: float, family: str) -> dict:
+    problem = make_problem(load_plant("rotor", {}), fs, family)
+    t0 = time.perf_counter()
+    found = search(problem, None, starts=4, seed=0)
+    wall = time.perf_counter() - t0
+    r = found.best
+    return {"label": label, "wall": wall, "runs": found.runs, "it": r.iterations,
+            "J": r.J, "converged": r.converged}
+
+
+STUDY = """name = "scaling-rotor"
+description = "bench_scaling: the rotor's default and rich-family designs as a study"
+[model]
+ref = "rotor"
+[design]
+rates = [25, 30, 35]
+formulas = ["two-step", "1-step-order0-full", "2-step-order0"]
+solvers = ["ipopt-reduced"]
+compare = []
+"""
+
+
+def study_rows(jobs: int) -> tuple[float, list]:
+    from optdisc.study.run import run_study
+    from optdisc.study.spec import parse_study
+
+    study = parse_study(STUDY, "bench_scaling")
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        res = run_study(study, Path(out) / "study", jobs=jobs, progress="none", plots=False,
+                        yes=True)
+        wall = time.perf_counter() - t0
+    rows = []
+    for rec in res.records:
+        J = rec.result.get("J") if rec.ok and rec.result else None
+        rows.append((rec.id, rec.status, rec.wall_s, J))
+    return wall, rows
+
+
+def table(rows, rich, study, jobs) -> str:
+    out = ["| n | plant | augmented size | one Lyapunov solve (ms) | J (eq) | J + gradient (eq) "
+           "| design wall (s) | iterations | design (eq) | converged | beta range | on the "
+           "range | simulator radius / 1 - margin |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['n']} | {r['what']} | {r['size']} | {r['eq'] * 1e3:.2f} | "
+                   f"{r['J']:.2f} | {r['Jg']:.2f} | {r['wall']:.2f} | {r['it']} | "
+                   f"{r['design_eq']:.0f} | {'yes' if r['converged'] else 'NO'} | "
+                   f"[{r['lo']:.3f}, {r['hi']:.3f}] | {r['on']} of {r['n_params']} | "
+                   f"{r['rho']:.6f} / {r['top']:.6f} |")
+    if rich:
+        out += ["", "| rotor rich-family design (API, multi-start search) | wall (s) | "
+                "runs | iterations (best) | J | converged |", "|---|---|---|---|---|---|"]
+        for r in rich:
+            out.append(f"| `optdisc design {r['label']}` | {r['wall']:.2f} | {r['runs']} | "
+                       f"{r['it']} | {r['J']:.10g} | {'yes' if r['converged'] else 'NO'} |")
+    if study is not None:
+        wall, srows = study
+        out += ["", f"`--jobs {jobs}` study of the rotor (ipopt-reduced from the default start, "
+                f"no search): wall {wall:.2f} s for {len(srows)} designs, their own wall "
+                f"times summing to {sum(w for _, _, w, _ in srows):.2f} s", "",
+                "| task | status | wall in its worker (s) | J |", "|---|---|---|---|"]
+        for tid, status, w, J in srows:
+            out.append(f"| {tid} | {status} | {w:.2f} | "
+                       f"{'' if J is None else f'{J:.10g}'} |")
+    return "\n".join(out)
+
+
+def fitted_exponent(rows) -> float:
+    pts = [(r["n"], r["wall"]) for r in rows if r["n"] >= 10]
+    if len(pts) < 2:
+        return float("nan")
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def figure(rows, path: Path, exponent: float, when: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = np.array([r["n"] for r in rows], dtype=float)
+    wall = np.array([r["wall"] for r in rows])
+    eq = np.array([r["eq"] for r in rows])
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    ax.loglog(n, wall, "o-", label="default design, wall time")
+    ax.loglog(n, 300 * eq, "s--", label="300 Lyapunov solves of the same size")
+    fit = [r for r in rows if r["n"] >= 10]
+    if len(fit) >= 2 and np.isfinite(exponent):
+        nf = np.array([r["n"] for r in fit], dtype=float)
+        c = np.exp(np.mean(np.log([r["wall"] for r in fit]) - exponent * np.log(nf)))
+        ax.loglog(nf, c * nf ** exponent, ":", color="gray",
+                  label=f"fit n >= 10: wall ~ n^{exponent:.2f}")
+    ax.set_xlabel("plant states n")
+    ax.set_ylabel("wall time (s)")
+    ax.set_title("Default design (ipopt-reduced), two-step family\n"
+                 f"rotor at 30 Hz (n = 4), random plants at 50 Hz; {when}", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_doc(path: Path, text: str) -> None:
+    doc = path.read_text()
+    pattern = re.compile(re.escape(MARK[0]) + ".*?" + re.escape(MARK[1]), re.S)
+    if not pattern.search(doc):
+        raise SystemExit(f"{path} has no bench_scaling markers")
+    path.write_text(pattern.sub(lambda _: f"{MARK[0]}\n{text}\n{MARK[1]}", doc))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true",
+                    help="n = 4, 10, 25 only; no rich families, no study")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes of the study")
+    ap.add_argument("--doc", type=Path, help="write the table into this Markdown file")
+    ap.add_argument("--figure", type=Path, help="write the log-log plot to this PNG")
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore", LemmaWarning)
+    before = load()
+    print(f"machine load before the run: {before}", flush=True)
+    rows = []
+    for n in QUICK_SIZES if args.quick else SIZES:
+        rows.append(size_row(n))
+        r = rows[-1]
+        print(f"n = {n}: size {r['size']}, eq {r['eq'] * 1e3:.2f} ms, J {r['J']:.2f} eq, "
+              f"J+g {r['Jg']:.2f} eq, design {r['wall']:.2f} s ({r['it']} it, "
+              f"{r['design_eq']:.0f} eq)", flush=True)
+    rich = [] if args.quick else [rich_row(*spec) for spec in RICH]
+    study = None if args.quick else study_rows(args.jobs)
+    after = load()
+    exponent = fitted_exponent(rows)
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    text = (f"Measured {when} by `python benchmarks/bench_scaling.py"
+            f"{' --quick' if args.quick else ''}` on a machine shared with other jobs; load "
+            f"before {before}, after {after}. eq = one Lyapunov solve of the same augmented "
+            f"size in the same run.\n\n{table(rows, rich, study, args.jobs)}\n\n"
+            f"Fitted exponent of design wall time against n (n >= 10): {exponent:.2f}.")
+    print()
+    print(text)
+    if args.figure is not None:
+        figure(rows, args.figure, exponent, f"load {before.split(' (')[0]}")
+        print(f"wrote {args.figure}")
+    if args.doc is not None:
+        write_doc(args.doc, text)
+        print(f"wrote the table into {args.doc}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
