@@ -83,17 +83,28 @@ def _random_stable_plant(rng, n, m, p=None):
     return A, B, C, np.zeros((p, m))
 
 
-@pytest.fixture(scope="session")
-def benchmark_plant():
-    """The 50-state benchmark plant: ``random_stable_plant(50, 1, seed=50)`` of
-    benchmarks/bench_design.py, rebuilt here by the same formula (eigenvalues with real parts
-    <= -0.5 rad/s, at most 5.3 rad/s)."""
-    n = 50
-    rng = np.random.default_rng(50)
+def _benchmark_plant(n: int):
+    """``random_stable_plant(n, 1, seed=n)`` of benchmarks/bench_design.py, rebuilt here by
+    the same formula (eigenvalues with real parts <= -0.5 rad/s, at most 5.3 rad/s)."""
+    rng = np.random.default_rng(n)
     X = rng.standard_normal((n, n))
     Y = rng.standard_normal((n, n))
     A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T) / np.sqrt(n)
     return A, rng.standard_normal((n, 1)), rng.standard_normal((2, n)), np.zeros((2, 1))
+
+
+@pytest.fixture(scope="session")
+def benchmark_plant():
+    """The 50-state benchmark plant: ``random_stable_plant(50, 1, seed=50)`` of
+    benchmarks/bench_design.py."""
+    return _benchmark_plant(50)
+
+
+@pytest.fixture(scope="session")
+def benchmark_plants():
+    """``benchmark_plants(n)`` -> ``random_stable_plant(n, 1, seed=n)`` of
+    benchmarks/bench_design.py."""
+    return _benchmark_plant
 
 
 @pytest.fixture

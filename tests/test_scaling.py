@@ -1,0 +1,121 @@
+"""Large plants: the default design is well posed (the families' coefficient range), and the
+design path's J and Lemma tests agree with their references.
+
+Tolerances. The coefficient range is imposed with IPOPT's bounds unrelaxed, so a coefficient
+lies in it exactly; the KKT test of a box-constrained answer allows a gradient of ``1e-6 J``
+(IPOPT stops at ``1e-10 J_ref`` on the scaled NLP error; the barrier leaves an active bound's
+multiplier, not the gradient, near zero). J of the block solve against the whole-matrix sum:
+``1e-12`` relative (both solve the same equations; they differ by rounding).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optdisc.design import design
+from optdisc.design.checks import (
+    _controllable,
+    design_margin,
+    lemma_conditions,
+    pbh_margins,
+)
+from optdisc.design.ipopt_reduced import ON_BOUND_RTOL
+from optdisc.families.base import FAST_MODE_STEP
+from optdisc.families.registry import get_family
+from optdisc.fidelity import adjoint_state, cost, evaluate, value_and_gradient
+from optdisc.model.loading import load_plant
+from optdisc.numerics.lyapunov import TriangularLyapunov
+from optdisc.problem.augmented import make_problem
+
+pytestmark = pytest.mark.filterwarnings("ignore::optdisc.design.checks.LemmaWarning")
+
+KKT_RTOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def rotor():
+    return load_plant("rotor", {})
+J_RTOL = 1e-12
+
+
+def _roots(steps: int, beta: float, c: float) -> np.ndarray:
+    """The formula's roots on ``x' = lambda x``, ``lambda dt = -c``."""
+    if steps == 1:
+        return np.array([1.0 - beta * c])
+    return np.roots([1.0, -(1.0 - beta * c), c * (1.0 - beta)])
+
+
+@pytest.mark.parametrize("steps", [1, 2])
+def test_coefficient_range_is_the_fast_mode_stability_interval(steps):
+    """Inside the range the scalar formula is stable on every decaying mode up to
+    ``FAST_MODE_STEP``; just outside it is not at ``FAST_MODE_STEP``."""
+    lo, hi = get_family(steps).coefficient_range()
+    for beta in np.linspace(lo, hi, 41)[1:-1]:
+        for c in np.linspace(1e-3, FAST_MODE_STEP, 50):
+            assert np.max(np.abs(_roots(steps, beta, c))) < 1.0, (beta, c)
+    for beta in (lo - 1e-6, hi + 1e-6):
+        assert np.max(np.abs(_roots(steps, beta, FAST_MODE_STEP))) > 1.0, beta
+    # the classical members lie inside
+    for member in get_family(steps).members:
+        assert lo < member.beta < hi
+
+
+@pytest.mark.parametrize("n", [25, 50])
+def test_large_plant_default_design_is_well_posed(n, benchmark_plants):
+    """The default design of the benchmark's random plants (50 Hz, two-step), whose J has no
+    minimizer inside the range: converged, every coefficient in the range, a KKT point of J
+    on it, the simulator radius inside the margin."""
+    problem = make_problem(benchmark_plants(n), 50.0, 2)
+    r = design(problem)
+    lo, hi = problem.family.coefficient_range()
+    assert r.converged and r.stable, r.message
+    assert np.all(r.beta >= lo) and np.all(r.beta <= hi)
+    assert r.bounds == (lo, hi) and r.on_bounds  # the range is active: J alone runs away
+    assert r.simulator_spectral_radius <= 1.0 - design_margin(problem)
+    assert "coefficient range" in r.phases[0].reason
+    _, g = value_and_gradient(problem, adjoint_state(problem, r.beta))
+    tol = KKT_RTOL * r.J
+    near = ON_BOUND_RTOL * (hi - lo)  # as the result's on_bounds (the barrier's distance)
+    at_lo, at_hi = r.beta - lo <= near, hi - r.beta <= near
+    free = ~(at_lo | at_hi)
+    assert r.on_bounds == tuple(np.array(r.parameter_names)[~free])
+    assert np.all(np.abs(g[free]) <= tol), np.max(np.abs(g[free]))
+    assert np.all(g[at_lo] >= -tol) and np.all(g[at_hi] <= tol)
+
+
+@pytest.mark.parametrize("steps,fs", [(1, 30.0), (2, 30.0), (2, 20.0)])
+def test_range_not_imposed_where_j_has_a_minimizer_inside(rotor, steps, fs):
+    """The rotor's designs converge in the first phase, inside the range: no range imposed,
+    the same answer as J's unconstrained minimizer."""
+    problem = make_problem(rotor, fs, steps)
+    r = design(problem)
+    lo, hi = problem.family.coefficient_range()
+    assert r.converged and [p.solver for p in r.phases] == ["ipopt-reduced"], r.message
+    assert r.bounds == () and r.on_bounds == ()
+    assert np.all(r.beta > lo) and np.all(r.beta < hi)
+
+
+def test_block_j_equals_whole_matrix_j(benchmark_plants):
+    """J of the design path (block by block, the exact block's equation solved once per
+    problem) equals J of the whole-matrix sum that every result reports."""
+    problem = make_problem(benchmark_plants(25), 50.0, 2)
+    beta = np.linspace(1.0, 1.6, problem.n_params)
+    st = adjoint_state(problem, beta)
+    assert isinstance(st.lyapunov, TriangularLyapunov)
+    ref = evaluate(problem, beta).J
+    assert abs(cost(problem, beta) - ref) <= J_RTOL * ref
+    assert abs(value_and_gradient(problem, st)[0] - ref) <= J_RTOL * ref
+
+
+@pytest.mark.parametrize("steps,n", [(1, 40), (2, 25)])
+def test_lemma_conditions_equal_the_margins_test(benchmark_plants, steps, n):
+    """The Lemma's tests that stop at the first failing eigenvalue (sizes above the batched
+    SVD's) give the conditions of every eigenvalue's margin."""
+    p = make_problem(benchmark_plants(n), 50.0, steps)
+    beta = np.full(p.n_params, 1.2)
+    F = p.phibar(beta)
+    assert F.shape[0] > 64  # the per-eigenvalue path
+    full = (_controllable(pbh_margins(F, p.Z)[0], F.shape[0]),
+            _controllable(pbh_margins(F.T, p.M)[0], F.shape[0]))
+    assert lemma_conditions(p, beta) == full
