@@ -4,9 +4,10 @@ Run ``python benchmarks/bench_scaling.py`` (``--quick``: n = 4, 10, 25 only, no 
 no study). Prints in one run, for the rotor (n = 4, two-step, 30 Hz) and the seeded random
 plants of ``benchmarks/bench_design.py`` (two-step, 50 Hz) with n = 10, 25, 50, 100: the
 augmented size, one Lyapunov solve of that size (``solve_dlyap`` of ``Phi_bar`` at the
-start, one BLAS thread as in the library's kernels: the unit "eq"), J alone and J with its
-gradient (the design path's calls) in eq, and one default design (no options: wall time,
-iterations, eq, its coefficient range, coefficients on the range, simulator radius against
+start, one BLAS thread as in the library's kernels: the unit "eq"), J alone, J with its
+gradient (the design path's calls) and J's exact Hessian in eq, and one default design (no
+options: wall time, iterations, eq, whether the coefficient range was imposed, the
+coefficients' span and how many lie on the range, the simulator radius against
 ``1 - margin``); then the rotor's two rich-family designs as ``optdisc design`` runs them
 (``--fs 35 --steps 1 --structure full`` and ``--fs 25 --steps 2 --order 0``: the multi-start
 search, through the API), and a ``--jobs 2`` study of the rotor at 25, 30 and 35 Hz with the
@@ -36,7 +37,7 @@ from optdisc.design import design
 from optdisc.design.checks import LemmaWarning, design_margin
 from optdisc.design.search import search
 from optdisc.design.start import stable_start
-from optdisc.fidelity import adjoint_state, cost, value_and_gradient
+from optdisc.fidelity import adjoint_state, cost, hessian_at, value_and_gradient
 from optdisc.model.loading import load_plant
 from optdisc.numerics.lyapunov import solve_dlyap
 from optdisc.problem.augmented import make_problem
@@ -83,14 +84,17 @@ def size_row(n: int) -> dict:
     t_J = median_time(lambda: cost(problem, beta), repeats)
     t_Jg = median_time(lambda: value_and_gradient(problem, adjoint_state(problem, beta)),
                        repeats)
+    st = adjoint_state(problem, beta)
+    t_H = median_time(lambda: hessian_at(problem, st), max(3, repeats // 4))
     t0 = time.perf_counter()
     r = design(problem)
     wall = time.perf_counter() - t0
     margin = design_margin(problem)
     return {"n": n, "what": what, "size": problem.size, "eq": eq, "J": t_J / eq,
-            "Jg": t_Jg / eq, "wall": wall, "it": r.iterations, "design_eq": wall / eq,
+            "Jg": t_Jg / eq, "H": t_H / eq, "wall": wall, "it": r.iterations,
+            "design_eq": wall / eq,
             "converged": r.converged, "lo": float(r.beta.min()), "hi": float(r.beta.max()),
-            "on": len(r.on_bounds), "n_params": problem.n_params,
+            "on": len(r.on_bounds), "n_params": problem.n_params, "ranged": bool(r.bounds),
             "rho": r.simulator_spectral_radius, "top": 1.0 - margin, "result": r}
 
 
@@ -135,13 +139,15 @@ def study_rows(jobs: int) -> tuple[float, list]:
 
 def table(rows, rich, study, jobs) -> str:
     out = ["| n | plant | augmented size | one Lyapunov solve (ms) | J (eq) | J + gradient (eq) "
-           "| design wall (s) | iterations | design (eq) | converged | beta range | on the "
-           "range | simulator radius / 1 - margin |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| exact Hessian (eq) "
+           "| design wall (s) | iterations | design (eq) | converged | range imposed | beta "
+           "range | on the range | simulator radius / 1 - margin |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['n']} | {r['what']} | {r['size']} | {r['eq'] * 1e3:.2f} | "
-                   f"{r['J']:.2f} | {r['Jg']:.2f} | {r['wall']:.2f} | {r['it']} | "
+                   f"{r['J']:.2f} | {r['Jg']:.2f} | {r['H']:.2f} | {r['wall']:.2f} | {r['it']} | "
                    f"{r['design_eq']:.0f} | {'yes' if r['converged'] else 'NO'} | "
+                   f"{'yes' if r['ranged'] else 'no'} | "
                    f"[{r['lo']:.3f}, {r['hi']:.3f}] | {r['on']} of {r['n_params']} | "
                    f"{r['rho']:.6f} / {r['top']:.6f} |")
     if rich:
@@ -175,6 +181,7 @@ def figure(rows, path: Path, exponent: float, when: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     n = np.array([r["n"] for r in rows], dtype=float)
     wall = np.array([r["wall"] for r in rows])
@@ -188,6 +195,9 @@ def figure(rows, path: Path, exponent: float, when: str) -> None:
         c = np.exp(np.mean(np.log([r["wall"] for r in fit]) - exponent * np.log(nf)))
         ax.loglog(nf, c * nf ** exponent, ":", color="gray",
                   label=f"fit n >= 10: wall ~ n^{exponent:.2f}")
+    ax.set_xticks(n)
+    ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("plant states n")
     ax.set_ylabel("wall time (s)")
     ax.set_title("Default design (ipopt-reduced), two-step family\n"

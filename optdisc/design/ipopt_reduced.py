@@ -32,6 +32,21 @@ without). The result names the coefficients that end on a bound (``on_bounds``: 
 gradient is not zero, the answer is the box-constrained optimum, not comparable with the other
 solvers').
 
+Coefficient range (without ``bounds``). The one- and two-step families give a range of
+coefficients (:meth:`~optdisc.families.base.FormulaFamily.coefficient_range`: those whose
+formula stays stable on every unmodelled decaying mode with ``|lambda| dt`` up to
+:data:`~optdisc.families.base.FAST_MODE_STEP` = 1/3, (0, 6) and (-2, 3.5)). On plants with
+many states and few outputs J has no minimizer inside it: J falls towards the stability
+boundary along directions it barely sees, and the unconstrained iteration runs to
+coefficients of tens (the 50-state benchmark plant: [-11.8, 47.8] on the margin, 354
+iterations). The default design imposes the range where J alone leaves it: an iterate of the
+first phase (or of the margin phase) outside the range ends that phase, and the margin phase
+runs with the range as IPOPT bounds (unrelaxed) from the start; the answer is then the
+minimizer of J over the range and the margin (a KKT point, ``on_bounds`` naming the
+coefficients on the range, ``bounds`` the range). Where the first phase converges inside the
+range (every design of the paper's plants) the range is never imposed and the answer is J's
+minimizer as without it. The range widens to hold a given start.
+
 Design margin (:func:`~optdisc.design.checks.design_margin`): the answer's simulator
 spectral radius must not exceed ``1 - margin``. The design runs in two phases. The first has
 no constraint; a beta beyond the margin is refused like an unstable one. Its answer stands
@@ -276,8 +291,9 @@ class IpoptReducedOptions:
                                   "3000)", Count(), cli="--max-iter")
     hessian: str = option("auto", "J's exact Hessian, IPOPT's L-BFGS, or auto: exact up to "
                           "EXACT_HESSIAN_MAX_N coefficients", Choice(HESSIANS))
-    bounds: tuple | None = option(None, "a box (lo, hi) on every coefficient (default: "
-                                  "unbounded)", Pair(), cli="--bounds")
+    bounds: tuple | None = option(None, "a box (lo, hi) on every coefficient (default: none; "
+                                  "the family's coefficient range where J leaves it)", Pair(),
+                                  cli="--bounds")
     margin: float | None = option(None, "design margin: the simulator spectral radius stays at "
                                   "or below 1 - margin (default: design_margin)",
                                   MARGIN, cli="--margin")

@@ -58,10 +58,9 @@ __all__ = [
 
 #: The largest ``|lambda| dt`` of an unmodelled decaying mode on which a formula of the
 #: coefficient range (:meth:`FormulaFamily.coefficient_range`) stays stable: a time constant
-#: of three frames. A mode that fast is not resolved by a real-time simulator (the rotor's
-#: fastest modelled mode has ``|lambda| dt`` 0.46 at 60 Hz, the benchmark plants' 0.1 at
-#: 50 Hz); what the range excludes are formulas that amplify the derivative history so
-#: strongly that such a mode, absent from the model, would make the simulator diverge.
+#: of three frames. The range excludes formulas that weigh the derivative history so strongly
+#: that such a mode, absent from the model (which is all J sees), would make the simulator
+#: diverge; the plant's own modes, which may be faster, J and the design margin account for.
 FAST_MODE_STEP = 1.0 / 3.0
 
 
