@@ -59,12 +59,15 @@ def load() -> str:
 
 
 def median_time(f, repeats: int) -> float:
+    """The median CPU time of this process over ``repeats`` calls of ``f`` (after one): the
+    kernels run with one thread, so on a shared machine their CPU time is their cost, where
+    wall time would add the other jobs' share of the cores."""
     f()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         f()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return statistics.median(times)
 
 
@@ -85,14 +88,15 @@ def size_row(n: int) -> dict:
     t_Jg = median_time(lambda: value_and_gradient(problem, adjoint_state(problem, beta)),
                        repeats)
     st = adjoint_state(problem, beta)
-    t_H = median_time(lambda: hessian_at(problem, st), max(3, repeats // 4))
-    t0 = time.perf_counter()
+    with threadpool_limits(1):  # as inside a design (hessian_at itself does not set it)
+        t_H = median_time(lambda: hessian_at(problem, st), max(3, repeats // 4))
+    t0, c0 = time.perf_counter(), time.process_time()
     r = design(problem)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     margin = design_margin(problem)
     return {"n": n, "what": what, "size": problem.size, "eq": eq, "J": t_J / eq,
-            "Jg": t_Jg / eq, "H": t_H / eq, "wall": wall, "it": r.iterations,
-            "design_eq": wall / eq,
+            "Jg": t_Jg / eq, "H": t_H / eq, "wall": wall, "cpu": cpu, "it": r.iterations,
+            "design_eq": cpu / eq,
             "converged": r.converged, "lo": float(r.beta.min()), "hi": float(r.beta.max()),
             "on": len(r.on_bounds), "n_params": problem.n_params, "ranged": bool(r.bounds),
             "rho": r.simulator_spectral_radius, "top": 1.0 - margin, "result": r}
@@ -133,19 +137,21 @@ def study_rows(jobs: int) -> tuple[float, list]:
     rows = []
     for rec in res.records:
         J = rec.result.get("J") if rec.ok and rec.result else None
-        rows.append((rec.id, rec.status, rec.wall_s, J))
+        rows.append((rec.id, rec.status if rec.ok else f"{rec.status}: {rec.error}",
+                     rec.wall_s, J))
     return wall, rows
 
 
 def table(rows, rich, study, jobs) -> str:
     out = ["| n | plant | augmented size | one Lyapunov solve (ms) | J (eq) | J + gradient (eq) "
            "| exact Hessian (eq) "
-           "| design wall (s) | iterations | design (eq) | converged | range imposed | beta "
-           "range | on the range | simulator radius / 1 - margin |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| design wall (s) | design CPU (s) | iterations | design (eq) | converged "
+           "| range imposed | beta range | on the range | simulator radius / 1 - margin |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['n']} | {r['what']} | {r['size']} | {r['eq'] * 1e3:.2f} | "
-                   f"{r['J']:.2f} | {r['Jg']:.2f} | {r['H']:.2f} | {r['wall']:.2f} | {r['it']} | "
+                   f"{r['J']:.2f} | {r['Jg']:.2f} | {r['H']:.2f} | {r['wall']:.2f} | "
+                   f"{r['cpu']:.2f} | {r['it']} | "
                    f"{r['design_eq']:.0f} | {'yes' if r['converged'] else 'NO'} | "
                    f"{'yes' if r['ranged'] else 'no'} | "
                    f"[{r['lo']:.3f}, {r['hi']:.3f}] | {r['on']} of {r['n_params']} | "
@@ -169,7 +175,7 @@ def table(rows, rich, study, jobs) -> str:
 
 
 def fitted_exponent(rows) -> float:
-    pts = [(r["n"], r["wall"]) for r in rows if r["n"] >= 10]
+    pts = [(r["n"], r["cpu"]) for r in rows if r["n"] >= 10]
     if len(pts) < 2:
         return float("nan")
     x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
@@ -185,21 +191,23 @@ def figure(rows, path: Path, exponent: float, when: str) -> None:
 
     n = np.array([r["n"] for r in rows], dtype=float)
     wall = np.array([r["wall"] for r in rows])
+    cpu = np.array([r["cpu"] for r in rows])
     eq = np.array([r["eq"] for r in rows])
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
-    ax.loglog(n, wall, "o-", label="default design, wall time")
-    ax.loglog(n, 300 * eq, "s--", label="300 Lyapunov solves of the same size")
+    ax.loglog(n, cpu, "o-", label="default design, CPU time")
+    ax.loglog(n, wall, "^:", label="default design, wall time (shared machine)")
+    ax.loglog(n, 300 * eq, "s--", label="300 Lyapunov solves of the same size (CPU)")
     fit = [r for r in rows if r["n"] >= 10]
     if len(fit) >= 2 and np.isfinite(exponent):
         nf = np.array([r["n"] for r in fit], dtype=float)
-        c = np.exp(np.mean(np.log([r["wall"] for r in fit]) - exponent * np.log(nf)))
-        ax.loglog(nf, c * nf ** exponent, ":", color="gray",
-                  label=f"fit n >= 10: wall ~ n^{exponent:.2f}")
+        c = np.exp(np.mean(np.log([r["cpu"] for r in fit]) - exponent * np.log(nf)))
+        ax.loglog(nf, c * nf ** exponent, "-", color="gray", lw=0.8,
+                  label=f"fit n >= 10: CPU time ~ n^{exponent:.2f}")
     ax.set_xticks(n)
     ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("plant states n")
-    ax.set_ylabel("wall time (s)")
+    ax.set_ylabel("time (s)")
     ax.set_title("Default design (ipopt-reduced), two-step family\n"
                  f"rotor at 30 Hz (n = 4), random plants at 50 Hz; {when}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
@@ -245,8 +253,10 @@ def main(argv=None) -> int:
     text = (f"Measured {when} by `python benchmarks/bench_scaling.py"
             f"{' --quick' if args.quick else ''}` on a machine shared with other jobs; load "
             f"before {before}, after {after}. eq = one Lyapunov solve of the same augmented "
-            f"size in the same run.\n\n{table(rows, rich, study, args.jobs)}\n\n"
-            f"Fitted exponent of design wall time against n (n >= 10): {exponent:.2f}.")
+            f"size in the same run; the kernels' and the designs' eq in CPU time of this "
+            f"process (one thread), wall time beside.\n\n{table(rows, rich, study, args.jobs)}"
+            f"\n\n"
+            f"Fitted exponent of the design's CPU time against n (n >= 10): {exponent:.2f}.")
     print()
     print(text)
     if args.figure is not None:
