@@ -14,8 +14,9 @@ search, through the API), and a ``--jobs 2`` study of the rotor at 25, 30 and 35
 default two-step family and both rich families. The machine's load (``os.getloadavg``) is
 printed before and after.
 
-``--doc docs/design.md`` writes the table between its ``bench_scaling`` markers and
-``--figure PATH`` the log-log plot of design wall time against n with the fitted exponent.
+``--out DIR`` writes the table (``DIR/scaling.md``) and the log-log plot of design time
+against n with the fitted exponent (``DIR/design_scaling.png``); ``--doc docs/design.md``
+copies the table into that file's block of numbers quoted from ``docs/solvers/scaling.md``.
 """
 
 from __future__ import annotations
@@ -49,8 +50,12 @@ QUICK_SIZES = (4, 10, 25)
 #: (label, frame rate, family) of the rotor's rich-family designs.
 RICH = (("rotor --fs 35 --steps 1 --structure full", 35.0, "1-step-order0-full"),
         ("rotor --fs 25 --steps 2 --order 0", 25.0, "2-step-order0"))
-MARK = ("<!-- bench_scaling table: written by python benchmarks/bench_scaling.py --doc -->",
-        "<!-- /bench_scaling table -->")
+#: The files ``--out DIR`` writes, and the markers of the block ``--doc`` replaces (a block of
+#: numbers quoted from the committed output, as tests/test_docs_reference.py checks).
+TABLE, FIGURE = "scaling.md", "design_scaling.png"
+MARK = ("<!-- numbers from docs/solvers/scaling.md, written by python "
+        "benchmarks/bench_scaling.py --out docs/solvers --doc docs/design.md -->",
+        "<!-- /numbers -->")
 
 
 def load() -> str:
@@ -232,8 +237,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="n = 4, 10, 25 only; no rich families, no study")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes of the study")
-    ap.add_argument("--doc", type=Path, help="write the table into this Markdown file")
-    ap.add_argument("--figure", type=Path, help="write the log-log plot to this PNG")
+    ap.add_argument("--out", type=Path, help=f"write {TABLE} and {FIGURE} into this folder")
+    ap.add_argument("--doc", type=Path, help="copy the table into this Markdown file's block")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", LemmaWarning)
     before = load()
@@ -259,9 +264,11 @@ def main(argv=None) -> int:
             f"Fitted exponent of the design's CPU time against n (n >= 10): {exponent:.2f}.")
     print()
     print(text)
-    if args.figure is not None:
-        figure(rows, args.figure, exponent, f"load {before.split(' (')[0]}")
-        print(f"wrote {args.figure}")
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / TABLE).write_text(f"# Scaling of the default design\n\n{text}\n")
+        figure(rows, args.out / FIGURE, exponent, f"load {before.split(' (')[0]}")
+        print(f"wrote {args.out / TABLE} and {args.out / FIGURE}")
     if args.doc is not None:
         write_doc(args.doc, text)
         print(f"wrote the table into {args.doc}")
