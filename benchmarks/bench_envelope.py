@@ -379,10 +379,11 @@ def main(argv=None) -> int:
             _line(f"50-state plant, box (0, 3), ipopt-reduced ({res.iterations} iterations, "
                   f"{'converged' if res.converged else 'NOT converged'})",
                   time.perf_counter() - t0, 2.0, "s")
-        # the unbounded case: where does J's infimum lie?
+        # the unbounded case (the default imposes the coefficient range; a box at the
+        # divergence limit gives the unbounded problem back): where does J's infimum lie?
         t0 = time.perf_counter()
         try:
-            res = optdisc.design(big, "ipopt-reduced")
+            res = optdisc.design(big, "ipopt-reduced", bounds=(-1e3, 1e3))
         except optdisc.OptdiscError as exc:
             print(f"| 50-state plant, unbounded: FAILED after {time.perf_counter() - t0:.3g} s "
                   f"({type(exc).__name__}: {exc}) | | | |")

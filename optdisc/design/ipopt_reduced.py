@@ -38,8 +38,9 @@ formula stays stable on every unmodelled decaying mode with ``|lambda| dt`` up t
 :data:`~optdisc.families.base.FAST_MODE_STEP` = 1/3, (0, 6) and (-2, 3.5)). On plants with
 many states and few outputs J has no minimizer inside it: J falls towards the stability
 boundary along directions it barely sees, and the unconstrained iteration runs to
-coefficients of tens (the 50-state benchmark plant: [-11.8, 47.8] on the margin, 354
-iterations). The default design imposes the range where J alone leaves it: an iterate of the
+coefficients of tens on the margin (on the 50-state benchmark plant, which ``python
+benchmarks/bench_envelope.py --large`` designs with the box at the divergence limit). The
+default design imposes the range where J alone leaves it: an iterate of the
 first phase (or of the margin phase) outside the range ends that phase, and the margin phase
 runs with the range as IPOPT bounds (unrelaxed) from the start; the answer is then the
 minimizer of J over the range and the margin (a KKT point, ``on_bounds`` naming the
