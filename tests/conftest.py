@@ -83,10 +83,10 @@ def _random_stable_plant(rng, n, m, p=None):
     return A, B, C, np.zeros((p, m))
 
 
-def _benchmark_plant(n: int):
-    """``random_stable_plant(n, 1, seed=n)`` of benchmarks/bench_design.py, rebuilt here by
-    the same formula (eigenvalues with real parts <= -0.5 rad/s, at most 5.3 rad/s)."""
-    rng = np.random.default_rng(n)
+def _benchmark_plant(n: int, seed: int | None = None):
+    """``random_stable_plant(n, 1, seed)`` of benchmarks/bench_design.py (``seed`` n unless
+    given), rebuilt here by the same formula (eigenvalues with real parts <= -0.5 rad/s)."""
+    rng = np.random.default_rng(n if seed is None else seed)
     X = rng.standard_normal((n, n))
     Y = rng.standard_normal((n, n))
     A = -(X @ X.T) / n - 0.5 * np.eye(n) + 2.0 * (Y - Y.T) / np.sqrt(n)
@@ -102,8 +102,8 @@ def benchmark_plant():
 
 @pytest.fixture(scope="session")
 def benchmark_plants():
-    """``benchmark_plants(n)`` -> ``random_stable_plant(n, 1, seed=n)`` of
-    benchmarks/bench_design.py."""
+    """``benchmark_plants(n, seed=None)`` -> ``random_stable_plant(n, 1, seed)`` of
+    benchmarks/bench_design.py (``seed`` n unless given)."""
     return _benchmark_plant
 
 

@@ -61,19 +61,15 @@ def test_coefficient_range_is_the_fast_mode_stability_interval(steps):
         assert lo < member.beta < hi
 
 
-@pytest.mark.parametrize("n", [25, 50])
-def test_large_plant_default_design_is_well_posed(n, benchmark_plants):
-    """The default design of the benchmark's random plants (50 Hz, two-step), whose J has no
-    minimizer inside the range: converged, every coefficient in the range, a KKT point of J
-    on it, the simulator radius inside the margin."""
-    problem = make_problem(benchmark_plants(n), 50.0, 2)
-    r = design(problem)
+def _assert_kkt_on_the_range(problem, r):
+    """``r`` converged, every coefficient in the range, a KKT point of J on it (the
+    coefficients within the barrier's distance of a bound are ``r.on_bounds``), the simulator
+    radius inside the margin."""
     lo, hi = problem.family.coefficient_range()
     assert r.converged and r.stable, r.message
     assert np.all(r.beta >= lo) and np.all(r.beta <= hi)
     assert r.bounds == (lo, hi) and r.on_bounds  # the range is active: J alone runs away
     assert r.simulator_spectral_radius <= 1.0 - design_margin(problem)
-    assert "coefficient range" in r.phases[0].reason
     _, g = value_and_gradient(problem, adjoint_state(problem, r.beta))
     tol = KKT_RTOL * r.J
     near = ON_BOUND_RTOL * (hi - lo)  # as the result's on_bounds (the barrier's distance)
@@ -82,6 +78,30 @@ def test_large_plant_default_design_is_well_posed(n, benchmark_plants):
     assert r.on_bounds == tuple(np.array(r.parameter_names)[~free])
     assert np.all(np.abs(g[free]) <= tol), np.max(np.abs(g[free]))
     assert np.all(g[at_lo] >= -tol) and np.all(g[at_hi] <= tol)
+
+
+@pytest.mark.parametrize("n", [25, 50])
+def test_large_plant_default_design_is_well_posed(n, benchmark_plants):
+    """The default design of the benchmark's random plants (50 Hz, two-step), whose first
+    phase leaves the range: the margin phase with the range, a KKT point on it."""
+    problem = make_problem(benchmark_plants(n), 50.0, 2)
+    r = design(problem)
+    _assert_kkt_on_the_range(problem, r)
+    assert "an iterate left the coefficient range" in r.phases[0].reason
+
+
+def test_margin_phase_that_leaves_the_range_runs_again_with_it(benchmark_plants):
+    """A first phase handed over for the margin's sake: its margin phase runs without the
+    range, an iterate leaves it, and the margin phase runs again with it (a 6-state random
+    plant, one-step, 5 Hz)."""
+    problem = make_problem(benchmark_plants(6, seed=3), 5.0, 1)
+    r = design(problem)
+    _assert_kkt_on_the_range(problem, r)
+    assert [p.solver for p in r.phases] == ["ipopt-reduced"] + [
+        "ipopt-reduced (margin constraint)"] * 2
+    assert "coefficient range" not in r.phases[0].reason
+    assert r.phases[1].reason.startswith("an iterate left the coefficient range")
+    assert r.iterations == sum(p.iterations for p in r.phases)
 
 
 @pytest.mark.parametrize("steps,fs", [(1, 30.0), (2, 30.0), (2, 20.0)])
@@ -108,7 +128,7 @@ def test_block_j_equals_whole_matrix_j(benchmark_plants):
     assert abs(value_and_gradient(problem, st)[0] - ref) <= J_RTOL * ref
 
 
-@pytest.mark.parametrize("steps,n", [(1, 40), (2, 25)])
+@pytest.mark.parametrize("steps,n", [(1, 32), (2, 25)])
 def test_lemma_conditions_equal_the_margins_test(benchmark_plants, steps, n):
     """The Lemma's tests that stop at the first failing eigenvalue (sizes above the batched
     SVD's) give the conditions of every eigenvalue's margin."""

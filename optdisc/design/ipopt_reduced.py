@@ -729,6 +729,7 @@ def solve(problem: DesignProblem | Objective, beta0,
             # else the margin phase runs without it and, should one of its iterates leave the
             # range, runs again from the start with it.
             ranged = rng is not None and oracle.left_range
+            name = "ipopt-reduced"  # the phase that hands over
             while True:
                 imposed = "the margin constraint"
                 second_opts = {"mu_init": barrier_start(start.J * oracle.scale), **ipopt_opts}
@@ -738,8 +739,7 @@ def solve(problem: DesignProblem | Objective, beta0,
                                 problem.problems[0].family.coefficient_range())
                     imposed += f" and the coefficient range ({box[0]:g}, {box[1]:g})"
                     second_opts = {"bound_relax_factor": 0.0, **second_opts}
-                phases.append(Phase("ipopt-reduced", first, f"{why}; {imposed} imposed from "
-                                    "the start"))
+                phases.append(Phase(name, first, f"{why}; {imposed} imposed from the start"))
                 oracle.key = oracle.hkey = None
                 oracle.range = None if ranged else rng  # watched, not imposed
                 oracle.left_range = False
@@ -760,8 +760,7 @@ def solve(problem: DesignProblem | Objective, beta0,
                     break
                 first = int(stats["iter_count"]) - done
                 why = "an iterate left the coefficient range"
-                phases[-1] = Phase("ipopt-reduced (margin constraint)", first,
-                                   f"{why}; {imposed} imposed from the start")
+                name = "ipopt-reduced (margin constraint)"
                 ranged = True
             oracle.range = None
     status = stats.get("return_status", "unknown")
