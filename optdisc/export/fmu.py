@@ -80,6 +80,9 @@ __all__ = [
     "fmi_headers_dir",
     "FMI_PLATFORM",
     "MAX_FRAMES_PER_STEP",
+    "FrameDesign",
+    "frame_design",
+    "write_fmu_zip",
 ]
 
 #: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
@@ -409,6 +412,110 @@ def _compile(cc, src_dir: Path, sources, out: Path) -> str:
     return res.stderr.strip()
 
 
+@dataclass(frozen=True)
+class FrameDesign:
+    """A formula checked for a frame FMU: the family, its checked coefficients, their
+    linearized fidelity (J, spectral radii), the FMI names of the plant and the provenance
+    written into the FMU (:func:`frame_design`)."""
+
+    plant: object
+    fs: float
+    family: object
+    steps: int
+    beta: np.ndarray
+    fidelity: object
+    J: float
+    label: str
+    names: _Names
+    provenance: dict
+
+
+def frame_design(plant, fs, beta, steps, *, formula: str = "", J: float | None = None,
+                 environment=None) -> FrameDesign:
+    """Check a formula for a frame FMU: the coefficients fit the family, the formula is stable
+    on the linearized plant at ``fs`` (simulator and whole discretization), J is a figure of
+    merit (evaluated at ``environment`` unless given), and the plant's names are FMI names.
+
+    Raises
+    ------
+    UnstableDesignError
+        The formula is unstable at ``fs`` (naming the simulator's spectral radius).
+    ConfigError
+        J not a figure of merit; names that collide as FMI names.
+    """
+    fs = check_fs(fs)
+    fam = get_family(steps)
+    steps = int(fam.steps)
+    env = environment if environment is not None else Environment()
+    problem = make_problem(plant, fs, fam, env)
+    per_state = tuple(problem.parameter_names) == tuple(plant.state_names)
+    names = _Names(plant, None if per_state else tuple(problem.parameter_names))
+    b = problem.check_beta(beta)
+    fid = evaluate(problem, b)
+    rho_sim = fid.simulator_spectral_radius
+    if not (fid.stable and is_stable(rho_sim)):
+        raise UnstableDesignError(
+            f"refusing to build an FMU: the {steps}-step formula with beta = "
+            f"{[float(v) for v in b]} at fs = {fs:g} Hz is unstable on the linearized "
+            f"{plant.name!r} model (simulator spectral radius {format_radius(rho_sim)}, of "
+            f"the whole discretization {format_radius(fid.spectral_radius)}; stable needs "
+            "< 1)")
+    J_value = float(fid.J) if J is None else float(J)
+    if not math.isfinite(J_value) or J_value < 0:
+        raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")
+    family = fam.name
+    label = formula or family
+    if env.prefilter is not None:
+        prefilter = "the design's own LTI prefilter"
+    elif env.prefilter_order == 0:
+        prefilter = "no prefilter"
+    else:
+        cutoff = env.prefilter_cutoff_hz if env.prefilter_cutoff_hz is not None else fs
+        prefilter = f"Butterworth prefilter of order {env.prefilter_order}, cutoff {cutoff:g} Hz"
+    prov_text = (
+        f"{plant.name} simulated by the {family} formula"
+        f"{'' if label == family else ' ' + label} at fs = {fs:g} Hz "
+        f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
+        f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
+        f"{__version__}. Feed inputs sampled once per frame after the design's "
+        f"{prefilter}; J assumes a {env.hold} reconstruction of the outputs. "
+        f"Model: {plant.description or plant.name}")
+    prov = {
+        "description": prov_text, "optdisc": __version__,
+        "annotation": {
+            "optdiscVersion": __version__, "model": plant.name, "formula": label,
+            "family": family, "steps": steps, "order": int(fam.order),
+            "structure": fam.structure, "fs": _fmt(fs),
+            "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
+            "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
+            "spectralRadius": _fmt(fid.spectral_radius),
+            "simulatorSpectralRadius": _fmt(rho_sim),
+            "prefilter": prefilter, "hold": env.hold,
+            "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
+        },
+    }
+    return FrameDesign(plant, fs, fam, steps, b, fid, J_value, label, names, prov)
+
+
+def write_fmu_zip(root: Path, path: Path) -> None:
+    """Zip the folder ``root`` into ``path`` (fixed member times and modes, so the same
+    content gives the same bytes), replacing it atomically."""
+    tmp_zip = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
+            for f in sorted(p for p in root.rglob("*") if p.is_file()):
+                info = zipfile.ZipInfo(f.relative_to(root).as_posix(), _ZIP_TIME)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, f.read_bytes())
+        os.replace(tmp_zip, path)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {str(path)!r}: {exc}") from None
+    finally:
+        if tmp_zip.exists():
+            tmp_zip.unlink()
+
+
 def build_fmu(
     plant,
     fs: float,
@@ -462,59 +569,12 @@ def build_fmu(
     """
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
-    fs = check_fs(fs)
-    fam = get_family(steps)
-    steps = int(fam.steps)
-    env = environment if environment is not None else Environment()
-    problem = make_problem(plant, fs, fam, env)
-    per_state = tuple(problem.parameter_names) == tuple(plant.state_names)
-    names = _Names(plant, None if per_state else tuple(problem.parameter_names))
-    b = problem.check_beta(beta)
-    fid = evaluate(problem, b)
-    rho_sim = fid.simulator_spectral_radius
-    if not (fid.stable and is_stable(rho_sim)):
-        raise UnstableDesignError(
-            f"refusing to build an FMU: the {steps}-step formula with beta = "
-            f"{[float(v) for v in b]} at fs = {fs:g} Hz is unstable on the linearized "
-            f"{plant.name!r} model (simulator spectral radius {format_radius(rho_sim)}, of "
-            f"the whole discretization {format_radius(fid.spectral_radius)}; stable needs "
-            "< 1)")
-    J_value = float(fid.J) if J is None else float(J)
-    if not math.isfinite(J_value) or J_value < 0:
-        raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")
+    d = frame_design(plant, fs, beta, steps, formula=formula, J=J, environment=environment)
+    fs, fam, steps, names, b, fid = d.fs, d.family, d.steps, d.names, d.beta, d.fidelity
+    rho_sim, J_value, label, prov = fid.simulator_spectral_radius, d.J, d.label, d.provenance
+    family = fam.name
     op = operating_point if operating_point is not None else plant.trim()
     model_id = c_identifier(plant.name)
-    family = fam.name
-    label = formula or family
-    if env.prefilter is not None:
-        prefilter = "the design's own LTI prefilter"
-    elif env.prefilter_order == 0:
-        prefilter = "no prefilter"
-    else:
-        cutoff = env.prefilter_cutoff_hz if env.prefilter_cutoff_hz is not None else fs
-        prefilter = f"Butterworth prefilter of order {env.prefilter_order}, cutoff {cutoff:g} Hz"
-    prov_text = (
-        f"{plant.name} simulated by the {family} formula"
-        f"{'' if label == family else ' ' + label} at fs = {fs:g} Hz "
-        f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
-        f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
-        f"{__version__}. Feed inputs sampled once per frame after the design's "
-        f"{prefilter}; J assumes a {env.hold} reconstruction of the outputs. "
-        f"Model: {plant.description or plant.name}")
-    prov = {
-        "description": prov_text, "optdisc": __version__,
-        "annotation": {
-            "optdiscVersion": __version__, "model": plant.name, "formula": label,
-            "family": family, "steps": steps, "order": int(fam.order),
-            "structure": fam.structure, "fs": _fmt(fs),
-            "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
-            "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
-            "spectralRadius": _fmt(fid.spectral_radius),
-            "simulatorSpectralRadius": _fmt(rho_sim),
-            "prefilter": prefilter, "hold": env.hold,
-            "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
-        },
-    }
     sources = [f"{model_id}_frame.c", f"{model_id}_fmi2.c"]
     with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
         root = Path(tmp)
@@ -542,20 +602,7 @@ def build_fmu(
             binary = rel
             note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
                 f" (warnings: {warnings})" if warnings else "")
-        tmp_zip = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
-                for f in sorted(p for p in root.rglob("*") if p.is_file()):
-                    info = zipfile.ZipInfo(f.relative_to(root).as_posix(), _ZIP_TIME)
-                    info.compress_type = zipfile.ZIP_DEFLATED
-                    info.external_attr = 0o644 << 16
-                    zf.writestr(info, f.read_bytes())
-            os.replace(tmp_zip, path)
-        except OSError as exc:
-            raise ConfigError(f"cannot write {str(path)!r}: {exc}") from None
-        finally:
-            if tmp_zip.exists():
-                tmp_zip.unlink()
+        write_fmu_zip(root, path)
     return FmuBuild(
         path=path, model_identifier=model_id, guid=guid, fs=fs, steps=steps,
         beta=tuple(float(v) for v in b), formula=label, family=family, J=J_value,
