@@ -1,0 +1,392 @@
+"""FMI 2.0 Model Exchange FMUs of a CasADi plant, alone or with the frame FMU's Co-Simulation.
+
+:func:`build_me_fmu` writes an FMU whose Model Exchange interface is the plant itself, for any
+FMI 2.0 importer with its own integrator (FMPy with CVode, Dymola, OpenModelica, Simulink,
+...):
+
+* continuous states ``state.NAME`` (start at the trim), their derivatives
+  ``der(state.NAME) = f(x, u)``, the inputs (start at the trim) and the outputs
+  ``y = h(x, u)``, with units, descriptions and declared bounds from the plant's
+  :class:`~optdisc.model.plant.SignalInfo`;
+* the model's declared parameters as parameters of variability ``fixed`` whose only allowed
+  value is the compiled one (``min = max = start``): a :class:`~optdisc.Plant` holds its
+  parameters as numbers inside the CasADi expressions, so another value is another FMU
+  (``optdisc fmu MODEL --interface me --set NAME=VALUE``);
+* ``fmi2GetDirectionalDerivative`` from CasADi's exact Jacobians ``A, B, C, D``
+  (``providesDirectionalDerivative="true"``) and a ``ModelStructure`` whose ``Outputs``,
+  ``Derivatives`` and ``InitialUnknowns`` list the dependencies read from the expressions'
+  sparsity (:func:`casadi.depends_on`);
+* no event indicators and no discrete states: the plant is an ODE ``x' = f(x, u)``.
+
+With a formula (``fs``, ``beta``, ``steps``) the same FMU also has the Co-Simulation interface
+of :func:`optdisc.export.fmu.build_fmu` (``--interface both``): a Co-Simulation instance is the
+frame FMU, compiled from the same sources with its FMI functions renamed (template
+``fmi2cs.c.in``), and the formula's coefficients, ``formula.fs`` and ``formula.steps`` are
+variables of both interfaces. The C is rendered from the templates ``fmi2me.c.in``,
+``fmi2cs.c.in`` and ``modelDescription_me.xml.in`` (:mod:`optdisc.export.render`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import shutil
+import tempfile
+import uuid
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .._version import __version__
+from ..errors import ConfigError, TemplateError
+from .codegen import c_identifier, generate_c
+from .fmu import (
+    _HEADERS,
+    FMI_PLATFORM,
+    MAX_FRAMES_PER_STEP,
+    _attributes,
+    _bounds,
+    _c_bound,
+    _c_list,
+    _c_str,
+    _compile,
+    _description,
+    _element,
+    _find_compiler,
+    _fmt,
+    _model_description,
+    _Names,
+    _xml_text,
+    check_fmu_path,
+    fmi_headers_dir,
+    frame_design,
+    write_fmu_zip,
+)
+from .render import render
+
+__all__ = ["ModelExchangeBuild", "build_me_fmu", "INTERFACES"]
+
+#: The ``--interface`` choices of ``optdisc fmu``: the frame FMU (Co-Simulation), the plant
+#: (Model Exchange), or one FMU with both.
+INTERFACES = ("cs", "me", "both")
+
+
+@dataclass(frozen=True)
+class ModelExchangeBuild:
+    """What :func:`build_me_fmu` wrote: the file, its identifier and GUID, its interfaces
+    (``"ModelExchange"``, and ``"CoSimulation"`` with a formula), the binary (``None`` for a
+    source FMU) and why, the variables by FMI name (value reference, causality, type), the
+    sanitized model names, the exposed parameters, and for both interfaces the formula's
+    fs, family, coefficients and J."""
+
+    path: Path
+    model_identifier: str
+    guid: str
+    interfaces: tuple[str, ...]
+    binary: str | None
+    binary_note: str
+    variables: dict[str, dict]
+    renamed: dict[str, str]
+    parameters: tuple[str, ...]
+    cosimulation: dict | None = None
+
+    def as_dict(self) -> dict:
+        return {
+            "path": str(self.path), "model_identifier": self.model_identifier,
+            "guid": self.guid, "interfaces": list(self.interfaces), "binary": self.binary,
+            "binary_note": self.binary_note, "variables": self.variables,
+            "renamed": self.renamed, "parameters": list(self.parameters),
+            "cosimulation": self.cosimulation,
+        }
+
+
+def _functions(plant, pre: str):
+    """CasADi Functions of ``f``, ``h`` and the dense Jacobians ``A, B, C, D`` (SX: flat C)."""
+    x, u, f, h = plant.symbols
+    rhs = ca.Function(f"{pre}_me_rhs", [x, u], [ca.densify(f)], ["x", "u"], ["xdot"])
+    out = ca.Function(f"{pre}_me_output", [x, u], [ca.densify(h)], ["x", "u"], ["y"])
+    jac = ca.Function(f"{pre}_me_jac", [x, u],
+                      [ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, u)),
+                       ca.densify(ca.jacobian(h, x)), ca.densify(ca.jacobian(h, u))],
+                      ["x", "u"], ["A", "B", "C", "D"])
+    if isinstance(x, ca.MX):
+        rhs, out, jac = rhs.expand(), out.expand(), jac.expand()
+    return rhs, out, jac
+
+
+def _variables(plant, names, op, design):
+    """The ScalarVariables (XML), the variable table, the value-reference bases, the
+    ModelStructure elements and the parameter lists of the FMU."""
+    n, m, p = plant.n, plant.m, plant.p
+    units: set[str] = set()
+    xml: list[str] = []
+    table: dict[str, dict] = {}
+    index: dict[str, int] = {}
+
+    def var(name, vr, causality, variability, initial, typ, desc, **attrs):
+        values = [(k, v if isinstance(v, str) else _fmt(v)) for k, v in attrs.items()
+                  if v is not None and v != ""]
+        units.update(v for k, v in values if k == "unit")
+        xml.append(render(
+            "scalar_variable.xml.in", type=typ, attributes=_attributes(values),
+            variable=_attributes([("name", name), ("valueReference", str(vr)),
+                                  ("description", desc or None), ("causality", causality),
+                                  ("variability", variability), ("initial", initial)]),
+        ).rstrip("\n"))
+        index[name] = len(index) + 1
+        table[name] = {"valueReference": vr, "causality": causality, "type": typ}
+
+    def bound(v):
+        return None if not math.isfinite(v) else v
+
+    u_lo, u_hi = _bounds(plant, plant.input_names)
+    x_lo, x_hi = _bounds(plant, plant.state_names)
+    nb = len(names.beta) if design is not None else 0
+    real_params = [(k, q) for k, q in plant.parameters.items() if not isinstance(q.value, str)]
+    str_params = [(k, q) for k, q in plant.parameters.items() if isinstance(q.value, str)]
+    vr = {"u": 0, "y": m, "x": m + p}
+    vr["beta"] = vr["x"] + n
+    vr["fs"] = vr["beta"] + nb
+    vr["p"] = vr["fs"] + (1 if design is not None else 0)
+    vr["s"] = vr["p"] + len(real_params)
+    vr["steps"] = vr["s"] + len(str_params)
+    vr["der"] = vr["steps"] + (1 if design is not None else 0)
+    for i, nm in enumerate(plant.input_names):
+        var(names.u[i], vr["u"] + i, "input", "continuous", None, "Real",
+            _description(plant, "input", nm, names.u[i]), unit=plant.units.get(nm),
+            min=bound(u_lo[i]), max=bound(u_hi[i]), start=float(op.u0[i]))
+    for i, nm in enumerate(plant.output_names):
+        var(names.y[i], vr["y"] + i, "output", "continuous", "calculated", "Real",
+            _description(plant, "output", nm, names.y[i]) + " = h(x, u)",
+            unit=plant.units.get(nm))
+    for i, nm in enumerate(plant.state_names):
+        var(names.x[i], vr["x"] + i, "local", "continuous", "exact", "Real",
+            "continuous state " + _description(plant, "state", nm, names.x[i]),
+            unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
+            start=float(op.x0[i]))
+    if design is not None:
+        for i, (fmi, nm) in enumerate(zip(names.beta, names.coefficients)):
+            what = f"formula coefficient {'of ' if names.per_state else ''}{nm}"
+            b = float(design.beta[i])
+            var(fmi, vr["beta"] + i, "parameter", "fixed", "exact", "Real",
+                f"{what} of the Co-Simulation frame (compiled: only this value)",
+                min=b, max=b, start=b)
+        var(names.fs, vr["fs"], "local", "constant", "exact", "Real",
+            "frame rate of the Co-Simulation interface; its communication step is a whole "
+            "number of frames 1/fs", unit="Hz", start=float(design.fs))
+    for j, (k, q) in enumerate(real_params):
+        var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real",
+            (q.description or f"model parameter {k}") + " (compiled: only this value)",
+            unit=q.unit or None, min=float(q.value), max=float(q.value), start=float(q.value))
+    for j, (k, q) in enumerate(str_params):
+        var(names.p[k], vr["s"] + j, "parameter", "fixed", "exact", "String",
+            (q.description or f"model option {k}") + " (compiled: only this value)",
+            start=str(q.value))
+    if design is not None:
+        var(names.steps, vr["steps"], "local", "constant", "exact", "Integer",
+            "steps of the Co-Simulation frame's formula", start=str(int(design.steps)))
+    for i, nm in enumerate(plant.state_names):
+        var(f"der({names.x[i]})", vr["der"] + i, "local", "continuous", "calculated", "Real",
+            f"time derivative of {names.x[i]}", derivative=str(index[names.x[i]]))
+    x_sym, u_sym, f, h = plant.symbols
+
+    def deps(expr):
+        known = [index[names.x[j]] for j in range(n) if ca.depends_on(expr, x_sym[j])]
+        known += [index[names.u[j]] for j in range(m) if ca.depends_on(expr, u_sym[j])]
+        return " ".join(str(k) for k in sorted(known))
+
+    y_deps = [(index[names.y[i]], deps(h[i])) for i in range(p)]
+    der_deps = [(index[f"der({names.x[i]})"], deps(f[i])) for i in range(n)]
+
+    def unknowns(rows):
+        return "\n".join(_element("Unknown", [("index", str(k)), ("dependencies", d)], 6)
+                         for k, d in rows)
+
+    structure = {"outputs": unknowns(y_deps), "derivatives": unknowns(der_deps),
+                 "initial_unknowns": unknowns(sorted(y_deps + der_deps))}
+    return xml, table, vr, structure, units, real_params, str_params
+
+
+def build_me_fmu(
+    plant,
+    out,
+    *,
+    fs: float | None = None,
+    beta=None,
+    steps=None,
+    formula: str = "",
+    operating_point=None,
+    J: float | None = None,
+    environment=None,
+    compiler: str | bool | None = None,
+) -> ModelExchangeBuild:
+    """Write an FMI 2.0 Model Exchange FMU of ``plant`` (with a formula: also Co-Simulation).
+
+    Parameters
+    ----------
+    plant : Plant
+        The nonlinear plant (parameter values as built).
+    out : path
+        The ``.fmu`` file (its folder must exist).
+    fs, beta, steps : optional
+        A formula as for :func:`optdisc.export.fmu.build_fmu`: all three give one FMU with
+        both interfaces, none the Model Exchange FMU alone.
+    formula, J, environment
+        The formula's name, J and environment, as for :func:`~optdisc.export.fmu.build_fmu`.
+    operating_point : OperatingPoint, optional
+        Start values (default ``plant.trim()``).
+    compiler : str, bool or None
+        As for :func:`~optdisc.export.fmu.build_fmu`.
+
+    Returns
+    -------
+    ModelExchangeBuild
+
+    Raises
+    ------
+    ConfigError
+        A formula given in part; unwritable output; names that collide as FMI names; FMPy
+        (the FMI headers) missing.
+    UnstableDesignError
+        With a formula: it is unstable at ``fs`` on the linearized plant.
+    """
+    given = [k for k, v in (("fs", fs), ("beta", beta), ("steps", steps)) if v is not None]
+    if given and len(given) != 3:
+        raise ConfigError(f"the Co-Simulation part needs fs, beta and steps; only "
+                          f"{', '.join(given)} given (give none for Model Exchange alone)")
+    path = check_fmu_path(out)
+    headers = fmi_headers_dir()
+    design = (frame_design(plant, fs, beta, steps, formula=formula, J=J,
+                           environment=environment) if given else None)
+    names = design.names if design is not None else _Names(plant)
+    op = operating_point if operating_point is not None else plant.trim()
+    pre = model_id = c_identifier(plant.name)
+    rhs, outf, jac = _functions(plant, pre)
+    cg = ca.CodeGenerator(f"{pre}_fmi2me.c", {"with_header": True, "casadi_real": "double",
+                                               "prefix": f"{pre}_me_casadi_"})
+    for fun in (rhs, outf, jac):
+        cg.add(fun)
+    sz = {k: max(1, *(getattr(fun, f"sz_{k}")() for fun in (rhs, outf, jac)))
+          for k in ("arg", "res", "iw", "w")}
+    xml_vars, table, vr, structure, units, real_params, str_params = _variables(
+        plant, names, op, design)
+    interfaces = ("ModelExchange",) + (("CoSimulation",) if design is not None else ())
+    sources = ([f"{pre}_frame.c", f"{pre}_fmi2cs.c"] if design is not None else []) + [
+        f"{pre}_fmi2me.c"]
+    source_files = "\n".join(_element("File", [("name", s)], 6) for s in sources)
+    blocks = [render("model_exchange.xml.in", model_identifier=_xml_text(model_id),
+                     source_files=source_files).rstrip("\n")]
+    if design is not None:
+        blocks.append(render("co_simulation.xml.in", model_identifier=_xml_text(model_id),
+                             source_files=source_files).rstrip("\n"))
+    me_text = (f"{plant.name}: the CasADi model as an FMI 2.0 Model Exchange FMU (continuous "
+               "states, exact directional derivatives, start values at the trim, parameters "
+               f"compiled); optdisc {__version__}.")
+    description = me_text + (" Co-Simulation: " + design.provenance["description"]
+                             if design is not None else
+                             f" Model: {plant.description or plant.name}")
+    annotation = {"optdiscVersion": __version__, "model": plant.name,
+                  "interfaces": " ".join(interfaces),
+                  "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items())}
+    if design is not None:
+        annotation.update({k: v for k, v in design.provenance["annotation"].items()
+                           if k not in annotation})
+    default = [("startTime", "0.0")] + ([("stepSize", _fmt(1.0 / design.fs))]
+                                        if design is not None else [])
+    xml_values = {
+        "model_name": _xml_text(plant.name), "description": _xml_text(description),
+        "generation_tool": _xml_text(f"optdisc {__version__}"),
+        "interfaces": "\n".join(blocks),
+        "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
+            _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
+        if units else "",
+        "default_experiment": _attributes(default),
+        "annotation": _attributes((k, str(v)) for k, v in annotation.items()),
+        "model_variables": "\n".join(xml_vars), **structure,
+    }
+    nb = len(names.beta) if design is not None else 0
+    c_values = {
+        "pre": pre, "model_comment": repr(str(plant.name).replace("*/", "* /")),
+        "casadi_version": ca.__version__, "casadi_code": cg.dump(),
+        "nx": plant.n, "nu": plant.m, "ny": plant.p, "np": len(real_params),
+        "ns": len(str_params), "nb": nb, "has_cs": 1 if design is not None else 0,
+        "sz_arg": sz["arg"], "sz_res": sz["res"], "sz_iw": sz["iw"], "sz_w": sz["w"],
+        **{f"vr_{k}": v for k, v in vr.items()},
+        "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
+        "x_names": _c_list(names.x, _c_str),
+        "x0": _c_list(op.x0, _c_bound), "u0": _c_list(op.u0, _c_bound),
+        "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
+        "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
+        "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
+        "s_values": _c_list([q.value for _, q in str_params] + [""], _c_str),
+        "beta_values": _c_list(list(design.beta if design is not None else []) + [0.0], _fmt),
+        "fs_value": _fmt(design.fs if design is not None else 0.0),
+        "steps_value": int(design.steps) if design is not None else 0,
+    }
+    with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
+        root = Path(tmp)
+        src_dir = root / "sources"
+        src_dir.mkdir()
+        frame_texts: list[str] = []
+        cs_values = None
+        if design is not None:
+            gen = generate_c(plant, design.fs, design.beta, design.family, src_dir,
+                             formula=design.label, prefix=pre, operating_point=op,
+                             check_stable=False)
+            frame_texts = [gen.source.read_text(), gen.header.read_text()]
+            _, _, cs_values = _model_description(plant, names, op, design.beta, design.fs,
+                                                 design.steps, design.provenance, model_id,
+                                                 sources)
+        for hname in _HEADERS:
+            shutil.copyfile(headers / hname, src_dir / hname)
+
+        def texts(guid):
+            xml = render("modelDescription_me.xml.in", guid=_xml_text(guid), **xml_values)
+            try:
+                ET.fromstring(xml)
+            except ET.ParseError as exc:
+                raise TemplateError("modelDescription_me.xml.in rendered to malformed XML: "
+                                    f"{exc}") from None
+            out = {"modelDescription.xml": xml,
+                   f"sources/{pre}_fmi2me.c": render("fmi2me.c.in", guid=guid, **c_values)}
+            if cs_values is not None:
+                out[f"sources/{pre}_fmi2.c"] = render(
+                    "fmi2.c.in", pre=pre, P=pre.upper(), guid=guid,
+                    max_frames=MAX_FRAMES_PER_STEP, **cs_values)
+                out[f"sources/{pre}_fmi2cs.c"] = render("fmi2cs.c.in", pre=pre)
+            return out
+
+        # the GUID is the digest of the artefacts rendered with an empty GUID
+        digest = hashlib.sha256()
+        for text in (*texts("").values(), *frame_texts):
+            digest.update(text.encode("utf-8"))
+        guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+        for rel, text in texts(guid).items():
+            (root / rel).write_text(text, encoding="utf-8")
+        cc, note = _find_compiler(compiler)
+        binary = None
+        if cc is not None:
+            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
+            warnings = _compile(cc, src_dir, sources, root / rel)
+            binary = rel
+            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
+                f" (warnings: {warnings})" if warnings else "")
+        write_fmu_zip(root, path)
+    cosim = None
+    if design is not None:
+        fam = design.family
+        cosim = {"fs": design.fs, "family": fam.name, "steps": design.steps,
+                 "order": int(fam.order), "structure": str(fam.structure),
+                 "beta": [float(v) for v in design.beta], "formula": design.label,
+                 "J": design.J, "spectral_radius": float(design.fidelity.spectral_radius),
+                 "simulator_spectral_radius":
+                     float(design.fidelity.simulator_spectral_radius),
+                 "coefficients": np.asarray(fam.coefficients(design.beta, plant.n),
+                                            dtype=float).tolist()}
+    return ModelExchangeBuild(
+        path=path, model_identifier=model_id, guid=guid, interfaces=interfaces,
+        binary=binary, binary_note=note, variables=table, renamed=dict(names.renamed),
+        parameters=tuple(names.p[k] for k in plant.parameters), cosimulation=cosim)
