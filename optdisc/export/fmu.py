@@ -218,7 +218,7 @@ class _Names:
     """FMI names of the model's signals and parameters, sanitized and checked for
     collisions."""
 
-    def __init__(self, plant, coefficients=None):
+    def __init__(self, plant, coefficients=None, parameters=None):
         self.renamed: dict[str, str] = {}
         self._owner: dict[str, str] = {}
         self.u = [self._add(nm, "", f"input {nm!r}") for nm in plant.input_names]
@@ -232,7 +232,8 @@ class _Names:
                      for nm in self.coefficients]
         self.fs = self._add("fs", "formula.", "frame rate")
         self.steps = self._add("steps", "formula.", "number of steps")
-        self.p = {k: self._add(k, "parameter.", f"parameter {k!r}") for k in plant.parameters}
+        self.p = {k: self._add(k, "parameter.", f"parameter {k!r}")
+                  for k in (plant.parameters if parameters is None else parameters)}
 
     def _add(self, name, prefix, what, report=True) -> str:
         if any(ch in str(name) for ch in "\r\n\t"):
@@ -272,10 +273,12 @@ def _element(tag: str, pairs, indent: int) -> str:
                                  attributes=_attributes(pairs)).rstrip("\n")
 
 
-def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) -> tuple:
+def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
+                       parameters=None) -> tuple:
     """The values of ``modelDescription.xml.in`` (all but ``guid``), the variable table and
     the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``P``,
-    ``guid`` and ``max_frames``)."""
+    ``guid`` and ``max_frames``); ``parameters`` (default the plant's) are the model
+    parameters listed."""
     units = set()
     variables: list[str] = []
     table: dict[str, dict] = {}
@@ -328,8 +331,9 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
         "frame rate; the communication step is a whole number of frames 1/fs", unit="Hz",
         start=float(fs))
     vr += 1
-    real_params = [(k, q) for k, q in plant.parameters.items() if not isinstance(q.value, str)]
-    str_params = [(k, q) for k, q in plant.parameters.items() if isinstance(q.value, str)]
+    params = plant.parameters if parameters is None else parameters
+    real_params = [(k, q) for k, q in params.items() if not isinstance(q.value, str)]
+    str_params = [(k, q) for k, q in params.items() if isinstance(q.value, str)]
     for k, q in real_params:
         var(names.p[k], vr, "parameter", "fixed", "exact", "Real",
             (q.description or f"model parameter {k}") + " (compiled: only this value)",
@@ -402,10 +406,10 @@ def _find_compiler(compiler):
     return shutil.which(cc), ""
 
 
-def _compile(cc, src_dir: Path, sources, out: Path) -> str:
+def _compile(cc, src_dir: Path, sources, out: Path, libs=("-lm",)) -> str:
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
-           "-I", str(src_dir), *[str(src_dir / s) for s in sources], "-o", str(out), "-lm"]
+           "-I", str(src_dir), *[str(src_dir / s) for s in sources], "-o", str(out), *libs]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise ConfigError(f"compiling the FMU binary failed ({' '.join(cmd)}):\n{res.stderr}")

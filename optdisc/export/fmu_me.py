@@ -188,7 +188,7 @@ def _variables(plant, names, op, design):
     if design is not None:
         var(names.steps, vr["steps"], "local", "constant", "exact", "Integer",
             "steps of the Co-Simulation frame's formula", start=str(int(design.steps)))
-    for i, nm in enumerate(plant.state_names):
+    for i in range(n):
         var(f"der({names.x[i]})", vr["der"] + i, "local", "continuous", "calculated", "Real",
             f"time derivative of {names.x[i]}", derivative=str(index[names.x[i]]))
     x_sym, u_sym, f, h = plant.symbols

@@ -1,0 +1,265 @@
+"""Real-time FMUs of FMU plants: a designed formula stepping a Model Exchange FMU's equations.
+
+:func:`build_rt_fmu` writes an FMI 2.0 Co-Simulation FMU that contains a plant's Model
+Exchange FMU (its whole archive, binary included, under ``resources/plant/``) and advances it
+one real-time frame per ``fmi2DoStep`` of ``1/fs`` with the designed open formula, any family
+(full coefficient matrices, three and four steps): the update is the family's CasADi frame
+function, compiled by CasADi's code generator as in :mod:`optdisc.export.codegen`. Its glue
+(template ``fmi2rt.c.in``) loads the plant's binary with ``dlopen`` at ``fmi2Instantiate``
+from the FMU's resource location, brings the plant instance to continuous-time mode at
+``fmi2ExitInitializationMode`` and then, each frame ``k``, sets the plant's time, continuous
+states ``x_k`` and inputs and calls its ``fmi2GetDerivatives`` once; the outputs are the
+plant's ``fmi2GetReal`` at the current state and the inputs last set. Its variables, guards
+and conventions are those of the frame FMU of :func:`optdisc.export.fmu.build_fmu` (the
+communication step a whole number of frames ``1/fs``, a non-finite or out-of-bounds input
+refused with ``fmi2Error``, a state leaving its bounds or not finite discarded with
+``fmi2Discard``, FMU state get/set): only the source of ``f`` and ``h`` differs.
+
+The plant FMU is described by a :class:`PlantFmu` (what the glue needs of its
+``modelDescription.xml``: identifier, GUID, value references of the states, inputs and
+outputs in the plant's order). :func:`read_plant_fmu` reads one with FMPy's
+``read_model_description``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ConfigError
+from .codegen import _update_function, c_identifier
+from .fmu import (
+    _HEADERS,
+    FMI_PLATFORM,
+    MAX_FRAMES_PER_STEP,
+    FmuBuild,
+    _c_list,
+    _compile,
+    _find_compiler,
+    _fmt,
+    _model_description,
+    _Names,
+    check_fmu_path,
+    fmi_headers_dir,
+    frame_design,
+    write_fmu_zip,
+)
+from .render import render
+
+__all__ = ["PlantFmu", "read_plant_fmu", "build_rt_fmu"]
+
+
+@dataclass(frozen=True)
+class PlantFmu:
+    """What a real-time FMU needs of a plant's FMI 2.0 Model Exchange FMU: its file, model
+    name, Model Exchange identifier and GUID, and the names and value references of its
+    continuous states (the order of ``ModelStructure/Derivatives``), its derivatives, inputs
+    and outputs, with the platforms it has binaries for."""
+
+    path: Path
+    model_name: str
+    model_identifier: str
+    guid: str
+    state_names: tuple[str, ...]
+    state_vrs: tuple[int, ...]
+    derivative_vrs: tuple[int, ...]
+    input_names: tuple[str, ...]
+    input_vrs: tuple[int, ...]
+    output_names: tuple[str, ...]
+    output_vrs: tuple[int, ...]
+    platforms: tuple[str, ...]
+
+
+def read_plant_fmu(path) -> PlantFmu:
+    """The :class:`PlantFmu` of the FMU file ``path`` (FMPy's ``read_model_description``).
+
+    Raises
+    ------
+    ConfigError
+        Not a readable FMU, not FMI 2.0, or without a Model Exchange interface.
+    """
+    from fmpy import read_model_description
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"the plant FMU {str(p)!r} does not exist")
+    try:
+        md = read_model_description(str(p))
+        with zipfile.ZipFile(p) as zf:
+            members = zf.namelist()
+    except Exception as exc:  # FMPy's and zipfile's own errors
+        raise ConfigError(f"the plant FMU {str(p)!r} cannot be read: {type(exc).__name__}: "
+                          f"{exc}") from None
+    if md.fmiVersion != "2.0":
+        raise ConfigError(f"the plant FMU {str(p)!r} is FMI {md.fmiVersion}; a real-time FMU "
+                          "wraps FMI 2.0 Model Exchange FMUs")
+    if md.modelExchange is None:
+        raise ConfigError(f"the plant FMU {str(p)!r} has no Model Exchange interface (only "
+                          "Co-Simulation): the formula needs the plant's derivatives")
+    ident = md.modelExchange.modelIdentifier
+    states = [d.variable.derivative for d in md.derivatives]
+    inputs = [v for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
+    outputs = [o.variable for o in md.outputs]
+    platforms = tuple(sorted({m.split("/")[1] for m in members
+                              if m.startswith("binaries/") and m.count("/") == 2
+                              and m.endswith((f"/{ident}.so", f"/{ident}.dll",
+                                              f"/{ident}.dylib"))}))
+    return PlantFmu(
+        path=p, model_name=md.modelName, model_identifier=ident, guid=md.guid,
+        state_names=tuple(v.name for v in states),
+        state_vrs=tuple(int(v.valueReference) for v in states),
+        derivative_vrs=tuple(int(d.variable.valueReference) for d in md.derivatives),
+        input_names=tuple(v.name for v in inputs),
+        input_vrs=tuple(int(v.valueReference) for v in inputs),
+        output_names=tuple(v.name for v in outputs),
+        output_vrs=tuple(int(v.valueReference) for v in outputs), platforms=platforms)
+
+
+def _check_plant_fmu(plant, fmu: PlantFmu) -> None:
+    for what, got, want in (("continuous states", len(fmu.state_vrs), plant.n),
+                            ("inputs", len(fmu.input_vrs), plant.m),
+                            ("outputs", len(fmu.output_vrs), plant.p)):
+        if got != want:
+            raise ConfigError(f"the plant FMU {str(fmu.path)!r} has {got} {what}; the plant "
+                              f"{plant.name!r} of the formula has {want}")
+    if FMI_PLATFORM not in fmu.platforms:
+        raise ConfigError(f"the plant FMU {str(fmu.path)!r} has no binary for {FMI_PLATFORM} "
+                          f"(it has {', '.join(fmu.platforms) or 'none'}): the real-time FMU "
+                          "loads that binary")
+
+
+def build_rt_fmu(
+    plant,
+    plant_fmu: PlantFmu,
+    fs: float,
+    beta,
+    steps,
+    out,
+    *,
+    formula: str = "",
+    operating_point=None,
+    J: float | None = None,
+    environment=None,
+    compiler: str | bool | None = None,
+) -> FmuBuild:
+    """Write a Co-Simulation FMU that runs the formula on the plant FMU's equations.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant the formula is checked on (stability, J) and whose trim gives the start
+        values: the plant loaded from ``plant_fmu``, or the model it was exported from.
+        Its state, input and output counts must be the FMU's.
+    plant_fmu : PlantFmu
+        The Model Exchange FMU (:func:`read_plant_fmu`); its archive is copied into the new
+        FMU.
+    fs, beta, steps, out, formula, operating_point, J, environment, compiler
+        As for :func:`optdisc.export.fmu.build_fmu`.
+
+    Returns
+    -------
+    FmuBuild
+        ``binary`` is the wrapper's own; the plant's is under ``resources/plant/``.
+
+    Raises
+    ------
+    ConfigError
+        Counts that differ between ``plant`` and the FMU, no binary for this platform, an
+        unwritable output, FMPy missing.
+    UnstableDesignError
+        The formula is unstable at ``fs`` on the linearized plant.
+    """
+    path = check_fmu_path(out)
+    headers = fmi_headers_dir()
+    _check_plant_fmu(plant, plant_fmu)
+    d = frame_design(plant, fs, beta, steps, formula=formula, J=J, environment=environment)
+    fam, b = d.family, d.beta
+    names = _Names(plant, None if d.names.per_state else tuple(d.names.coefficients),
+                   parameters={})
+    op = operating_point if operating_point is not None else plant.trim()
+    pre = c_identifier(plant.name)
+    model_id = f"{pre}_rt"
+    update = _update_function(fam, plant.n, f"{model_id}_update")
+    cg = ca.CodeGenerator(f"{model_id}_fmi2rt.c", {"with_header": True, "casadi_real": "double",
+                                                   "prefix": f"{model_id}_casadi_"})
+    cg.add(update)
+    sources = [f"{model_id}_fmi2rt.c"]
+    prov = dict(d.provenance)
+    prov["description"] = (f"{d.provenance['description']} The equations are the Model "
+                           f"Exchange FMU {plant_fmu.model_name!r} (identifier "
+                           f"{plant_fmu.model_identifier}, GUID {plant_fmu.guid}) in "
+                           "resources/plant/, stepped by the formula.")
+    prov["annotation"] = {**d.provenance["annotation"],
+                          "plantFmu": plant_fmu.model_identifier, "plantGuid": plant_fmu.guid}
+    xml_values, table, c_values = _model_description(plant, names, op, b, d.fs, d.steps, prov,
+                                                      model_id, sources, parameters={})
+    for k in ("np", "ns", "p_names", "p_values", "s_names", "s_values"):
+        c_values.pop(k)
+    lags = fam.derivative_memory
+    c_values.update({
+        "casadi_code": cg.dump(), "casadi_version": ca.__version__, "family": fam.name,
+        "plant_comment": repr(plant_fmu.model_name).replace("*/", "* /"),
+        "nx": plant.n, "nu": plant.m, "ny": plant.p, "memory": max(int(lags), 1),
+        "fs": _fmt(d.fs), "dt": _fmt(1.0 / d.fs), "steps": int(d.steps),
+        "sz_arg": max(update.sz_arg(), 5), "sz_res": max(update.sz_res(), 1),
+        "sz_iw": max(update.sz_iw(), 1), "sz_w": max(update.sz_w(), 1),
+        "plant_id": plant_fmu.model_identifier, "plant_guid": plant_fmu.guid,
+        "platform": FMI_PLATFORM,
+        "beta": _c_list(list(b) if b.size else [0.0], _fmt),
+        "x0": _c_list(op.x0, _fmt), "u0": _c_list(op.u0, _fmt),
+        "plant_u_vr": _c_list(plant_fmu.input_vrs, str),
+        "plant_y_vr": _c_list(plant_fmu.output_vrs, str),
+    })
+    if c_values["nb"] == 0:
+        c_values["nb"] = 1  # C has no empty array: a family without coefficients has a 0
+
+    def texts(guid):
+        xml = render("modelDescription.xml.in", guid=guid, **xml_values)
+        glue = render("fmi2rt.c.in", pre=model_id, guid=guid, max_frames=MAX_FRAMES_PER_STEP,
+                      **c_values)
+        return xml, glue
+
+    digest = hashlib.sha256()
+    for text in texts(""):
+        digest.update(text.encode("utf-8"))
+    digest.update(plant_fmu.path.read_bytes())
+    guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+    with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
+        root = Path(tmp)
+        src_dir = root / "sources"
+        src_dir.mkdir()
+        for hname in _HEADERS:
+            shutil.copyfile(headers / hname, src_dir / hname)
+        xml, glue = texts(guid)
+        (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
+        (src_dir / sources[0]).write_text(glue, encoding="utf-8")
+        with zipfile.ZipFile(plant_fmu.path) as zf:
+            zf.extractall(root / "resources" / "plant")
+        (root / "resources" / "plant" / "resources").mkdir(exist_ok=True)
+        cc, note = _find_compiler(compiler)
+        binary = None
+        if cc is not None:
+            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
+            warnings = _compile(cc, src_dir, sources, root / rel, libs=("-lm", "-ldl"))
+            binary = rel
+            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
+                f" (warnings: {warnings})" if warnings else "")
+        write_fmu_zip(root, path)
+    fid = d.fidelity
+    return FmuBuild(
+        path=path, model_identifier=model_id, guid=guid, fs=d.fs, steps=d.steps,
+        beta=tuple(float(v) for v in b), formula=d.label, family=fam.name, J=d.J,
+        spectral_radius=float(fid.spectral_radius),
+        simulator_spectral_radius=float(fid.simulator_spectral_radius), binary=binary,
+        binary_note=note, variables=table, renamed=dict(names.renamed), order=int(fam.order),
+        structure=str(fam.structure),
+        coefficients=tuple(np.asarray(fam.coefficients(b, plant.n), dtype=float).tolist()),
+    )
