@@ -207,13 +207,15 @@ def beta_from_args(args, problem: DesignProblem) -> np.ndarray:
     return problem.check_beta(parse_float_list(args.beta, "--beta"))
 
 
-def add_frame_formula_arguments(p: argparse.ArgumentParser, *, schedule: bool = False) -> None:
+def add_frame_formula_arguments(p: argparse.ArgumentParser, *, schedule: bool = False,
+                                required: bool = True) -> None:
     """``--fs``, ``--formula | --beta | --coefficients | --design RESULTS.json#ID`` and the
     family options: the formula of a real-time frame (``optdisc codegen``, ``optdisc fmu``);
-    with ``schedule``, also ``--schedule NAME=K1,K2,...`` (a schedule designed here)."""
+    with ``schedule``, also ``--schedule NAME=K1,K2,...`` (a schedule designed here); with
+    ``required=False`` the command checks itself whether it needs a formula."""
     p.add_argument("--fs", type=float, default=None,
                    help="frame rate in Hz (required unless --design gives it)")
-    g = p.add_mutually_exclusive_group(required=True)
+    g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
     g.add_argument("--beta", help="the family's free coefficients, comma-separated (one per "
                    "state for the paper's families)")
@@ -270,8 +272,8 @@ class DesignEntry:
     family: object = None
 
 
-def _check_model(args, ref) -> None:
-    if ref is None:
+def _check_model(args, ref, also=()) -> None:
+    if ref is None or ref in also:
         return
     if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
         raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
@@ -289,12 +291,13 @@ def _check_family(args, family, ref) -> None:
                               f"leave {opt} out")
 
 
-def design_entry_from_args(args) -> DesignEntry:
+def design_entry_from_args(args, also=()) -> DesignEntry:
     """Read ``args.design`` (any document :func:`optdisc.study.bundle.read_design` reads); a
-    design for another model, or ``--fs``/``--steps``/``--order``/``--structure`` other
-    than the design's, is refused naming both."""
+    design for another model than ``MODEL`` (or one of the names ``also``: the model name
+    inside an FMU), or ``--fs``/``--steps``/``--order``/``--structure`` other than the
+    design's, is refused naming both."""
     d = read_design(args.design)
-    _check_model(args, d.model)
+    _check_model(args, d.model, tuple(also))
     if d.schedule is not None:
         raise ConfigError(f"the design {args.design} is a coefficient schedule in "
                           f"{d.schedule.variable!r}; only `optdisc codegen`, `optdisc "

@@ -98,7 +98,7 @@ class ModelExchangeBuild:
             "path": str(self.path), "model_identifier": self.model_identifier,
             "guid": self.guid, "interfaces": list(self.interfaces), "binary": self.binary,
             "binary_note": self.binary_note, "variables": self.variables,
-            "renamed": self.renamed, "parameters": list(self.parameters),
+            "renamed": self.renamed, "parameter_variables": list(self.parameters),
             "cosimulation": self.cosimulation,
         }
 

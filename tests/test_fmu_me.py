@@ -1,0 +1,411 @@
+"""FMI 2.0 Model Exchange FMUs of CasADi plants (alone and with the frame's Co-Simulation) and
+real-time Co-Simulation FMUs of a Model Exchange FMU plant, checked by FMPy: validation,
+CVode against an accurate integration of the CasADi plant, directional derivatives against
+the exact linearization, and the real-time FMU against optdisc's stepping of the CasADi
+model."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+
+from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
+from fmpy.fmi2 import FMU2Model  # noqa: E402
+from fmpy.validation import validate_fmu  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
+
+from optdisc.cli import main  # noqa: E402
+from optdisc.export.fmu_me import build_me_fmu  # noqa: E402
+from optdisc.export.fmu_rt import build_rt_fmu, read_plant_fmu  # noqa: E402
+from optdisc.families.registry import get_family  # noqa: E402
+from optdisc.model.loading import load_plant  # noqa: E402
+from optdisc.study.bundle import read_design  # noqa: E402
+
+CC = shutil.which("cc") or shutil.which("gcc")
+pytestmark = pytest.mark.skipif(CC is None, reason="no system C compiler (cc/gcc) on PATH")
+
+# (model, input steps, step time s, horizon s): a 3-degree pitch step of the rotor; an elevator
+# step of the Aerosonde with the throttle held
+ME_CASES = {
+    "rotor": (np.deg2rad([3.0]), 0.5, 3.0),
+    "aerosonde": (np.array([np.deg2rad(-1.0), 0.0]), 1.0, 6.0),
+}
+FRAMES = 300
+STEP_FRAME = 20
+
+
+@pytest.fixture(scope="session")
+def me_fmus(tmp_path_factory):
+    """model -> (path, plant): the rotor by the CLI, the Aerosonde by the function."""
+    d = tmp_path_factory.mktemp("me")
+    out = {}
+    assert main(["fmu", "rotor", "--interface", "me", "--out", str(d / "rotor.fmu")]) == 0
+    out["rotor"] = (d / "rotor.fmu", load_plant("rotor"))
+    plant = load_plant("aerosonde")
+    build_me_fmu(plant, d / "aerosonde.fmu")
+    out["aerosonde"] = (d / "aerosonde.fmu", plant)
+    return out
+
+
+@pytest.fixture(scope="session")
+def both_fmu(tmp_path_factory):
+    path = tmp_path_factory.mktemp("both") / "rotor.fmu"
+    assert main(["fmu", "rotor", "--interface", "both", "--fs", "35", "--formula", "ab2",
+                 "--out", str(path)]) == 0
+    return path
+
+
+@pytest.fixture(scope="session")
+def design30(tmp_path_factory):
+    """``optdisc design rotor --fs 30 --json``, saved as D.json."""
+    import contextlib
+    import io
+
+    path = tmp_path_factory.mktemp("design") / "D.json"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["design", "rotor", "--fs", "30", "--json"]) == 0
+    path.write_text(buf.getvalue())
+    return path
+
+
+@pytest.fixture(scope="session")
+def rt_fmu(tmp_path_factory, me_fmus, design30):
+    """The rotor's ME FMU wrapped with the 30 Hz two-step design (the CasADi rotor checks the
+    formula and gives the trim)."""
+    path = tmp_path_factory.mktemp("rt") / "rt.fmu"
+    d = read_design(str(design30))
+    plant = load_plant("rotor")
+    build_rt_fmu(plant, read_plant_fmu(me_fmus["rotor"][0]), d.fs, d.beta, d.family, path,
+                 formula=d.label, J=d.J, environment=d.environment)
+    return path, d
+
+
+def _by_name(path):
+    return {v.name: v for v in read_model_description(str(path)).modelVariables}
+
+
+@pytest.mark.parametrize("model", sorted(ME_CASES))
+def test_me_fmu_validates_and_describes_the_plant(me_fmus, model):
+    path, plant = me_fmus[model]
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path), validate=True)
+    assert md.modelExchange is not None and md.coSimulation is None
+    assert md.modelExchange.providesDirectionalDerivative is True
+    assert md.numberOfEventIndicators == 0
+    by = _by_name(path)
+    op = plant.trim()
+    assert [d.variable.derivative.name for d in md.derivatives] == [
+        f"state.{s}" for s in plant.state_names]
+    for nm, x0 in zip(plant.state_names, op.x0):
+        v = by[f"state.{nm}"]
+        assert v.variability == "continuous" and float(v.start) == x0
+        info = plant.signals.get(nm)
+        if info is not None and info.unit:
+            assert v.unit == info.unit
+    for nm, u0 in zip(plant.input_names, op.u0):
+        assert by[nm].causality == "input" and float(by[nm].start) == u0
+    for k, q in plant.parameters.items():
+        v = by[f"parameter.{k}"]
+        assert v.causality == "parameter" and v.variability == "fixed"
+        if not isinstance(q.value, str):
+            assert float(v.start) == float(v.min) == float(v.max) == float(q.value)
+    # dependencies of the derivatives are the nonzero pattern of [A B] at the trim
+    lin = plant.linearize()
+    index = {v.name: i + 1 for i, v in enumerate(md.modelVariables)}
+    for i, d in enumerate(md.derivatives):
+        deps = {v.name for v in d.dependencies}
+        for j, nm in enumerate(plant.state_names):
+            if lin.A[i, j] != 0:
+                assert f"state.{nm}" in deps
+        for j, nm in enumerate(plant.input_names):
+            if lin.B[i, j] != 0:
+                assert nm in deps
+    assert index  # every unknown names a variable
+
+
+def _accurate(plant, delta, ts, times):
+    """x(t) of the CasADi plant at ``times`` (input u0 before ``ts``, u0 + delta after) by
+    scipy's DOP853 at rtol 1e-13."""
+    op = plant.trim()
+    out = np.empty((times.size, plant.n))
+    x = op.x0.copy()
+    for lo, hi, u in ((0.0, ts, op.u0), (ts, times[-1], op.u0 + delta)):
+        sel = (times >= lo) & (times <= hi)
+        sol = solve_ivp(lambda t, z, u=u: plant.rhs(z, u), (lo, hi), x, method="DOP853",
+                        rtol=1e-13, atol=1e-14, dense_output=True)
+        assert sol.success
+        out[sel] = sol.sol(times[sel]).T
+        x = sol.y[:, -1]
+    return out
+
+
+@pytest.mark.parametrize("model", sorted(ME_CASES))
+def test_cvode_on_the_me_fmu_matches_the_accurate_simulation(me_fmus, model):
+    """FMPy's CVode (rtol 1e-12) on the ME FMU against DOP853 on the CasADi plant, same input
+    step: every state to 1e-8 of its largest excursion from the trim (the step moves it)."""
+    path, plant = me_fmus[model]
+    delta, ts, t_end = ME_CASES[model]
+    op = plant.trim()
+    dtype = [("time", float)] + [(nm, float) for nm in plant.input_names]
+    sig = np.array([(0.0, *op.u0), (ts, *op.u0), (ts, *(op.u0 + delta)),
+                    (t_end, *(op.u0 + delta))], dtype=dtype)
+    states = [f"state.{s}" for s in plant.state_names]
+    res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode",
+                       relative_tolerance=1e-12, stop_time=t_end, output_interval=0.01,
+                       input=sig, output=states + list(plant.output_names))
+    t = res["time"]
+    X_fmu = np.column_stack([res[s] for s in states])
+    X_ref = _accurate(plant, delta, ts, t)
+    scale = np.max(np.abs(X_ref - op.x0), axis=0)
+    assert np.all(scale > 1e-6)  # the step moved every state
+    err = np.max(np.abs(X_fmu - X_ref), axis=0) / scale
+    assert np.all(err <= 1e-8), err
+    Y_ref = np.array([plant.output(x, op.u0 + (delta if tk > ts else 0.0))
+                      for x, tk in zip(X_ref, t)])
+    Y_fmu = np.column_stack([res[nm] for nm in plant.output_names])
+    keep = t != ts  # at the step time FMPy records both sides
+    yscale = np.maximum(np.max(np.abs(Y_ref - op.y0), axis=0), 1e-12)
+    assert np.all(np.max(np.abs(Y_fmu[keep] - Y_ref[keep]), axis=0) / yscale <= 1e-8)
+
+
+class _Model:
+    """One FMU2Model instance in continuous-time mode."""
+
+    def __init__(self, path):
+        md = read_model_description(str(path))
+        self.md = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(path)),
+                             modelIdentifier=md.modelExchange.modelIdentifier,
+                             instanceName="jac")
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        self.fmu.newDiscreteStates()
+        self.fmu.enterContinuousTimeMode()
+
+    def jacobian(self, unknowns, knowns):
+        cols = []
+        for k in knowns:
+            cols.append(self.fmu.getDirectionalDerivative(
+                [self.vr[u] for u in unknowns], [self.vr[k]], [1.0]))
+        return np.array(cols).T
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("model", sorted(ME_CASES))
+def test_directional_derivatives_are_the_exact_linearization(me_fmus, model):
+    """fmi2GetDirectionalDerivative, column by column, equals A, B, C, D of
+    ``plant.linearize()`` at the trim and the plant's Jacobians away from it (1e-12 of each
+    matrix's largest entry: the same CasADi expressions, compiled)."""
+    path, plant = me_fmus[model]
+    m = _Model(path)
+    try:
+        xs = [f"state.{s}" for s in plant.state_names]
+        der = [f"der({s})" for s in xs]
+        us, ys = list(plant.input_names), list(plant.output_names)
+
+        def check(want):
+            for got, ref in zip((m.jacobian(der, xs), m.jacobian(der, us), m.jacobian(ys, xs),
+                                 m.jacobian(ys, us)), want):
+                tol = 1e-12 * max(np.max(np.abs(ref)), 1.0)
+                np.testing.assert_allclose(got, ref, rtol=0, atol=tol)
+
+        lin = plant.linearize()
+        check((lin.A, lin.B, lin.C, lin.D))
+        op = plant.trim()
+        x1 = op.x0 + 0.05 * (1.0 + np.abs(op.x0))
+        u1 = op.u0 + 0.01
+        m.fmu.setContinuousStates((ctypes.c_double * plant.n)(*x1), plant.n)
+        m.fmu.setReal([m.vr[u] for u in us], u1.tolist())
+        check([J.full() for J in plant.jacobian_function(x1, u1)])
+        # and the derivatives themselves at that point (the same compiled expressions)
+        dx = (ctypes.c_double * plant.n)()
+        m.fmu.getDerivatives(dx, plant.n)
+        np.testing.assert_allclose(np.array(dx), plant.rhs(x1, u1), rtol=1e-14, atol=1e-14)
+    finally:
+        m.close()
+
+
+def test_both_interfaces_in_one_fmu(both_fmu, me_fmus, tmp_path):
+    """--interface both: FMPy validates it; its Co-Simulation is the frame FMU (the same
+    frames as `optdisc fmu` with the same formula, bit for bit) and its Model Exchange the
+    plant (the same derivatives and directional derivatives)."""
+    assert validate_fmu(str(both_fmu)) == []
+    md = read_model_description(str(both_fmu), validate=True)
+    assert md.modelExchange is not None and md.coSimulation is not None
+    assert float(md.defaultExperiment.stepSize) == 1.0 / 35.0
+    cs_only = tmp_path / "cs.fmu"
+    assert main(["fmu", "rotor", "--fs", "35", "--formula", "ab2", "--out", str(cs_only)]) == 0
+    plant = load_plant("rotor")
+    op = plant.trim()
+    dt = 1.0 / 35.0
+    sig = np.array([(0.0, op.u0[0]), ((STEP_FRAME - 0.5) * dt, op.u0[0]),
+                    ((STEP_FRAME - 0.5) * dt, op.u0[0] + 0.05), ((FRAMES + 1) * dt,
+                                                                 op.u0[0] + 0.05)],
+                   dtype=[("time", float), ("theta", float)])
+    out = ["beta", "zeta"] + [f"state.{s}" for s in plant.state_names]
+    a = simulate_fmu(str(both_fmu), fmi_type="CoSimulation", stop_time=FRAMES * dt,
+                     output_interval=dt, input=sig, output=out)
+    b = simulate_fmu(str(cs_only), stop_time=FRAMES * dt, output_interval=dt, input=sig,
+                     output=out)
+    for nm in out:
+        np.testing.assert_array_equal(a[nm], b[nm])
+    assert np.ptp(a["state.beta"]) > 1e-4
+    m = _Model(both_fmu)
+    try:
+        lin = plant.linearize()
+        xs = [f"state.{s}" for s in plant.state_names]
+        got = m.jacobian([f"der({s})" for s in xs], xs)
+        np.testing.assert_allclose(got, lin.A, rtol=0, atol=1e-12 * np.max(np.abs(lin.A)))
+    finally:
+        m.close()
+
+
+def _python_frames(plant, fs, family, beta, U):
+    """optdisc's stepping of the CasADi plant (``rhs_function`` and the family's frame
+    function) on the sampled inputs ``U[k]``: rows ``x_k`` for k = 0..len(U)."""
+    op = plant.trim()
+    fam = get_family(family)
+    step = fam.frame_function(plant.n)
+    lags = fam.derivative_memory
+    x = op.x0.copy()
+    hist = np.tile(plant.rhs(op.x0, op.u0), lags)
+    X = [x]
+    for u in U:
+        xdot = plant.rhs_function(x, u).full().ravel()
+        x = step(x, xdot, hist, beta, 1.0 / fs).full().ravel()
+        hist = np.concatenate([xdot, hist[:-plant.n]]) if lags > 1 else xdot
+        X.append(x)
+    return np.array(X)
+
+
+def test_rt_fmu_of_the_me_fmu_equals_optdisc_stepping(rt_fmu):
+    """The rotor's ME FMU wrapped with the 30 Hz two-step design, run by FMPy over 300 frames
+    with a pitch step: FMPy validates it, and every state and output equals optdisc's stepping
+    of the CasADi rotor to 1e-9 of the signal's largest value. As for the frame FMU, FMPy's
+    record at t_k holds x_k, y = h(x_k, u_{k-1}) and u_{k-1} (the outputs are read after the
+    step, with the inputs last set)."""
+    path, d = rt_fmu
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path), validate=True)
+    assert md.coSimulation is not None and md.modelExchange is None
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+    assert {"resources/plant/binaries/linux64/rotor.so",
+            "resources/plant/modelDescription.xml"} <= names
+    plant = load_plant("rotor")
+    fs = d.fs
+    op = plant.trim()
+    dt = 1.0 / fs
+    delta = np.deg2rad(3.0)
+    ts = (STEP_FRAME - 0.5) * dt
+    sig = np.array([(0.0, op.u0[0]), (ts, op.u0[0]), (ts, op.u0[0] + delta),
+                    ((FRAMES + 1) * dt, op.u0[0] + delta)],
+                   dtype=[("time", float), ("theta", float)])
+    states = [f"state.{s}" for s in plant.state_names]
+    res = simulate_fmu(str(path), stop_time=FRAMES * dt, output_interval=dt, input=sig,
+                       output=list(plant.output_names) + ["theta"] + states)
+    assert res.shape == (FRAMES + 1,)
+    U_rec = res["theta"].reshape(-1, 1)
+    X_py = _python_frames(plant, fs, d.family, d.beta, U_rec[1:])
+    Y_py = np.array([plant.output(X_py[k], U_rec[k]) for k in range(FRAMES + 1)])
+    X_fmu = np.column_stack([res[s] for s in states])
+    Y_fmu = np.column_stack([res[nm] for nm in plant.output_names])
+    for got, want in ((X_fmu, X_py), (Y_fmu, Y_py)):
+        scale = np.max(np.abs(want), axis=0)
+        err = np.max(np.abs(got - want), axis=0) / scale
+        assert np.all(err <= 1e-9), err
+    assert np.ptp(X_py, axis=0).max() > 1e-3  # the step did something
+
+
+def test_rt_fmu_guards(rt_fmu):
+    """The frame FMU's guards: a communication step other than 1/fs and a NaN input are
+    fmi2Error, with the state unchanged."""
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    path, d = rt_fmu
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="g")
+    s.instantiate()
+    try:
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        x0 = s.getReal([vr["state.beta"]])
+        with pytest.raises(FMICallException):
+            s.doStep(0.0, 0.7 / d.fs)
+        s.setReal([vr["theta"]], [float("nan")])
+        with pytest.raises(FMICallException):
+            s.doStep(0.0, 1.0 / d.fs)
+        assert s.getReal([vr["state.beta"]]) == x0
+    finally:
+        s.freeInstance()
+
+
+def test_cli_refuses_bad_combinations_before_writing(tmp_path, capsys, me_fmus, design30):
+    out = tmp_path / "x.fmu"
+    cases = [
+        (["fmu", "rotor", "--interface", "me", "--fs", "30"], "--interface me"),
+        (["fmu", "rotor", "--interface", "me", "--formula", "ab2"], "--formula"),
+        (["fmu", "rotor", "--interface", "both"], "needs the formula"),
+        (["fmu", "rotor"], "needs the formula"),
+        (["fmu", str(me_fmus["rotor"][0]), "--interface", "me"], "an FMU already"),
+        (["fmu", str(me_fmus["rotor"][0]), "--interface", "both", "--design", str(design30)],
+         "Co-Simulation only"),
+        (["fmu", str(me_fmus["aerosonde"][0]), "--design", str(design30)],
+         "made for model 'rotor'"),
+    ]
+    for argv, msg in cases:
+        assert main([*argv, "--out", str(out)]) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err, (argv, err)
+        assert not out.exists()
+
+
+def test_cli_rt_refuses_a_cs_only_fmu_and_another_state_count(tmp_path, capsys, me_fmus):
+    cs = tmp_path / "cs.fmu"
+    assert main(["fmu", "rotor", "--fs", "35", "--formula", "ab2", "--out", str(cs)]) == 0
+    out = tmp_path / "x.fmu"
+    assert main(["fmu", str(cs), "--fs", "35", "--formula", "ab2", "--out", str(out)]) == 2
+    assert "no Model Exchange interface" in capsys.readouterr().err
+    # a design of the 4-state rotor for the 2-state pendulum's FMU
+    pend = tmp_path / "pendulum.fmu"
+    assert main(["fmu", "pendulum", "--interface", "me", "--out", str(pend)]) == 0
+    assert main(["fmu", str(pend), "--fs", "100", "--beta", "1.5,1.5,1.5,1.5", "--out",
+                 str(out)]) == 2
+    assert "another number of states" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_me_json(tmp_path, capsys):
+    out = tmp_path / "p.fmu"
+    assert main(["fmu", "pendulum", "--interface", "me", "--json", "--out", str(out)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["kind"] == "fmu" and doc["model"] == "pendulum"
+    assert doc["interfaces"] == ["ModelExchange"] and doc["cosimulation"] is None
+    assert set(doc["parameters"]) == set(load_plant("pendulum").parameters)
+    assert validate_fmu(str(out)) == []
+
+
+def test_rt_fmu_coefficients_are_the_design(rt_fmu):
+    path, d = rt_fmu
+    by = _by_name(path)
+    for nm, b in zip(d.family.parameter_names(load_plant("rotor").state_names), d.beta):
+        assert float(by[f"formula.beta.{nm}"].start) == b
+        assert float(by[f"formula.beta.{nm}"].min) == float(by[f"formula.beta.{nm}"].max) == b
