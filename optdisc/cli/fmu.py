@@ -150,6 +150,7 @@ def run(args) -> int:
             print(f"  model name {old!r} is the FMI name {new!r}")
         return 0
     ff = frame_formula_from_args(args)
+    ff.plant.check_nonlinear("optdisc fmu")
     plant, fs, steps, beta, label, J, env = (ff.plant, ff.fs, ff.steps, ff.beta, ff.label, ff.J,
                                              ff.environment)
     if args.interface == "both":
