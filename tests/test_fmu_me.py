@@ -23,7 +23,6 @@ from scipy.integrate import solve_ivp  # noqa: E402
 
 from optdisc.cli import main  # noqa: E402
 from optdisc.export.fmu_me import build_me_fmu  # noqa: E402
-from optdisc.export.fmu_rt import build_rt_fmu, read_plant_fmu  # noqa: E402
 from optdisc.families.registry import get_family  # noqa: E402
 from optdisc.model.loading import load_plant  # noqa: E402
 from optdisc.study.bundle import read_design  # noqa: E402
@@ -78,14 +77,13 @@ def design30(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def rt_fmu(tmp_path_factory, me_fmus, design30):
-    """The rotor's ME FMU wrapped with the 30 Hz two-step design (the CasADi rotor checks the
-    formula and gives the trim)."""
+    """``optdisc fmu rotor_me.fmu --design D.json --out rt.fmu``: the rotor's ME FMU (loaded
+    as an FMU plant, which checks the formula and gives the trim) wrapped with the 30 Hz
+    two-step design."""
     path = tmp_path_factory.mktemp("rt") / "rt.fmu"
-    d = read_design(str(design30))
-    plant = load_plant("rotor")
-    build_rt_fmu(plant, read_plant_fmu(me_fmus["rotor"][0]), d.fs, d.beta, d.family, path,
-                 formula=d.label, J=d.J, environment=d.environment)
-    return path, d
+    assert main(["fmu", str(me_fmus["rotor"][0]), "--design", str(design30), "--out",
+                 str(path)]) == 0
+    return path, read_design(str(design30))
 
 
 def _by_name(path):
@@ -404,8 +402,12 @@ def test_cli_me_json(tmp_path, capsys):
 
 
 def test_rt_fmu_coefficients_are_the_design(rt_fmu):
+    """formula.beta.STATE of the FMU plant's states (its own names: state.beta, ...) are the
+    design's coefficients, fixed parameters of that value only."""
     path, d = rt_fmu
-    by = _by_name(path)
-    for nm, b in zip(d.family.parameter_names(load_plant("rotor").state_names), d.beta):
-        assert float(by[f"formula.beta.{nm}"].start) == b
-        assert float(by[f"formula.beta.{nm}"].min) == float(by[f"formula.beta.{nm}"].max) == b
+    coeffs = [v for v in read_model_description(str(path)).modelVariables
+              if v.name.startswith("formula.beta.")]
+    plant = load_plant("rotor")
+    assert [v.name for v in coeffs] == [f"formula.beta.state.{s}" for s in plant.state_names]
+    for v, b in zip(coeffs, d.beta):
+        assert v.causality == "parameter" and float(v.start) == float(v.min) == float(v.max) == b

@@ -10,8 +10,9 @@ import numpy as np
 from ..errors import ConfigError
 from ..export.fmu import build_fmu, check_fmu_path, fmi_headers_dir
 from ..export.fmu_me import INTERFACES, build_me_fmu
-from ..export.fmu_rt import build_rt_fmu, read_plant_fmu
+from ..export.fmu_rt import build_rt_fmu
 from ..families.registry import get_family, get_formula
+from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
 from ..problem.augmented import check_fs
 from ..problem.environment import Environment
@@ -67,7 +68,7 @@ def _check_options(args) -> None:
     """The interface and the formula options agree (before anything is loaded)."""
     given = _given(args)
     formula = [f for f in given if f in ("--formula", "--beta", "--coefficients", "--design")]
-    is_fmu = str(args.model).lower().endswith(".fmu")
+    is_fmu = is_fmu_reference(args.model)
     if args.interface == "me":
         if given:
             raise ConfigError(
@@ -90,11 +91,13 @@ def _check_options(args) -> None:
 
 
 def _plant_fmu_formula(args, plant_fmu):
-    """The formula for the real-time FMU of ``plant_fmu``: fs, family, beta, label, J and
-    environment; a --design must be for the FMU's model and have its number of states."""
-    n = len(plant_fmu.state_vrs)
+    """The formula for the real-time FMU of ``plant_fmu`` (an FmuDescription): fs, family,
+    beta, label, J and environment; a --design must be for the FMU's model (its name or its
+    path) and have its number of states."""
+    state_names = [v.name for v in plant_fmu.states]
+    n = len(state_names)
     if args.design:
-        d = design_entry_from_args(args, also=(plant_fmu.model_name,))
+        d = design_entry_from_args(args, also=(plant_fmu.model_name, str(plant_fmu.path)))
         fs, family, beta, label, J, env = d.fs, d.family, d.beta, d.label, d.J, d.environment
     else:
         if args.fs is None:
@@ -111,12 +114,12 @@ def _plant_fmu_formula(args, plant_fmu):
         else:
             beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
     beta = np.asarray(beta, dtype=float)
-    want = len(family.parameter_names(plant_fmu.state_names))
+    want = len(family.parameter_names(state_names))
     if beta.size != want:
         raise ConfigError(
             f"the formula {label} has {beta.size} coefficients; the {family.name} family on "
-            f"the {n} continuous states of {plant_fmu.path} ({', '.join(plant_fmu.state_names)})"
-            f" has {want}: it was designed for a model with another number of states")
+            f"the {n} continuous states of {plant_fmu.path} ({', '.join(state_names)}) has "
+            f"{want}: it was designed for a model with another number of states")
     return fs, family, beta, label, J, env
 
 
@@ -125,8 +128,8 @@ def run(args) -> int:
     check_fmu_path(args.out)  # before anything is computed
     fmi_headers_dir()
     compiler = False if args.source_only else None
-    if str(args.model).lower().endswith(".fmu"):
-        plant_fmu = read_plant_fmu(args.model)
+    if is_fmu_reference(args.model):
+        plant_fmu = read_fmu(parse_fmu_reference(args.model)[0])
         fs, family, beta, label, J, env = _plant_fmu_formula(args, plant_fmu)
         plant = load_plant(args.model, parse_sets(args.sets))
         res = build_rt_fmu(plant, plant_fmu, fs, beta, family, args.out, formula=label, J=J,
@@ -135,6 +138,8 @@ def run(args) -> int:
                              f" around the Model Exchange FMU {Path(args.model).name}")
     if args.interface == "me":
         plant = load_plant(args.model, parse_sets(args.sets))
+        plant.check_nonlinear("optdisc fmu --interface me")
+        plant.check_expressions("optdisc fmu --interface me")
         res = build_me_fmu(plant, args.out, compiler=compiler)
         if args.json:
             emit_json(document("fmu", res.as_dict(), model=plant.name,
@@ -151,6 +156,7 @@ def run(args) -> int:
         return 0
     ff = frame_formula_from_args(args)
     ff.plant.check_nonlinear("optdisc fmu")
+    ff.plant.check_expressions("optdisc fmu")
     plant, fs, steps, beta, label, J, env = (ff.plant, ff.fs, ff.steps, ff.beta, ff.label, ff.J,
                                              ff.environment)
     if args.interface == "both":

@@ -93,6 +93,7 @@ MAX_FRAMES_PER_STEP = 100_000
 FMI_PLATFORM = "linux64"
 _HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_STRUCTURED = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 _ZIP_TIME = (2000, 1, 1, 0, 0, 0)  # fixed member times: the same design gives the same bytes
 
 
@@ -218,12 +219,16 @@ class _Names:
     """FMI names of the model's signals and parameters, sanitized and checked for
     collisions."""
 
-    def __init__(self, plant, coefficients=None, parameters=None):
+    def __init__(self, plant, coefficients=None, parameters=None, structured=False):
         self.renamed: dict[str, str] = {}
         self._owner: dict[str, str] = {}
+        # structured: the names are an FMU's already (dotted identifiers are kept, a state
+        # named state.NAME keeps its name)
+        self._structured = structured
         self.u = [self._add(nm, "", f"input {nm!r}") for nm in plant.input_names]
         self.y = [self._add(nm, "", f"output {nm!r}") for nm in plant.output_names]
-        self.x = [self._add(nm, "state.", f"state {nm!r}") for nm in plant.state_names]
+        self.x = [self._add(nm, "" if structured and str(nm).startswith("state.") else
+                            "state.", f"state {nm!r}") for nm in plant.state_names]
         # one coefficient per state: formula.beta.STATE; otherwise the family's names
         # (formula.beta.B0_beta_zeta_ for B0[beta,zeta] of a full structure)
         self.per_state = coefficients is None
@@ -239,7 +244,8 @@ class _Names:
         if any(ch in str(name) for ch in "\r\n\t"):
             raise ConfigError(f"the {what} contains a line break or tab, which no FMI variable "
                               "name may hold; rename it in the model")
-        base = fmi_name(name)
+        base = (str(name) if self._structured and _STRUCTURED.fullmatch(str(name))
+                else fmi_name(name))
         if base != name and report:  # a model name the user will look for
             self.renamed[str(name)] = base
         full = prefix + base

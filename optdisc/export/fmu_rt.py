@@ -15,10 +15,11 @@ communication step a whole number of frames ``1/fs``, a non-finite or out-of-bou
 refused with ``fmi2Error``, a state leaving its bounds or not finite discarded with
 ``fmi2Discard``, FMU state get/set): only the source of ``f`` and ``h`` differs.
 
-The plant FMU is described by a :class:`PlantFmu` (what the glue needs of its
-``modelDescription.xml``: identifier, GUID, value references of the states, inputs and
-outputs in the plant's order). :func:`read_plant_fmu` reads one with FMPy's
-``read_model_description``.
+The plant FMU is described by :func:`optdisc.model.fmi.read_fmu` (its
+:class:`~optdisc.model.fmi.FmuDescription`: identifier, GUID, value references); the plant the
+formula is checked on is normally the :class:`~optdisc.model.fmi.FmuPlant` loaded from it,
+whose parameter overrides and held inputs the real-time FMU sets before the plant's
+initialization.
 """
 
 from __future__ import annotations
@@ -28,13 +29,13 @@ import shutil
 import tempfile
 import uuid
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from ..errors import ConfigError
+from ..model.fmi import FmuDescription
 from .codegen import _update_function, c_identifier
 from .fmu import (
     _HEADERS,
@@ -54,91 +55,50 @@ from .fmu import (
 )
 from .render import render
 
-__all__ = ["PlantFmu", "read_plant_fmu", "build_rt_fmu"]
+__all__ = ["build_rt_fmu"]
 
 
-@dataclass(frozen=True)
-class PlantFmu:
-    """What a real-time FMU needs of a plant's FMI 2.0 Model Exchange FMU: its file, model
-    name, Model Exchange identifier and GUID, and the names and value references of its
-    continuous states (the order of ``ModelStructure/Derivatives``), its derivatives, inputs
-    and outputs, with the platforms it has binaries for."""
-
-    path: Path
-    model_name: str
-    model_identifier: str
-    guid: str
-    state_names: tuple[str, ...]
-    state_vrs: tuple[int, ...]
-    derivative_vrs: tuple[int, ...]
-    input_names: tuple[str, ...]
-    input_vrs: tuple[int, ...]
-    output_names: tuple[str, ...]
-    output_vrs: tuple[int, ...]
-    platforms: tuple[str, ...]
-
-
-def read_plant_fmu(path) -> PlantFmu:
-    """The :class:`PlantFmu` of the FMU file ``path`` (FMPy's ``read_model_description``).
+def _plant_calls(plant, fmu: FmuDescription) -> tuple[list[int], list[int], list]:
+    """The FMU's value references of the plant's inputs and outputs (by name, in the plant's
+    order) and the (value reference, value) pairs set before its initialization: parameters
+    set away from their start values and FMU inputs the plant holds (an
+    :class:`~optdisc.model.fmi.FmuPlant`'s ``parameter_values`` and ``held_inputs``).
 
     Raises
     ------
     ConfigError
-        Not a readable FMU, not FMI 2.0, or without a Model Exchange interface.
+        Counts that differ between ``plant`` and the FMU, a name the FMU does not have, or no
+        binary for this platform.
     """
-    from fmpy import read_model_description
-
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"the plant FMU {str(p)!r} does not exist")
-    try:
-        md = read_model_description(str(p))
-        with zipfile.ZipFile(p) as zf:
-            members = zf.namelist()
-    except Exception as exc:  # FMPy's and zipfile's own errors
-        raise ConfigError(f"the plant FMU {str(p)!r} cannot be read: {type(exc).__name__}: "
-                          f"{exc}") from None
-    if md.fmiVersion != "2.0":
-        raise ConfigError(f"the plant FMU {str(p)!r} is FMI {md.fmiVersion}; a real-time FMU "
-                          "wraps FMI 2.0 Model Exchange FMUs")
-    if md.modelExchange is None:
-        raise ConfigError(f"the plant FMU {str(p)!r} has no Model Exchange interface (only "
-                          "Co-Simulation): the formula needs the plant's derivatives")
-    ident = md.modelExchange.modelIdentifier
-    states = [d.variable.derivative for d in md.derivatives]
-    inputs = [v for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
-    outputs = [o.variable for o in md.outputs]
-    platforms = tuple(sorted({m.split("/")[1] for m in members
-                              if m.startswith("binaries/") and m.count("/") == 2
-                              and m.endswith((f"/{ident}.so", f"/{ident}.dll",
-                                              f"/{ident}.dylib"))}))
-    return PlantFmu(
-        path=p, model_name=md.modelName, model_identifier=ident, guid=md.guid,
-        state_names=tuple(v.name for v in states),
-        state_vrs=tuple(int(v.valueReference) for v in states),
-        derivative_vrs=tuple(int(d.variable.valueReference) for d in md.derivatives),
-        input_names=tuple(v.name for v in inputs),
-        input_vrs=tuple(int(v.valueReference) for v in inputs),
-        output_names=tuple(v.name for v in outputs),
-        output_vrs=tuple(int(v.valueReference) for v in outputs), platforms=platforms)
-
-
-def _check_plant_fmu(plant, fmu: PlantFmu) -> None:
-    for what, got, want in (("continuous states", len(fmu.state_vrs), plant.n),
-                            ("inputs", len(fmu.input_vrs), plant.m),
-                            ("outputs", len(fmu.output_vrs), plant.p)):
-        if got != want:
-            raise ConfigError(f"the plant FMU {str(fmu.path)!r} has {got} {what}; the plant "
-                              f"{plant.name!r} of the formula has {want}")
-    if FMI_PLATFORM not in fmu.platforms:
-        raise ConfigError(f"the plant FMU {str(fmu.path)!r} has no binary for {FMI_PLATFORM} "
-                          f"(it has {', '.join(fmu.platforms) or 'none'}): the real-time FMU "
-                          "loads that binary")
+    where = f"the plant FMU {str(fmu.path)!r}"
+    if len(fmu.states) != plant.n:
+        raise ConfigError(f"{where} has {len(fmu.states)} continuous states; the plant "
+                          f"{plant.name!r} of the formula has {plant.n}")
+    if fmu.platform != FMI_PLATFORM:
+        raise ConfigError(f"{where} is loaded for {fmu.platform}; the real-time FMU is "
+                          f"compiled for {FMI_PLATFORM}")
+    inputs = {v.name: v for v in fmu.inputs}
+    outputs = {v.name: v for v in fmu.outputs}
+    for names, table, what in ((plant.input_names, inputs, "input"),
+                               (plant.output_names, outputs, "output")):
+        missing = [nm for nm in names if nm not in table]
+        if missing:
+            raise ConfigError(f"{where} has no {what} {missing[0]!r} (the plant's); its "
+                              f"{what}s: {', '.join(table) or '(none)'}")
+    u_vr = [inputs[nm].value_reference for nm in plant.input_names]
+    y_vr = [outputs[nm].value_reference for nm in plant.output_names]
+    params = {v.name: v for v in fmu.parameters}
+    init = [(params[k].value_reference, float(v))
+            for k, v in getattr(plant, "parameter_values", {}).items()
+            if k in params and params[k].start != v]
+    init += [(inputs[k].value_reference, float(v))
+             for k, v in getattr(plant, "held_inputs", {}).items() if k in inputs]
+    return u_vr, y_vr, init
 
 
 def build_rt_fmu(
     plant,
-    plant_fmu: PlantFmu,
+    plant_fmu: FmuDescription,
     fs: float,
     beta,
     steps,
@@ -156,11 +116,12 @@ def build_rt_fmu(
     ----------
     plant : Plant
         The plant the formula is checked on (stability, J) and whose trim gives the start
-        values: the plant loaded from ``plant_fmu``, or the model it was exported from.
-        Its state, input and output counts must be the FMU's.
-    plant_fmu : PlantFmu
-        The Model Exchange FMU (:func:`read_plant_fmu`); its archive is copied into the new
-        FMU.
+        values: the :class:`~optdisc.model.fmi.FmuPlant` loaded from ``plant_fmu`` (or the
+        CasADi model it was exported from). Its inputs and outputs are FMU variables of the
+        same names; it has the FMU's number of continuous states.
+    plant_fmu : FmuDescription
+        The Model Exchange FMU (:func:`optdisc.model.fmi.read_fmu`); its archive is copied
+        into the new FMU.
     fs, beta, steps, out, formula, operating_point, J, environment, compiler
         As for :func:`optdisc.export.fmu.build_fmu`.
 
@@ -179,11 +140,11 @@ def build_rt_fmu(
     """
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
-    _check_plant_fmu(plant, plant_fmu)
+    u_vr, y_vr, init = _plant_calls(plant, plant_fmu)
     d = frame_design(plant, fs, beta, steps, formula=formula, J=J, environment=environment)
     fam, b = d.family, d.beta
     names = _Names(plant, None if d.names.per_state else tuple(d.names.coefficients),
-                   parameters={})
+                   parameters={}, structured=True)
     op = operating_point if operating_point is not None else plant.trim()
     pre = c_identifier(plant.name)
     model_id = f"{pre}_rt"
@@ -215,8 +176,9 @@ def build_rt_fmu(
         "platform": FMI_PLATFORM,
         "beta": _c_list(list(b) if b.size else [0.0], _fmt),
         "x0": _c_list(op.x0, _fmt), "u0": _c_list(op.u0, _fmt),
-        "plant_u_vr": _c_list(plant_fmu.input_vrs, str),
-        "plant_y_vr": _c_list(plant_fmu.output_vrs, str),
+        "plant_u_vr": _c_list(u_vr, str), "plant_y_vr": _c_list(y_vr, str),
+        "ninit": len(init), "plant_init_vr": _c_list([r for r, _ in init] + [0], str),
+        "plant_init_value": _c_list([v for _, v in init] + [0.0], _fmt),
     })
     if c_values["nb"] == 0:
         c_values["nb"] = 1  # C has no empty array: a family without coefficients has a 0
