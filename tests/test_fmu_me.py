@@ -411,3 +411,27 @@ def test_rt_fmu_coefficients_are_the_design(rt_fmu):
     assert [v.name for v in coeffs] == [f"formula.beta.state.{s}" for s in plant.state_names]
     for v, b in zip(coeffs, d.beta):
         assert v.causality == "parameter" and float(v.start) == float(v.min) == float(v.max) == b
+
+
+@pytest.mark.parametrize("model", sorted(ME_CASES))
+def test_me_fmu_loaded_back_is_the_casadi_plant(me_fmus, model):
+    """The ME FMU loaded as an FMU plant (optdisc.model.fmi, directional derivatives): the
+    same trim to 1e-12 and A, B, C, D to 1e-10 of each matrix's largest entry as the CasADi
+    model, and the same J of AB2 to 1e-9 (relative)."""
+    from optdisc.fidelity import evaluate
+    from optdisc.problem.augmented import make_problem
+
+    path, plant = me_fmus[model]
+    fp = load_plant(str(path))
+    assert fp.jacobian == "directional"
+    op, op2 = plant.trim(), fp.trim()
+    for a, b in ((op2.x0, op.x0), (op2.u0, op.u0)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(b))))
+    lin, lin2 = plant.linearize(), fp.linearize()
+    for a, b in ((lin2.A, lin.A), (lin2.B, lin.B), (lin2.C, lin.C), (lin2.D, lin.D)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(b))))
+    fs = 35.0 if model == "rotor" else 50.0  # AB2 is stable at both
+    beta = np.full(plant.n, 1.5)
+    J = evaluate(make_problem(plant, fs, 2), beta).J
+    J2 = evaluate(make_problem(fp, fs, 2), beta).J
+    assert J is not None and J2 is not None and abs(J2 - J) <= 1e-9 * abs(J)
