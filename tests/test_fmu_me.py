@@ -435,3 +435,37 @@ def test_me_fmu_loaded_back_is_the_casadi_plant(me_fmus, model):
     J = evaluate(make_problem(plant, fs, 2), beta).J
     J2 = evaluate(make_problem(fp, fs, 2), beta).J
     assert J is not None and J2 is not None and abs(J2 - J) <= 1e-9 * abs(J)
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="FMPy's build step needs cmake")
+def test_source_fmu_with_both_interfaces_built_by_fmpy(both_fmu, tmp_path):
+    """FMPy's own CMake build compiles the listed sources of the source FMU with both
+    interfaces (the Co-Simulation part included by MODEL_fmi2cs.c): it validates, and its
+    Model Exchange derivatives and Co-Simulation frames are those of the FMU compiled here."""
+    from fmpy.build import build_platform_binary
+
+    src_fmu = tmp_path / "src.fmu"
+    assert main(["fmu", "rotor", "--interface", "both", "--fs", "35", "--formula", "ab2",
+                 "--out", str(src_fmu), "--source-only"]) == 0
+    unz = tmp_path / "unzipped"
+    with zipfile.ZipFile(src_fmu) as zf:
+        assert not [n for n in zf.namelist() if n.startswith("binaries/")]
+        zf.extractall(unz)
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unz, build_dir=tmp_path / "build")
+    assert validate_fmu(str(unz)) == []
+    dt = 1.0 / 35.0
+    out = ["beta", "zeta", "state.beta_dot"]
+    start = {"state.beta": 0.09}  # off the trim (0.0795 rad), so that the states move
+    kw = dict(fmi_type="CoSimulation", stop_time=50 * dt, output_interval=dt, output=out,
+              start_values=start)
+    a, b = simulate_fmu(str(unz), **kw), simulate_fmu(str(both_fmu), **kw)
+    assert np.ptp(b["state.beta_dot"]) > 1e-3
+    for nm in out:
+        np.testing.assert_allclose(a[nm], b[nm], rtol=1e-14, atol=0)
+    kw = dict(fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10,
+              stop_time=1.0, output_interval=0.1, output=out, start_values=start)
+    a, b = simulate_fmu(str(unz), **kw), simulate_fmu(str(both_fmu), **kw)
+    assert np.ptp(b["state.beta_dot"]) > 1e-3
+    for nm in out:
+        np.testing.assert_allclose(a[nm], b[nm], rtol=1e-12, atol=1e-15)
