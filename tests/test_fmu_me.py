@@ -469,3 +469,44 @@ def test_source_fmu_with_both_interfaces_built_by_fmpy(both_fmu, tmp_path):
     assert np.ptp(b["state.beta_dot"]) > 1e-3
     for nm in out:
         np.testing.assert_allclose(a[nm], b[nm], rtol=1e-12, atol=1e-15)
+
+
+def test_rt_fmu_of_a_full_three_step_formula(me_fmus, tmp_path):
+    """Any family wraps an FMU plant: AB3 written as full 4 x 4 coefficient matrices at
+    300 Hz (--coefficients with 16 numbers per step), 300 frames from a state off the trim,
+    equals optdisc's stepping (three-step frame function, two previous derivatives) of the
+    CasADi rotor to 1e-9."""
+    plant = load_plant("rotor")
+    eye = np.eye(plant.n).ravel()
+    text = ";".join(",".join(repr(float(c * v)) for v in eye) for c in (23 / 12, -16 / 12, 5 / 12))
+    path = tmp_path / "rt3.fmu"
+    assert main(["fmu", str(me_fmus["rotor"][0]), "--fs", "300", "--coefficients", text,
+                 "--order", "0", "--out", str(path)]) == 0
+    assert validate_fmu(str(path)) == []
+    from optdisc.cli.options import parse_coefficients
+    from optdisc.families.registry import family_for
+
+    B, structure = parse_coefficients(text, plant.n)
+    fam = family_for(3, 0, structure)
+    beta = fam.parameters_from_coefficients(B, plant.n)
+    fs = 300.0
+    dt = 1.0 / fs
+    op = plant.trim()
+    x_start = op.x0 + np.array([0.01, 0.0, 0.0, 0.0])
+    states = [f"state.{s}" for s in plant.state_names]
+    res = simulate_fmu(str(path), stop_time=FRAMES * dt, output_interval=dt,
+                       output=states, start_values={states[0]: x_start[0]})
+    # reference from the same start state (the history starts at f(x_start, u0))
+    X = [x_start]
+    x, hist = x_start.copy(), np.tile(plant.rhs(x_start, op.u0), 2)
+    step = fam.frame_function(plant.n)
+    for _ in range(FRAMES):
+        xdot = plant.rhs(x, op.u0)
+        x = step(x, xdot, hist, beta, dt).full().ravel()
+        hist = np.concatenate([xdot, hist[:plant.n]])
+        X.append(x)
+    X = np.array(X)
+    X_fmu = np.column_stack([res[s] for s in states])
+    scale = np.max(np.abs(X), axis=0)
+    assert np.all(np.max(np.abs(X_fmu - X), axis=0) / scale <= 1e-9)
+    assert np.ptp(X[:, 1]) > 1e-3
