@@ -356,6 +356,49 @@ def test_rt_fmu_guards(rt_fmu):
         s.freeInstance()
 
 
+def test_rt_fmu_instances_keep_their_own_plant_and_reset(rt_fmu):
+    """Two instances in one process (each its own instance of the plant FMU), stepped
+    interleaved with different inputs, keep their own states; the one with the trim input
+    stays at the trim; fmi2Reset and a new initialization start again from the trim."""
+    from fmpy.fmi2 import FMU2Slave
+
+    path, d = rt_fmu
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unz = extract(str(path))
+    op = load_plant("rotor").trim()
+    dt = 1.0 / d.fs
+    slaves = []
+    for name in ("a", "b"):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=unz,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        slaves.append(s)
+    a, b = slaves
+    try:
+        a.setReal([vr["theta"]], [op.u0[0] + 0.05])
+        for k in range(30):
+            for s in slaves:
+                s.doStep(k * dt, dt)
+        xa = np.array(a.getReal([vr[f"state.{n}"] for n in ("beta", "zeta")]))
+        xb = np.array(b.getReal([vr[f"state.{n}"] for n in ("beta", "zeta")]))
+        np.testing.assert_allclose(xb, op.x0[[0, 2]], rtol=0, atol=1e-12)
+        assert np.max(np.abs(xa - xb)) > 1e-3
+        a.reset()
+        a.setupExperiment(startTime=0.0)
+        a.enterInitializationMode()
+        a.exitInitializationMode()
+        np.testing.assert_allclose(a.getReal([vr["state.beta"]]), [op.x0[0]], atol=1e-12)
+        a.doStep(0.0, dt)
+        np.testing.assert_allclose(a.getReal([vr["state.beta"]]), [op.x0[0]], atol=1e-12)
+    finally:
+        for s in slaves:
+            s.freeInstance()
+
+
 def test_cli_refuses_bad_combinations_before_writing(tmp_path, capsys, me_fmus, design30):
     out = tmp_path / "x.fmu"
     cases = [
