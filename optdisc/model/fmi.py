@@ -23,12 +23,14 @@ algebraic loops are not visible in its modelDescription and are not handled.
 
 from __future__ import annotations
 
+import difflib
 import math
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from urllib.parse import parse_qsl, urlencode
+from xml.etree import ElementTree
 
 import casadi as ca
 import numpy as np
@@ -198,6 +200,19 @@ def read_fmu(path) -> FmuDescription:
     where = f"FMU {str(path)!r}"
     if not path.is_file():
         raise ModelNotFoundError(f"{where} does not exist")
+    st = path.stat()
+    key = (str(path), str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _DESCRIPTIONS:
+        _DESCRIPTIONS[key] = _read_fmu(path, where)
+    return _DESCRIPTIONS[key]
+
+
+#: FMUs already read and checked, by (path as given, resolved path, modification time, size):
+#: a map or an envelope loads the plant once per point.
+_DESCRIPTIONS: dict = {}
+
+
+def _read_fmu(path: Path, where: str) -> FmuDescription:
     try:
         with zipfile.ZipFile(path) as archive:
             names = set(archive.namelist())
@@ -209,18 +224,24 @@ def read_fmu(path) -> FmuDescription:
         raise FmuError(f"{where}: the archive member {bad!r} is corrupt")
     if "modelDescription.xml" not in names:
         raise FmuError(f"{where} has no modelDescription.xml at the top of its archive")
+    # the version first, from the root element: FMPy validates each version by its own rules
+    try:
+        with zipfile.ZipFile(path) as archive:
+            root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    except ElementTree.ParseError as exc:
+        raise FmuError(f"{where}: its modelDescription.xml is not well-formed XML: "
+                       f"{exc}") from None
+    version = str(root.get("fmiVersion"))
+    if version != "2.0":
+        raise FmuError(f"{where} is an FMI {version} FMU; optdisc loads FMI 2.0 Model "
+                       "Exchange FMUs only (FMI 1.0 and 3.0 are not supported)")
     fmpy, read_model_description = _fmpy()
-    for validate in (False, True):  # the version first: FMPy validates each by its own rules
-        try:
-            md = read_model_description(str(path), validate=validate)
-        except Exception as exc:  # FMPy's schema and consistency checks, lxml's parse errors
-            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-            detail = "; ".join(lines[:4]) or type(exc).__name__
-            raise FmuError(f"{where}: its modelDescription.xml is malformed: {detail}") from None
-        version = str(md.fmiVersion)
-        if version != "2.0":
-            raise FmuError(f"{where} is an FMI {version} FMU; optdisc loads FMI 2.0 Model "
-                           "Exchange FMUs only (FMI 1.0 and 3.0 are not supported)")
+    try:
+        md = read_model_description(str(path), validate=True)
+    except Exception as exc:  # FMPy's schema and consistency checks
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        detail = "; ".join(lines[:4]) or type(exc).__name__
+        raise FmuError(f"{where}: its modelDescription.xml is malformed: {detail}") from None
     if md.modelExchange is None:
         raise FmuError(f"{where} is a co-simulation-only FMU: it has no Model Exchange "
                        "interface, so its derivatives cannot be read; export the model as a "
@@ -559,8 +580,10 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     values = {k: (v.start if v.start is not None else 0.0) for k, v in params.items()}
     for key, value in dict(overrides or {}).items():
         if key not in params:
+            close = difflib.get_close_matches(str(key), list(params), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else "."
             raise UnknownParameterError(
-                f"{where} has no real parameter {key!r}. Known parameters: "
+                f"{where} has no real parameter {key!r}{hint} Known parameters: "
                 f"{', '.join(params) or '(none)'}")
         values[key] = parse_value(key, value)
     all_inputs = {v.name: v for v in desc.inputs}
