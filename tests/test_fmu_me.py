@@ -553,3 +553,36 @@ def test_rt_fmu_of_a_full_three_step_formula(me_fmus, tmp_path):
     scale = np.max(np.abs(X), axis=0)
     assert np.all(np.max(np.abs(X_fmu - X), axis=0) / scale <= 1e-9)
     assert np.ptp(X[:, 1]) > 1e-3
+
+
+def test_rt_fmu_of_a_hand_written_fmu_with_a_parameter_set(tmp_path):
+    """The real-time FMU of an FMU written by another tool (the hand-written C oscillator of
+    tests/data, whose output a = v' feeds its input F through), with --set k=10 (set in the
+    embedded plant before its initialization) and AB2 at 50 Hz: 300 frames with a force step
+    equal optdisc's stepping of the oscillator's CasADi equations at k = 10 to 1e-9."""
+    from _oscillator_fmu import build, casadi_plant
+
+    plant_fmu = build(tmp_path, "oscillator")
+    path = tmp_path / "rt.fmu"
+    assert main(["fmu", str(plant_fmu), "--set", "k=10", "--fs", "50", "--formula", "ab2",
+                 "--out", str(path)]) == 0
+    assert validate_fmu(str(path)) == []
+    plant = casadi_plant(k=10.0)
+    fs, dt = 50.0, 1.0 / 50.0
+    op = plant.trim()
+    ts = (STEP_FRAME - 0.5) * dt
+    sig = np.array([(0.0, op.u0[0]), (ts, op.u0[0]), (ts, op.u0[0] + 2.0),
+                    ((FRAMES + 1) * dt, op.u0[0] + 2.0)], dtype=[("time", float), ("F", float)])
+    states = ["state.x", "state.v"]
+    res = simulate_fmu(str(path), stop_time=FRAMES * dt, output_interval=dt, input=sig,
+                       output=states + ["y", "a", "F"])
+    U_rec = res["F"].reshape(-1, 1)
+    X_py = _python_frames(plant, fs, 2, np.full(2, 1.5), U_rec[1:])  # AB2: beta = 1.5
+    Y_py = np.array([plant.output(X_py[k], U_rec[k]) for k in range(FRAMES + 1)])
+    for got, want in ((np.column_stack([res[s] for s in states]), X_py),
+                      (np.column_stack([res["y"], res["a"]]), Y_py)):
+        scale = np.max(np.abs(want), axis=0)
+        assert np.all(np.max(np.abs(got - want), axis=0) / scale <= 1e-9)
+    # at k = 8 (the FMU's own value) the trim would be x = 1/8, not 1/10
+    np.testing.assert_allclose(res["state.x"][0], op.x0[0], rtol=1e-12)
+    assert abs(op.x0[0] - 0.1) < 1e-3
