@@ -83,6 +83,7 @@ __all__ = [
     "FrameDesign",
     "frame_design",
     "write_fmu_zip",
+    "frame_glue",
 ]
 
 #: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
@@ -394,9 +395,18 @@ def _render_fmu_texts(xml_values, c_values, pre, guid) -> tuple[str, str]:
         ET.fromstring(xml)
     except ET.ParseError as exc:
         raise TemplateError(f"modelDescription.xml.in rendered to malformed XML: {exc}") from None
-    glue = render("fmi2.c.in", pre=pre, P=pre.upper(), guid=guid,
-                  max_frames=MAX_FRAMES_PER_STEP, **c_values)
-    return xml, glue
+    return xml, frame_glue(pre, guid, c_values)
+
+
+def frame_glue(pre: str, guid: str, c_values: dict) -> str:
+    """``PREFIX_fmi2.c``: the Co-Simulation glue ``fmi2.c.in`` around the generated frame
+    ``PREFIX_frame.c`` (its backend ``fmi2_frame_head.c.in``, ``fmi2_frame_body.c.in``)."""
+    return render(
+        "fmi2.c.in", pre=pre, guid=guid, max_frames=MAX_FRAMES_PER_STEP,
+        source_doc=f"{pre}_frame.c",
+        backend_doc=" * The frame is the generated C of optdisc codegen (" + pre + "_frame.h).",
+        backend_head=render("fmi2_frame_head.c.in", pre=pre, P=pre.upper()).rstrip("\n"),
+        backend_body=render("fmi2_frame_body.c.in", pre=pre).rstrip("\n"), **c_values)
 
 
 def _find_compiler(compiler):

@@ -46,7 +46,6 @@ from .codegen import c_identifier, generate_c
 from .fmu import (
     _HEADERS,
     FMI_PLATFORM,
-    MAX_FRAMES_PER_STEP,
     _attributes,
     _bounds,
     _c_bound,
@@ -63,6 +62,7 @@ from .fmu import (
     check_fmu_path,
     fmi_headers_dir,
     frame_design,
+    frame_glue,
     write_fmu_zip,
 )
 from .render import render
@@ -353,9 +353,7 @@ def build_me_fmu(
             out = {"modelDescription.xml": xml,
                    f"sources/{pre}_fmi2me.c": render("fmi2me.c.in", guid=guid, **c_values)}
             if cs_values is not None:
-                out[f"sources/{pre}_fmi2.c"] = render(
-                    "fmi2.c.in", pre=pre, P=pre.upper(), guid=guid,
-                    max_frames=MAX_FRAMES_PER_STEP, **cs_values)
+                out[f"sources/{pre}_fmi2.c"] = frame_glue(pre, guid, cs_values)
                 out[f"sources/{pre}_fmi2cs.c"] = render("fmi2cs.c.in", pre=pre)
             return out
 

@@ -5,7 +5,8 @@ Exchange FMU (its whole archive, binary included, under ``resources/plant/``) an
 one real-time frame per ``fmi2DoStep`` of ``1/fs`` with the designed open formula, any family
 (full coefficient matrices, three and four steps): the update is the family's CasADi frame
 function, compiled by CasADi's code generator as in :mod:`optdisc.export.codegen`. Its glue
-(template ``fmi2rt.c.in``) loads the plant's binary with ``dlopen`` at ``fmi2Instantiate``
+(the frame FMU's template ``fmi2.c.in`` with the backend ``fmi2_plant_head.c.in``,
+``fmi2_plant_body.c.in``) loads the plant's binary with ``dlopen`` at ``fmi2Instantiate``
 from the FMU's resource location, brings the plant instance to continuous-time mode at
 ``fmi2ExitInitializationMode`` and then, each frame ``k``, sets the plant's time, continuous
 states ``x_k`` and inputs and calls its ``fmi2GetDerivatives`` once; the outputs are the
@@ -149,10 +150,10 @@ def build_rt_fmu(
     pre = c_identifier(plant.name)
     model_id = f"{pre}_rt"
     update = _update_function(fam, plant.n, f"{model_id}_update")
-    cg = ca.CodeGenerator(f"{model_id}_fmi2rt.c", {"with_header": True, "casadi_real": "double",
+    cg = ca.CodeGenerator(f"{model_id}_fmi2.c", {"with_header": True, "casadi_real": "double",
                                                    "prefix": f"{model_id}_casadi_"})
     cg.add(update)
-    sources = [f"{model_id}_fmi2rt.c"]
+    sources = [f"{model_id}_fmi2.c"]
     prov = dict(d.provenance)
     prov["description"] = (f"{d.provenance['description']} The equations are the Model "
                            f"Exchange FMU {plant_fmu.model_name!r} (identifier "
@@ -162,12 +163,9 @@ def build_rt_fmu(
                           "plantFmu": plant_fmu.model_identifier, "plantGuid": plant_fmu.guid}
     xml_values, table, c_values = _model_description(plant, names, op, b, d.fs, d.steps, prov,
                                                       model_id, sources, parameters={})
-    for k in ("np", "ns", "p_names", "p_values", "s_names", "s_values"):
-        c_values.pop(k)
     lags = fam.derivative_memory
-    c_values.update({
+    backend = {
         "casadi_code": cg.dump(), "casadi_version": ca.__version__, "family": fam.name,
-        "plant_comment": repr(plant_fmu.model_name).replace("*/", "* /"),
         "nx": plant.n, "nu": plant.m, "ny": plant.p, "memory": max(int(lags), 1),
         "fs": _fmt(d.fs), "dt": _fmt(1.0 / d.fs), "steps": int(d.steps),
         "sz_arg": max(update.sz_arg(), 5), "sz_res": max(update.sz_res(), 1),
@@ -179,14 +177,20 @@ def build_rt_fmu(
         "plant_u_vr": _c_list(u_vr, str), "plant_y_vr": _c_list(y_vr, str),
         "ninit": len(init), "plant_init_vr": _c_list([r for r, _ in init] + [0], str),
         "plant_init_value": _c_list([v for _, v in init] + [0.0], _fmt),
-    })
-    if c_values["nb"] == 0:
-        c_values["nb"] = 1  # C has no empty array: a family without coefficients has a 0
+        "nbeta": max(int(b.size), 1),  # C has no empty array: no coefficient is one 0
+    }
+    head = render("fmi2_plant_head.c.in", **backend).rstrip("\n")
+    body = render("fmi2_plant_body.c.in", pre=model_id).rstrip("\n")
+    doc = (f" * The frame steps the equations of the Model Exchange FMU "
+           f"{repr(plant_fmu.model_name).replace('*/', '* /')} (resources/plant/): each frame\n"
+           " * sets its time, continuous states and inputs and calls its fmi2GetDerivatives "
+           "once.")
 
     def texts(guid):
         xml = render("modelDescription.xml.in", guid=guid, **xml_values)
-        glue = render("fmi2rt.c.in", pre=model_id, guid=guid, max_frames=MAX_FRAMES_PER_STEP,
-                      **c_values)
+        glue = render("fmi2.c.in", pre=model_id, guid=guid, max_frames=MAX_FRAMES_PER_STEP,
+                      source_doc=f"the formula on the FMU {plant_fmu.model_identifier}",
+                      backend_doc=doc, backend_head=head, backend_body=body, **c_values)
         return xml, glue
 
     digest = hashlib.sha256()
