@@ -283,9 +283,9 @@ def _element(tag: str, pairs, indent: int) -> str:
 def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
                        parameters=None) -> tuple:
     """The values of ``modelDescription.xml.in`` (all but ``guid``), the variable table and
-    the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``P``,
-    ``guid`` and ``max_frames``); ``parameters`` (default the plant's) are the model
-    parameters listed."""
+    the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``guid``,
+    ``max_frames`` and the backend's, :func:`frame_glue`); ``parameters`` (default the
+    plant's) are the model parameters listed."""
     units = set()
     variables: list[str] = []
     table: dict[str, dict] = {}
