@@ -12,7 +12,14 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from _oscillator_fmu import CC, DEFAULTS, F_START, build, casadi_plant  # noqa: E402
+from _oscillator_fmu import (  # noqa: E402
+    CC,
+    DEFAULTS,
+    F_START,
+    build,
+    casadi_plant,
+    model_description,
+)
 from fmpy.validation import validate_fmu  # noqa: E402
 
 import optdisc  # noqa: E402
@@ -33,8 +40,13 @@ FS = 20.0
 def osc(tmp_path_factory):
     """The oscillator FMU with and without directional derivatives, validated by FMPy."""
     folder = tmp_path_factory.mktemp("oscillator")
+    tunable = model_description()
+    for var in tunable.getroot().find("ModelVariables"):
+        if var.get("causality") == "parameter":
+            var.set("variability", "tunable")
     fmus = {"directional": build(folder, "osc"),
-            "plain": build(folder, "osc_plain", directional=False)}
+            "plain": build(folder, "osc_plain", directional=False),
+            "tunable": build(folder, "osc_tunable", tree=tunable)}
     for path in fmus.values():
         assert validate_fmu(str(path)) == []
     return fmus
@@ -87,6 +99,20 @@ def test_trim_and_directional_linearization_match_closed_form(osc):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
 
 
+def test_the_jacobian_is_the_fmus_own(tmp_path):
+    """An FMU whose directional derivatives are off by 1e-3 gives A, B, C, D off by exactly that
+    where its ModelStructure declares a dependency (they are its fmi2GetDirectionalDerivative,
+    not differences); central differences do not see the offset."""
+    path = str(build(tmp_path, "offset", defines=("OSC_DD_OFFSET=1e-3",)))
+    _, *mats = closed_form()
+    declared = (np.array([[0, 1], [1, 1]]), np.array([[0], [1]]), np.array([[1, 0], [1, 1]]),
+                np.array([[0], [1]]))
+    for jacobian, offset in (("directional", 1e-3), ("differences", 0.0)):
+        lin = load_fmu_plant(path, None, FmuSelection(jacobian=jacobian)).linearize()
+        for got, want, mask in zip((lin.A, lin.B, lin.C, lin.D), mats, declared):
+            np.testing.assert_allclose(got, want + offset * mask, rtol=0, atol=1e-8)
+
+
 @pytest.mark.parametrize("which", ["plain", "directional"])
 def test_central_differences_report_an_honest_estimate(osc, which):
     """Without directional derivatives (or with them switched off) the Jacobians are central
@@ -119,6 +145,16 @@ def test_J_and_design_equal_the_casadi_model(osc):
     np.testing.assert_allclose(d_fmu.beta, d_ref.beta, rtol=0, atol=1e-7)
 
 
+def test_tunable_parameters_are_set(osc):
+    """Parameters of variability tunable (inputs of CasADi's FMU function unless given) take
+    the values set, as fixed ones do."""
+    ab2 = optdisc.get_formula("AB2").beta_vector(2)
+    want = optdisc.evaluate(optdisc.make_problem(casadi_plant(k=9.0, c=1.0), FS, 2), ab2).J
+    plant = load_plant(str(osc["tunable"]), {"k": 9.0, "c": 1.0})
+    got = optdisc.evaluate(optdisc.make_problem(plant, FS, 2), ab2).J
+    assert abs(got - want) <= 1e-9 * want
+
+
 def test_simulate_steps_the_fmu(osc):
     ref = casadi_plant()
     beta = optdisc.get_formula("AB2").beta_vector(2)
@@ -139,6 +175,25 @@ def test_map_over_fmu_parameters(osc, tmp_path):
         for j, c in enumerate((1.0, 1.4)):
             want = optdisc.evaluate(optdisc.make_problem(casadi_plant(k=k, c=c), FS, 2), ab2).J
             assert abs(res.J[i, j] - want) <= 1e-9 * want
+
+
+def test_structured_parameter_names(tmp_path, capsys):
+    """A parameter named as Modelica tools name them (``spring.k``) is set, listed and mapped
+    over."""
+    tree = model_description()
+    for var in tree.getroot().find("ModelVariables"):
+        if var.get("name") == "k":
+            var.set("name", "spring.k")
+    path = build(tmp_path, "structured", tree=tree)
+    plant = load_plant(str(path), {"spring.k": 9.0})
+    assert plant.parameters["spring.k"].value == 9.0
+    res = fidelity_map(str(path), FS, [GridSpec("spring.k", 6.0, 10.0, 2)], formula="ab2")
+    ab2 = optdisc.get_formula("AB2").beta_vector(2)
+    for i, k in enumerate((6.0, 10.0)):
+        want = optdisc.evaluate(optdisc.make_problem(casadi_plant(k=k), FS, 2), ab2).J
+        assert abs(res.J[i] - want) <= 1e-9 * want
+    code, out, err = cli(capsys, "design", path, "--fs", FS, "--envelope", "spring.k=6,10")
+    assert code == 0, err
 
 
 def test_selection_and_trim_options(osc):

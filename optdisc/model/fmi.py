@@ -44,7 +44,7 @@ from ..errors import (
     TrimError,
     UnknownParameterError,
 )
-from .parameters import Parameter, parse_value
+from .parameters import Parameter, is_parameter_name, parse_value
 from .plant import (
     Linearization,
     OperatingPoint,
@@ -417,8 +417,13 @@ class FmuPlant(Plant):
             f"{self.name!r} is the FMU {str(self.fmu.path)!r}, whose equations are its "
             "binary; give the model as CasADi equations (a .py model)")
 
-    def _where(self) -> str:
+    @property
+    def origin(self) -> str:
+        """``FMU 'PATH'``: the plant in messages."""
         return f"FMU {str(self.fmu.path)!r}"
+
+    def _where(self) -> str:
+        return self.origin
 
     def _evaluate(self, x, u) -> tuple[np.ndarray, np.ndarray]:
         """``f(x, u)`` and ``h(x, u)`` from the FMU, each finite, or an :class:`FmuError`
@@ -610,7 +615,7 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     x = ca.MX.sym("x", len(state_names))
     u = ca.MX.sym("u", len(chosen_in))
     start = {k: (v.start if v.start is not None else 0.0) for k, v in all_inputs.items()}
-    held = {k: start[k] for k in dae_u if k not in chosen_in}
+    held = {k: start.get(k, 0.0) for k in dae_u if k not in chosen_in}  # non-real: 0
     u_full = ca.vertcat(*[u[chosen_in.index(k)] if k in chosen_in else ca.MX(held[k])
                           for k in dae_u])
     out = fn(x=x, u=u_full)
@@ -620,7 +625,7 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     signals = {v.name: _signal(v) for v in (*desc.states, *(all_inputs[k] for k in chosen_in),
                                              *(outputs_all[k] for k in chosen_out))}
     plant_params = {k: Parameter(k, values[k], params[k].unit, params[k].description)
-                    for k in params if k.isidentifier()}
+                    for k in params if is_parameter_name(k)}
     tool = f" by {desc.generation_tool}" if desc.generation_tool else ""
     text = (f"FMU {desc.path.name} ({desc.model_name}, FMI {desc.fmi_version} Model Exchange"
             f"{tool})" + (f": {desc.description}" if desc.description else ""))
