@@ -586,3 +586,31 @@ def test_rt_fmu_of_a_hand_written_fmu_with_a_parameter_set(tmp_path):
     # at k = 8 (the FMU's own value) the trim would be x = 1/8, not 1/10
     np.testing.assert_allclose(res["state.x"][0], op.x0[0], rtol=1e-12)
     assert abs(op.x0[0] - 0.1) < 1e-3
+
+
+def test_an_mx_plant_exports_with_its_dependencies(tmp_path):
+    """A plant on MX symbols (expanded to SX for the C): its ME FMU validates, the
+    ModelStructure has the direct feedthrough of u into y1 and none into y0, and CVode on it
+    matches the accurate simulation; its frame FMU builds too."""
+    import casadi as ca
+
+    from optdisc import Plant
+    from optdisc.export.fmu import build_fmu
+
+    x, u = ca.MX.sym("x", 2), ca.MX.sym("u")
+    plant = Plant(x, u, ca.vertcat(x[1], -4 * x[0] - 0.4 * x[1] + u), ca.vertcat(x[0], x[1] + u),
+                  name="mx-osc")
+    path = build_me_fmu(plant, tmp_path / "mx.fmu").path
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    deps = {o.variable.name: {v.name for v in o.dependencies} for o in md.outputs}
+    assert deps == {"y0": {"state.x0"}, "y1": {"state.x1", "u0"}}
+    res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode",
+                       relative_tolerance=1e-12, stop_time=2.0, output_interval=0.01,
+                       start_values={"state.x0": 1.0}, output=["state.x0", "state.x1"])
+    ref = solve_ivp(lambda t, z: plant.rhs(z, [0.0]), (0.0, 2.0), [1.0, 0.0], method="DOP853",
+                    rtol=1e-13, atol=1e-14, dense_output=True).sol(res["time"]).T
+    got = np.column_stack([res["state.x0"], res["state.x1"]])
+    assert np.max(np.abs(got - ref)) <= 1e-8 * np.max(np.abs(ref))
+    cs = build_fmu(plant, 100.0, [1.5, 1.5], 2, tmp_path / "mx_cs.fmu")
+    assert validate_fmu(str(cs.path)) == []

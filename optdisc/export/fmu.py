@@ -84,6 +84,7 @@ __all__ = [
     "frame_design",
     "write_fmu_zip",
     "frame_glue",
+    "dependency_pattern",
 ]
 
 #: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
@@ -257,6 +258,13 @@ class _Names:
         return full
 
 
+def dependency_pattern(expr, sym) -> np.ndarray:
+    """The structural nonzeros of ``d expr / d sym`` as a boolean matrix (rows: the entries
+    of ``expr``, columns: those of ``sym``), for SX and MX alike: the ``dependencies`` of a
+    ModelStructure."""
+    return np.array(ca.DM(ca.jacobian(expr, sym).sparsity(), 1).full() != 0)
+
+
 def _description(plant, kind, name, fmi) -> str:
     info = plant.signals.get(name)
     text = info.description if info is not None and info.description else f"{kind} {name}"
@@ -354,10 +362,10 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
     var(names.steps, vr, "local", "constant", "exact", "Integer",
         "1: one-step formula, 2: two-step formula", start=str(int(steps)))
     _, u_sym, _, h = plant.symbols
+    hu = dependency_pattern(h, u_sym)
     outputs = [_element("Unknown", [
         ("index", str(index[names.y[i]])),
-        ("dependencies", " ".join(str(index[names.u[j]]) for j in range(m)
-                                  if ca.depends_on(h[i], u_sym[j])))], 6)
+        ("dependencies", " ".join(str(index[names.u[j]]) for j in range(m) if hu[i, j]))], 6)
         for i in range(p)]
     xml_values = {
         "model_name": _xml_text(plant.name), "description": _xml_text(prov["description"]),

@@ -60,6 +60,7 @@ from .fmu import (
     _Names,
     _xml_text,
     check_fmu_path,
+    dependency_pattern,
     fmi_headers_dir,
     frame_design,
     frame_glue,
@@ -193,13 +194,15 @@ def _variables(plant, names, op, design):
             f"time derivative of {names.x[i]}", derivative=str(index[names.x[i]]))
     x_sym, u_sym, f, h = plant.symbols
 
-    def deps(expr):
-        known = [index[names.x[j]] for j in range(n) if ca.depends_on(expr, x_sym[j])]
-        known += [index[names.u[j]] for j in range(m) if ca.depends_on(expr, u_sym[j])]
+    def deps(px, pu, i):
+        known = [index[names.x[j]] for j in range(n) if px[i, j]]
+        known += [index[names.u[j]] for j in range(m) if pu[i, j]]
         return " ".join(str(k) for k in sorted(known))
 
-    y_deps = [(index[names.y[i]], deps(h[i])) for i in range(p)]
-    der_deps = [(index[f"der({names.x[i]})"], deps(f[i])) for i in range(n)]
+    fx, fu = dependency_pattern(f, x_sym), dependency_pattern(f, u_sym)
+    hx, hu = dependency_pattern(h, x_sym), dependency_pattern(h, u_sym)
+    y_deps = [(index[names.y[i]], deps(hx, hu, i)) for i in range(p)]
+    der_deps = [(index[f"der({names.x[i]})"], deps(fx, fu, i)) for i in range(n)]
 
     def unknowns(rows):
         return "\n".join(_element("Unknown", [("index", str(k)), ("dependencies", d)], 6)
