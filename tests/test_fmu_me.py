@@ -42,7 +42,8 @@ STEP_FRAME = 20
 
 @pytest.fixture(scope="session")
 def me_fmus(tmp_path_factory):
-    """model -> (path, plant): the rotor by the CLI, the Aerosonde by the function."""
+    """model -> (path, plant): the rotor by the CLI (its parameters settable), the Aerosonde
+    by the function without parametric equations (its parameters compiled)."""
     d = tmp_path_factory.mktemp("me")
     out = {}
     assert main(["fmu", "rotor", "--interface", "me", "--out", str(d / "rotor.fmu")]) == 0
@@ -113,8 +114,13 @@ def test_me_fmu_validates_and_describes_the_plant(me_fmus, model):
     for k, q in plant.parameters.items():
         v = by[f"parameter.{k}"]
         assert v.causality == "parameter" and v.variability == "fixed"
-        if not isinstance(q.value, str):
-            assert float(v.start) == float(v.min) == float(v.max) == float(q.value)
+        if isinstance(q.value, str):
+            continue
+        assert float(v.start) == float(q.value)
+        if model == "rotor":  # by the CLI, with the Model's parametric equations: settable
+            assert v.min is None and v.max is None
+        else:  # build_me_fmu without them: compiled
+            assert float(v.min) == float(v.max) == float(q.value)
     # dependencies of the derivatives are the nonzero pattern of [A B] at the trim
     lin = plant.linearize()
     index = {v.name: i + 1 for i, v in enumerate(md.modelVariables)}
@@ -177,7 +183,7 @@ def test_cvode_on_the_me_fmu_matches_the_accurate_simulation(me_fmus, model):
 class _Model:
     """One FMU2Model instance in continuous-time mode."""
 
-    def __init__(self, path):
+    def __init__(self, path, start=None):
         md = read_model_description(str(path))
         self.md = md
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -185,6 +191,8 @@ class _Model:
                              modelIdentifier=md.modelExchange.modelIdentifier,
                              instanceName="jac")
         self.fmu.instantiate()
+        if start:
+            self.fmu.setReal([self.vr[k] for k in start], [float(v) for v in start.values()])
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
@@ -614,3 +622,97 @@ def test_an_mx_plant_exports_with_its_dependencies(tmp_path):
     assert np.max(np.abs(got - ref)) <= 1e-8 * np.max(np.abs(ref))
     cs = build_fmu(plant, 100.0, [1.5, 1.5], 2, tmp_path / "mx_cs.fmu")
     assert validate_fmu(str(cs.path)) == []
+
+
+# parameters of the rotor set in its ME FMU, and the model loaded with the same overrides
+ROTOR_SET = {"Omega": 25.0, "W": 15000.0}
+
+
+def _fmi_set(values):
+    return {f"parameter.{k}": v for k, v in values.items()}
+
+
+def test_me_fmu_parameters_are_settable(me_fmus):
+    """The rotor's numeric parameters are FMI parameters of variability fixed with their
+    units and descriptions (its option ``inflow`` stays compiled); set before initialization
+    (FMU2Model, and fmpy.simulate_fmu's start_values) they give the derivatives and the
+    directional derivatives of the rotor loaded with the same overrides (1e-12 of each
+    matrix's largest entry), and after initialization another value is refused."""
+    path, plant = me_fmus["rotor"]
+    want = load_plant("rotor", ROTOR_SET)
+    by = _by_name(path)
+    for k, q in plant.parameters.items():
+        v = by[f"parameter.{k}"]
+        assert v.causality == "parameter" and v.variability == "fixed"
+        assert (v.description or "").startswith(q.description)
+        if isinstance(q.value, str):
+            assert "compiled" in v.description
+        else:
+            assert v.min is None and v.max is None and (v.unit or "") == q.unit
+    m = _Model(path, _fmi_set(ROTOR_SET))
+    try:
+        xs = [f"state.{s}" for s in plant.state_names]
+        der = [f"der({s})" for s in xs]
+        us, ys = list(plant.input_names), list(plant.output_names)
+        assert m.fmu.getReal([m.vr["parameter.Omega"]]) == [ROTOR_SET["Omega"]]
+        op = plant.trim()  # the start values: the trim at the compiled parameters
+        x1 = op.x0 + 0.05 * (1.0 + np.abs(op.x0))
+        u1 = op.u0 + 0.01
+        for x, u in ((op.x0, op.u0), (x1, u1)):
+            m.fmu.setContinuousStates((ctypes.c_double * plant.n)(*x), plant.n)
+            m.fmu.setReal([m.vr[k] for k in us], u.tolist())
+            dx = (ctypes.c_double * plant.n)()
+            m.fmu.getDerivatives(dx, plant.n)
+            ref = want.rhs(x, u)
+            np.testing.assert_allclose(np.array(dx), ref, rtol=0,
+                                       atol=1e-12 * np.max(np.abs(ref)))
+            for got, ref in zip((m.jacobian(der, xs), m.jacobian(der, us),
+                                 m.jacobian(ys, xs), m.jacobian(ys, us)),
+                                [J.full() for J in want.jacobian_function(x, u)]):
+                np.testing.assert_allclose(got, ref, rtol=0,
+                                           atol=1e-12 * max(np.max(np.abs(ref)), 1.0))
+        m.fmu.setReal([m.vr["parameter.Omega"]], [ROTOR_SET["Omega"]])  # the same value: OK
+        with pytest.raises(Exception, match="status 3"):
+            m.fmu.setReal([m.vr["parameter.Omega"]], [20.0])
+    finally:
+        m.close()
+    res = simulate_fmu(str(path), stop_time=1e-3, output_interval=1e-3, fmi_type="ModelExchange",
+                       start_values=_fmi_set(ROTOR_SET), output=[f"der(state.{s})"
+                                                                 for s in plant.state_names])
+    ref = want.rhs(op.x0, op.u0)
+    got = np.array([res[f"der(state.{s})"][0] for s in plant.state_names])
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_me_fmu_parameter_set_by_the_loader(me_fmus):
+    """``--set parameter.Omega=25 --set parameter.W=15000`` on the rotor's ME FMU (the FMU
+    plant's loader, its input held at the CasADi trim's pitch) gives the trim of the rotor
+    loaded with those values to 1e-12, A, B, C, D to 1e-10 and the J of AB2 at 35 Hz to 1e-9
+    (relative); a map over the lag damper B_D (which leaves the trim alone, so the FMU's
+    held pitch is the CasADi trim's at every point) equals the CasADi rotor's J to 1e-9."""
+    from optdisc.analysis.fidelity_map import GridSpec, fidelity_map
+    from optdisc.fidelity import evaluate
+    from optdisc.model.fmi import FmuSelection, fmu_reference
+    from optdisc.problem.augmented import make_problem
+
+    path, plant = me_fmus["rotor"]
+    want = load_plant("rotor", ROTOR_SET)
+    op = want.trim()
+    ref = fmu_reference(path, FmuSelection(trim_fix=((plant.input_names[0], float(op.u0[0])),)))
+    fp = load_plant(ref, _fmi_set(ROTOR_SET))
+    op2 = fp.trim()
+    np.testing.assert_allclose(op2.x0, op.x0, rtol=0, atol=1e-12 * np.max(np.abs(op.x0)))
+    lin, lin2 = want.linearize(), fp.linearize()
+    for a, b in ((lin2.A, lin.A), (lin2.B, lin.B), (lin2.C, lin.C), (lin2.D, lin.D)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(b))))
+    beta = np.full(plant.n, 1.5)
+    J = evaluate(make_problem(want, 35.0, 2), beta).J
+    J2 = evaluate(make_problem(fp, 35.0, 2), beta).J
+    assert abs(J2 - J) <= 1e-9 * abs(J)
+    dampers = (1000.0, 2000.0)
+    res = fidelity_map(str(path), 35.0, [GridSpec("parameter.B_D", *dampers, 2)],
+                       formula="ab2")
+    assert set(res.status.reshape(-1)) == {"ok"}
+    for i, b_d in enumerate(dampers):
+        J = evaluate(make_problem(load_plant("rotor", {"B_D": b_d}), 35.0, 2), beta).J
+        assert abs(res.J[i] - J) <= 1e-9 * J

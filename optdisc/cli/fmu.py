@@ -14,6 +14,7 @@ from ..export.fmu_rt import build_rt_fmu
 from ..families.registry import get_family, get_formula
 from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
+from ..model.parametric import load_parametric_equations
 from ..problem.augmented import check_fs
 from ..problem.environment import Environment
 from ..study.bundle import document, plant_parameters
@@ -137,10 +138,12 @@ def run(args) -> int:
         return _report_frame(args, res, plant, fs, family, label, env,
                              f" around the Model Exchange FMU {Path(args.model).name}")
     if args.interface == "me":
-        plant = load_plant(args.model, parse_sets(args.sets))
+        sets = parse_sets(args.sets)
+        plant = load_plant(args.model, sets)
         plant.check_nonlinear("optdisc fmu --interface me")
         plant.check_expressions("optdisc fmu --interface me")
-        res = build_me_fmu(plant, args.out, compiler=compiler)
+        res = build_me_fmu(plant, args.out, compiler=compiler,
+                           equations=load_parametric_equations(args.model, sets))
         if args.json:
             emit_json(document("fmu", res.as_dict(), model=plant.name,
                                parameters=plant_parameters(plant)))
@@ -148,8 +151,8 @@ def run(args) -> int:
         print(f"wrote {res.path} (FMI 2.0 Model Exchange, model identifier "
               f"{res.model_identifier}, GUID {res.guid})")
         print(f"  {plant.name}: {plant.n} continuous states, {plant.m} inputs, {plant.p} "
-              f"outputs, {len(res.parameters)} parameters (compiled values), exact "
-              "directional derivatives")
+              f"outputs, {len(res.parameters)} parameters ({len(res.tunable)} settable before "
+              "initialization, the others compiled), exact directional derivatives")
         print(f"  {res.binary_note}")
         for old, new in res.renamed.items():
             print(f"  model name {old!r} is the FMI name {new!r}")

@@ -8,9 +8,18 @@ FMI 2.0 importer with its own integrator (FMPy with CVode, Dymola, OpenModelica,
   ``der(state.NAME) = f(x, u)``, the inputs (start at the trim) and the outputs
   ``y = h(x, u)``, with units, descriptions and declared bounds from the plant's
   :class:`~optdisc.model.plant.SignalInfo`;
-* the model's declared parameters as parameters of variability ``fixed`` whose only allowed
-  value is the compiled one (``min = max = start``): a :class:`~optdisc.Plant` holds its
-  parameters as numbers inside the CasADi expressions, so another value is another FMU
+* the model's declared parameters, with their units and descriptions. Given the model's
+  :class:`~optdisc.model.parametric.ParametricEquations` (a :class:`~optdisc.Model`'s
+  ``f(x, u, p)``, ``h(x, u, p)``) the numeric ones are parameters of variability ``fixed``:
+  an importer sets them before ``fmi2ExitInitializationMode`` and ``f``, ``h`` and the exact
+  Jacobians are evaluated at the values set. ``fixed`` rather than ``tunable`` because the
+  start values of the states and inputs are the trim at the start values of the parameters
+  (a rootfinder in Python, not in the FMU), so a parameter changed during a simulation would
+  leave no steady start; an importer that trims itself (``optdisc trim plant.fmu --set``)
+  finds the new one. The model's ``check`` (a negative mass refused) does not run in the
+  FMU, which refuses only non-finite values. Options (parameters with ``choices``) and the
+  parameters of a plant of a plain factory (numbers inside its expressions) are compiled:
+  variability ``fixed`` with ``min = max = start``, so another value is another FMU
   (``optdisc fmu MODEL --interface me --set NAME=VALUE``);
 * ``fmi2GetDirectionalDerivative`` from CasADi's exact Jacobians ``A, B, C, D``
   (``providesDirectionalDerivative="true"``) and a ``ModelStructure`` whose ``Outputs``,
@@ -80,8 +89,9 @@ class ModelExchangeBuild:
     """What :func:`build_me_fmu` wrote: the file, its identifier and GUID, its interfaces
     (``"ModelExchange"``, and ``"CoSimulation"`` with a formula), the binary (``None`` for a
     source FMU) and why, the variables by FMI name (value reference, causality, type), the
-    sanitized model names, the exposed parameters, and for both interfaces the formula's
-    fs, family, coefficients and J."""
+    sanitized model names, the exposed parameters and those of them that take other values
+    (``tunable``: variability ``fixed``, set before initialization), and for both
+    interfaces the formula's fs, family, coefficients and J."""
 
     path: Path
     model_identifier: str
@@ -93,6 +103,7 @@ class ModelExchangeBuild:
     renamed: dict[str, str]
     parameters: tuple[str, ...]
     cosimulation: dict | None = None
+    tunable: tuple[str, ...] = ()
 
     def as_dict(self) -> dict:
         return {
@@ -100,25 +111,47 @@ class ModelExchangeBuild:
             "guid": self.guid, "interfaces": list(self.interfaces), "binary": self.binary,
             "binary_note": self.binary_note, "variables": self.variables,
             "renamed": self.renamed, "parameter_variables": list(self.parameters),
+            "settable_parameters": list(self.tunable),
             "cosimulation": self.cosimulation,
         }
 
 
-def _functions(plant, pre: str):
-    """CasADi Functions of ``f``, ``h`` and the dense Jacobians ``A, B, C, D`` (SX: flat C)."""
-    x, u, f, h = plant.symbols
-    rhs = ca.Function(f"{pre}_me_rhs", [x, u], [ca.densify(f)], ["x", "u"], ["xdot"])
-    out = ca.Function(f"{pre}_me_output", [x, u], [ca.densify(h)], ["x", "u"], ["y"])
-    jac = ca.Function(f"{pre}_me_jac", [x, u],
+def _functions(plant, pre: str, equations):
+    """CasADi Functions of ``f``, ``h`` and the dense Jacobians ``A, B, C, D`` of ``(x, u, p)``
+    (SX: flat C), with ``p`` the parameters of ``equations`` (none without them)."""
+    if equations is not None:
+        x, u, p = equations.states, equations.inputs, equations.parameters
+        f, h = equations.rhs, equations.outputs
+    else:
+        x, u, f, h = plant.symbols
+        p = type(x).sym("p", 0)
+    args, names = [x, u, p], ["x", "u", "p"]
+    rhs = ca.Function(f"{pre}_me_rhs", args, [ca.densify(f)], names, ["xdot"])
+    out = ca.Function(f"{pre}_me_output", args, [ca.densify(h)], names, ["y"])
+    jac = ca.Function(f"{pre}_me_jac", args,
                       [ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, u)),
                        ca.densify(ca.jacobian(h, x)), ca.densify(ca.jacobian(h, u))],
-                      ["x", "u"], ["A", "B", "C", "D"])
+                      names, ["A", "B", "C", "D"])
     if isinstance(x, ca.MX):
         rhs, out, jac = rhs.expand(), out.expand(), jac.expand()
     return rhs, out, jac
 
 
-def _variables(plant, names, op, design):
+def _check_equations(plant, equations, real_params) -> None:
+    """``equations`` are the plant's with its numeric parameters, in its order, symbolic."""
+    want = tuple(k for k, _ in real_params)
+    if tuple(equations.names) != want:
+        raise ConfigError(f"the parametric equations of {plant.name!r} have the parameters "
+                          f"{', '.join(equations.names) or '(none)'}; the FMU needs its numeric "
+                          f"parameters {', '.join(want) or '(none)'} in that order")
+    sizes = (equations.states.numel(), equations.inputs.numel(), equations.outputs.numel())
+    if sizes != (plant.n, plant.m, plant.p):
+        raise ConfigError(f"the parametric equations of {plant.name!r} have {sizes[0]} states, "
+                          f"{sizes[1]} inputs and {sizes[2]} outputs; the plant {plant.n}, "
+                          f"{plant.m} and {plant.p}")
+
+
+def _variables(plant, names, op, design, tunable: bool):
     """The ScalarVariables (XML), the variable table, the value-reference bases, the
     ModelStructure elements and the parameter lists of the FMU."""
     n, m, p = plant.n, plant.m, plant.p
@@ -179,9 +212,14 @@ def _variables(plant, names, op, design):
             "frame rate of the Co-Simulation interface; its communication step is a whole "
             "number of frames 1/fs", unit="Hz", start=float(design.fs))
     for j, (k, q) in enumerate(real_params):
-        var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real",
-            (q.description or f"model parameter {k}") + " (compiled: only this value)",
-            unit=q.unit or None, min=float(q.value), max=float(q.value), start=float(q.value))
+        what = q.description or f"model parameter {k}"
+        if tunable:
+            var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real", what,
+                unit=q.unit or None, start=float(q.value))
+        else:
+            var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real",
+                what + " (compiled: only this value)", unit=q.unit or None,
+                min=float(q.value), max=float(q.value), start=float(q.value))
     for j, (k, q) in enumerate(str_params):
         var(names.p[k], vr["s"] + j, "parameter", "fixed", "exact", "String",
             (q.description or f"model option {k}") + " (compiled: only this value)",
@@ -225,6 +263,7 @@ def build_me_fmu(
     J: float | None = None,
     environment=None,
     compiler: str | bool | None = None,
+    equations=None,
 ) -> ModelExchangeBuild:
     """Write an FMI 2.0 Model Exchange FMU of ``plant`` (with a formula: also Co-Simulation).
 
@@ -243,6 +282,13 @@ def build_me_fmu(
         Start values (default ``plant.trim()``).
     compiler : str, bool or None
         As for :func:`~optdisc.export.fmu.build_fmu`.
+    equations : ParametricEquations, optional
+        The plant's equations with its numeric parameters symbolic
+        (:meth:`optdisc.Model.parametric_equations`, in the plant's parameter order): the
+        FMU's parameters then take any finite value before initialization and ``f``, ``h``
+        and the Jacobians are evaluated at it. Without them (a plant of a plain factory) the
+        parameters are compiled. Model Exchange alone: the Co-Simulation frame is compiled
+        at the plant's parameter values.
 
     Returns
     -------
@@ -251,8 +297,8 @@ def build_me_fmu(
     Raises
     ------
     ConfigError
-        A formula given in part; unwritable output; names that collide as FMI names; FMPy
-        (the FMI headers) missing.
+        A formula given in part, or with ``equations``; equations that are not the plant's;
+        unwritable output; names that collide as FMI names; FMPy (the FMI headers) missing.
     UnstableDesignError
         With a formula: it is unstable at ``fs`` on the linearized plant.
     """
@@ -260,6 +306,9 @@ def build_me_fmu(
     if given and len(given) != 3:
         raise ConfigError(f"the Co-Simulation part needs fs, beta and steps; only "
                           f"{', '.join(given)} given (give none for Model Exchange alone)")
+    if given and equations is not None:
+        raise ConfigError("the Co-Simulation frame is compiled at the plant's parameter "
+                          "values; parametric equations are for Model Exchange alone")
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
     design = (frame_design(plant, fs, beta, steps, formula=formula, J=J,
@@ -267,7 +316,7 @@ def build_me_fmu(
     names = design.names if design is not None else _Names(plant)
     op = operating_point if operating_point is not None else plant.trim()
     pre = model_id = c_identifier(plant.name)
-    rhs, outf, jac = _functions(plant, pre)
+    rhs, outf, jac = _functions(plant, pre, equations)
     cg = ca.CodeGenerator(f"{pre}_fmi2me.c", {"with_header": True, "casadi_real": "double",
                                                "prefix": f"{pre}_me_casadi_"})
     for fun in (rhs, outf, jac):
@@ -275,7 +324,9 @@ def build_me_fmu(
     sz = {k: max(1, *(getattr(fun, f"sz_{k}")() for fun in (rhs, outf, jac)))
           for k in ("arg", "res", "iw", "w")}
     xml_vars, table, vr, structure, units, real_params, str_params = _variables(
-        plant, names, op, design)
+        plant, names, op, design, equations is not None)
+    if equations is not None:
+        _check_equations(plant, equations, real_params)
     interfaces = ("ModelExchange",) + (("CoSimulation",) if design is not None else ())
     sources = ([f"{pre}_frame.c", f"{pre}_fmi2cs.c"] if design is not None else []) + [
         f"{pre}_fmi2me.c"]
@@ -287,7 +338,9 @@ def build_me_fmu(
                              source_files=source_files).rstrip("\n"))
     me_text = (f"{plant.name}: the CasADi model as an FMI 2.0 Model Exchange FMU (continuous "
                "states, exact directional derivatives, start values at the trim, parameters "
-               f"compiled); optdisc {__version__}.")
+               + ("settable before initialization, the start values being the trim at "
+                  "their start values" if equations is not None else "compiled") + "); "
+               f"optdisc {__version__}.")
     description = me_text + (" Co-Simulation: " + design.provenance["description"]
                              if design is not None else
                              f" Model: {plant.description or plant.name}")
@@ -315,7 +368,8 @@ def build_me_fmu(
         "pre": pre, "model_comment": repr(str(plant.name).replace("*/", "* /")),
         "casadi_version": ca.__version__, "casadi_code": cg.dump(),
         "nx": plant.n, "nu": plant.m, "ny": plant.p, "np": len(real_params),
-        "ns": len(str_params), "nb": nb, "has_cs": 1 if design is not None else 0,
+        "ns": len(str_params), "nb": nb, "p_tunable": 1 if equations is not None else 0,
+        "has_cs": 1 if design is not None else 0,
         "sz_arg": sz["arg"], "sz_res": sz["res"], "sz_iw": sz["iw"], "sz_w": sz["w"],
         **{f"vr_{k}": v for k, v in vr.items()},
         "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
@@ -390,4 +444,5 @@ def build_me_fmu(
     return ModelExchangeBuild(
         path=path, model_identifier=model_id, guid=guid, interfaces=interfaces,
         binary=binary, binary_note=note, variables=table, renamed=dict(names.renamed),
-        parameters=tuple(names.p[k] for k in plant.parameters), cosimulation=cosim)
+        parameters=tuple(names.p[k] for k in plant.parameters), cosimulation=cosim,
+        tunable=tuple(names.p[k] for k, _ in real_params) if equations is not None else ())

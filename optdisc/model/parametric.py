@@ -57,7 +57,8 @@ from .plant import (
     make_linearization,
 )
 
-__all__ = ["Model", "PlantEquations", "ParametricPlant", "PointLinearizer", "load_parametric"]
+__all__ = ["Model", "PlantEquations", "ParametricEquations", "ParametricPlant",
+           "PointLinearizer", "load_parametric", "load_parametric_equations"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,32 @@ class PlantEquations:
     input_names: Sequence[str] | None = None
     output_names: Sequence[str] | None = None
     trim: TrimSpec | None = None
+
+
+@dataclass(frozen=True)
+class ParametricEquations:
+    """A model's ``f(x, u, p)`` and ``h(x, u, p)`` with named parameters as CasADi symbols:
+    what exporters compile when the parameters stay variables (an FMU's parameters), as
+    :meth:`Model.parametric_equations` returns them.
+
+    Parameters
+    ----------
+    states, inputs : casadi.SX
+        Column vectors of pure symbols.
+    parameters : casadi.SX
+        The column of the parameter symbols, one per name of ``names`` in that order.
+    names : tuple of str
+        The parameters' names.
+    rhs, outputs : casadi.SX
+        Column expressions ``f`` and ``h`` of the states, inputs and parameters only.
+    """
+
+    states: object
+    inputs: object
+    parameters: object
+    names: tuple[str, ...]
+    rhs: object
+    outputs: object
 
 
 class Model:
@@ -238,6 +265,46 @@ class Model:
         """
         names = tuple(names)
         fixed = dict(overrides or {})
+        symbols, eq = self._symbolic(names, fixed)
+        return ParametricPlant(
+            eq.states, eq.inputs, eq.rhs, eq.outputs, symbols,
+            check=lambda point: self.resolve({**fixed, **point}), name=self.name,
+            state_names=eq.state_names, input_names=eq.input_names,
+            output_names=eq.output_names, trim=eq.trim)
+
+    def numeric_parameters(self) -> tuple[str, ...]:
+        """The names of the declared parameters that are numbers (not options), in
+        declaration order."""
+        return tuple(q.name for q in self.parameters if q.choices is None)
+
+    def parametric_equations(self, names: Sequence[str] | None = None,
+                             overrides: Mapping[str, object] | None = None
+                             ) -> ParametricEquations:
+        """``f`` and ``h`` with the numeric parameters ``names`` (default: every numeric
+        parameter) as symbols and the others at their values with ``overrides`` applied.
+
+        Raises
+        ------
+        UnknownParameterError, ParameterValueError, ModelError
+            As :meth:`parametric`.
+        """
+        names = self.numeric_parameters() if names is None else tuple(names)
+        symbols, eq = self._symbolic(names, dict(overrides or {}))
+        x, u = _column(eq.states, "states"), _column(eq.inputs, "inputs")
+        f, h = _column(eq.rhs, "rhs"), _column(eq.outputs, "outputs")
+        p = ca.vertcat(*symbols.values()) if symbols else ca.SX(0, 1)
+        try:
+            fn = ca.Function("equations", [x, u, p], [f, h])
+        except RuntimeError as exc:
+            raise ModelError(f"model {self.name!r}: rhs/outputs use symbols that are neither "
+                             f"states, inputs nor parameters ({_last_line(exc)})") from None
+        if fn.has_free():
+            raise ModelError(f"model {self.name!r}: free symbols {fn.get_free()} are neither "
+                             "states, inputs nor parameters")
+        return ParametricEquations(x, u, p, names, f, h)
+
+    def _symbolic(self, names: tuple[str, ...], fixed: dict) -> tuple[dict, PlantEquations]:
+        """The parameter symbols (name -> SX) and the equations with ``names`` symbolic."""
         params = self.resolve(fixed)
         for k in names:
             if k not in params:
@@ -249,12 +316,7 @@ class Model:
                                           f"option ({', '.join(params[k].choices)}), not a "
                                           "number to vary")
         symbols = {k: ca.SX.sym(k) for k in names}
-        eq = self._equations({k: q.value for k, q in params.items()}, symbols)
-        return ParametricPlant(
-            eq.states, eq.inputs, eq.rhs, eq.outputs, symbols,
-            check=lambda point: self.resolve({**fixed, **point}), name=self.name,
-            state_names=eq.state_names, input_names=eq.input_names,
-            output_names=eq.output_names, trim=eq.trim)
+        return symbols, self._equations({k: q.value for k, q in params.items()}, symbols)
 
     def _equations(self, values: Mapping, symbols: Mapping) -> PlantEquations:
         """``define`` at parameter ``values``, with ``symbols`` (name -> SX) in place of
@@ -444,6 +506,23 @@ def load_parametric(ref: str, names: Sequence[str],
     except Exception as exc:  # CasADi's, building the parametric plant's Functions
         raise ModelError(f"model {ref!r}: building the parametric plant failed: "
                          f"{type(exc).__name__}: {_last_line(exc)}") from exc
+
+
+def load_parametric_equations(ref: str, overrides: Mapping[str, object] | None = None
+                              ) -> ParametricEquations | None:
+    """The model's :class:`ParametricEquations` with every numeric parameter symbolic (the
+    options at their values with ``overrides`` applied), or ``None`` when its factory is not a
+    :class:`Model` (a plain function returning a Plant holds its parameters as numbers).
+
+    Raises
+    ------
+    ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
+        As :func:`optdisc.load_plant` for the same reference and overrides.
+    """
+    factory, label = load_factory(ref)
+    if not isinstance(factory, Model):
+        return None
+    return factory.parametric_equations(None, check_overrides(factory, label, overrides))
 
 
 class PointLinearizer:
