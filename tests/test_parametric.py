@@ -199,6 +199,7 @@ def test_model_file_values_the_model_refuses_are_model_errors(tmp_path):
 def test_plain_factory_is_built_per_point(tmp_path):
     model = _model_file(tmp_path, "pendulum_plain", PENDULUM_PLAIN)
     assert not PointLinearizer(model, ("tau0",)).parametric
+    assert parametric.load_parametric_equations(model) is None  # its parameters are numbers
     fmap = fidelity_map(model, 20.0, [GridSpec("tau0", 0.0, 15.0, 5)], formula="ab2")
     beta = get_formula("ab2").beta_vector(2)
     for i, tau0 in enumerate(fmap.axes[0].values):  # the per-point path itself: identical
@@ -326,3 +327,25 @@ def test_parametric_plant_checks_its_symbols():
         plant.linearize({})
     with pytest.raises(ParameterValueError, match="not finite"):
         plant.linearize({"a": float("nan")})
+
+
+@pytest.mark.parametrize("model", ["rotor", "aerosonde"])
+def test_parametric_equations_equal_the_plant_at_its_values(model):
+    """``Model.parametric_equations``: every numeric parameter a symbol (options not), and
+    f, h evaluated at the plant's values equal the plant's at its trim and off it (1e-13 of
+    the largest entry: constants rounded by CasADi instead of Python)."""
+    factory, _ = load_factory(model)
+    eq = factory.parametric_equations()
+    plant = factory()
+    numeric = [k for k, q in plant.parameters.items() if not isinstance(q.value, str)]
+    assert eq.names == tuple(numeric) and eq.parameters.numel() == len(numeric)
+    fn = ca.Function("eq", [eq.states, eq.inputs, eq.parameters], [eq.rhs, eq.outputs])
+    p = [plant.parameters[k].value for k in numeric]
+    op = plant.trim()
+    for x, u in ((op.x0, op.u0), (op.x0 + 0.03, op.u0 + 0.01)):
+        f, h = (np.asarray(v).ravel() for v in fn(x, u, p))
+        for got, want in ((f, plant.rhs(x, u)), (h, plant.output(x, u))):
+            np.testing.assert_allclose(got, want, rtol=0,
+                                       atol=1e-13 * max(1.0, np.max(np.abs(want))))
+    with pytest.raises(UnknownParameterError):
+        factory.parametric_equations(("nope",))
