@@ -11,21 +11,18 @@ from ..errors import ConfigError
 from ..export.fmu import build_fmu, check_fmu_path, fmi_headers_dir
 from ..export.fmu_me import INTERFACES, build_me_fmu
 from ..export.fmu_rt import build_rt_fmu
-from ..families.registry import get_family, get_formula
+from ..families.registry import get_family
 from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
 from ..model.parametric import load_parametric_equations
-from ..problem.augmented import check_fs
 from ..problem.environment import Environment
 from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json, parse_sets
 from .options import (
     add_frame_formula_arguments,
     design_entry_from_args,
-    family_from_args,
     frame_formula_from_args,
-    parse_coefficients,
-    parse_float_list,
+    given_formula_from_args,
 )
 
 __all__ = ["register"]
@@ -101,19 +98,8 @@ def _plant_fmu_formula(args, plant_fmu):
         d = design_entry_from_args(args, also=(plant_fmu.model_name, str(plant_fmu.path)))
         fs, family, beta, label, J, env = d.fs, d.family, d.beta, d.label, d.J, d.environment
     else:
-        if args.fs is None:
-            raise ConfigError("--fs is required (unless --design gives it)")
-        fs = check_fs(args.fs)
-        family = family_from_args(args, n)
-        J, env = None, None
-        if args.formula:
-            beta, label = get_formula(args.formula).beta_vector(n), args.formula
-        elif args.coefficients:
-            B, _ = parse_coefficients(args.coefficients, n)
-            beta = family.parameters_from_coefficients(B, n)
-            label = f"coefficients = {args.coefficients}"
-        else:
-            beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
+        g = given_formula_from_args(args, n)
+        fs, family, beta, label, J, env = g.fs, g.family, g.beta, g.label, None, None
     beta = np.asarray(beta, dtype=float)
     want = len(family.parameter_names(state_names))
     if beta.size != want:

@@ -346,20 +346,45 @@ def frame_formula_from_args(args) -> FrameFormula:
                         f"the design {args.design} was made with {k} = {made!r}, not --set "
                         f"{k}={sets.get(k, q.value)}; drop the --set or design for that value")
         return FrameFormula(plant, d.fs, d.family, d.beta, d.label, d.J, d.environment)
+    plant = load_plant(args.model, sets)
+    g = given_formula_from_args(args, plant.n)
+    return FrameFormula(plant, g.fs, g.family, g.beta, g.label, None, None)
+
+
+@dataclass(frozen=True)
+class GivenFormula:
+    """A formula given by ``--formula``, ``--beta`` or ``--coefficients`` with ``--fs`` and the
+    family options: frame rate, family, coefficients and label."""
+
+    fs: float
+    family: object
+    beta: np.ndarray
+    label: str
+
+
+def given_formula_from_args(args, n: int) -> GivenFormula:
+    """The formula of ``--formula``/``--beta``/``--coefficients`` with ``--fs`` and the family
+    options for a plant of ``n`` continuous states (a Plant's, or an FMU's before it is
+    loaded).
+
+    Raises
+    ------
+    ConfigError
+        No ``--fs``; options that give no formula of the family for ``n`` states.
+    """
     if args.fs is None:
         raise ConfigError("--fs is required (unless --design gives it)")
     fs = check_fs(args.fs)
-    plant = load_plant(args.model, sets)
-    family = family_from_args(args, plant.n)
+    family = family_from_args(args, n)
     if args.formula:
-        beta, label = get_formula(args.formula).beta_vector(plant.n), args.formula
+        beta, label = get_formula(args.formula).beta_vector(n), args.formula
     elif getattr(args, "coefficients", None):
-        B, _ = parse_coefficients(args.coefficients, plant.n)
-        beta = family.parameters_from_coefficients(B, plant.n)
+        B, _ = parse_coefficients(args.coefficients, n)
+        beta = family.parameters_from_coefficients(B, n)
         label = f"coefficients = {args.coefficients}"
     else:
         beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
-    return FrameFormula(plant, fs, family, np.asarray(beta, dtype=float), label, None, None)
+    return GivenFormula(fs, family, np.asarray(beta, dtype=float), label)
 
 
 @dataclass(frozen=True)

@@ -370,8 +370,10 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
     xml_values = {
         "model_name": _xml_text(plant.name), "description": _xml_text(prov["description"]),
         "generation_tool": _xml_text(f"optdisc {prov['optdisc']}"),
-        "model_identifier": _xml_text(model_id),
-        "source_files": "\n".join(_element("File", [("name", f)], 6) for f in sources),
+        "co_simulation": render(
+            "co_simulation.xml.in", model_identifier=_xml_text(model_id),
+            source_files="\n".join(_element("File", [("name", f)], 6) for f in sources),
+        ).rstrip("\n"),
         "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
             _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
         if units else "",
