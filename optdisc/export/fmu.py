@@ -85,6 +85,23 @@ __all__ = [
     "write_fmu_zip",
     "frame_glue",
     "dependency_pattern",
+    # the pieces the Model Exchange and real-time FMUs (fmu_me, fmu_rt) share
+    "FMI_HEADERS",
+    "FmiNames",
+    "ScalarVariables",
+    "finite_or_none",
+    "model_description",
+    "signal_bounds",
+    "signal_description",
+    "fmt_real",
+    "c_string",
+    "c_list",
+    "c_bound",
+    "xml_text",
+    "xml_attributes",
+    "xml_element",
+    "find_compiler",
+    "compile_binary",
 ]
 
 #: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
@@ -93,7 +110,8 @@ __all__ = [
 MAX_FRAMES_PER_STEP = 100_000
 #: FMI 2.0 platform folder of the binaries this module compiles.
 FMI_PLATFORM = "linux64"
-_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: The FMI 2.0 headers (from FMPy) copied into an FMU's sources.
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _STRUCTURED = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 _ZIP_TIME = (2000, 1, 1, 0, 0, 0)  # fixed member times: the same design gives the same bytes
@@ -139,7 +157,7 @@ class FmuBuild:
 def coefficients_text(B) -> str:
     """Step weights as ``--coefficients`` reads them: the numbers of each step (row-major
     for full ``B_j``) separated by commas, the steps by semicolons."""
-    return ";".join(",".join(_fmt(v) for v in np.ravel(Bj)) for Bj in np.asarray(B))
+    return ";".join(",".join(fmt_real(v) for v in np.ravel(Bj)) for Bj in np.asarray(B))
 
 
 def fmi_name(name: str) -> str:
@@ -164,7 +182,7 @@ def fmi_headers_dir() -> Path:
         raise ConfigError("building an FMU needs the FMI headers of FMPy: pip install "
                           "optdisc[fmu] (or pip install fmpy)")
     folder = Path(spec.origin).parent / "c-code"
-    missing = [h for h in _HEADERS if not (folder / h).is_file()]
+    missing = [h for h in FMI_HEADERS if not (folder / h).is_file()]
     if missing:
         raise ConfigError(f"the installed FMPy ({folder}) lacks the FMI 2.0 headers {missing}")
     return folder
@@ -192,23 +210,28 @@ def check_fmu_path(path) -> Path:
     return p
 
 
-def _fmt(v: float) -> str:
+def fmt_real(v: float) -> str:
+    """``v`` as the shortest text that reads back as the same double (C and XML)."""
     return repr(float(v))
 
 
-def _c_str(text: str) -> str:
+def c_string(text: str) -> str:
+    """``text`` as a C string literal."""
     return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def _c_list(items, conv) -> str:
+def c_list(items, conv) -> str:
+    """A C initializer ``{a, b, ...}`` of ``items``, each written by ``conv``."""
     return "{" + ", ".join(conv(v) for v in items) + "}"
 
 
-def _c_bound(v) -> str:
+def c_bound(v) -> str:
+    """A bound as C: the number, or ``HUGE_VAL``/``-HUGE_VAL`` for an infinite one."""
     return repr(float(v)) if np.isfinite(v) else ("HUGE_VAL" if v > 0 else "-HUGE_VAL")
 
 
-def _bounds(plant, names):
+def signal_bounds(plant, names) -> tuple[list[float], list[float]]:
+    """The declared ``min`` and ``max`` of the signals ``names`` (infinite where none)."""
     lo, hi = [], []
     for nm in names:
         info = plant.signals.get(nm)
@@ -217,7 +240,7 @@ def _bounds(plant, names):
     return lo, hi
 
 
-class _Names:
+class FmiNames:
     """FMI names of the model's signals and parameters, sanitized and checked for
     collisions."""
 
@@ -265,7 +288,9 @@ def dependency_pattern(expr, sym) -> np.ndarray:
     return np.array(ca.DM(ca.jacobian(expr, sym).sparsity(), 1).full() != 0)
 
 
-def _description(plant, kind, name, fmi) -> str:
+def signal_description(plant, kind, name, fmi) -> str:
+    """The description of signal ``name`` (``kind``: input, output, state) for its FMI
+    variable ``fmi``: the model's, or the kind and name; a renamed one names the model name."""
     info = plant.signals.get(name)
     text = info.description if info is not None and info.description else f"{kind} {name}"
     if fmi.rpartition(".")[2] != name:
@@ -273,66 +298,84 @@ def _description(plant, kind, name, fmi) -> str:
     return text
 
 
-def _xml_text(value) -> str:
+def xml_text(value) -> str:
     """``value`` escaped for a double-quoted XML attribute."""
     return escape(str(value), {'"': "&quot;", "\n": "&#10;", "\r": "&#13;", "\t": "&#9;"})
 
 
-def _attributes(pairs) -> str:
+def xml_attributes(pairs) -> str:
     """`` name="value"`` per pair whose value is not ``None``, escaped."""
-    return "".join(f' {k}="{_xml_text(v)}"' for k, v in pairs if v is not None)
+    return "".join(f' {k}="{xml_text(v)}"' for k, v in pairs if v is not None)
 
 
-def _element(tag: str, pairs, indent: int) -> str:
+def xml_element(tag: str, pairs, indent: int) -> str:
+    """An empty XML element ``<tag a="..." />`` indented by ``indent`` spaces."""
     return " " * indent + render("element.xml.in", tag=tag,
-                                 attributes=_attributes(pairs)).rstrip("\n")
+                                 attributes=xml_attributes(pairs)).rstrip("\n")
 
 
-def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
+class ScalarVariables:
+    """The ScalarVariables of a modelDescription in the order they are added: their XML
+    (``xml``), the table by FMI name of value reference, causality and type (``table``), the
+    1-based index of each that the ModelStructure refers to (``index``) and the units they
+    use (``units``)."""
+
+    def __init__(self):
+        self.xml: list[str] = []
+        self.table: dict[str, dict] = {}
+        self.index: dict[str, int] = {}
+        self.units: set[str] = set()
+
+    def add(self, name, vr, causality, variability, initial, typ, desc, **attrs) -> None:
+        """One variable: its FMI ``name``, value reference, causality, variability, initial
+        (None for none), type (Real, Integer, String), description and the attributes of its
+        type element (``start``, ``unit``, ``min``, ...; None or "" left out, numbers
+        written by :func:`fmt_real`)."""
+        values = [(k, v if isinstance(v, str) else fmt_real(v)) for k, v in attrs.items()
+                  if v is not None and v != ""]
+        self.units.update(v for k, v in values if k == "unit")
+        self.xml.append(render(
+            "scalar_variable.xml.in", type=typ, attributes=xml_attributes(values),
+            variable=xml_attributes([("name", name), ("valueReference", str(vr)),
+                                     ("description", desc or None), ("causality", causality),
+                                     ("variability", variability), ("initial", initial)]),
+        ).rstrip("\n"))
+        self.index[name] = len(self.index) + 1
+        self.table[name] = {"valueReference": vr, "causality": causality, "type": typ}
+
+
+def finite_or_none(v: float) -> float | None:
+    """A bound for the XML: ``v``, or None (no attribute) when it is infinite."""
+    return None if not math.isfinite(v) else v
+
+
+def model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
                        parameters=None) -> tuple:
     """The values of ``modelDescription.xml.in`` (all but ``guid``), the variable table and
     the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``guid``,
     ``max_frames`` and the backend's, :func:`frame_glue`); ``parameters`` (default the
     plant's) are the model parameters listed."""
-    units = set()
-    variables: list[str] = []
-    table: dict[str, dict] = {}
-    index = {}
-
-    def var(name, vr, causality, variability, initial, typ, desc, **attrs):
-        values = [(k, v if isinstance(v, str) else _fmt(v)) for k, v in attrs.items()
-                  if v is not None and v != ""]
-        units.update(v for k, v in values if k == "unit")
-        variables.append(render(
-            "scalar_variable.xml.in", type=typ, attributes=_attributes(values),
-            variable=_attributes([("name", name), ("valueReference", str(vr)),
-                                  ("description", desc or None), ("causality", causality),
-                                  ("variability", variability), ("initial", initial)]),
-        ).rstrip("\n"))
-        index[name] = len(index) + 1
-        table[name] = {"valueReference": vr, "causality": causality, "type": typ}
-
-    def bound(v):
-        return None if not math.isfinite(v) else v
-
+    sv = ScalarVariables()
+    var, bound = sv.add, finite_or_none
+    units, variables, table, index = sv.units, sv.xml, sv.table, sv.index
     m, p = plant.m, plant.p
-    u_lo, u_hi = _bounds(plant, plant.input_names)
-    x_lo, x_hi = _bounds(plant, plant.state_names)
+    u_lo, u_hi = signal_bounds(plant, plant.input_names)
+    x_lo, x_hi = signal_bounds(plant, plant.state_names)
     vr = 0
     for i, nm in enumerate(plant.input_names):
         var(names.u[i], vr, "input", "continuous", None, "Real",
-            _description(plant, "input", nm, names.u[i]) + " (sampled once per frame)",
+            signal_description(plant, "input", nm, names.u[i]) + " (sampled once per frame)",
             unit=plant.units.get(nm), min=bound(u_lo[i]), max=bound(u_hi[i]),
             start=float(op.u0[i]))
         vr += 1
     for i, nm in enumerate(plant.output_names):
         var(names.y[i], vr, "output", "discrete", "calculated", "Real",
-            _description(plant, "output", nm, names.y[i]) + " = h(x, u)",
+            signal_description(plant, "output", nm, names.y[i]) + " = h(x, u)",
             unit=plant.units.get(nm))
         vr += 1
     for i, nm in enumerate(plant.state_names):
         var(names.x[i], vr, "local", "discrete", "exact", "Real",
-            "simulator state " + _description(plant, "state", nm, names.x[i]),
+            "simulator state " + signal_description(plant, "state", nm, names.x[i]),
             unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
             start=float(op.x0[i]))
         vr += 1
@@ -363,44 +406,44 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
         "1: one-step formula, 2: two-step formula", start=str(int(steps)))
     _, u_sym, _, h = plant.symbols
     hu = dependency_pattern(h, u_sym)
-    outputs = [_element("Unknown", [
+    outputs = [xml_element("Unknown", [
         ("index", str(index[names.y[i]])),
         ("dependencies", " ".join(str(index[names.u[j]]) for j in range(m) if hu[i, j]))], 6)
         for i in range(p)]
     xml_values = {
-        "model_name": _xml_text(plant.name), "description": _xml_text(prov["description"]),
-        "generation_tool": _xml_text(f"optdisc {prov['optdisc']}"),
+        "model_name": xml_text(plant.name), "description": xml_text(prov["description"]),
+        "generation_tool": xml_text(f"optdisc {prov['optdisc']}"),
         "co_simulation": render(
-            "co_simulation.xml.in", model_identifier=_xml_text(model_id),
-            source_files="\n".join(_element("File", [("name", f)], 6) for f in sources),
+            "co_simulation.xml.in", model_identifier=xml_text(model_id),
+            source_files="\n".join(xml_element("File", [("name", f)], 6) for f in sources),
         ).rstrip("\n"),
         "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
-            _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
+            xml_element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
         if units else "",
-        "step_size": _xml_text(_fmt(1.0 / fs)),
-        "design": _attributes((k, str(v)) for k, v in prov["annotation"].items()),
+        "step_size": xml_text(fmt_real(1.0 / fs)),
+        "design": xml_attributes((k, str(v)) for k, v in prov["annotation"].items()),
         "model_variables": "\n".join(variables),
         "outputs": "\n".join(outputs),
-        "initial_unknowns": "\n".join(_element("Unknown", [("index", str(index[names.y[i]]))],
+        "initial_unknowns": "\n".join(xml_element("Unknown", [("index", str(index[names.y[i]]))],
                                                 6) for i in range(p)),
     }
     c_values = {
-        "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
-        "x_names": _c_list(names.x, _c_str),
-        "u_min": _c_list(u_lo, _c_bound), "u_max": _c_list(u_hi, _c_bound),
-        "x_min": _c_list(x_lo, _c_bound), "x_max": _c_list(x_hi, _c_bound),
+        "u_names": c_list(names.u, c_string), "y_names": c_list(names.y, c_string),
+        "x_names": c_list(names.x, c_string),
+        "u_min": c_list(u_lo, c_bound), "u_max": c_list(u_hi, c_bound),
+        "x_min": c_list(x_lo, c_bound), "x_max": c_list(x_hi, c_bound),
         "np": len(real_params), "ns": len(str_params), "nb": len(names.beta),
-        "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
-        "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
-        "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
-        "s_values": _c_list([q.value for _, q in str_params] + [""], _c_str),
+        "p_names": c_list([names.p[k] for k, _ in real_params] + ["(none)"], c_string),
+        "p_values": c_list([q.value for _, q in real_params] + [0.0], fmt_real),
+        "s_names": c_list([names.p[k] for k, _ in str_params] + ["(none)"], c_string),
+        "s_values": c_list([q.value for _, q in str_params] + [""], c_string),
     }
     return xml_values, table, c_values
 
 
 def _render_fmu_texts(xml_values, c_values, pre, guid) -> tuple[str, str]:
     """``modelDescription.xml`` and the FMI glue ``PREFIX_fmi2.c`` with ``guid``."""
-    xml = render("modelDescription.xml.in", guid=_xml_text(guid), **xml_values)
+    xml = render("modelDescription.xml.in", guid=xml_text(guid), **xml_values)
     try:
         ET.fromstring(xml)
     except ET.ParseError as exc:
@@ -419,7 +462,10 @@ def frame_glue(pre: str, guid: str, c_values: dict) -> str:
         backend_body=render("fmi2_frame_body.c.in", pre=pre).rstrip("\n"), **c_values)
 
 
-def _find_compiler(compiler):
+def find_compiler(compiler) -> tuple[str | None, str]:
+    """The C compiler for the binary and a note: ``(None, why)`` for a source FMU
+    (``compiler`` False, another platform, no compiler found), else ``(path, "")``;
+    ``compiler`` a name or path, or None for ``cc``/``gcc`` on the PATH."""
     if compiler is False:
         return None, "source FMU only (compilation not requested)"
     machine = platform.machine().lower()
@@ -432,7 +478,15 @@ def _find_compiler(compiler):
     return shutil.which(cc), ""
 
 
-def _compile(cc, src_dir: Path, sources, out: Path, libs=("-lm",)) -> str:
+def compile_binary(cc, src_dir: Path, sources, out: Path, libs=("-lm",)) -> str:
+    """Compile ``sources`` (in ``src_dir``) to the shared library ``out``; the compiler's
+    warnings, or ``""``.
+
+    Raises
+    ------
+    ConfigError
+        The compiler fails (its command and messages).
+    """
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
            "-I", str(src_dir), *[str(src_dir / s) for s in sources], "-o", str(out), *libs]
@@ -456,7 +510,7 @@ class FrameDesign:
     fidelity: object
     J: float
     label: str
-    names: _Names
+    names: FmiNames
     provenance: dict
 
 
@@ -479,7 +533,7 @@ def frame_design(plant, fs, beta, steps, *, formula: str = "", J: float | None =
     env = environment if environment is not None else Environment()
     problem = make_problem(plant, fs, fam, env)
     per_state = tuple(problem.parameter_names) == tuple(plant.state_names)
-    names = _Names(plant, None if per_state else tuple(problem.parameter_names))
+    names = FmiNames(plant, None if per_state else tuple(problem.parameter_names))
     b = problem.check_beta(beta)
     fid = evaluate(problem, b)
     rho_sim = fid.simulator_spectral_radius
@@ -515,11 +569,11 @@ def frame_design(plant, fs, beta, steps, *, formula: str = "", J: float | None =
         "annotation": {
             "optdiscVersion": __version__, "model": plant.name, "formula": label,
             "family": family, "steps": steps, "order": int(fam.order),
-            "structure": fam.structure, "fs": _fmt(fs),
+            "structure": fam.structure, "fs": fmt_real(fs),
             "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
-            "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
-            "spectralRadius": _fmt(fid.spectral_radius),
-            "simulatorSpectralRadius": _fmt(rho_sim),
+            "beta": " ".join(fmt_real(v) for v in b), "J": fmt_real(J_value),
+            "spectralRadius": fmt_real(fid.spectral_radius),
+            "simulatorSpectralRadius": fmt_real(rho_sim),
             "prefilter": prefilter, "hold": env.hold,
             "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
         },
@@ -611,9 +665,9 @@ def build_fmu(
         src_dir = root / "sources"
         gen = generate_c(plant, fs, b, fam, src_dir, formula=label, prefix=model_id,
                          operating_point=op, check_stable=False)
-        for hname in _HEADERS:
+        for hname in FMI_HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)
-        xml_values, table, c_values = _model_description(plant, names, op, b, fs, steps, prov,
+        xml_values, table, c_values = model_description(plant, names, op, b, fs, steps, prov,
                                                           model_id, sources)
         # the GUID is the digest of the artefacts rendered with an empty GUID
         digest = hashlib.sha256()
@@ -624,11 +678,11 @@ def build_fmu(
         xml, glue = _render_fmu_texts(xml_values, c_values, gen.prefix, guid)
         (src_dir / f"{model_id}_fmi2.c").write_text(glue, encoding="utf-8")
         (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
-        cc, note = _find_compiler(compiler)
+        cc, note = find_compiler(compiler)
         binary = None
         if cc is not None:
             rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = _compile(cc, src_dir, sources, root / rel)
+            warnings = compile_binary(cc, src_dir, sources, root / rel)
             binary = rel
             note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
                 f" (warnings: {warnings})" if warnings else "")

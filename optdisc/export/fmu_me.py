@@ -38,7 +38,6 @@ variables of both interfaces. The C is rendered from the templates ``fmi2me.c.in
 from __future__ import annotations
 
 import hashlib
-import math
 import shutil
 import tempfile
 import uuid
@@ -53,27 +52,29 @@ from .._version import __version__
 from ..errors import ConfigError, TemplateError
 from .codegen import c_identifier, generate_c
 from .fmu import (
-    _HEADERS,
+    FMI_HEADERS,
     FMI_PLATFORM,
-    _attributes,
-    _bounds,
-    _c_bound,
-    _c_list,
-    _c_str,
-    _compile,
-    _description,
-    _element,
-    _find_compiler,
-    _fmt,
-    _model_description,
-    _Names,
-    _xml_text,
+    FmiNames,
+    ScalarVariables,
+    c_bound,
+    c_list,
+    c_string,
     check_fmu_path,
+    compile_binary,
     dependency_pattern,
+    find_compiler,
+    finite_or_none,
     fmi_headers_dir,
+    fmt_real,
     frame_design,
     frame_glue,
+    model_description,
+    signal_bounds,
+    signal_description,
     write_fmu_zip,
+    xml_attributes,
+    xml_element,
+    xml_text,
 )
 from .render import render
 
@@ -155,29 +156,12 @@ def _variables(plant, names, op, design, tunable: bool):
     """The ScalarVariables (XML), the variable table, the value-reference bases, the
     ModelStructure elements and the parameter lists of the FMU."""
     n, m, p = plant.n, plant.m, plant.p
-    units: set[str] = set()
-    xml: list[str] = []
-    table: dict[str, dict] = {}
-    index: dict[str, int] = {}
+    sv = ScalarVariables()
+    var, bound = sv.add, finite_or_none
+    units, xml, table, index = sv.units, sv.xml, sv.table, sv.index
 
-    def var(name, vr, causality, variability, initial, typ, desc, **attrs):
-        values = [(k, v if isinstance(v, str) else _fmt(v)) for k, v in attrs.items()
-                  if v is not None and v != ""]
-        units.update(v for k, v in values if k == "unit")
-        xml.append(render(
-            "scalar_variable.xml.in", type=typ, attributes=_attributes(values),
-            variable=_attributes([("name", name), ("valueReference", str(vr)),
-                                  ("description", desc or None), ("causality", causality),
-                                  ("variability", variability), ("initial", initial)]),
-        ).rstrip("\n"))
-        index[name] = len(index) + 1
-        table[name] = {"valueReference": vr, "causality": causality, "type": typ}
-
-    def bound(v):
-        return None if not math.isfinite(v) else v
-
-    u_lo, u_hi = _bounds(plant, plant.input_names)
-    x_lo, x_hi = _bounds(plant, plant.state_names)
+    u_lo, u_hi = signal_bounds(plant, plant.input_names)
+    x_lo, x_hi = signal_bounds(plant, plant.state_names)
     nb = len(names.beta) if design is not None else 0
     real_params = [(k, q) for k, q in plant.parameters.items() if not isinstance(q.value, str)]
     str_params = [(k, q) for k, q in plant.parameters.items() if isinstance(q.value, str)]
@@ -190,15 +174,15 @@ def _variables(plant, names, op, design, tunable: bool):
     vr["der"] = vr["steps"] + (1 if design is not None else 0)
     for i, nm in enumerate(plant.input_names):
         var(names.u[i], vr["u"] + i, "input", "continuous", None, "Real",
-            _description(plant, "input", nm, names.u[i]), unit=plant.units.get(nm),
+            signal_description(plant, "input", nm, names.u[i]), unit=plant.units.get(nm),
             min=bound(u_lo[i]), max=bound(u_hi[i]), start=float(op.u0[i]))
     for i, nm in enumerate(plant.output_names):
         var(names.y[i], vr["y"] + i, "output", "continuous", "calculated", "Real",
-            _description(plant, "output", nm, names.y[i]) + " = h(x, u)",
+            signal_description(plant, "output", nm, names.y[i]) + " = h(x, u)",
             unit=plant.units.get(nm))
     for i, nm in enumerate(plant.state_names):
         var(names.x[i], vr["x"] + i, "local", "continuous", "exact", "Real",
-            "continuous state " + _description(plant, "state", nm, names.x[i]),
+            "continuous state " + signal_description(plant, "state", nm, names.x[i]),
             unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
             start=float(op.x0[i]))
     if design is not None:
@@ -243,7 +227,7 @@ def _variables(plant, names, op, design, tunable: bool):
     der_deps = [(index[f"der({names.x[i]})"], deps(fx, fu, i)) for i in range(n)]
 
     def unknowns(rows):
-        return "\n".join(_element("Unknown", [("index", str(k)), ("dependencies", d)], 6)
+        return "\n".join(xml_element("Unknown", [("index", str(k)), ("dependencies", d)], 6)
                          for k, d in rows)
 
     structure = {"outputs": unknowns(y_deps), "derivatives": unknowns(der_deps),
@@ -313,7 +297,7 @@ def build_me_fmu(
     headers = fmi_headers_dir()
     design = (frame_design(plant, fs, beta, steps, formula=formula, J=J,
                            environment=environment) if given else None)
-    names = design.names if design is not None else _Names(plant)
+    names = design.names if design is not None else FmiNames(plant)
     op = operating_point if operating_point is not None else plant.trim()
     pre = model_id = c_identifier(plant.name)
     rhs, outf, jac = _functions(plant, pre, equations)
@@ -330,11 +314,11 @@ def build_me_fmu(
     interfaces = ("ModelExchange",) + (("CoSimulation",) if design is not None else ())
     sources = ([f"{pre}_frame.c", f"{pre}_fmi2cs.c"] if design is not None else []) + [
         f"{pre}_fmi2me.c"]
-    source_files = "\n".join(_element("File", [("name", s)], 6) for s in sources)
-    blocks = [render("model_exchange.xml.in", model_identifier=_xml_text(model_id),
+    source_files = "\n".join(xml_element("File", [("name", s)], 6) for s in sources)
+    blocks = [render("model_exchange.xml.in", model_identifier=xml_text(model_id),
                      source_files=source_files).rstrip("\n")]
     if design is not None:
-        blocks.append(render("co_simulation.xml.in", model_identifier=_xml_text(model_id),
+        blocks.append(render("co_simulation.xml.in", model_identifier=xml_text(model_id),
                              source_files=source_files).rstrip("\n"))
     me_text = (f"{plant.name}: the CasADi model as an FMI 2.0 Model Exchange FMU (continuous "
                "states, exact directional derivatives, start values at the trim, parameters "
@@ -350,17 +334,17 @@ def build_me_fmu(
     if design is not None:
         annotation.update({k: v for k, v in design.provenance["annotation"].items()
                            if k not in annotation})
-    default = [("startTime", "0.0")] + ([("stepSize", _fmt(1.0 / design.fs))]
+    default = [("startTime", "0.0")] + ([("stepSize", fmt_real(1.0 / design.fs))]
                                         if design is not None else [])
     xml_values = {
-        "model_name": _xml_text(plant.name), "description": _xml_text(description),
-        "generation_tool": _xml_text(f"optdisc {__version__}"),
+        "model_name": xml_text(plant.name), "description": xml_text(description),
+        "generation_tool": xml_text(f"optdisc {__version__}"),
         "interfaces": "\n".join(blocks),
         "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
-            _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
+            xml_element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
         if units else "",
-        "default_experiment": _attributes(default),
-        "annotation": _attributes((k, str(v)) for k, v in annotation.items()),
+        "default_experiment": xml_attributes(default),
+        "annotation": xml_attributes((k, str(v)) for k, v in annotation.items()),
         "model_variables": "\n".join(xml_vars), **structure,
     }
     nb = len(names.beta) if design is not None else 0
@@ -372,15 +356,15 @@ def build_me_fmu(
         "has_cs": 1 if design is not None else 0,
         "sz_arg": sz["arg"], "sz_res": sz["res"], "sz_iw": sz["iw"], "sz_w": sz["w"],
         **{f"vr_{k}": v for k, v in vr.items()},
-        "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
-        "x_names": _c_list(names.x, _c_str),
-        "x0": _c_list(op.x0, _c_bound), "u0": _c_list(op.u0, _c_bound),
-        "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
-        "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
-        "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
-        "s_values": _c_list([q.value for _, q in str_params] + [""], _c_str),
-        "beta_values": _c_list(list(design.beta if design is not None else []) + [0.0], _fmt),
-        "fs_value": _fmt(design.fs if design is not None else 0.0),
+        "u_names": c_list(names.u, c_string), "y_names": c_list(names.y, c_string),
+        "x_names": c_list(names.x, c_string),
+        "x0": c_list(op.x0, c_bound), "u0": c_list(op.u0, c_bound),
+        "p_names": c_list([names.p[k] for k, _ in real_params] + ["(none)"], c_string),
+        "p_values": c_list([q.value for _, q in real_params] + [0.0], fmt_real),
+        "s_names": c_list([names.p[k] for k, _ in str_params] + ["(none)"], c_string),
+        "s_values": c_list([q.value for _, q in str_params] + [""], c_string),
+        "beta_values": c_list(list(design.beta if design is not None else []) + [0.0], fmt_real),
+        "fs_value": fmt_real(design.fs if design is not None else 0.0),
         "steps_value": int(design.steps) if design is not None else 0,
     }
     with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
@@ -394,14 +378,14 @@ def build_me_fmu(
                              formula=design.label, prefix=pre, operating_point=op,
                              check_stable=False)
             frame_texts = [gen.source.read_text(), gen.header.read_text()]
-            _, _, cs_values = _model_description(plant, names, op, design.beta, design.fs,
+            _, _, cs_values = model_description(plant, names, op, design.beta, design.fs,
                                                  design.steps, design.provenance, model_id,
                                                  sources)
-        for hname in _HEADERS:
+        for hname in FMI_HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)
 
         def texts(guid):
-            xml = render("modelDescription_me.xml.in", guid=_xml_text(guid), **xml_values)
+            xml = render("modelDescription_me.xml.in", guid=xml_text(guid), **xml_values)
             try:
                 ET.fromstring(xml)
             except ET.ParseError as exc:
@@ -421,11 +405,11 @@ def build_me_fmu(
         guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
         for rel, text in texts(guid).items():
             (root / rel).write_text(text, encoding="utf-8")
-        cc, note = _find_compiler(compiler)
+        cc, note = find_compiler(compiler)
         binary = None
         if cc is not None:
             rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = _compile(cc, src_dir, sources, root / rel)
+            warnings = compile_binary(cc, src_dir, sources, root / rel)
             binary = rel
             note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
                 f" (warnings: {warnings})" if warnings else "")

@@ -39,19 +39,19 @@ from ..errors import ConfigError
 from ..model.fmi import FmuDescription
 from .codegen import _update_function, c_identifier
 from .fmu import (
-    _HEADERS,
+    FMI_HEADERS,
     FMI_PLATFORM,
     MAX_FRAMES_PER_STEP,
+    FmiNames,
     FmuBuild,
-    _c_list,
-    _compile,
-    _find_compiler,
-    _fmt,
-    _model_description,
-    _Names,
+    c_list,
     check_fmu_path,
+    compile_binary,
+    find_compiler,
     fmi_headers_dir,
+    fmt_real,
     frame_design,
+    model_description,
     write_fmu_zip,
 )
 from .render import render
@@ -144,7 +144,7 @@ def build_rt_fmu(
     u_vr, y_vr, init = _plant_calls(plant, plant_fmu)
     d = frame_design(plant, fs, beta, steps, formula=formula, J=J, environment=environment)
     fam, b = d.family, d.beta
-    names = _Names(plant, None if d.names.per_state else tuple(d.names.coefficients),
+    names = FmiNames(plant, None if d.names.per_state else tuple(d.names.coefficients),
                    parameters={}, structured=True)
     op = operating_point if operating_point is not None else plant.trim()
     pre = c_identifier(plant.name)
@@ -161,22 +161,22 @@ def build_rt_fmu(
                            "resources/plant/, stepped by the formula.")
     prov["annotation"] = {**d.provenance["annotation"],
                           "plantFmu": plant_fmu.model_identifier, "plantGuid": plant_fmu.guid}
-    xml_values, table, c_values = _model_description(plant, names, op, b, d.fs, d.steps, prov,
+    xml_values, table, c_values = model_description(plant, names, op, b, d.fs, d.steps, prov,
                                                       model_id, sources, parameters={})
     lags = fam.derivative_memory
     backend = {
         "casadi_code": cg.dump(), "casadi_version": ca.__version__, "family": fam.name,
         "nx": plant.n, "nu": plant.m, "ny": plant.p, "memory": max(int(lags), 1),
-        "fs": _fmt(d.fs), "dt": _fmt(1.0 / d.fs), "steps": int(d.steps),
+        "fs": fmt_real(d.fs), "dt": fmt_real(1.0 / d.fs), "steps": int(d.steps),
         "sz_arg": max(update.sz_arg(), 5), "sz_res": max(update.sz_res(), 1),
         "sz_iw": max(update.sz_iw(), 1), "sz_w": max(update.sz_w(), 1),
         "plant_id": plant_fmu.model_identifier, "plant_guid": plant_fmu.guid,
         "platform": FMI_PLATFORM,
-        "beta": _c_list(list(b) if b.size else [0.0], _fmt),
-        "x0": _c_list(op.x0, _fmt), "u0": _c_list(op.u0, _fmt),
-        "plant_u_vr": _c_list(u_vr, str), "plant_y_vr": _c_list(y_vr, str),
-        "ninit": len(init), "plant_init_vr": _c_list([r for r, _ in init] + [0], str),
-        "plant_init_value": _c_list([v for _, v in init] + [0.0], _fmt),
+        "beta": c_list(list(b) if b.size else [0.0], fmt_real),
+        "x0": c_list(op.x0, fmt_real), "u0": c_list(op.u0, fmt_real),
+        "plant_u_vr": c_list(u_vr, str), "plant_y_vr": c_list(y_vr, str),
+        "ninit": len(init), "plant_init_vr": c_list([r for r, _ in init] + [0], str),
+        "plant_init_value": c_list([v for _, v in init] + [0.0], fmt_real),
         "nbeta": max(int(b.size), 1),  # C has no empty array: no coefficient is one 0
     }
     head = render("fmi2_plant_head.c.in", **backend).rstrip("\n")
@@ -202,7 +202,7 @@ def build_rt_fmu(
         root = Path(tmp)
         src_dir = root / "sources"
         src_dir.mkdir()
-        for hname in _HEADERS:
+        for hname in FMI_HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)
         xml, glue = texts(guid)
         (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
@@ -210,11 +210,11 @@ def build_rt_fmu(
         with zipfile.ZipFile(plant_fmu.path) as zf:
             zf.extractall(root / "resources" / "plant")
         (root / "resources" / "plant" / "resources").mkdir(exist_ok=True)
-        cc, note = _find_compiler(compiler)
+        cc, note = find_compiler(compiler)
         binary = None
         if cc is not None:
             rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = _compile(cc, src_dir, sources, root / rel, libs=("-lm", "-ldl"))
+            warnings = compile_binary(cc, src_dir, sources, root / rel, libs=("-lm", "-ldl"))
             binary = rel
             note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
                 f" (warnings: {warnings})" if warnings else "")
