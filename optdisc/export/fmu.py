@@ -102,6 +102,8 @@ __all__ = [
     "xml_element",
     "find_compiler",
     "compile_binary",
+    "build_binary",
+    "content_guid",
 ]
 
 #: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
@@ -496,6 +498,37 @@ def compile_binary(cc, src_dir: Path, sources, out: Path, libs=("-lm",)) -> str:
     return res.stderr.strip()
 
 
+def content_guid(texts, extra: bytes = b"") -> str:
+    """The FMU's GUID: a UUID of the SHA-256 digest of its artefacts ``texts`` (rendered with
+    an empty GUID) and ``extra`` bytes, so the same inputs give the same GUID and other
+    inputs another."""
+    digest = hashlib.sha256()
+    for text in texts:
+        digest.update(text.encode("utf-8"))
+    digest.update(extra)
+    return "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+
+
+def build_binary(compiler, root: Path, sources, model_id: str,
+                 libs=("-lm",)) -> tuple[str | None, str]:
+    """Compile ``root/sources/SOURCES`` to ``root/binaries/PLATFORM/MODEL.so`` when
+    :func:`find_compiler` finds a compiler: the binary's path in the FMU (None for a source
+    FMU) and the note that says which.
+
+    Raises
+    ------
+    ConfigError
+        The compiler fails.
+    """
+    cc, note = find_compiler(compiler)
+    if cc is None:
+        return None, note
+    rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
+    warnings = compile_binary(cc, root / "sources", sources, root / rel, libs=libs)
+    return rel, f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
+        f" (warnings: {warnings})" if warnings else "")
+
+
 @dataclass(frozen=True)
 class FrameDesign:
     """A formula checked for a frame FMU: the family, its checked coefficients, their
@@ -670,22 +703,12 @@ def build_fmu(
         xml_values, table, c_values = model_description(plant, names, op, b, fs, steps, prov,
                                                           model_id, sources)
         # the GUID is the digest of the artefacts rendered with an empty GUID
-        digest = hashlib.sha256()
-        for text in (*_render_fmu_texts(xml_values, c_values, gen.prefix, ""),
-                     gen.source.read_text(), gen.header.read_text()):
-            digest.update(text.encode("utf-8"))
-        guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+        guid = content_guid((*_render_fmu_texts(xml_values, c_values, gen.prefix, ""),
+                             gen.source.read_text(), gen.header.read_text()))
         xml, glue = _render_fmu_texts(xml_values, c_values, gen.prefix, guid)
         (src_dir / f"{model_id}_fmi2.c").write_text(glue, encoding="utf-8")
         (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
-        cc, note = find_compiler(compiler)
-        binary = None
-        if cc is not None:
-            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = compile_binary(cc, src_dir, sources, root / rel)
-            binary = rel
-            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
-                f" (warnings: {warnings})" if warnings else "")
+        binary, note = build_binary(compiler, root, sources, model_id)
         write_fmu_zip(root, path)
     return FmuBuild(
         path=path, model_identifier=model_id, guid=guid, fs=fs, steps=steps,

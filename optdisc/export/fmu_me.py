@@ -37,10 +37,8 @@ variables of both interfaces. The C is rendered from the templates ``fmi2me.c.in
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import tempfile
-import uuid
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,16 +51,15 @@ from ..errors import ConfigError, TemplateError
 from .codegen import c_identifier, generate_c
 from .fmu import (
     FMI_HEADERS,
-    FMI_PLATFORM,
     FmiNames,
     ScalarVariables,
+    build_binary,
     c_bound,
     c_list,
     c_string,
     check_fmu_path,
-    compile_binary,
+    content_guid,
     dependency_pattern,
-    find_compiler,
     finite_or_none,
     fmi_headers_dir,
     fmt_real,
@@ -399,20 +396,10 @@ def build_me_fmu(
             return out
 
         # the GUID is the digest of the artefacts rendered with an empty GUID
-        digest = hashlib.sha256()
-        for text in (*texts("").values(), *frame_texts):
-            digest.update(text.encode("utf-8"))
-        guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+        guid = content_guid((*texts("").values(), *frame_texts))
         for rel, text in texts(guid).items():
             (root / rel).write_text(text, encoding="utf-8")
-        cc, note = find_compiler(compiler)
-        binary = None
-        if cc is not None:
-            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = compile_binary(cc, src_dir, sources, root / rel)
-            binary = rel
-            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
-                f" (warnings: {warnings})" if warnings else "")
+        binary, note = build_binary(compiler, root, sources, model_id)
         write_fmu_zip(root, path)
     cosim = None
     if design is not None:

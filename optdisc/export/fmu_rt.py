@@ -25,10 +25,8 @@ initialization.
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import tempfile
-import uuid
 import zipfile
 from pathlib import Path
 
@@ -44,10 +42,10 @@ from .fmu import (
     MAX_FRAMES_PER_STEP,
     FmiNames,
     FmuBuild,
+    build_binary,
     c_list,
     check_fmu_path,
-    compile_binary,
-    find_compiler,
+    content_guid,
     fmi_headers_dir,
     fmt_real,
     frame_design,
@@ -193,11 +191,7 @@ def build_rt_fmu(
                       backend_doc=doc, backend_head=head, backend_body=body, **c_values)
         return xml, glue
 
-    digest = hashlib.sha256()
-    for text in texts(""):
-        digest.update(text.encode("utf-8"))
-    digest.update(plant_fmu.path.read_bytes())
-    guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+    guid = content_guid(texts(""), plant_fmu.path.read_bytes())
     with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
         root = Path(tmp)
         src_dir = root / "sources"
@@ -210,14 +204,7 @@ def build_rt_fmu(
         with zipfile.ZipFile(plant_fmu.path) as zf:
             zf.extractall(root / "resources" / "plant")
         (root / "resources" / "plant" / "resources").mkdir(exist_ok=True)
-        cc, note = find_compiler(compiler)
-        binary = None
-        if cc is not None:
-            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = compile_binary(cc, src_dir, sources, root / rel, libs=("-lm", "-ldl"))
-            binary = rel
-            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
-                f" (warnings: {warnings})" if warnings else "")
+        binary, note = build_binary(compiler, root, sources, model_id, libs=("-lm", "-ldl"))
         write_fmu_zip(root, path)
     fid = d.fidelity
     return FmuBuild(
