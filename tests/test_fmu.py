@@ -14,6 +14,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
+from _stepping import family_frames  # noqa: E402
 from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import (  # noqa: E402
@@ -631,17 +632,7 @@ def test_full_matrix_family_fmu_matches_python_stepping(tmp_path, steps, member)
     assert all(v.causality == "parameter" and v.variability == "fixed" for v in coefs)
     res, states, U_set = run_fmpy(path, plant, fs, np.array([np.deg2rad(3.0)]))
     U = np.column_stack([res[nm] for nm in plant.input_names])[1:]
-    frame = fam.frame_function(plant.n)
-    op = plant.trim()
-    x, lags = op.x0.copy(), fam.derivative_memory
-    prev = np.tile(plant.rhs(op.x0, op.u0), lags)  # the FMU's initialization
-    X = [x]
-    for u in U:
-        xdot = plant.rhs_function(x, u).full().ravel()
-        x = frame(x, xdot, prev, beta, 1.0 / fs).full().ravel()
-        prev = np.concatenate([xdot, prev[:-plant.n]]) if lags > 1 else xdot
-        X.append(x)
-    X = np.array(X)
+    X = family_frames(plant, fs, fam, beta, U)
     X_fmu = np.column_stack([res[s] for s in states])
     scale = np.max(np.abs(X), axis=0)
     assert np.all(np.max(np.abs(X_fmu - X), axis=0) <= 1e-12 * scale)

@@ -16,6 +16,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
+from _stepping import family_frames  # noqa: E402
 from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi2 import FMU2Model  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
@@ -23,7 +24,6 @@ from scipy.integrate import solve_ivp  # noqa: E402
 
 from optdisc.cli import main  # noqa: E402
 from optdisc.export.fmu_me import build_me_fmu  # noqa: E402
-from optdisc.families.registry import get_family  # noqa: E402
 from optdisc.model.loading import load_plant  # noqa: E402
 from optdisc.study.bundle import read_design  # noqa: E402
 
@@ -280,24 +280,6 @@ def test_both_interfaces_in_one_fmu(both_fmu, me_fmus, tmp_path):
         m.close()
 
 
-def _python_frames(plant, fs, family, beta, U):
-    """optdisc's stepping of the CasADi plant (``rhs_function`` and the family's frame
-    function) on the sampled inputs ``U[k]``: rows ``x_k`` for k = 0..len(U)."""
-    op = plant.trim()
-    fam = get_family(family)
-    step = fam.frame_function(plant.n)
-    lags = fam.derivative_memory
-    x = op.x0.copy()
-    hist = np.tile(plant.rhs(op.x0, op.u0), lags)
-    X = [x]
-    for u in U:
-        xdot = plant.rhs_function(x, u).full().ravel()
-        x = step(x, xdot, hist, beta, 1.0 / fs).full().ravel()
-        hist = np.concatenate([xdot, hist[:-plant.n]]) if lags > 1 else xdot
-        X.append(x)
-    return np.array(X)
-
-
 def test_rt_fmu_of_the_me_fmu_equals_optdisc_stepping(rt_fmu):
     """The rotor's ME FMU wrapped with the 30 Hz two-step design, run by FMPy over 300 frames
     with a pitch step: FMPy validates it, and every state and output equals optdisc's stepping
@@ -326,7 +308,7 @@ def test_rt_fmu_of_the_me_fmu_equals_optdisc_stepping(rt_fmu):
                        output=list(plant.output_names) + ["theta"] + states)
     assert res.shape == (FRAMES + 1,)
     U_rec = res["theta"].reshape(-1, 1)
-    X_py = _python_frames(plant, fs, d.family, d.beta, U_rec[1:])
+    X_py = family_frames(plant, fs, d.family, d.beta, U_rec[1:])
     Y_py = np.array([plant.output(X_py[k], U_rec[k]) for k in range(FRAMES + 1)])
     X_fmu = np.column_stack([res[s] for s in states])
     Y_fmu = np.column_stack([res[nm] for nm in plant.output_names])
@@ -585,7 +567,7 @@ def test_rt_fmu_of_a_hand_written_fmu_with_a_parameter_set(tmp_path):
     res = simulate_fmu(str(path), stop_time=FRAMES * dt, output_interval=dt, input=sig,
                        output=states + ["y", "a", "F"])
     U_rec = res["F"].reshape(-1, 1)
-    X_py = _python_frames(plant, fs, 2, np.full(2, 1.5), U_rec[1:])  # AB2: beta = 1.5
+    X_py = family_frames(plant, fs, 2, np.full(2, 1.5), U_rec[1:])  # AB2: beta = 1.5
     Y_py = np.array([plant.output(X_py[k], U_rec[k]) for k in range(FRAMES + 1)])
     for got, want in ((np.column_stack([res[s] for s in states]), X_py),
                       (np.column_stack([res["y"], res["a"]]), Y_py)):

@@ -131,18 +131,13 @@ def run(args) -> int:
         res = build_me_fmu(plant, args.out, compiler=compiler,
                            equations=load_parametric_equations(args.model, sets))
         if args.json:
-            emit_json(document("fmu", res.as_dict(), model=plant.name,
-                               parameters=plant_parameters(plant)))
-            return 0
+            return _emit_json(res, plant)
         print(f"wrote {res.path} (FMI 2.0 Model Exchange, model identifier "
               f"{res.model_identifier}, GUID {res.guid})")
         print(f"  {plant.name}: {plant.n} continuous states, {plant.m} inputs, {plant.p} "
               f"outputs, {len(res.parameters)} parameters ({len(res.tunable)} settable before "
               "initialization, the others compiled), exact directional derivatives")
-        print(f"  {res.binary_note}")
-        for old, new in res.renamed.items():
-            print(f"  model name {old!r} is the FMI name {new!r}")
-        return 0
+        return _print_binary(res)
     ff = frame_formula_from_args(args)
     ff.plant.check_nonlinear("optdisc fmu")
     ff.plant.check_expressions("optdisc fmu")
@@ -152,11 +147,7 @@ def run(args) -> int:
         res = build_me_fmu(plant, args.out, fs=fs, beta=beta, steps=steps, formula=label, J=J,
                            environment=env, compiler=compiler)
         if args.json:
-            emit_json(document("fmu", res.as_dict(), model=plant.name,
-                               parameters=plant_parameters(plant),
-                               environment=env if env is not None else Environment(),
-                               family=get_family(steps)))
-            return 0
+            return _emit_json(res, plant, env, steps)
         cs = res.cosimulation
         print(f"wrote {res.path} (FMI 2.0 Model Exchange and Co-Simulation, model identifier "
               f"{res.model_identifier}, GUID {res.guid})")
@@ -166,29 +157,37 @@ def run(args) -> int:
               f"(communication step {1.0 / fs:.9g} s), J = {cs['J']:.6g}, spectral radius "
               f"{cs['spectral_radius']:.6f}, simulator spectral radius "
               f"{cs['simulator_spectral_radius']:.6f}")
-        print(f"  {res.binary_note}")
-        for old, new in res.renamed.items():
-            print(f"  model name {old!r} is the FMI name {new!r}")
-        return 0
+        return _print_binary(res)
     res = build_fmu(plant, fs, beta, steps, args.out, formula=label, J=J, environment=env,
                     compiler=compiler)
     return _report_frame(args, res, plant, fs, steps, label, env, "")
 
 
+def _emit_json(res, plant, env=None, steps=None) -> int:
+    """Print the ``fmu`` document of ``res``; with a formula (``steps`` its family) its
+    environment and family too."""
+    formula = {} if steps is None else {
+        "environment": env if env is not None else Environment(), "family": get_family(steps)}
+    emit_json(document("fmu", res.as_dict(), model=plant.name,
+                       parameters=plant_parameters(plant), **formula))
+    return 0
+
+
+def _print_binary(res) -> int:
+    """The last lines of a report: the binary's note and the model names renamed."""
+    print(f"  {res.binary_note}")
+    for old, new in res.renamed.items():
+        print(f"  model name {old!r} is the FMI name {new!r}")
+    return 0
+
+
 def _report_frame(args, res, plant, fs, steps, label, env, around: str) -> int:
     if args.json:
-        emit_json(document("fmu", res.as_dict(), model=plant.name,
-                           parameters=plant_parameters(plant),
-                           environment=env if env is not None else Environment(),
-                           family=get_family(steps)))
-        return 0
+        return _emit_json(res, plant, env, steps)
     print(f"wrote {res.path} (FMI 2.0 Co-Simulation{around}, model identifier "
           f"{res.model_identifier}, GUID {res.guid})")
     print(f"  {plant.name}: {res.family} formula {label} at fs = {fs:g} Hz "
           f"(communication step {1.0 / fs:.9g} s), J = {res.J:.6g}, spectral radius "
           f"{res.spectral_radius:.6f}, simulator spectral radius "
           f"{res.simulator_spectral_radius:.6f}")
-    print(f"  {res.binary_note}")
-    for old, new in res.renamed.items():
-        print(f"  model name {old!r} is the FMI name {new!r}")
-    return 0
+    return _print_binary(res)

@@ -293,14 +293,7 @@ class Model:
         x, u = _column(eq.states, "states"), _column(eq.inputs, "inputs")
         f, h = _column(eq.rhs, "rhs"), _column(eq.outputs, "outputs")
         p = ca.vertcat(*symbols.values()) if symbols else ca.SX(0, 1)
-        try:
-            fn = ca.Function("equations", [x, u, p], [f, h])
-        except RuntimeError as exc:
-            raise ModelError(f"model {self.name!r}: rhs/outputs use symbols that are neither "
-                             f"states, inputs nor parameters ({_last_line(exc)})") from None
-        if fn.has_free():
-            raise ModelError(f"model {self.name!r}: free symbols {fn.get_free()} are neither "
-                             "states, inputs nor parameters")
+        _check_symbols(f"model {self.name!r}", x, u, p, f, h)
         return ParametricEquations(x, u, p, names, f, h)
 
     def _symbolic(self, names: tuple[str, ...], fixed: dict) -> tuple[dict, PlantEquations]:
@@ -348,6 +341,25 @@ class Model:
                 "function or float() was applied to a parameter (a symbol has no number); "
                 "use CasADi operations: ca.sin, ca.sqrt, ca.fabs")
         return eq
+
+
+def _check_symbols(what: str, x, u, p, f, h) -> None:
+    """``f`` and ``h`` are expressions of the states ``x``, inputs ``u`` and parameters ``p``
+    only.
+
+    Raises
+    ------
+    ModelError
+        Naming ``what`` (the model) and the other symbols.
+    """
+    try:
+        equations = ca.Function("equations", [x, u, p], [f, h])
+    except RuntimeError as exc:
+        raise ModelError(f"{what}: rhs/outputs use symbols that are neither states, inputs nor "
+                         f"parameters ({_last_line(exc)})") from None
+    if equations.has_free():
+        raise ModelError(f"{what}: free symbols {equations.get_free()} are neither states, "
+                         "inputs nor parameters")
 
 
 def _has_nan(eq: PlantEquations) -> bool:
@@ -436,15 +448,7 @@ class ParametricPlant:
         self.state_names = _names(state_names, "x", self.n, "state")
         self.input_names = _names(input_names, "u", self.m, "input")
         self.output_names = _names(output_names, "y", self.p, "output")
-        try:
-            equations = ca.Function("equations", [x, u, p], [f, h])
-        except RuntimeError as exc:
-            raise ModelError(f"parametric model {self.name!r}: rhs/outputs use symbols that are "
-                             f"neither states, inputs nor parameters ({_last_line(exc)})") from None
-        if equations.has_free():
-            raise ModelError(f"parametric model {self.name!r}: free symbols "
-                             f"{equations.get_free()} are neither states, inputs nor "
-                             "parameters")
+        _check_symbols(f"parametric model {self.name!r}", x, u, p, f, h)
         self._check = check
         spec = trim if trim is not None else TrimSpec(fixed={k: 0.0 for k in self.input_names})
         known = set(self.state_names) | set(self.input_names)
@@ -495,16 +499,24 @@ def load_parametric(ref: str, names: Sequence[str],
     ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
         As :func:`optdisc.load_plant` for the same reference and overrides.
     """
+    return _from_model(ref, overrides, "parametric plant",
+                       lambda model, fixed: model.parametric(tuple(names), fixed))
+
+
+def _from_model(ref: str, overrides, what: str, build):
+    """``build(model, overrides)`` for the :class:`Model` of ``ref`` with the overrides it
+    accepts, or ``None`` when its factory is a plain function; a failure of CasADi's is a
+    ModelError naming the model and ``what`` was built."""
     factory, label = load_factory(ref)
     if not isinstance(factory, Model):
         return None
     overrides = check_overrides(factory, label, overrides)
     try:
-        return factory.parametric(tuple(names), overrides)
+        return build(factory, overrides)
     except OptdiscError:
         raise
-    except Exception as exc:  # CasADi's, building the parametric plant's Functions
-        raise ModelError(f"model {ref!r}: building the parametric plant failed: "
+    except Exception as exc:  # CasADi's, building the Functions
+        raise ModelError(f"model {ref!r}: building the {what} failed: "
                          f"{type(exc).__name__}: {_last_line(exc)}") from exc
 
 
@@ -519,10 +531,8 @@ def load_parametric_equations(ref: str, overrides: Mapping[str, object] | None =
     ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
         As :func:`optdisc.load_plant` for the same reference and overrides.
     """
-    factory, label = load_factory(ref)
-    if not isinstance(factory, Model):
-        return None
-    return factory.parametric_equations(None, check_overrides(factory, label, overrides))
+    return _from_model(ref, overrides, "parametric equations",
+                       lambda model, fixed: model.parametric_equations(None, fixed))
 
 
 class PointLinearizer:
