@@ -14,7 +14,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from _stepping import family_frames  # noqa: E402
+from _fmu_checks import build_with_fmpy, family_frames  # noqa: E402
 from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import (  # noqa: E402
@@ -211,19 +211,12 @@ def test_simulate_fmu_matches_python_stepping(fmus, cid):
 @needs_cmake
 def test_source_fmu_built_by_fmpy(fmus, tmp_path):
     """FMPy's own build step (CMake) compiles sources/ of a source FMU: same outputs."""
-    from fmpy.build import build_platform_binary
-
     path, plant, fs, beta, steps, delta = fmus["rotor-opt-30"]
     src_fmu = tmp_path / "src.fmu"
     assert main(["fmu", "rotor", "--fs", "30", "--beta",
                  ",".join(repr(float(b)) for b in beta), "--out", str(src_fmu),
                  "--source-only"]) == 0
-    unz = tmp_path / "unzipped"
-    with zipfile.ZipFile(src_fmu) as zf:
-        assert not [n for n in zf.namelist() if n.startswith("binaries/")]
-        zf.extractall(unz)
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unz, build_dir=tmp_path / "build")
+    unz = build_with_fmpy(src_fmu, tmp_path)
     assert (unz / "binaries" / "linux64" / "rotor.so").is_file()
     assert validate_fmu(str(unz)) == []
     res, states, U = run_fmpy(unz, plant, fs, delta)

@@ -16,7 +16,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from _stepping import family_frames  # noqa: E402
+from _fmu_checks import build_with_fmpy, family_frames  # noqa: E402
 from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi2 import FMU2Model  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
@@ -475,17 +475,10 @@ def test_source_fmu_with_both_interfaces_built_by_fmpy(both_fmu, tmp_path):
     """FMPy's own CMake build compiles the listed sources of the source FMU with both
     interfaces (the Co-Simulation part included by MODEL_fmi2cs.c): it validates, and its
     Model Exchange derivatives and Co-Simulation frames are those of the FMU compiled here."""
-    from fmpy.build import build_platform_binary
-
     src_fmu = tmp_path / "src.fmu"
     assert main(["fmu", "rotor", "--interface", "both", "--fs", "35", "--formula", "ab2",
                  "--out", str(src_fmu), "--source-only"]) == 0
-    unz = tmp_path / "unzipped"
-    with zipfile.ZipFile(src_fmu) as zf:
-        assert not [n for n in zf.namelist() if n.startswith("binaries/")]
-        zf.extractall(unz)
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unz, build_dir=tmp_path / "build")
+    unz = build_with_fmpy(src_fmu, tmp_path)
     assert validate_fmu(str(unz)) == []
     dt = 1.0 / 35.0
     out = ["beta", "zeta", "state.beta_dot"]

@@ -1,7 +1,10 @@
-"""optdisc's own stepping of a CasADi plant with a family's frame function: what the frame
-and real-time FMUs' runs are compared with."""
+"""What the FMU tests share: optdisc's own stepping of a CasADi plant with a family's frame
+function (what the frame and real-time FMUs' runs are compared with), and FMPy's build of a
+source FMU's binary."""
 
 from __future__ import annotations
+
+import zipfile
 
 import numpy as np
 
@@ -25,3 +28,17 @@ def family_frames(plant, fs, family, beta, U):
         hist = np.concatenate([xdot, hist[:-plant.n]]) if lags > 1 else xdot
         X.append(x)
     return np.array(X)
+
+
+def build_with_fmpy(src_fmu, tmp_path):
+    """The source FMU ``src_fmu`` (no binaries/) unzipped in ``tmp_path / "unzipped"`` with
+    its binary built by FMPy's CMake step; the folder."""
+    from fmpy.build import build_platform_binary
+
+    unz = tmp_path / "unzipped"
+    with zipfile.ZipFile(src_fmu) as zf:
+        assert not [n for n in zf.namelist() if n.startswith("binaries/")]
+        zf.extractall(unz)
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unz, build_dir=tmp_path / "build")
+    return unz
