@@ -691,3 +691,46 @@ def test_me_fmu_parameter_set_by_the_loader(me_fmus):
     for i, b_d in enumerate(dampers):
         J = evaluate(make_problem(load_plant("rotor", {"B_D": b_d}), 35.0, 2), beta).J
         assert abs(res.J[i] - J) <= 1e-9 * J
+
+
+def test_me_fmu_state_get_set_free(me_fmus):
+    """canGetAndSetFMUstate: a state taken by fmi2GetFMUstate (FMPy) at (t1, x1, u1) with a
+    parameter set is restored by fmi2SetFMUstate after time, states and inputs moved on: the
+    derivatives are the rotor's at (x1, u1) with that parameter (1e-14 of the largest: the
+    same compiled expressions), the states and inputs exactly; fmi2FreeFMUstate
+    releases it. fmi2SetContinuousStates is refused outside continuous-time mode."""
+    path, plant = me_fmus["rotor"]
+    md = read_model_description(str(path))
+    assert md.modelExchange.canGetAndSetFMUstate is True
+    want = load_plant("rotor", ROTOR_SET)
+    m = _Model(path, _fmi_set(ROTOR_SET))
+    n = plant.n
+    try:
+        op = want.trim()
+        x1, u1 = op.x0 + 0.02, op.u0 + 0.01
+        m.fmu.setTime(0.5)
+        m.fmu.setContinuousStates((ctypes.c_double * n)(*x1), n)
+        m.fmu.setReal([m.vr[k] for k in plant.input_names], u1.tolist())
+        state = m.fmu.getFMUstate()
+        m.fmu.setTime(0.9)
+        m.fmu.setContinuousStates((ctypes.c_double * n)(*(x1 + 0.1)), n)
+        m.fmu.setReal([m.vr[k] for k in plant.input_names], (u1 - 0.05).tolist())
+        dx_moved = (ctypes.c_double * n)()
+        m.fmu.getDerivatives(dx_moved, n)
+        m.fmu.setFMUstate(state)
+        x = (ctypes.c_double * n)()
+        m.fmu.getContinuousStates(x, n)
+        assert list(x) == x1.tolist()
+        assert m.fmu.getReal([m.vr[k] for k in plant.input_names]) == u1.tolist()
+        dx = (ctypes.c_double * n)()
+        m.fmu.getDerivatives(dx, n)
+        ref = want.rhs_function(x1, u1).full().ravel()
+        np.testing.assert_allclose(np.array(dx), ref, rtol=0, atol=1e-14 * np.max(np.abs(ref)))
+        assert np.max(np.abs(np.array(dx) - np.array(dx_moved))) > 1e-6
+        m.fmu.freeFMUstate(state)
+        assert not state  # set to NULL
+        m.fmu.enterEventMode()
+        with pytest.raises(Exception, match="status 3"):
+            m.fmu.setContinuousStates((ctypes.c_double * n)(*x1), n)
+    finally:
+        m.close()

@@ -24,7 +24,9 @@ FMI 2.0 importer with its own integrator (FMPy with CVode, Dymola, OpenModelica,
 * ``fmi2GetDirectionalDerivative`` from CasADi's exact Jacobians ``A, B, C, D``
   (``providesDirectionalDerivative="true"``) and a ``ModelStructure`` whose ``Outputs``,
   ``Derivatives`` and ``InitialUnknowns`` list the dependencies read from the expressions'
-  sparsity (:func:`casadi.depends_on`);
+  sparsity (:func:`~optdisc.export.fmu.dependency_pattern`);
+* ``fmi2GetFMUstate``/``fmi2SetFMUstate``/``fmi2FreeFMUstate`` (a copy of the mode, time,
+  states, inputs and parameters; ``canGetAndSetFMUstate="true"``, no serialization);
 * no event indicators and no discrete states: the plant is an ODE ``x' = f(x, u)``.
 
 With a formula (``fs``, ``beta``, ``steps``) the same FMU also has the Co-Simulation interface
