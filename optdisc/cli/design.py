@@ -217,7 +217,7 @@ def run(args) -> int:
             res = design(problem, args.solver, beta0=beta0, **opts)
     print_lemma_warnings(caught)
     status = 0 if (res.converged or args.allow_unconverged) else EXIT_UNCONVERGED
-    jac = jacobian_record(plant)
+    jac = jacobian_record(problem, res)
     if args.json:
         emit_json(document(
             "design", {**res.as_dict(history=args.history),
@@ -239,7 +239,9 @@ def run(args) -> int:
         print(f"  {name:<{w}}  {b0:12.6f}  {b:12.8f}")
     for j, Bj in enumerate(res.coefficients):
         print(f"  B{j} = {np.array2string(np.asarray(Bj), precision=8)}")
-    print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g})")
+    lin = ("" if res.J_linearization_error is None else
+           f"; estimated error from the linearization {res.J_linearization_error:.1e}")
+    print(f"J      = {res.J:.10e}   (alpha = {problem.env.alpha:g}{lin})")
     print(f"e_ss2  = {res.e_ss2:.6e}")
     print(f"e_t2   = {res.e_t2:.6e}")
     print(f"spectral radius {format_radius(res.spectral_radius)} "

@@ -42,7 +42,7 @@ def run(args) -> int:
     pf = point_formula_from_args(args)
     problem, plant, beta = pf.problem, pf.plant, pf.beta
     fid = evaluate(problem, beta)
-    jac = jacobian_record(plant)
+    jac = jacobian_record(problem, fid)
     B = problem.family.coefficients(beta, problem.n)
     if args.json:
         emit_json(document(
@@ -68,8 +68,10 @@ def run(args) -> int:
           f" ({'stable' if fid.stable else 'UNSTABLE'}); of the simulator block: "
           f"{format_radius(fid.simulator_spectral_radius)} (the formula's own margin)")
     if fid.stable:
+        lin = ("" if fid.J_linearization_error is None else
+               f", from the linearization {fid.J_linearization_error:.1e}")
         print(f"J     = {fid.J:.6e}   (alpha = {problem.env.alpha:g}; estimated error "
-              f"{fid.J_error_bound:.1e})")
+              f"{fid.J_error_bound:.1e}{lin})")
         print(f"e_ss2 = {fid.e_ss2:.6e}   (mean-squared steady-state error)")
         print(f"e_t2  = {fid.e_t2:.6e}   (integral squared transient error)")
     else:

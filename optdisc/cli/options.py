@@ -191,17 +191,20 @@ def environment_from_args(args) -> Environment:
     )
 
 
-def jacobian_record(plant) -> dict:
-    """How the plant's default linearization is computed: ``jacobian_method`` and
-    ``jacobian_error_estimate`` of :class:`optdisc.Linearization` (a result document's
-    keys)."""
-    lin = plant.linearize()
-    return {"jacobian_method": lin.method, "jacobian_error_estimate": lin.error_estimate}
+def jacobian_record(problem: DesignProblem, fidelity) -> dict:
+    """How the problem's linearization is computed and what it does to J: ``jacobian_method``
+    and ``jacobian_error_estimate`` of :class:`optdisc.Linearization`, and
+    ``J_linearization_error`` of ``fidelity`` (a :class:`~optdisc.fidelity.Fidelity` or a
+    design result; ``None`` for exact Jacobians); a result document's keys."""
+    lin = problem.linearization
+    return {"jacobian_method": lin.method if lin is not None else "exact",
+            "jacobian_error_estimate": lin.error_estimate if lin is not None else 0.0,
+            "J_linearization_error": getattr(fidelity, "J_linearization_error", None)}
 
 
 def print_jacobian_note(record: dict) -> None:
     """One line saying how A, B, C, D were computed, unless exactly (by automatic
-    differentiation)."""
+    differentiation); J's estimated error from them is printed beside J."""
     if record["jacobian_method"] != "exact":
         print(f"A, B, C, D by {record['jacobian_method']} (estimated largest error of an entry "
               f"{record['jacobian_error_estimate']:.1e})")

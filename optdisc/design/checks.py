@@ -321,4 +321,5 @@ def finish(
         start=str(start), phases=phases, on_bounds=tuple(names[i] for i in on_bounds),
         bounds=tuple(float(v) for v in bounds), stop_reason=str(stop_reason),
         stop_detail=str(stop_detail), notes=tuple(notes),
+        J_linearization_error=fid.J_linearization_error,
     )

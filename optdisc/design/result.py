@@ -110,6 +110,10 @@ class DesignResult:
         A name per coefficient (:attr:`optdisc.problem.augmented.DesignProblem.parameter_names`).
     J_error_bound : float or None
         The estimate of J's absolute error (``None`` when unstable).
+    J_linearization_error : float or None
+        The estimate of J's absolute error from the plant's linearization where its Jacobians
+        are central differences (:attr:`optdisc.fidelity.Fidelity.J_linearization_error`;
+        ``None`` where they are exact or J is infinite).
     family, order, structure : str, int, str
         The formula family's registered name, its order conditions and its structure.
     coefficients : numpy.ndarray
@@ -167,6 +171,7 @@ class DesignResult:
     stop_reason: str = "converged"
     stop_detail: str = ""
     notes: tuple[str, ...] = ()
+    J_linearization_error: float | None = None
 
     @property
     def message(self) -> str:
@@ -187,7 +192,8 @@ class DesignResult:
         return Fidelity(part(self.J), part(self.e_ss2), part(self.e_t2), bool(self.stable),
                         float(self.spectral_radius), float(self.simulator_spectral_radius),
                         self.J_error_bound if self.stable else None, np.asarray(self.beta),
-                        int(self.steps), float(self.fs), tuple(self.state_names))
+                        int(self.steps), float(self.fs), tuple(self.state_names),
+                        self.J_linearization_error if self.stable else None)
 
     @property
     def beta_by_state(self) -> dict[str, float]:

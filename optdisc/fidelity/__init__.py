@@ -32,6 +32,18 @@ has P and L) applies the same estimate to every iterate, so that the solvers cut
 back where J cannot be computed to ``ACCURACY_RTOL`` instead of ending on an answer that
 :func:`evaluate` refuses (:func:`cost`, J alone, checks the residual only).
 
+J's error from the linearization. That estimate is J's error given ``A, B, C, D``. Where the
+plant's Jacobians are central differences (an FMU without directional derivatives,
+:meth:`optdisc.model.fmi.FmuPlant.linearize`) they carry their own error, estimated entry by
+entry; :func:`evaluate` then also computes J at ``A, B, C, D`` with every entry moved by its
+estimate towards the lower-order difference (:attr:`DesignProblem.displaced
+<optdisc.problem.augmented.DesignProblem.displaced>`, one more problem and Lyapunov solve),
+reports the change as :attr:`Fidelity.J_linearization_error` and refuses a J whose change
+exceeds :data:`LINEARIZATION_RTOL` of J. Both the change and J scale alike with the plant's
+outputs, so the verdict does not depend on their units. It is an estimate, not a bound (the
+entries' errors may partly cancel in J); the tests check it against the J of exact
+Jacobians.
+
 Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
 all of ``Phi_bar`` at once (:class:`~optdisc.numerics.lyapunov.DiscreteLyapunov`). On large problems
 (augmented size from :data:`BLOCK_SOLVE_MIN_SIZE`), and on small ones whose block equations
@@ -59,7 +71,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
@@ -107,6 +119,7 @@ __all__ = [
     "check_accuracy",
     "RESIDUAL_RTOL",
     "ACCURACY_RTOL",
+    "LINEARIZATION_RTOL",
     "BLOCK_SOLVE_MIN_SIZE",
 ]
 
@@ -118,6 +131,14 @@ RESIDUAL_RTOL = 1e-11
 
 #: Relative accuracy that a reported J must have (first-order error bound, see above).
 ACCURACY_RTOL = 1e-9
+
+#: Relative accuracy that a reported J must have against the plant's own equations where its
+#: Jacobians are central differences (an FMU without directional derivatives): J's estimated
+#: error from the linearization (:attr:`Fidelity.J_linearization_error`) above this fraction
+#: of J means the equations are too rough (tables, internal solvers, noise) for J to be
+#: trusted. Smooth equations stay far below it (1e-11 to 1e-10 on the rotor and the
+#: Aerosonde).
+LINEARIZATION_RTOL = 1e-6
 
 _EPS = np.finfo(float).eps
 
@@ -351,6 +372,12 @@ class Fidelity:
     then infinite: the simulation error grows without bound); a stable discretization always
     carries a J that passed the accuracy guard (otherwise :func:`evaluate` raises).
     ``J_error_bound`` is the estimate of J's absolute error (see the module docstring).
+    ``J_linearization_error`` is the estimate of J's absolute error from the plant's
+    linearization where its Jacobians are central differences (``None`` where they are
+    exact, or J is infinite): the change of J when every entry of ``A, B, C, D`` moves by its
+    own error estimate (:attr:`optdisc.Linearization.displaced`). It is not a record key
+    (:data:`FIDELITY_KEYS` are the same for every plant); the commands report it beside the
+    Jacobian method.
     """
 
     J: float | None
@@ -364,6 +391,7 @@ class Fidelity:
     steps: int
     fs: float
     state_names: tuple[str, ...]
+    J_linearization_error: float | None = None
 
     def record(self) -> dict:
         """The fidelity record: J, e_ss2, e_t2, both spectral radii, J's error bound and
@@ -398,7 +426,34 @@ def evaluate(problem: DesignProblem, beta) -> Fidelity:
         return Fidelity(None, None, None, False, rho, rho_sim, None, b, problem.steps,
                         problem.fs, problem.state_names)
     with _naming_overflow(problem, b, F):
-        return _evaluate_stable(problem, b, F, rho, rho_sim)
+        fid = _evaluate_stable(problem, b, F, rho, rho_sim)
+    return _with_linearization_error(problem, fid)
+
+
+def _with_linearization_error(problem: DesignProblem, fid: Fidelity) -> Fidelity:
+    """``fid`` with J's error from the linearization (:attr:`Fidelity.J_linearization_error`)
+    where the problem's Jacobians are central differences, past :data:`LINEARIZATION_RTOL`.
+
+    Raises
+    ------
+    NumericalAccuracyError
+        J changes by more than ``LINEARIZATION_RTOL * J`` when the Jacobians move by their
+        error estimates (or the formula is unstable there).
+    """
+    moved = problem.displaced
+    if moved is None:
+        return fid
+    other = cost(moved, fid.beta)
+    err = abs(other - fid.J)
+    if not err <= LINEARIZATION_RTOL * fid.J:
+        lin = problem.linearization
+        raise NumericalAccuracyError(
+            f"J = {fid.J:.6g} of {problem.model!r} is accurate only to {err:.3g} (relative "
+            f"{err / fid.J if fid.J else np.inf:.3g}, limit {LINEARIZATION_RTOL:g}) from its "
+            f"linearization by {lin.method}: with every entry of A, B, C, D moved by its error "
+            f"estimate (largest {lin.error_estimate:.2e}) J is {other:.6g}; use the FMU's "
+            "directional derivatives or smooth its equations")
+    return replace(fid, J_linearization_error=float(err))
 
 
 def _evaluate_stable(problem: DesignProblem, b: np.ndarray, F: np.ndarray, rho: float,

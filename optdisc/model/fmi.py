@@ -39,7 +39,6 @@ import numpy as np
 from ..errors import (
     FmuError,
     ModelNotFoundError,
-    NumericalAccuracyError,
     ParameterValueError,
     PlantKindError,
     TrimError,
@@ -57,12 +56,7 @@ from .plant import (
 
 __all__ = ["FmuVariable", "FmuDescription", "FmuSelection", "FmuPlant", "read_fmu",
            "load_fmu_plant", "fmu_reference", "parse_fmu_reference", "is_fmu_reference",
-           "parse_trim_fix", "JACOBIANS", "DIFFERENCE_RTOL"]
-
-#: Largest accepted error estimate of a central-difference Jacobian, relative to its largest
-#: entry: beyond it the FMU's equations are too rough (tables, internal solvers, noise) for a
-#: linearization that J can be trusted on.
-DIFFERENCE_RTOL = 1e-6
+           "parse_trim_fix", "JACOBIANS"]
 
 #: How an FMU plant's Jacobians are computed: ``auto`` (directional derivatives where the FMU
 #: provides them, else central differences), ``directional`` (required), ``differences``.
@@ -477,14 +471,17 @@ class FmuPlant(Plant):
         extrapolated with those of step ``2 h_j`` (Richardson); the error estimate is the
         largest difference between the two plus the rounding bound ``8 eps F / h_j`` (``F``
         the largest magnitude of ``f`` and ``h`` at the points evaluated).
+        :attr:`~optdisc.Linearization.displaced` moves each entry by its own estimate
+        towards the step-``h`` difference: J evaluated there too estimates J's error from the
+        linearization, and the accuracy guard refuses a J whose estimate exceeds
+        :data:`optdisc.fidelity.LINEARIZATION_RTOL` of J (a relative test, so scaling the
+        FMU's outputs or states does not change the verdict; a test on the Jacobian's own
+        entries would compare entries of different units).
 
         Raises
         ------
         FmuError
             A call into the FMU fails or returns non-finite values.
-        NumericalAccuracyError
-            The central differences' error estimate exceeds :data:`DIFFERENCE_RTOL` times the
-            largest entry of ``A, B, C, D``.
         """
         if point is None:
             point = self.trim()
@@ -501,7 +498,7 @@ class FmuPlant(Plant):
         z0 = np.concatenate([x0, u0])
         n = self.n
         eps = np.finfo(float).eps
-        cols, errors = [], []
+        cols, errors, lower = [], [], []
         for j in range(z0.size):
             h = eps ** (1 / 3) * max(abs(z0[j]), self._nominal[j])
             values = {}
@@ -515,24 +512,19 @@ class FmuPlant(Plant):
             scale = max(float(np.max(np.abs(v))) for v in values.values())
             cols.append((4 * d1 - d2) / 3)
             errors.append(np.abs(d1 - d2) + 8 * eps * scale / h)
+            lower.append(np.where(d1 >= d2, 1.0, -1.0))
         J = np.column_stack(cols)
         err = np.column_stack(errors)
-        worst = np.unravel_index(int(np.argmax(err)), err.shape)
-        if err[worst] > DIFFERENCE_RTOL * max(float(np.max(np.abs(J))), np.finfo(float).tiny):
-            rows = [d.name for d in self.fmu.derivatives] + list(self.output_names)
-            cols_ = list(self.state_names) + list(self.input_names)
-            raise NumericalAccuracyError(
-                f"{self._where()}: the central-difference Jacobian is not accurate: "
-                f"d {rows[worst[0]]} / d {cols_[worst[1]]} = {J[worst]:.6g} has an estimated "
-                f"error {err[worst]:.2e}, more than {DIFFERENCE_RTOL:g} of the largest entry "
-                f"at {_point(self, x0, u0)}; use the FMU's directional derivatives or smooth "
-                "its equations")
-        A, B = J[:n, :n], J[:n, n:]
-        C, D = J[n:, :n], J[n:, n:]
-        return make_linearization(self.name, A, B, C, D, x0, u0, self.state_names,
+        moved = J + np.column_stack(lower) * err
+
+        def blocks(M):
+            return M[:n, :n], M[:n, n:], M[n:, :n], M[n:, n:]
+
+        return make_linearization(self.name, *blocks(J), x0, u0, self.state_names,
                                   self.input_names, self.output_names,
                                   method="central differences",
-                                  error_estimate=float(err[worst]))
+                                  error_estimate=float(np.max(err)),
+                                  displaced=blocks(moved))
 
 
 def _point(plant, x, u) -> str:

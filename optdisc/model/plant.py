@@ -77,7 +77,11 @@ class Linearization:
     ``"directional derivatives"`` (an FMU's ``fmi2GetDirectionalDerivative``) or
     ``"central differences"`` (an FMU without directional derivatives);
     ``error_estimate`` bounds the largest absolute error of an entry of ``A, B, C, D``
-    (0 for the first two, whose error is rounding only).
+    (0 for the first two, whose error is rounding only). ``displaced`` is ``None`` for the
+    first two; for central differences it is ``(A, B, C, D)`` with every entry moved by its
+    own error estimate, towards the lower-order difference: the fidelity measure evaluated
+    there as well gives J's error from the linearization
+    (:attr:`optdisc.fidelity.Fidelity.J_linearization_error`).
     """
 
     A: np.ndarray
@@ -92,6 +96,7 @@ class Linearization:
     model: str = "plant"
     method: str = "exact"
     error_estimate: float = 0.0
+    displaced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def eigenvalues(self) -> np.ndarray:
@@ -468,10 +473,10 @@ class Plant:
 
 def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
                        output_names, *, method: str = "exact",
-                       error_estimate: float = 0.0) -> Linearization:
+                       error_estimate: float = 0.0, displaced=None) -> Linearization:
     """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)`` computed by
-    ``method`` (with ``error_estimate``), or a :class:`ModelError` naming the first non-finite
-    Jacobian entries."""
+    ``method`` (with ``error_estimate`` and ``displaced``), or a :class:`ModelError` naming
+    the first non-finite Jacobian entries."""
     rows = {"A": state_names, "B": state_names, "C": output_names, "D": output_names}
     cols = {"A": state_names, "B": input_names, "C": state_names, "D": input_names}
     bad = []
@@ -488,7 +493,9 @@ def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
     return Linearization(A=A, B=B, C=C, D=D, x0=x0, u0=u0, state_names=tuple(state_names),
                          input_names=tuple(input_names), output_names=tuple(output_names),
                          model=str(model), method=str(method),
-                         error_estimate=float(error_estimate))
+                         error_estimate=float(error_estimate),
+                         displaced=None if displaced is None else tuple(
+                             np.asarray(M, dtype=float) for M in displaced))
 
 
 class TrimSolver:

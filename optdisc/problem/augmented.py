@@ -4,7 +4,7 @@ augmented discrete system of Eqs. (17)-(58)."""
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -54,7 +54,8 @@ class DesignProblem:
     and ``N`` from the formula ``family`` (:class:`optdisc.families.base.FormulaFamily`);
     ``J = tr(P M) + const`` with
     ``Phi_bar P Phi_bar^T - P + Z = 0`` (Eq. 46, with our weight of tr M', see
-    :mod:`optdisc.fidelity`).
+    :mod:`optdisc.fidelity`). ``linearization`` is the plant's
+    :class:`~optdisc.Linearization` it was built from (``None`` for matrices given as such).
     """
 
     fs: float
@@ -88,10 +89,24 @@ class DesignProblem:
     model: str = "plant"
     extra: dict = field(default_factory=dict)
     family: FormulaFamily | None = None
+    linearization: Linearization | None = None
 
     def __post_init__(self):
         if self.family is None:  # built without make_problem: the family registered for steps
             object.__setattr__(self, "family", get_family(self.steps))
+
+    @cached_property
+    def displaced(self) -> DesignProblem | None:
+        """The same problem on the :attr:`linearization`'s displaced Jacobians
+        (:attr:`optdisc.Linearization.displaced`: each entry moved by its error estimate), or
+        ``None`` where the Jacobians are exact: J there estimates J's error from the
+        linearization (:func:`optdisc.fidelity.evaluate`)."""
+        lin = self.linearization
+        if lin is None or lin.displaced is None:
+            return None
+        A, B, C, D = lin.displaced
+        moved = replace(lin, A=A, B=B, C=C, D=D, displaced=None)
+        return make_problem(moved, self.fs, self.family, self.env)
 
     @property
     def n(self) -> int:
@@ -250,14 +265,14 @@ def _error_coordinates(layout: Layout, Phi, Psi, Pi, N, Theta, X0, Z, Cc, G, int
                             X0=cov(X0), Z=cov(Z), M=0.5 * (Me + Me.T))
 
 
-def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
+def _as_linear(source) -> tuple[LTI, tuple, tuple, str, Linearization | None]:
     if isinstance(source, Plant):
         lin = source.linearize()
         return (as_lti((lin.A, lin.B, lin.C, lin.D), "plant"), lin.state_names,
-                lin.output_names, source.name)
+                lin.output_names, source.name, lin)
     if isinstance(source, Linearization):
         return (as_lti((source.A, source.B, source.C, source.D), "plant"),
-                source.state_names, source.output_names, source.model)
+                source.state_names, source.output_names, source.model, source)
     lti = as_lti(source, "plant")
     states = getattr(source, "state_labels", None)
     outputs = getattr(source, "output_labels", None)
@@ -267,7 +282,7 @@ def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
     outputs = tuple(outputs) if outputs is not None and len(outputs) == lti.outputs else tuple(
         f"y{i}" for i in range(lti.outputs)
     )
-    return lti, states, outputs, getattr(source, "name", None) or "plant"
+    return lti, states, outputs, getattr(source, "name", None) or "plant", None
 
 
 def check_plant_stable(A: np.ndarray, names=None) -> None:
@@ -401,7 +416,7 @@ def _make_problem(source, fs, steps, env) -> DesignProblem:
     family = get_family(steps)
     fs = check_fs(fs)
     dt = 1.0 / fs
-    plant, state_names, output_names, model = _as_linear(source)
+    plant, state_names, output_names, model, lin = _as_linear(source)
     A, B, C, D = plant.A, plant.B, plant.C, plant.D
     n, m, p = plant.n, plant.inputs, plant.outputs
     check_plant_stable(A)
@@ -522,5 +537,5 @@ def _make_problem(source, fs, steps, env) -> DesignProblem:
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
         trace_Mprime=trace_Mprime, const=const, error_coordinates=ec, model=model,
-        family=family,
+        family=family, linearization=lin,
     )
