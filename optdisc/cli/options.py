@@ -19,6 +19,7 @@ from ..families.registry import (
     get_formula,
     step_choices,
 )
+from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
 from ..problem.augmented import DesignProblem, check_fs, make_problem
 from ..problem.environment import Environment
@@ -294,9 +295,18 @@ class DesignEntry:
 
 
 def _check_model(args, ref, also=()) -> None:
+    """Refuse a design made for another model than ``MODEL``: a design names its plant's
+    name, which for an FMU plant is the FMU's ``modelName`` (accepted for that FMU with any
+    selection)."""
     if ref is None or ref in also:
         return
-    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+    model = args.model
+    if is_fmu_reference(model):
+        path, _ = parse_fmu_reference(model)
+        if ref == read_fmu(path).model_name:
+            return
+        model = str(path)
+    if model != ref and Path(model).resolve() != Path(str(ref)).resolve():
         raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
                           f"{args.model!r}")
 
