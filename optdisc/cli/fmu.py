@@ -11,20 +11,18 @@ from ..errors import ConfigError
 from ..export.fmu import build_fmu, check_fmu_path, fmi_headers_dir
 from ..export.fmu_me import INTERFACES, build_me_fmu
 from ..export.fmu_rt import build_rt_fmu
-from ..families.registry import get_family, get_formula
+from ..families.registry import get_family
 from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
-from ..problem.augmented import check_fs
+from ..model.parametric import load_parametric_equations
 from ..problem.environment import Environment
 from ..study.bundle import document, plant_parameters
 from . import add_model_arguments, emit_json, parse_sets
 from .options import (
     add_frame_formula_arguments,
     design_entry_from_args,
-    family_from_args,
     frame_formula_from_args,
-    parse_coefficients,
-    parse_float_list,
+    given_formula_from_args,
 )
 
 __all__ = ["register"]
@@ -100,19 +98,8 @@ def _plant_fmu_formula(args, plant_fmu):
         d = design_entry_from_args(args, also=(plant_fmu.model_name, str(plant_fmu.path)))
         fs, family, beta, label, J, env = d.fs, d.family, d.beta, d.label, d.J, d.environment
     else:
-        if args.fs is None:
-            raise ConfigError("--fs is required (unless --design gives it)")
-        fs = check_fs(args.fs)
-        family = family_from_args(args, n)
-        J, env = None, None
-        if args.formula:
-            beta, label = get_formula(args.formula).beta_vector(n), args.formula
-        elif args.coefficients:
-            B, _ = parse_coefficients(args.coefficients, n)
-            beta = family.parameters_from_coefficients(B, n)
-            label = f"coefficients = {args.coefficients}"
-        else:
-            beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
+        g = given_formula_from_args(args, n)
+        fs, family, beta, label, J, env = g.fs, g.family, g.beta, g.label, None, None
     beta = np.asarray(beta, dtype=float)
     want = len(family.parameter_names(state_names))
     if beta.size != want:
@@ -137,10 +124,12 @@ def run(args) -> int:
         return _report_frame(args, res, plant, fs, family, label, env,
                              f" around the Model Exchange FMU {Path(args.model).name}")
     if args.interface == "me":
-        plant = load_plant(args.model, parse_sets(args.sets))
+        sets = parse_sets(args.sets)
+        plant = load_plant(args.model, sets)
         plant.check_nonlinear("optdisc fmu --interface me")
         plant.check_expressions("optdisc fmu --interface me")
-        res = build_me_fmu(plant, args.out, compiler=compiler)
+        res = build_me_fmu(plant, args.out, compiler=compiler,
+                           equations=load_parametric_equations(args.model, sets))
         if args.json:
             emit_json(document("fmu", res.as_dict(), model=plant.name,
                                parameters=plant_parameters(plant)))
@@ -148,8 +137,8 @@ def run(args) -> int:
         print(f"wrote {res.path} (FMI 2.0 Model Exchange, model identifier "
               f"{res.model_identifier}, GUID {res.guid})")
         print(f"  {plant.name}: {plant.n} continuous states, {plant.m} inputs, {plant.p} "
-              f"outputs, {len(res.parameters)} parameters (compiled values), exact "
-              "directional derivatives")
+              f"outputs, {len(res.parameters)} parameters ({len(res.tunable)} settable before "
+              "initialization, the others compiled), exact directional derivatives")
         print(f"  {res.binary_note}")
         for old, new in res.renamed.items():
             print(f"  model name {old!r} is the FMI name {new!r}")

@@ -8,9 +8,18 @@ FMI 2.0 importer with its own integrator (FMPy with CVode, Dymola, OpenModelica,
   ``der(state.NAME) = f(x, u)``, the inputs (start at the trim) and the outputs
   ``y = h(x, u)``, with units, descriptions and declared bounds from the plant's
   :class:`~optdisc.model.plant.SignalInfo`;
-* the model's declared parameters as parameters of variability ``fixed`` whose only allowed
-  value is the compiled one (``min = max = start``): a :class:`~optdisc.Plant` holds its
-  parameters as numbers inside the CasADi expressions, so another value is another FMU
+* the model's declared parameters, with their units and descriptions. Given the model's
+  :class:`~optdisc.model.parametric.ParametricEquations` (a :class:`~optdisc.Model`'s
+  ``f(x, u, p)``, ``h(x, u, p)``) the numeric ones are parameters of variability ``fixed``:
+  an importer sets them before ``fmi2ExitInitializationMode`` and ``f``, ``h`` and the exact
+  Jacobians are evaluated at the values set. ``fixed`` rather than ``tunable`` because the
+  start values of the states and inputs are the trim at the start values of the parameters
+  (a rootfinder in Python, not in the FMU), so a parameter changed during a simulation would
+  leave no steady start; an importer that trims itself (``optdisc trim plant.fmu --set``)
+  finds the new one. The model's ``check`` (a negative mass refused) does not run in the
+  FMU, which refuses only non-finite values. Options (parameters with ``choices``) and the
+  parameters of a plant of a plain factory (numbers inside its expressions) are compiled:
+  variability ``fixed`` with ``min = max = start``, so another value is another FMU
   (``optdisc fmu MODEL --interface me --set NAME=VALUE``);
 * ``fmi2GetDirectionalDerivative`` from CasADi's exact Jacobians ``A, B, C, D``
   (``providesDirectionalDerivative="true"``) and a ``ModelStructure`` whose ``Outputs``,
@@ -28,11 +37,8 @@ variables of both interfaces. The C is rendered from the templates ``fmi2me.c.in
 
 from __future__ import annotations
 
-import hashlib
-import math
 import shutil
 import tempfile
-import uuid
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,27 +50,28 @@ from .._version import __version__
 from ..errors import ConfigError, TemplateError
 from .codegen import c_identifier, generate_c
 from .fmu import (
-    _HEADERS,
-    FMI_PLATFORM,
-    _attributes,
-    _bounds,
-    _c_bound,
-    _c_list,
-    _c_str,
-    _compile,
-    _description,
-    _element,
-    _find_compiler,
-    _fmt,
-    _model_description,
-    _Names,
-    _xml_text,
+    FMI_HEADERS,
+    FmiNames,
+    ScalarVariables,
+    build_binary,
+    c_bound,
+    c_list,
+    c_string,
     check_fmu_path,
+    content_guid,
     dependency_pattern,
+    finite_or_none,
     fmi_headers_dir,
+    fmt_real,
     frame_design,
     frame_glue,
+    model_description,
+    signal_bounds,
+    signal_description,
     write_fmu_zip,
+    xml_attributes,
+    xml_element,
+    xml_text,
 )
 from .render import render
 
@@ -80,8 +87,9 @@ class ModelExchangeBuild:
     """What :func:`build_me_fmu` wrote: the file, its identifier and GUID, its interfaces
     (``"ModelExchange"``, and ``"CoSimulation"`` with a formula), the binary (``None`` for a
     source FMU) and why, the variables by FMI name (value reference, causality, type), the
-    sanitized model names, the exposed parameters, and for both interfaces the formula's
-    fs, family, coefficients and J."""
+    sanitized model names, the exposed parameters and those of them that take other values
+    (``tunable``: variability ``fixed``, set before initialization), and for both
+    interfaces the formula's fs, family, coefficients and J."""
 
     path: Path
     model_identifier: str
@@ -93,6 +101,7 @@ class ModelExchangeBuild:
     renamed: dict[str, str]
     parameters: tuple[str, ...]
     cosimulation: dict | None = None
+    tunable: tuple[str, ...] = ()
 
     def as_dict(self) -> dict:
         return {
@@ -100,51 +109,56 @@ class ModelExchangeBuild:
             "guid": self.guid, "interfaces": list(self.interfaces), "binary": self.binary,
             "binary_note": self.binary_note, "variables": self.variables,
             "renamed": self.renamed, "parameter_variables": list(self.parameters),
+            "settable_parameters": list(self.tunable),
             "cosimulation": self.cosimulation,
         }
 
 
-def _functions(plant, pre: str):
-    """CasADi Functions of ``f``, ``h`` and the dense Jacobians ``A, B, C, D`` (SX: flat C)."""
-    x, u, f, h = plant.symbols
-    rhs = ca.Function(f"{pre}_me_rhs", [x, u], [ca.densify(f)], ["x", "u"], ["xdot"])
-    out = ca.Function(f"{pre}_me_output", [x, u], [ca.densify(h)], ["x", "u"], ["y"])
-    jac = ca.Function(f"{pre}_me_jac", [x, u],
+def _functions(plant, pre: str, equations):
+    """CasADi Functions of ``f``, ``h`` and the dense Jacobians ``A, B, C, D`` of ``(x, u, p)``
+    (SX: flat C), with ``p`` the parameters of ``equations`` (none without them)."""
+    if equations is not None:
+        x, u, p = equations.states, equations.inputs, equations.parameters
+        f, h = equations.rhs, equations.outputs
+    else:
+        x, u, f, h = plant.symbols
+        p = type(x).sym("p", 0)
+    args, names = [x, u, p], ["x", "u", "p"]
+    rhs = ca.Function(f"{pre}_me_rhs", args, [ca.densify(f)], names, ["xdot"])
+    out = ca.Function(f"{pre}_me_output", args, [ca.densify(h)], names, ["y"])
+    jac = ca.Function(f"{pre}_me_jac", args,
                       [ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, u)),
                        ca.densify(ca.jacobian(h, x)), ca.densify(ca.jacobian(h, u))],
-                      ["x", "u"], ["A", "B", "C", "D"])
+                      names, ["A", "B", "C", "D"])
     if isinstance(x, ca.MX):
         rhs, out, jac = rhs.expand(), out.expand(), jac.expand()
     return rhs, out, jac
 
 
-def _variables(plant, names, op, design):
+def _check_equations(plant, equations, real_params) -> None:
+    """``equations`` are the plant's with its numeric parameters, in its order, symbolic."""
+    want = tuple(k for k, _ in real_params)
+    if tuple(equations.names) != want:
+        raise ConfigError(f"the parametric equations of {plant.name!r} have the parameters "
+                          f"{', '.join(equations.names) or '(none)'}; the FMU needs its numeric "
+                          f"parameters {', '.join(want) or '(none)'} in that order")
+    sizes = (equations.states.numel(), equations.inputs.numel(), equations.outputs.numel())
+    if sizes != (plant.n, plant.m, plant.p):
+        raise ConfigError(f"the parametric equations of {plant.name!r} have {sizes[0]} states, "
+                          f"{sizes[1]} inputs and {sizes[2]} outputs; the plant {plant.n}, "
+                          f"{plant.m} and {plant.p}")
+
+
+def _variables(plant, names, op, design, tunable: bool):
     """The ScalarVariables (XML), the variable table, the value-reference bases, the
     ModelStructure elements and the parameter lists of the FMU."""
     n, m, p = plant.n, plant.m, plant.p
-    units: set[str] = set()
-    xml: list[str] = []
-    table: dict[str, dict] = {}
-    index: dict[str, int] = {}
+    sv = ScalarVariables()
+    var, bound = sv.add, finite_or_none
+    units, xml, table, index = sv.units, sv.xml, sv.table, sv.index
 
-    def var(name, vr, causality, variability, initial, typ, desc, **attrs):
-        values = [(k, v if isinstance(v, str) else _fmt(v)) for k, v in attrs.items()
-                  if v is not None and v != ""]
-        units.update(v for k, v in values if k == "unit")
-        xml.append(render(
-            "scalar_variable.xml.in", type=typ, attributes=_attributes(values),
-            variable=_attributes([("name", name), ("valueReference", str(vr)),
-                                  ("description", desc or None), ("causality", causality),
-                                  ("variability", variability), ("initial", initial)]),
-        ).rstrip("\n"))
-        index[name] = len(index) + 1
-        table[name] = {"valueReference": vr, "causality": causality, "type": typ}
-
-    def bound(v):
-        return None if not math.isfinite(v) else v
-
-    u_lo, u_hi = _bounds(plant, plant.input_names)
-    x_lo, x_hi = _bounds(plant, plant.state_names)
+    u_lo, u_hi = signal_bounds(plant, plant.input_names)
+    x_lo, x_hi = signal_bounds(plant, plant.state_names)
     nb = len(names.beta) if design is not None else 0
     real_params = [(k, q) for k, q in plant.parameters.items() if not isinstance(q.value, str)]
     str_params = [(k, q) for k, q in plant.parameters.items() if isinstance(q.value, str)]
@@ -157,15 +171,15 @@ def _variables(plant, names, op, design):
     vr["der"] = vr["steps"] + (1 if design is not None else 0)
     for i, nm in enumerate(plant.input_names):
         var(names.u[i], vr["u"] + i, "input", "continuous", None, "Real",
-            _description(plant, "input", nm, names.u[i]), unit=plant.units.get(nm),
+            signal_description(plant, "input", nm, names.u[i]), unit=plant.units.get(nm),
             min=bound(u_lo[i]), max=bound(u_hi[i]), start=float(op.u0[i]))
     for i, nm in enumerate(plant.output_names):
         var(names.y[i], vr["y"] + i, "output", "continuous", "calculated", "Real",
-            _description(plant, "output", nm, names.y[i]) + " = h(x, u)",
+            signal_description(plant, "output", nm, names.y[i]) + " = h(x, u)",
             unit=plant.units.get(nm))
     for i, nm in enumerate(plant.state_names):
         var(names.x[i], vr["x"] + i, "local", "continuous", "exact", "Real",
-            "continuous state " + _description(plant, "state", nm, names.x[i]),
+            "continuous state " + signal_description(plant, "state", nm, names.x[i]),
             unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
             start=float(op.x0[i]))
     if design is not None:
@@ -179,9 +193,14 @@ def _variables(plant, names, op, design):
             "frame rate of the Co-Simulation interface; its communication step is a whole "
             "number of frames 1/fs", unit="Hz", start=float(design.fs))
     for j, (k, q) in enumerate(real_params):
-        var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real",
-            (q.description or f"model parameter {k}") + " (compiled: only this value)",
-            unit=q.unit or None, min=float(q.value), max=float(q.value), start=float(q.value))
+        what = q.description or f"model parameter {k}"
+        if tunable:
+            var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real", what,
+                unit=q.unit or None, start=float(q.value))
+        else:
+            var(names.p[k], vr["p"] + j, "parameter", "fixed", "exact", "Real",
+                what + " (compiled: only this value)", unit=q.unit or None,
+                min=float(q.value), max=float(q.value), start=float(q.value))
     for j, (k, q) in enumerate(str_params):
         var(names.p[k], vr["s"] + j, "parameter", "fixed", "exact", "String",
             (q.description or f"model option {k}") + " (compiled: only this value)",
@@ -205,7 +224,7 @@ def _variables(plant, names, op, design):
     der_deps = [(index[f"der({names.x[i]})"], deps(fx, fu, i)) for i in range(n)]
 
     def unknowns(rows):
-        return "\n".join(_element("Unknown", [("index", str(k)), ("dependencies", d)], 6)
+        return "\n".join(xml_element("Unknown", [("index", str(k)), ("dependencies", d)], 6)
                          for k, d in rows)
 
     structure = {"outputs": unknowns(y_deps), "derivatives": unknowns(der_deps),
@@ -225,6 +244,7 @@ def build_me_fmu(
     J: float | None = None,
     environment=None,
     compiler: str | bool | None = None,
+    equations=None,
 ) -> ModelExchangeBuild:
     """Write an FMI 2.0 Model Exchange FMU of ``plant`` (with a formula: also Co-Simulation).
 
@@ -243,6 +263,13 @@ def build_me_fmu(
         Start values (default ``plant.trim()``).
     compiler : str, bool or None
         As for :func:`~optdisc.export.fmu.build_fmu`.
+    equations : ParametricEquations, optional
+        The plant's equations with its numeric parameters symbolic
+        (:meth:`optdisc.Model.parametric_equations`, in the plant's parameter order): the
+        FMU's parameters then take any finite value before initialization and ``f``, ``h``
+        and the Jacobians are evaluated at it. Without them (a plant of a plain factory) the
+        parameters are compiled. Model Exchange alone: the Co-Simulation frame is compiled
+        at the plant's parameter values.
 
     Returns
     -------
@@ -251,8 +278,8 @@ def build_me_fmu(
     Raises
     ------
     ConfigError
-        A formula given in part; unwritable output; names that collide as FMI names; FMPy
-        (the FMI headers) missing.
+        A formula given in part, or with ``equations``; equations that are not the plant's;
+        unwritable output; names that collide as FMI names; FMPy (the FMI headers) missing.
     UnstableDesignError
         With a formula: it is unstable at ``fs`` on the linearized plant.
     """
@@ -260,14 +287,17 @@ def build_me_fmu(
     if given and len(given) != 3:
         raise ConfigError(f"the Co-Simulation part needs fs, beta and steps; only "
                           f"{', '.join(given)} given (give none for Model Exchange alone)")
+    if given and equations is not None:
+        raise ConfigError("the Co-Simulation frame is compiled at the plant's parameter "
+                          "values; parametric equations are for Model Exchange alone")
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
     design = (frame_design(plant, fs, beta, steps, formula=formula, J=J,
                            environment=environment) if given else None)
-    names = design.names if design is not None else _Names(plant)
+    names = design.names if design is not None else FmiNames(plant)
     op = operating_point if operating_point is not None else plant.trim()
     pre = model_id = c_identifier(plant.name)
-    rhs, outf, jac = _functions(plant, pre)
+    rhs, outf, jac = _functions(plant, pre, equations)
     cg = ca.CodeGenerator(f"{pre}_fmi2me.c", {"with_header": True, "casadi_real": "double",
                                                "prefix": f"{pre}_me_casadi_"})
     for fun in (rhs, outf, jac):
@@ -275,19 +305,23 @@ def build_me_fmu(
     sz = {k: max(1, *(getattr(fun, f"sz_{k}")() for fun in (rhs, outf, jac)))
           for k in ("arg", "res", "iw", "w")}
     xml_vars, table, vr, structure, units, real_params, str_params = _variables(
-        plant, names, op, design)
+        plant, names, op, design, equations is not None)
+    if equations is not None:
+        _check_equations(plant, equations, real_params)
     interfaces = ("ModelExchange",) + (("CoSimulation",) if design is not None else ())
     sources = ([f"{pre}_frame.c", f"{pre}_fmi2cs.c"] if design is not None else []) + [
         f"{pre}_fmi2me.c"]
-    source_files = "\n".join(_element("File", [("name", s)], 6) for s in sources)
-    blocks = [render("model_exchange.xml.in", model_identifier=_xml_text(model_id),
+    source_files = "\n".join(xml_element("File", [("name", s)], 6) for s in sources)
+    blocks = [render("model_exchange.xml.in", model_identifier=xml_text(model_id),
                      source_files=source_files).rstrip("\n")]
     if design is not None:
-        blocks.append(render("co_simulation.xml.in", model_identifier=_xml_text(model_id),
+        blocks.append(render("co_simulation.xml.in", model_identifier=xml_text(model_id),
                              source_files=source_files).rstrip("\n"))
     me_text = (f"{plant.name}: the CasADi model as an FMI 2.0 Model Exchange FMU (continuous "
                "states, exact directional derivatives, start values at the trim, parameters "
-               f"compiled); optdisc {__version__}.")
+               + ("settable before initialization, the start values being the trim at "
+                  "their start values" if equations is not None else "compiled") + "); "
+               f"optdisc {__version__}.")
     description = me_text + (" Co-Simulation: " + design.provenance["description"]
                              if design is not None else
                              f" Model: {plant.description or plant.name}")
@@ -297,17 +331,17 @@ def build_me_fmu(
     if design is not None:
         annotation.update({k: v for k, v in design.provenance["annotation"].items()
                            if k not in annotation})
-    default = [("startTime", "0.0")] + ([("stepSize", _fmt(1.0 / design.fs))]
+    default = [("startTime", "0.0")] + ([("stepSize", fmt_real(1.0 / design.fs))]
                                         if design is not None else [])
     xml_values = {
-        "model_name": _xml_text(plant.name), "description": _xml_text(description),
-        "generation_tool": _xml_text(f"optdisc {__version__}"),
+        "model_name": xml_text(plant.name), "description": xml_text(description),
+        "generation_tool": xml_text(f"optdisc {__version__}"),
         "interfaces": "\n".join(blocks),
         "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
-            _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
+            xml_element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
         if units else "",
-        "default_experiment": _attributes(default),
-        "annotation": _attributes((k, str(v)) for k, v in annotation.items()),
+        "default_experiment": xml_attributes(default),
+        "annotation": xml_attributes((k, str(v)) for k, v in annotation.items()),
         "model_variables": "\n".join(xml_vars), **structure,
     }
     nb = len(names.beta) if design is not None else 0
@@ -315,18 +349,19 @@ def build_me_fmu(
         "pre": pre, "model_comment": repr(str(plant.name).replace("*/", "* /")),
         "casadi_version": ca.__version__, "casadi_code": cg.dump(),
         "nx": plant.n, "nu": plant.m, "ny": plant.p, "np": len(real_params),
-        "ns": len(str_params), "nb": nb, "has_cs": 1 if design is not None else 0,
+        "ns": len(str_params), "nb": nb, "p_tunable": 1 if equations is not None else 0,
+        "has_cs": 1 if design is not None else 0,
         "sz_arg": sz["arg"], "sz_res": sz["res"], "sz_iw": sz["iw"], "sz_w": sz["w"],
         **{f"vr_{k}": v for k, v in vr.items()},
-        "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
-        "x_names": _c_list(names.x, _c_str),
-        "x0": _c_list(op.x0, _c_bound), "u0": _c_list(op.u0, _c_bound),
-        "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
-        "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
-        "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
-        "s_values": _c_list([q.value for _, q in str_params] + [""], _c_str),
-        "beta_values": _c_list(list(design.beta if design is not None else []) + [0.0], _fmt),
-        "fs_value": _fmt(design.fs if design is not None else 0.0),
+        "u_names": c_list(names.u, c_string), "y_names": c_list(names.y, c_string),
+        "x_names": c_list(names.x, c_string),
+        "x0": c_list(op.x0, c_bound), "u0": c_list(op.u0, c_bound),
+        "p_names": c_list([names.p[k] for k, _ in real_params] + ["(none)"], c_string),
+        "p_values": c_list([q.value for _, q in real_params] + [0.0], fmt_real),
+        "s_names": c_list([names.p[k] for k, _ in str_params] + ["(none)"], c_string),
+        "s_values": c_list([q.value for _, q in str_params] + [""], c_string),
+        "beta_values": c_list(list(design.beta if design is not None else []) + [0.0], fmt_real),
+        "fs_value": fmt_real(design.fs if design is not None else 0.0),
         "steps_value": int(design.steps) if design is not None else 0,
     }
     with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
@@ -340,14 +375,14 @@ def build_me_fmu(
                              formula=design.label, prefix=pre, operating_point=op,
                              check_stable=False)
             frame_texts = [gen.source.read_text(), gen.header.read_text()]
-            _, _, cs_values = _model_description(plant, names, op, design.beta, design.fs,
+            _, _, cs_values = model_description(plant, names, op, design.beta, design.fs,
                                                  design.steps, design.provenance, model_id,
                                                  sources)
-        for hname in _HEADERS:
+        for hname in FMI_HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)
 
         def texts(guid):
-            xml = render("modelDescription_me.xml.in", guid=_xml_text(guid), **xml_values)
+            xml = render("modelDescription_me.xml.in", guid=xml_text(guid), **xml_values)
             try:
                 ET.fromstring(xml)
             except ET.ParseError as exc:
@@ -361,20 +396,10 @@ def build_me_fmu(
             return out
 
         # the GUID is the digest of the artefacts rendered with an empty GUID
-        digest = hashlib.sha256()
-        for text in (*texts("").values(), *frame_texts):
-            digest.update(text.encode("utf-8"))
-        guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+        guid = content_guid((*texts("").values(), *frame_texts))
         for rel, text in texts(guid).items():
             (root / rel).write_text(text, encoding="utf-8")
-        cc, note = _find_compiler(compiler)
-        binary = None
-        if cc is not None:
-            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = _compile(cc, src_dir, sources, root / rel)
-            binary = rel
-            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
-                f" (warnings: {warnings})" if warnings else "")
+        binary, note = build_binary(compiler, root, sources, model_id)
         write_fmu_zip(root, path)
     cosim = None
     if design is not None:
@@ -390,4 +415,5 @@ def build_me_fmu(
     return ModelExchangeBuild(
         path=path, model_identifier=model_id, guid=guid, interfaces=interfaces,
         binary=binary, binary_note=note, variables=table, renamed=dict(names.renamed),
-        parameters=tuple(names.p[k] for k in plant.parameters), cosimulation=cosim)
+        parameters=tuple(names.p[k] for k in plant.parameters), cosimulation=cosim,
+        tunable=tuple(names.p[k] for k, _ in real_params) if equations is not None else ())
