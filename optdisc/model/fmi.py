@@ -10,7 +10,9 @@ derivatives and outputs by their value references). Its trim is
 CasADi's Newton rootfinder, as for every plant; its Jacobians come from the FMU's
 ``fmi2GetDirectionalDerivative`` where the FMU provides it, otherwise from central
 differences with a step chosen from the nominal values and an error estimate
-(:attr:`optdisc.Linearization.error_estimate`).
+(:attr:`optdisc.Linearization.error_estimate`), with the Jacobians moved by it
+(:attr:`optdisc.Linearization.displaced`) from which the accuracy guard estimates J's error
+from the linearization (:attr:`optdisc.fidelity.Fidelity.J_linearization_error`).
 
 A model reference (``MODEL`` of every command) that ends in ``.fmu`` is an FMU plant; the
 choice of inputs, outputs, trim and Jacobian rides in the reference as a query,
