@@ -19,6 +19,7 @@ from ..families.registry import (
     get_formula,
     step_choices,
 )
+from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
 from ..problem.augmented import DesignProblem, check_fs, make_problem
 from ..problem.environment import Environment
@@ -191,17 +192,20 @@ def environment_from_args(args) -> Environment:
     )
 
 
-def jacobian_record(plant) -> dict:
-    """How the plant's default linearization is computed: ``jacobian_method`` and
-    ``jacobian_error_estimate`` of :class:`optdisc.Linearization` (a result document's
-    keys)."""
-    lin = plant.linearize()
-    return {"jacobian_method": lin.method, "jacobian_error_estimate": lin.error_estimate}
+def jacobian_record(problem: DesignProblem, fidelity) -> dict:
+    """How the problem's linearization is computed and what it does to J: ``jacobian_method``
+    and ``jacobian_error_estimate`` of :class:`optdisc.Linearization`, and
+    ``J_linearization_error`` of ``fidelity`` (a :class:`~optdisc.fidelity.Fidelity` or a
+    design result; ``None`` for exact Jacobians); a result document's keys."""
+    lin = problem.linearization
+    return {"jacobian_method": lin.method if lin is not None else "exact",
+            "jacobian_error_estimate": lin.error_estimate if lin is not None else 0.0,
+            "J_linearization_error": getattr(fidelity, "J_linearization_error", None)}
 
 
 def print_jacobian_note(record: dict) -> None:
     """One line saying how A, B, C, D were computed, unless exactly (by automatic
-    differentiation)."""
+    differentiation); J's estimated error from them is printed beside J."""
     if record["jacobian_method"] != "exact":
         print(f"A, B, C, D by {record['jacobian_method']} (estimated largest error of an entry "
               f"{record['jacobian_error_estimate']:.1e})")
@@ -291,9 +295,18 @@ class DesignEntry:
 
 
 def _check_model(args, ref, also=()) -> None:
+    """Refuse a design made for another model than ``MODEL``: a design names its plant's
+    name, which for an FMU plant is the FMU's ``modelName`` (accepted for that FMU with any
+    selection)."""
     if ref is None or ref in also:
         return
-    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+    model = args.model
+    if is_fmu_reference(model):
+        path, _ = parse_fmu_reference(model)
+        if ref == read_fmu(path).model_name:
+            return
+        model = str(path)
+    if model != ref and Path(model).resolve() != Path(str(ref)).resolve():
         raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
                           f"{args.model!r}")
 
