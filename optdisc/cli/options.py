@@ -19,6 +19,7 @@ from ..families.registry import (
     get_formula,
     step_choices,
 )
+from ..model.fmi import is_fmu_reference, parse_fmu_reference, read_fmu
 from ..model.loading import load_plant
 from ..problem.augmented import DesignProblem, check_fs, make_problem
 from ..problem.environment import Environment
@@ -191,17 +192,20 @@ def environment_from_args(args) -> Environment:
     )
 
 
-def jacobian_record(plant) -> dict:
-    """How the plant's default linearization is computed: ``jacobian_method`` and
-    ``jacobian_error_estimate`` of :class:`optdisc.Linearization` (a result document's
-    keys)."""
-    lin = plant.linearize()
-    return {"jacobian_method": lin.method, "jacobian_error_estimate": lin.error_estimate}
+def jacobian_record(problem: DesignProblem, fidelity) -> dict:
+    """How the problem's linearization is computed and what it does to J: ``jacobian_method``
+    and ``jacobian_error_estimate`` of :class:`optdisc.Linearization`, and
+    ``J_linearization_error`` of ``fidelity`` (a :class:`~optdisc.fidelity.Fidelity` or a
+    design result; ``None`` for exact Jacobians); a result document's keys."""
+    lin = problem.linearization
+    return {"jacobian_method": lin.method if lin is not None else "exact",
+            "jacobian_error_estimate": lin.error_estimate if lin is not None else 0.0,
+            "J_linearization_error": getattr(fidelity, "J_linearization_error", None)}
 
 
 def print_jacobian_note(record: dict) -> None:
     """One line saying how A, B, C, D were computed, unless exactly (by automatic
-    differentiation)."""
+    differentiation); J's estimated error from them is printed beside J."""
     if record["jacobian_method"] != "exact":
         print(f"A, B, C, D by {record['jacobian_method']} (estimated largest error of an entry "
               f"{record['jacobian_error_estimate']:.1e})")
@@ -225,13 +229,15 @@ def beta_from_args(args, problem: DesignProblem) -> np.ndarray:
     return problem.check_beta(parse_float_list(args.beta, "--beta"))
 
 
-def add_frame_formula_arguments(p: argparse.ArgumentParser, *, schedule: bool = False) -> None:
+def add_frame_formula_arguments(p: argparse.ArgumentParser, *, schedule: bool = False,
+                                required: bool = True) -> None:
     """``--fs``, ``--formula | --beta | --coefficients | --design RESULTS.json#ID`` and the
     family options: the formula of a real-time frame (``optdisc codegen``, ``optdisc fmu``);
-    with ``schedule``, also ``--schedule NAME=K1,K2,...`` (a schedule designed here)."""
+    with ``schedule``, also ``--schedule NAME=K1,K2,...`` (a schedule designed here); with
+    ``required=False`` the command checks itself whether it needs a formula."""
     p.add_argument("--fs", type=float, default=None,
                    help="frame rate in Hz (required unless --design gives it)")
-    g = p.add_mutually_exclusive_group(required=True)
+    g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--formula", help=f"named formula: {', '.join(FORMULAS)}")
     g.add_argument("--beta", help="the family's free coefficients, comma-separated (one per "
                    "state for the paper's families)")
@@ -288,10 +294,19 @@ class DesignEntry:
     family: object = None
 
 
-def _check_model(args, ref) -> None:
-    if ref is None:
+def _check_model(args, ref, also=()) -> None:
+    """Refuse a design made for another model than ``MODEL``: a design names its plant's
+    name, which for an FMU plant is the FMU's ``modelName`` (accepted for that FMU with any
+    selection)."""
+    if ref is None or ref in also:
         return
-    if args.model != ref and Path(args.model).resolve() != Path(str(ref)).resolve():
+    model = args.model
+    if is_fmu_reference(model):
+        path, _ = parse_fmu_reference(model)
+        if ref == read_fmu(path).model_name:
+            return
+        model = str(path)
+    if model != ref and Path(model).resolve() != Path(str(ref)).resolve():
         raise ConfigError(f"the design {args.design} was made for model {ref!r}, not "
                           f"{args.model!r}")
 
@@ -307,12 +322,13 @@ def _check_family(args, family, ref) -> None:
                               f"leave {opt} out")
 
 
-def design_entry_from_args(args) -> DesignEntry:
+def design_entry_from_args(args, also=()) -> DesignEntry:
     """Read ``args.design`` (any document :func:`optdisc.study.bundle.read_design` reads); a
-    design for another model, or ``--fs``/``--steps``/``--order``/``--structure`` other
-    than the design's, is refused naming both."""
+    design for another model than ``MODEL`` (or one of the names ``also``: the model name
+    inside an FMU), or ``--fs``/``--steps``/``--order``/``--structure`` other than the
+    design's, is refused naming both."""
     d = read_design(args.design)
-    _check_model(args, d.model)
+    _check_model(args, d.model, tuple(also))
     if d.schedule is not None:
         raise ConfigError(f"the design {args.design} is a coefficient schedule in "
                           f"{d.schedule.variable!r}; only `optdisc codegen`, `optdisc "
@@ -343,20 +359,45 @@ def frame_formula_from_args(args) -> FrameFormula:
                         f"the design {args.design} was made with {k} = {made!r}, not --set "
                         f"{k}={sets.get(k, q.value)}; drop the --set or design for that value")
         return FrameFormula(plant, d.fs, d.family, d.beta, d.label, d.J, d.environment)
+    plant = load_plant(args.model, sets)
+    g = given_formula_from_args(args, plant.n)
+    return FrameFormula(plant, g.fs, g.family, g.beta, g.label, None, None)
+
+
+@dataclass(frozen=True)
+class GivenFormula:
+    """A formula given by ``--formula``, ``--beta`` or ``--coefficients`` with ``--fs`` and the
+    family options: frame rate, family, coefficients and label."""
+
+    fs: float
+    family: object
+    beta: np.ndarray
+    label: str
+
+
+def given_formula_from_args(args, n: int) -> GivenFormula:
+    """The formula of ``--formula``/``--beta``/``--coefficients`` with ``--fs`` and the family
+    options for a plant of ``n`` continuous states (a Plant's, or an FMU's before it is
+    loaded).
+
+    Raises
+    ------
+    ConfigError
+        No ``--fs``; options that give no formula of the family for ``n`` states.
+    """
     if args.fs is None:
         raise ConfigError("--fs is required (unless --design gives it)")
     fs = check_fs(args.fs)
-    plant = load_plant(args.model, sets)
-    family = family_from_args(args, plant.n)
+    family = family_from_args(args, n)
     if args.formula:
-        beta, label = get_formula(args.formula).beta_vector(plant.n), args.formula
+        beta, label = get_formula(args.formula).beta_vector(n), args.formula
     elif getattr(args, "coefficients", None):
-        B, _ = parse_coefficients(args.coefficients, plant.n)
-        beta = family.parameters_from_coefficients(B, plant.n)
+        B, _ = parse_coefficients(args.coefficients, n)
+        beta = family.parameters_from_coefficients(B, n)
         label = f"coefficients = {args.coefficients}"
     else:
         beta, label = parse_float_list(args.beta, "--beta"), f"beta = {args.beta}"
-    return FrameFormula(plant, fs, family, np.asarray(beta, dtype=float), label, None, None)
+    return GivenFormula(fs, family, np.asarray(beta, dtype=float), label)
 
 
 @dataclass(frozen=True)
