@@ -1,7 +1,8 @@
 """Bad FMUs: each gets an OptdiscError naming the file (and the variable where there is one);
 the CLI exits 2 with one ``optdisc: error:`` line and writes nothing. The files are real: a
 zip of garbage, archives without or with a broken modelDescription, the hand-written C FMU
-built for another platform, as co-simulation only, or compiled to return fmi2Error or NaN."""
+built for another platform, as co-simulation only, or compiled to return fmi2Error or NaN or
+with its equations rounded (a table too coarse for the central differences' J)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ def bad(tmp_path_factory):
     out = {"good": build(d, "good"),
            "error": build(d, "error", defines=("OSC_FAIL_ERROR",)),
            "nan": build(d, "nan", defines=("OSC_FAIL_NAN",)),
+           "rough": build(d, "rough", directional=False, defines=("OSC_ROUGH=1e-12",)),
            "win64": build(d, "win64", platform="win64")}
     garbage = d / "garbage.fmu"
     garbage.write_bytes(b"this is not a zip archive\n" * 20)
@@ -121,6 +123,8 @@ MAP = ("map", "--fs", "20", "--grid", "k=6:10:2", "--formula", "AB2")
     ("good", MAP + ("--inputs", "G"), ["good.fmu", "'G'", "F"]),
     ("nan", ("design", "--fs", "20"), ["nan.fmu", "der(v)"]),
     ("error", ("evaluate", "--fs", "20", "--formula", "AB2"), ["error.fmu", "fmi2Error"]),
+    ("rough", ("evaluate", "--fs", "20", "--formula", "AB2"),
+     ["rough.fmu", "from its linearization by central differences", "limit 1e-06"]),
 ])
 def test_cli_exit_2_without_traceback_and_writes_nothing(bad, tmp_path, name, argv, needles):
     """A map whose model cannot be loaded writes no map (a map of a loadable model records

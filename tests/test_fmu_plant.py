@@ -130,6 +130,26 @@ def test_central_differences_report_an_honest_estimate(osc, which):
     assert true_error <= lin.error_estimate < 1e-8
 
 
+def test_a_fine_table_gets_an_honest_estimate_of_j(osc, tmp_path):
+    """Equations rounded to 1e-14 (a fine table: noise the rounding bound does not cover)
+    give entry estimates above the entries' true errors and a J whose reported error from
+    the linearization is above its true difference to the exact Jacobians' J, and still
+    accepted."""
+    fine = load_fmu_plant(build(tmp_path, "fine", directional=False,
+                                defines=("OSC_ROUGH=1e-14",)))
+    exact = load_fmu_plant(osc["directional"])
+    lin, ref = fine.linearize(), exact.linearize()
+    E = np.abs(np.block([[M - R for M, R in zip(lin.displaced[:2], (lin.A, lin.B))],
+                         [M - R for M, R in zip(lin.displaced[2:], (lin.C, lin.D))]]))
+    got = np.block([[lin.A, lin.B], [lin.C, lin.D]])
+    want = np.block([[ref.A, ref.B], [ref.C, ref.D]])
+    assert np.all(np.abs(got - want) <= E)
+    beta = optdisc.get_formula("ab2").beta_vector(2)
+    fid = optdisc.evaluate(optdisc.make_problem(fine, FS, 2), beta)
+    J0 = optdisc.evaluate(optdisc.make_problem(exact, FS, 2), beta).J
+    assert abs(fid.J - J0) <= fid.J_linearization_error <= 1e-6 * fid.J
+
+
 def test_J_and_design_equal_the_casadi_model(osc):
     """J of AB2 to 1e-9 (directional derivatives) and 1e-6 (central differences), the
     IPOPT design to 1e-7, against the same equations as a CasADi plant."""

@@ -35,13 +35,15 @@ back where J cannot be computed to ``ACCURACY_RTOL`` instead of ending on an ans
 J's error from the linearization. That estimate is J's error given ``A, B, C, D``. Where the
 plant's Jacobians are central differences (an FMU without directional derivatives,
 :meth:`optdisc.model.fmi.FmuPlant.linearize`) they carry their own error, estimated entry by
-entry; :func:`evaluate` then also computes J at ``A, B, C, D`` with every entry moved by its
-estimate towards the lower-order difference (:attr:`DesignProblem.displaced
-<optdisc.problem.augmented.DesignProblem.displaced>`, one more problem and Lyapunov solve),
-reports the change as :attr:`Fidelity.J_linearization_error` and refuses a J whose change
-exceeds :data:`LINEARIZATION_RTOL` of J. Both the change and J scale alike with the plant's
+entry; :func:`evaluate` then also computes J with the derivatives by each state and input
+(a column of ``[[A, B], [C, D]]``) moved by their estimates towards the lower-order
+difference (:attr:`DesignProblem.displaced
+<optdisc.problem.augmented.DesignProblem.displaced>`, one more problem and Lyapunov solve per
+state and input), reports the sum of the changes' magnitudes as
+:attr:`Fidelity.J_linearization_error` and refuses a J whose estimate exceeds
+:data:`LINEARIZATION_RTOL` of J. Both the changes and J scale alike with the plant's
 outputs, so the verdict does not depend on their units. It is an estimate, not a bound (the
-entries' errors may partly cancel in J); the tests check it against the J of exact
+errors within a column may partly cancel in J); the tests check it against the J of exact
 Jacobians.
 
 Two solvers. :func:`evaluate`, whose J is the one reported, sums the Lyapunov equations of
@@ -136,8 +138,8 @@ ACCURACY_RTOL = 1e-9
 #: Jacobians are central differences (an FMU without directional derivatives): J's estimated
 #: error from the linearization (:attr:`Fidelity.J_linearization_error`) above this fraction
 #: of J means the equations are too rough (tables, internal solvers, noise) for J to be
-#: trusted. Smooth equations stay far below it (1e-11 to 1e-10 on the rotor and the
-#: Aerosonde).
+#: trusted. Smooth equations stay far below it (estimates of 7e-10 and 5e-10 of J on the
+#: rotor's and the Aerosonde's FMUs).
 LINEARIZATION_RTOL = 1e-6
 
 _EPS = np.finfo(float).eps
@@ -374,8 +376,9 @@ class Fidelity:
     ``J_error_bound`` is the estimate of J's absolute error (see the module docstring).
     ``J_linearization_error`` is the estimate of J's absolute error from the plant's
     linearization where its Jacobians are central differences (``None`` where they are
-    exact, or J is infinite): the change of J when every entry of ``A, B, C, D`` moves by its
-    own error estimate (:attr:`optdisc.Linearization.displaced`). It is not a record key
+    exact, or J is infinite): the sum over the plant's states and inputs of J's change when
+    the derivatives by that variable move by their error estimates
+    (:attr:`optdisc.Linearization.displaced`). It is not a record key
     (:data:`FIDELITY_KEYS` are the same for every plant); the commands report it beside the
     Jacobian method.
     """
@@ -434,25 +437,34 @@ def _with_linearization_error(problem: DesignProblem, fid: Fidelity) -> Fidelity
     """``fid`` with J's error from the linearization (:attr:`Fidelity.J_linearization_error`)
     where the problem's Jacobians are central differences, past :data:`LINEARIZATION_RTOL`.
 
+    The estimate is the sum over the plant's states and inputs of J's change when the
+    derivatives by that variable (a column of ``[[A, B], [C, D]]``) move by their error
+    estimates: one sum of magnitudes per variable, so that changes of opposite sign from
+    different variables do not cancel (moving every entry at once can underestimate J's
+    error several times; per variable it stays above the true error on the rotor, the
+    Aerosonde and a noisy FMU in the tests).
+
     Raises
     ------
     NumericalAccuracyError
-        J changes by more than ``LINEARIZATION_RTOL * J`` when the Jacobians move by their
-        error estimates (or the formula is unstable there).
+        The estimate exceeds ``LINEARIZATION_RTOL * J`` (or the formula is unstable at a
+        displaced linearization).
     """
     moved = problem.displaced
-    if moved is None:
+    if not moved:
         return fid
-    other = cost(moved, fid.beta)
-    err = abs(other - fid.J)
+    changes = [cost(p, fid.beta) - fid.J for p in moved]
+    err = math.fsum(abs(c) for c in changes)
     if not err <= LINEARIZATION_RTOL * fid.J:
         lin = problem.linearization
+        where = lin.origin or f"model {problem.model!r}"
         raise NumericalAccuracyError(
-            f"J = {fid.J:.6g} of {problem.model!r} is accurate only to {err:.3g} (relative "
+            f"J = {fid.J:.6g} of {where} is accurate only to {err:.3g} (relative "
             f"{err / fid.J if fid.J else np.inf:.3g}, limit {LINEARIZATION_RTOL:g}) from its "
-            f"linearization by {lin.method}: with every entry of A, B, C, D moved by its error "
-            f"estimate (largest {lin.error_estimate:.2e}) J is {other:.6g}; use the FMU's "
-            "directional derivatives or smooth its equations")
+            f"linearization by {lin.method}: J's changes with the derivatives by each state "
+            f"and input moved by their error estimates (largest {lin.error_estimate:.2e}) sum "
+            "to that; use exact Jacobians (an FMU's directional derivatives) or smooth the "
+            "equations")
     return replace(fid, J_linearization_error=float(err))
 
 

@@ -470,15 +470,19 @@ class FmuPlant(Plant):
 
         The central differences of step ``h_j = eps^(1/3) max(|z_j|, nominal_j)`` per
         variable ``z_j`` (``nominal_j`` the modelDescription's nominal value, else 1) are
-        extrapolated with those of step ``2 h_j`` (Richardson); the error estimate is the
-        largest difference between the two plus the rounding bound ``8 eps F / h_j`` (``F``
-        the largest magnitude of ``f`` and ``h`` at the points evaluated).
-        :attr:`~optdisc.Linearization.displaced` moves each entry by its own estimate
-        towards the step-``h`` difference: J evaluated there too estimates J's error from the
-        linearization, and the accuracy guard refuses a J whose estimate exceeds
+        extrapolated with those of step ``2 h_j`` (Richardson). The error estimate of an entry
+        is the difference between the two, plus the rounding bound ``8 eps F / h_j`` (``F``
+        the largest magnitude of ``f`` and ``h`` at the points evaluated), plus ``1.5 d_i /
+        h_j`` for noise in the row's function (tables, internal solvers), ``d_i`` the largest
+        magnitude of its fourth difference over the columns (``h_j^4`` times a fourth
+        derivative where the function is smooth; noise of size ``d`` moves the extrapolated
+        difference by at most ``1.5 d / h_j``); ``error_estimate`` is the largest.
+        ``displaced`` moves each entry by its own estimate towards the step-``h`` difference:
+        J evaluated with the derivatives by each variable so moved estimates J's error from
+        the linearization, and the accuracy guard refuses a J whose estimate exceeds
         :data:`optdisc.fidelity.LINEARIZATION_RTOL` of J (a relative test, so scaling the
-        FMU's outputs or states does not change the verdict; a test on the Jacobian's own
-        entries would compare entries of different units).
+        FMU's outputs does not change the verdict; a test on the Jacobian's own entries would
+        compare entries of different units).
 
         Raises
         ------
@@ -500,10 +504,11 @@ class FmuPlant(Plant):
         z0 = np.concatenate([x0, u0])
         n = self.n
         eps = np.finfo(float).eps
-        cols, errors, lower = [], [], []
+        center = np.concatenate(self._evaluate(x0, u0))
+        cols, errors, lower, steps, fourth = [], [], [], [], []
         for j in range(z0.size):
             h = eps ** (1 / 3) * max(abs(z0[j]), self._nominal[j])
-            values = {}
+            values = {0: center}
             for k in (-2, -1, 1, 2):
                 z = z0.copy()
                 z[j] += k * h
@@ -515,8 +520,15 @@ class FmuPlant(Plant):
             cols.append((4 * d1 - d2) / 3)
             errors.append(np.abs(d1 - d2) + 8 * eps * scale / h)
             lower.append(np.where(d1 >= d2, 1.0, -1.0))
+            steps.append(h)
+            fourth.append(np.abs(values[2] - 4 * values[1] + 6 * values[0] - 4 * values[-1]
+                                 + values[-2]))
         J = np.column_stack(cols)
-        err = np.column_stack(errors)
+        # the noise of each row (tables, internal solvers): its largest fourth difference
+        # over the columns, which is h^4 times a fourth derivative where the row is smooth;
+        # noise of that size moves the extrapolated difference by up to 1.5 noise / h
+        noise = np.max(np.column_stack(fourth), axis=1)
+        err = np.column_stack(errors) + 1.5 * np.outer(noise, 1.0 / np.asarray(steps))
         moved = J + np.column_stack(lower) * err
 
         def blocks(M):
@@ -526,7 +538,7 @@ class FmuPlant(Plant):
                                   self.input_names, self.output_names,
                                   method="central differences",
                                   error_estimate=float(np.max(err)),
-                                  displaced=blocks(moved))
+                                  displaced=blocks(moved), origin=self.origin)
 
 
 def _point(plant, x, u) -> str:

@@ -81,7 +81,8 @@ class Linearization:
     first two; for central differences it is ``(A, B, C, D)`` with every entry moved by its
     own error estimate, towards the lower-order difference: the fidelity measure evaluated
     there as well gives J's error from the linearization
-    (:attr:`optdisc.fidelity.Fidelity.J_linearization_error`).
+    (:attr:`optdisc.fidelity.Fidelity.J_linearization_error`). ``origin`` names the plant in
+    messages where it is more than its name (``FMU 'PATH'``; empty otherwise).
     """
 
     A: np.ndarray
@@ -97,6 +98,7 @@ class Linearization:
     method: str = "exact"
     error_estimate: float = 0.0
     displaced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    origin: str = ""
 
     @property
     def eigenvalues(self) -> np.ndarray:
@@ -473,10 +475,11 @@ class Plant:
 
 def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
                        output_names, *, method: str = "exact",
-                       error_estimate: float = 0.0, displaced=None) -> Linearization:
+                       error_estimate: float = 0.0, displaced=None,
+                       origin: str = "") -> Linearization:
     """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)`` computed by
-    ``method`` (with ``error_estimate`` and ``displaced``), or a :class:`ModelError` naming
-    the first non-finite Jacobian entries."""
+    ``method`` (with ``error_estimate``, ``displaced`` and ``origin``), or a
+    :class:`ModelError` naming the first non-finite Jacobian entries."""
     rows = {"A": state_names, "B": state_names, "C": output_names, "D": output_names}
     cols = {"A": state_names, "B": input_names, "C": state_names, "D": input_names}
     bad = []
@@ -495,7 +498,8 @@ def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
                          model=str(model), method=str(method),
                          error_estimate=float(error_estimate),
                          displaced=None if displaced is None else tuple(
-                             np.asarray(M, dtype=float) for M in displaced))
+                             np.asarray(M, dtype=float) for M in displaced),
+                         origin=str(origin))
 
 
 class TrimSolver:

@@ -96,17 +96,27 @@ class DesignProblem:
             object.__setattr__(self, "family", get_family(self.steps))
 
     @cached_property
-    def displaced(self) -> DesignProblem | None:
-        """The same problem on the :attr:`linearization`'s displaced Jacobians
-        (:attr:`optdisc.Linearization.displaced`: each entry moved by its error estimate), or
-        ``None`` where the Jacobians are exact: J there estimates J's error from the
-        linearization (:func:`optdisc.fidelity.evaluate`)."""
+    def displaced(self) -> tuple[DesignProblem, ...]:
+        """The same problem with one column of the :attr:`linearization`'s ``[[A, B], [C,
+        D]]`` (the derivatives by one state or input) at its displaced values
+        (:attr:`optdisc.Linearization.displaced`: each entry moved by its error estimate),
+        a problem per state and input; empty where the Jacobians are exact. J's changes
+        there estimate J's error from the linearization (:func:`optdisc.fidelity.evaluate`)."""
         lin = self.linearization
         if lin is None or lin.displaced is None:
-            return None
-        A, B, C, D = lin.displaced
-        moved = replace(lin, A=A, B=B, C=C, D=D, displaced=None)
-        return make_problem(moved, self.fs, self.family, self.env)
+            return ()
+        n = lin.A.shape[0]
+        exact = np.block([[lin.A, lin.B], [lin.C, lin.D]])
+        moved = np.block([[lin.displaced[0], lin.displaced[1]],
+                          [lin.displaced[2], lin.displaced[3]]])
+        out = []
+        for j in range(exact.shape[1]):
+            M = exact.copy()
+            M[:, j] = moved[:, j]
+            one = replace(lin, A=M[:n, :n], B=M[:n, n:], C=M[n:, :n], D=M[n:, n:],
+                          displaced=None)
+            out.append(make_problem(one, self.fs, self.family, self.env))
+        return tuple(out)
 
     @property
     def n(self) -> int:

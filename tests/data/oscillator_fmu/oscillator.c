@@ -11,6 +11,8 @@
  *   OSC_FAIL_NAN    der(v) and a are NaN
  *   OSC_DD_OFFSET   fmi2GetDirectionalDerivative adds this to every partial derivative (to
  *                   tell which Jacobian the importer uses)
+ *   OSC_ROUGH       der(v) and a are rounded to multiples of this (a table's resolution:
+ *                   equations too rough for central differences)
  */
 #include <math.h>
 #include <stdlib.h>
@@ -32,6 +34,9 @@ static void evaluate(Osc *s) {
     s->r[1] = v;
     s->r[3] = (F - k * x - k3 * x * x * x - c * v) / m;
     s->r[5] = x;
+#if defined(OSC_ROUGH)
+    s->r[3] = OSC_ROUGH * nearbyint(s->r[3] / OSC_ROUGH);
+#endif
     s->r[6] = s->r[3];
 #if defined(OSC_FAIL_NAN)
     s->r[3] = NAN;
