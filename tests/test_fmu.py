@@ -14,6 +14,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
+from _fmu_checks import build_with_fmpy, family_frames  # noqa: E402
 from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import (  # noqa: E402
@@ -210,19 +211,12 @@ def test_simulate_fmu_matches_python_stepping(fmus, cid):
 @needs_cmake
 def test_source_fmu_built_by_fmpy(fmus, tmp_path):
     """FMPy's own build step (CMake) compiles sources/ of a source FMU: same outputs."""
-    from fmpy.build import build_platform_binary
-
     path, plant, fs, beta, steps, delta = fmus["rotor-opt-30"]
     src_fmu = tmp_path / "src.fmu"
     assert main(["fmu", "rotor", "--fs", "30", "--beta",
                  ",".join(repr(float(b)) for b in beta), "--out", str(src_fmu),
                  "--source-only"]) == 0
-    unz = tmp_path / "unzipped"
-    with zipfile.ZipFile(src_fmu) as zf:
-        assert not [n for n in zf.namelist() if n.startswith("binaries/")]
-        zf.extractall(unz)
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unz, build_dir=tmp_path / "build")
+    unz = build_with_fmpy(src_fmu, tmp_path)
     assert (unz / "binaries" / "linux64" / "rotor.so").is_file()
     assert validate_fmu(str(unz)) == []
     res, states, U = run_fmpy(unz, plant, fs, delta)
@@ -631,17 +625,7 @@ def test_full_matrix_family_fmu_matches_python_stepping(tmp_path, steps, member)
     assert all(v.causality == "parameter" and v.variability == "fixed" for v in coefs)
     res, states, U_set = run_fmpy(path, plant, fs, np.array([np.deg2rad(3.0)]))
     U = np.column_stack([res[nm] for nm in plant.input_names])[1:]
-    frame = fam.frame_function(plant.n)
-    op = plant.trim()
-    x, lags = op.x0.copy(), fam.derivative_memory
-    prev = np.tile(plant.rhs(op.x0, op.u0), lags)  # the FMU's initialization
-    X = [x]
-    for u in U:
-        xdot = plant.rhs_function(x, u).full().ravel()
-        x = frame(x, xdot, prev, beta, 1.0 / fs).full().ravel()
-        prev = np.concatenate([xdot, prev[:-plant.n]]) if lags > 1 else xdot
-        X.append(x)
-    X = np.array(X)
+    X = family_frames(plant, fs, fam, beta, U)
     X_fmu = np.column_stack([res[s] for s in states])
     scale = np.max(np.abs(X), axis=0)
     assert np.all(np.max(np.abs(X_fmu - X), axis=0) <= 1e-12 * scale)

@@ -16,6 +16,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
+from _fmu_checks import build_with_fmpy, family_frames  # noqa: E402
 from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi2 import FMU2Model  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
@@ -23,7 +24,6 @@ from scipy.integrate import solve_ivp  # noqa: E402
 
 from optdisc.cli import main  # noqa: E402
 from optdisc.export.fmu_me import build_me_fmu  # noqa: E402
-from optdisc.families.registry import get_family  # noqa: E402
 from optdisc.model.loading import load_plant  # noqa: E402
 from optdisc.study.bundle import read_design  # noqa: E402
 
@@ -280,24 +280,6 @@ def test_both_interfaces_in_one_fmu(both_fmu, me_fmus, tmp_path):
         m.close()
 
 
-def _python_frames(plant, fs, family, beta, U):
-    """optdisc's stepping of the CasADi plant (``rhs_function`` and the family's frame
-    function) on the sampled inputs ``U[k]``: rows ``x_k`` for k = 0..len(U)."""
-    op = plant.trim()
-    fam = get_family(family)
-    step = fam.frame_function(plant.n)
-    lags = fam.derivative_memory
-    x = op.x0.copy()
-    hist = np.tile(plant.rhs(op.x0, op.u0), lags)
-    X = [x]
-    for u in U:
-        xdot = plant.rhs_function(x, u).full().ravel()
-        x = step(x, xdot, hist, beta, 1.0 / fs).full().ravel()
-        hist = np.concatenate([xdot, hist[:-plant.n]]) if lags > 1 else xdot
-        X.append(x)
-    return np.array(X)
-
-
 def test_rt_fmu_of_the_me_fmu_equals_optdisc_stepping(rt_fmu):
     """The rotor's ME FMU wrapped with the 30 Hz two-step design, run by FMPy over 300 frames
     with a pitch step: FMPy validates it, and every state and output equals optdisc's stepping
@@ -326,7 +308,7 @@ def test_rt_fmu_of_the_me_fmu_equals_optdisc_stepping(rt_fmu):
                        output=list(plant.output_names) + ["theta"] + states)
     assert res.shape == (FRAMES + 1,)
     U_rec = res["theta"].reshape(-1, 1)
-    X_py = _python_frames(plant, fs, d.family, d.beta, U_rec[1:])
+    X_py = family_frames(plant, fs, d.family, d.beta, U_rec[1:])
     Y_py = np.array([plant.output(X_py[k], U_rec[k]) for k in range(FRAMES + 1)])
     X_fmu = np.column_stack([res[s] for s in states])
     Y_fmu = np.column_stack([res[nm] for nm in plant.output_names])
@@ -493,17 +475,10 @@ def test_source_fmu_with_both_interfaces_built_by_fmpy(both_fmu, tmp_path):
     """FMPy's own CMake build compiles the listed sources of the source FMU with both
     interfaces (the Co-Simulation part included by MODEL_fmi2cs.c): it validates, and its
     Model Exchange derivatives and Co-Simulation frames are those of the FMU compiled here."""
-    from fmpy.build import build_platform_binary
-
     src_fmu = tmp_path / "src.fmu"
     assert main(["fmu", "rotor", "--interface", "both", "--fs", "35", "--formula", "ab2",
                  "--out", str(src_fmu), "--source-only"]) == 0
-    unz = tmp_path / "unzipped"
-    with zipfile.ZipFile(src_fmu) as zf:
-        assert not [n for n in zf.namelist() if n.startswith("binaries/")]
-        zf.extractall(unz)
-    (tmp_path / "build").mkdir()
-    build_platform_binary(unz, build_dir=tmp_path / "build")
+    unz = build_with_fmpy(src_fmu, tmp_path)
     assert validate_fmu(str(unz)) == []
     dt = 1.0 / 35.0
     out = ["beta", "zeta", "state.beta_dot"]
@@ -585,7 +560,7 @@ def test_rt_fmu_of_a_hand_written_fmu_with_a_parameter_set(tmp_path):
     res = simulate_fmu(str(path), stop_time=FRAMES * dt, output_interval=dt, input=sig,
                        output=states + ["y", "a", "F"])
     U_rec = res["F"].reshape(-1, 1)
-    X_py = _python_frames(plant, fs, 2, np.full(2, 1.5), U_rec[1:])  # AB2: beta = 1.5
+    X_py = family_frames(plant, fs, 2, np.full(2, 1.5), U_rec[1:])  # AB2: beta = 1.5
     Y_py = np.array([plant.output(X_py[k], U_rec[k]) for k in range(FRAMES + 1)])
     for got, want in ((np.column_stack([res[s] for s in states]), X_py),
                       (np.column_stack([res["y"], res["a"]]), Y_py)):
@@ -716,3 +691,46 @@ def test_me_fmu_parameter_set_by_the_loader(me_fmus):
     for i, b_d in enumerate(dampers):
         J = evaluate(make_problem(load_plant("rotor", {"B_D": b_d}), 35.0, 2), beta).J
         assert abs(res.J[i] - J) <= 1e-9 * J
+
+
+def test_me_fmu_state_get_set_free(me_fmus):
+    """canGetAndSetFMUstate: a state taken by fmi2GetFMUstate (FMPy) at (t1, x1, u1) with a
+    parameter set is restored by fmi2SetFMUstate after time, states and inputs moved on: the
+    derivatives are the rotor's at (x1, u1) with that parameter (1e-14 of the largest: the
+    same compiled expressions), the states and inputs exactly; fmi2FreeFMUstate
+    releases it. fmi2SetContinuousStates is refused outside continuous-time mode."""
+    path, plant = me_fmus["rotor"]
+    md = read_model_description(str(path))
+    assert md.modelExchange.canGetAndSetFMUstate is True
+    want = load_plant("rotor", ROTOR_SET)
+    m = _Model(path, _fmi_set(ROTOR_SET))
+    n = plant.n
+    try:
+        op = want.trim()
+        x1, u1 = op.x0 + 0.02, op.u0 + 0.01
+        m.fmu.setTime(0.5)
+        m.fmu.setContinuousStates((ctypes.c_double * n)(*x1), n)
+        m.fmu.setReal([m.vr[k] for k in plant.input_names], u1.tolist())
+        state = m.fmu.getFMUstate()
+        m.fmu.setTime(0.9)
+        m.fmu.setContinuousStates((ctypes.c_double * n)(*(x1 + 0.1)), n)
+        m.fmu.setReal([m.vr[k] for k in plant.input_names], (u1 - 0.05).tolist())
+        dx_moved = (ctypes.c_double * n)()
+        m.fmu.getDerivatives(dx_moved, n)
+        m.fmu.setFMUstate(state)
+        x = (ctypes.c_double * n)()
+        m.fmu.getContinuousStates(x, n)
+        assert list(x) == x1.tolist()
+        assert m.fmu.getReal([m.vr[k] for k in plant.input_names]) == u1.tolist()
+        dx = (ctypes.c_double * n)()
+        m.fmu.getDerivatives(dx, n)
+        ref = want.rhs_function(x1, u1).full().ravel()
+        np.testing.assert_allclose(np.array(dx), ref, rtol=0, atol=1e-14 * np.max(np.abs(ref)))
+        assert np.max(np.abs(np.array(dx) - np.array(dx_moved))) > 1e-6
+        m.fmu.freeFMUstate(state)
+        assert not state  # set to NULL
+        m.fmu.enterEventMode()
+        with pytest.raises(Exception, match="status 3"):
+            m.fmu.setContinuousStates((ctypes.c_double * n)(*x1), n)
+    finally:
+        m.close()
