@@ -20,10 +20,16 @@ from optdisc.design.checks import (
     lemma_conditions,
     pbh_margins,
 )
-from optdisc.design.ipopt_reduced import ON_BOUND_RTOL
+from optdisc.design.ipopt_reduced import IPOPT_DEFAULTS, ON_BOUND_RTOL, _acceptable_abort
 from optdisc.families.base import FAST_MODE_STEP
 from optdisc.families.registry import get_family
-from optdisc.fidelity import adjoint_state, cost, evaluate, value_and_gradient
+from optdisc.fidelity import (
+    adjoint_state,
+    cost,
+    evaluate,
+    simulator_radius_derivatives,
+    value_and_gradient,
+)
 from optdisc.model.loading import load_plant
 from optdisc.numerics.lyapunov import TriangularLyapunov
 from optdisc.problem.augmented import make_problem
@@ -139,3 +145,37 @@ def test_lemma_conditions_equal_the_margins_test(benchmark_plants, steps, n):
     full = (_controllable(pbh_margins(F, p.Z)[0], F.shape[0]),
             _controllable(pbh_margins(F.T, p.M)[0], F.shape[0]))
     assert lemma_conditions(p, beta) == full
+
+
+def test_margin_design_whose_line_search_aborts_is_a_kkt_point(rotor):
+    """The rotor's two-step order-0 family at 35 Hz from the default start ends on the
+    margin, where IPOPT's line search aborts at an iterate within its acceptable tolerances:
+    that iterate is the answer, a KKT point of J on the margin (gradient of J plus a
+    non-negative multiplier times the radius gradient below ``KKT_RTOL J``)."""
+    problem = make_problem(rotor, 35.0, "2-step-order0")
+    r = design(problem)
+    assert r.converged and r.stable, r.message
+    top = 1.0 - design_margin(problem)
+    rho, drho, _ = simulator_radius_derivatives(problem, r.beta)
+    assert rho <= top
+    _, g = value_and_gradient(problem, adjoint_state(problem, r.beta))
+    lam = -float(g @ drho) / float(drho @ drho)
+    assert lam >= 0.0
+    assert np.max(np.abs(g + lam * drho)) <= KKT_RTOL * r.J
+
+
+def _stats(status, du, pr, mu):
+    return {"return_status": status,
+            "iterations": {"inf_du": [1.0, du], "inf_pr": [0.0, pr], "mu": [0.1, mu]}}
+
+
+def test_acceptable_abort_judges_the_last_iterate():
+    """Only a line-search abort whose last iterate meets IPOPT's acceptable tolerances is
+    accepted (each tolerance failing alone refuses it; other statuses are never judged)."""
+    opts = IPOPT_DEFAULTS
+    tol = opts["acceptable_tol"]
+    assert _acceptable_abort(_stats("Error_In_Step_Computation", 0.5 * tol, 0.0, 1e-9), opts)
+    for du, pr, mu in ((2 * tol, 0.0, 1e-9), (0.5 * tol, 1e-6, 1e-9), (0.5 * tol, 0.0, 2 * tol)):
+        assert not _acceptable_abort(_stats("Error_In_Step_Computation", du, pr, mu), opts)
+    assert not _acceptable_abort(_stats("Restoration_Failed", 0.0, 0.0, 1e-9), opts)
+    assert not _acceptable_abort({"return_status": "Error_In_Step_Computation"}, opts)

@@ -119,7 +119,7 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_ca
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
            "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian",
            "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL",
-           "coefficient_range"]
+           "coefficient_range", "LINE_SEARCH_ABORTS"]
 
 #: A run whose best J has fallen by no more than :data:`STALL_RTOL` (relative) over
 #: :data:`STALL_ITER` iterations, off the margin, has stalled: IPOPT is stopped (its iteration
@@ -770,7 +770,8 @@ def solve(problem: DesignProblem | Objective, beta0,
     if stalled:
         return _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases,
                         box, t0)
-    if not stats.get("success", False):
+    acceptable = _acceptable_abort(stats, ipopt_opts)
+    if not stats.get("success", False) and not acceptable:
         if status == "Diverging_Iterates":
             raise SolverError(
                 f"IPOPT (reduced space) at fs = {problem.fs:g} Hz: the coefficients diverge "
@@ -802,8 +803,12 @@ def solve(problem: DesignProblem | Objective, beta0,
             return res
         raise SolverError(
             f"IPOPT (reduced space) failed at fs = {problem.fs:g} Hz: return status {status} "
-            f"after {iterations} iterations ({oracle.failures} evaluations at unstable beta)")
+            f"after {iterations} iterations ({oracle.failures} evaluations at unstable beta)"
+            f"{_last_errors(stats)}")
     detail = f"IPOPT status {status}; {oracle.failures} trial point(s) unstable (cut back)"
+    if acceptable:
+        detail = f"IPOPT status {status} {acceptable}; {oracle.failures} trial point(s) " \
+                 "unstable (cut back)"
     res = problem.finish(beta, solver="ipopt-reduced", beta0=start.beta, iterations=iterations,
                  evaluations=oracle.evaluations,
                  lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves, wall_s=wall,
@@ -815,6 +820,52 @@ def solve(problem: DesignProblem | Objective, beta0,
         raise SolverError(f"IPOPT (reduced space) returned an unstable beta {beta.tolist()} "
                           f"(spectral radius {res.spectral_radius:.6g}, status {status})")
     return res
+
+
+#: IPOPT return statuses after which the last iterate is judged by IPOPT's acceptable
+#: tolerances (:func:`_acceptable_abort`): its line search found no acceptable step.
+LINE_SEARCH_ABORTS = ("Error_In_Step_Computation",)
+
+
+def _last_errors(stats) -> str:
+    """The last iterate's dual infeasibility, constraint violation and barrier parameter as
+    IPOPT reported them (empty where it reported none), for a message."""
+    its = stats.get("iterations") or {}
+    try:
+        du, pr, mu = (float(its[k][-1]) for k in ("inf_du", "inf_pr", "mu"))
+    except (KeyError, IndexError, TypeError):
+        return ""
+    return (f"; at the last iterate dual infeasibility {du:.2e}, constraint violation "
+            f"{pr:.2e}, barrier parameter {mu:.1e} (scaled: J / J_ref)")
+
+
+def _acceptable_abort(stats, ipopt_opts) -> str:
+    """Where IPOPT's line search aborted (:data:`LINE_SEARCH_ABORTS`) at an iterate that meets
+    its acceptable tolerances, the account of it for the result's detail; else empty.
+
+    The iterate meets them when its dual infeasibility and barrier parameter (the
+    complementarity IPOPT holds it to) are at most ``acceptable_tol`` and its constraint
+    violation at most ``acceptable_constr_viol_tol``: the tolerances of IPOPT's own
+    "acceptable" exit (:data:`IPOPT_DEFAULTS`), which also asks that they hold for
+    ``acceptable_iter`` iterations. On a margin where J's derivatives grow like powers of
+    ``1 / (1 - rho)`` the line search can abort before that count (the rotor's two-step
+    order-0 family at 35 Hz: dual infeasibility 6e-7 and J constant to 1e-9 at the abort);
+    its iterate is then the answer, a KKT point to the acceptable tolerance."""
+    if stats.get("return_status") not in LINE_SEARCH_ABORTS:
+        return ""
+    its = stats.get("iterations") or {}
+    try:
+        du, pr, mu = (float(its[k][-1]) for k in ("inf_du", "inf_pr", "mu"))
+    except (KeyError, IndexError, TypeError):
+        return ""
+    tol = float(ipopt_opts.get("acceptable_tol", IPOPT_DEFAULTS["acceptable_tol"]))
+    viol = float(ipopt_opts.get("acceptable_constr_viol_tol",
+                                IPOPT_DEFAULTS["acceptable_constr_viol_tol"]))
+    if not (max(du, mu) <= tol and pr <= viol):
+        return ""
+    return (f"(its line search aborted) at an iterate within its acceptable tolerances: "
+            f"dual infeasibility {du:.1e} and barrier parameter {mu:.1e} <= acceptable_tol "
+            f"{tol:g}, constraint violation {pr:.1e} <= {viol:g} (scaled: J / J_ref)")
 
 
 def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases, box, t0):
