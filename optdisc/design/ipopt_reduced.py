@@ -76,8 +76,13 @@ Unstable beta: where ``Phi_bar(beta)`` is unstable the callback returns J = inf 
 gradient); CasADi reports a failed evaluation to IPOPT, and IPOPT's line search cuts the step
 back (verified in the tests: from the default start at 25 Hz two-step two trial points are
 unstable and the answer is stable and optimal). The answer is checked for stability, and
-IPOPT's return status must be a success (``stats()["success"]``); otherwise
-:class:`~optdisc.errors.SolverError` names the status. The iteration limit
+IPOPT's return status must be a success (``stats()["success"]``), or a line-search abort
+(:data:`LINE_SEARCH_ABORTS`) at an iterate within IPOPT's acceptable tolerances (its
+dual infeasibility, barrier parameter and constraint violation: :func:`_acceptable_abort`;
+on a margin J's derivatives grow like powers of ``1 / (1 - rho)`` and the line search can
+abort there before IPOPT's own acceptable exit counts its iterations); otherwise
+:class:`~optdisc.errors.SolverError` names the status and the last iterate's errors. The
+iteration limit
 (``Maximum_Iterations_Exceeded``) is not an error: the last iterate is returned with
 ``converged=False``.
 """
