@@ -6,9 +6,10 @@ plants of ``benchmarks/bench_design.py`` (two-step, 50 Hz) with n = 10, 25, 50, 
 augmented size, one Lyapunov solve of that size (``solve_dlyap`` of ``Phi_bar`` at the
 start, one BLAS thread as in the library's kernels: the unit "eq"), J alone, J with its
 gradient (the design path's calls) and J's exact Hessian in eq, and one default design (no
-options: wall time, iterations, eq, whether the coefficient range was imposed, the
-coefficients' span and how many lie on the range, the simulator radius against
-``1 - margin``); then the rotor's two rich-family designs as ``optdisc design`` runs them
+options: wall time, iterations (per phase where the first hands over), eq, whether the
+coefficient range was imposed, the coefficients' span and how many lie on the range, the
+simulator radius against ``1 - margin``); then the rotor's two rich-family designs as
+``optdisc design`` runs them
 (``--fs 35 --steps 1 --structure full`` and ``--fs 25 --steps 2 --order 0``: the multi-start
 search, through the API), and a ``--jobs 2`` study of the rotor at 25, 30 and 35 Hz with the
 default two-step family and both rich families. The machine's load (``os.getloadavg``) is
@@ -104,7 +105,8 @@ def size_row(n: int) -> dict:
             "design_eq": cpu / eq,
             "converged": r.converged, "lo": float(r.beta.min()), "hi": float(r.beta.max()),
             "on": len(r.on_bounds), "n_params": problem.n_params, "ranged": bool(r.bounds),
-            "rho": r.simulator_spectral_radius, "top": 1.0 - margin, "result": r}
+            "rho": r.simulator_spectral_radius, "top": 1.0 - margin, "result": r,
+            "phases": tuple(p.iterations for p in r.phases)}
 
 
 def rich_row(label: str, fs: float, family: str) -> dict:
@@ -147,16 +149,25 @@ def study_rows(jobs: int) -> tuple[float, list]:
     return wall, rows
 
 
+def iterations(row) -> str:
+    """A design's iterations, with those of each phase where more than one ran (the first
+    phase, then the margin phase with the coefficient range where it was imposed)."""
+    phases = row["phases"]
+    return f"{row['it']}" if len(phases) < 2 else \
+        f"{row['it']} ({' + '.join(str(k) for k in phases)})"
+
+
 def table(rows, rich, study, jobs) -> str:
     out = ["| n | plant | augmented size | one Lyapunov solve (ms) | J (eq) | J + gradient (eq) "
            "| exact Hessian (eq) "
-           "| design wall (s) | design CPU (s) | iterations | design (eq) | converged "
+           "| design wall (s) | design CPU (s) | iterations (per phase) | design (eq) "
+           "| converged "
            "| range imposed | beta range | on the range | simulator radius / 1 - margin |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['n']} | {r['what']} | {r['size']} | {r['eq'] * 1e3:.2f} | "
                    f"{r['J']:.2f} | {r['Jg']:.2f} | {r['H']:.2f} | {r['wall']:.2f} | "
-                   f"{r['cpu']:.2f} | {r['it']} | "
+                   f"{r['cpu']:.2f} | {iterations(r)} | "
                    f"{r['design_eq']:.0f} | {'yes' if r['converged'] else 'NO'} | "
                    f"{'yes' if r['ranged'] else 'no'} | "
                    f"[{r['lo']:.3f}, {r['hi']:.3f}] | {r['on']} of {r['n_params']} | "
