@@ -4,8 +4,10 @@ design path's J and Lemma tests agree with their references.
 Tolerances. The coefficient range is imposed with IPOPT's bounds unrelaxed, so a coefficient
 lies in it exactly; the KKT test of a box-constrained answer allows a gradient of ``1e-6 J``
 (IPOPT stops at ``1e-10 J_ref`` on the scaled NLP error; the barrier leaves an active bound's
-multiplier, not the gradient, near zero). J of the block solve against the whole-matrix sum:
-``1e-12`` relative (both solve the same equations; they differ by rounding).
+multiplier, not the gradient, near zero); the same ``1e-6 J`` bounds the KKT residual of an
+answer on the margin (its multiplier fitted by least squares). J of the block solve against
+the whole-matrix sum: ``1e-12`` relative (both solve the same equations; they differ by
+rounding).
 """
 
 from __future__ import annotations
