@@ -254,7 +254,7 @@ def test_cli_trim_design_and_refusals(osc, capsys, tmp_path):
     rep = json.loads(out)
     assert code == 0 and rep["converged"] and rep["jacobian_method"] == "directional derivatives"
     code, out, _ = cli(capsys, "evaluate", path, "--fs", FS, "--formula", "AB2")
-    assert code == 0 and "A, B, C, D by directional derivatives" in out
+    assert code == 0 and "A, B, C, D by the FMU's directional derivatives" in out
     code, out, err = cli(capsys, "compare", path, "--fs", FS, "--solvers", "ipopt,newton")
     assert code == 0 and "| 20 | 2 | newton | converged |" in out, err
     code, out, err = cli(capsys, "simulate", path, "--fs", FS, "--formula", "AB2", "--input",

@@ -206,8 +206,11 @@ def jacobian_record(problem: DesignProblem, fidelity) -> dict:
 def print_jacobian_note(record: dict) -> None:
     """One line saying how A, B, C, D were computed, unless exactly (by automatic
     differentiation); J's estimated error from them is printed beside J."""
-    if record["jacobian_method"] != "exact":
-        print(f"A, B, C, D by {record['jacobian_method']} (estimated largest error of an entry "
+    method = record["jacobian_method"]
+    if method == "directional derivatives":
+        print("A, B, C, D by the FMU's directional derivatives (exact as the FMU computes them)")
+    elif method != "exact":
+        print(f"A, B, C, D by {method} (estimated largest error of an entry "
               f"{record['jacobian_error_estimate']:.1e})")
 
 
