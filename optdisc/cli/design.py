@@ -221,7 +221,8 @@ def run(args) -> int:
                        **({} if found is None else {
                            "distinct_minima": found.distinct_minima, "minima": found.minima,
                            "search_runs": found.runs, "search_failed": found.failed,
-                           "search_unconverged": found.unconverged}),
+                           "search_unconverged": found.unconverged,
+                           "search_pruned": found.pruned}),
                        "augmented_size": problem.size},
             model=plant.name, parameters=plant_parameters(plant), environment=problem.env,
             family=problem.family))
@@ -254,5 +255,5 @@ def run(args) -> int:
                   f"{', '.join(f'{j:.6g}' for j in found.minima)}" if found.minima
                   else "no run converged")
         print(f"search: {found.runs} runs ({found.failed} failed, {found.unconverged} not "
-              f"converged), {minima}")
+              f"converged, {found.pruned} stopped as probes), {minima}")
     return status

@@ -1,10 +1,11 @@
-"""A design that searches beyond one start: classical members, the optimum of the next
-smaller nested family, the diagonal optimum inside a full structure, neighbouring rates'
-optima and seeded random starts; it reports how many distinct minima it saw (converged runs)
-and how many runs did not converge.
+"""A design that searches beyond one start: classical members, the optima of the smaller
+families nested in this one (one step fewer, one more order condition, diagonal inside a full
+structure), neighbouring rates' optima and seeded random starts; it reports how many distinct
+minima it saw (converged runs), how many runs did not converge and how many starts it stopped
+because they could not win.
 
 Families with several coefficients per state have several local minima, far apart in J. The
-search runs the solver from, in this order:
+search starts the solver from:
 
 1. every stable classical member of the family
    (:meth:`~optdisc.families.base.FormulaFamily.start_candidates`) and, for a free full-structure
@@ -19,27 +20,71 @@ search runs the solver from, in this order:
 5. ``starts`` seeded random starts around the best answer so far (Gaussian, ``spread``
    relative to ``1 + |beta|``; unstable draws are skipped and count against the budget).
 
+Starts 1-4 are screened by J before any optimisation: they run in ascending order of J at
+the start (duplicates once), so the first run starts where J is lowest. Once a run has given a
+stable answer (the incumbent), every further start is a probe first (:class:`StartRunner`):
+the solver runs :data:`PROBE_ITER` iterations from it; a probe that converges within them is
+a run like any other, one whose J has fallen below the incumbent's (by more than
+:data:`MINIMA_RTOL`) is run to its end from the same start (the probe is the beginning of
+that run), and one still at or above the incumbent is stopped: it cannot win by the probe's
+evidence (counted in ``pruned``). A better minimum is lost only where a run from a start stays
+above the incumbent for its first :data:`PROBE_ITER` iterations and then falls below it; on
+the rotor the probes stopped are the runs that end at the incumbent's minimum (the free
+families' runs on the design margin cost hundreds of iterations each to get there). The
+nested searches of one search are made once each (the nested family's diagonal family and
+the diagonal family's nested family are one).
+
+Where the best answer lies on the design margin (the free families' minima on the rotor), the
+reduced-space IPOPT's constrained phase ends at J's acceptable level: its runs from different
+starts agree on J to about 1e-8 only. The search then takes at most :data:`POLISH_ITER` Newton
+steps on the active margin (:func:`polish_on_margin`) and keeps each one that lowers J.
+
 The budget is stated in solver runs: at most ``len(members) + 2 + len(previous) + starts``
 at this level, plus the nested searches (with ``starts // 2`` random starts each).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import OptdiscError
-from ..fidelity import is_stable, spectral_radius
+from ..fidelity import (
+    adjoint_state,
+    hessian_at,
+    is_stable,
+    simulator_radius_derivatives,
+    spectral_radius,
+    value_and_gradient,
+)
 from ..problem.augmented import DesignProblem, make_problem
-from .result import DesignResult
-from .start import exact_candidates, labelled_start
+from .checks import design_margin, finish, margin_note
+from .result import DesignResult, Phase
+from .start import StartPoint, exact_candidates, labelled_start
 
-__all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL", "MAX_STARTS", "check_search_options"]
+__all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL", "MAX_STARTS", "check_search_options",
+           "StartRunner", "PROBE_ITER", "screened", "polish_on_margin", "POLISH_ITER"]
 
 #: Two answers are the same minimum when their J agree to this relative tolerance (the
 #: solvers' agreement is 1e-6).
 MINIMA_RTOL = 1e-6
+
+#: Iterations of a probe (:class:`StartRunner`): every start after the first answer runs
+#: this many before it is run to its end or stopped. The rotor's rich-family runs that end at
+#: a new best answer are below the incumbent within 20 iterations; the runs that end at the
+#: incumbent's minimum take 40 to 230.
+PROBE_ITER = 30
+
+#: Most Newton steps of :func:`polish_on_margin` (from the converged answer it takes two or
+#: three before J's rounding decides).
+POLISH_ITER = 5
+
+#: How far beyond ``1 - margin`` a polished answer's simulator radius may lie: the rounding
+#: of a radius computed from an eigenvalue (a step lands on the margin to a few ulps; IPOPT's
+#: own violation tolerance, ``constr_viol_tol`` 1e-10, would be worth 1e-9 of J).
+RADIUS_ATOL = 1e-14
 
 
 @dataclass(frozen=True)
@@ -48,10 +93,11 @@ class SearchResult:
 
     ``best`` is the stable answer of lowest J (converged or not: its own ``converged`` says
     which), ``minima`` the distinct J values of the converged answers (ascending), ``runs``
-    the solver runs made at this level, ``failed`` the runs that raised (an accuracy or
-    stability error), ``unconverged`` the stable answers not converged (stopped by the
-    iteration limit, or beyond the design margin: their J is no minimum), ``sources`` the
-    start of each run, in order.
+    the solver runs made at this level (probes included), ``failed`` the runs that raised (an
+    accuracy or stability error), ``unconverged`` the stable answers not converged (stopped by
+    the iteration limit, or beyond the design margin: their J is no minimum), ``pruned`` the
+    probes stopped at or above the incumbent's J (module docstring), ``sources`` the start of
+    each run, in order.
     """
 
     best: DesignResult
@@ -60,6 +106,7 @@ class SearchResult:
     failed: int
     sources: tuple[str, ...]
     unconverged: int = 0
+    pruned: int = 0
 
     @property
     def distinct_minima(self) -> int:
@@ -106,6 +153,173 @@ def check_search_options(starts, seed, spread=0.05) -> None:
         raise ParameterValueError(f"spread must be a finite positive number, got {spread!r}")
 
 
+class StartRunner:
+    """Runs a design from one start after another and keeps the answers, probing every start
+    once an incumbent (a stable answer) is known (module docstring).
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    solver : str
+        A registered solver.
+    probe_iter : int
+        Iterations of a probe (:data:`PROBE_ITER`; 0 runs every start to its end).
+    **options
+        Passed to the solver (a ``max_iter`` below ``probe_iter`` makes every run a whole
+        one).
+
+    Attributes
+    ----------
+    results : list of DesignResult
+        The answers of the whole runs and of the probes that converged, in order.
+    sources : list of str
+        The start of each run, in order.
+    failed, pruned : int
+        Runs that raised; probes stopped at or above the incumbent's J.
+    last_error : OptdiscError or None
+        The error of the last run that raised.
+    """
+
+    def __init__(self, problem: DesignProblem, solver: str, *, probe_iter: int = PROBE_ITER,
+                 **options):
+        self.problem, self.solver, self.options = problem, solver, options
+        limit = options.get("max_iter")
+        self.probe_iter = probe_iter if limit is None or limit > probe_iter else 0
+        self.results: list[DesignResult] = []
+        self.sources: list[str] = []
+        self.failed = self.pruned = 0
+        self.last_error = None
+
+    @property
+    def incumbent(self) -> DesignResult | None:
+        """The stable answer of lowest J so far (``None`` before the first)."""
+        good = [r for r in self.results if r.stable and np.isfinite(r.J)]
+        return min(good, key=lambda r: r.J) if good else None
+
+    def _design(self, start, **extra):
+        from . import design
+
+        return design(self.problem, self.solver, beta0=start, **{**self.options, **extra})
+
+    def run(self, label: str, start) -> None:
+        """Design from ``start`` (a :class:`~optdisc.design.start.StartPoint`, a beta, or
+        ``None`` for the automatic stable start), probing it first when an incumbent is
+        known."""
+        self.sources.append(label)
+        try:
+            if start is not None and not isinstance(start, StartPoint):
+                start = labelled_start(self.problem, start, label)
+            best = self.incumbent
+            if best is not None and self.probe_iter:
+                probe = self._design(start, max_iter=self.probe_iter)
+                if probe.converged:
+                    self.results.append(probe)
+                    return
+                if not (probe.stable and probe.J < best.J * (1.0 - MINIMA_RTOL)):
+                    self.pruned += 1
+                    return
+            self.results.append(self._design(start))
+        except OptdiscError as exc:
+            self.failed += 1
+            self.last_error = exc
+
+
+def screened(problem: DesignProblem, candidates) -> list[StartPoint]:
+    """The stable ``(label, beta)`` candidates as starts in ascending order of J at them (the
+    order of ``candidates`` among equal J), each distinct beta once."""
+    points: list[StartPoint] = []
+    for label, b in candidates:
+        b = np.asarray(b, dtype=float)
+        if b.size != problem.n_params or any(np.array_equal(b, q.beta) for q in points):
+            continue
+        if not is_stable(spectral_radius(problem.phibar(b))):
+            continue
+        try:
+            points.append(labelled_start(problem, b, label))
+        except OptdiscError:
+            continue
+    return sorted(points, key=lambda q: q.J)
+
+
+def polish_on_margin(problem: DesignProblem, result: DesignResult,
+                     margin: float | None = None) -> DesignResult:
+    """``result`` moved by Newton steps on the active design margin, each kept only when it
+    stays within the margin and lowers J; ``result`` itself where the margin is not active.
+
+    The margin is active when the simulator spectral radius ``rho`` is within twice the margin
+    of ``1 - margin`` (:func:`~optdisc.design.ipopt_reduced.near_margin`) and its least-squares
+    multiplier ``lam = -g^T c / c^T c`` is positive (``g`` J's gradient, ``c`` the radius's):
+    J would fall beyond the margin. A step solves the equality-constrained Newton model
+    ``min g^T d + d^T (H + lam H_rho) d / 2`` subject to ``rho + c^T d = 1 - margin`` (``H``,
+    ``H_rho`` J's and the radius's exact Hessians, :func:`~optdisc.fidelity.hessian_at`,
+    :func:`~optdisc.fidelity.simulator_radius_derivatives`) on the null space of ``c``; where its
+    reduced Hessian is not positive definite there is no minimizer model and no step. It is
+    invariant to the units of beta and to the scale of J. Only a converged answer with no box
+    is polished (on a bound the gradient need not vanish).
+    """
+    from .ipopt_reduced import near_margin
+
+    if not (result.converged and result.stable and not result.bounds):
+        return result
+    margin = design_margin(problem, margin)
+    top = 1.0 - margin
+    if result.simulator_spectral_radius <= near_margin(margin):
+        return result
+    beta, J, steps, solves = np.asarray(result.beta, dtype=float), float(result.J), 0, 0
+    t0 = time.perf_counter()
+    state = None
+    for _ in range(POLISH_ITER):
+        try:
+            st = adjoint_state(problem, beta)
+            _, g = value_and_gradient(problem, st)
+            H = hessian_at(problem, st)
+            rho, c, Hc = simulator_radius_derivatives(problem, beta)
+        except OptdiscError:
+            break
+        solves += 2 + beta.size
+        cc = float(c @ c)
+        if not cc > 0.0:
+            break
+        lam = -float(g @ c) / cc
+        if not lam > 0.0:
+            break
+        W = H + lam * Hc
+        Q, _ = np.linalg.qr(np.column_stack([c, np.eye(beta.size)]))
+        Z = Q[:, 1:beta.size]
+        dn = (top - rho) * c / cc
+        try:
+            R = np.linalg.cholesky(Z.T @ W @ Z)
+        except np.linalg.LinAlgError:
+            break
+        dz = np.linalg.solve(R.T, np.linalg.solve(R, -Z.T @ (g + W @ dn)))
+        trial = beta + dn + Z @ dz
+        try:
+            st_t = adjoint_state(problem, trial)
+            J_t, _ = value_and_gradient(problem, st_t)
+        except OptdiscError:
+            break
+        solves += 2
+        if not (st_t.simulator_spectral_radius <= top + RADIUS_ATOL and J_t < J):
+            break
+        beta, J, state, steps = trial, float(J_t), st_t, steps + 1
+    if not steps:
+        return result
+    detail = (f"{steps} Newton step(s) on the active design margin lowered J from "
+              f"{result.J:.12g} to {J:.12g}")
+    names = list(result.parameter_names)
+    return finish(problem, beta, solver=result.solver, beta0=result.beta0,
+                  iterations=result.iterations + steps,
+                  evaluations=result.evaluations + steps,
+                  lyapunov_solves=result.lyapunov_solves + solves,
+                  wall_s=result.wall_s + time.perf_counter() - t0, converged=True,
+                  stop_reason=result.stop_reason, stop_detail=detail, start=result.start,
+                  phases=(*result.phases, Phase("margin Newton", steps, detail)),
+                  notes=[t for t in result.notes
+                         if t != margin_note(result.simulator_spectral_radius, margin)],
+                  on_bounds=[names.index(b) for b in result.on_bounds],
+                  bounds=result.bounds, history=result.history, margin=margin, state=state)
+
+
 def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4,
            seed: int = 0, previous=(), spread: float = 0.05, nested: bool = True,
            **options) -> SearchResult:
@@ -126,7 +340,7 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
     spread : float
         Relative size of the random perturbations.
     nested : bool
-        Also start from the nested and diagonal families' optima.
+        Also start from the nested, raised-order and diagonal families' optima.
     **options
         Passed to the solver.
 
@@ -135,64 +349,57 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
     OptdiscError
         When no start gives a design (the last error is raised).
     """
-    from . import DEFAULT_SOLVER, design
+    return _search(problem, solver, starts=starts, seed=seed, previous=previous, spread=spread,
+                   nested=nested, memo={}, **options)
+
+
+def _search(problem, solver, *, starts, seed, previous, spread, nested, memo, **options):
+    from . import DEFAULT_SOLVER
 
     check_search_options(starts, seed, spread)
     solver = DEFAULT_SOLVER if solver is None else solver
     fam, n = problem.family, problem.n
     cands: list[tuple[str, np.ndarray]] = []
-
-    def add(label, b):
-        b = np.asarray(b, dtype=float)
-        if b.size == problem.n_params and is_stable(spectral_radius(problem.phibar(b))):
-            cands.append((label, b))
-
     for name, b in fam.start_candidates(n):
-        add(f"classical member {name}", b)
-    for name, b in exact_candidates(problem):
-        add(name, b)
+        cands.append((f"classical member {name}", b))
+    cands += exact_candidates(problem)
     if nested:
         for label, other in (("nested", fam.nested_family()),
                              ("diagonal", fam.diagonal_family())):
             if other is None or other is fam or not _has_free(other, n):
                 continue
-            try:
-                sub = search(_problem_for(problem, other), solver, starts=starts // 2,
-                             seed=seed + 1, spread=spread, nested=True, **options)
-                add(f"{label} family {other.name} optimum", embed(other, sub.best.beta, fam, n))
-            except OptdiscError:
-                pass
+            if other.name not in memo:
+                try:
+                    memo[other.name] = _search(
+                        _problem_for(problem, other), solver, starts=starts // 2,
+                        seed=seed + 1, previous=(), spread=spread, nested=True, memo=memo,
+                        **options).best.beta
+                except OptdiscError:
+                    memo[other.name] = None
+            if memo[other.name] is not None:
+                cands.append((f"{label} family {other.name} optimum",
+                              embed(other, memo[other.name], fam, n)))
     for j, b in enumerate(previous):
-        add(f"neighbouring rate {j}", b)
-    results, sources, failed = [], [], 0
-    last_error = None
-
-    def run(label, b):
-        nonlocal failed, last_error
-        sources.append(label)
-        try:
-            start = None if b is None else labelled_start(problem, b, label)
-            results.append(design(problem, solver, beta0=start, **options))
-        except OptdiscError as exc:
-            failed += 1
-            last_error = exc
-
-    if not cands:  # no classical member stable: the automatic stable start
-        run("automatic stable start", None)
-    for label, b in cands:
-        run(label, b)
+        cands.append((f"neighbouring rate {j}", b))
+    runner = StartRunner(problem, solver, **options)
+    points = screened(problem, cands)
+    if not points:  # no classical member stable: the automatic stable start
+        runner.run("automatic stable start", None)
+    for point in points:
+        runner.run(point.source, point)
     rng = np.random.default_rng(seed)
     for k in range(int(starts)):
-        if not results:
+        best = runner.incumbent
+        if best is None:
             break
-        center = min(results, key=lambda r: r.J).beta
+        center = best.beta
         b = center + spread * (1.0 + np.abs(center)) * rng.normal(size=center.size)
         if is_stable(spectral_radius(problem.phibar(b))):
-            run(f"random start {k} (seed {seed})", b)
-    good = [r for r in results if r.stable and np.isfinite(r.J)]
+            runner.run(f"random start {k} (seed {seed})", b)
+    good = [r for r in runner.results if r.stable and np.isfinite(r.J)]
     if not good:
-        if last_error is not None:
-            raise last_error
+        if runner.last_error is not None:
+            raise runner.last_error
         from ..errors import NoStableStartError
         raise NoStableStartError(f"no stable start for the {fam.name} family at fs = "
                                  f"{problem.fs:g} Hz")
@@ -202,8 +409,12 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
         if r.converged and (not minima
                             or abs(r.J - minima[-1]) > MINIMA_RTOL * max(abs(r.J), 1e-300)):
             minima.append(float(r.J))
-    return SearchResult(good[0], tuple(minima), len(sources), failed, tuple(sources),
-                        sum(not r.converged for r in good))
+    best = polish_on_margin(problem, good[0], options.get("margin"))
+    if best is not good[0] and minima and minima[0] == good[0].J:
+        minima[0] = float(best.J)  # the same minimum, to J's accuracy
+    return SearchResult(best, tuple(minima), len(runner.sources), runner.failed,
+                        tuple(runner.sources), sum(not r.converged for r in good),
+                        runner.pruned)
 
 
 def _has_free(family, n: int) -> bool:
