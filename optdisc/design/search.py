@@ -322,7 +322,7 @@ def polish_on_margin(problem: DesignProblem, result: DesignResult,
 
 def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4,
            seed: int = 0, previous=(), spread: float = 0.05, nested: bool = True,
-           **options) -> SearchResult:
+           probe_iter: int = PROBE_ITER, **options) -> SearchResult:
     """Design ``problem`` from several starts (module docstring) and return the best.
 
     Parameters
@@ -340,7 +340,9 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
     spread : float
         Relative size of the random perturbations.
     nested : bool
-        Also start from the nested, raised-order and diagonal families' optima.
+        Also start from the nested and diagonal families' optima.
+    probe_iter : int
+        Iterations of a probe (:data:`PROBE_ITER`); 0 runs every start to its end.
     **options
         Passed to the solver.
 
@@ -350,10 +352,11 @@ def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4
         When no start gives a design (the last error is raised).
     """
     return _search(problem, solver, starts=starts, seed=seed, previous=previous, spread=spread,
-                   nested=nested, memo={}, **options)
+                   nested=nested, probe_iter=probe_iter, memo={}, **options)
 
 
-def _search(problem, solver, *, starts, seed, previous, spread, nested, memo, **options):
+def _search(problem, solver, *, starts, seed, previous, spread, nested, probe_iter, memo,
+            **options):
     from . import DEFAULT_SOLVER
 
     check_search_options(starts, seed, spread)
@@ -372,8 +375,8 @@ def _search(problem, solver, *, starts, seed, previous, spread, nested, memo, **
                 try:
                     memo[other.name] = _search(
                         _problem_for(problem, other), solver, starts=starts // 2,
-                        seed=seed + 1, previous=(), spread=spread, nested=True, memo=memo,
-                        **options).best.beta
+                        seed=seed + 1, previous=(), spread=spread, nested=True,
+                        probe_iter=probe_iter, memo=memo, **options).best.beta
                 except OptdiscError:
                     memo[other.name] = None
             if memo[other.name] is not None:
@@ -381,7 +384,7 @@ def _search(problem, solver, *, starts, seed, previous, spread, nested, memo, **
                               embed(other, memo[other.name], fam, n)))
     for j, b in enumerate(previous):
         cands.append((f"neighbouring rate {j}", b))
-    runner = StartRunner(problem, solver, **options)
+    runner = StartRunner(problem, solver, probe_iter=probe_iter, **options)
     points = screened(problem, cands)
     if not points:  # no classical member stable: the automatic stable start
         runner.run("automatic stable start", None)
