@@ -21,16 +21,16 @@ search starts the solver from:
    relative to ``1 + |beta|``; unstable draws are skipped and count against the budget).
 
 Starts 1-4 are screened by J before any optimisation: they run in ascending order of J at
-the start (duplicates once), so the first run starts where J is lowest. Once a run has given a
-stable answer (the incumbent), every further start is a probe first (:class:`StartRunner`):
-the solver runs :data:`PROBE_ITER` iterations from it; a probe that converges within them is
-a run like any other, one whose J has fallen below the incumbent's (by more than
-:data:`MINIMA_RTOL`) is run to its end from the same start (the probe is the beginning of
-that run), and one still at or above the incumbent is stopped: it cannot win by the probe's
-evidence (counted in ``pruned``). A better minimum is lost only where a run from a start stays
-above the incumbent for its first :data:`PROBE_ITER` iterations and then falls below it; on
-the rotor the probes stopped are the runs that end at the incumbent's minimum (the free
-families' runs on the design margin cost hundreds of iterations each to get there). The
+the start (each distinct beta once), so the first run starts where J is lowest. Once a run
+has given a converged stable answer (the incumbent), every further start is a probe first
+(:class:`StartRunner`): the solver runs :data:`PROBE_ITER` iterations from it. A probe that
+converges within them is a run like any other. A probe whose J is then within
+:data:`SAME_BASIN_RTOL` above the incumbent's, and not below it, is on its way to the
+incumbent's minimum and cannot beat it by more than that: it is stopped (counted in
+``pruned``). Every other probe (below the incumbent, or still far above it: perhaps on its way
+to another minimum) is run to its end from the same start (the probe is the beginning of that
+run). On the rotor the probes stopped are runs that end at the incumbent's minimum; the free
+families' runs on the design margin cost hundreds of iterations each to get there. The
 nested searches of one search are made once each (the nested family's diagonal family and
 the diagonal family's nested family are one).
 
@@ -65,17 +65,22 @@ from .result import DesignResult, Phase
 from .start import StartPoint, exact_candidates, labelled_start
 
 __all__ = ["SearchResult", "search", "embed", "MINIMA_RTOL", "MAX_STARTS", "check_search_options",
-           "StartRunner", "PROBE_ITER", "screened", "polish_on_margin", "POLISH_ITER"]
+           "StartRunner", "PROBE_ITER", "SAME_BASIN_RTOL", "screened", "polish_on_margin",
+           "POLISH_ITER", "RADIUS_ATOL"]
 
 #: Two answers are the same minimum when their J agree to this relative tolerance (the
 #: solvers' agreement is 1e-6).
 MINIMA_RTOL = 1e-6
 
 #: Iterations of a probe (:class:`StartRunner`): every start after the first answer runs
-#: this many before it is run to its end or stopped. The rotor's rich-family runs that end at
-#: a new best answer are below the incumbent within 20 iterations; the runs that end at the
-#: incumbent's minimum take 40 to 230.
+#: this many before it is run to its end or stopped. On the rotor's free two-step family at
+#: 25 Hz the runs that end at the incumbent's minimum take 120 to 230 iterations, and are
+#: within 1e-4 of its J after 30.
 PROBE_ITER = 30
+
+#: A probe whose J lies between the incumbent's and this much (relative) above it is on its
+#: way to the incumbent's minimum: it is stopped.
+SAME_BASIN_RTOL = 1e-3
 
 #: Most Newton steps of :func:`polish_on_margin` (from the converged answer it takes two or
 #: three before J's rounding decides).
@@ -96,8 +101,8 @@ class SearchResult:
     the solver runs made at this level (probes included), ``failed`` the runs that raised (an
     accuracy or stability error), ``unconverged`` the stable answers not converged (stopped by
     the iteration limit, or beyond the design margin: their J is no minimum), ``pruned`` the
-    probes stopped at or above the incumbent's J (module docstring), ``sources`` the start of
-    each run, in order.
+    probes stopped on their way to the incumbent's minimum (module docstring), ``sources`` the
+    start of each run, in order.
     """
 
     best: DesignResult
@@ -155,7 +160,7 @@ def check_search_options(starts, seed, spread=0.05) -> None:
 
 class StartRunner:
     """Runs a design from one start after another and keeps the answers, probing every start
-    once an incumbent (a stable answer) is known (module docstring).
+    once an incumbent (a converged stable answer) is known (module docstring).
 
     Parameters
     ----------
@@ -175,7 +180,7 @@ class StartRunner:
     sources : list of str
         The start of each run, in order.
     failed, pruned : int
-        Runs that raised; probes stopped at or above the incumbent's J.
+        Runs that raised; probes stopped on their way to the incumbent's minimum.
     last_error : OptdiscError or None
         The error of the last run that raised.
     """
@@ -192,7 +197,15 @@ class StartRunner:
 
     @property
     def incumbent(self) -> DesignResult | None:
-        """The stable answer of lowest J so far (``None`` before the first)."""
+        """The converged stable answer of lowest J so far (``None`` before the first): the J a
+        probe must beat (an answer stopped by the iteration limit is no minimum to beat)."""
+        good = [r for r in self.results if r.converged and r.stable and np.isfinite(r.J)]
+        return min(good, key=lambda r: r.J) if good else None
+
+    @property
+    def best(self) -> DesignResult | None:
+        """The stable answer of lowest J so far, converged or not (``None`` before the
+        first): the centre of the random starts."""
         good = [r for r in self.results if r.stable and np.isfinite(r.J)]
         return min(good, key=lambda r: r.J) if good else None
 
@@ -215,8 +228,9 @@ class StartRunner:
                 if probe.converged:
                     self.results.append(probe)
                     return
-                if not (probe.stable and probe.J < best.J * (1.0 - MINIMA_RTOL)):
-                    self.pruned += 1
+                if probe.stable and (best.J * (1.0 - MINIMA_RTOL) <= probe.J
+                                     <= best.J * (1.0 + SAME_BASIN_RTOL)):
+                    self.pruned += 1  # on its way to the incumbent's minimum
                     return
             self.results.append(self._design(start))
         except OptdiscError as exc:
@@ -392,7 +406,7 @@ def _search(problem, solver, *, starts, seed, previous, spread, nested, probe_it
         runner.run(point.source, point)
     rng = np.random.default_rng(seed)
     for k in range(int(starts)):
-        best = runner.incumbent
+        best = runner.best
         if best is None:
             break
         center = best.beta

@@ -10,10 +10,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..design import DEFAULT_SOLVER, design
-from ..design.search import MINIMA_RTOL, embed
+from ..design import DEFAULT_SOLVER
+from ..design.search import MINIMA_RTOL, StartRunner, embed, polish_on_margin, screened
 from ..design.start import exact_candidates
-from ..errors import OptdiscError
 from ..families.exact import ExactZOH
 from ..families.registry import family_for, get_family, get_formula
 from ..fidelity import evaluate, is_stable, spectral_radius
@@ -90,39 +89,47 @@ def _curve(label, kind, fs, J, minima, failed, coefs, target):
                  None if rate is None else 1.0 - rate / 35.0)
 
 
-def _design_best(pr, starts):
-    """Best converged stable design over ``starts`` (label, beta), the distinct minima and
-    the number of runs that failed (accuracy guard, no convergence)."""
-    results, failed = [], 0
-    for _, b in starts:
-        try:
-            r = design(pr, DEFAULT_SOLVER, beta0=b, max_iter=300)
-        except OptdiscError:
-            failed += 1
-            continue
-        if r.converged and r.stable:
-            results.append(r)
-        else:
-            failed += 1
+def _design_best(pr, starts, rng, random_starts):
+    """Best converged stable design over ``starts`` (label, beta) and ``random_starts``
+    seeded perturbations of the best answer (5 % of ``1 + |beta|``), polished on the design
+    margin where it lies there; the number of distinct minima and the number of runs that
+    failed (accuracy guard, no convergence). The starts run lowest J first, each after the
+    first a probe stopped when it cannot win (:class:`~optdisc.design.search.StartRunner`)."""
+    runner = StartRunner(pr, DEFAULT_SOLVER, max_iter=300)
+    points = screened(pr, [(lbl, b) for lbl, b in starts if b is not None])
+    if not points:
+        runner.run("automatic", None)
+    for point in points:
+        runner.run(point.source, point)
+    if runner.incumbent is not None:
+        for _ in range(random_starts):
+            best = runner.incumbent.beta
+            b = best + 0.05 * (1 + np.abs(best)) * rng.normal(size=best.size)
+            if is_stable(spectral_radius(pr.phibar(b))):
+                runner.run("random", b)
+    results = sorted((r for r in runner.results if r.converged and r.stable),
+                     key=lambda r: r.J)
+    failed = runner.failed + sum(not (r.converged and r.stable) for r in runner.results)
     if not results:
         return None, 0, failed
-    results.sort(key=lambda r: r.J)
     minima = []
     for r in results:
         if not minima or abs(r.J - minima[-1]) > MINIMA_RTOL * r.J:
             minima.append(r.J)
-    return results[0], len(minima), failed
+    return polish_on_margin(pr, results[0]), len(minima), failed
 
 
 def compute_beyond(fs_grid=BEYOND_GRID, families=BEYOND_FAMILIES, progress=None,
                    random_starts: int = 1, seed: int = 0) -> BeyondThePaper:
     """Sweep every family of ``families`` over ``fs_grid`` (see the module docstring).
 
-    Starts of each design (in this order): the family's stable classical members (and the
-    ZOH equivalent for a free full family, :func:`optdisc.design.start.exact_candidates`), the
-    optimum of its nested family (one step fewer) and of its diagonal counterpart at the same
-    rate, embedded, the optimum at the previous rate (continuation) and ``random_starts``
-    seeded perturbations of the best of these (5 % of ``1 + |beta|``). Budget: at most
+    Starts of each design: the family's stable classical members (and the ZOH equivalent for
+    a free full family, :func:`optdisc.design.start.exact_candidates`), the optimum of its
+    nested family (one step fewer) and of its diagonal counterpart at the same rate, embedded,
+    the optimum at the previous rate (continuation), run in ascending order of J at them, and
+    ``random_starts`` seeded perturbations of the best answer (5 % of ``1 + |beta|``); every
+    start after the first answer is a probe, stopped when it cannot win, and a best answer on
+    the design margin is polished there (:mod:`optdisc.design.search`). Budget: at most
     ``s + 3 + random_starts`` reduced-space IPOPT runs of at most 300 iterations per family
     and rate.
     """
@@ -159,23 +166,9 @@ def compute_beyond(fs_grid=BEYOND_GRID, families=BEYOND_FAMILIES, progress=None,
                     starts.append(("embedded", embed(other, found[other.name, r], fam, n)))
             if prev is not None:
                 starts.append(("previous rate", prev))
-            if not starts:
-                starts.append(("automatic", None))
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                best, count, bad = _design_best(pr, starts)
-                if best is not None and random_starts:
-                    extra = []
-                    for _ in range(random_starts):
-                        b = best.beta + 0.05 * (1 + np.abs(best.beta)) * rng.normal(
-                            size=best.beta.size)
-                        if is_stable(spectral_radius(pr.phibar(b))):
-                            extra.append(("random", b))
-                    b2, c2, bad2 = _design_best(pr, [("best", best.beta)] + extra)
-                    bad += bad2
-                    if b2 is not None and b2.J < best.J:
-                        best = b2
-                    count = max(count, c2)
+                best, count, bad = _design_best(pr, starts, rng, random_starts)
             if best is None:
                 Js.append(None)
                 minima.append(0)
