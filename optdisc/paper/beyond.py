@@ -92,8 +92,11 @@ def _curve(label, kind, fs, J, minima, failed, coefs, target):
 def _design_best(pr, starts, rng, random_starts):
     """Best converged stable design over ``starts`` (label, beta) and ``random_starts``
     seeded perturbations of the best answer (5 % of ``1 + |beta|``), polished on the design
-    margin where it lies there; the number of distinct minima and the number of runs that
-    failed (accuracy guard, no convergence). The starts run lowest J first, each after the
+    margin where it lies there; the solver's answer before the polish (the start this design
+    gives the next rate and the larger families: the polish moves an answer on the margin by
+    about 1e-8 of J, and the free families' runs from there are sensitive to that), the
+    number of distinct minima and the number of runs that failed (accuracy guard, no
+    convergence). The starts run lowest J first, each after the
     first a probe stopped when it cannot win (:class:`~optdisc.design.search.StartRunner`)."""
     runner = StartRunner(pr, DEFAULT_SOLVER, max_iter=300)
     points = screened(pr, [(lbl, b) for lbl, b in starts if b is not None])
@@ -111,12 +114,12 @@ def _design_best(pr, starts, rng, random_starts):
                      key=lambda r: r.J)
     failed = runner.failed + sum(not (r.converged and r.stable) for r in runner.results)
     if not results:
-        return None, 0, failed
+        return None, None, 0, failed
     minima = []
     for r in results:
         if not minima or abs(r.J - minima[-1]) > MINIMA_RTOL * r.J:
             minima.append(r.J)
-    return polish_on_margin(pr, results[0]), len(minima), failed
+    return polish_on_margin(pr, results[0]), results[0].beta, len(minima), failed
 
 
 def compute_beyond(fs_grid=BEYOND_GRID, families=BEYOND_FAMILIES, progress=None,
@@ -168,15 +171,15 @@ def compute_beyond(fs_grid=BEYOND_GRID, families=BEYOND_FAMILIES, progress=None,
                 starts.append(("previous rate", prev))
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                best, count, bad = _design_best(pr, starts, rng, random_starts)
+                best, unpolished, count, bad = _design_best(pr, starts, rng, random_starts)
             if best is None:
                 Js.append(None)
                 minima.append(0)
                 coefs.append(None)
                 prev = None
             else:
-                found[fam.name, r] = best.beta
-                prev = best.beta
+                found[fam.name, r] = unpolished
+                prev = unpolished
                 Js.append(float(best.J))
                 minima.append(int(count))
                 coefs.append(np.asarray(fam.coefficients(best.beta, n)).tolist())
