@@ -1,6 +1,6 @@
 """A design that searches beyond one start: classical members, the optima of the smaller
-families nested in this one (one step fewer, one more order condition, diagonal inside a full
-structure), neighbouring rates' optima and seeded random starts; it reports how many distinct
+families nested in this one (one step fewer, diagonal inside a full structure), neighbouring
+rates' optima and seeded random starts; it reports how many distinct
 minima it saw (converged runs), how many runs did not converge and how many starts it stopped
 because they could not win.
 
