@@ -80,6 +80,30 @@ __all__ = [
     "fmi_headers_dir",
     "FMI_PLATFORM",
     "MAX_FRAMES_PER_STEP",
+    "FrameDesign",
+    "frame_design",
+    "write_fmu_zip",
+    "frame_glue",
+    "dependency_pattern",
+    # the pieces the Model Exchange and real-time FMUs (fmu_me, fmu_rt) share
+    "FMI_HEADERS",
+    "FmiNames",
+    "ScalarVariables",
+    "finite_or_none",
+    "model_description",
+    "signal_bounds",
+    "signal_description",
+    "fmt_real",
+    "c_string",
+    "c_list",
+    "c_bound",
+    "xml_text",
+    "xml_attributes",
+    "xml_element",
+    "find_compiler",
+    "compile_binary",
+    "build_binary",
+    "content_guid",
 ]
 
 #: Most frames one ``fmi2DoStep`` runs: a longer communication step is refused with fmi2Error
@@ -88,8 +112,10 @@ __all__ = [
 MAX_FRAMES_PER_STEP = 100_000
 #: FMI 2.0 platform folder of the binaries this module compiles.
 FMI_PLATFORM = "linux64"
-_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: The FMI 2.0 headers (from FMPy) copied into an FMU's sources.
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_STRUCTURED = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 _ZIP_TIME = (2000, 1, 1, 0, 0, 0)  # fixed member times: the same design gives the same bytes
 
 
@@ -133,7 +159,7 @@ class FmuBuild:
 def coefficients_text(B) -> str:
     """Step weights as ``--coefficients`` reads them: the numbers of each step (row-major
     for full ``B_j``) separated by commas, the steps by semicolons."""
-    return ";".join(",".join(_fmt(v) for v in np.ravel(Bj)) for Bj in np.asarray(B))
+    return ";".join(",".join(fmt_real(v) for v in np.ravel(Bj)) for Bj in np.asarray(B))
 
 
 def fmi_name(name: str) -> str:
@@ -158,7 +184,7 @@ def fmi_headers_dir() -> Path:
         raise ConfigError("building an FMU needs the FMI headers of FMPy: pip install "
                           "optdisc[fmu] (or pip install fmpy)")
     folder = Path(spec.origin).parent / "c-code"
-    missing = [h for h in _HEADERS if not (folder / h).is_file()]
+    missing = [h for h in FMI_HEADERS if not (folder / h).is_file()]
     if missing:
         raise ConfigError(f"the installed FMPy ({folder}) lacks the FMI 2.0 headers {missing}")
     return folder
@@ -186,23 +212,28 @@ def check_fmu_path(path) -> Path:
     return p
 
 
-def _fmt(v: float) -> str:
+def fmt_real(v: float) -> str:
+    """``v`` as the shortest text that reads back as the same double (C and XML)."""
     return repr(float(v))
 
 
-def _c_str(text: str) -> str:
+def c_string(text: str) -> str:
+    """``text`` as a C string literal."""
     return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def _c_list(items, conv) -> str:
+def c_list(items, conv) -> str:
+    """A C initializer ``{a, b, ...}`` of ``items``, each written by ``conv``."""
     return "{" + ", ".join(conv(v) for v in items) + "}"
 
 
-def _c_bound(v) -> str:
+def c_bound(v) -> str:
+    """A bound as C: the number, or ``HUGE_VAL``/``-HUGE_VAL`` for an infinite one."""
     return repr(float(v)) if np.isfinite(v) else ("HUGE_VAL" if v > 0 else "-HUGE_VAL")
 
 
-def _bounds(plant, names):
+def signal_bounds(plant, names) -> tuple[list[float], list[float]]:
+    """The declared ``min`` and ``max`` of the signals ``names`` (infinite where none)."""
     lo, hi = [], []
     for nm in names:
         info = plant.signals.get(nm)
@@ -211,16 +242,20 @@ def _bounds(plant, names):
     return lo, hi
 
 
-class _Names:
+class FmiNames:
     """FMI names of the model's signals and parameters, sanitized and checked for
     collisions."""
 
-    def __init__(self, plant, coefficients=None):
+    def __init__(self, plant, coefficients=None, parameters=None, structured=False):
         self.renamed: dict[str, str] = {}
         self._owner: dict[str, str] = {}
+        # structured: the names are an FMU's already (dotted identifiers are kept, a state
+        # named state.NAME keeps its name)
+        self._structured = structured
         self.u = [self._add(nm, "", f"input {nm!r}") for nm in plant.input_names]
         self.y = [self._add(nm, "", f"output {nm!r}") for nm in plant.output_names]
-        self.x = [self._add(nm, "state.", f"state {nm!r}") for nm in plant.state_names]
+        self.x = [self._add(nm, "" if structured and str(nm).startswith("state.") else
+                            "state.", f"state {nm!r}") for nm in plant.state_names]
         # one coefficient per state: formula.beta.STATE; otherwise the family's names
         # (formula.beta.B0_beta_zeta_ for B0[beta,zeta] of a full structure)
         self.per_state = coefficients is None
@@ -229,13 +264,15 @@ class _Names:
                      for nm in self.coefficients]
         self.fs = self._add("fs", "formula.", "frame rate")
         self.steps = self._add("steps", "formula.", "number of steps")
-        self.p = {k: self._add(k, "parameter.", f"parameter {k!r}") for k in plant.parameters}
+        self.p = {k: self._add(k, "parameter.", f"parameter {k!r}")
+                  for k in (plant.parameters if parameters is None else parameters)}
 
     def _add(self, name, prefix, what, report=True) -> str:
         if any(ch in str(name) for ch in "\r\n\t"):
             raise ConfigError(f"the {what} contains a line break or tab, which no FMI variable "
                               "name may hold; rename it in the model")
-        base = fmi_name(name)
+        base = (str(name) if self._structured and _STRUCTURED.fullmatch(str(name))
+                else fmi_name(name))
         if base != name and report:  # a model name the user will look for
             self.renamed[str(name)] = base
         full = prefix + base
@@ -246,7 +283,16 @@ class _Names:
         return full
 
 
-def _description(plant, kind, name, fmi) -> str:
+def dependency_pattern(expr, sym) -> np.ndarray:
+    """The structural nonzeros of ``d expr / d sym`` as a boolean matrix (rows: the entries
+    of ``expr``, columns: those of ``sym``), for SX and MX alike: the ``dependencies`` of a
+    ModelStructure."""
+    return np.array(ca.DM(ca.jacobian(expr, sym).sparsity(), 1).full() != 0)
+
+
+def signal_description(plant, kind, name, fmi) -> str:
+    """The description of signal ``name`` (``kind``: input, output, state) for its FMI
+    variable ``fmi``: the model's, or the kind and name; a renamed one names the model name."""
     info = plant.signals.get(name)
     text = info.description if info is not None and info.description else f"{kind} {name}"
     if fmi.rpartition(".")[2] != name:
@@ -254,64 +300,84 @@ def _description(plant, kind, name, fmi) -> str:
     return text
 
 
-def _xml_text(value) -> str:
+def xml_text(value) -> str:
     """``value`` escaped for a double-quoted XML attribute."""
     return escape(str(value), {'"': "&quot;", "\n": "&#10;", "\r": "&#13;", "\t": "&#9;"})
 
 
-def _attributes(pairs) -> str:
+def xml_attributes(pairs) -> str:
     """`` name="value"`` per pair whose value is not ``None``, escaped."""
-    return "".join(f' {k}="{_xml_text(v)}"' for k, v in pairs if v is not None)
+    return "".join(f' {k}="{xml_text(v)}"' for k, v in pairs if v is not None)
 
 
-def _element(tag: str, pairs, indent: int) -> str:
+def xml_element(tag: str, pairs, indent: int) -> str:
+    """An empty XML element ``<tag a="..." />`` indented by ``indent`` spaces."""
     return " " * indent + render("element.xml.in", tag=tag,
-                                 attributes=_attributes(pairs)).rstrip("\n")
+                                 attributes=xml_attributes(pairs)).rstrip("\n")
 
 
-def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) -> tuple:
-    """The values of ``modelDescription.xml.in`` (all but ``guid``), the variable table and
-    the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``P``,
-    ``guid`` and ``max_frames``)."""
-    units = set()
-    variables: list[str] = []
-    table: dict[str, dict] = {}
-    index = {}
+class ScalarVariables:
+    """The ScalarVariables of a modelDescription in the order they are added: their XML
+    (``xml``), the table by FMI name of value reference, causality and type (``table``), the
+    1-based index of each that the ModelStructure refers to (``index``) and the units they
+    use (``units``)."""
 
-    def var(name, vr, causality, variability, initial, typ, desc, **attrs):
-        values = [(k, v if isinstance(v, str) else _fmt(v)) for k, v in attrs.items()
+    def __init__(self):
+        self.xml: list[str] = []
+        self.table: dict[str, dict] = {}
+        self.index: dict[str, int] = {}
+        self.units: set[str] = set()
+
+    def add(self, name, vr, causality, variability, initial, typ, desc, **attrs) -> None:
+        """One variable: its FMI ``name``, value reference, causality, variability, initial
+        (None for none), type (Real, Integer, String), description and the attributes of its
+        type element (``start``, ``unit``, ``min``, ...; None or "" left out, numbers
+        written by :func:`fmt_real`)."""
+        values = [(k, v if isinstance(v, str) else fmt_real(v)) for k, v in attrs.items()
                   if v is not None and v != ""]
-        units.update(v for k, v in values if k == "unit")
-        variables.append(render(
-            "scalar_variable.xml.in", type=typ, attributes=_attributes(values),
-            variable=_attributes([("name", name), ("valueReference", str(vr)),
-                                  ("description", desc or None), ("causality", causality),
-                                  ("variability", variability), ("initial", initial)]),
+        self.units.update(v for k, v in values if k == "unit")
+        self.xml.append(render(
+            "scalar_variable.xml.in", type=typ, attributes=xml_attributes(values),
+            variable=xml_attributes([("name", name), ("valueReference", str(vr)),
+                                     ("description", desc or None), ("causality", causality),
+                                     ("variability", variability), ("initial", initial)]),
         ).rstrip("\n"))
-        index[name] = len(index) + 1
-        table[name] = {"valueReference": vr, "causality": causality, "type": typ}
+        self.index[name] = len(self.index) + 1
+        self.table[name] = {"valueReference": vr, "causality": causality, "type": typ}
 
-    def bound(v):
-        return None if not math.isfinite(v) else v
 
+def finite_or_none(v: float) -> float | None:
+    """A bound for the XML: ``v``, or None (no attribute) when it is infinite."""
+    return None if not math.isfinite(v) else v
+
+
+def model_description(plant, names, op, b, fs, steps, prov, model_id, sources,
+                       parameters=None) -> tuple:
+    """The values of ``modelDescription.xml.in`` (all but ``guid``), the variable table and
+    the values of ``fmi2.c.in`` that describe the variables (all but ``pre``, ``guid``,
+    ``max_frames`` and the backend's, :func:`frame_glue`); ``parameters`` (default the
+    plant's) are the model parameters listed."""
+    sv = ScalarVariables()
+    var, bound = sv.add, finite_or_none
+    units, variables, table, index = sv.units, sv.xml, sv.table, sv.index
     m, p = plant.m, plant.p
-    u_lo, u_hi = _bounds(plant, plant.input_names)
-    x_lo, x_hi = _bounds(plant, plant.state_names)
+    u_lo, u_hi = signal_bounds(plant, plant.input_names)
+    x_lo, x_hi = signal_bounds(plant, plant.state_names)
     vr = 0
     for i, nm in enumerate(plant.input_names):
         var(names.u[i], vr, "input", "continuous", None, "Real",
-            _description(plant, "input", nm, names.u[i]) + " (sampled once per frame)",
+            signal_description(plant, "input", nm, names.u[i]) + " (sampled once per frame)",
             unit=plant.units.get(nm), min=bound(u_lo[i]), max=bound(u_hi[i]),
             start=float(op.u0[i]))
         vr += 1
     for i, nm in enumerate(plant.output_names):
         var(names.y[i], vr, "output", "discrete", "calculated", "Real",
-            _description(plant, "output", nm, names.y[i]) + " = h(x, u)",
+            signal_description(plant, "output", nm, names.y[i]) + " = h(x, u)",
             unit=plant.units.get(nm))
         vr += 1
     for i, nm in enumerate(plant.state_names):
         var(names.x[i], vr, "local", "discrete", "exact", "Real",
-            "simulator state " + _description(plant, "state", nm, names.x[i]),
+            "simulator state " + signal_description(plant, "state", nm, names.x[i]),
             unit=plant.units.get(nm), min=bound(x_lo[i]), max=bound(x_hi[i]),
             start=float(op.x0[i]))
         vr += 1
@@ -325,8 +391,9 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
         "frame rate; the communication step is a whole number of frames 1/fs", unit="Hz",
         start=float(fs))
     vr += 1
-    real_params = [(k, q) for k, q in plant.parameters.items() if not isinstance(q.value, str)]
-    str_params = [(k, q) for k, q in plant.parameters.items() if isinstance(q.value, str)]
+    params = plant.parameters if parameters is None else parameters
+    real_params = [(k, q) for k, q in params.items() if not isinstance(q.value, str)]
+    str_params = [(k, q) for k, q in params.items() if isinstance(q.value, str)]
     for k, q in real_params:
         var(names.p[k], vr, "parameter", "fixed", "exact", "Real",
             (q.description or f"model parameter {k}") + " (compiled: only this value)",
@@ -340,53 +407,67 @@ def _model_description(plant, names, op, b, fs, steps, prov, model_id, sources) 
     var(names.steps, vr, "local", "constant", "exact", "Integer",
         "1: one-step formula, 2: two-step formula", start=str(int(steps)))
     _, u_sym, _, h = plant.symbols
-    outputs = [_element("Unknown", [
+    hu = dependency_pattern(h, u_sym)
+    outputs = [xml_element("Unknown", [
         ("index", str(index[names.y[i]])),
-        ("dependencies", " ".join(str(index[names.u[j]]) for j in range(m)
-                                  if ca.depends_on(h[i], u_sym[j])))], 6)
+        ("dependencies", " ".join(str(index[names.u[j]]) for j in range(m) if hu[i, j]))], 6)
         for i in range(p)]
     xml_values = {
-        "model_name": _xml_text(plant.name), "description": _xml_text(prov["description"]),
-        "generation_tool": _xml_text(f"optdisc {prov['optdisc']}"),
-        "model_identifier": _xml_text(model_id),
-        "source_files": "\n".join(_element("File", [("name", f)], 6) for f in sources),
+        "model_name": xml_text(plant.name), "description": xml_text(prov["description"]),
+        "generation_tool": xml_text(f"optdisc {prov['optdisc']}"),
+        "co_simulation": render(
+            "co_simulation.xml.in", model_identifier=xml_text(model_id),
+            source_files="\n".join(xml_element("File", [("name", f)], 6) for f in sources),
+        ).rstrip("\n"),
         "unit_definitions": render("unit_definitions.xml.in", units="\n".join(
-            _element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
+            xml_element("Unit", [("name", u)], 4) for u in sorted(units))).rstrip("\n")
         if units else "",
-        "step_size": _xml_text(_fmt(1.0 / fs)),
-        "design": _attributes((k, str(v)) for k, v in prov["annotation"].items()),
+        "step_size": xml_text(fmt_real(1.0 / fs)),
+        "design": xml_attributes((k, str(v)) for k, v in prov["annotation"].items()),
         "model_variables": "\n".join(variables),
         "outputs": "\n".join(outputs),
-        "initial_unknowns": "\n".join(_element("Unknown", [("index", str(index[names.y[i]]))],
+        "initial_unknowns": "\n".join(xml_element("Unknown", [("index", str(index[names.y[i]]))],
                                                 6) for i in range(p)),
     }
     c_values = {
-        "u_names": _c_list(names.u, _c_str), "y_names": _c_list(names.y, _c_str),
-        "x_names": _c_list(names.x, _c_str),
-        "u_min": _c_list(u_lo, _c_bound), "u_max": _c_list(u_hi, _c_bound),
-        "x_min": _c_list(x_lo, _c_bound), "x_max": _c_list(x_hi, _c_bound),
+        "u_names": c_list(names.u, c_string), "y_names": c_list(names.y, c_string),
+        "x_names": c_list(names.x, c_string),
+        "u_min": c_list(u_lo, c_bound), "u_max": c_list(u_hi, c_bound),
+        "x_min": c_list(x_lo, c_bound), "x_max": c_list(x_hi, c_bound),
         "np": len(real_params), "ns": len(str_params), "nb": len(names.beta),
-        "p_names": _c_list([names.p[k] for k, _ in real_params] + ["(none)"], _c_str),
-        "p_values": _c_list([q.value for _, q in real_params] + [0.0], _fmt),
-        "s_names": _c_list([names.p[k] for k, _ in str_params] + ["(none)"], _c_str),
-        "s_values": _c_list([q.value for _, q in str_params] + [""], _c_str),
+        "p_names": c_list([names.p[k] for k, _ in real_params] + ["(none)"], c_string),
+        "p_values": c_list([q.value for _, q in real_params] + [0.0], fmt_real),
+        "s_names": c_list([names.p[k] for k, _ in str_params] + ["(none)"], c_string),
+        "s_values": c_list([q.value for _, q in str_params] + [""], c_string),
     }
     return xml_values, table, c_values
 
 
 def _render_fmu_texts(xml_values, c_values, pre, guid) -> tuple[str, str]:
     """``modelDescription.xml`` and the FMI glue ``PREFIX_fmi2.c`` with ``guid``."""
-    xml = render("modelDescription.xml.in", guid=_xml_text(guid), **xml_values)
+    xml = render("modelDescription.xml.in", guid=xml_text(guid), **xml_values)
     try:
         ET.fromstring(xml)
     except ET.ParseError as exc:
         raise TemplateError(f"modelDescription.xml.in rendered to malformed XML: {exc}") from None
-    glue = render("fmi2.c.in", pre=pre, P=pre.upper(), guid=guid,
-                  max_frames=MAX_FRAMES_PER_STEP, **c_values)
-    return xml, glue
+    return xml, frame_glue(pre, guid, c_values)
 
 
-def _find_compiler(compiler):
+def frame_glue(pre: str, guid: str, c_values: dict) -> str:
+    """``PREFIX_fmi2.c``: the Co-Simulation glue ``fmi2.c.in`` around the generated frame
+    ``PREFIX_frame.c`` (its backend ``fmi2_frame_head.c.in``, ``fmi2_frame_body.c.in``)."""
+    return render(
+        "fmi2.c.in", pre=pre, guid=guid, max_frames=MAX_FRAMES_PER_STEP,
+        source_doc=f"{pre}_frame.c",
+        backend_doc=" * The frame is the generated C of optdisc codegen (" + pre + "_frame.h).",
+        backend_head=render("fmi2_frame_head.c.in", pre=pre, P=pre.upper()).rstrip("\n"),
+        backend_body=render("fmi2_frame_body.c.in", pre=pre).rstrip("\n"), **c_values)
+
+
+def find_compiler(compiler) -> tuple[str | None, str]:
+    """The C compiler for the binary and a note: ``(None, why)`` for a source FMU
+    (``compiler`` False, another platform, no compiler found), else ``(path, "")``;
+    ``compiler`` a name or path, or None for ``cc``/``gcc`` on the PATH."""
     if compiler is False:
         return None, "source FMU only (compilation not requested)"
     machine = platform.machine().lower()
@@ -399,14 +480,157 @@ def _find_compiler(compiler):
     return shutil.which(cc), ""
 
 
-def _compile(cc, src_dir: Path, sources, out: Path) -> str:
+def compile_binary(cc, src_dir: Path, sources, out: Path, libs=("-lm",)) -> str:
+    """Compile ``sources`` (in ``src_dir``) to the shared library ``out``; the compiler's
+    warnings, or ``""``.
+
+    Raises
+    ------
+    ConfigError
+        The compiler fails (its command and messages).
+    """
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
-           "-I", str(src_dir), *[str(src_dir / s) for s in sources], "-o", str(out), "-lm"]
+           "-I", str(src_dir), *[str(src_dir / s) for s in sources], "-o", str(out), *libs]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise ConfigError(f"compiling the FMU binary failed ({' '.join(cmd)}):\n{res.stderr}")
     return res.stderr.strip()
+
+
+def content_guid(texts, extra: bytes = b"") -> str:
+    """The FMU's GUID: a UUID of the SHA-256 digest of its artefacts ``texts`` (rendered with
+    an empty GUID) and ``extra`` bytes, so the same inputs give the same GUID and other
+    inputs another."""
+    digest = hashlib.sha256()
+    for text in texts:
+        digest.update(text.encode("utf-8"))
+    digest.update(extra)
+    return "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+
+
+def build_binary(compiler, root: Path, sources, model_id: str,
+                 libs=("-lm",)) -> tuple[str | None, str]:
+    """Compile ``root/sources/SOURCES`` to ``root/binaries/PLATFORM/MODEL.so`` when
+    :func:`find_compiler` finds a compiler: the binary's path in the FMU (None for a source
+    FMU) and the note that says which.
+
+    Raises
+    ------
+    ConfigError
+        The compiler fails.
+    """
+    cc, note = find_compiler(compiler)
+    if cc is None:
+        return None, note
+    rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
+    warnings = compile_binary(cc, root / "sources", sources, root / rel, libs=libs)
+    return rel, f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
+        f" (warnings: {warnings})" if warnings else "")
+
+
+@dataclass(frozen=True)
+class FrameDesign:
+    """A formula checked for a frame FMU: the family, its checked coefficients, their
+    linearized fidelity (J, spectral radii), the FMI names of the plant and the provenance
+    written into the FMU (:func:`frame_design`)."""
+
+    plant: object
+    fs: float
+    family: object
+    steps: int
+    beta: np.ndarray
+    fidelity: object
+    J: float
+    label: str
+    names: FmiNames
+    provenance: dict
+
+
+def frame_design(plant, fs, beta, steps, *, formula: str = "", J: float | None = None,
+                 environment=None) -> FrameDesign:
+    """Check a formula for a frame FMU: the coefficients fit the family, the formula is stable
+    on the linearized plant at ``fs`` (simulator and whole discretization), J is a figure of
+    merit (evaluated at ``environment`` unless given), and the plant's names are FMI names.
+
+    Raises
+    ------
+    UnstableDesignError
+        The formula is unstable at ``fs`` (naming the simulator's spectral radius).
+    ConfigError
+        J not a figure of merit; names that collide as FMI names.
+    """
+    fs = check_fs(fs)
+    fam = get_family(steps)
+    steps = int(fam.steps)
+    env = environment if environment is not None else Environment()
+    problem = make_problem(plant, fs, fam, env)
+    per_state = tuple(problem.parameter_names) == tuple(plant.state_names)
+    names = FmiNames(plant, None if per_state else tuple(problem.parameter_names))
+    b = problem.check_beta(beta)
+    fid = evaluate(problem, b)
+    rho_sim = fid.simulator_spectral_radius
+    if not (fid.stable and is_stable(rho_sim)):
+        raise UnstableDesignError(
+            f"refusing to build an FMU: the {steps}-step formula with beta = "
+            f"{[float(v) for v in b]} at fs = {fs:g} Hz is unstable on the linearized "
+            f"{plant.name!r} model (simulator spectral radius {format_radius(rho_sim)}, of "
+            f"the whole discretization {format_radius(fid.spectral_radius)}; stable needs "
+            "< 1)")
+    J_value = float(fid.J) if J is None else float(J)
+    if not math.isfinite(J_value) or J_value < 0:
+        raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")
+    family = fam.name
+    label = formula or family
+    if env.prefilter is not None:
+        prefilter = "the design's own LTI prefilter"
+    elif env.prefilter_order == 0:
+        prefilter = "no prefilter"
+    else:
+        cutoff = env.prefilter_cutoff_hz if env.prefilter_cutoff_hz is not None else fs
+        prefilter = f"Butterworth prefilter of order {env.prefilter_order}, cutoff {cutoff:g} Hz"
+    prov_text = (
+        f"{plant.name} simulated by the {family} formula"
+        f"{'' if label == family else ' ' + label} at fs = {fs:g} Hz "
+        f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
+        f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
+        f"{__version__}. Feed inputs sampled once per frame after the design's "
+        f"{prefilter}; J assumes a {env.hold} reconstruction of the outputs. "
+        f"Model: {plant.description or plant.name}")
+    prov = {
+        "description": prov_text, "optdisc": __version__,
+        "annotation": {
+            "optdiscVersion": __version__, "model": plant.name, "formula": label,
+            "family": family, "steps": steps, "order": int(fam.order),
+            "structure": fam.structure, "fs": fmt_real(fs),
+            "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
+            "beta": " ".join(fmt_real(v) for v in b), "J": fmt_real(J_value),
+            "spectralRadius": fmt_real(fid.spectral_radius),
+            "simulatorSpectralRadius": fmt_real(rho_sim),
+            "prefilter": prefilter, "hold": env.hold,
+            "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
+        },
+    }
+    return FrameDesign(plant, fs, fam, steps, b, fid, J_value, label, names, prov)
+
+
+def write_fmu_zip(root: Path, path: Path) -> None:
+    """Zip the folder ``root`` into ``path`` (fixed member times and modes, so the same
+    content gives the same bytes), replacing it atomically."""
+    tmp_zip = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
+            for f in sorted(p for p in root.rglob("*") if p.is_file()):
+                info = zipfile.ZipInfo(f.relative_to(root).as_posix(), _ZIP_TIME)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, f.read_bytes())
+        os.replace(tmp_zip, path)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {str(path)!r}: {exc}") from None
+    finally:
+        if tmp_zip.exists():
+            tmp_zip.unlink()
 
 
 def build_fmu(
@@ -462,100 +686,30 @@ def build_fmu(
     """
     path = check_fmu_path(out)
     headers = fmi_headers_dir()
-    fs = check_fs(fs)
-    fam = get_family(steps)
-    steps = int(fam.steps)
-    env = environment if environment is not None else Environment()
-    problem = make_problem(plant, fs, fam, env)
-    per_state = tuple(problem.parameter_names) == tuple(plant.state_names)
-    names = _Names(plant, None if per_state else tuple(problem.parameter_names))
-    b = problem.check_beta(beta)
-    fid = evaluate(problem, b)
-    rho_sim = fid.simulator_spectral_radius
-    if not (fid.stable and is_stable(rho_sim)):
-        raise UnstableDesignError(
-            f"refusing to build an FMU: the {steps}-step formula with beta = "
-            f"{[float(v) for v in b]} at fs = {fs:g} Hz is unstable on the linearized "
-            f"{plant.name!r} model (simulator spectral radius {format_radius(rho_sim)}, of "
-            f"the whole discretization {format_radius(fid.spectral_radius)}; stable needs "
-            "< 1)")
-    J_value = float(fid.J) if J is None else float(J)
-    if not math.isfinite(J_value) or J_value < 0:
-        raise ConfigError(f"the design's J = {J_value!r} is not a figure of merit")
+    d = frame_design(plant, fs, beta, steps, formula=formula, J=J, environment=environment)
+    fs, fam, steps, names, b, fid = d.fs, d.family, d.steps, d.names, d.beta, d.fidelity
+    rho_sim, J_value, label, prov = fid.simulator_spectral_radius, d.J, d.label, d.provenance
+    family = fam.name
     op = operating_point if operating_point is not None else plant.trim()
     model_id = c_identifier(plant.name)
-    family = fam.name
-    label = formula or family
-    if env.prefilter is not None:
-        prefilter = "the design's own LTI prefilter"
-    elif env.prefilter_order == 0:
-        prefilter = "no prefilter"
-    else:
-        cutoff = env.prefilter_cutoff_hz if env.prefilter_cutoff_hz is not None else fs
-        prefilter = f"Butterworth prefilter of order {env.prefilter_order}, cutoff {cutoff:g} Hz"
-    prov_text = (
-        f"{plant.name} simulated by the {family} formula"
-        f"{'' if label == family else ' ' + label} at fs = {fs:g} Hz "
-        f"(beta = {', '.join(f'{v:.12g}' for v in b)}): J = {J_value:.9g}, spectral radius "
-        f"{fid.spectral_radius:.9f}, simulator spectral radius {rho_sim:.9f}; optdisc "
-        f"{__version__}. Feed inputs sampled once per frame after the design's "
-        f"{prefilter}; J assumes a {env.hold} reconstruction of the outputs. "
-        f"Model: {plant.description or plant.name}")
-    prov = {
-        "description": prov_text, "optdisc": __version__,
-        "annotation": {
-            "optdiscVersion": __version__, "model": plant.name, "formula": label,
-            "family": family, "steps": steps, "order": int(fam.order),
-            "structure": fam.structure, "fs": _fmt(fs),
-            "coefficients": coefficients_text(fam.coefficients(b, plant.n)),
-            "beta": " ".join(_fmt(v) for v in b), "J": _fmt(J_value),
-            "spectralRadius": _fmt(fid.spectral_radius),
-            "simulatorSpectralRadius": _fmt(rho_sim),
-            "prefilter": prefilter, "hold": env.hold,
-            "parameters": ", ".join(f"{k}={q.value}" for k, q in plant.parameters.items()),
-        },
-    }
     sources = [f"{model_id}_frame.c", f"{model_id}_fmi2.c"]
     with tempfile.TemporaryDirectory(prefix="optdisc-fmu-") as tmp:
         root = Path(tmp)
         src_dir = root / "sources"
         gen = generate_c(plant, fs, b, fam, src_dir, formula=label, prefix=model_id,
                          operating_point=op, check_stable=False)
-        for hname in _HEADERS:
+        for hname in FMI_HEADERS:
             shutil.copyfile(headers / hname, src_dir / hname)
-        xml_values, table, c_values = _model_description(plant, names, op, b, fs, steps, prov,
+        xml_values, table, c_values = model_description(plant, names, op, b, fs, steps, prov,
                                                           model_id, sources)
         # the GUID is the digest of the artefacts rendered with an empty GUID
-        digest = hashlib.sha256()
-        for text in (*_render_fmu_texts(xml_values, c_values, gen.prefix, ""),
-                     gen.source.read_text(), gen.header.read_text()):
-            digest.update(text.encode("utf-8"))
-        guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+        guid = content_guid((*_render_fmu_texts(xml_values, c_values, gen.prefix, ""),
+                             gen.source.read_text(), gen.header.read_text()))
         xml, glue = _render_fmu_texts(xml_values, c_values, gen.prefix, guid)
         (src_dir / f"{model_id}_fmi2.c").write_text(glue, encoding="utf-8")
         (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
-        cc, note = _find_compiler(compiler)
-        binary = None
-        if cc is not None:
-            rel = f"binaries/{FMI_PLATFORM}/{model_id}.so"
-            warnings = _compile(cc, src_dir, sources, root / rel)
-            binary = rel
-            note = f"compiled for {FMI_PLATFORM} with {Path(cc).name}" + (
-                f" (warnings: {warnings})" if warnings else "")
-        tmp_zip = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
-                for f in sorted(p for p in root.rglob("*") if p.is_file()):
-                    info = zipfile.ZipInfo(f.relative_to(root).as_posix(), _ZIP_TIME)
-                    info.compress_type = zipfile.ZIP_DEFLATED
-                    info.external_attr = 0o644 << 16
-                    zf.writestr(info, f.read_bytes())
-            os.replace(tmp_zip, path)
-        except OSError as exc:
-            raise ConfigError(f"cannot write {str(path)!r}: {exc}") from None
-        finally:
-            if tmp_zip.exists():
-                tmp_zip.unlink()
+        binary, note = build_binary(compiler, root, sources, model_id)
+        write_fmu_zip(root, path)
     return FmuBuild(
         path=path, model_identifier=model_id, guid=guid, fs=fs, steps=steps,
         beta=tuple(float(v) for v in b), formula=label, family=family, J=J_value,

@@ -57,7 +57,8 @@ from .plant import (
     make_linearization,
 )
 
-__all__ = ["Model", "PlantEquations", "ParametricPlant", "PointLinearizer", "load_parametric"]
+__all__ = ["Model", "PlantEquations", "ParametricEquations", "ParametricPlant",
+           "PointLinearizer", "load_parametric", "load_parametric_equations"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,32 @@ class PlantEquations:
     input_names: Sequence[str] | None = None
     output_names: Sequence[str] | None = None
     trim: TrimSpec | None = None
+
+
+@dataclass(frozen=True)
+class ParametricEquations:
+    """A model's ``f(x, u, p)`` and ``h(x, u, p)`` with named parameters as CasADi symbols:
+    what exporters compile when the parameters stay variables (an FMU's parameters), as
+    :meth:`Model.parametric_equations` returns them.
+
+    Parameters
+    ----------
+    states, inputs : casadi.SX
+        Column vectors of pure symbols.
+    parameters : casadi.SX
+        The column of the parameter symbols, one per name of ``names`` in that order.
+    names : tuple of str
+        The parameters' names.
+    rhs, outputs : casadi.SX
+        Column expressions ``f`` and ``h`` of the states, inputs and parameters only.
+    """
+
+    states: object
+    inputs: object
+    parameters: object
+    names: tuple[str, ...]
+    rhs: object
+    outputs: object
 
 
 class Model:
@@ -238,6 +265,39 @@ class Model:
         """
         names = tuple(names)
         fixed = dict(overrides or {})
+        symbols, eq = self._symbolic(names, fixed)
+        return ParametricPlant(
+            eq.states, eq.inputs, eq.rhs, eq.outputs, symbols,
+            check=lambda point: self.resolve({**fixed, **point}), name=self.name,
+            state_names=eq.state_names, input_names=eq.input_names,
+            output_names=eq.output_names, trim=eq.trim)
+
+    def numeric_parameters(self) -> tuple[str, ...]:
+        """The names of the declared parameters that are numbers (not options), in
+        declaration order."""
+        return tuple(q.name for q in self.parameters if q.choices is None)
+
+    def parametric_equations(self, names: Sequence[str] | None = None,
+                             overrides: Mapping[str, object] | None = None
+                             ) -> ParametricEquations:
+        """``f`` and ``h`` with the numeric parameters ``names`` (default: every numeric
+        parameter) as symbols and the others at their values with ``overrides`` applied.
+
+        Raises
+        ------
+        UnknownParameterError, ParameterValueError, ModelError
+            As :meth:`parametric`.
+        """
+        names = self.numeric_parameters() if names is None else tuple(names)
+        symbols, eq = self._symbolic(names, dict(overrides or {}))
+        x, u = _column(eq.states, "states"), _column(eq.inputs, "inputs")
+        f, h = _column(eq.rhs, "rhs"), _column(eq.outputs, "outputs")
+        p = ca.vertcat(*symbols.values()) if symbols else ca.SX(0, 1)
+        _check_symbols(f"model {self.name!r}", x, u, p, f, h)
+        return ParametricEquations(x, u, p, names, f, h)
+
+    def _symbolic(self, names: tuple[str, ...], fixed: dict) -> tuple[dict, PlantEquations]:
+        """The parameter symbols (name -> SX) and the equations with ``names`` symbolic."""
         params = self.resolve(fixed)
         for k in names:
             if k not in params:
@@ -249,12 +309,7 @@ class Model:
                                           f"option ({', '.join(params[k].choices)}), not a "
                                           "number to vary")
         symbols = {k: ca.SX.sym(k) for k in names}
-        eq = self._equations({k: q.value for k, q in params.items()}, symbols)
-        return ParametricPlant(
-            eq.states, eq.inputs, eq.rhs, eq.outputs, symbols,
-            check=lambda point: self.resolve({**fixed, **point}), name=self.name,
-            state_names=eq.state_names, input_names=eq.input_names,
-            output_names=eq.output_names, trim=eq.trim)
+        return symbols, self._equations({k: q.value for k, q in params.items()}, symbols)
 
     def _equations(self, values: Mapping, symbols: Mapping) -> PlantEquations:
         """``define`` at parameter ``values``, with ``symbols`` (name -> SX) in place of
@@ -286,6 +341,25 @@ class Model:
                 "function or float() was applied to a parameter (a symbol has no number); "
                 "use CasADi operations: ca.sin, ca.sqrt, ca.fabs")
         return eq
+
+
+def _check_symbols(what: str, x, u, p, f, h) -> None:
+    """``f`` and ``h`` are expressions of the states ``x``, inputs ``u`` and parameters ``p``
+    only.
+
+    Raises
+    ------
+    ModelError
+        Naming ``what`` (the model) and the other symbols.
+    """
+    try:
+        equations = ca.Function("equations", [x, u, p], [f, h])
+    except RuntimeError as exc:
+        raise ModelError(f"{what}: rhs/outputs use symbols that are neither states, inputs nor "
+                         f"parameters ({_last_line(exc)})") from None
+    if equations.has_free():
+        raise ModelError(f"{what}: free symbols {equations.get_free()} are neither states, "
+                         "inputs nor parameters")
 
 
 def _has_nan(eq: PlantEquations) -> bool:
@@ -374,15 +448,7 @@ class ParametricPlant:
         self.state_names = _names(state_names, "x", self.n, "state")
         self.input_names = _names(input_names, "u", self.m, "input")
         self.output_names = _names(output_names, "y", self.p, "output")
-        try:
-            equations = ca.Function("equations", [x, u, p], [f, h])
-        except RuntimeError as exc:
-            raise ModelError(f"parametric model {self.name!r}: rhs/outputs use symbols that are "
-                             f"neither states, inputs nor parameters ({_last_line(exc)})") from None
-        if equations.has_free():
-            raise ModelError(f"parametric model {self.name!r}: free symbols "
-                             f"{equations.get_free()} are neither states, inputs nor "
-                             "parameters")
+        _check_symbols(f"parametric model {self.name!r}", x, u, p, f, h)
         self._check = check
         spec = trim if trim is not None else TrimSpec(fixed={k: 0.0 for k in self.input_names})
         known = set(self.state_names) | set(self.input_names)
@@ -433,17 +499,40 @@ def load_parametric(ref: str, names: Sequence[str],
     ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
         As :func:`optdisc.load_plant` for the same reference and overrides.
     """
+    return _from_model(ref, overrides, "parametric plant",
+                       lambda model, fixed: model.parametric(tuple(names), fixed))
+
+
+def _from_model(ref: str, overrides, what: str, build):
+    """``build(model, overrides)`` for the :class:`Model` of ``ref`` with the overrides it
+    accepts, or ``None`` when its factory is a plain function; a failure of CasADi's is a
+    ModelError naming the model and ``what`` was built."""
     factory, label = load_factory(ref)
     if not isinstance(factory, Model):
         return None
     overrides = check_overrides(factory, label, overrides)
     try:
-        return factory.parametric(tuple(names), overrides)
+        return build(factory, overrides)
     except OptdiscError:
         raise
-    except Exception as exc:  # CasADi's, building the parametric plant's Functions
-        raise ModelError(f"model {ref!r}: building the parametric plant failed: "
+    except Exception as exc:  # CasADi's, building the Functions
+        raise ModelError(f"model {ref!r}: building the {what} failed: "
                          f"{type(exc).__name__}: {_last_line(exc)}") from exc
+
+
+def load_parametric_equations(ref: str, overrides: Mapping[str, object] | None = None
+                              ) -> ParametricEquations | None:
+    """The model's :class:`ParametricEquations` with every numeric parameter symbolic (the
+    options at their values with ``overrides`` applied), or ``None`` when its factory is not a
+    :class:`Model` (a plain function returning a Plant holds its parameters as numbers).
+
+    Raises
+    ------
+    ModelNotFoundError, ModelError, UnknownParameterError, ParameterValueError
+        As :func:`optdisc.load_plant` for the same reference and overrides.
+    """
+    return _from_model(ref, overrides, "parametric equations",
+                       lambda model, fixed: model.parametric_equations(None, fixed))
 
 
 class PointLinearizer:

@@ -70,8 +70,20 @@ class OperatingPoint:
 
 @dataclass(frozen=True)
 class Linearization:
-    """Exact perturbation model ``dx' = A dx + B du``, ``dy = C dx + D du`` at an operating
-    point."""
+    """Perturbation model ``dx' = A dx + B du``, ``dy = C dx + D du`` at an operating point.
+
+    ``method`` says how the Jacobians were computed: ``"exact"`` (CasADi's automatic
+    differentiation of the plant's expressions, or matrices given as they are),
+    ``"directional derivatives"`` (an FMU's ``fmi2GetDirectionalDerivative``) or
+    ``"central differences"`` (an FMU without directional derivatives);
+    ``error_estimate`` bounds the largest absolute error of an entry of ``A, B, C, D``
+    (0 for the first two, whose error is rounding only). ``displaced`` is ``None`` for the
+    first two; for central differences it is ``(A, B, C, D)`` with every entry moved by its
+    own error estimate, towards the lower-order difference: the fidelity measure evaluated
+    there as well gives J's error from the linearization
+    (:attr:`optdisc.fidelity.Fidelity.J_linearization_error`). ``origin`` names the plant in
+    messages where it is more than its name (``FMU 'PATH'``; empty otherwise).
+    """
 
     A: np.ndarray
     B: np.ndarray
@@ -83,6 +95,10 @@ class Linearization:
     input_names: tuple[str, ...]
     output_names: tuple[str, ...]
     model: str = "plant"
+    method: str = "exact"
+    error_estimate: float = 0.0
+    displaced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    origin: str = ""
 
     @property
     def eigenvalues(self) -> np.ndarray:
@@ -306,6 +322,33 @@ class Plant:
     def __repr__(self):
         return f"Plant({self.name!r}, n={self.n}, m={self.m}, p={self.p})"
 
+    @property
+    def origin(self) -> str:
+        """What the plant is, for messages: ``model 'NAME'`` (an FMU or a file names its
+        path)."""
+        return f"model {self.name!r}"
+
+    def check_nonlinear(self, purpose: str) -> None:
+        """Refuse ``purpose`` (a command, e.g. ``"simulate"``) when the plant is only a
+        linearization; a plant of a model's equations accepts every purpose.
+
+        Raises
+        ------
+        PlantKindError
+            In subclasses whose equations are not the nonlinear plant's (a linear model file).
+        """
+
+    def check_expressions(self, purpose: str) -> None:
+        """Refuse ``purpose`` (e.g. ``"codegen"``) when the plant's equations are not CasADi
+        expressions that code can be generated from; a plant of a model's equations accepts
+        every purpose.
+
+        Raises
+        ------
+        PlantKindError
+            In subclasses whose equations are a binary (an FMU) or only a linearization.
+        """
+
     # -- numerics ---------------------------------------------------------------------------
     def _vec(self, value, size, what) -> np.ndarray:
         arr = np.asarray(value, dtype=float).reshape(-1)
@@ -431,8 +474,11 @@ class Plant:
 
 
 def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
-                       output_names) -> Linearization:
-    """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)``, or a
+                       output_names, *, method: str = "exact",
+                       error_estimate: float = 0.0, displaced=None,
+                       origin: str = "") -> Linearization:
+    """The :class:`Linearization` of Jacobians ``A, B, C, D`` at ``(x0, u0)`` computed by
+    ``method`` (with ``error_estimate``, ``displaced`` and ``origin``), or a
     :class:`ModelError` naming the first non-finite Jacobian entries."""
     rows = {"A": state_names, "B": state_names, "C": output_names, "D": output_names}
     cols = {"A": state_names, "B": input_names, "C": state_names, "D": input_names}
@@ -449,7 +495,11 @@ def make_linearization(model, A, B, C, D, x0, u0, state_names, input_names,
         )
     return Linearization(A=A, B=B, C=C, D=D, x0=x0, u0=u0, state_names=tuple(state_names),
                          input_names=tuple(input_names), output_names=tuple(output_names),
-                         model=str(model))
+                         model=str(model), method=str(method),
+                         error_estimate=float(error_estimate),
+                         displaced=None if displaced is None else tuple(
+                             np.asarray(M, dtype=float) for M in displaced),
+                         origin=str(origin))
 
 
 class TrimSolver:

@@ -4,7 +4,7 @@ augmented discrete system of Eqs. (17)-(58)."""
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -54,7 +54,8 @@ class DesignProblem:
     and ``N`` from the formula ``family`` (:class:`optdisc.families.base.FormulaFamily`);
     ``J = tr(P M) + const`` with
     ``Phi_bar P Phi_bar^T - P + Z = 0`` (Eq. 46, with our weight of tr M', see
-    :mod:`optdisc.fidelity`).
+    :mod:`optdisc.fidelity`). ``linearization`` is the plant's
+    :class:`~optdisc.Linearization` it was built from (``None`` for matrices given as such).
     """
 
     fs: float
@@ -88,10 +89,34 @@ class DesignProblem:
     model: str = "plant"
     extra: dict = field(default_factory=dict)
     family: FormulaFamily | None = None
+    linearization: Linearization | None = None
 
     def __post_init__(self):
         if self.family is None:  # built without make_problem: the family registered for steps
             object.__setattr__(self, "family", get_family(self.steps))
+
+    @cached_property
+    def displaced(self) -> tuple[DesignProblem, ...]:
+        """The same problem with one column of the :attr:`linearization`'s ``[[A, B], [C,
+        D]]`` (the derivatives by one state or input) at its displaced values
+        (:attr:`optdisc.Linearization.displaced`: each entry moved by its error estimate),
+        a problem per state and input; empty where the Jacobians are exact. J's changes
+        there estimate J's error from the linearization (:func:`optdisc.fidelity.evaluate`)."""
+        lin = self.linearization
+        if lin is None or lin.displaced is None:
+            return ()
+        n = lin.A.shape[0]
+        exact = np.block([[lin.A, lin.B], [lin.C, lin.D]])
+        moved = np.block([[lin.displaced[0], lin.displaced[1]],
+                          [lin.displaced[2], lin.displaced[3]]])
+        out = []
+        for j in range(exact.shape[1]):
+            M = exact.copy()
+            M[:, j] = moved[:, j]
+            one = replace(lin, A=M[:n, :n], B=M[:n, n:], C=M[n:, :n], D=M[n:, n:],
+                          displaced=None)
+            out.append(make_problem(one, self.fs, self.family, self.env))
+        return tuple(out)
 
     @property
     def n(self) -> int:
@@ -250,14 +275,14 @@ def _error_coordinates(layout: Layout, Phi, Psi, Pi, N, Theta, X0, Z, Cc, G, int
                             X0=cov(X0), Z=cov(Z), M=0.5 * (Me + Me.T))
 
 
-def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
+def _as_linear(source) -> tuple[LTI, tuple, tuple, str, Linearization | None]:
     if isinstance(source, Plant):
         lin = source.linearize()
         return (as_lti((lin.A, lin.B, lin.C, lin.D), "plant"), lin.state_names,
-                lin.output_names, source.name)
+                lin.output_names, source.name, lin)
     if isinstance(source, Linearization):
         return (as_lti((source.A, source.B, source.C, source.D), "plant"),
-                source.state_names, source.output_names, source.model)
+                source.state_names, source.output_names, source.model, source)
     lti = as_lti(source, "plant")
     states = getattr(source, "state_labels", None)
     outputs = getattr(source, "output_labels", None)
@@ -267,7 +292,7 @@ def _as_linear(source) -> tuple[LTI, tuple, tuple, str]:
     outputs = tuple(outputs) if outputs is not None and len(outputs) == lti.outputs else tuple(
         f"y{i}" for i in range(lti.outputs)
     )
-    return lti, states, outputs, getattr(source, "name", None) or "plant"
+    return lti, states, outputs, getattr(source, "name", None) or "plant", None
 
 
 def check_plant_stable(A: np.ndarray, names=None) -> None:
@@ -401,7 +426,7 @@ def _make_problem(source, fs, steps, env) -> DesignProblem:
     family = get_family(steps)
     fs = check_fs(fs)
     dt = 1.0 / fs
-    plant, state_names, output_names, model = _as_linear(source)
+    plant, state_names, output_names, model, lin = _as_linear(source)
     A, B, C, D = plant.A, plant.B, plant.C, plant.D
     n, m, p = plant.n, plant.inputs, plant.outputs
     check_plant_stable(A)
@@ -522,5 +547,5 @@ def _make_problem(source, fs, steps, env) -> DesignProblem:
         Abar=Abar, Bbar=Bbar, K=K, Cc=Cc, Us=Us, Phi_c=Phi_c, W_c=W_c, Phi=Phi, Pi=Pi,
         N=Nmat, Theta=Theta, X0=X0, Z=Z, M=M, hold_coefficients=tuple(G),
         trace_Mprime=trace_Mprime, const=const, error_coordinates=ec, model=model,
-        family=family,
+        family=family, linearization=lin,
     )
