@@ -260,7 +260,8 @@ def run(args) -> int:
         minima = (f"{found.distinct_minima} distinct minima: J = "
                   f"{', '.join(f'{j:.6g}' for j in found.minima)}" if found.minima
                   else "no run converged")
-        stopped = f"; {found.pruned} probe(s) stopped above the best" if found.pruned else ""
+        stopped = (f"; {found.pruned} probe(s) stopped on their way to the best minimum"
+                   if found.pruned else "")
         print(f"search: {found.runs} runs ({found.failed} failed, {found.unconverged} not "
               f"converged), {minima}{stopped}")
     return status
