@@ -3,7 +3,7 @@ first answer a probe of ``PROBE_ITER`` iterations, stopped when it cannot win, a
 on the design margin polished there) against every start run to its end (``probe_iter=0``),
 in one run.
 
-Run ``python benchmarks/bench_rich.py`` (``--repeats N``, the best of N per row). For the
+Run ``python benchmarks/bench_rich.py`` (``--repeats N``: the best of N per row). For the
 full one-step family at 35 Hz and the free two-step family at 25 Hz (the defaults of
 ``optdisc design rotor --fs 35 --steps 1 --structure full`` and ``--fs 25 --steps 2 --order
 0``: 4 random starts, seed 0) it prints the wall time of the search, the same in "eq" (one

@@ -79,9 +79,9 @@ MINIMA_RTOL = 1e-6
 PROBE_ITER = 30
 
 #: A probe whose J lies between the incumbent's and this much (relative) above it is on its
-#: way to the incumbent's minimum: it is stopped. (At 1e-3 the sweep of ``optdisc reproduce
-#: --beyond`` lost minima 1e-4 to 1e-3 below the incumbent at two rates of the free three-
-#: and four-step families; the rotor's probes on their way to the incumbent are within 2e-5.)
+#: way to the incumbent's minimum: it is stopped, so a stopped start can hide a minimum at
+#: most this much below the incumbent's J. The rotor's probes that end at the incumbent's
+#: minimum are within 2e-5 of its J after :data:`PROBE_ITER` iterations.
 SAME_BASIN_RTOL = 1e-4
 
 #: Most Newton steps of :func:`polish_on_margin` (from the converged answer it takes two or
