@@ -224,7 +224,8 @@ def run(args) -> int:
                        **({} if found is None else {
                            "distinct_minima": found.distinct_minima, "minima": found.minima,
                            "search_runs": found.runs, "search_failed": found.failed,
-                           "search_unconverged": found.unconverged}),
+                           "search_unconverged": found.unconverged,
+                           "search_pruned": found.pruned}),
                        "augmented_size": problem.size, **jac},
             model=plant.name, parameters=plant_parameters(plant), environment=problem.env,
             family=problem.family))
@@ -259,6 +260,8 @@ def run(args) -> int:
         minima = (f"{found.distinct_minima} distinct minima: J = "
                   f"{', '.join(f'{j:.6g}' for j in found.minima)}" if found.minima
                   else "no run converged")
+        stopped = (f"; {found.pruned} probe(s) stopped on their way to the best minimum"
+                   if found.pruned else "")
         print(f"search: {found.runs} runs ({found.failed} failed, {found.unconverged} not "
-              f"converged), {minima}")
+              f"converged), {minima}{stopped}")
     return status
