@@ -40,7 +40,6 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from ..errors import (
     ConfigError,
@@ -314,6 +313,8 @@ def _accurate(plant, filt, sig, x0, u0, t_end, method, rtol, atol, budget):
         kw = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
         try:
             with np.errstate(over="ignore", invalid="ignore"):
+                from scipy.integrate import solve_ivp  # here: 0.2 s of start-up
+
                 sol = solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol,
                                 dense_output=True, **kw)
         except _Stop as stop:

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.optimize as sopt
 
 from ..errors import NoStableStartError, NumericalAccuracyError, UnstableDesignError
 from ..fidelity import is_stable
@@ -158,6 +157,7 @@ def stable_start(problem: DesignProblem | Objective, *, max_nm_evals: int = 4000
 
     for name, b0 in classical:
         try:
+            import scipy.optimize as sopt  # here, not at the top: 0.16 s of start-up
             sopt.minimize(obj, b0, method="Nelder-Mead",
                           options={"maxfev": max_nm_evals, "xatol": 1e-10, "fatol": 1e-14,
                                    "initial_simplex": None})

@@ -63,7 +63,6 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-import scipy.optimize as sopt
 
 from ..design import DEFAULT_SOLVER, design
 from ..design.callbacks import RadiusValues, VectorCallback
@@ -553,6 +552,7 @@ def _epigraph_multipliers(values, b0, t0) -> np.ndarray:
     k = v.size
     A = np.vstack([G.T / t0, np.ones((1, k)), 10.0 * np.diag((t0 - v) / t0)])
     rhs = np.concatenate([np.zeros(G.shape[1]), [1.0], np.zeros(k)])
+    import scipy.optimize as sopt  # here, not at the top: 0.16 s of start-up
     lam, _ = sopt.nnls(A, rhs)
     return lam
 

@@ -14,7 +14,6 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
-import scipy.optimize as sopt
 
 from ..design import DEFAULT_SOLVER, PAPER_SOLVER, SOLVERS, design, get_solver
 from ..errors import (
@@ -135,6 +134,7 @@ def min_spectral_radius(problem, starts) -> tuple[float, np.ndarray]:
     (a local search on a non-smooth function: an upper bound on the true minimum)."""
     best = (np.inf, None)
     for b0 in starts:
+        import scipy.optimize as sopt  # here, not at the top: 0.16 s of start-up
         r = sopt.minimize(lambda b: spectral_radius(problem.phibar(b)), np.asarray(b0, float),
                           method="Nelder-Mead",
                           options={"xatol": 1e-6, "fatol": 1e-9, "maxfev": 3000})
@@ -463,6 +463,7 @@ def compute_reproduction(*, solver: str = PAPER_SOLVER, check_solver: str = DEFA
                 equal[steps] = {"rate": None, "note": f"J stays below target down to "
                                 f"{lo_edge:g} Hz"}
             else:
+                import scipy.optimize as sopt  # here, not at the top: 0.16 s of start-up
                 f_eq = sopt.brentq(g, lo_edge, 35.0, xtol=RATE_TOL)
                 equal[steps] = {"rate": float(f_eq), "note": ""}
         except (ValueError, OptdiscError) as exc:
