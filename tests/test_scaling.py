@@ -181,3 +181,31 @@ def test_acceptable_abort_judges_the_last_iterate():
         assert not _acceptable_abort(_stats("Error_In_Step_Computation", du, pr, mu), opts)
     assert not _acceptable_abort(_stats("Restoration_Failed", 0.0, 0.0, 1e-9), opts)
     assert not _acceptable_abort({"return_status": "Error_In_Step_Computation"}, opts)
+
+
+def test_range_holds_the_start_beyond_ipopts_bound_push():
+    """A start outside the range, or within IPOPT's bound push (1e-2 max(1, |bound|)) of it,
+    gets a bound twice that push beyond it, so IPOPT does not move the start: at 5 Hz the
+    Aerosonde's envelope start has a coefficient of 4.17 (beyond 3.5), and a start moved by the
+    push left the stable region before the first iteration (Invalid_Number_Detected)."""
+    from optdisc.design.ipopt_reduced import coefficient_range
+    from optdisc.design.objective import as_objective
+
+    problem = make_problem(load_plant("rotor"), 30.0, 2)
+    lo, hi = coefficient_range(as_objective(problem), [1.5, 3.499, 4.2, -2.0])
+    r0, r1 = get_family(2).coefficient_range()
+    np.testing.assert_array_equal(lo[:3], r0)  # inside, or beyond the upper bound only
+    np.testing.assert_array_equal(hi[:1], r1)
+    assert hi[1] == pytest.approx(3.499 + 2e-2 * 3.499) and hi[2] == pytest.approx(4.2 * 1.02)
+    assert lo[3] == pytest.approx(-2.0 - 2e-2 * 2.0) and hi[3] == r1
+
+
+def test_envelope_design_from_a_start_beyond_the_range_converges():
+    """The Aerosonde's two-point envelope at 5 Hz (sum of J) starts beyond the range in one
+    coefficient and converges inside its margin."""
+    from optdisc.envelope import design_envelope, make_envelope
+
+    ep = make_envelope("aerosonde", {"Va": [20.0, 35.0]}, 5.0, 2)
+    res = design_envelope(ep, "sum")
+    assert res.converged, res.message
+    assert all(p.stable for p in res.points)

@@ -643,17 +643,26 @@ def _box(options) -> tuple[float, ...]:
     return () if bounds is None else tuple(float(v) for v in bounds)
 
 
-def coefficient_range(problem: Objective, beta0) -> tuple[np.ndarray, np.ndarray] | None:
+def coefficient_range(problem: Objective, beta0, bound_push: float = 1e-2
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
     """The default design's coefficient range: the family's
     (:meth:`~optdisc.families.base.FormulaFamily.coefficient_range`, the coefficients whose
     formula stays stable on unmodelled modes up to ``FAST_MODE_STEP / dt``), widened per
-    coefficient to hold the start ``beta0``; ``None`` where the family has none."""
+    coefficient to hold the start ``beta0`` strictly inside; ``None`` where the family has
+    none.
+
+    A start on or next to a bound would be moved into the box by IPOPT (its ``bound_push``,
+    ``1e-2 max(1, |bound|)`` by default), and at a low frame rate that move can leave the
+    stable region before the first iteration; so a coefficient whose start lies within twice
+    that distance of the range, or outside it, gets a bound twice that distance beyond its
+    start."""
     family = getattr(problem.problems[0], "family", None)
     r = family.coefficient_range() if family is not None else None
     if r is None:
         return None
     b0 = np.asarray(beta0, dtype=float)
-    return np.minimum(float(r[0]), b0), np.maximum(float(r[1]), b0)
+    room = 2.0 * bound_push * np.maximum(1.0, np.abs(b0))
+    return np.minimum(float(r[0]), b0 - room), np.maximum(float(r[1]), b0 + room)
 
 
 def solve(problem: DesignProblem | Objective, beta0,
@@ -707,7 +716,8 @@ def solve(problem: DesignProblem | Objective, beta0,
     oracle.limit, oracle.near = 1.0 - margin, near_margin(margin)
     # The coefficient range (without a caller's box): an iterate outside it ends the first
     # phase as one near the margin does, and the second phase imposes it with the margin.
-    rng = coefficient_range(problem, start.beta) if options.bounds is None else None
+    rng = (coefficient_range(problem, start.beta, float(ipopt_opts.get("bound_push", 1e-2)))
+           if options.bounds is None else None)
     oracle.range = rng
     box = _box(options)
     with _first_phase(n, hessian, ipopt_opts, oracle, history, progress) as phase:
