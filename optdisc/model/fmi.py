@@ -53,6 +53,7 @@ from .plant import (
     Plant,
     SignalInfo,
     TrimSpec,
+    _last_line,
     make_linearization,
 )
 
@@ -693,9 +694,3 @@ def _trim_spec(desc, sel, h, state_names, inputs, outputs, start, where) -> Trim
     guess.update({k: start[k] for k in sel.trim_free})
     return TrimSpec(fixed=fixed, guess={k: v for k, v in guess.items() if k not in fixed},
                     equations=equations)
-
-
-def _last_line(exc) -> str:
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[-1] if lines else type(exc).__name__
-

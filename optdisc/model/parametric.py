@@ -53,6 +53,7 @@ from .plant import (
     TrimSolver,
     TrimSpec,
     _column,
+    _last_line,
     _names,
     make_linearization,
 )
@@ -573,8 +574,3 @@ class PointLinearizer:
         if self._plant is None or set(point) != set(self.names):
             return load_plant(self.model, {**self.fixed, **point}).linearize()
         return self._plant.linearize(point)
-
-
-def _last_line(exc) -> str:
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[-1] if lines else type(exc).__name__

@@ -679,6 +679,13 @@ def _check_signals(signals, names, model) -> dict[str, SignalInfo]:
     return out
 
 
+def _last_line(exc) -> str:
+    """The last non-empty line of an exception's message (CasADi's are multi-line, with the
+    reason last), else its type's name."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
+
+
 def _first_line(exc) -> str:
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     return lines[-1] if lines else repr(exc)
