@@ -45,7 +45,7 @@ from ..problem.augmented import DesignProblem
 from .checks import design_margin, finish, lemma_conditions, margin_note
 from .result import IterationRecord, Phase, render_message
 
-__all__ = ["Objective", "PointObjective", "SumObjective", "SumState", "SumResult",
+__all__ = ["Objective", "PointObjective", "SameLayout", "SumObjective", "SumState", "SumResult",
            "as_objective"]
 
 
@@ -237,7 +237,35 @@ class SumResult:
                               self.bounds, self.converged, self.notes)
 
 
-class SumObjective:
+class SameLayout:
+    """The coefficient layout that a collection of design problems shares, read from its
+    first one: a :class:`SumObjective`'s, and an envelope's
+    (:class:`optdisc.envelope.EnvelopeProblem`). The class has a ``problems`` attribute whose
+    members have one family, frame rate and coefficient layout."""
+
+    problems: tuple
+
+    @property
+    def steps(self) -> int:
+        return self.problems[0].steps
+
+    @property
+    def n_params(self) -> int:
+        return self.problems[0].n_params
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return self.problems[0].parameter_names
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(self.problems[0].state_names)
+
+    def check_beta(self, beta) -> np.ndarray:
+        return self.problems[0].check_beta(beta)
+
+
+class SumObjective(SameLayout):
     """``sum_i w_i J_i(beta)`` over ``problems`` (see the module docstring).
 
     Parameters
@@ -268,22 +296,7 @@ class SumObjective:
                               f"not all zero; got {self.weights.tolist()}")
         self.labels = (tuple(str(s) for s in labels) if labels is not None else
                        tuple(f"point {i + 1}" for i in range(len(self.problems))))
-        self.fs, self.steps = first.fs, first.steps
-
-    @property
-    def n_params(self) -> int:
-        return self.problems[0].n_params
-
-    @property
-    def parameter_names(self) -> tuple[str, ...]:
-        return self.problems[0].parameter_names
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        return tuple(self.problems[0].state_names)
-
-    def check_beta(self, beta) -> np.ndarray:
-        return self.problems[0].check_beta(beta)
+        self.fs = first.fs
 
     def state(self, beta) -> SumState:
         """Every problem's adjoint state at ``beta``.

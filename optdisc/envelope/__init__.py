@@ -67,7 +67,7 @@ import numpy as np
 from ..design import DEFAULT_SOLVER, design
 from ..design.callbacks import RadiusValues, VectorCallback
 from ..design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start
-from ..design.objective import SumObjective
+from ..design.objective import SameLayout, SumObjective
 from ..design.registry import envelope_solvers, get_solver, parse_options
 from ..design.result import Phase, render_message
 from ..design.scale import reference_J
@@ -170,7 +170,7 @@ def envelope_grid(model, axes: Mapping[str, Sequence[float]]) -> tuple[dict, ...
 
 
 @dataclass(frozen=True)
-class EnvelopeProblem:
+class EnvelopeProblem(SameLayout):
     """The design problems of an envelope's operating points.
 
     Attributes
@@ -190,25 +190,6 @@ class EnvelopeProblem:
     problems: tuple
     weights: np.ndarray
     fs: float
-
-    @property
-    def steps(self) -> int:
-        return self.problems[0].steps
-
-    @property
-    def n_params(self) -> int:
-        return self.problems[0].n_params
-
-    @property
-    def parameter_names(self) -> tuple[str, ...]:
-        return self.problems[0].parameter_names
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        return tuple(self.problems[0].state_names)
-
-    def check_beta(self, beta) -> np.ndarray:
-        return self.problems[0].check_beta(beta)
 
 
 def _check_weights(weights, k: int) -> np.ndarray:
