@@ -124,7 +124,7 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_ca
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
            "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian",
            "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL",
-           "coefficient_range", "LINE_SEARCH_ABORTS"]
+           "coefficient_range", "IPOPT_BOUND_PUSH", "LINE_SEARCH_ABORTS"]
 
 #: A run whose best J has fallen by no more than :data:`STALL_RTOL` (relative) over
 #: :data:`STALL_ITER` iterations, off the margin, has stalled: IPOPT is stopped (its iteration
@@ -643,7 +643,12 @@ def _box(options) -> tuple[float, ...]:
     return () if bounds is None else tuple(float(v) for v in bounds)
 
 
-def coefficient_range(problem: Objective, beta0, bound_push: float = 1e-2
+#: IPOPT's default ``bound_push``: how far it moves a start that lies on a bound into the box
+#: (relative to ``max(1, |bound|)``).
+IPOPT_BOUND_PUSH = 1e-2
+
+
+def coefficient_range(problem: Objective, beta0, bound_push: float = IPOPT_BOUND_PUSH
                       ) -> tuple[np.ndarray, np.ndarray] | None:
     """The default design's coefficient range: the family's
     (:meth:`~optdisc.families.base.FormulaFamily.coefficient_range`, the coefficients whose
@@ -716,8 +721,8 @@ def solve(problem: DesignProblem | Objective, beta0,
     oracle.limit, oracle.near = 1.0 - margin, near_margin(margin)
     # The coefficient range (without a caller's box): an iterate outside it ends the first
     # phase as one near the margin does, and the second phase imposes it with the margin.
-    rng = (coefficient_range(problem, start.beta, float(ipopt_opts.get("bound_push", 1e-2)))
-           if options.bounds is None else None)
+    push = float(ipopt_opts.get("bound_push", IPOPT_BOUND_PUSH))
+    rng = coefficient_range(problem, start.beta, push) if options.bounds is None else None
     oracle.range = rng
     box = _box(options)
     with _first_phase(n, hessian, ipopt_opts, oracle, history, progress) as phase:
