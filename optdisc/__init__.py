@@ -23,76 +23,52 @@ studies (:func:`load_study`, :func:`run_study`), the solver comparison
 (:func:`compare_problem`) and the paper's reproduction (:func:`reproduce`) build on these.
 """
 
+import importlib
+
 from ._version import __version__
-from .analysis.comparison import ComparisonRow, compare_problem, comparison_table
-from .analysis.simulate import InputSignal, SimulationResult, parse_input, simulate
+
+# ``design`` names a function and a subpackage: bound here, the function stays
+# ``optdisc.design`` after any import of the subpackage's modules
 from .design import SOLVERS, DesignResult, design
-from .design.checks import LemmaWarning
-from .envelope import (
-    EnvelopeDesign,
-    EnvelopeFidelity,
-    EnvelopeProblem,
-    PointFidelity,
-    Schedule,
-    ScheduleCheck,
-    ScheduleWarning,
-    design_envelope,
-    design_schedule,
-    envelope_grid,
-    evaluate_envelope,
-    make_envelope,
-)
-from .errors import (
-    BundleError,
-    ConfigError,
-    DimensionError,
-    FmuError,
-    FolderLockedError,
-    LinearModelFileError,
-    ModelError,
-    ModelNotFoundError,
-    NoStableStartError,
-    NothingToOptimiseError,
-    NumericalAccuracyError,
-    NumericalOverflowError,
-    OptdiscError,
-    ParameterValueError,
-    PlantKindError,
-    SerializationError,
-    SolverError,
-    SolverOptionError,
-    TrimError,
-    UnknownParameterError,
-    UnstableDesignError,
-    UnstablePlantError,
-)
-from .export.codegen import GeneratedCode, generate_c, generate_scheduled_c
-from .export.fmu import FmuBuild, build_fmu
-from .families.base import Formula, FormulaFamily
-from .families.registry import FAMILIES, FORMULAS, get_family, get_formula
-from .fidelity import (
-    Fidelity,
-    Sensitivity,
-    cost,
-    cost_and_gradient,
-    evaluate,
-    exact_hessian,
-    simulator_spectral_radius,
-)
-from .model.fmi import FmuDescription, FmuPlant, FmuSelection, load_fmu_plant, read_fmu
-from .model.linear_file import LinearFilePlant, load_linear_file
-from .model.loading import known_models, load_plant
-from .model.parameters import Parameter, resolve_parameters
-from .model.parametric import Model, ParametricPlant, PlantEquations, PointLinearizer
-from .model.plant import Linearization, OperatingPoint, Plant, SignalInfo, TrimSpec
-from .numerics.lyapunov import is_stable, solve_dlyap, spectral_radius
-from .paper.reproduce import reproduce
-from .problem.augmented import DesignProblem, make_problem
-from .problem.environment import LTI, Environment
-from .problem.holds import HOLDS, Hold, get_hold
-from .serialize import jsonable, software_versions
-from .study.run import StudyResult, run_study
-from .study.spec import Study, load_study, parse_study
+
+#: The other public names by the module that defines them: each module is imported on first
+#: use of one of its names (PEP 562), so that ``import optdisc`` and the command line load
+#: only the stages a run needs.
+_LAZY = {
+    ".analysis.comparison": ("ComparisonRow", "compare_problem", "comparison_table"),
+    ".analysis.simulate": ("InputSignal", "SimulationResult", "parse_input", "simulate"),
+    ".design.checks": ("LemmaWarning",),
+    ".envelope": ("EnvelopeDesign", "EnvelopeFidelity", "EnvelopeProblem", "PointFidelity",
+        "Schedule", "ScheduleCheck", "ScheduleWarning", "design_envelope", "design_schedule",
+        "envelope_grid", "evaluate_envelope", "make_envelope",),
+    ".errors": ("BundleError", "ConfigError", "DimensionError", "FmuError",
+        "FolderLockedError", "LinearModelFileError", "ModelError", "ModelNotFoundError",
+        "NoStableStartError", "NothingToOptimiseError", "NumericalAccuracyError",
+        "NumericalOverflowError", "OptdiscError", "ParameterValueError", "PlantKindError",
+        "SerializationError", "SolverError", "SolverOptionError", "TrimError",
+        "UnknownParameterError", "UnstableDesignError", "UnstablePlantError",),
+    ".export.codegen": ("GeneratedCode", "generate_c", "generate_scheduled_c"),
+    ".export.fmu": ("FmuBuild", "build_fmu"),
+    ".families.base": ("Formula", "FormulaFamily"),
+    ".families.registry": ("FAMILIES", "FORMULAS", "get_family", "get_formula"),
+    ".fidelity": ("Fidelity", "Sensitivity", "cost", "cost_and_gradient", "evaluate",
+        "exact_hessian", "simulator_spectral_radius",),
+    ".model.fmi": ("FmuDescription", "FmuPlant", "FmuSelection", "load_fmu_plant", "read_fmu"),
+    ".model.linear_file": ("LinearFilePlant", "load_linear_file"),
+    ".model.loading": ("known_models", "load_plant"),
+    ".model.parameters": ("Parameter", "resolve_parameters"),
+    ".model.parametric": ("Model", "ParametricPlant", "PlantEquations", "PointLinearizer"),
+    ".model.plant": ("Linearization", "OperatingPoint", "Plant", "SignalInfo", "TrimSpec"),
+    ".numerics.lyapunov": ("is_stable", "solve_dlyap", "spectral_radius"),
+    ".paper.reproduce": ("reproduce",),
+    ".problem.augmented": ("DesignProblem", "make_problem"),
+    ".problem.environment": ("LTI", "Environment"),
+    ".problem.holds": ("HOLDS", "Hold", "get_hold"),
+    ".serialize": ("jsonable", "software_versions"),
+    ".study.run": ("StudyResult", "run_study"),
+    ".study.spec": ("Study", "load_study", "parse_study"),
+}
+_MODULE_OF = {name: module for module, names in _LAZY.items() for name in names}
 
 __all__ = [
     "__version__",
@@ -205,3 +181,16 @@ __all__ = [
     "LinearModelFileError",
     "PlantKindError",
 ]
+
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -42,6 +42,48 @@ def test_import_loads_no_cli_no_matplotlib_and_no_scipy_signal():
     assert out == ["False", "False", "False"]
 
 
+def test_names_are_the_defining_modules_objects():
+    """Each lazily bound name is the object of the module its import names (PEP 562)."""
+    import importlib
+
+    for module, names in optdisc._LAZY.items():
+        mod = importlib.import_module(module, "optdisc")
+        for name in names:
+            assert getattr(optdisc, name) is getattr(mod, name), name
+    assert sorted(set(optdisc.__all__) - set(dir(optdisc))) == []
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        optdisc.no_such_name  # noqa: B018
+
+
+def test_import_loads_only_the_design_stages():
+    """``import optdisc`` loads the design chain (model to design) and none of the
+    applications (envelope, export, studies, comparison, the paper's reproduction) until one
+    of their names is used; ``optdisc.design`` stays the function after the subpackage's
+    modules are imported."""
+    code = ("import sys, optdisc, optdisc.design.search; "
+            "apps = ('optdisc.envelope', 'optdisc.export', 'optdisc.study', "
+            "'optdisc.analysis', 'optdisc.paper'); "
+            "print(sorted({m for m in sys.modules if m.startswith(apps)})); "
+            "print(callable(optdisc.design)); optdisc.run_study; "
+            "print('optdisc.study.run' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split("\n")
+    assert out[:3] == ["[]", "True", "True"]
+
+
+def test_the_command_line_imports_only_its_command():
+    from optdisc.cli import COMMANDS, build_parser
+
+    def commands(parser):
+        sub = next(a for a in parser._actions if a.dest == "command")
+        return sorted(sub.choices)
+
+    assert commands(build_parser()) == sorted(COMMANDS)
+    assert commands(build_parser(["design", "rotor", "--fs", "30"])) == ["design"]
+    assert commands(build_parser(["--version"])) == sorted(COMMANDS)
+    assert commands(build_parser(["desgn"])) == sorted(COMMANDS)  # argparse names the choices
+
+
 @pytest.mark.parametrize("order", range(1, 9))
 def test_butterworth_realization_equals_scipy_signal_to_the_bit(order):
     import scipy.signal

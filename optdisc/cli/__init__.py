@@ -126,7 +126,10 @@ class ArgumentParser(argparse.ArgumentParser):
         self._negative_number_matcher = _NEGATIVE_NUMBERS
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv=None) -> argparse.ArgumentParser:
+    """The parser of every command, or of the one the arguments ``argv`` name (their first
+    word that is not an option): a run imports only its own command's module, ``--help``
+    without a command every module."""
     parser = ArgumentParser(
         prog="optdisc",
         description="Design and evaluate open multistep integration formulas for real-time "
@@ -135,7 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"optdisc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMANDS:
+    words = [a for a in (argv or ()) if not a.startswith("-")]
+    named = words[:1] if words and words[0] in COMMANDS else COMMANDS
+    for name in named:
         importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser
 
@@ -143,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point. User errors print ``optdisc: error: ...`` and return 2, without a
     traceback."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         if hasattr(args, "fmu_inputs"):
