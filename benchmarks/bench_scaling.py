@@ -11,8 +11,9 @@ coefficient range was imposed, the coefficients' span and how many lie on the ra
 simulator radius against ``1 - margin``); then the rotor's two rich-family designs as
 ``optdisc design`` runs them
 (``--fs 35 --steps 1 --structure full`` and ``--fs 25 --steps 2 --order 0``: the multi-start
-search, through the API), and a ``--jobs 2`` study of the rotor at 25, 30 and 35 Hz with the
-default two-step family and both rich families. The machine's load (``os.getloadavg``) is
+search, through the API, and the command's own wall time as a new process), and a
+``--jobs 2`` study of the rotor at 25, 30 and 35 Hz with the default two-step family and
+both rich families. The machine's load (``os.getloadavg``) is
 printed before and after.
 
 ``--out DIR`` writes the table (``DIR/scaling.md``) and the log-log plot of design time
@@ -26,6 +27,8 @@ import argparse
 import os
 import re
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -109,14 +112,29 @@ def size_row(n: int) -> dict:
             "phases": tuple(p.iterations for p in r.phases)}
 
 
+def command_wall(label: str, repeats: int = 3) -> float:
+    """The median wall time of ``optdisc design LABEL --json`` as a new process (imports,
+    model, search, output), after one run that writes the bytecode caches (a user's
+    installation has them; ``PYTHONDONTWRITEBYTECODE`` is dropped for these runs)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    cmd = [sys.executable, "-m", "optdisc", "design", *label.split(), "--json"]
+    times = []
+    for k in range(repeats + 1):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+        if k:
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def rich_row(label: str, fs: float, family: str) -> dict:
     problem = make_problem(load_plant("rotor", {}), fs, family)
     t0 = time.perf_counter()
     found = search(problem, None, starts=4, seed=0)
     wall = time.perf_counter() - t0
     r = found.best
-    return {"label": label, "wall": wall, "runs": found.runs, "it": r.iterations,
-            "J": r.J, "converged": r.converged}
+    return {"label": label, "wall": wall, "command": command_wall(label), "runs": found.runs,
+            "it": r.iterations, "J": r.J, "converged": r.converged}
 
 
 STUDY = """name = "scaling-rotor"
@@ -173,11 +191,13 @@ def table(rows, rich, study, jobs) -> str:
                    f"[{r['lo']:.3f}, {r['hi']:.3f}] | {r['on']} of {r['n_params']} | "
                    f"{r['rho']:.6f} / {r['top']:.6f} |")
     if rich:
-        out += ["", "| rotor rich-family design (API, multi-start search) | wall (s) | "
-                "runs | iterations (best) | J | converged |", "|---|---|---|---|---|---|"]
+        out += ["", "| rotor rich-family design (multi-start search) | API wall (s) | "
+                "command wall (s) | runs | iterations (best) | J | converged |",
+                "|---|---|---|---|---|---|---|"]
         for r in rich:
-            out.append(f"| `optdisc design {r['label']}` | {r['wall']:.2f} | {r['runs']} | "
-                       f"{r['it']} | {r['J']:.10g} | {'yes' if r['converged'] else 'NO'} |")
+            out.append(f"| `optdisc design {r['label']}` | {r['wall']:.2f} | "
+                       f"{r['command']:.2f} | {r['runs']} | {r['it']} | {r['J']:.10g} | "
+                       f"{'yes' if r['converged'] else 'NO'} |")
     if study is not None:
         wall, srows = study
         out += ["", f"`--jobs {jobs}` study of the rotor (ipopt-reduced from the default start, "
