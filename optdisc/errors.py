@@ -24,7 +24,19 @@ __all__ = [
     "FmuError",
     "LinearModelFileError",
     "PlantKindError",
+    "message_line",
 ]
+
+
+def message_line(exc: BaseException, last: bool = True) -> str:
+    """One non-empty line of an exception's message, stripped: the last (CasADi's and
+    IPOPT's messages run over several lines with the reason last) or, with ``last=False``,
+    the first (optdisc's own text, before what it quotes); the exception type's name where
+    the message is empty."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    if not lines:
+        return type(exc).__name__
+    return lines[-1] if last else lines[0]
 
 
 class OptdiscError(Exception):

@@ -48,6 +48,7 @@ from ..errors import (
     TrimError,
     UnknownParameterError,
     UnstablePlantError,
+    message_line,
 )
 from ..families.registry import check_steps, get_formula
 from ..fidelity import STABILITY_MARGIN, evaluate, simulator_spectral_radius, spectral_radius
@@ -213,11 +214,6 @@ def _environment_dict(env: Environment) -> dict:
     return asdict(env)
 
 
-def _first_line(exc) -> str:
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[0] if lines else type(exc).__name__
-
-
 def _check_environment(env: Environment, fs: float, steps: int, m: int) -> None:
     """Raise the environment's own error (a prefilter or input model J cannot resolve at
     ``fs``) once, before the grid, instead of at every point: the problem is assembled for a
@@ -358,13 +354,13 @@ def fidelity_map(
         try:
             problem = make_problem(points.linearize(point), fs, steps, env)
         except TrimError as exc:
-            status[idx], reasons[idx] = "trim_failed", _first_line(exc)
+            status[idx], reasons[idx] = "trim_failed", message_line(exc, last=False)
             continue
         except UnstablePlantError as exc:
-            status[idx], reasons[idx] = "plant_unstable", _first_line(exc)
+            status[idx], reasons[idx] = "plant_unstable", message_line(exc, last=False)
             continue
         except (ParameterValueError, OptdiscError) as exc:
-            status[idx], reasons[idx] = "model_error", _first_line(exc)
+            status[idx], reasons[idx] = "model_error", message_line(exc, last=False)
             continue
         try:
             fid = evaluate(problem, b)
@@ -372,7 +368,7 @@ def fidelity_map(
             F = problem.phibar_error(b)
             rho[idx] = spectral_radius(F)
             rho_sim[idx] = simulator_spectral_radius(problem, F)
-            status[idx], reasons[idx] = "inaccurate", _first_line(exc)
+            status[idx], reasons[idx] = "inaccurate", message_line(exc, last=False)
             continue
         rho[idx], rho_sim[idx] = fid.spectral_radius, fid.simulator_spectral_radius
         if fid.stable:

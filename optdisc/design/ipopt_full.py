@@ -101,7 +101,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ParameterValueError, SolverError, UnstableDesignError
+from ..errors import ParameterValueError, SolverError, UnstableDesignError, message_line
 from ..fidelity import is_stable, solve_dlyap, spectral_radius
 from ..problem.augmented import DesignProblem
 from .checks import finish
@@ -399,7 +399,7 @@ def _solver_for(problem: DesignProblem, certificate: str, ipopt: dict):
             solver = ca.nlpsol("optdisc_ipopt_full", "ipopt", nlp.nlp,
                                {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
         except RuntimeError as exc:  # an unknown IPOPT option or a value of the wrong type
-            reason = str(exc).strip().splitlines()[-1]
+            reason = message_line(exc)
             raise ParameterValueError(
                 f"IPOPT rejected the options {ipopt}: {reason}") from None
         per_problem[key] = (nlp, solver)

@@ -45,6 +45,7 @@ from ..errors import (
     PlantKindError,
     TrimError,
     UnknownParameterError,
+    message_line,
 )
 from .parameters import Parameter, is_parameter_name, parse_value
 from .plant import (
@@ -53,7 +54,6 @@ from .plant import (
     Plant,
     SignalInfo,
     TrimSpec,
-    _last_line,
     make_linearization,
 )
 
@@ -367,7 +367,7 @@ def _builder(desc: FmuDescription):
             _BUILDERS[key] = ca.DaeBuilder(desc.model_identifier, str(desc.path.resolve()))
         except RuntimeError as exc:
             raise FmuError(f"FMU {str(desc.path)!r}: CasADi cannot import it: "
-                           f"{_last_line(exc)}") from None
+                           f"{message_line(exc)}") from None
     return _BUILDERS[key]
 
 
@@ -431,7 +431,7 @@ class FmuPlant(Plant):
             h = self.output_function(x, u).full().reshape(-1)
         except RuntimeError as exc:
             raise FmuError(f"{self._where()}: a call into the FMU failed (fmi2Error) at "
-                           f"{_point(self, x, u)}: {_last_line(exc)}") from None
+                           f"{_point(self, x, u)}: {message_line(exc)}") from None
         derivatives = [d.name for d in self.fmu.derivatives]
         for values, names, what in ((f, derivatives, "derivative"),
                                     (h, list(self.output_names), "output")):
@@ -500,7 +500,7 @@ class FmuPlant(Plant):
                 lin = super().linearize((x0, u0))
             except RuntimeError as exc:
                 raise FmuError(f"{self._where()}: fmi2GetDirectionalDerivative failed at "
-                               f"{_point(self, x0, u0)}: {_last_line(exc)}") from None
+                               f"{_point(self, x0, u0)}: {message_line(exc)}") from None
             return replace(lin, method="directional derivatives")
         z0 = np.concatenate([x0, u0])
         n = self.n
@@ -619,7 +619,7 @@ def load_fmu_plant(path, overrides: Mapping[str, object] | None = None,
     try:
         fn = dae.create("fmu", ["x", "u"], ["ode", "y"], opts)
     except RuntimeError as exc:
-        raise FmuError(f"{where}: CasADi cannot create its function: {_last_line(exc)}") from None
+        raise FmuError(f"{where}: CasADi cannot create its function: {message_line(exc)}") from None
     x = ca.MX.sym("x", len(state_names))
     u = ca.MX.sym("u", len(chosen_in))
     start = {k: (v.start if v.start is not None else 0.0) for k, v in all_inputs.items()}

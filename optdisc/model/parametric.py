@@ -42,6 +42,7 @@ from ..errors import (
     ParameterValueError,
     TrimError,
     UnknownParameterError,
+    message_line,
 )
 from .loading import check_overrides, load_factory, load_plant
 from .parameters import Parameter, resolve_parameters
@@ -53,7 +54,6 @@ from .plant import (
     TrimSolver,
     TrimSpec,
     _column,
-    _last_line,
     _names,
     make_linearization,
 )
@@ -223,7 +223,7 @@ class Model:
             raise
         except Exception as exc:  # a model's own failure: named, as define's are
             raise ModelError(f"model {self.name!r} ({_source(self._check)}): check(params) "
-                             f"failed: {type(exc).__name__}: {_last_line(exc)}") from exc
+                             f"failed: {type(exc).__name__}: {message_line(exc)}") from exc
         return params
 
     def describe(self, values: Mapping[str, object]) -> str:
@@ -325,7 +325,7 @@ class Model:
                    "on numeric parameters: ca.sin, ca.if_else, ca.fmin, not math functions "
                    "or a Python if)" if symbols else "")
             raise ModelError(f"model {self.name!r} ({_source(self._define)}): define(p) "
-                             f"failed{how}: {type(exc).__name__}: {_last_line(exc)}") from exc
+                             f"failed{how}: {type(exc).__name__}: {message_line(exc)}") from exc
         if not isinstance(eq, PlantEquations):
             raise ModelError(f"model {self.name!r}: define(p) returned {type(eq).__name__}, "
                              "not optdisc.PlantEquations")
@@ -357,7 +357,7 @@ def _check_symbols(what: str, x, u, p, f, h) -> None:
         equations = ca.Function("equations", [x, u, p], [f, h])
     except RuntimeError as exc:
         raise ModelError(f"{what}: rhs/outputs use symbols that are neither states, inputs nor "
-                         f"parameters ({_last_line(exc)})") from None
+                         f"parameters ({message_line(exc)})") from None
     if equations.has_free():
         raise ModelError(f"{what}: free symbols {equations.get_free()} are neither states, "
                          "inputs nor parameters")
@@ -518,7 +518,7 @@ def _from_model(ref: str, overrides, what: str, build):
         raise
     except Exception as exc:  # CasADi's, building the Functions
         raise ModelError(f"model {ref!r}: building the {what} failed: "
-                         f"{type(exc).__name__}: {_last_line(exc)}") from exc
+                         f"{type(exc).__name__}: {message_line(exc)}") from exc
 
 
 def load_parametric_equations(ref: str, overrides: Mapping[str, object] | None = None

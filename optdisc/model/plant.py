@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, fields
 import casadi as ca
 import numpy as np
 
-from ..errors import DimensionError, ModelError, ParameterValueError, TrimError
+from ..errors import DimensionError, ModelError, ParameterValueError, TrimError, message_line
 from .parameters import Parameter
 
 __all__ = ["Plant", "TrimSpec", "OperatingPoint", "Linearization", "SignalInfo", "TrimSolver",
@@ -263,9 +263,9 @@ class Plant:
             try:
                 declared = {str(s) for s in ca.symvar(ca.vertcat(x, u))}
                 extra = sorted({str(s) for s in ca.symvar(ca.vertcat(f, h))} - declared)
-                detail = "undeclared: " + ", ".join(extra) if extra else _first_line(exc)
+                detail = "undeclared: " + ", ".join(extra) if extra else message_line(exc)
             except RuntimeError:
-                detail = _first_line(exc)
+                detail = message_line(exc)
             raise ModelError(
                 f"model {self.name!r}: rhs/outputs use symbols that are neither states nor "
                 f"inputs ({detail}); substitute parameter values before building the Plant"
@@ -619,7 +619,7 @@ class TrimSolver:
             except RuntimeError as exc:
                 raise TrimError(
                     f"model {self.model!r}: trim failed for free variables {', '.join(free)}: "
-                    f"{_first_line(exc)}"
+                    f"{message_line(exc)}"
                 ) from None
         flat = self._result(sol, p).full().reshape(-1)
         out, start = [], 0
@@ -679,13 +679,3 @@ def _check_signals(signals, names, model) -> dict[str, SignalInfo]:
     return out
 
 
-def _last_line(exc) -> str:
-    """The last non-empty line of an exception's message (CasADi's are multi-line, with the
-    reason last), else its type's name."""
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[-1] if lines else type(exc).__name__
-
-
-def _first_line(exc) -> str:
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[-1] if lines else repr(exc)

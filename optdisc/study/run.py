@@ -42,6 +42,7 @@ from ..errors import (
     ModelNotFoundError,
     OptdiscError,
     UnknownParameterError,
+    message_line,
 )
 from ..outputs import check_output_dir
 from ..serialize import dumps
@@ -356,8 +357,7 @@ def run_task(spec: dict) -> dict:
 
 
 def _describe(exc: BaseException) -> str:
-    msg = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {msg[-1] if msg else repr(exc)}"
+    return f"{type(exc).__name__}: {message_line(exc)}"
 
 
 def _plain_json(obj):
