@@ -43,7 +43,7 @@ from ..fidelity import (
 )
 from ..problem.augmented import DesignProblem
 from .checks import design_margin, finish, lemma_conditions, margin_note
-from .result import IterationRecord, Phase, render_message
+from .result import IterationRecord, Outcome, Phase
 
 __all__ = ["Objective", "PointObjective", "SameLayout", "SumObjective", "SumState", "SumResult",
            "as_objective"]
@@ -194,10 +194,10 @@ class SumState:
 
 
 @dataclass(frozen=True)
-class SumResult:
+class SumResult(Outcome):
     """A solver's answer on a :class:`SumObjective`: the weighted sum ``J`` at ``beta``, its
     gradient's infinity norm and the largest radii over the problems, with the solver's
-    counts, message and history (the fields of :class:`~optdisc.design.result.DesignResult`
+    counts, history and outcome (the fields of :class:`~optdisc.design.result.DesignResult`
     that the solvers read and set). ``points`` holds the
     :class:`~optdisc.fidelity.Fidelity` of each problem (:func:`~optdisc.fidelity.evaluate`).
     """
@@ -221,20 +221,6 @@ class SumResult:
     beta0: np.ndarray
     points: tuple = ()
     history: tuple[IterationRecord, ...] = field(default=())
-    start: str = ""
-    phases: tuple = ()
-    stop_reason: str = ""
-    stop_detail: str = ""
-    on_bounds: tuple = ()
-    bounds: tuple = ()
-    notes: tuple = ()
-
-    @property
-    def message(self) -> str:
-        """The one-line account rendered from the outcome fields, as for
-        :attr:`~optdisc.design.result.DesignResult.message`."""
-        return render_message(self.phases, self.stop_detail, self.start, self.on_bounds,
-                              self.bounds, self.converged, self.notes)
 
 
 class SameLayout:
@@ -433,9 +419,10 @@ class SumObjective(SameLayout):
         return SumResult(b, J, stable, rho, rho_sim, solver, int(iterations),
                          int(evaluations), int(lyapunov_solves), float(wall_s),
                          bool(converged), gnorm, ctrb, obsv, float(self.fs),
-                         int(self.steps), b0, tuple(points), hist, str(start), phases,
-                         str(stop_reason), str(stop_detail), tuple(on_bounds), tuple(bounds),
-                         tuple(notes))
+                         int(self.steps), b0, tuple(points), hist, start=str(start),
+                         phases=tuple(phases), stop_reason=str(stop_reason),
+                         stop_detail=str(stop_detail), on_bounds=tuple(on_bounds),
+                         bounds=tuple(bounds), notes=tuple(notes))
 
 
 def as_objective(problem) -> Objective:

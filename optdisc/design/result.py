@@ -10,7 +10,8 @@ import numpy as np
 
 from ..fidelity import Fidelity
 
-__all__ = ["DesignResult", "IterationRecord", "Phase", "STOP_REASONS", "render_message"]
+__all__ = ["DesignResult", "IterationRecord", "Phase", "STOP_REASONS", "render_message",
+           "Outcome"]
 
 #: The values of :attr:`DesignResult.stop_reason` and what each means.
 STOP_REASONS = {
@@ -70,8 +71,42 @@ def render_message(phases, stop_detail: str, start: str, on_bounds, bounds, conv
     return "; ".join(p for p in parts if p)
 
 
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    """The structured outcome every design record carries (:class:`DesignResult`, the
+    weighted sum's and the envelope's answers): the start that won, the phases and their
+    hand-overs, the coefficients on a bound of the box, why the design stopped and the notes,
+    of which :attr:`message` is a rendering. (The record also has ``solver``,
+    ``iterations`` and ``converged``.)"""
+
+    start: str = ""
+    phases: tuple[Phase, ...] = ()
+    on_bounds: tuple = ()
+    bounds: tuple[float, ...] = ()
+    stop_reason: str = "converged"
+    stop_detail: str = ""
+    notes: tuple[str, ...] = ()
+
+    @property
+    def message(self) -> str:
+        """The outcome in one line, rendered from :attr:`phases`, :attr:`stop_detail`,
+        :attr:`start`, :attr:`on_bounds` and :attr:`notes`."""
+        return render_message(self.phases or (Phase(self.solver, self.iterations,
+                                                    self.stop_detail),),
+                              self.stop_detail, self.start, self.on_bounds, self.bounds,
+                              self.converged, self.notes)
+
+    def outcome(self) -> dict:
+        """The structured outcome as plain data: ``start``, ``phases``, ``on_bounds``,
+        ``stop_reason``, ``stop_detail``, ``notes`` and the rendered ``message``."""
+        return {"start": self.start, "phases": [p.as_dict() for p in self.phases],
+                "on_bounds": list(self.on_bounds), "stop_reason": self.stop_reason,
+                "stop_detail": self.stop_detail, "notes": list(self.notes),
+                "message": self.message}
+
+
 @dataclass(frozen=True)
-class DesignResult:
+class DesignResult(Outcome):
     """An optimized formula.
 
     Attributes
@@ -164,23 +199,7 @@ class DesignResult:
     order: int = 0
     structure: str = "diagonal"
     coefficients: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    start: str = ""
-    phases: tuple[Phase, ...] = ()
-    on_bounds: tuple[str, ...] = ()
-    bounds: tuple[float, ...] = ()
-    stop_reason: str = "converged"
-    stop_detail: str = ""
-    notes: tuple[str, ...] = ()
     J_linearization_error: float | None = None
-
-    @property
-    def message(self) -> str:
-        """The outcome in one line, rendered from :attr:`phases`, :attr:`stop_detail`,
-        :attr:`start`, :attr:`on_bounds` and :attr:`notes`."""
-        return render_message(self.phases or (Phase(self.solver, self.iterations,
-                                                    self.stop_detail),),
-                              self.stop_detail, self.start, self.on_bounds, self.bounds,
-                              self.converged, self.notes)
 
     @property
     def fidelity(self) -> Fidelity:
@@ -202,14 +221,6 @@ class DesignResult:
         others."""
         names = self.parameter_names or self.state_names
         return {k: float(v) for k, v in zip(names, self.beta)}
-
-    def outcome(self) -> dict:
-        """The structured outcome as plain data: ``start``, ``phases``, ``on_bounds``,
-        ``stop_reason``, ``stop_detail``, ``notes`` and the rendered ``message``."""
-        return {"start": self.start, "phases": [p.as_dict() for p in self.phases],
-                "on_bounds": list(self.on_bounds), "stop_reason": self.stop_reason,
-                "stop_detail": self.stop_detail, "notes": list(self.notes),
-                "message": self.message}
 
     def as_dict(self, *, history: bool = False) -> dict:
         """The result as plain data: the family (``family``, ``steps``, ``order``,

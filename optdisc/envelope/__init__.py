@@ -69,7 +69,7 @@ from ..design.callbacks import RadiusValues, VectorCallback
 from ..design.ipopt_reduced import IPOPT_DEFAULTS, barrier_start
 from ..design.objective import SameLayout, SumObjective
 from ..design.registry import envelope_solvers, get_solver, parse_options
-from ..design.result import Phase, render_message
+from ..design.result import Outcome, Phase
 from ..design.scale import reference_J
 from ..errors import (
     ConfigError,
@@ -362,7 +362,7 @@ def evaluate_envelope(ep: EnvelopeProblem, beta) -> EnvelopeFidelity:
 
 
 @dataclass(frozen=True)
-class EnvelopeDesign:
+class EnvelopeDesign(Outcome):
     """A multi-point design.
 
     Attributes
@@ -412,32 +412,10 @@ class EnvelopeDesign:
     order: int = 0
     structure: str = "diagonal"
     coefficients: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    start: str = ""
-    phases: tuple = ()
-    stop_reason: str = ""
-    stop_detail: str = ""
-    on_bounds: tuple = ()
-    bounds: tuple = ()
-    notes: tuple = ()
 
     @property
     def stable(self) -> bool:
         return all(p.stable for p in self.points)
-
-    @property
-    def message(self) -> str:
-        """The outcome in one line, rendered from the outcome fields (as
-        :attr:`optdisc.design.DesignResult.message`)."""
-        return render_message(self.phases, self.stop_detail, self.start, self.on_bounds,
-                              self.bounds, self.converged, self.notes)
-
-    def outcome(self) -> dict:
-        """The structured outcome as plain data (the keys of
-        :meth:`optdisc.design.DesignResult.outcome`)."""
-        return {"start": self.start, "phases": [p.as_dict() for p in self.phases],
-                "on_bounds": list(self.on_bounds), "stop_reason": self.stop_reason,
-                "stop_detail": self.stop_detail, "notes": list(self.notes),
-                "message": self.message}
 
     def as_dict(self) -> dict:
         return {"family": self.family, "steps": int(self.steps), "order": int(self.order),
