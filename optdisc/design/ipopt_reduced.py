@@ -124,7 +124,9 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_ca
            "LBFGS_DEFAULTS", "EXACT_HESSIAN_MAX_N", "SECOND_PHASE_MU", "DIVERGING_BETA",
            "FIRST_PHASE_TINY_STEP", "barrier_start", "near_margin", "resolve_hessian",
            "newton_decrement", "STALL_ITER", "STALL_RTOL", "STATIONARY_RTOL",
-           "coefficient_range", "IPOPT_BOUND_PUSH", "LINE_SEARCH_ABORTS"]
+           "coefficient_range", "IPOPT_BOUND_PUSH", "LINE_SEARCH_ABORTS",
+           "MARGIN_NEWTON", "MarginModel", "MarginNewton", "margin_model", "margin_newton",
+           "MARGIN_NEWTON_ITER", "RADIUS_ATOL"]
 
 #: A run whose best J has fallen by no more than :data:`STALL_RTOL` (relative) over
 #: :data:`STALL_ITER` iterations, off the margin, has stalled: IPOPT is stopped (its iteration
@@ -213,6 +215,148 @@ def barrier_start(J: float) -> float:
     :data:`SECOND_PHASE_MU` ``* J``, at least IPOPT's own floor ``mu_min`` (1e-11), so that a
     vanishing J still gives IPOPT a positive barrier."""
     return max(SECOND_PHASE_MU * float(J), 1e-11)
+
+
+#: The name of the phase of Newton steps on the active design margin (:func:`margin_newton`)
+#: in a result's phases.
+MARGIN_NEWTON = "margin Newton"
+
+#: Most Newton steps on the active design margin (:func:`margin_newton`) after the margin
+#: phase's certificate, or in a search's polish of another solver's answer: from a certified
+#: point it takes one or two before J's rounding decides.
+MARGIN_NEWTON_ITER = 5
+
+#: How far beyond ``1 - margin`` an answer of the margin Newton steps may lie: the rounding of
+#: a radius computed from an eigenvalue (a step lands on the margin to a few ulps; IPOPT's own
+#: violation tolerance, ``constr_viol_tol`` 1e-10, would be worth 1e-9 of J).
+RADIUS_ATOL = 1e-14
+
+
+@dataclasses.dataclass(frozen=True)
+class MarginModel:
+    """The equality-constrained Newton model of J on the design margin at one beta.
+
+    ``multiplier`` is the least-squares multiplier ``lam = -g^T c / c^T c`` of the radius
+    constraint (``g`` J's gradient, ``c`` the simulator radius's), ``step`` the minimizer of
+    ``g^T d + d^T W d / 2`` subject to ``rho + c^T d = 1 - margin`` (``W = H + lam H_rho``, J's
+    and the radius's exact Hessians), and ``decrease`` the decrease of J this model predicts
+    along it, relative to J (its magnitude: on the margin the step's first part, onto it, is
+    of the order of the barrier's offset)."""
+
+    J: float
+    radius: float
+    multiplier: float
+    step: np.ndarray
+    decrease: float
+
+
+def margin_model(J: float, gradient, hessian, radius: float, radius_gradient,
+                 radius_hessian, top: float) -> MarginModel | None:
+    """The :class:`MarginModel` at one beta from J's and the simulator radius's derivatives
+    there; ``None`` where the margin ``top = 1 - margin`` is not active (the multiplier is not
+    positive: J would rise beyond the margin) or the reduced Hessian ``Z^T W Z`` on the null
+    space ``Z`` of ``c`` is not positive definite (no minimizer model). The step is invariant
+    to the units of beta and to the scale of J."""
+    g = np.asarray(gradient, dtype=float)
+    c = np.asarray(radius_gradient, dtype=float)
+    cc = float(c @ c)
+    if not (cc > 0.0 and J > 0.0):
+        return None
+    lam = -float(g @ c) / cc
+    if not lam > 0.0:
+        return None
+    W = np.asarray(hessian, dtype=float) + lam * np.asarray(radius_hessian, dtype=float)
+    Q, _ = np.linalg.qr(np.column_stack([c, np.eye(g.size)]))
+    Z = Q[:, 1:g.size]
+    dn = (top - radius) * c / cc
+    try:
+        R = np.linalg.cholesky(Z.T @ W @ Z)
+    except np.linalg.LinAlgError:
+        return None
+    dz = np.linalg.solve(R.T, np.linalg.solve(R, -Z.T @ (g + W @ dn)))
+    d = dn + Z @ dz
+    if not np.all(np.isfinite(d)):
+        return None
+    decrease = abs(float(g @ d + 0.5 * d @ W @ d)) / J
+    return MarginModel(float(J), float(radius), lam, d, decrease)
+
+
+@dataclasses.dataclass(frozen=True)
+class MarginNewton:
+    """What :func:`margin_newton` did: the last kept ``beta``, its ``J`` and the ``J_start``
+    it started from (both by :func:`~optdisc.fidelity.evaluate`), the adjoint ``state`` at
+    ``beta`` (``None`` where none could be computed), the ``steps`` kept, the
+    :class:`MarginModel` at ``beta`` (``None`` where the margin is not active there) and the
+    Lyapunov ``solves`` made."""
+
+    beta: np.ndarray
+    J: float
+    J_start: float
+    state: object
+    steps: int
+    model: MarginModel | None
+    solves: int
+
+
+def margin_newton(problem: DesignProblem | Objective, beta, top: float, *, state=None,
+                  steps: int = MARGIN_NEWTON_ITER) -> MarginNewton:
+    """Newton steps on the active design margin ``top = 1 - margin`` from ``beta``
+    (:func:`margin_model`), each kept only when it ends within the margin (to
+    :data:`RADIUS_ATOL`) and lowers J, or starts beyond the margin (IPOPT's iterates may
+    violate the constraint by its tolerance ``constr_viol_tol``: the step moves them onto it);
+    J as :func:`~optdisc.fidelity.evaluate` computes it (the
+    J a result reports: the design path's block solves can differ from it by about 1e-9 of J
+    on the margin, more than a step there changes J); one problem's J (its simulator radius
+    is the constraint).
+
+    ``state`` (the objective's at ``beta``) saves the first two solves."""
+    from ..fidelity import evaluate, simulator_radius_derivatives
+
+    def judged(b):
+        fid = evaluate(point, b)
+        return float(fid.J) if fid.stable else float("inf")
+
+    problem = as_objective(problem)
+    point = problem.problems[0]
+    beta = np.asarray(beta, dtype=float)
+    st = state if state is not None and np.array_equal(state.beta, beta) else None
+    solves, taken, model = 0, 0, None
+    try:
+        if st is None:
+            st = problem.state(beta)
+            solves += 2
+        J, g = problem.value_and_gradient(st)
+        reported = judged(beta)
+    except (UnstableDesignError, NumericalAccuracyError):
+        return MarginNewton(beta, float("inf"), float("inf"), None, 0, None, solves)
+    J, first = float(J), reported
+    solves += 2
+    for k in range(steps + 1):
+        try:
+            H = problem.hessian(st)
+            rho, c, Hc = simulator_radius_derivatives(point, beta)
+        except (UnstableDesignError, NumericalAccuracyError):
+            model = None
+            break
+        solves += beta.size
+        model = margin_model(J, g, H, rho, c, Hc, top)
+        if model is None or k == steps:
+            break
+        trial = beta + model.step
+        outside = not model.radius <= top + RADIUS_ATOL  # a step onto the margin is kept
+        try:
+            st_t = problem.state(trial)
+            J_t, g_t = problem.value_and_gradient(st_t)
+            if not st_t.simulator_spectral_radius <= top + RADIUS_ATOL:
+                break
+            reported_t = judged(trial)
+        except (UnstableDesignError, NumericalAccuracyError):
+            break
+        solves += 4
+        if not (reported_t < reported or outside):
+            break
+        beta, J, g, st, taken, reported = trial, float(J_t), g_t, st_t, taken + 1, reported_t
+    return MarginNewton(beta, reported, first, st, taken, model, solves)
 
 
 #: Largest number of plant states for which ``hessian="auto"`` uses the exact Hessian.
@@ -515,10 +659,13 @@ class _Iter(BufferCallback):
             return ca.Sparsity.dense(self.n, 1)
         return ca.Sparsity(0, 0)
 
-    def reset(self) -> None:
-        """Start the stall test (:data:`STALL_ITER`) afresh (a new solve or phase)."""
+    def reset(self, margin_check=None) -> None:
+        """Start the stall test (:data:`STALL_ITER`) afresh (a new solve or phase), with
+        ``margin_check`` (the margin phase's certificate, :func:`solve`: called with each
+        iterate, it returns the :class:`MarginModel` that certifies it or ``None``)."""
         self.best, self.best_at, self.stalled = float("inf"), len(self.history or ()), False
         self.failures_seen = self.oracle.failures if self.oracle is not None else 0
+        self.margin_check, self.certified = margin_check, None
 
     def _off_the_margin(self) -> bool:
         """The last iterate lies farther than twice the margin from it: a stall there is J's
@@ -549,10 +696,15 @@ class _Iter(BufferCallback):
             self.best_at = rec.iteration
         elif rec.iteration - self.best_at >= STALL_ITER and self._off_the_margin():
             self.stalled = True
+        if self.margin_check is not None and np.isfinite(J):
+            model = self.margin_check(b)
+            if model is not None:
+                self.certified = (b, model)  # a KKT point on the margin: solve() polishes it
         # the first phase of solve() stops at its first trial point refused beyond the
         # margin, or at an iterate within the margin of the margin; every phase when J stalls
         # (and the margin phase without the coefficient range where an iterate leaves it)
-        stop = (self.stalled or (self.oracle.limit is not None and self.oracle.unclean())
+        stop = (self.stalled or self.certified is not None
+                or (self.oracle.limit is not None and self.oracle.unclean())
                 or (self.oracle.limit is None and self.oracle.left_range))
         if res[0] is not None:
             np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
@@ -729,6 +881,7 @@ def solve(problem: DesignProblem | Objective, beta0,
         sol = phase.solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi))
         stats = phase.solver.stats()
         phases = []
+        certified = None
         stalled = phase.itcb.stalled and not oracle.unclean()
         clean = stats.get("success", False) and not oracle.unclean()
         at_limit = (stats.get("return_status") == "Maximum_Iterations_Exceeded"
@@ -763,16 +916,22 @@ def solve(problem: DesignProblem | Objective, beta0,
                 oracle.key = oracle.hkey = None
                 oracle.range = None if ranged else rng  # watched, not imposed
                 oracle.left_range = False
-                gcb = VectorCallback("rho_sim", RadiusValues(problem.problems, n))
+                radii = RadiusValues(problem.problems, n)
+                gcb = VectorCallback("rho_sim", radii)
                 x = phase.x
                 second = {**phase.nlp_opts, "ipopt": second_opts}
                 solver = ca.nlpsol("ipopt_reduced_margin", "ipopt",
                                    {"x": x, "f": phase.fcb(x), "g": gcb(x)}, second)
-                phase.itcb.reset()
                 tops = 1.0 - problem.margins(options.margin)  # each problem's own margin
+                certify = None
+                if (not ranged and options.bounds is None and hessian == "exact"
+                        and len(problem.problems) == 1):
+                    certify = _margin_certificate(oracle, radii, float(tops[0]), margin)
+                phase.itcb.reset(certify)
                 sol = solver(x0=ca.DM(start.beta), lbx=ca.DM(lo), ubx=ca.DM(hi),
                              lbg=ca.DM(np.full(tops.size, -np.inf)), ubg=ca.DM(tops))
                 stalled = phase.itcb.stalled  # on the margin: no Newton certificate (below)
+                certified = phase.itcb.certified
                 stats = dict(solver.stats())
                 done = sum(ph.iterations for ph in phases)
                 stats["iter_count"] = done + int(stats.get("iter_count", 0))
@@ -787,6 +946,9 @@ def solve(problem: DesignProblem | Objective, beta0,
     beta = np.asarray(sol["x"], dtype=float).ravel()
     wall = time.perf_counter() - t0
     iterations = int(stats.get("iter_count", len(history)))
+    if certified is not None:
+        return _on_margin(problem, start, history, oracle, margin, certified, iterations,
+                          phases, t0)
     if stalled:
         return _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases,
                         box, t0)
@@ -886,6 +1048,73 @@ def _acceptable_abort(stats, ipopt_opts) -> str:
     return (f"(its line search aborted) at an iterate within its acceptable tolerances: "
             f"dual infeasibility {du:.1e} and barrier parameter {mu:.1e} <= acceptable_tol "
             f"{tol:g}, constraint violation {pr:.1e} <= {viol:g} (scaled: J / J_ref)")
+
+
+def _margin_certificate(oracle, radii, top: float, margin: float):
+    """The margin phase's certificate of an iterate (:class:`_Iter`): the
+    :class:`MarginModel` there when the iterate lies within twice the margin of it
+    (:func:`near_margin`), the margin is active (positive multiplier), the reduced Hessian is
+    positive definite and the model predicts a decrease of at most :data:`STATIONARY_RTOL` of
+    J (a KKT point of J on the margin, to J's accuracy); else ``None``. J's Hessian there is
+    the oracle's (IPOPT's next iteration reuses it), the radius's derivatives those of the
+    constraint's callback ``radii``."""
+    near = near_margin(margin)
+
+    def check(beta):
+        st = oracle.state
+        if st is None or not np.array_equal(st.beta, beta) or (
+                st.simulator_spectral_radius <= near):
+            return None
+        J, g = oracle(beta)
+        H = oracle.hessian(beta)
+        if not np.all(np.isfinite(H)):
+            return None
+        Hc, c, rho = radii.hess(beta)[0], radii.jac(beta)[0], radii.f(beta)[0]
+        model = margin_model(float(J), g, H, float(rho), c, Hc, top)
+        return model if model is not None and model.decrease <= STATIONARY_RTOL else None
+
+    return check
+
+
+def _on_margin(problem, start, history, oracle, margin, certified, iterations, phases, t0):
+    """The result of a margin phase stopped by its certificate (:func:`_margin_certificate`):
+    the certified iterate moved by :func:`margin_newton` (at most :data:`MARGIN_NEWTON_ITER`
+    steps, each kept only where it lowers J within the margin), converged: a KKT point of J
+    on the active margin."""
+    beta, model = certified
+    top = 1.0 - margin
+    st = oracle.state if oracle.state is not None and np.array_equal(
+        oracle.state.beta, beta) else None
+    polish = margin_newton(problem, beta, top, state=st)
+    b, st, taken = polish.beta, polish.state, polish.steps
+    what = (f"IPOPT stopped on the active design margin at a KKT point: multiplier "
+            f"{model.multiplier:.3g} > 0, reduced Hessian positive definite, Newton model "
+            f"decrease {model.decrease:.1e} J <= {STATIONARY_RTOL:g} J")
+    if taken:
+        detail = (f"{taken} Newton step(s) on the active design margin took J from "
+                  f"{polish.J_start:.12g} to {polish.J:.12g}")
+        if polish.model is not None:
+            detail += f" (a model decrease of {polish.model.decrease:.1e} J is left)"
+    else:
+        detail = "no Newton step on the margin lowers J further (its rounding decides)"
+    stages = (*phases, Phase("ipopt-reduced (margin constraint)",
+                             iterations - sum(p.iterations for p in phases), what),
+              Phase(MARGIN_NEWTON, taken, detail))
+    solves = polish.solves
+    inside = st is not None and st.simulator_spectral_radius <= top + RADIUS_ATOL
+    if not inside:
+        detail += (f"; the answer stays beyond the margin by more than {RADIUS_ATOL:g} "
+                   "(no step moved it onto the margin)")
+    res = problem.finish(b, solver="ipopt-reduced", beta0=start.beta,
+                         iterations=iterations + taken, evaluations=oracle.evaluations + taken,
+                         lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves
+                         + solves, wall_s=time.perf_counter() - t0, converged=inside,
+                         stop_reason="converged" if inside else "beyond-margin",
+                         stop_detail=detail, start=start.source,
+                         phases=stages, history=tuple(history), margin=margin, state=st)
+    if not res.stable:
+        raise SolverError(f"IPOPT (reduced space) stopped at an unstable beta {b.tolist()}")
+    return res
 
 
 def _stalled(problem, start, history, oracle, margin, lo, hi, iterations, phases, box, t0):

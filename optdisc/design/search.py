@@ -51,16 +51,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import OptdiscError
-from ..fidelity import (
-    adjoint_state,
-    hessian_at,
-    is_stable,
-    simulator_radius_derivatives,
-    spectral_radius,
-    value_and_gradient,
-)
+from ..fidelity import is_stable, spectral_radius
 from ..problem.augmented import DesignProblem, make_problem
 from .checks import design_margin, finish, margin_note
+from .ipopt_reduced import MARGIN_NEWTON, MARGIN_NEWTON_ITER, RADIUS_ATOL
 from .result import DesignResult, Phase
 from .start import StartPoint, exact_candidates, labelled_start
 
@@ -84,14 +78,8 @@ PROBE_ITER = 30
 #: minimum are within 2e-5 of its J after :data:`PROBE_ITER` iterations.
 SAME_BASIN_RTOL = 1e-4
 
-#: Most Newton steps of :func:`polish_on_margin` (from the converged answer it takes two or
-#: three before J's rounding decides).
-POLISH_ITER = 5
-
-#: How far beyond ``1 - margin`` a polished answer's simulator radius may lie: the rounding
-#: of a radius computed from an eigenvalue (a step lands on the margin to a few ulps; IPOPT's
-#: own violation tolerance, ``constr_viol_tol`` 1e-10, would be worth 1e-9 of J).
-RADIUS_ATOL = 1e-14
+#: Most Newton steps of :func:`polish_on_margin` (the margin Newton's, one setting).
+POLISH_ITER = MARGIN_NEWTON_ITER
 
 
 @dataclass(frozen=True)
@@ -259,81 +247,47 @@ def screened(problem: DesignProblem, candidates) -> list[StartPoint]:
 
 def polish_on_margin(problem: DesignProblem, result: DesignResult,
                      margin: float | None = None) -> DesignResult:
-    """``result`` moved by Newton steps on the active design margin, each kept only when it
-    stays within the margin and lowers J; ``result`` itself where the margin is not active.
+    """``result`` moved by Newton steps on the active design margin
+    (:func:`~optdisc.design.ipopt_reduced.margin_newton`: the equality-constrained Newton model
+    with J's and the radius's exact Hessians, each step kept only when it stays within the
+    margin and lowers J); ``result`` itself where the margin is not active, where no step
+    lowers J, or where the solver already ended with those steps (the reduced-space IPOPT's
+    margin phase does).
 
-    The margin is active when the simulator spectral radius ``rho`` is within twice the margin
-    of ``1 - margin`` (:func:`~optdisc.design.ipopt_reduced.near_margin`) and its least-squares
-    multiplier ``lam = -g^T c / c^T c`` is positive (``g`` J's gradient, ``c`` the radius's):
-    J would fall beyond the margin. A step solves the equality-constrained Newton model
-    ``min g^T d + d^T (H + lam H_rho) d / 2`` subject to ``rho + c^T d = 1 - margin`` (``H``,
-    ``H_rho`` J's and the radius's exact Hessians, :func:`~optdisc.fidelity.hessian_at`,
-    :func:`~optdisc.fidelity.simulator_radius_derivatives`) on the null space of ``c``; where its
-    reduced Hessian is not positive definite there is no minimizer model and no step. It is
-    invariant to the units of beta and to the scale of J. Only a converged answer with no box
-    is polished (on a bound the gradient need not vanish).
+    The margin is active when the simulator spectral radius is within twice the margin of
+    ``1 - margin`` (:func:`~optdisc.design.ipopt_reduced.near_margin`) and the radius's
+    multiplier is positive (J would fall beyond the margin). Only a converged answer with no
+    box is polished (on a bound the gradient need not vanish).
     """
-    from .ipopt_reduced import near_margin
+    from .ipopt_reduced import margin_newton, near_margin
 
     if not (result.converged and result.stable and not result.bounds):
         return result
+    if result.phases and result.phases[-1].solver == MARGIN_NEWTON:
+        return result
     margin = design_margin(problem, margin)
-    top = 1.0 - margin
     if result.simulator_spectral_radius <= near_margin(margin):
         return result
-    beta, J, steps, solves = np.asarray(result.beta, dtype=float), float(result.J), 0, 0
     t0 = time.perf_counter()
-    state = None
-    for _ in range(POLISH_ITER):
-        try:
-            st = adjoint_state(problem, beta)
-            _, g = value_and_gradient(problem, st)
-            H = hessian_at(problem, st)
-            rho, c, Hc = simulator_radius_derivatives(problem, beta)
-        except OptdiscError:
-            break
-        solves += 2 + beta.size
-        cc = float(c @ c)
-        if not cc > 0.0:
-            break
-        lam = -float(g @ c) / cc
-        if not lam > 0.0:
-            break
-        W = H + lam * Hc
-        Q, _ = np.linalg.qr(np.column_stack([c, np.eye(beta.size)]))
-        Z = Q[:, 1:beta.size]
-        dn = (top - rho) * c / cc
-        try:
-            R = np.linalg.cholesky(Z.T @ W @ Z)
-        except np.linalg.LinAlgError:
-            break
-        dz = np.linalg.solve(R.T, np.linalg.solve(R, -Z.T @ (g + W @ dn)))
-        trial = beta + dn + Z @ dz
-        try:
-            st_t = adjoint_state(problem, trial)
-            J_t, _ = value_and_gradient(problem, st_t)
-        except OptdiscError:
-            break
-        solves += 2
-        if not (st_t.simulator_spectral_radius <= top + RADIUS_ATOL and J_t < J):
-            break
-        beta, J, state, steps = trial, float(J_t), st_t, steps + 1
+    polish = margin_newton(problem, result.beta, 1.0 - margin)
+    steps = polish.steps
     if not steps:
         return result
     detail = (f"{steps} Newton step(s) on the active design margin lowered J from "
-              f"{result.J:.12g} to {J:.12g}")
+              f"{result.J:.12g} to {polish.J:.12g}")
     names = list(result.parameter_names)
-    return finish(problem, beta, solver=result.solver, beta0=result.beta0,
+    return finish(problem, polish.beta, solver=result.solver, beta0=result.beta0,
                   iterations=result.iterations + steps,
                   evaluations=result.evaluations + steps,
-                  lyapunov_solves=result.lyapunov_solves + solves,
+                  lyapunov_solves=result.lyapunov_solves + polish.solves,
                   wall_s=result.wall_s + time.perf_counter() - t0, converged=True,
                   stop_reason=result.stop_reason, stop_detail=detail, start=result.start,
-                  phases=(*result.phases, Phase("margin Newton", steps, detail)),
+                  phases=(*result.phases, Phase(MARGIN_NEWTON, steps, detail)),
                   notes=[t for t in result.notes
                          if t != margin_note(result.simulator_spectral_radius, margin)],
                   on_bounds=[names.index(b) for b in result.on_bounds],
-                  bounds=result.bounds, history=result.history, margin=margin, state=state)
+                  bounds=result.bounds, history=result.history, margin=margin,
+                  state=polish.state)
 
 
 def search(problem: DesignProblem, solver: str | None = None, *, starts: int = 4,
