@@ -243,8 +243,11 @@ def _on_margin(r) -> bool:
 
 
 def _constrained_phase(r) -> bool:
-    """The design went through the phase with the margin constraint."""
-    return [p.solver for p in r.phases][-1:] == ["ipopt-reduced (margin constraint)"]
+    """The design went through the phase with the margin constraint (and ended with it, or
+    with the Newton steps on the active margin that follow its certificate)."""
+    names = [p.solver for p in r.phases]
+    return names[-1:] == ["ipopt-reduced (margin constraint)"] or names[-2:] == [
+        "ipopt-reduced (margin constraint)", "margin Newton"]
 
 
 def test_iteration_limit_names_the_curvature_there(rotor):

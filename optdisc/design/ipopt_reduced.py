@@ -1097,6 +1097,7 @@ def _on_margin(problem, start, history, oracle, margin, certified, iterations, p
             detail += f" (a model decrease of {polish.model.decrease:.1e} J is left)"
     else:
         detail = "no Newton step on the margin lowers J further (its rounding decides)"
+    detail += f"; {oracle.failures} trial point(s) unstable (cut back) in IPOPT's phases"
     stages = (*phases, Phase("ipopt-reduced (margin constraint)",
                              iterations - sum(p.iterations for p in phases), what),
               Phase(MARGIN_NEWTON, taken, detail))
