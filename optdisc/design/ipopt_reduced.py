@@ -65,6 +65,24 @@ is inactive, the usual case, the constraint's barrier would only cost iterations
 23 on the rotor four-step free family at 60 Hz); where it is active, the first phase's
 iterations are the price.
 
+The margin phase ends where a KKT point on the active margin is certified. At every iterate
+within twice the margin of it (:func:`near_margin`) the equality-constrained Newton model of
+J on the margin is formed (:func:`margin_model`: the radius's least-squares multiplier, the
+Lagrangian's Hessian reduced to the null space of the radius's gradient; J's Hessian is the
+one IPOPT's next iteration uses). Where the multiplier is positive (J would fall beyond the
+margin), the reduced Hessian is positive definite and the model predicts a decrease of at
+most :data:`STATIONARY_RTOL` of J, IPOPT is stopped and at most :data:`MARGIN_NEWTON_ITER`
+Newton steps on the margin (:func:`margin_newton`) finish the answer, each kept only where it
+ends within the margin and lowers J as :func:`~optdisc.fidelity.evaluate` computes it (phase
+``margin Newton``). Without the certificate IPOPT's barrier reaches such a point and its line
+search then decides on J's rounding, tens of trial points per iteration, until its
+"acceptable" exit has seen J unchanged for ``acceptable_iter`` iterations, or until the
+iteration limit: on the rotor's free two-step family at 25 Hz that tail was more than half of
+a run's evaluations, and the free three- and four-step families' runs that reached the sweep's
+iteration limit on the margin were such tails. The certificate applies to one problem's J with
+the exact Hessian and no box; the envelope's summed designs and designs in a box or the
+coefficient range keep IPOPT's own exit.
+
 Built once per shape: the first phase's nlpsol and its callbacks depend only on the number
 of coefficients, the Hessian and the IPOPT options, so they are kept (:class:`_FirstPhase`,
 a few per process) and bound to one design at a time; later designs of that shape (a sweep

@@ -35,9 +35,11 @@ nested searches of one search are made once each (the nested family's diagonal f
 the diagonal family's nested family are one).
 
 Where the best answer lies on the design margin (the free families' minima on the rotor), the
-reduced-space IPOPT's constrained phase ends at J's acceptable level: its runs from different
-starts agree on J to about 1e-8 only. The search then takes at most :data:`POLISH_ITER` Newton
-steps on the active margin (:func:`polish_on_margin`) and keeps each one that lowers J.
+reduced-space IPOPT ends its run there at a certified KKT point with Newton steps on the
+active margin (:func:`~optdisc.design.ipopt_reduced.margin_newton`), so its runs from
+different starts agree on J to its rounding. An answer on the margin that did not end so
+(another solver's) gets the same steps from the search, at most :data:`POLISH_ITER`, each
+kept only where it lowers J within the margin (:func:`polish_on_margin`).
 
 The budget is stated in solver runs: at most ``len(members) + 2 + len(previous) + starts``
 at this level, plus the nested searches (with ``starts // 2`` random starts each).
