@@ -594,9 +594,13 @@ def _check_duality(problem: DesignProblem, F: np.ndarray, P: np.ndarray,
     """Raise :class:`NumericalAccuracyError` when J at an iterate cannot be a design's answer:
     its error estimate exceeds ``ACCURACY_RTOL`` of J (the estimate of :func:`evaluate`: the
     gap between ``tr(P M)`` and its dual ``tr(L Z)``, from independent solves, plus both
-    traces' rounding), from the design path's solves and, where that fails, from
-    :func:`evaluate`'s whole-matrix sums (the block solves' gap can be ten times larger,
-    1e-8 against 1e-9 on the rotor's free two-step family at 25 Hz).
+    traces' rounding), from the design path's solves; where that fails, from the design
+    path's ``P`` against the dual of :func:`evaluate`'s whole-matrix sum (one solve: near the
+    stability boundary the block solve's ``L`` is the less accurate of the two, by about ten
+    times on the rotor's free two-step family at 25 Hz, while its ``P``, the J the design
+    uses, stays within the limit), and where that fails too, from :func:`evaluate`'s
+    whole-matrix sums of both (the block solves' gap can be ten times larger, 1e-8 against
+    1e-9 on that family).
 
     The solvers treat the error as an evaluation error and cut their step back, so a design
     stays where J can be computed, instead of walking on to an answer that :func:`evaluate`
@@ -610,7 +614,11 @@ def _check_duality(problem: DesignProblem, F: np.ndarray, P: np.ndarray,
     if not err > ACCURACY_RTOL * J:
         return
     lyap = DiscreteLyapunov(F)
-    J, err = _duality_error(problem, lyap.solve(ec.Z), lyap.solve(ec.M, transpose=True))
+    dual = lyap.solve(ec.M, transpose=True)
+    J, err = _duality_error(problem, P, dual)
+    if not err > ACCURACY_RTOL * J:
+        return  # the design path's J itself agrees with the whole-matrix dual
+    J, err = _duality_error(problem, lyap.solve(ec.Z), dual)
     if err > ACCURACY_RTOL * J:
         raise NumericalAccuracyError(
             f"J = {J:.6g} is accurate only to {err:.3g} (relative "
