@@ -92,11 +92,12 @@ def _curve(label, kind, fs, J, minima, failed, coefs, target):
 def _design_best(pr, starts, rng, random_starts):
     """Best converged stable design over ``starts`` (label, beta) and ``random_starts``
     seeded perturbations of the best answer (5 % of ``1 + |beta|``), polished on the design
-    margin where it lies there; the solver's answer before the polish (the start this design
-    gives the next rate and the larger families: the polish moves an answer on the margin by
-    about 1e-8 of J, and the free families' runs from there are sensitive to that), the
-    number of distinct minima and the number of runs that failed (accuracy guard, no
-    convergence). The starts run lowest J first, each after the
+    margin where it lies there and the solver did not end with Newton steps there
+    (:func:`~optdisc.design.search.polish_on_margin`; the reduced-space IPOPT's margin phase
+    does); the solver's answer before any polish (the start this design gives the next rate
+    and the larger families, whose runs are sensitive to a change of the start by J's
+    rounding), the number of distinct minima and the number of runs that failed (accuracy
+    guard, no convergence). The starts run lowest J first, each after the
     first a probe stopped when it cannot win (:class:`~optdisc.design.search.StartRunner`)."""
     runner = StartRunner(pr, DEFAULT_SOLVER, max_iter=300)
     points = screened(pr, [(lbl, b) for lbl, b in starts if b is not None])
