@@ -151,8 +151,9 @@ __all__ = ["solve", "IpoptReducedOptions", "HESSIANS", "check_bounds", "clear_ca
 #: callback) and the best iterate is judged by :func:`newton_decrement`. (Where the adjoint
 #: gradient's rounding exceeds the gradient test, as for a plant sampled far faster than its
 #: dynamics, no gradient test can pass and IPOPT would cycle between iterates of equal J
-#: until its iteration limit.) On the margin J is flat along it, and IPOPT's
-#: "acceptable" exit (below) ends the run. An iteration after trial points were cut back
+#: until its iteration limit.) On the margin J is flat along it: there the margin phase's
+#: certificate of a KKT point (module docstring), or IPOPT's "acceptable" exit (below), ends
+#: the run. An iteration after trial points were cut back
 #: (unstable, or J failing the accuracy guard) starts the count afresh: there the line search
 #: meets the stability boundary, which is no stall of J (the free two-step family summed over
 #: the rotor's three weights at 25 Hz crosses such a stretch on its way to the margin).
