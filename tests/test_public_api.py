@@ -82,6 +82,9 @@ def test_the_command_line_imports_only_its_command():
     assert commands(build_parser(["design", "rotor", "--fs", "30"])) == ["design"]
     assert commands(build_parser(["--version"])) == sorted(COMMANDS)
     assert commands(build_parser(["desgn"])) == sorted(COMMANDS)  # argparse names the choices
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name, parser in sub.choices.items():  # descriptions are printed as written
+        assert "%%" not in parser.format_help(), name
 
 
 @pytest.mark.parametrize("order", range(1, 9))

@@ -15,7 +15,7 @@ def register(sub) -> None:
     p = sub.add_parser(
         "reproduce",
         help="reproduce the paper's rotor example: Figs. 2-5, J and beta against fs, report",
-        description="Designs at 30 and 25 Hz against the paper's, AB2 stability, the 29%% "
+        description="Designs at 30 and 25 Hz against the paper's, AB2 stability, the 29% "
         "claim, the readings of the open modelling choices and the nonlinear time histories; "
         "writes PNG figures, report.md and report.json into the output folder.",
     )
