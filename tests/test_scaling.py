@@ -149,11 +149,11 @@ def test_lemma_conditions_equal_the_margins_test(benchmark_plants, steps, n):
     assert lemma_conditions(p, beta) == full
 
 
-def test_margin_design_whose_line_search_aborts_is_a_kkt_point(rotor):
+def test_margin_design_from_the_default_start_is_a_kkt_point(rotor):
     """The rotor's two-step order-0 family at 35 Hz from the default start ends on the
-    margin, where IPOPT's line search aborts at an iterate within its acceptable tolerances:
-    that iterate is the answer, a KKT point of J on the margin (gradient of J plus a
-    non-negative multiplier times the radius gradient below ``KKT_RTOL J``)."""
+    margin (the margin phase's certified stop and its Newton steps there): the answer is a
+    KKT point of J on the margin (gradient of J plus a non-negative multiplier times the
+    radius gradient below ``KKT_RTOL J``)."""
     problem = make_problem(rotor, 35.0, "2-step-order0")
     r = design(problem)
     assert r.converged and r.stable, r.message
