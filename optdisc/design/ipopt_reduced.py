@@ -1117,14 +1117,14 @@ def _on_margin(problem, start, history, oracle, margin, certified, iterations, p
     else:
         detail = "no Newton step on the margin lowers J further (its rounding decides)"
     detail += f"; {oracle.failures} trial point(s) unstable (cut back) in IPOPT's phases"
-    stages = (*phases, Phase("ipopt-reduced (margin constraint)",
-                             iterations - sum(p.iterations for p in phases), what),
-              Phase(MARGIN_NEWTON, taken, detail))
     solves = polish.solves
     inside = st is not None and st.simulator_spectral_radius <= top + RADIUS_ATOL
     if not inside:
         detail += (f"; the answer stays beyond the margin by more than {RADIUS_ATOL:g} "
                    "(no step moved it onto the margin)")
+    stages = (*phases, Phase("ipopt-reduced (margin constraint)",
+                             iterations - sum(p.iterations for p in phases), what),
+              Phase(MARGIN_NEWTON, taken, detail))
     res = problem.finish(b, solver="ipopt-reduced", beta0=start.beta,
                          iterations=iterations + taken, evaluations=oracle.evaluations + taken,
                          lyapunov_solves=oracle.lyapunov_solves + start.lyapunov_solves

@@ -56,7 +56,13 @@ from ..errors import OptdiscError
 from ..fidelity import is_stable, spectral_radius
 from ..problem.augmented import DesignProblem, make_problem
 from .checks import design_margin, finish, margin_note
-from .ipopt_reduced import MARGIN_NEWTON, MARGIN_NEWTON_ITER, RADIUS_ATOL
+from .ipopt_reduced import (
+    MARGIN_NEWTON,
+    MARGIN_NEWTON_ITER,
+    RADIUS_ATOL,
+    margin_newton,
+    near_margin,
+)
 from .result import DesignResult, Phase
 from .start import StartPoint, exact_candidates, labelled_start
 
@@ -261,8 +267,6 @@ def polish_on_margin(problem: DesignProblem, result: DesignResult,
     multiplier is positive (J would fall beyond the margin). Only a converged answer with no
     box is polished (on a bound the gradient need not vanish).
     """
-    from .ipopt_reduced import margin_newton, near_margin
-
     if not (result.converged and result.stable and not result.bounds):
         return result
     if result.phases and result.phases[-1].solver == MARGIN_NEWTON:
